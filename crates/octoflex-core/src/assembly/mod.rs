@@ -1,0 +1,8 @@
+//! Global operators: block-sparse (3×3 blocks) matrices assembled from per-cell
+//! element matrices through a precomputed scatter map, so that per-cell operators
+//! (fill, material, rotation) can change every step and be re-assembled in O(cells).
+mod bsr;
+mod global;
+
+pub use bsr::BlockSparseMatrix;
+pub use global::Operators;

@@ -1,0 +1,260 @@
+//! Closed triangle meshes: validation and documented repairs.
+//!
+//! Repairs applied (reported in [`MeshReport`]): exactly coincident vertices are welded
+//! (STL files store each triangle separately), triangles that repeat a vertex index are
+//! dropped, and a mesh whose enclosed volume is negative (inward normals) is flipped.
+//! Everything else that would give a wrong body is refused with a [`MeshError`].
+
+use std::collections::HashMap;
+use thiserror::Error;
+
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum MeshError {
+    #[error("the mesh is empty ({vertices} vertices, {triangles} triangles): pass a closed triangle surface")]
+    Empty { vertices: usize, triangles: usize },
+    #[error("vertex {vertex} has a non-finite coordinate ({value}): remove NaN/inf values from the vertex array")]
+    NonFinite { vertex: usize, value: f64 },
+    #[error("triangle {triangle} refers to vertex {index}, but there are only {vertices} vertices: indices are 0-based into the vertex array")]
+    IndexOutOfRange { triangle: usize, index: i64, vertices: usize },
+    #[error("the mesh is not closed: {boundary_edges} edges belong to a single triangle (e.g. edge between vertices {example:?}); close the holes (e.g. with a hole-filling tool) so the surface bounds a volume")]
+    NotClosed { boundary_edges: usize, example: (u32, u32) },
+    #[error("the mesh is not manifold: {edges} edges are shared by more than two triangles (e.g. edge {example:?}); split it into separate closed surfaces")]
+    NonManifold { edges: usize, example: (u32, u32) },
+    #[error("the triangle orientation is inconsistent: {edges} edges are traversed twice in the same direction (e.g. edge {example:?}); orient all triangles consistently (all normals outward)")]
+    InconsistentOrientation { edges: usize, example: (u32, u32) },
+    #[error("the mesh encloses no volume (|V| = {volume:e}): it is flat or degenerate")]
+    ZeroVolume { volume: f64 },
+    #[error("the mesh coordinates span {extent:e}, outside the supported range [1e-9, 1e9]: rescale the mesh (octoflex works in SI units, metres)")]
+    BadScale { extent: f64 },
+}
+
+/// What validation found and repaired.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct MeshReport {
+    /// Vertices merged because they had exactly the same coordinates.
+    pub welded_vertices: usize,
+    /// Triangles dropped because they repeated a vertex.
+    pub dropped_degenerate: usize,
+    /// Vertices no triangle uses (kept, but not part of the body).
+    pub unreferenced_vertices: usize,
+    /// The triangles were flipped because the enclosed volume was negative.
+    pub flipped: bool,
+    /// Enclosed volume by the divergence theorem, after repairs (m³).
+    pub enclosed_volume: f64,
+    /// Surface area (m²).
+    pub area: f64,
+}
+
+/// A closed, consistently oriented triangle surface (outward normals).
+#[derive(Debug, Clone)]
+pub struct TriMesh {
+    /// Vertex positions (m), as given (welding only changes triangle indices).
+    pub vertices: Vec<[f64; 3]>,
+    /// Triangles as 0-based vertex indices, counter-clockwise seen from outside.
+    pub triangles: Vec<[u32; 3]>,
+}
+
+impl TriMesh {
+    /// Validates and repairs; see the module docs.
+    pub fn new(vertices: Vec<[f64; 3]>, triangles_in: &[[i64; 3]]) -> Result<(Self, MeshReport), MeshError> {
+        if vertices.len() < 4 || triangles_in.len() < 4 {
+            return Err(MeshError::Empty { vertices: vertices.len(), triangles: triangles_in.len() });
+        }
+        for (i, v) in vertices.iter().enumerate() {
+            for &x in v {
+                if !x.is_finite() {
+                    return Err(MeshError::NonFinite { vertex: i, value: x });
+                }
+            }
+        }
+        let nv = vertices.len();
+        let mut report = MeshReport::default();
+        // Weld exactly coincident vertices.
+        let mut canon: Vec<u32> = (0..nv as u32).collect();
+        {
+            let mut seen: HashMap<[u64; 3], u32> = HashMap::with_capacity(nv);
+            for (i, v) in vertices.iter().enumerate() {
+                let key = [norm_bits(v[0]), norm_bits(v[1]), norm_bits(v[2])];
+                match seen.get(&key) {
+                    Some(&j) => {
+                        canon[i] = j;
+                        report.welded_vertices += 1;
+                    }
+                    None => {
+                        seen.insert(key, i as u32);
+                    }
+                }
+            }
+        }
+        let mut triangles = Vec::with_capacity(triangles_in.len());
+        for (t, tri) in triangles_in.iter().enumerate() {
+            let mut out = [0u32; 3];
+            for c in 0..3 {
+                let idx = tri[c];
+                if idx < 0 || idx as usize >= nv {
+                    return Err(MeshError::IndexOutOfRange { triangle: t, index: idx, vertices: nv });
+                }
+                out[c] = canon[idx as usize];
+            }
+            if out[0] == out[1] || out[1] == out[2] || out[0] == out[2] {
+                report.dropped_degenerate += 1;
+                continue;
+            }
+            triangles.push(out);
+        }
+        if triangles.len() < 4 {
+            return Err(MeshError::Empty { vertices: nv, triangles: triangles.len() });
+        }
+        // Topology: every undirected edge must be used exactly once in each direction.
+        let mut edges: HashMap<(u32, u32), (u32, u32)> = HashMap::with_capacity(triangles.len() * 3 / 2 + 1);
+        for tri in &triangles {
+            for c in 0..3 {
+                let (a, b) = (tri[c], tri[(c + 1) % 3]);
+                let e = edges.entry((a.min(b), a.max(b))).or_insert((0, 0));
+                if a < b { e.0 += 1 } else { e.1 += 1 }
+            }
+        }
+        let (mut open, mut nonman, mut incons) = (Vec::new(), Vec::new(), Vec::new());
+        for (&k, &(f, r)) in &edges {
+            match f + r {
+                1 => open.push(k),
+                2 if f != 1 => incons.push(k),
+                2 => {}
+                _ => nonman.push(k),
+            }
+        }
+        if !open.is_empty() {
+            open.sort();
+            return Err(MeshError::NotClosed { boundary_edges: open.len(), example: open[0] });
+        }
+        if !nonman.is_empty() {
+            nonman.sort();
+            return Err(MeshError::NonManifold { edges: nonman.len(), example: nonman[0] });
+        }
+        if !incons.is_empty() {
+            incons.sort();
+            return Err(MeshError::InconsistentOrientation { edges: incons.len(), example: incons[0] });
+        }
+        let mut used = vec![false; nv];
+        for tri in &triangles {
+            for &i in tri {
+                used[i as usize] = true;
+            }
+        }
+        report.unreferenced_vertices = used.iter().filter(|u| !**u).count().saturating_sub(report.welded_vertices);
+        let mut mesh = TriMesh { vertices, triangles };
+        let (lo, hi) = mesh.bounding_box();
+        let extent = (0..3).map(|c| hi[c] - lo[c]).fold(0.0, f64::max);
+        let maxabs = mesh.vertices.iter().flat_map(|v| v.iter()).fold(0.0f64, |m, x| m.max(x.abs()));
+        if !(1e-9..=1e9).contains(&extent) || maxabs > 1e10 {
+            return Err(MeshError::BadScale { extent });
+        }
+        let mut vol = mesh.signed_volume();
+        if vol.abs() <= 1e-12 * extent.powi(3) {
+            return Err(MeshError::ZeroVolume { volume: vol });
+        }
+        if vol < 0.0 {
+            for t in &mut mesh.triangles {
+                t.swap(1, 2);
+            }
+            report.flipped = true;
+            vol = -vol;
+        }
+        report.enclosed_volume = vol;
+        report.area = mesh.area();
+        Ok((mesh, report))
+    }
+
+    /// Axis-aligned bounding box `(min, max)` of the referenced vertices.
+    pub fn bounding_box(&self) -> ([f64; 3], [f64; 3]) {
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for t in &self.triangles {
+            for &i in t {
+                let v = self.vertices[i as usize];
+                for c in 0..3 {
+                    lo[c] = lo[c].min(v[c]);
+                    hi[c] = hi[c].max(v[c]);
+                }
+            }
+        }
+        (lo, hi)
+    }
+
+    /// Enclosed volume by the divergence theorem, `V = Σ a·(b×c) / 6`, relative to the
+    /// bounding-box centre to limit round-off.
+    pub fn signed_volume(&self) -> f64 {
+        let (lo, hi) = self.bounding_box();
+        let o = [(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, (lo[2] + hi[2]) / 2.0];
+        let mut v = 0.0;
+        for t in &self.triangles {
+            let p = |i: u32| {
+                let q = self.vertices[i as usize];
+                [q[0] - o[0], q[1] - o[1], q[2] - o[2]]
+            };
+            let (a, b, c) = (p(t[0]), p(t[1]), p(t[2]));
+            v += a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0]) + a[2] * (b[0] * c[1] - b[1] * c[0]);
+        }
+        v / 6.0
+    }
+
+    /// Total surface area.
+    pub fn area(&self) -> f64 {
+        let mut s = 0.0;
+        for t in &self.triangles {
+            let a = self.vertices[t[0] as usize];
+            let b = self.vertices[t[1] as usize];
+            let c = self.vertices[t[2] as usize];
+            let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+            let w = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+            let n = [u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2], u[0] * w[1] - u[1] * w[0]];
+            s += 0.5 * (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+        }
+        s
+    }
+}
+
+/// Bit pattern of a float with −0 folded into +0, for exact welding.
+fn norm_bits(x: f64) -> u64 {
+    if x == 0.0 { 0 } else { x.to_bits() }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    pub fn cube() -> (Vec<[f64; 3]>, Vec<[i64; 3]>) {
+        let v: Vec<[f64; 3]> = (0..8).map(|a| [(a & 1) as f64, ((a >> 1) & 1) as f64, ((a >> 2) & 1) as f64]).collect();
+        let f = vec![
+            [0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4],
+            [2, 6, 3], [3, 6, 7], [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5],
+        ];
+        (v, f)
+    }
+
+    #[test]
+    fn cube_volume_and_flip() {
+        let (v, f) = cube();
+        let (m, r) = TriMesh::new(v.clone(), &f).unwrap();
+        assert!((r.enclosed_volume - 1.0).abs() < 1e-14);
+        assert!(!r.flipped);
+        assert_eq!(m.triangles.len(), 12);
+        let g: Vec<[i64; 3]> = f.iter().map(|t| [t[0], t[2], t[1]]).collect();
+        let (_, r2) = TriMesh::new(v, &g).unwrap();
+        assert!(r2.flipped);
+        assert!((r2.enclosed_volume - 1.0).abs() < 1e-14);
+    }
+
+    #[test]
+    fn open_and_inconsistent_meshes_are_refused() {
+        let (v, mut f) = cube();
+        f.pop();
+        assert!(matches!(TriMesh::new(v.clone(), &f), Err(MeshError::NotClosed { .. })));
+        let (v, mut f) = cube();
+        f[0] = [0, 1, 2];
+        assert!(matches!(TriMesh::new(v, &f), Err(MeshError::InconsistentOrientation { .. })));
+        let (mut v, f) = cube();
+        v[3][1] = f64::NAN;
+        assert!(matches!(TriMesh::new(v, &f), Err(MeshError::NonFinite { vertex: 3, .. })));
+    }
+}

@@ -1,0 +1,7 @@
+//! Geometry: the surface mesh, the root cube, the octree with fill ratios, and the
+//! embedding of surface points in fine cells.
+pub mod embedding;
+pub mod fill;
+pub mod lattice;
+pub mod mesh;
+pub mod octree;

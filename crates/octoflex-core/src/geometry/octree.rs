@@ -1,0 +1,337 @@
+//! The body: root cube, octree of active cells with fill ratios, lattice hierarchy and
+//! surface embedding. Storage is proportional to the active cells, never to `8^Nmax`.
+
+use super::embedding::Embedding;
+use super::fill::{box_fill, default_samples, mesh_fill};
+use super::lattice::{pack, unpack, MAX_SUPPORTED_LEVEL};
+use super::mesh::{MeshError, MeshReport, TriMesh};
+use crate::hierarchy::Hierarchy;
+use thiserror::Error;
+
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum BodyError {
+    #[error(transparent)]
+    Mesh(#[from] MeshError),
+    #[error("max_level {level} is out of range: use 0..={max}")]
+    Level { level: u32, max: u32 },
+    #[error("max_level {level} would need about {estimated_cells} fine cells (~{bytes_gib:.1} GiB), over the memory limit of {limit_gib:.1} GiB: lower max_level (each level multiplies the cell count by about 8 inside, 4 on the surface) or raise the limit")]
+    TooLarge { level: u32, estimated_cells: u64, bytes_gib: f64, limit_gib: f64 },
+    #[error("the root cube is invalid (size {size}): it must have a finite size > 0 and a finite origin")]
+    BadRoot { size: f64 },
+    #[error("no cell of the octree contains material: the body lies outside the root cube [{lo:?}, {hi:?}] or is thinner than one sampling ray spacing; check the root cube or raise max_level")]
+    NoMaterial { lo: [f64; 3], hi: [f64; 3] },
+    #[error("the box is empty or inverted: lo = {lo:?}, hi = {hi:?}; every component of hi must exceed lo")]
+    BadBox { lo: [f64; 3], hi: [f64; 3] },
+    #[error("fill threshold must be in [0, 1), got {0}")]
+    BadThreshold(f64),
+}
+
+/// The root cell: an axis-aligned cube.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RootCube {
+    /// Minimum corner (m).
+    pub origin: [f64; 3],
+    /// Side length `H` (m).
+    pub size: f64,
+}
+
+impl RootCube {
+    /// The cube centred on a bounding box, side = largest extent × (1 + margin).
+    pub fn around(lo: [f64; 3], hi: [f64; 3], margin: f64) -> Self {
+        let ext = (0..3).map(|c| hi[c] - lo[c]).fold(0.0, f64::max);
+        let size = ext * (1.0 + margin);
+        let mut origin = [0.0; 3];
+        for c in 0..3 {
+            origin[c] = 0.5 * (lo[c] + hi[c]) - 0.5 * size;
+        }
+        Self { origin, size }
+    }
+}
+
+/// Where the material comes from.
+#[derive(Debug, Clone)]
+pub enum FillSource {
+    /// A closed triangle surface (fill by ray casting).
+    Mesh(TriMesh, MeshReport),
+    /// An axis-aligned box `[lo, hi]` (exact fill).
+    Box { lo: [f64; 3], hi: [f64; 3] },
+}
+
+/// Parameters of body construction.
+#[derive(Debug, Clone, Copy)]
+pub struct BodyParams {
+    /// Finest level `Nmax` (`2^Nmax` cells per axis). Default 5.
+    pub max_level: u32,
+    /// The root cube; `None` = centred on the bounding box, enlarged by `margin`.
+    pub root: Option<RootCube>,
+    /// Relative enlargement of the automatic root cube. Default 0.05.
+    pub margin: f64,
+    /// A fine cell is active when its fill ratio exceeds this. Default 0 (any material).
+    pub fill_threshold: f64,
+    /// Rays per fine cell along x and y for the fill; `None` = [`default_samples`].
+    pub samples_per_cell: Option<u32>,
+    /// Refuse bodies whose estimated footprint exceeds this (bytes). Default 8 GiB.
+    pub memory_limit: u64,
+}
+
+impl Default for BodyParams {
+    fn default() -> Self {
+        Self { max_level: 5, root: None, margin: 0.05, fill_threshold: 0.0, samples_per_cell: None, memory_limit: 8 << 30 }
+    }
+}
+
+/// Active cells of one level: sorted keys (level-local coordinates) and fill ratios.
+#[derive(Debug, Clone, Default)]
+pub struct LevelCells {
+    pub keys: Vec<u64>,
+    pub fill: Vec<f64>,
+}
+
+/// Octree of active cells, level 0 (root) to `max_level`.
+#[derive(Debug, Clone)]
+pub struct Octree {
+    pub max_level: u32,
+    pub levels: Vec<LevelCells>,
+}
+
+impl Octree {
+    /// Builds every coarser level from the fine cells; a coarse cell's fill is the mean
+    /// of its 8 children's (empty children count 0).
+    pub fn from_fine(max_level: u32, fine: Vec<(u64, f64)>) -> Self {
+        let mut levels = vec![LevelCells::default(); max_level as usize + 1];
+        levels[max_level as usize] = LevelCells { keys: fine.iter().map(|e| e.0).collect(), fill: fine.iter().map(|e| e.1).collect() };
+        for l in (0..max_level as usize).rev() {
+            let child = &levels[l + 1];
+            let mut pairs: Vec<(u64, f64)> = child
+                .keys
+                .iter()
+                .zip(&child.fill)
+                .map(|(&k, &f)| {
+                    let c = unpack(k);
+                    (pack(c[0] >> 1, c[1] >> 1, c[2] >> 1), f / 8.0)
+                })
+                .collect();
+            pairs.sort_unstable_by_key(|e| e.0);
+            let mut cells = LevelCells::default();
+            for (k, f) in pairs {
+                if cells.keys.last() == Some(&k) {
+                    *cells.fill.last_mut().unwrap() += f;
+                } else {
+                    cells.keys.push(k);
+                    cells.fill.push(f);
+                }
+            }
+            levels[l] = cells;
+        }
+        Self { max_level, levels }
+    }
+
+    /// Index of a level-`l` cell by its key.
+    pub fn find(&self, level: u32, key: u64) -> Option<usize> {
+        self.levels[level as usize].keys.binary_search(&key).ok()
+    }
+
+    /// Number of active fine cells.
+    pub fn fine_cells(&self) -> usize {
+        self.levels[self.max_level as usize].keys.len()
+    }
+}
+
+/// A deformable body: geometry, octree, hierarchy and embedded surface.
+#[derive(Debug, Clone)]
+pub struct Body {
+    pub root: RootCube,
+    pub octree: Octree,
+    pub hierarchy: Hierarchy,
+    /// The surface shown and pushed (the input mesh, or a generated box surface).
+    pub surface: TriMesh,
+    /// Validation report of an input mesh.
+    pub mesh_report: Option<MeshReport>,
+    /// Volume enclosed by the source (mesh volume by divergence, or box volume).
+    pub source_volume: f64,
+    pub embedding: Embedding,
+}
+
+impl Body {
+    /// Builds a body from a fill source.
+    pub fn new(source: FillSource, params: &BodyParams) -> Result<Self, BodyError> {
+        if params.max_level > MAX_SUPPORTED_LEVEL.min(12) {
+            return Err(BodyError::Level { level: params.max_level, max: 12 });
+        }
+        if !(0.0..1.0).contains(&params.fill_threshold) {
+            return Err(BodyError::BadThreshold(params.fill_threshold));
+        }
+        let (lo, hi, volume, area) = match &source {
+            FillSource::Mesh(m, r) => {
+                let (lo, hi) = m.bounding_box();
+                (lo, hi, r.enclosed_volume, r.area)
+            }
+            FillSource::Box { lo, hi } => {
+                if (0..3).any(|c| !(hi[c] > lo[c]) || !lo[c].is_finite() || !hi[c].is_finite()) {
+                    return Err(BodyError::BadBox { lo: *lo, hi: *hi });
+                }
+                let e: Vec<f64> = (0..3).map(|c| hi[c] - lo[c]).collect();
+                (*lo, *hi, e[0] * e[1] * e[2], 2.0 * (e[0] * e[1] + e[1] * e[2] + e[0] * e[2]))
+            }
+        };
+        let root = params.root.unwrap_or_else(|| RootCube::around(lo, hi, params.margin));
+        if !(root.size.is_finite() && root.size > 0.0) || root.origin.iter().any(|x| !x.is_finite()) {
+            return Err(BodyError::BadRoot { size: root.size });
+        }
+        // Estimate before allocating: interior cells + a surface layer.
+        let h = root.size / (1u64 << params.max_level) as f64;
+        let estimated = (volume / h.powi(3) + 3.0 * area / (h * h)).min(8f64.powi(params.max_level as i32)) as u64 + 1;
+        let bytes = estimated.saturating_mul(BYTES_PER_CELL_ESTIMATE);
+        if bytes > params.memory_limit {
+            return Err(BodyError::TooLarge {
+                level: params.max_level,
+                estimated_cells: estimated,
+                bytes_gib: bytes as f64 / (1u64 << 30) as f64,
+                limit_gib: params.memory_limit as f64 / (1u64 << 30) as f64,
+            });
+        }
+        let fine = match &source {
+            FillSource::Mesh(m, _) => {
+                let k = params.samples_per_cell.unwrap_or_else(|| default_samples(params.max_level));
+                mesh_fill(m, root.origin, root.size, params.max_level, k)
+            }
+            FillSource::Box { lo, hi } => box_fill(*lo, *hi, root.origin, root.size, params.max_level),
+        };
+        let fine: Vec<(u64, f64)> = fine.into_iter().filter(|e| e.1 > params.fill_threshold).collect();
+        if fine.is_empty() {
+            let mut top = root.origin;
+            for t in &mut top {
+                *t += root.size;
+            }
+            return Err(BodyError::NoMaterial { lo: root.origin, hi: top });
+        }
+        let octree = Octree::from_fine(params.max_level, fine);
+        let hierarchy = Hierarchy::new(&octree);
+        let (surface, report) = match source {
+            FillSource::Mesh(m, r) => (m, Some(r)),
+            FillSource::Box { lo, hi } => (box_surface(lo, hi, h), None),
+        };
+        let mut body = Body { root, octree, hierarchy, surface, mesh_report: report, source_volume: volume, embedding: Embedding::default() };
+        body.embedding = Embedding::new(&body, &body.surface.vertices);
+        Ok(body)
+    }
+
+    /// Finest level `Nmax`.
+    pub fn max_level(&self) -> u32 {
+        self.octree.max_level
+    }
+
+    /// Cell size at level `l`: `h_l = H / 2^l`.
+    pub fn cell_size(&self, level: u32) -> f64 {
+        self.root.size / (1u64 << level) as f64
+    }
+
+    /// Number of fine nodes (vertices of active fine cells).
+    pub fn node_count(&self) -> usize {
+        self.hierarchy.fine().keys.len()
+    }
+
+    /// Rest position of fine node `i`.
+    pub fn node_position(&self, i: usize) -> [f64; 3] {
+        let c = unpack(self.hierarchy.fine().keys[i]);
+        let h = self.cell_size(self.max_level());
+        [self.root.origin[0] + c[0] as f64 * h, self.root.origin[1] + c[1] as f64 * h, self.root.origin[2] + c[2] as f64 * h]
+    }
+
+    /// Fine-cell node indices (local order `a = ix + 2 iy + 4 iz`).
+    pub fn cell_nodes(&self) -> &[[u32; 8]] {
+        &self.hierarchy.fine().cell_corners
+    }
+
+    /// Fill-weighted volume `Σ fill_c h³` at level `l`.
+    pub fn fill_volume(&self, level: u32) -> f64 {
+        let h = self.cell_size(level);
+        self.octree.levels[level as usize].fill.iter().sum::<f64>() * h.powi(3)
+    }
+}
+
+/// Rough memory per fine cell of the octree, hierarchy and embedding (bytes), used to
+/// refuse a level before allocating it.
+pub const BYTES_PER_CELL_ESTIMATE: u64 = 320;
+
+/// A closed surface of the box `[lo, hi]` with vertices spaced about `h`
+/// (at most 64 per edge), outward-oriented.
+fn box_surface(lo: [f64; 3], hi: [f64; 3], h: f64) -> TriMesh {
+    let seg: Vec<usize> = (0..3).map(|c| (((hi[c] - lo[c]) / h).round() as usize).clamp(1, 64)).collect();
+    let mut verts: Vec<[f64; 3]> = Vec::new();
+    let mut index = std::collections::HashMap::new();
+    let mut vid = |i: usize, j: usize, k: usize, verts: &mut Vec<[f64; 3]>| -> i64 {
+        *index.entry((i, j, k)).or_insert_with(|| {
+            verts.push([
+                lo[0] + (hi[0] - lo[0]) * i as f64 / seg[0] as f64,
+                lo[1] + (hi[1] - lo[1]) * j as f64 / seg[1] as f64,
+                lo[2] + (hi[2] - lo[2]) * k as f64 / seg[2] as f64,
+            ]);
+            verts.len() as i64 - 1
+        })
+    };
+    let mut tris: Vec<[i64; 3]> = Vec::new();
+    // For each face: axis `c` fixed at 0 or seg[c]; (u, v) the other two axes, right-handed.
+    for c in 0..3 {
+        let (u, v) = ((c + 1) % 3, (c + 2) % 3);
+        for side in 0..2 {
+            let fixed = side * seg[c];
+            for a in 0..seg[u] {
+                for b in 0..seg[v] {
+                    let mut q = |da: usize, db: usize, verts: &mut Vec<[f64; 3]>| {
+                        let mut ijk = [0usize; 3];
+                        ijk[c] = fixed;
+                        ijk[u] = a + da;
+                        ijk[v] = b + db;
+                        vid(ijk[0], ijk[1], ijk[2], verts)
+                    };
+                    let p00 = q(0, 0, &mut verts);
+                    let p10 = q(1, 0, &mut verts);
+                    let p01 = q(0, 1, &mut verts);
+                    let p11 = q(1, 1, &mut verts);
+                    if side == 1 {
+                        tris.push([p00, p10, p11]);
+                        tris.push([p00, p11, p01]);
+                    } else {
+                        tris.push([p00, p11, p10]);
+                        tris.push([p00, p01, p11]);
+                    }
+                }
+            }
+        }
+    }
+    TriMesh::new(verts, &tris).expect("generated box surface is closed").0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn box_body_volume_and_counts() {
+        let p = BodyParams { max_level: 3, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
+        let b = Body::new(FillSource::Box { lo: [0.0; 3], hi: [1.0; 3] }, &p).unwrap();
+        assert_eq!(b.octree.fine_cells(), 512);
+        assert_eq!(b.node_count(), 729);
+        assert!((b.fill_volume(3) - 1.0).abs() < 1e-12);
+        assert!((b.fill_volume(0) - 1.0).abs() < 1e-12);
+        assert_eq!(b.hierarchy.n_coefficients, 729);
+        let s = &b.surface;
+        assert!((s.signed_volume() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn partial_box_fill_is_exact() {
+        let p = BodyParams { max_level: 2, root: Some(RootCube { origin: [0.0; 3], size: 4.0 }), ..Default::default() };
+        let b = Body::new(FillSource::Box { lo: [0.0; 3], hi: [4.0, 1.0, 0.5] }, &p).unwrap();
+        assert!((b.fill_volume(2) - 2.0).abs() < 1e-12);
+        assert!((b.fill_volume(0) - 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn too_large_is_refused_before_allocating() {
+        let p = BodyParams { max_level: 12, memory_limit: 1 << 30, ..Default::default() };
+        let e = Body::new(FillSource::Box { lo: [0.0; 3], hi: [1.0; 3] }, &p).unwrap_err();
+        assert!(matches!(e, BodyError::TooLarge { .. }), "{e}");
+    }
+}

@@ -1,0 +1,42 @@
+//! # octoflex-core
+//!
+//! Octree hierarchical hexahedral finite elements for real-time soft bodies, after
+//! Nesme, Faure & Payan, *Hierarchical multi-resolution finite element model for soft
+//! body simulation* (2006).
+//!
+//! The crate follows the pipeline of the method, one folder per stage:
+//!
+//! ```text
+//! geometry  (surface mesh, root cube, octree, fill ratio, embedding)
+//!   -> hierarchy (lattice vertices per level, prolongation, hierarchical map S, Algorithm 1)
+//!   -> fem       (materials, the reference hexahedron)
+//!   -> assembly  (block-sparse global operators, per-cell scatter maps)
+//!   -> solver    (projected preconditioned CG, sparse direct Cholesky)
+//!   -> simulation(constraints, loads, springs, static and implicit-Euler time stepping)
+//! ```
+//!
+//! No Python, no IO, no GUI: those live in the `octoflex` Python package.
+
+mod assembly;
+mod fem;
+mod geometry;
+mod hierarchy;
+mod simulation;
+mod solver;
+
+pub use assembly::{BlockSparseMatrix, Operators};
+pub use fem::{hex8, Material, MaterialError};
+pub use geometry::{
+    embedding::{Embedding, EmbeddedPoint},
+    mesh::{MeshError, MeshReport, TriMesh},
+    octree::{Body, BodyError, BodyParams, FillSource, Octree, RootCube},
+};
+pub use hierarchy::{algorithm1, Hierarchy, LevelVertices};
+pub use simulation::{
+    Basis, Constraints, Simulation, SimulationError, SolverParams, Spring, SpringId, StaticInfo,
+    StepInfo,
+};
+pub use solver::{
+    cg::{pcg, CgInfo, CgParams, Preconditioner},
+    direct::{DirectError, DirectSolver},
+};

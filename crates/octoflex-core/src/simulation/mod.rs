@@ -1,0 +1,10 @@
+//! The simulation: constraints, loads, springs, static equilibrium and implicit Euler.
+mod constraints;
+mod loads;
+mod preconditioners;
+mod simulation;
+
+pub use constraints::Constraints;
+pub use loads::{Spring, SpringId};
+pub use preconditioners::Basis;
+pub use simulation::{Simulation, SimulationError, SolverParams, StaticInfo, StepInfo};

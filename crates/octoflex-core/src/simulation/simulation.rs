@@ -1,0 +1,672 @@
+//! [`Simulation`]: a body, a material, constraints and loads, and the state `(u, v, t)`.
+//!
+//! Static: `K u = f` (springs included). Dynamic: `M ü + D u̇ + K u = f` with
+//! `D = α K + β M`, implicit Euler in Baraff–Witkin form
+//! `(M + h D + h² K) Δv = h (f − K u − D v)`, `v ← v + Δv`, `u ← u + h v`,
+//! warm-started from the previous `Δv`.
+
+use super::constraints::Constraints;
+use super::loads::{resolve, PointLoad, Spring, SpringId};
+use super::preconditioners::{Basis, BlockJacobi, HierarchicalPreconditioner};
+use crate::assembly::Operators;
+use crate::fem::{Material, MaterialError};
+use crate::geometry::embedding::embed_point;
+use crate::geometry::octree::Body;
+use crate::solver::cg::{pcg, CgInfo, CgParams, Identity, Preconditioner};
+use crate::solver::direct::{DirectError, DirectSolver};
+use std::sync::Arc;
+use std::time::Instant;
+use thiserror::Error;
+
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum SimulationError {
+    #[error(transparent)]
+    Material(#[from] MaterialError),
+    #[error(transparent)]
+    Direct(#[from] DirectError),
+    #[error("CG did not converge: relative residual {residual:.3e} after {iterations} iterations (target {tolerance:e}); raise max_iterations, use basis=\"hierarchical\", or check that the body is fixed")]
+    NoConvergence { residual: f64, iterations: usize, tolerance: f64 },
+    #[error("time step must be a finite number > 0 (s), got {0}; 0.01 is a good start")]
+    TimeStep(f64),
+    #[error("{what} must be finite, got {value:?}")]
+    NonFinite { what: &'static str, value: Vec<f64> },
+    #[error("node index {index} is out of range: the body has {nodes} nodes")]
+    NodeIndex { index: usize, nodes: usize },
+    #[error("surface vertex {index} is out of range: the surface has {count} vertices")]
+    SurfaceIndex { index: usize, count: usize },
+    #[error("no spring with id {0}")]
+    NoSpring(SpringId),
+    #[error("spring stiffness must be finite and > 0 (N/m), got {0}")]
+    SpringStiffness(f64),
+    #[error("solver tolerance must be finite and >= 0 and max_iterations >= 1 (got tolerance={tolerance}, max_iterations={max_iterations})")]
+    SolverParams { tolerance: f64, max_iterations: usize },
+    #[error("the step produced non-finite values (NaN/inf) after {iterations} CG iterations; the step was rejected and the state kept: reduce dt, add damping or fix the body")]
+    Diverged { iterations: usize },
+    #[error("the point {point:?} is {distance:.3e} m from the nearest active cell (more than {limit:.3e} m): put forces and springs on or inside the body")]
+    OutsideBody { point: [f64; 3], distance: f64, limit: f64 },
+}
+
+/// Solver settings.
+#[derive(Debug, Clone, Copy)]
+pub struct SolverParams {
+    /// Basis / preconditioner. Default hierarchical.
+    pub basis: Basis,
+    /// Relative residual target; 0 means "always use the whole budget". Default 1e-8.
+    pub tolerance: f64,
+    /// Iteration budget per solve. Default 1000.
+    pub max_iterations: usize,
+}
+
+impl Default for SolverParams {
+    fn default() -> Self {
+        Self { basis: Basis::Hierarchical, tolerance: 1e-8, max_iterations: 1000 }
+    }
+}
+
+/// Statistics of a static solve.
+#[derive(Debug, Clone, Default)]
+pub struct StaticInfo {
+    pub cg: CgInfo,
+    pub wall_time: f64,
+}
+
+/// Statistics of one time step.
+#[derive(Debug, Clone, Default)]
+pub struct StepInfo {
+    pub iterations: usize,
+    pub relative_residual: f64,
+    pub converged: bool,
+    /// Seconds of wall time for the step.
+    pub wall_time: f64,
+    /// Simulated time after the step.
+    pub time: f64,
+}
+
+/// A deformable body in a scene.
+pub struct Simulation {
+    body: Arc<Body>,
+    material: Material,
+    ops: Operators,
+    constraints: Constraints,
+    gravity: [f64; 3],
+    gravity_unit: Vec<f64>,
+    point_loads: Vec<PointLoad>,
+    springs: Vec<Option<Spring>>,
+    pub solver: SolverParams,
+    u: Vec<f64>,
+    v: Vec<f64>,
+    time: f64,
+    last_dv: Vec<f64>,
+    node_coef: Vec<u32>,
+}
+
+impl Simulation {
+    pub fn new(body: Arc<Body>, material: Material) -> Result<Self, SimulationError> {
+        material.validate()?;
+        let ops = Operators::assemble(&body, &material);
+        let n = body.node_count();
+        let gravity_unit = gravity_per_unit(&body, material.density);
+        let node_coef = body.hierarchy.fine_node_coefficients();
+        Ok(Self {
+            material,
+            ops,
+            constraints: Constraints::new(n),
+            gravity: [0.0; 3],
+            gravity_unit,
+            point_loads: Vec::new(),
+            springs: Vec::new(),
+            solver: SolverParams::default(),
+            u: vec![0.0; 3 * n],
+            v: vec![0.0; 3 * n],
+            time: 0.0,
+            last_dv: vec![0.0; 3 * n],
+            node_coef,
+            body,
+        })
+    }
+
+    pub fn body(&self) -> &Arc<Body> {
+        &self.body
+    }
+    pub fn material(&self) -> &Material {
+        &self.material
+    }
+    pub fn operators(&self) -> &Operators {
+        &self.ops
+    }
+    pub fn constraints(&self) -> &Constraints {
+        &self.constraints
+    }
+    pub fn displacement(&self) -> &[f64] {
+        &self.u
+    }
+    pub fn velocity(&self) -> &[f64] {
+        &self.v
+    }
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+    pub fn dofs(&self) -> usize {
+        self.u.len()
+    }
+
+    /// Replaces the material (re-assembles the operators).
+    pub fn set_material(&mut self, material: Material) -> Result<(), SimulationError> {
+        material.validate()?;
+        self.ops = Operators::assemble(&self.body, &material);
+        self.gravity_unit = gravity_per_unit(&self.body, material.density);
+        self.material = material;
+        Ok(())
+    }
+
+    pub fn set_solver(&mut self, params: SolverParams) -> Result<(), SimulationError> {
+        if !(params.tolerance.is_finite() && params.tolerance >= 0.0) || params.max_iterations == 0 {
+            return Err(SimulationError::SolverParams { tolerance: params.tolerance, max_iterations: params.max_iterations });
+        }
+        self.solver = params;
+        Ok(())
+    }
+
+    /// Sets the state (both `3 n` long).
+    pub fn set_state(&mut self, u: &[f64], v: &[f64], time: f64) -> Result<(), SimulationError> {
+        check_finite("displacement", u)?;
+        check_finite("velocity", v)?;
+        check_finite("time", &[time])?;
+        self.u.copy_from_slice(u);
+        self.v.copy_from_slice(v);
+        self.time = time;
+        Ok(())
+    }
+
+    /// Zero displacement and velocity, time 0.
+    pub fn reset(&mut self) {
+        self.u.iter_mut().for_each(|x| *x = 0.0);
+        self.v.iter_mut().for_each(|x| *x = 0.0);
+        self.last_dv.iter_mut().for_each(|x| *x = 0.0);
+        self.time = 0.0;
+    }
+
+    // ---------------------------------------------------------------- constraints
+
+    /// Fixes selected axes of nodes at zero (or `value`) displacement.
+    pub fn fix_nodes(&mut self, nodes: &[usize], axes: [bool; 3], value: [f64; 3]) -> Result<(), SimulationError> {
+        let n = self.body.node_count();
+        check_finite("prescribed displacement", &value)?;
+        for &i in nodes {
+            if i >= n {
+                return Err(SimulationError::NodeIndex { index: i, nodes: n });
+            }
+        }
+        for &i in nodes {
+            self.constraints.fix(i, axes, value);
+            for c in 0..3 {
+                if axes[c] {
+                    self.u[3 * i + c] = value[c];
+                    self.v[3 * i + c] = 0.0;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Nodes whose rest position lies in the closed box `[lo, hi]` (with a relative
+    /// tolerance of 1e-9 of the fine cell size).
+    pub fn nodes_in_box(&self, lo: [f64; 3], hi: [f64; 3]) -> Vec<usize> {
+        let tol = 1e-9 * self.body.cell_size(self.body.max_level());
+        (0..self.body.node_count())
+            .filter(|&i| {
+                let p = self.body.node_position(i);
+                (0..3).all(|c| p[c] >= lo[c] - tol && p[c] <= hi[c] + tol)
+            })
+            .collect()
+    }
+
+    /// The nodes of the cells containing the given surface vertices.
+    pub fn nodes_of_surface_vertices(&self, vertices: &[usize]) -> Result<Vec<usize>, SimulationError> {
+        let pts = &self.body.embedding.points;
+        let mut out = Vec::new();
+        for &s in vertices {
+            let p = pts.get(s).ok_or(SimulationError::SurfaceIndex { index: s, count: pts.len() })?;
+            let (nodes, w) = resolve(self.body.cell_nodes(), p);
+            for a in 0..8 {
+                if w[a] > 1e-12 {
+                    out.push(nodes[a] as usize);
+                }
+            }
+        }
+        out.sort_unstable();
+        out.dedup();
+        Ok(out)
+    }
+
+    pub fn clear_constraints(&mut self) {
+        self.constraints.clear();
+    }
+
+    // ---------------------------------------------------------------- loads
+
+    pub fn set_gravity(&mut self, g: [f64; 3]) -> Result<(), SimulationError> {
+        check_finite("gravity", &g)?;
+        self.gravity = g;
+        Ok(())
+    }
+
+    pub fn gravity(&self) -> [f64; 3] {
+        self.gravity
+    }
+
+    fn embed_checked(&self, p: [f64; 3]) -> Result<([u32; 8], [f64; 8]), SimulationError> {
+        check_finite("point", &p)?;
+        let e = embed_point(&self.body, p);
+        let limit = 2.0 * self.body.cell_size(self.body.max_level());
+        if e.distance > limit {
+            return Err(SimulationError::OutsideBody { point: p, distance: e.distance, limit });
+        }
+        Ok(resolve(self.body.cell_nodes(), &e))
+    }
+
+    /// Adds a constant force (N) at a point of the body.
+    pub fn add_force(&mut self, point: [f64; 3], force: [f64; 3]) -> Result<(), SimulationError> {
+        check_finite("force", &force)?;
+        let (nodes, weights) = self.embed_checked(point)?;
+        self.point_loads.push(PointLoad { nodes, weights, force });
+        Ok(())
+    }
+
+    /// Adds a force (N) at a surface vertex.
+    pub fn add_surface_force(&mut self, vertex: usize, force: [f64; 3]) -> Result<(), SimulationError> {
+        check_finite("force", &force)?;
+        let pts = &self.body.embedding.points;
+        let p = pts.get(vertex).ok_or(SimulationError::SurfaceIndex { index: vertex, count: pts.len() })?;
+        let (nodes, weights) = resolve(self.body.cell_nodes(), p);
+        self.point_loads.push(PointLoad { nodes, weights, force });
+        Ok(())
+    }
+
+    pub fn clear_forces(&mut self) {
+        self.point_loads.clear();
+    }
+
+    /// Adds a spring from a material point (rest position) to a target.
+    pub fn add_spring(&mut self, point: [f64; 3], target: [f64; 3], stiffness: f64) -> Result<SpringId, SimulationError> {
+        if !(stiffness.is_finite() && stiffness > 0.0) {
+            return Err(SimulationError::SpringStiffness(stiffness));
+        }
+        check_finite("spring target", &target)?;
+        let (nodes, weights) = self.embed_checked(point)?;
+        self.springs.push(Some(Spring { nodes, weights, rest: point, target, stiffness }));
+        Ok(self.springs.len() - 1)
+    }
+
+    /// Adds a spring from a surface vertex to a target.
+    pub fn add_surface_spring(&mut self, vertex: usize, target: [f64; 3], stiffness: f64) -> Result<SpringId, SimulationError> {
+        let count = self.body.surface.vertices.len();
+        if vertex >= count {
+            return Err(SimulationError::SurfaceIndex { index: vertex, count });
+        }
+        if !(stiffness.is_finite() && stiffness > 0.0) {
+            return Err(SimulationError::SpringStiffness(stiffness));
+        }
+        check_finite("spring target", &target)?;
+        let (nodes, weights) = resolve(self.body.cell_nodes(), &self.body.embedding.points[vertex]);
+        let rest = self.body.surface.vertices[vertex];
+        self.springs.push(Some(Spring { nodes, weights, rest, target, stiffness }));
+        Ok(self.springs.len() - 1)
+    }
+
+    pub fn set_spring_target(&mut self, id: SpringId, target: [f64; 3]) -> Result<(), SimulationError> {
+        check_finite("spring target", &target)?;
+        match self.springs.get_mut(id) {
+            Some(Some(s)) => {
+                s.target = target;
+                Ok(())
+            }
+            _ => Err(SimulationError::NoSpring(id)),
+        }
+    }
+
+    pub fn remove_spring(&mut self, id: SpringId) -> Result<(), SimulationError> {
+        match self.springs.get_mut(id) {
+            Some(s @ Some(_)) => {
+                *s = None;
+                Ok(())
+            }
+            _ => Err(SimulationError::NoSpring(id)),
+        }
+    }
+
+    /// Current anchor position of a spring.
+    pub fn spring_anchor(&self, id: SpringId) -> Result<[f64; 3], SimulationError> {
+        match self.springs.get(id) {
+            Some(Some(s)) => Ok(s.anchor(&self.u)),
+            _ => Err(SimulationError::NoSpring(id)),
+        }
+    }
+
+    /// Total external force vector (gravity, point loads, constant spring parts).
+    pub fn external_force(&self) -> Vec<f64> {
+        let mut f = vec![0.0; self.u.len()];
+        for (i, &m) in self.gravity_unit.iter().enumerate() {
+            for c in 0..3 {
+                f[3 * i + c] = m * self.gravity[c];
+            }
+        }
+        for pl in &self.point_loads {
+            for a in 0..8 {
+                let n = 3 * pl.nodes[a] as usize;
+                for c in 0..3 {
+                    f[n + c] += pl.weights[a] * pl.force[c];
+                }
+            }
+        }
+        for s in self.springs.iter().flatten() {
+            s.add_constant_force(&mut f);
+        }
+        f
+    }
+
+    /// Total mass `Σ fill ρ h³` (kg).
+    pub fn total_mass(&self) -> f64 {
+        self.gravity_unit.iter().sum()
+    }
+
+    // ---------------------------------------------------------------- operators
+
+    /// `y = c_m M x + c_k K x + c_s K_springs x`.
+    fn apply_system(&self, cm: f64, ck: f64, cs: f64, x: &[f64], y: &mut [f64]) {
+        let k = &self.ops.stiffness;
+        if cm == 0.0 {
+            k.apply_combined(&[(ck, &k.vals)], x, y);
+        } else {
+            k.apply_combined(&[(ck, &k.vals), (cm, &self.ops.mass)], x, y);
+        }
+        if cs != 0.0 {
+            for s in self.springs.iter().flatten() {
+                s.apply_add(cs, x, y);
+            }
+        }
+    }
+
+    /// `y = K x` (elastic stiffness only).
+    pub fn apply_stiffness(&self, x: &[f64], y: &mut [f64]) {
+        self.apply_system(0.0, 1.0, 0.0, x, y);
+    }
+
+    /// `y = M x`.
+    pub fn apply_mass(&self, x: &[f64], y: &mut [f64]) {
+        self.apply_system(1.0, 0.0, 0.0, x, y);
+    }
+
+    /// Mask of hierarchical coefficients dropped because their vertex is fixed.
+    fn dropped_coefficients(&self) -> Vec<bool> {
+        let mut d = vec![false; 3 * self.body.hierarchy.n_coefficients];
+        for (node, &c) in self.node_coef.iter().enumerate() {
+            for a in 0..3 {
+                if self.constraints.fixed[3 * node + a] {
+                    d[3 * c as usize + a] = true;
+                }
+            }
+        }
+        d
+    }
+
+    /// Runs projected PCG on `(c_m M + c_k K + c_s K_s) x = b` with the configured basis.
+    fn run_cg(&self, cm: f64, ck: f64, cs: f64, b: &[f64], x: &mut [f64], monitor: Option<&mut dyn FnMut(usize, &[f64])>) -> CgInfo {
+        let params = CgParams { tolerance: self.solver.tolerance, max_iterations: self.solver.max_iterations };
+        let fixed = &self.constraints.fixed;
+        let mut apply = |p: &[f64], q: &mut [f64]| self.apply_system(cm, ck, cs, p, q);
+        match self.solver.basis {
+            Basis::Nodal => pcg(&mut apply, &mut Identity, b, x, fixed, &params, monitor),
+            Basis::Jacobi => {
+                let k = &self.ops.stiffness;
+                let mut terms = vec![(ck, &k.vals)];
+                if cm != 0.0 {
+                    terms.push((cm, &self.ops.mass));
+                }
+                let mut diag = k.diagonal_blocks(&terms);
+                if cs != 0.0 {
+                    for s in self.springs.iter().flatten() {
+                        for a in 0..8 {
+                            let w2 = cs * s.stiffness * s.weights[a] * s.weights[a];
+                            let d = &mut diag[s.nodes[a] as usize];
+                            d[0] += w2;
+                            d[4] += w2;
+                            d[8] += w2;
+                        }
+                    }
+                }
+                let mut pre = BlockJacobi::new(&diag);
+                pcg(&mut apply, &mut pre, b, x, fixed, &params, monitor)
+            }
+            Basis::Hierarchical => {
+                let dropped = self.dropped_coefficients();
+                let mut pre = HierarchicalPreconditioner::new(&self.body.hierarchy, &dropped);
+                pcg(&mut apply, &mut pre as &mut dyn Preconditioner, b, x, fixed, &params, monitor)
+            }
+        }
+    }
+
+    // ---------------------------------------------------------------- solves
+
+    /// Static equilibrium `K u = f` by CG from the current displacement (warm start).
+    /// Non-convergence to a positive tolerance is an error (the state keeps the last iterate).
+    pub fn solve_static(&mut self) -> Result<StaticInfo, SimulationError> {
+        self.solve_static_monitored(None)
+    }
+
+    /// As [`solve_static`](Self::solve_static), calling `monitor(k, u_k)` every iteration.
+    pub fn solve_static_monitored(&mut self, monitor: Option<&mut dyn FnMut(usize, &[f64])>) -> Result<StaticInfo, SimulationError> {
+        let t0 = Instant::now();
+        let f = self.external_force();
+        let mut x = self.u.clone();
+        self.apply_prescribed(&mut x);
+        let cg = self.run_cg(0.0, 1.0, 1.0, &f, &mut x, monitor);
+        if x.iter().any(|v| !v.is_finite()) {
+            return Err(SimulationError::Diverged { iterations: cg.iterations });
+        }
+        self.u = x;
+        self.v.iter_mut().for_each(|v| *v = 0.0);
+        let info = StaticInfo { wall_time: t0.elapsed().as_secs_f64(), cg };
+        if !info.cg.converged && self.solver.tolerance > 0.0 {
+            return Err(SimulationError::NoConvergence {
+                residual: info.cg.relative_residual,
+                iterations: info.cg.iterations,
+                tolerance: self.solver.tolerance,
+            });
+        }
+        Ok(info)
+    }
+
+    /// Static equilibrium by sparse Cholesky (faer) on the free DOFs: the reference.
+    pub fn solve_static_direct(&mut self) -> Result<f64, SimulationError> {
+        let t0 = Instant::now();
+        let f = self.external_force();
+        let trip = self.system_triplets(0.0, 1.0, 1.0);
+        let solver = DirectSolver::new(self.u.len(), &trip, &self.constraints.fixed)?;
+        let mut x = vec![0.0; self.u.len()];
+        self.apply_prescribed(&mut x);
+        let mut apply = |p: &[f64], q: &mut [f64]| self.apply_system(0.0, 1.0, 1.0, p, q);
+        solver.solve(&mut apply, &f, &mut x, &self.constraints.fixed);
+        if x.iter().any(|v| !v.is_finite()) {
+            return Err(SimulationError::Diverged { iterations: 0 });
+        }
+        self.u = x;
+        self.v.iter_mut().for_each(|v| *v = 0.0);
+        Ok(t0.elapsed().as_secs_f64())
+    }
+
+    fn apply_prescribed(&self, x: &mut [f64]) {
+        for i in 0..x.len() {
+            if self.constraints.fixed[i] {
+                x[i] = self.constraints.prescribed[i];
+            }
+        }
+    }
+
+    /// One implicit Euler step of length `dt` (s).
+    pub fn step(&mut self, dt: f64) -> Result<StepInfo, SimulationError> {
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(SimulationError::TimeStep(dt));
+        }
+        let t0 = Instant::now();
+        let (alpha, beta) = (self.material.rayleigh_stiffness, self.material.rayleigh_mass);
+        let n = self.u.len();
+        // rhs = h (f − (K + K_s) u − (α K + β M) v)
+        let f = self.external_force();
+        let mut ku = vec![0.0; n];
+        self.apply_system(0.0, 1.0, 1.0, &self.u, &mut ku);
+        let mut dv_term = vec![0.0; n];
+        if alpha != 0.0 || beta != 0.0 {
+            self.apply_system(beta, alpha, 0.0, &self.v, &mut dv_term);
+        }
+        let rhs: Vec<f64> = (0..n).map(|i| dt * (f[i] - ku[i] - dv_term[i])).collect();
+        // Fixed DOFs: reach the prescribed displacement at the end of the step.
+        let mut dv = self.last_dv.clone();
+        for i in 0..n {
+            if self.constraints.fixed[i] {
+                let v_new = (self.constraints.prescribed[i] - self.u[i]) / dt;
+                dv[i] = v_new - self.v[i];
+            }
+        }
+        let cm = 1.0 + dt * beta;
+        let ck = dt * alpha + dt * dt;
+        let cs = dt * dt;
+        let cg = self.run_cg(cm, ck, cs, &rhs, &mut dv, None);
+        if dv.iter().any(|x| !x.is_finite()) || !cg.relative_residual.is_finite() {
+            return Err(SimulationError::Diverged { iterations: cg.iterations });
+        }
+        for i in 0..n {
+            self.v[i] += dv[i];
+            self.u[i] += dt * self.v[i];
+        }
+        self.last_dv = dv;
+        self.time += dt;
+        Ok(StepInfo {
+            iterations: cg.iterations,
+            relative_residual: cg.relative_residual,
+            converged: cg.converged,
+            wall_time: t0.elapsed().as_secs_f64(),
+            time: self.time,
+        })
+    }
+
+    // ---------------------------------------------------------------- outputs
+
+    /// Kinetic `½ vᵀ M v`, elastic `½ uᵀ K u`, spring and gravity potential energies.
+    pub fn energies(&self) -> [f64; 4] {
+        let n = self.u.len();
+        let mut y = vec![0.0; n];
+        self.apply_mass(&self.v, &mut y);
+        let kin = 0.5 * crate::solver::cg::dot(&self.v, &y);
+        self.apply_stiffness(&self.u, &mut y);
+        let ela = 0.5 * crate::solver::cg::dot(&self.u, &y);
+        let mut spr = 0.0;
+        for s in self.springs.iter().flatten() {
+            let p = s.anchor(&self.u);
+            let d2: f64 = (0..3).map(|c| (p[c] - s.target[c]).powi(2)).sum();
+            spr += 0.5 * s.stiffness * d2;
+        }
+        let mut grav = 0.0;
+        for (i, &m) in self.gravity_unit.iter().enumerate() {
+            for c in 0..3 {
+                grav -= m * self.gravity[c] * self.u[3 * i + c];
+            }
+        }
+        [kin, ela, spr, grav]
+    }
+
+    /// Nodal reaction forces `K u + K_s u − f` (non-zero on fixed DOFs at equilibrium).
+    pub fn residual_forces(&self) -> Vec<f64> {
+        let n = self.u.len();
+        let mut y = vec![0.0; n];
+        self.apply_system(0.0, 1.0, 1.0, &self.u, &mut y);
+        let f = self.external_force();
+        (0..n).map(|i| y[i] - f[i]).collect()
+    }
+
+    /// Displacement at points (m), by trilinear interpolation in their cells.
+    pub fn probe(&self, points: &[[f64; 3]]) -> Result<Vec<[f64; 3]>, SimulationError> {
+        points
+            .iter()
+            .map(|&p| {
+                let (nodes, w) = self.embed_checked(p)?;
+                let mut d = [0.0; 3];
+                for a in 0..8 {
+                    for c in 0..3 {
+                        d[c] += w[a] * self.u[3 * nodes[a] as usize + c];
+                    }
+                }
+                Ok(d)
+            })
+            .collect()
+    }
+
+    /// Deformed surface vertex positions.
+    pub fn deformed_surface(&self) -> Vec<[f64; 3]> {
+        let cells = self.body.cell_nodes();
+        self.body
+            .embedding
+            .points
+            .iter()
+            .zip(&self.body.surface.vertices)
+            .map(|(e, x)| {
+                let nodes = cells[e.cell as usize];
+                let mut p = *x;
+                for a in 0..8 {
+                    for c in 0..3 {
+                        p[c] += e.weights[a] * self.u[3 * nodes[a] as usize + c];
+                    }
+                }
+                p
+            })
+            .collect()
+    }
+
+    /// Scalar triplets of `c_m M + c_k K + c_s K_s`.
+    pub fn system_triplets(&self, cm: f64, ck: f64, cs: f64) -> Vec<(usize, usize, f64)> {
+        let k = &self.ops.stiffness;
+        let mut terms = vec![(ck, &k.vals)];
+        if cm != 0.0 {
+            terms.push((cm, &self.ops.mass));
+        }
+        let mut t = k.triplets(&terms);
+        if cs != 0.0 {
+            for s in self.springs.iter().flatten() {
+                for a in 0..8 {
+                    for b in 0..8 {
+                        let v = cs * s.stiffness * s.weights[a] * s.weights[b];
+                        if v != 0.0 {
+                            for c in 0..3 {
+                                t.push((3 * s.nodes[a] as usize + c, 3 * s.nodes[b] as usize + c, v));
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        t
+    }
+}
+
+fn check_finite(what: &'static str, v: &[f64]) -> Result<(), SimulationError> {
+    if v.iter().all(|x| x.is_finite()) {
+        Ok(())
+    } else {
+        Err(SimulationError::NonFinite { what, value: v.iter().copied().take(6).collect() })
+    }
+}
+
+/// `m_a = Σ_c fill_c ρ h³ / 8` over the cells of node `a`: gravity per unit `g`.
+fn gravity_per_unit(body: &Body, density: f64) -> Vec<f64> {
+    let l = body.max_level();
+    let h = body.cell_size(l);
+    let fill = &body.octree.levels[l as usize].fill;
+    let mut m = vec![0.0; body.node_count()];
+    for (c, nodes) in body.cell_nodes().iter().enumerate() {
+        let w = fill[c] * density * h * h * h / 8.0;
+        for &a in nodes {
+            m[a as usize] += w;
+        }
+    }
+    m
+}

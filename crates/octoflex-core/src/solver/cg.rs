@@ -1,0 +1,164 @@
+//! Projected preconditioned conjugate gradient (Baraff–Witkin style).
+//!
+//! Solves `A x = b` with `x_i` prescribed on the DOFs where `fixed[i]`: the residual and
+//! the preconditioned residual are filtered by the projection `Π` (zero on fixed DOFs),
+//! so any fixed set works with any symmetric preconditioner. `x` enters with its
+//! prescribed values on fixed DOFs and a warm start elsewhere.
+//!
+//! Convergence: `‖Π (b − A x)‖ ≤ tolerance · ‖Π (b − A x_D)‖`, where `x_D` is the
+//! prescribed part alone (so warm starts do not change the target). Hitting
+//! `max_iterations` is reported in [`CgInfo::converged`], never hidden.
+
+/// Parameters of [`pcg`].
+#[derive(Debug, Clone, Copy)]
+pub struct CgParams {
+    /// Relative residual target. Default 1e-8.
+    pub tolerance: f64,
+    /// Iteration budget. Default 1000.
+    pub max_iterations: usize,
+}
+
+impl Default for CgParams {
+    fn default() -> Self {
+        Self { tolerance: 1e-8, max_iterations: 1000 }
+    }
+}
+
+/// What a CG run did.
+#[derive(Debug, Clone, Default)]
+pub struct CgInfo {
+    pub iterations: usize,
+    /// Final relative residual.
+    pub relative_residual: f64,
+    pub converged: bool,
+    /// Relative residual after each iteration (index 0 = start).
+    pub residual_history: Vec<f64>,
+}
+
+/// Symmetric positive (semi-)definite preconditioner `z = P r`.
+pub trait Preconditioner {
+    fn apply(&mut self, r: &[f64], z: &mut [f64]);
+}
+
+/// No preconditioning (plain CG).
+pub struct Identity;
+
+impl Preconditioner for Identity {
+    fn apply(&mut self, r: &[f64], z: &mut [f64]) {
+        z.copy_from_slice(r);
+    }
+}
+
+#[inline]
+pub fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+#[inline]
+fn project(v: &mut [f64], fixed: &[bool]) {
+    for (x, &f) in v.iter_mut().zip(fixed) {
+        if f {
+            *x = 0.0;
+        }
+    }
+}
+
+/// Projected PCG; `apply(x, y)` computes `y = A x`. `monitor(k, x)` is called after the
+/// start (`k = 0`) and every iteration with the current iterate.
+pub fn pcg(
+    apply: &mut dyn FnMut(&[f64], &mut [f64]),
+    pre: &mut dyn Preconditioner,
+    b: &[f64],
+    x: &mut [f64],
+    fixed: &[bool],
+    params: &CgParams,
+    mut monitor: Option<&mut dyn FnMut(usize, &[f64])>,
+) -> CgInfo {
+    let n = b.len();
+    let mut r = vec![0.0; n];
+    let mut q = vec![0.0; n];
+    // Reference norm: Π (b − A x_D).
+    let mut xd = vec![0.0; n];
+    for i in 0..n {
+        if fixed[i] {
+            xd[i] = x[i];
+        }
+    }
+    apply(&xd, &mut q);
+    for i in 0..n {
+        r[i] = if fixed[i] { 0.0 } else { b[i] - q[i] };
+    }
+    let ref_norm = dot(&r, &r).sqrt();
+    apply(x, &mut q);
+    for i in 0..n {
+        r[i] = if fixed[i] { 0.0 } else { b[i] - q[i] };
+    }
+    let mut info = CgInfo::default();
+    if let Some(m) = monitor.as_deref_mut() {
+        m(0, x);
+    }
+    if ref_norm == 0.0 || !ref_norm.is_finite() {
+        // Nothing drives the free DOFs: x = x_D is the solution.
+        for i in 0..n {
+            if !fixed[i] {
+                x[i] = 0.0;
+            }
+        }
+        info.converged = ref_norm == 0.0;
+        info.relative_residual = if ref_norm == 0.0 { 0.0 } else { f64::NAN };
+        info.residual_history.push(info.relative_residual);
+        return info;
+    }
+    let mut rel = dot(&r, &r).sqrt() / ref_norm;
+    info.residual_history.push(rel);
+    if rel <= params.tolerance {
+        info.relative_residual = rel;
+        info.converged = true;
+        return info;
+    }
+    let mut z = vec![0.0; n];
+    pre.apply(&r, &mut z);
+    project(&mut z, fixed);
+    let mut p = z.clone();
+    let mut rz = dot(&r, &z);
+    for k in 1..=params.max_iterations {
+        apply(&p, &mut q);
+        project(&mut q, fixed);
+        let pq = dot(&p, &q);
+        if !(pq > 0.0) {
+            // Breakdown: semi-definite direction or NaN; stop and report.
+            info.iterations = k - 1;
+            info.relative_residual = rel;
+            info.converged = false;
+            return info;
+        }
+        let alpha = rz / pq;
+        for i in 0..n {
+            x[i] += alpha * p[i];
+            r[i] -= alpha * q[i];
+        }
+        rel = dot(&r, &r).sqrt() / ref_norm;
+        info.residual_history.push(rel);
+        info.iterations = k;
+        if let Some(m) = monitor.as_deref_mut() {
+            m(k, x);
+        }
+        if !rel.is_finite() {
+            break;
+        }
+        if rel <= params.tolerance {
+            info.converged = true;
+            break;
+        }
+        pre.apply(&r, &mut z);
+        project(&mut z, fixed);
+        let rz_new = dot(&r, &z);
+        let beta = rz_new / rz;
+        rz = rz_new;
+        for i in 0..n {
+            p[i] = z[i] + beta * p[i];
+        }
+    }
+    info.relative_residual = rel;
+    info
+}

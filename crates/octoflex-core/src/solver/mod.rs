@@ -1,0 +1,4 @@
+//! Linear solvers: projected preconditioned conjugate gradient and a sparse direct
+//! Cholesky reference.
+pub mod cg;
+pub mod direct;
