@@ -27,7 +27,8 @@ mod solver;
 pub use assembly::{BlockSparseMatrix, Operators};
 pub use fem::{hex8, Material, MaterialError};
 pub use geometry::{
-    embedding::{Embedding, EmbeddedPoint},
+    embedding::{embed_point, Embedding, EmbeddedPoint},
+    lattice::{pack as pack_key, unpack as unpack_key, vertex_level},
     mesh::{MeshError, MeshReport, TriMesh},
     octree::{Body, BodyError, BodyParams, FillSource, Octree, RootCube},
 };

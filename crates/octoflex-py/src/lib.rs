@@ -1,1 +1,764 @@
+//! Thin PyO3 binding of `octoflex-core`: converts arrays and errors, nothing else.
+//!
+//! Every entry point runs inside [`guard`], so a Rust panic becomes
+//! `octoflex.InternalError` instead of aborting or leaking a `PanicException`.
 
+use numpy::ndarray::Array2;
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
+use octoflex_core as core;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::Arc;
+
+mod errors;
+use errors::{internal_error, py_err, CoreError};
+
+/// Runs `f`, turning core errors and panics into Python exceptions.
+fn guard<T>(py: Python<'_>, f: impl FnOnce() -> Result<T, CoreError>) -> PyResult<T> {
+    match catch_unwind(AssertUnwindSafe(f)) {
+        Ok(Ok(v)) => Ok(v),
+        Ok(Err(e)) => Err(py_err(py, e)),
+        Err(payload) => {
+            let msg = payload
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| payload.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_else(|| "unknown panic".into());
+            Err(internal_error(py, &msg))
+        }
+    }
+}
+
+fn rows3(a: &PyReadonlyArray2<'_, f64>, what: &str) -> Result<Vec<[f64; 3]>, CoreError> {
+    let v = a.as_array();
+    if v.ncols() != 3 {
+        return Err(CoreError::Input(format!("{what} must have shape (n, 3), got {:?}", v.shape())));
+    }
+    Ok(v.rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect())
+}
+
+fn vec3(v: &[f64], what: &str) -> Result<[f64; 3], CoreError> {
+    if v.len() != 3 {
+        return Err(CoreError::Input(format!("{what} must have 3 components, got {}", v.len())));
+    }
+    Ok([v[0], v[1], v[2]])
+}
+
+fn to_array2<'py>(py: Python<'py>, rows: Vec<[f64; 3]>) -> Bound<'py, PyArray2<f64>> {
+    let n = rows.len();
+    let flat: Vec<f64> = rows.into_iter().flatten().collect();
+    Array2::from_shape_vec((n, 3), flat).expect("shape").into_pyarray(py)
+}
+
+fn flat_to_array2<'py>(py: Python<'py>, flat: &[f64]) -> Bound<'py, PyArray2<f64>> {
+    Array2::from_shape_vec((flat.len() / 3, 3), flat.to_vec()).expect("shape").into_pyarray(py)
+}
+
+fn parse_axes(axes: &str) -> Result<[bool; 3], CoreError> {
+    let mut out = [false; 3];
+    for ch in axes.chars() {
+        match ch {
+            'x' | 'X' => out[0] = true,
+            'y' | 'Y' => out[1] = true,
+            'z' | 'Z' => out[2] = true,
+            _ => return Err(CoreError::Input(format!("axes must be letters among 'xyz', got {axes:?}"))),
+        }
+    }
+    if out == [false; 3] {
+        return Err(CoreError::Input("axes must name at least one of 'x', 'y', 'z'".into()));
+    }
+    Ok(out)
+}
+
+/// A deformable body: octree of the volume inside a closed surface (or a box).
+#[pyclass(module = "octoflex._core", frozen)]
+struct Body {
+    inner: Arc<core::Body>,
+}
+
+#[pymethods]
+impl Body {
+    /// Builds a body from a closed triangle surface.
+    #[staticmethod]
+    #[pyo3(signature = (vertices, triangles, max_level=5, root=None, margin=0.05, fill_threshold=0.0, samples_per_cell=None, memory_limit_gib=8.0))]
+    #[allow(clippy::too_many_arguments)]
+    fn from_mesh(
+        py: Python<'_>,
+        vertices: PyReadonlyArray2<'_, f64>,
+        triangles: PyReadonlyArray2<'_, i64>,
+        max_level: u32,
+        root: Option<(Vec<f64>, f64)>,
+        margin: f64,
+        fill_threshold: f64,
+        samples_per_cell: Option<u32>,
+        memory_limit_gib: f64,
+    ) -> PyResult<Self> {
+        let verts = guard(py, || rows3(&vertices, "vertices"))?;
+        let tv = triangles.as_array();
+        if tv.ncols() != 3 {
+            return Err(py_err(py, CoreError::Input(format!("triangles must have shape (m, 3), got {:?}", tv.shape()))));
+        }
+        let tris: Vec<[i64; 3]> = tv.rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect();
+        let params = guard(py, || body_params(max_level, root, margin, fill_threshold, samples_per_cell, memory_limit_gib))?;
+        let body = py.detach(|| {
+            catch_unwind(AssertUnwindSafe(|| -> Result<core::Body, CoreError> {
+                let (mesh, report) = core::TriMesh::new(verts, &tris).map_err(|e| CoreError::Body(e.into()))?;
+                Ok(core::Body::new(core::FillSource::Mesh(mesh, report), &params)?)
+            }))
+        });
+        let body = guard(py, || body.map_err(|_| CoreError::Internal("panic while building the body".into()))?)?;
+        Ok(Self { inner: Arc::new(body) })
+    }
+
+    /// Builds a body filling the axis-aligned box `[lo, hi]` (exact fill ratios).
+    #[staticmethod]
+    #[pyo3(signature = (lo, hi, max_level=3, root=None, margin=0.0, memory_limit_gib=8.0))]
+    fn box_(py: Python<'_>, lo: Vec<f64>, hi: Vec<f64>, max_level: u32, root: Option<(Vec<f64>, f64)>, margin: f64, memory_limit_gib: f64) -> PyResult<Self> {
+        let body = guard(py, || {
+            let params = body_params(max_level, root, margin, 0.0, None, memory_limit_gib)?;
+            Ok(core::Body::new(core::FillSource::Box { lo: vec3(&lo, "lo")?, hi: vec3(&hi, "hi")? }, &params)?)
+        })?;
+        Ok(Self { inner: Arc::new(body) })
+    }
+
+    /// Finest level `Nmax`.
+    #[getter]
+    fn max_level(&self) -> u32 {
+        self.inner.max_level()
+    }
+
+    /// Root cube as `(origin (3,), size)`.
+    #[getter]
+    fn root(&self) -> (Vec<f64>, f64) {
+        (self.inner.root.origin.to_vec(), self.inner.root.size)
+    }
+
+    /// Cell size `h_l = H / 2^l` (m).
+    fn cell_size(&self, level: u32) -> f64 {
+        self.inner.cell_size(level)
+    }
+
+    /// Number of fine nodes (nodal DOFs / 3).
+    #[getter]
+    fn node_count(&self) -> usize {
+        self.inner.node_count()
+    }
+
+    /// Number of hierarchical coefficients (3-vectors).
+    #[getter]
+    fn coefficient_count(&self) -> usize {
+        self.inner.hierarchy.n_coefficients
+    }
+
+    /// Volume enclosed by the input mesh (divergence theorem) or the box (m³).
+    #[getter]
+    fn source_volume(&self) -> f64 {
+        self.inner.source_volume
+    }
+
+    /// Fill-weighted volume `Σ fill h³` at a level (m³).
+    fn fill_volume(&self, level: u32) -> PyResult<f64> {
+        self.check_level(level)?;
+        Ok(self.inner.fill_volume(level))
+    }
+
+    /// Active cells of a level as integer lattice coordinates, int64 (n, 3).
+    fn cells<'py>(&self, py: Python<'py>, level: u32) -> PyResult<Bound<'py, PyArray2<i64>>> {
+        self.check_level(level)?;
+        let keys = &self.inner.octree.levels[level as usize].keys;
+        let flat: Vec<i64> = keys.iter().flat_map(|&k| core::unpack_key(k).map(|c| c as i64)).collect();
+        Ok(Array2::from_shape_vec((keys.len(), 3), flat).expect("shape").into_pyarray(py))
+    }
+
+    /// Fill ratio of each active cell of a level, float64 (n,).
+    fn fill<'py>(&self, py: Python<'py>, level: u32) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        self.check_level(level)?;
+        Ok(PyArray1::from_vec(py, self.inner.octree.levels[level as usize].fill.clone()))
+    }
+
+    /// Rest positions of the fine nodes, float64 (n, 3).
+    fn node_positions<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        to_array2(py, (0..self.inner.node_count()).map(|i| self.inner.node_position(i)).collect())
+    }
+
+    /// Node indices of each fine cell, int64 (n, 8), local order `ix + 2 iy + 4 iz`.
+    fn cell_nodes<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<i64>> {
+        let c = self.inner.cell_nodes();
+        let flat: Vec<i64> = c.iter().flat_map(|r| r.map(|x| x as i64)).collect();
+        Array2::from_shape_vec((c.len(), 8), flat).expect("shape").into_pyarray(py)
+    }
+
+    /// Rest surface vertices, float64 (n, 3).
+    #[getter]
+    fn surface_vertices<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        to_array2(py, self.inner.surface.vertices.clone())
+    }
+
+    /// Surface triangles, int64 (m, 3).
+    #[getter]
+    fn surface_triangles<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<i64>> {
+        let t = &self.inner.surface.triangles;
+        let flat: Vec<i64> = t.iter().flat_map(|r| r.map(|x| x as i64)).collect();
+        Array2::from_shape_vec((t.len(), 3), flat).expect("shape").into_pyarray(py)
+    }
+
+    /// Per-level statistics: list of dicts with `level, cell_size, active_cells,
+    /// full_cells, vertices, new_vertices (hierarchical coefficients), fill_volume`.
+    fn level_stats<'py>(&self, py: Python<'py>) -> PyResult<Vec<Bound<'py, PyDict>>> {
+        let b = &self.inner;
+        let mut out = Vec::new();
+        for l in 0..=b.max_level() {
+            let d = PyDict::new(py);
+            let cells = &b.octree.levels[l as usize];
+            let lv = &b.hierarchy.levels[l as usize];
+            d.set_item("level", l)?;
+            d.set_item("cell_size", b.cell_size(l))?;
+            d.set_item("active_cells", cells.keys.len())?;
+            d.set_item("full_cells", cells.fill.iter().filter(|&&f| f >= 1.0 - 1e-12).count())?;
+            d.set_item("vertices", lv.keys.len())?;
+            d.set_item("new_vertices", lv.new_vertices.len())?;
+            d.set_item("fill_volume", b.fill_volume(l))?;
+            out.push(d);
+        }
+        Ok(out)
+    }
+
+    /// Mesh validation report (None for boxes): welded, dropped, flipped, volume, area.
+    fn mesh_report<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        let Some(r) = &self.inner.mesh_report else { return Ok(None) };
+        let d = PyDict::new(py);
+        d.set_item("welded_vertices", r.welded_vertices)?;
+        d.set_item("dropped_degenerate", r.dropped_degenerate)?;
+        d.set_item("unreferenced_vertices", r.unreferenced_vertices)?;
+        d.set_item("flipped", r.flipped)?;
+        d.set_item("enclosed_volume", r.enclosed_volume)?;
+        d.set_item("area", r.area)?;
+        Ok(Some(d))
+    }
+
+    /// Bytes held by the octree, hierarchy and embedding.
+    fn memory_bytes(&self) -> usize {
+        let b = &self.inner;
+        let oct: usize = b.octree.levels.iter().map(|l| l.keys.len() * 16).sum();
+        let hie: usize = b.hierarchy.levels.iter().map(|l| l.keys.len() * 16 + l.cell_corners.len() * 32 + l.parent_idx.len() * 12 + l.parent_ptr.len() * 4 + l.new_vertices.len() * 4).sum();
+        let emb = b.embedding.points.len() * std::mem::size_of::<core::EmbeddedPoint>();
+        oct + hie + emb
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Body(max_level={}, fine_cells={}, nodes={}, coefficients={})",
+            self.inner.max_level(),
+            self.inner.octree.fine_cells(),
+            self.inner.node_count(),
+            self.inner.hierarchy.n_coefficients
+        )
+    }
+}
+
+impl Body {
+    fn check_level(&self, level: u32) -> PyResult<()> {
+        if level > self.inner.max_level() {
+            return Err(Python::attach(|py| py_err(py, CoreError::Input(format!("level {level} is out of range: this body has levels 0..={}", self.inner.max_level())))));
+        }
+        Ok(())
+    }
+}
+
+fn body_params(max_level: u32, root: Option<(Vec<f64>, f64)>, margin: f64, fill_threshold: f64, samples: Option<u32>, limit_gib: f64) -> Result<core::BodyParams, CoreError> {
+    let root = match root {
+        Some((o, s)) => Some(core::RootCube { origin: vec3(&o, "root origin")?, size: s }),
+        None => None,
+    };
+    if !(margin.is_finite() && margin >= 0.0) {
+        return Err(CoreError::Input(format!("margin must be finite and >= 0, got {margin}")));
+    }
+    if !(limit_gib.is_finite() && limit_gib > 0.0) {
+        return Err(CoreError::Input(format!("memory_limit_gib must be > 0, got {limit_gib}")));
+    }
+    if samples == Some(0) {
+        return Err(CoreError::Input("samples_per_cell must be >= 1".into()));
+    }
+    Ok(core::BodyParams {
+        max_level,
+        root,
+        margin,
+        fill_threshold,
+        samples_per_cell: samples,
+        memory_limit: (limit_gib * (1u64 << 30) as f64) as u64,
+    })
+}
+
+/// Isotropic linear-elastic material (SI units).
+#[pyclass(module = "octoflex._core", frozen)]
+#[derive(Clone)]
+struct Material {
+    inner: core::Material,
+}
+
+#[pymethods]
+impl Material {
+    #[new]
+    #[pyo3(signature = (young=1e5, poisson=0.3, density=1000.0, rayleigh_stiffness=0.0, rayleigh_mass=0.0))]
+    fn new(py: Python<'_>, young: f64, poisson: f64, density: f64, rayleigh_stiffness: f64, rayleigh_mass: f64) -> PyResult<Self> {
+        let inner = core::Material { young, poisson, density, rayleigh_stiffness, rayleigh_mass };
+        guard(py, || Ok(inner.validate()?))?;
+        Ok(Self { inner })
+    }
+    #[getter]
+    fn young(&self) -> f64 {
+        self.inner.young
+    }
+    #[getter]
+    fn poisson(&self) -> f64 {
+        self.inner.poisson
+    }
+    #[getter]
+    fn density(&self) -> f64 {
+        self.inner.density
+    }
+    #[getter]
+    fn rayleigh_stiffness(&self) -> f64 {
+        self.inner.rayleigh_stiffness
+    }
+    #[getter]
+    fn rayleigh_mass(&self) -> f64 {
+        self.inner.rayleigh_mass
+    }
+    fn __repr__(&self) -> String {
+        let m = &self.inner;
+        format!("Material(young={}, poisson={}, density={}, rayleigh_stiffness={}, rayleigh_mass={})", m.young, m.poisson, m.density, m.rayleigh_stiffness, m.rayleigh_mass)
+    }
+}
+
+/// A body, a material, constraints, loads and the state (u, v, t).
+#[pyclass(module = "octoflex._core")]
+struct Simulation {
+    inner: core::Simulation,
+}
+
+fn cg_dict<'py>(py: Python<'py>, cg: &core::CgInfo, wall: f64) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("iterations", cg.iterations)?;
+    d.set_item("residual", cg.relative_residual)?;
+    d.set_item("converged", cg.converged)?;
+    d.set_item("wall_time", wall)?;
+    d.set_item("residual_history", cg.residual_history.clone())?;
+    Ok(d)
+}
+
+#[pymethods]
+impl Simulation {
+    #[new]
+    #[pyo3(signature = (body, material, basis="hierarchical", tolerance=1e-8, max_iterations=1000, gravity=None))]
+    fn new(py: Python<'_>, body: &Body, material: &Material, basis: &str, tolerance: f64, max_iterations: usize, gravity: Option<Vec<f64>>) -> PyResult<Self> {
+        let b = body.inner.clone();
+        let m = material.inner;
+        let mut inner = guard(py, || Ok(py.detach(|| core::Simulation::new(b, m))?))?;
+        guard(py, || {
+            inner.set_solver(core::SolverParams { basis: parse_basis(basis)?, tolerance, max_iterations })?;
+            if let Some(g) = gravity {
+                inner.set_gravity(vec3(&g, "gravity")?)?;
+            }
+            Ok(())
+        })?;
+        Ok(Self { inner })
+    }
+
+    /// The body.
+    #[getter]
+    fn body(&self) -> Body {
+        Body { inner: self.inner.body().clone() }
+    }
+
+    /// The material; assigning one re-assembles the operators.
+    #[getter]
+    fn material(&self) -> Material {
+        Material { inner: *self.inner.material() }
+    }
+    #[setter]
+    fn set_material(&mut self, py: Python<'_>, m: &Material) -> PyResult<()> {
+        guard(py, || Ok(self.inner.set_material(m.inner)?))
+    }
+
+    /// Basis / preconditioner name: "nodal", "jacobi" or "hierarchical".
+    #[getter]
+    fn basis(&self) -> &'static str {
+        self.inner.solver.basis.name()
+    }
+    #[setter]
+    fn set_basis(&mut self, py: Python<'_>, basis: &str) -> PyResult<()> {
+        guard(py, || {
+            self.inner.solver.basis = parse_basis(basis)?;
+            Ok(())
+        })
+    }
+    #[getter]
+    fn tolerance(&self) -> f64 {
+        self.inner.solver.tolerance
+    }
+    #[setter]
+    fn set_tolerance(&mut self, py: Python<'_>, t: f64) -> PyResult<()> {
+        let mut p = self.inner.solver;
+        p.tolerance = t;
+        guard(py, || Ok(self.inner.set_solver(p)?))
+    }
+    #[getter]
+    fn max_iterations(&self) -> usize {
+        self.inner.solver.max_iterations
+    }
+    #[setter]
+    fn set_max_iterations(&mut self, py: Python<'_>, n: usize) -> PyResult<()> {
+        let mut p = self.inner.solver;
+        p.max_iterations = n;
+        guard(py, || Ok(self.inner.set_solver(p)?))
+    }
+
+    /// Gravity acceleration (m/s²), (3,).
+    #[getter]
+    fn gravity(&self) -> Vec<f64> {
+        self.inner.gravity().to_vec()
+    }
+    #[setter]
+    fn set_gravity(&mut self, py: Python<'_>, g: Vec<f64>) -> PyResult<()> {
+        guard(py, || Ok(self.inner.set_gravity(vec3(&g, "gravity")?)?))
+    }
+
+    /// Number of nodal DOFs (3 × nodes).
+    #[getter]
+    fn dofs(&self) -> usize {
+        self.inner.dofs()
+    }
+
+    /// Simulated time (s).
+    #[getter]
+    fn time(&self) -> f64 {
+        self.inner.time()
+    }
+
+    /// Nodal displacements, float64 (n, 3) (a copy).
+    #[getter]
+    fn displacement<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        flat_to_array2(py, self.inner.displacement())
+    }
+
+    /// Nodal velocities, float64 (n, 3) (a copy).
+    #[getter]
+    fn velocity<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        flat_to_array2(py, self.inner.velocity())
+    }
+
+    /// Sets displacement and velocity (both float64 (n, 3)) and time.
+    #[pyo3(signature = (displacement, velocity, time=0.0))]
+    fn set_state(&mut self, py: Python<'_>, displacement: PyReadonlyArray2<'_, f64>, velocity: PyReadonlyArray2<'_, f64>, time: f64) -> PyResult<()> {
+        guard(py, || {
+            let u: Vec<f64> = rows3(&displacement, "displacement")?.into_iter().flatten().collect();
+            let v: Vec<f64> = rows3(&velocity, "velocity")?.into_iter().flatten().collect();
+            if u.len() != self.inner.dofs() || v.len() != self.inner.dofs() {
+                return Err(CoreError::Input(format!("displacement and velocity must have shape ({}, 3)", self.inner.dofs() / 3)));
+            }
+            Ok(self.inner.set_state(&u, &v, time)?)
+        })
+    }
+
+    /// Zero displacement and velocity, time 0 (constraints and loads are kept).
+    fn reset(&mut self) {
+        self.inner.reset()
+    }
+
+    /// Fixes every node whose rest position is in the closed box `[lo, hi]`.
+    /// `axes` is a subset of "xyz". Returns the number of nodes fixed; an empty selection
+    /// raises `InputError` (pass `allow_empty=True` to accept it).
+    #[pyo3(signature = (lo, hi, axes="xyz", displacement=None, allow_empty=false))]
+    fn fix_box(&mut self, py: Python<'_>, lo: Vec<f64>, hi: Vec<f64>, axes: &str, displacement: Option<Vec<f64>>, allow_empty: bool) -> PyResult<usize> {
+        guard(py, || {
+            let (lo, hi) = (vec3(&lo, "lo")?, vec3(&hi, "hi")?);
+            let nodes = self.inner.nodes_in_box(lo, hi);
+            if nodes.is_empty() && !allow_empty {
+                return Err(CoreError::Input(format!("the fixed box [{lo:?}, {hi:?}] contains no node of the body: enlarge it (node spacing is {:.4e} m)", self.inner.body().cell_size(self.inner.body().max_level()))));
+            }
+            let value = match displacement {
+                Some(d) => vec3(&d, "displacement")?,
+                None => [0.0; 3],
+            };
+            self.inner.fix_nodes(&nodes, parse_axes(axes)?, value)?;
+            Ok(nodes.len())
+        })
+    }
+
+    /// Fixes nodes by index (int array (k,)).
+    #[pyo3(signature = (nodes, axes="xyz", displacement=None))]
+    fn fix_nodes(&mut self, py: Python<'_>, nodes: PyReadonlyArray1<'_, i64>, axes: &str, displacement: Option<Vec<f64>>) -> PyResult<()> {
+        let idx: Vec<i64> = nodes.as_array().to_vec();
+        guard(py, || {
+            let mut v = Vec::with_capacity(idx.len());
+            for i in idx {
+                if i < 0 {
+                    return Err(CoreError::Input(format!("node index {i} is negative")));
+                }
+                v.push(i as usize);
+            }
+            let value = match displacement {
+                Some(d) => vec3(&d, "displacement")?,
+                None => [0.0; 3],
+            };
+            Ok(self.inner.fix_nodes(&v, parse_axes(axes)?, value)?)
+        })
+    }
+
+    /// Fixes the nodes of the cells holding the given surface vertices (int array (k,)).
+    /// Returns the number of nodes fixed.
+    #[pyo3(signature = (vertices, axes="xyz"))]
+    fn fix_surface_vertices(&mut self, py: Python<'_>, vertices: PyReadonlyArray1<'_, i64>, axes: &str) -> PyResult<usize> {
+        let idx: Vec<i64> = vertices.as_array().to_vec();
+        guard(py, || {
+            let v: Vec<usize> = idx.iter().map(|&i| i.max(0) as usize).collect();
+            if idx.iter().any(|&i| i < 0) {
+                return Err(CoreError::Input("surface vertex indices must be >= 0".into()));
+            }
+            let nodes = self.inner.nodes_of_surface_vertices(&v)?;
+            self.inner.fix_nodes(&nodes, parse_axes(axes)?, [0.0; 3])?;
+            Ok(nodes.len())
+        })
+    }
+
+    /// Releases all fixed nodes.
+    fn clear_constraints(&mut self) {
+        self.inner.clear_constraints()
+    }
+
+    /// Boolean mask of fixed DOFs, (n, 3).
+    fn fixed_mask<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<bool>> {
+        let f = &self.inner.constraints().fixed;
+        Array2::from_shape_vec((f.len() / 3, 3), f.clone()).expect("shape").into_pyarray(py)
+    }
+
+    /// Adds a constant force (N) at a point of the body (trilinear weights of its cell).
+    fn add_force(&mut self, py: Python<'_>, point: Vec<f64>, force: Vec<f64>) -> PyResult<()> {
+        guard(py, || Ok(self.inner.add_force(vec3(&point, "point")?, vec3(&force, "force")?)?))
+    }
+
+    /// Adds a constant force (N) at a surface vertex.
+    fn add_surface_force(&mut self, py: Python<'_>, vertex: usize, force: Vec<f64>) -> PyResult<()> {
+        guard(py, || Ok(self.inner.add_surface_force(vertex, vec3(&force, "force")?)?))
+    }
+
+    /// Removes all point forces.
+    fn clear_forces(&mut self) {
+        self.inner.clear_forces()
+    }
+
+    /// Adds a spring (N/m) from a material point to a target; returns its id.
+    fn add_spring(&mut self, py: Python<'_>, point: Vec<f64>, target: Vec<f64>, stiffness: f64) -> PyResult<usize> {
+        guard(py, || Ok(self.inner.add_spring(vec3(&point, "point")?, vec3(&target, "target")?, stiffness)?))
+    }
+
+    /// Adds a spring from a surface vertex to a target; returns its id.
+    fn add_surface_spring(&mut self, py: Python<'_>, vertex: usize, target: Vec<f64>, stiffness: f64) -> PyResult<usize> {
+        guard(py, || Ok(self.inner.add_surface_spring(vertex, vec3(&target, "target")?, stiffness)?))
+    }
+
+    /// Moves a spring's target.
+    fn set_spring_target(&mut self, py: Python<'_>, spring: usize, target: Vec<f64>) -> PyResult<()> {
+        guard(py, || Ok(self.inner.set_spring_target(spring, vec3(&target, "target")?)?))
+    }
+
+    /// Removes a spring.
+    fn remove_spring(&mut self, py: Python<'_>, spring: usize) -> PyResult<()> {
+        guard(py, || Ok(self.inner.remove_spring(spring)?))
+    }
+
+    /// Current position of a spring's anchor point, (3,).
+    fn spring_anchor(&self, py: Python<'_>, spring: usize) -> PyResult<Vec<f64>> {
+        guard(py, || Ok(self.inner.spring_anchor(spring)?.to_vec()))
+    }
+
+    /// Static equilibrium `K u = f` by CG (warm start from the current displacement).
+    /// Returns a dict (iterations, residual, converged, wall_time, residual_history);
+    /// raises `ConvergenceError` when the tolerance is not reached.
+    fn solve_static<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let info = guard(py, || Ok(py.detach(|| self.inner.solve_static())?))?;
+        cg_dict(py, &info.cg, info.wall_time)
+    }
+
+    /// Static solve recording, after every CG iteration, the relative error
+    /// `‖u_k − reference‖ / ‖reference‖` and the displacement at `probe`.
+    /// Returns `(errors (k+1,), probe_displacements (k+1, 3), info dict)`;
+    /// never raises for non-convergence.
+    #[allow(clippy::type_complexity)]
+    fn solve_static_traced<'py>(&mut self, py: Python<'py>, reference: PyReadonlyArray2<'_, f64>, probe: Vec<f64>) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyDict>)> {
+        let refv: Vec<f64> = guard(py, || Ok(rows3(&reference, "reference")?.into_iter().flatten().collect()))?;
+        let p = guard(py, || vec3(&probe, "probe"))?;
+        let (errs, tips, info) = guard(py, || {
+            if refv.len() != self.inner.dofs() {
+                return Err(CoreError::Input(format!("reference must have shape ({}, 3)", self.inner.dofs() / 3)));
+            }
+            let e = core::embed_point(self.inner.body(), p);
+            let nodes = self.inner.body().cell_nodes()[e.cell as usize];
+            let norm = refv.iter().map(|x| x * x).sum::<f64>().sqrt().max(f64::MIN_POSITIVE);
+            let mut errs = Vec::new();
+            let mut tips = Vec::new();
+            let mut mon = |_k: usize, x: &[f64]| {
+                let d: f64 = x.iter().zip(&refv).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
+                errs.push(d / norm);
+                let mut t = [0.0; 3];
+                for a in 0..8 {
+                    for c in 0..3 {
+                        t[c] += e.weights[a] * x[3 * nodes[a] as usize + c];
+                    }
+                }
+                tips.push(t);
+            };
+            let r = self.inner.solve_static_monitored(Some(&mut mon));
+            let info = match r {
+                Ok(i) => i.cg,
+                Err(core::SimulationError::NoConvergence { residual, iterations, .. }) => core::CgInfo { iterations, relative_residual: residual, converged: false, residual_history: vec![] },
+                Err(e) => return Err(e.into()),
+            };
+            Ok((errs, tips, info))
+        })?;
+        Ok((PyArray1::from_vec(py, errs), to_array2(py, tips), cg_dict(py, &info, 0.0)?))
+    }
+
+    /// Static equilibrium by sparse Cholesky (faer): the reference. Returns wall time (s).
+    fn solve_static_direct(&mut self, py: Python<'_>) -> PyResult<f64> {
+        guard(py, || Ok(py.detach(|| self.inner.solve_static_direct())?))
+    }
+
+    /// One implicit Euler step of `dt` seconds. Returns a dict (iterations, residual,
+    /// converged, wall_time, time). With `tolerance = 0` every step uses exactly
+    /// `max_iterations` CG iterations (real-time budget mode).
+    fn step<'py>(&mut self, py: Python<'py>, dt: f64) -> PyResult<Bound<'py, PyDict>> {
+        let info = guard(py, || Ok(py.detach(|| self.inner.step(dt))?))?;
+        let d = PyDict::new(py);
+        d.set_item("iterations", info.iterations)?;
+        d.set_item("residual", info.relative_residual)?;
+        d.set_item("converged", info.converged)?;
+        d.set_item("wall_time", info.wall_time)?;
+        d.set_item("time", info.time)?;
+        Ok(d)
+    }
+
+    /// Energies: dict with kinetic, elastic, spring, gravity (J).
+    fn energies<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let e = self.inner.energies();
+        let d = PyDict::new(py);
+        d.set_item("kinetic", e[0])?;
+        d.set_item("elastic", e[1])?;
+        d.set_item("spring", e[2])?;
+        d.set_item("gravity", e[3])?;
+        Ok(d)
+    }
+
+    /// Total mass `Σ fill ρ h³` (kg).
+    fn total_mass(&self) -> f64 {
+        self.inner.total_mass()
+    }
+
+    /// External nodal forces (gravity, point forces, constant spring parts), (n, 3).
+    fn external_force<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        flat_to_array2(py, &self.inner.external_force())
+    }
+
+    /// `K u + K_s u − f` per node, (n, 3): the reactions on fixed nodes at equilibrium.
+    fn residual_forces<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        flat_to_array2(py, &self.inner.residual_forces())
+    }
+
+    /// Displacement at points (float64 (k, 3) in, (k, 3) out).
+    fn probe<'py>(&self, py: Python<'py>, points: PyReadonlyArray2<'_, f64>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let r = guard(py, || Ok(self.inner.probe(&rows3(&points, "points")?)?))?;
+        Ok(to_array2(py, r))
+    }
+
+    /// Deformed surface vertex positions, float64 (n, 3).
+    fn deformed_surface<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        to_array2(py, self.inner.deformed_surface())
+    }
+
+    /// Scalar triplets `(rows, cols, values)` of `mass·M + stiffness·K + springs·K_s`,
+    /// for building a scipy sparse matrix (duplicates must be summed).
+    #[pyo3(signature = (mass=0.0, stiffness=1.0, springs=0.0))]
+    #[allow(clippy::type_complexity)]
+    fn system_triplets<'py>(&self, py: Python<'py>, mass: f64, stiffness: f64, springs: f64) -> (Bound<'py, PyArray1<i64>>, Bound<'py, PyArray1<i64>>, Bound<'py, PyArray1<f64>>) {
+        let t = self.inner.system_triplets(mass, stiffness, springs);
+        let r: Vec<i64> = t.iter().map(|e| e.0 as i64).collect();
+        let c: Vec<i64> = t.iter().map(|e| e.1 as i64).collect();
+        let v: Vec<f64> = t.iter().map(|e| e.2).collect();
+        (PyArray1::from_vec(py, r), PyArray1::from_vec(py, c), PyArray1::from_vec(py, v))
+    }
+
+    /// Bytes held by the assembled operators.
+    fn operator_bytes(&self) -> usize {
+        self.inner.operators().bytes()
+    }
+
+    fn __repr__(&self) -> String {
+        format!("Simulation(dofs={}, basis={:?}, time={})", self.inner.dofs(), self.inner.solver.basis.name(), self.inner.time())
+    }
+}
+
+fn parse_basis(s: &str) -> Result<core::Basis, CoreError> {
+    core::Basis::parse(s).ok_or_else(|| CoreError::Input(format!("unknown basis {s:?}: use one of {:?}", core::Basis::NAMES)))
+}
+
+/// Dense hierarchical `(K_h, M_h)` by the paper's Algorithm 1 (small bodies only).
+#[pyfunction]
+#[pyo3(signature = (body, material, max_coefficients=2000))]
+fn algorithm1_matrices<'py>(py: Python<'py>, body: &Body, material: &Material, max_coefficients: usize) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+    let r = core::algorithm1::hierarchical_matrices(&body.inner, &material.inner, max_coefficients);
+    let Some((k, m)) = r else {
+        return Err(py_err(py, CoreError::Input(format!("Algorithm 1 is a dense reference for small bodies: this one has {} coefficients (> max_coefficients={max_coefficients})", body.inner.hierarchy.n_coefficients))));
+    };
+    let n = k.nrows();
+    let to = |x: &numpy::ndarray::Array2<f64>| x.clone();
+    let ka = Array2::from_shape_fn((n, n), |(i, j)| k[(i, j)]);
+    let ma = Array2::from_shape_fn((n, n), |(i, j)| m[(i, j)]);
+    Ok((to(&ka).into_pyarray(py), to(&ma).into_pyarray(py)))
+}
+
+/// Applies the hierarchical map: fine nodal values `S d` from coefficients `d` (c, 3).
+#[pyfunction]
+fn hierarchical_to_nodal<'py>(py: Python<'py>, body: &Body, coefficients: PyReadonlyArray2<'_, f64>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let h = &body.inner.hierarchy;
+    let c: Vec<f64> = guard(py, || Ok(rows3(&coefficients, "coefficients")?.into_iter().flatten().collect()))?;
+    if c.len() != 3 * h.n_coefficients {
+        return Err(py_err(py, CoreError::Input(format!("coefficients must have shape ({}, 3)", h.n_coefficients))));
+    }
+    let mut out = vec![0.0; 3 * body.inner.node_count()];
+    h.apply_s(&c, &mut out, &mut h.scratch());
+    Ok(flat_to_array2(py, &out))
+}
+
+/// Applies the transpose `Sᵀ g` to fine nodal values `g` (n, 3).
+#[pyfunction]
+fn nodal_to_hierarchical<'py>(py: Python<'py>, body: &Body, values: PyReadonlyArray2<'_, f64>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let h = &body.inner.hierarchy;
+    let g: Vec<f64> = guard(py, || Ok(rows3(&values, "values")?.into_iter().flatten().collect()))?;
+    if g.len() != 3 * body.inner.node_count() {
+        return Err(py_err(py, CoreError::Input(format!("values must have shape ({}, 3)", body.inner.node_count()))));
+    }
+    let mut out = vec![0.0; 3 * h.n_coefficients];
+    h.apply_st(&g, &mut out, &mut h.scratch());
+    Ok(flat_to_array2(py, &out))
+}
+
+/// Deliberately panics inside Rust (tests check it arrives as `InternalError`).
+#[pyfunction]
+fn _provoke_internal_error(py: Python<'_>) -> PyResult<()> {
+    guard(py, || -> Result<(), CoreError> { panic!("deliberate panic for testing") })
+}
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<Body>()?;
+    m.add_class::<Material>()?;
+    m.add_class::<Simulation>()?;
+    m.add_function(wrap_pyfunction!(algorithm1_matrices, m)?)?;
+    m.add_function(wrap_pyfunction!(hierarchical_to_nodal, m)?)?;
+    m.add_function(wrap_pyfunction!(nodal_to_hierarchical, m)?)?;
+    m.add_function(wrap_pyfunction!(_provoke_internal_error, m)?)?;
+    m.add("BASES", core::Basis::NAMES.to_vec())?;
+    Ok(())
+}

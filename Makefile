@@ -1,0 +1,43 @@
+# octoflex: `make demo` and `make test` work on a fresh machine (Python 3.11 + cargo).
+# They create .venv, install the Python dependencies, and build the Rust core in release mode.
+
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.deps-stamp
+BUILT  := $(VENV)/.build-stamp
+RUST_SOURCES := $(shell find crates -name '*.rs' -o -name Cargo.toml) Cargo.toml pyproject.toml
+
+.PHONY: demo test build rust-test py-test bench clean
+
+$(STAMP): pyproject.toml
+	@command -v cargo >/dev/null || { echo "cargo not found: install Rust (https://rustup.rs) or run .ci/install-rust"; exit 1; }
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet "maturin>=1.5,<2" numpy meshio matplotlib pytest scipy scikit-fem
+	touch $@
+
+$(BUILT): $(STAMP) $(RUST_SOURCES) $(shell find python -name '*.py' -o -name '*.pyi')
+	VIRTUAL_ENV=$(abspath $(VENV)) PATH=$(abspath $(VENV))/bin:$$PATH $(VENV)/bin/maturin develop --release --quiet
+	touch $@
+
+build: $(BUILT)
+
+## Runs the built-in demo: writes demo-out/ (ParaView series + PNG).
+demo: build
+	$(VENV)/bin/octoflex demo --out demo-out
+
+## Runs the whole test suite: Rust numerics, then the Python boundary, CLI and examples.
+test: build rust-test py-test
+
+rust-test:
+	cargo test --release --workspace --exclude octoflex-py
+
+py-test: build
+	$(PY) -m pytest tests
+
+bench: build
+	$(VENV)/bin/octoflex bench paper --json docs/bench-paper.json --plot docs/bench-paper.png
+
+clean:
+	rm -rf $(VENV) target demo-out

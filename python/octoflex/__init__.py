@@ -1,0 +1,65 @@
+"""octoflex: real-time soft bodies with octree hierarchical hexahedral finite elements.
+
+Three nouns:
+
+* :class:`Body` -- the octree of the volume inside a closed surface (or a box), with
+  fill ratios, the level hierarchy and the embedded surface.
+* :class:`Material` -- isotropic linear elasticity (E, nu, rho) with Rayleigh damping.
+* :class:`Simulation` -- a body and a material with constraints, loads and springs;
+  static solves and implicit Euler steps; numpy in and out (float64 arrays of shape (n, 3)).
+
+See ``octoflex.io`` for reading meshes (any format meshio reads) and writing ParaView
+series, ``octoflex.shapes`` for built-in bodies and ``octoflex.scene`` for scene files.
+"""
+
+from ._core import (
+    BASES,
+    Body,
+    Material,
+    Simulation,
+    algorithm1_matrices,
+    hierarchical_to_nodal,
+    nodal_to_hierarchical,
+)
+from .errors import (
+    ConvergenceError,
+    DivergenceError,
+    InputError,
+    InternalError,
+    MaterialError,
+    MemoryLimitError,
+    MeshError,
+    OctoflexError,
+    SingularSystemError,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "BASES",
+    "Body",
+    "Material",
+    "Simulation",
+    "algorithm1_matrices",
+    "hierarchical_to_nodal",
+    "nodal_to_hierarchical",
+    "ConvergenceError",
+    "DivergenceError",
+    "InputError",
+    "InternalError",
+    "MaterialError",
+    "MemoryLimitError",
+    "MeshError",
+    "OctoflexError",
+    "SingularSystemError",
+    "load_body",
+]
+
+
+def load_body(path, max_level: int = 5, **kwargs) -> Body:
+    """Reads a closed surface from any file meshio reads (OBJ, STL, PLY, OFF, ...) and
+    builds a :class:`Body`. Extra keyword arguments go to :meth:`Body.from_mesh`."""
+    from .io import read_surface
+
+    vertices, triangles = read_surface(path)
+    return Body.from_mesh(vertices, triangles, max_level=max_level, **kwargs)

@@ -1,0 +1,164 @@
+"""Reproduction of the paper's Table 1 and Figure 5.
+
+The unit cube beam is the root cell (fill 1 everywhere), fixed on the face x = 0,
+E = 1e5 Pa, nu = 0.3, rho = 1000 kg/m^3. Load 1: gravity 9.81 m/s^2 along -z. Load 2: a
+corner force (0, 0, -10) N at (1, 1, 1). For every size and basis, plain CG from zero runs
+until the relative residual is below 1e-10; the iterate after every iteration is compared
+with the direct (Cholesky) solution: relative Euclidean error over all nodal
+displacements. For the hierarchical basis the coefficients of the fixed face are dropped,
+which is exact because that face is closed under parents.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+import numpy as np
+
+import octoflex as of
+
+# The paper's Table 1 (iterations "until convergence", criterion not stated).
+PAPER = {
+    ("gravity", "nodal"): {1: 1, 8: 13, 64: 55, 512: 146},
+    ("gravity", "hierarchical"): {1: 1, 8: 11, 64: 27, 512: 47},
+    ("corner", "nodal"): {1: 8, 8: 50, 64: 87, 512: 198},
+    ("corner", "hierarchical"): {1: 6, 8: 24, 64: 37, 512: 52},
+}
+# DESIGN.md section 5: our reference code, iterations to 1 % error.
+REFERENCE_1PCT = {
+    ("gravity", "nodal"): {8: 10, 64: 19, 512: 31, 4096: 54},
+    ("gravity", "hierarchical"): {8: 9, 64: 18, 512: 23, 4096: 20},
+    ("corner", "nodal"): {8: 17, 64: 35, 512: 62, 4096: 116},
+    ("corner", "hierarchical"): {8: 15, 64: 27, 512: 42, 4096: 62},
+}
+
+BASES = ("nodal", "hierarchical")
+LOADS = ("gravity", "corner")
+
+
+def first_below(values, threshold):
+    for k, v in enumerate(values):
+        if v < threshold:
+            return k
+    return None
+
+
+def beam_simulation(level: int, load: str, basis: str) -> of.Simulation:
+    body = of.Body.box_([0, 0, 0], [1, 1, 1], max_level=level, root=([0, 0, 0], 1.0))
+    sim = of.Simulation(body, of.Material(young=1e5, poisson=0.3, density=1000.0), basis=basis)
+    sim.fix_box([-1, -1, -1], [0, 2, 2])
+    if load == "gravity":
+        sim.gravity = [0, 0, -9.81]
+    else:
+        sim.add_force([1, 1, 1], [0, 0, -10.0])
+    return sim
+
+
+def run_case(level: int, load: str, basis: str) -> dict:
+    sim = beam_simulation(level, load, basis)
+    t = sim.solve_static_direct()
+    ref = sim.displacement
+    tip_final = sim.probe(np.array([[1.0, 1.0, 1.0]]))[0, 2]
+    sim.reset()
+    sim.tolerance = 1e-10
+    sim.max_iterations = 20000
+    t0 = time.perf_counter()
+    errs, tips, info = sim.solve_static_traced(ref, [1.0, 1.0, 1.0])
+    wall = time.perf_counter() - t0
+    res = np.asarray(info["residual_history"])
+    tip10 = tips[min(10, len(tips) - 1), 2]
+    return {
+        "elements": 8**level,
+        "level": level,
+        "load": load,
+        "basis": basis,
+        "dofs": sim.dofs,
+        "iters_1pct": first_below(errs, 1e-2),
+        "iters_01pct": first_below(errs, 1e-3),
+        "iters_res_1e-6": first_below(res, 1e-6),
+        "tip_after_10_pct": 100.0 * tip10 / tip_final,
+        "tip_final": tip_final,
+        "iterations_total": info["iterations"],
+        "cg_seconds": wall,
+        "direct_seconds": t,
+        "error_history": [float(e) for e in errs[:400]],
+        "tip_history_pct": [float(100.0 * x / tip_final) for x in tips[:400, 2]],
+    }
+
+
+def run(max_level: int = 4, progress=True) -> list[dict]:
+    rows = []
+    for load in LOADS:
+        for level in range(0, max_level + 1):
+            for basis in BASES:
+                if progress:
+                    print(f"  {load:8s} {8**level:6d} elements  {basis:12s}", end="\r", file=sys.stderr, flush=True)
+                rows.append(run_case(level, load, basis))
+    if progress:
+        print(" " * 60, end="\r", file=sys.stderr)
+    return rows
+
+
+def fmt(v):
+    return "-" if v is None else str(v)
+
+
+def table(rows: list[dict]) -> str:
+    out = []
+    sizes = sorted({r["elements"] for r in rows})
+    for load in LOADS:
+        out.append(f"\n### {'gravity' if load == 'gravity' else 'corner force (0, 0, -10) N at (1, 1, 1)'}\n")
+        out.append("| elements | " + " | ".join(str(s) for s in sizes) + " |")
+        out.append("|---" * (len(sizes) + 1) + "|")
+        for basis in BASES:
+            sel = {r["elements"]: r for r in rows if r["load"] == load and r["basis"] == basis}
+            out.append(f"| {basis}: iterations to 1 % | " + " | ".join(fmt(sel[s]["iters_1pct"]) for s in sizes) + " |")
+            ref = REFERENCE_1PCT[(load, basis)]
+            out.append(f"| {basis}: reference code, 1 % | " + " | ".join(fmt(ref.get(s)) for s in sizes) + " |")
+            out.append(f"| {basis}: iterations to 0.1 % | " + " | ".join(fmt(sel[s]["iters_01pct"]) for s in sizes) + " |")
+            out.append(f"| {basis}: iterations to residual 1e-6 | " + " | ".join(fmt(sel[s]["iters_res_1e-6"]) for s in sizes) + " |")
+            out.append(f"| {basis}: tip after 10 iterations, % of final | " + " | ".join(f"{sel[s]['tip_after_10_pct']:.1f}" for s in sizes) + " |")
+            paper = PAPER[(load, basis)]
+            out.append(f"| {basis}: paper's Table 1 | " + " | ".join(fmt(paper.get(s)) for s in sizes) + " |")
+    return "\n".join(out)
+
+
+def plot(rows: list[dict], path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    sizes = sorted({r["elements"] for r in rows if r["elements"] >= 8})
+    colors = plt.cm.viridis(np.linspace(0, 0.9, len(sizes)))
+    for basis, ls in zip(BASES, ["--", "-"]):
+        for s, c in zip(sizes, colors):
+            r = next(r for r in rows if r["load"] == "corner" and r["basis"] == basis and r["elements"] == s)
+            h = r["tip_history_pct"][:80]
+            axes[0].plot(range(len(h)), h, ls, color=c, label=f"{basis}, {s} el.")
+            e = r["error_history"][:200]
+            axes[1].semilogy(range(len(e)), e, ls, color=c, label=f"{basis}, {s} el.")
+    axes[0].set(xlabel="CG iterations", ylabel="tip displacement, % of final", title="Figure 5: corner force, tip convergence")
+    axes[0].axvline(10, color="gray", lw=0.5)
+    axes[1].set(xlabel="CG iterations", ylabel="relative error of nodal displacement", title="error vs converged solution")
+    axes[1].axhline(1e-2, color="gray", lw=0.5)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main(args) -> int:
+    rows = run(args.max_level, progress=not args.quiet)
+    print("Paper Table 1 / Figure 5 reproduction: unit cube beam, fixed face x = 0, plain CG from zero")
+    print(table(rows))
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(rows, fh, indent=1)
+        print(f"\nwrote {args.json}")
+    if args.plot:
+        plot(rows, args.plot)
+        print(f"wrote {args.plot}")
+    return 0

@@ -1,0 +1,37 @@
+"""Exceptions raised by octoflex. Every message says what was wrong and how to fix it."""
+
+
+class OctoflexError(Exception):
+    """Base class of every octoflex error."""
+
+
+class InputError(OctoflexError, ValueError):
+    """A bad argument, scene key or value."""
+
+
+class MeshError(InputError):
+    """The surface mesh is empty, open, non-manifold, inconsistently oriented or has NaN."""
+
+
+class MaterialError(InputError):
+    """A material parameter is out of range (E <= 0, nu outside (-1, 0.5), rho <= 0)."""
+
+
+class MemoryLimitError(InputError, MemoryError):
+    """The requested max_level would not fit in memory (estimated before allocating)."""
+
+
+class ConvergenceError(OctoflexError, RuntimeError):
+    """An iterative solve did not reach its tolerance within its iteration budget."""
+
+
+class DivergenceError(OctoflexError, RuntimeError):
+    """A step produced NaN/inf; the step was rejected and the state kept."""
+
+
+class SingularSystemError(OctoflexError, RuntimeError):
+    """The system is singular (e.g. a static solve of a body with no fixed point)."""
+
+
+class InternalError(OctoflexError, RuntimeError):
+    """A bug in octoflex (a Rust panic caught at the boundary). Please report it."""

@@ -1,0 +1,85 @@
+"""Mesh input (any format meshio reads) and ParaView output (.vtu series + .pvd)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from .errors import InputError, MeshError
+
+
+def read_surface(path: str | os.PathLike):
+    """Reads a triangle surface: returns ``(vertices float64 (n, 3), triangles int64 (m, 3))``.
+
+    Quads are split into triangles; other cell types are ignored. Raises ``InputError``
+    when the file does not exist or is not a mesh, ``MeshError`` when it has no triangles.
+    """
+    import meshio
+
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"mesh file {str(p)!r} does not exist: check the path (relative paths are from the current directory or the scene file)")
+    try:
+        m = meshio.read(p)
+    except Exception as e:  # meshio raises many types
+        raise InputError(f"could not read {str(p)!r} as a mesh ({type(e).__name__}: {e}); use a surface format meshio reads (.obj, .stl, .ply, .off, .vtk, ...)") from None
+    tris = []
+    for block in m.cells:
+        if block.type == "triangle":
+            tris.append(np.asarray(block.data, dtype=np.int64))
+        elif block.type == "quad":
+            q = np.asarray(block.data, dtype=np.int64)
+            tris.append(np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]]))
+    if not tris:
+        raise MeshError(f"{str(p)!r} contains no triangles or quads: octoflex needs a closed surface mesh")
+    pts = np.asarray(m.points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] not in (2, 3):
+        raise MeshError(f"{str(p)!r} has points of shape {pts.shape}, expected (n, 3)")
+    if pts.shape[1] == 2:
+        raise MeshError(f"{str(p)!r} is two-dimensional: octoflex needs a closed 3-D surface")
+    return np.ascontiguousarray(pts), np.ascontiguousarray(np.concatenate(tris))
+
+
+def write_surface_vtu(path, vertices, triangles, point_data: dict | None = None) -> None:
+    """Writes a triangle surface as a VTK XML unstructured grid (.vtu)."""
+    import meshio
+
+    mesh = meshio.Mesh(np.asarray(vertices, float), [("triangle", np.asarray(triangles, np.int64))],
+                       point_data={k: np.asarray(v, float) for k, v in (point_data or {}).items()})
+    meshio.write(str(path), mesh, file_format="vtu")
+
+
+def write_pvd(path, entries) -> None:
+    """Writes a ParaView collection: ``entries`` is a list of ``(time, relative_file)``."""
+    lines = ['<?xml version="1.0"?>',
+             '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">',
+             "  <Collection>"]
+    for t, f in entries:
+        lines.append(f'    <DataSet timestep="{t:.9g}" group="" part="0" file={quoteattr(str(f))}/>')
+    lines += ["  </Collection>", "</VTKFile>", ""]
+    Path(path).write_text("\n".join(lines))
+
+
+class SeriesWriter:
+    """Writes the deformed surface of a simulation over time: ``DIR/NAME_0000.vtu`` ...
+    and ``DIR/NAME.pvd`` (rewritten after every frame, so a run cut short is readable)."""
+
+    def __init__(self, directory, name: str = "surface"):
+        self.dir = Path(directory)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.name = name
+        self.entries: list[tuple[float, str]] = []
+
+    def write(self, sim, triangles=None) -> Path:
+        body = sim.body
+        tri = body.surface_triangles if triangles is None else triangles
+        rest = body.surface_vertices
+        x = sim.deformed_surface()
+        f = f"{self.name}_{len(self.entries):04d}.vtu"
+        write_surface_vtu(self.dir / f, x, tri, {"displacement": x - rest})
+        self.entries.append((sim.time, f))
+        write_pvd(self.dir / f"{self.name}.pvd", self.entries)
+        return self.dir / f
