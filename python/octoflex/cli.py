@@ -1,0 +1,243 @@
+"""The ``octoflex`` command line: demo, info, simulate, bench."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import Body, Material, Simulation
+from .errors import OctoflexError
+
+
+def _progress(i: int, n: int, label: str, t0: float) -> None:
+    """Progress on stderr: a live line on a terminal, a line per 10 % otherwise."""
+    el = time.perf_counter() - t0
+    if sys.stderr.isatty():
+        print(f"\r{label}: {i}/{n} ({el:.1f} s)", end="" if i < n else "\n", file=sys.stderr, flush=True)
+    elif i == n or i % max(1, n // 10) == 0:
+        print(f"{label}: {i}/{n} ({el:.1f} s)", file=sys.stderr, flush=True)
+
+
+# ---------------------------------------------------------------- demo
+
+def demo_simulation(max_level: int = 5) -> tuple[Simulation, int, np.ndarray]:
+    """The demo scene: the built-in organ, fixed at one end, under gravity, with a spring
+    that pulls the other end up and sideways. Returns (simulation, spring id, target path)."""
+    from .shapes import organ
+
+    v, f = organ(4)
+    body = Body.from_mesh(v, f, max_level=max_level)
+    mat = Material(young=3e4, poisson=0.4, density=1000.0, rayleigh_stiffness=0.005, rayleigh_mass=2.0)
+    sim = Simulation(body, mat, basis="jacobi", tolerance=1e-4, max_iterations=200, gravity=[0, 0, -9.81])
+    lo, hi = v.min(0), v.max(0)
+    sim.fix_box([lo[0] - 1, lo[1] - 1, lo[2] - 1], [lo[0] + 0.18 * (hi[0] - lo[0]), hi[1] + 1, hi[2] + 1])
+    tip = int(np.argmax(v[:, 0]))
+    spring = sim.add_surface_spring(tip, v[tip].tolist(), 40.0)
+    return sim, spring, v[tip]
+
+
+def cmd_demo(args) -> int:
+    from .io import SeriesWriter
+    from .plots import rest_and_deformed_png
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    sim, spring, anchor = demo_simulation(args.max_level)
+    body = sim.body
+    print(f"demo body: built-in organ, {body.node_count} nodes, {len(body.fill(body.max_level))} fine cells at level {body.max_level}, "
+          f"{sim.dofs} DOFs; fixed at one end, gravity, a spring pulling the free end")
+    writer = SeriesWriter(out, "organ")
+    writer.write(sim)
+    stats = []
+    steps, dt = args.steps, 0.01
+    t0 = time.perf_counter()
+    peak = (0.0, None)
+    for k in range(1, steps + 1):
+        s = min(1.0, k / (0.5 * steps))
+        target = anchor + s * np.array([0.0, 0.02, 0.03])
+        sim.set_spring_target(spring, target.tolist())
+        info = sim.step(dt)
+        stats.append(info)
+        if k % 4 == 0 or k == steps:
+            writer.write(sim)
+        d = np.linalg.norm(sim.deformed_surface() - body.surface_vertices, axis=1).max()
+        if d > peak[0]:
+            peak = (d, sim.deformed_surface())
+        _progress(k, steps, "simulating", t0)
+    wall = time.perf_counter() - t0
+    png = out / "organ.png"
+    rest_and_deformed_png(body, sim.deformed_surface(), png, fixed=sim.fixed_mask().any(axis=1),
+                          title=f"octoflex demo: t = {sim.time:.2f} s")
+    summary = {
+        "steps": steps, "dt": dt, "dofs": sim.dofs, "wall_seconds": wall,
+        "steps_per_second": steps / wall,
+        "mean_cg_iterations": float(np.mean([s["iterations"] for s in stats])),
+        "max_surface_displacement": float(peak[0]),
+        "files": {"series": str(out / "organ.pvd"), "picture": str(png)},
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    print(f"{steps} implicit Euler steps (dt = {dt} s) in {wall:.2f} s = {steps / wall:.0f} steps/s, "
+          f"{summary['mean_cg_iterations']:.1f} CG iterations per step, max displacement {peak[0] * 1000:.1f} mm")
+    print(f"wrote {out / 'organ.pvd'} (ParaView series, {len(writer.entries)} frames), {png}, {out / 'summary.json'}")
+    return 0
+
+
+# ---------------------------------------------------------------- info
+
+def cmd_info(args) -> int:
+    from . import load_body
+
+    kw = {}
+    if args.root:
+        kw["root"] = (args.root[:3], args.root[3])
+    t0 = time.perf_counter()
+    body = load_body(args.mesh, max_level=args.max_level, margin=args.margin, **kw)
+    build = time.perf_counter() - t0
+    levels = body.level_stats()
+    nmax = body.max_level
+    report = body.mesh_report() or {}
+    info = {
+        "mesh": str(args.mesh),
+        "max_level": nmax,
+        "root": {"origin": body.root[0], "size": body.root[1]},
+        "levels": levels,
+        "nodal_dofs": 3 * body.node_count,
+        "hierarchical_dofs": 3 * body.coefficient_count,
+        "mesh_volume": body.source_volume,
+        "fill_volume": body.fill_volume(nmax),
+        "volume_error": body.fill_volume(nmax) / body.source_volume - 1.0,
+        "mesh_report": report,
+        "memory_bytes": body.memory_bytes(),
+        "build_seconds": build,
+    }
+    if args.json:
+        print(json.dumps(info, indent=1))
+        return 0
+    print(f"{args.mesh}: root cube origin {np.round(body.root[0], 6).tolist()} size {body.root[1]:.6g}, max_level {nmax}")
+    print(f"{'level':>5} {'h':>10} {'active':>9} {'full':>9} {'vertices':>9} {'new (coef.)':>11} {'fill volume':>12}")
+    for s in levels:
+        print(f"{s['level']:5d} {s['cell_size']:10.4g} {s['active_cells']:9d} {s['full_cells']:9d} {s['vertices']:9d} {s['new_vertices']:11d} {s['fill_volume']:12.6g}")
+    print(f"nodal basis: {body.node_count} nodes, {3 * body.node_count} DOFs; hierarchical basis: {body.coefficient_count} coefficients, {3 * body.coefficient_count} DOFs")
+    print(f"mesh volume {body.source_volume:.6g}, fill-weighted volume {info['fill_volume']:.6g} (error {100 * info['volume_error']:+.4f} %)")
+    if report:
+        print("mesh repairs: " + ", ".join(f"{k}={v}" for k, v in report.items() if k in ("welded_vertices", "dropped_degenerate", "unreferenced_vertices", "flipped")))
+    print(f"memory (octree, hierarchy, embedding): {body.memory_bytes() / 2**20:.2f} MiB; built in {build:.2f} s")
+    return 0
+
+
+# ---------------------------------------------------------------- simulate
+
+def cmd_simulate(args) -> int:
+    from . import scene as scene_mod
+    from .io import SeriesWriter
+
+    sc = scene_mod.load(args.scene)
+    sim = sc.build()
+    run = sc.run
+    out = Path(args.out) if args.out else None
+    writer = SeriesWriter(out, sc.name) if out else None
+    probes = np.array([p for _, p in sc.probes], float).reshape(-1, 3)
+    summary = {"scene": str(args.scene), "mode": run["mode"], "dofs": sim.dofs, "basis": sim.basis, "steps": []}
+
+    def probe_values():
+        if len(probes) == 0:
+            return {}
+        d = sim.probe(probes)
+        return {name: d[i].tolist() for i, (name, _) in enumerate(sc.probes)}
+
+    if writer:
+        writer.write(sim)
+    if run["mode"] == "static":
+        info = sim.solve_static()
+        summary["steps"].append({"iterations": info["iterations"], "residual": info["residual"], "wall_time": info["wall_time"], "converged": info["converged"]})
+        summary["probes"] = probe_values()
+        print(f"static solve: {info['iterations']} CG iterations ({sim.basis}), relative residual {info['residual']:.2e}, {info['wall_time']:.3f} s")
+        if writer:
+            writer.write(sim)
+    else:
+        dt, steps, every = run["dt"], run["steps"], run["output_every"]
+        summary["probes"] = {name: [] for name, _ in sc.probes}
+        t0 = time.perf_counter()
+        for k in range(1, steps + 1):
+            info = sim.step(dt)
+            summary["steps"].append({"time": info["time"], "iterations": info["iterations"], "residual": info["residual"],
+                                     "wall_time": info["wall_time"], "converged": info["converged"]})
+            for name, v in probe_values().items():
+                summary["probes"][name].append(v)
+            if writer and k % every == 0:
+                writer.write(sim)
+            _progress(k, steps, "simulating", t0)
+        wall = time.perf_counter() - t0
+        it = [s["iterations"] for s in summary["steps"]]
+        print(f"{steps} steps of {dt} s in {wall:.2f} s ({steps / wall:.1f} steps/s), CG iterations per step: mean {np.mean(it):.1f}, max {max(it)}")
+    for name, v in (summary["probes"] or {}).items():
+        last = v if run["mode"] == "static" else v[-1]
+        print(f"probe {name}: displacement {np.array2string(np.asarray(last), precision=6)}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(summary, indent=1))
+        print(f"wrote {args.json}")
+    if writer:
+        print(f"wrote {out / (sc.name + '.pvd')}")
+    return 0
+
+
+# ---------------------------------------------------------------- bench
+
+def cmd_bench(args) -> int:
+    if args.which == "paper":
+        from .bench import paper
+
+        return paper.main(args)
+    raise SystemExit(f"unknown benchmark {args.which!r}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="octoflex", description="Real-time soft bodies with octree hierarchical hexahedral FEM.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    d = sub.add_parser("demo", help="simulate the built-in organ; write a ParaView series and a PNG")
+    d.add_argument("--out", default="demo-out", help="output directory (default demo-out)")
+    d.add_argument("--steps", type=int, default=120, help="time steps of 10 ms (default 120)")
+    d.add_argument("--max-level", type=int, default=5, help="octree depth Nmax (default 5)")
+    d.set_defaults(func=cmd_demo)
+
+    i = sub.add_parser("info", help="octree statistics of a surface mesh")
+    i.add_argument("mesh", help="closed surface: any format meshio reads (obj, stl, ply, off, ...)")
+    i.add_argument("--max-level", type=int, default=5)
+    i.add_argument("--margin", type=float, default=0.05, help="root cube enlargement (default 0.05)")
+    i.add_argument("--root", type=float, nargs=4, metavar=("X", "Y", "Z", "SIZE"), help="exact root cube")
+    i.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    i.set_defaults(func=cmd_info)
+
+    s = sub.add_parser("simulate", help="run a scene file (TOML)")
+    s.add_argument("scene")
+    s.add_argument("--out", help="write the deformed surface series (.vtu + .pvd) here")
+    s.add_argument("--json", help="write a summary (per-step statistics, probes) to this file")
+    s.set_defaults(func=cmd_simulate)
+
+    b = sub.add_parser("bench", help="benchmarks that print tables")
+    b.add_argument("which", choices=["paper"])
+    b.add_argument("--json", help="write the results as JSON")
+    b.add_argument("--plot", help="write a PNG plot")
+    b.add_argument("--max-level", type=int, default=4, help="largest beam level (4 = 4096 elements, 5 = 32768)")
+    b.add_argument("--quiet", action="store_true")
+    b.set_defaults(func=cmd_bench)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except OctoflexError as e:
+        print(f"octoflex: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,249 @@
+"""Scene files (TOML): a body, a material, constraints, loads, a solver and a run.
+
+Example::
+
+    gravity = [0, 0, -9.81]
+
+    [body]
+    mesh = "liver.obj"          # or: box = { lo = [0,0,0], hi = [1,1,1] }
+    max_level = 5
+    # root = { origin = [0, 0, 0], size = 1.0 }   # exact root cube (optional)
+    # margin = 0.05                                # automatic root enlargement
+
+    [material]
+    young = 1e5                 # Pa
+    poisson = 0.3
+    density = 1000              # kg/m^3
+    rayleigh_stiffness = 0.0    # s
+    rayleigh_mass = 0.0         # 1/s
+
+    [[fixed]]                   # every node inside the closed box
+    lo = [-1, -1, -1]
+    hi = [0, 2, 2]
+    axes = "xyz"                # optional
+
+    [[force]]                   # acts through the trilinear weights of its cell
+    point = [1, 1, 1]
+    force = [0, 0, -10]         # N
+
+    [[spring]]                  # from a material point to a target
+    point = [1, 0.5, 0.5]
+    target = [1.2, 0.5, 0.5]
+    stiffness = 1000            # N/m
+
+    [solver]
+    basis = "hierarchical"      # nodal | jacobi | hierarchical
+    tolerance = 1e-8
+    max_iterations = 1000
+
+    [run]
+    mode = "static"             # static | dynamic
+    dt = 0.01                   # s (dynamic)
+    steps = 100                 # (dynamic)
+    output_every = 1            # write the surface every N steps (dynamic)
+
+    [[probe]]
+    name = "tip"
+    point = [1, 1, 1]
+
+Unknown keys and bad values raise :class:`octoflex.InputError` naming the key.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import Body, Material, Simulation
+from .errors import InputError
+
+_TOP = {"body", "material", "fixed", "force", "spring", "solver", "run", "probe", "gravity", "name"}
+_BODY = {"mesh", "box", "max_level", "root", "margin", "fill_threshold", "samples_per_cell"}
+_MATERIAL = {"young", "poisson", "density", "rayleigh_stiffness", "rayleigh_mass"}
+_FIXED = {"lo", "hi", "axes", "displacement"}
+_FORCE = {"point", "force"}
+_SPRING = {"point", "target", "stiffness"}
+_SOLVER = {"basis", "tolerance", "max_iterations"}
+_RUN = {"mode", "dt", "steps", "output_every"}
+_PROBE = {"name", "point"}
+
+
+def _check_keys(table: dict, allowed: set[str], where: str) -> None:
+    if not isinstance(table, dict):
+        raise InputError(f"{where} must be a table, got {type(table).__name__}")
+    for k in table:
+        if k not in allowed:
+            import difflib
+
+            close = difflib.get_close_matches(k, sorted(allowed), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise InputError(f"unknown key {where}.{k}{hint}; allowed keys: {', '.join(sorted(allowed))}")
+
+
+def _vec3(v, where: str) -> list[float]:
+    try:
+        a = [float(x) for x in v]
+    except (TypeError, ValueError):
+        raise InputError(f"{where} must be a list of 3 numbers, got {v!r}") from None
+    if len(a) != 3 or not all(np.isfinite(a)):
+        raise InputError(f"{where} must be a list of 3 finite numbers, got {v!r}")
+    return a
+
+
+def _number(v, where: str, *, positive=False, integer=False, nonneg=False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise InputError(f"{where} must be a number, got {v!r}")
+    if integer and not isinstance(v, int):
+        raise InputError(f"{where} must be an integer, got {v!r}")
+    if not np.isfinite(v) or (positive and v <= 0) or (nonneg and v < 0):
+        cond = "> 0" if positive else ">= 0" if nonneg else "finite"
+        raise InputError(f"{where} must be {cond}, got {v!r}")
+    return v
+
+
+@dataclass
+class Scene:
+    """A parsed scene; :meth:`build` makes the :class:`Simulation`."""
+
+    data: dict
+    base_dir: Path
+    name: str = "scene"
+    probes: list[tuple[str, list[float]]] = field(default_factory=list)
+
+    @property
+    def run(self) -> dict:
+        r = {"mode": "static", "dt": 0.01, "steps": 100, "output_every": 1}
+        r.update(self.data.get("run", {}))
+        return r
+
+    def build_body(self) -> Body:
+        b = self.data["body"]
+        level = b.get("max_level", 5)
+        kw = {}
+        if "root" in b:
+            _check_keys(b["root"], {"origin", "size"}, "body.root")
+            if "origin" not in b["root"] or "size" not in b["root"]:
+                raise InputError("body.root needs both 'origin' (3 numbers) and 'size' (a number)")
+            kw["root"] = (_vec3(b["root"]["origin"], "body.root.origin"), float(_number(b["root"]["size"], "body.root.size", positive=True)))
+        if "box" in b:
+            _check_keys(b["box"], {"lo", "hi"}, "body.box")
+            if "lo" not in b["box"] or "hi" not in b["box"]:
+                raise InputError("body.box needs 'lo' and 'hi' (3 numbers each)")
+            return Body.box_(_vec3(b["box"]["lo"], "body.box.lo"), _vec3(b["box"]["hi"], "body.box.hi"), max_level=level,
+                             margin=float(b.get("margin", 0.0)), **kw)
+        from .io import read_surface
+
+        path = Path(b["mesh"])
+        if not path.is_absolute():
+            cand = self.base_dir / path
+            path = cand if cand.exists() or not path.exists() else path
+        v, f = read_surface(path)
+        for k in ("margin", "fill_threshold"):
+            if k in b:
+                kw[k] = float(_number(b[k], f"body.{k}", nonneg=True))
+        if "samples_per_cell" in b:
+            kw["samples_per_cell"] = int(_number(b["samples_per_cell"], "body.samples_per_cell", integer=True, positive=True))
+        return Body.from_mesh(v, f, max_level=level, **kw)
+
+    def build(self, body: Body | None = None) -> Simulation:
+        d = self.data
+        body = body or self.build_body()
+        mat = Material(**d.get("material", {}))
+        solver = d.get("solver", {})
+        sim = Simulation(body, mat, basis=solver.get("basis", "hierarchical"),
+                         tolerance=float(solver.get("tolerance", 1e-8)),
+                         max_iterations=int(solver.get("max_iterations", 1000)))
+        if "gravity" in d:
+            sim.gravity = _vec3(d["gravity"], "gravity")
+        for i, fx in enumerate(d.get("fixed", [])):
+            kw = {}
+            if "displacement" in fx:
+                kw["displacement"] = _vec3(fx["displacement"], f"fixed[{i}].displacement")
+            try:
+                sim.fix_box(_vec3(fx["lo"], f"fixed[{i}].lo"), _vec3(fx["hi"], f"fixed[{i}].hi"), axes=fx.get("axes", "xyz"), **kw)
+            except InputError as e:
+                raise InputError(f"fixed[{i}]: {e}") from None
+        for i, fo in enumerate(d.get("force", [])):
+            try:
+                sim.add_force(_vec3(fo["point"], f"force[{i}].point"), _vec3(fo["force"], f"force[{i}].force"))
+            except InputError as e:
+                raise InputError(f"force[{i}]: {e}") from None
+        for i, sp in enumerate(d.get("spring", [])):
+            try:
+                sim.add_spring(_vec3(sp["point"], f"spring[{i}].point"), _vec3(sp["target"], f"spring[{i}].target"),
+                               float(_number(sp["stiffness"], f"spring[{i}].stiffness", positive=True)))
+            except InputError as e:
+                raise InputError(f"spring[{i}]: {e}") from None
+        return sim
+
+
+def _require(table: dict, keys: list[str], where: str) -> None:
+    for k in keys:
+        if k not in table:
+            raise InputError(f"{where} is missing the required key {k!r}")
+
+
+def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
+    """Parses and validates scene text (TOML)."""
+    try:
+        d = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(f"the scene is not valid TOML: {e}") from None
+    _check_keys(d, _TOP, "scene")
+    if "body" not in d:
+        raise InputError("the scene needs a [body] table with 'mesh' (a file) or 'box' (lo, hi)")
+    _check_keys(d["body"], _BODY, "body")
+    if ("mesh" in d["body"]) == ("box" in d["body"]):
+        raise InputError("body needs exactly one of 'mesh' (a file path) or 'box' ({ lo = [...], hi = [...] })")
+    if "max_level" in d["body"]:
+        _number(d["body"]["max_level"], "body.max_level", integer=True, nonneg=True)
+    _check_keys(d.get("material", {}), _MATERIAL, "material")
+    for k, v in d.get("material", {}).items():
+        _number(v, f"material.{k}")
+    for i, t in enumerate(d.get("fixed", [])):
+        _check_keys(t, _FIXED, f"fixed[{i}]")
+        _require(t, ["lo", "hi"], f"fixed[{i}]")
+    for i, t in enumerate(d.get("force", [])):
+        _check_keys(t, _FORCE, f"force[{i}]")
+        _require(t, ["point", "force"], f"force[{i}]")
+    for i, t in enumerate(d.get("spring", [])):
+        _check_keys(t, _SPRING, f"spring[{i}]")
+        _require(t, ["point", "target", "stiffness"], f"spring[{i}]")
+    solver = d.get("solver", {})
+    _check_keys(solver, _SOLVER, "solver")
+    from . import BASES
+
+    if "basis" in solver and solver["basis"] not in BASES:
+        raise InputError(f"solver.basis must be one of {list(BASES)}, got {solver['basis']!r}")
+    if "tolerance" in solver:
+        _number(solver["tolerance"], "solver.tolerance", nonneg=True)
+    if "max_iterations" in solver:
+        _number(solver["max_iterations"], "solver.max_iterations", integer=True, positive=True)
+    run = d.get("run", {})
+    _check_keys(run, _RUN, "run")
+    if run.get("mode", "static") not in ("static", "dynamic"):
+        raise InputError(f"run.mode must be 'static' or 'dynamic', got {run.get('mode')!r}")
+    if "dt" in run:
+        _number(run["dt"], "run.dt", positive=True)
+    for k in ("steps", "output_every"):
+        if k in run:
+            _number(run[k], f"run.{k}", integer=True, positive=True)
+    probes = []
+    for i, p in enumerate(d.get("probe", [])):
+        _check_keys(p, _PROBE, f"probe[{i}]")
+        _require(p, ["point"], f"probe[{i}]")
+        probes.append((str(p.get("name", f"probe{i}")), _vec3(p["point"], f"probe[{i}].point")))
+    if "gravity" in d:
+        _vec3(d["gravity"], "gravity")
+    return Scene(data=d, base_dir=Path(base_dir), name=str(d.get("name", name)), probes=probes)
+
+
+def load(path: str | Path) -> Scene:
+    """Reads and validates a scene file."""
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"scene file {str(p)!r} does not exist")
+    return parse(p.read_text(), base_dir=p.parent, name=p.stem)

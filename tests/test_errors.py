@@ -1,0 +1,128 @@
+"""Bad input gets a clear error that says how to fix it; no panic reaches Python."""
+
+import numpy as np
+import pytest
+
+import octoflex as of
+from octoflex import scene
+from octoflex.shapes import icosphere
+
+
+@pytest.fixture
+def cube():
+    v = np.array([[(a & 1), (a >> 1) & 1, (a >> 2) & 1] for a in range(8)], float)
+    f = np.array([[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4],
+                  [2, 6, 3], [3, 6, 7], [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5]])
+    return v, f
+
+
+def test_empty_mesh():
+    with pytest.raises(of.MeshError, match="empty"):
+        of.Body.from_mesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64))
+
+
+def test_open_mesh(cube):
+    v, f = cube
+    with pytest.raises(of.MeshError, match="not closed.*close the holes"):
+        of.Body.from_mesh(v, f[:-1])
+
+
+def test_nan_coordinates(cube):
+    v, f = cube
+    v[2, 1] = np.nan
+    with pytest.raises(of.MeshError, match="vertex 2 has a non-finite"):
+        of.Body.from_mesh(v, f)
+
+
+def test_inconsistent_orientation(cube):
+    v, f = cube
+    f = f.copy()
+    f[0] = f[0][[0, 2, 1]]
+    with pytest.raises(of.MeshError, match="orient"):
+        of.Body.from_mesh(v, f)
+
+
+def test_inverted_mesh_is_flipped(cube):
+    v, f = cube
+    b = of.Body.from_mesh(v, f[:, [0, 2, 1]], max_level=2)
+    assert b.mesh_report()["flipped"] and b.fill_volume(2) == pytest.approx(1.0, rel=5e-3)
+
+
+def test_bad_index(cube):
+    v, f = cube
+    f = f.copy()
+    f[3, 1] = 99
+    with pytest.raises(of.MeshError, match="only 8 vertices"):
+        of.Body.from_mesh(v, f)
+
+
+@pytest.mark.parametrize("kw,match", [
+    ({"young": 0.0}, "young"), ({"young": -5.0}, "young"), ({"poisson": 0.5}, "poisson"),
+    ({"poisson": -1.0}, "poisson"), ({"density": 0.0}, "density"), ({"rayleigh_mass": -1.0}, "rayleigh"),
+    ({"young": float("nan")}, "young"),
+])
+def test_bad_material(kw, match):
+    with pytest.raises(of.MaterialError, match=match):
+        of.Material(**kw)
+
+
+def test_bad_dt_and_too_large_level(cube):
+    v, f = cube
+    body = of.Body.from_mesh(v, f, max_level=2)
+    sim = of.Simulation(body, of.Material())
+    for dt in (0.0, -0.01, float("nan")):
+        with pytest.raises(of.InputError, match="time step"):
+            sim.step(dt)
+    with pytest.raises(of.MemoryLimitError, match="lower max_level"):
+        of.Body.from_mesh(v, f, max_level=12, memory_limit_gib=1.0)
+    with pytest.raises(of.InputError, match="max_level"):
+        of.Body.from_mesh(v, f, max_level=40)
+
+
+def test_fixed_box_selecting_nothing_and_force_outside(cube):
+    v, f = cube
+    sim = of.Simulation(of.Body.from_mesh(v, f, max_level=2), of.Material())
+    with pytest.raises(of.InputError, match="contains no node"):
+        sim.fix_box([5, 5, 5], [6, 6, 6])
+    assert sim.fix_box([5, 5, 5], [6, 6, 6], allow_empty=True) == 0
+    with pytest.raises(of.InputError, match="nearest active cell"):
+        sim.add_force([10, 10, 10], [1, 0, 0])
+    with pytest.raises(of.InputError, match="axes"):
+        sim.fix_box([0, 0, 0], [1, 1, 1], axes="w")
+
+
+def test_static_solve_of_free_body_is_reported(cube):
+    v, f = cube
+    sim = of.Simulation(of.Body.from_mesh(v, f, max_level=2), of.Material(), gravity=[0, 0, -9.81], max_iterations=50)
+    with pytest.raises(of.SingularSystemError, match="fixed"):
+        sim.solve_static_direct()
+    with pytest.raises(of.ConvergenceError, match="did not converge"):
+        sim.solve_static()
+
+
+def test_panic_becomes_internal_error():
+    with pytest.raises(of.InternalError, match="deliberate panic"):
+        of._core._provoke_internal_error()
+
+
+def test_scene_errors(tmp_path):
+    with pytest.raises(of.InputError, match="unknown key material.youngs.*did you mean 'young'"):
+        scene.parse('[body]\nbox = { lo = [0,0,0], hi = [1,1,1] }\n[material]\nyoungs = 3\n')
+    with pytest.raises(of.InputError, match="exactly one of 'mesh'"):
+        scene.parse("[body]\nmax_level = 3\n")
+    with pytest.raises(of.InputError, match="run.dt must be > 0"):
+        scene.parse('[body]\nbox = { lo = [0,0,0], hi = [1,1,1] }\n[run]\nmode = "dynamic"\ndt = 0\n')
+    with pytest.raises(of.InputError, match="solver.basis"):
+        scene.parse('[body]\nbox = { lo = [0,0,0], hi = [1,1,1] }\n[solver]\nbasis = "magic"\n')
+    with pytest.raises(of.InputError, match="not valid TOML"):
+        scene.parse("[body\n")
+    with pytest.raises(of.InputError, match="does not exist"):
+        scene.load(tmp_path / "missing.toml")
+    sc = scene.parse('[body]\nmesh = "nowhere.obj"\n', base_dir=tmp_path)
+    with pytest.raises(of.InputError, match="does not exist"):
+        sc.build()
+    bad = tmp_path / "bad.obj"
+    bad.write_text("this is not a mesh\n")
+    sc = scene.parse(f'[body]\nmesh = "{bad.name}"\n', base_dir=tmp_path)
+    with pytest.raises(of.OctoflexError):
+        sc.build()
