@@ -1,0 +1,114 @@
+"""End-to-end runs of the command line, the examples and the README example."""
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, shared_mesh
+
+OCTOFLEX = [sys.executable, "-m", "octoflex.cli"]
+
+
+def run(*args, cwd=None):
+    r = subprocess.run([*OCTOFLEX, *map(str, args)], capture_output=True, text=True, cwd=cwd, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return r.stdout
+
+
+def test_demo_writes_series_and_picture(tmp_path):
+    out = run("demo", "--out", tmp_path / "d", "--steps", 8, "--max-level", 4)
+    d = tmp_path / "d"
+    pvd = (d / "organ.pvd").read_text()
+    frames = re.findall(r'file="([^"]+)"', pvd)
+    assert len(frames) >= 3 and all((d / f).exists() for f in frames)
+    import meshio
+
+    m = meshio.read(d / frames[-1])
+    assert "displacement" in m.point_data and np.abs(m.point_data["displacement"]).max() > 0
+    png = (d / "organ.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
+    s = json.loads((d / "summary.json").read_text())
+    assert s["steps"] == 8 and s["max_surface_displacement"] > 0
+    assert "steps/s" in out
+
+
+def test_info_json_on_generated_mesh(tmp_path):
+    import meshio
+    from octoflex.shapes import organ
+
+    v, f = organ(3)
+    p = tmp_path / "organ.stl"
+    meshio.write(str(p), meshio.Mesh(v, [("triangle", f)]))
+    info = json.loads(run("info", p, "--max-level", 5, "--json"))
+    assert info["max_level"] == 5 and len(info["levels"]) == 6
+    assert abs(info["volume_error"]) < 5e-3
+    assert info["hierarchical_dofs"] >= info["nodal_dofs"]
+    table = run("info", p, "--max-level", 3)
+    assert "fill volume" in table and "hierarchical basis" in table
+
+
+def test_info_on_liver():
+    info = json.loads(run("info", shared_mesh("liver-smooth.obj"), "--max-level", 6, "--json"))
+    assert abs(info["volume_error"]) < 5e-3
+    assert info["levels"][6]["active_cells"] > 10_000
+
+
+def test_simulate_static_beam_scene(tmp_path):
+    out = run("simulate", ROOT / "examples" / "beam.toml", "--json", tmp_path / "s.json", "--out", tmp_path / "o")
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["probes"]["tip"][2] == pytest.approx(-0.007125884863, rel=1e-6)
+    assert s["steps"][0]["converged"] and "probe tip" in out
+    assert (tmp_path / "o" / "beam.pvd").exists()
+
+
+def test_simulate_dynamic_scene(tmp_path):
+    run("simulate", ROOT / "examples" / "beam_dynamic.toml", "--json", tmp_path / "s.json", "--out", tmp_path / "o")
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert len(s["steps"]) == 50 and all(st["converged"] for st in s["steps"])
+    assert len(s["probes"]["tip"]) == 50 and s["probes"]["tip"][-1][2] < 0
+    assert len(list((tmp_path / "o").glob("*.vtu"))) == 11
+
+
+def test_simulate_bad_scene_exits_with_message(tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_text('[body]\nbox = { lo = [0,0,0], hi = [1,1,1] }\n[materal]\nyoung = 1\n')
+    r = subprocess.run([*OCTOFLEX, "simulate", str(p)], capture_output=True, text=True)
+    assert r.returncode == 2 and "unknown key scene.materal" in r.stderr and "did you mean 'material'" in r.stderr
+
+
+def test_bench_paper_small(tmp_path):
+    out = run("bench", "paper", "--max-level", 2, "--json", tmp_path / "p.json", "--plot", tmp_path / "p.png", "--quiet")
+    rows = json.loads((tmp_path / "p.json").read_text())
+    by = {(r["load"], r["basis"], r["elements"]): r for r in rows}
+    # DESIGN.md section 5 reference code: iterations to 1 %.
+    assert by[("gravity", "nodal", 64)]["iters_1pct"] == 19
+    assert by[("gravity", "hierarchical", 64)]["iters_1pct"] == 18
+    assert by[("corner", "nodal", 64)]["iters_1pct"] == 35
+    assert by[("corner", "hierarchical", 64)]["iters_1pct"] == 27
+    assert (tmp_path / "p.png").stat().st_size > 10_000
+    assert "paper's Table 1" in out
+
+
+def readme_example() -> str:
+    text = (ROOT / "README.md").read_text()
+    return re.search(r"```python\n(.*?)```", text, re.S).group(1)
+
+
+def test_readme_example_is_the_quickstart_and_runs():
+    code = readme_example()
+    assert code.strip() == (ROOT / "examples" / "quickstart.py").read_text().strip()
+    assert len(code.strip().splitlines()) <= 25
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "DOFs" in r.stdout and "top vertex moved by" in r.stdout
+
+
+def test_readme_gives_the_two_setup_commands_first():
+    text = (ROOT / "README.md").read_text()
+    first_code = re.search(r"```(?:sh|bash)?\n(.*?)```", text, re.S).group(1)
+    assert "make demo" in first_code and "make test" in first_code
