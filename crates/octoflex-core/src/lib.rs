@@ -21,10 +21,12 @@ mod assembly;
 mod fem;
 mod geometry;
 mod hierarchy;
+pub mod limits;
 mod simulation;
 mod solver;
 
 pub use assembly::{BlockSparseMatrix, Operators};
+pub use assembly::{matrix_free_tile_log2, MatrixFreeKernel, MatrixFreeOperator};
 pub use fem::{hex8, Material, MaterialError};
 pub use geometry::{
     embedding::{embed_point, Embedding, EmbeddedPoint},
@@ -37,6 +39,7 @@ pub use simulation::{
     Basis, Constraints, Simulation, SimulationError, SolverParams, Spring, SpringId, StaticInfo,
     StepInfo,
 };
+pub use solver::multigrid::MultigridParams;
 pub use solver::{
     cg::{pcg, CgInfo, CgParams, Preconditioner},
     direct::{DirectError, DirectSolver},

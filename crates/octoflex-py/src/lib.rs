@@ -12,6 +12,7 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::Arc;
 
 mod errors;
+mod kernels;
 use errors::{internal_error, py_err, CoreError};
 
 /// Runs `f`, turning core errors and panics into Python exceptions.
@@ -348,6 +349,12 @@ fn cg_dict<'py>(py: Python<'py>, cg: &core::CgInfo, wall: f64) -> PyResult<Bound
     Ok(d)
 }
 
+fn static_dict<'py>(py: Python<'py>, info: &core::StaticInfo) -> PyResult<Bound<'py, PyDict>> {
+    let d = cg_dict(py, &info.cg, info.wall_time)?;
+    d.set_item("preconditioner_setup", info.preconditioner_setup)?;
+    Ok(d)
+}
+
 #[pymethods]
 impl Simulation {
     #[new]
@@ -579,7 +586,7 @@ impl Simulation {
     /// raises `ConvergenceError` when the tolerance is not reached.
     fn solve_static<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let info = guard(py, || Ok(py.detach(|| self.inner.solve_static())?))?;
-        cg_dict(py, &info.cg, info.wall_time)
+        static_dict(py, &info)
     }
 
     /// Static solve recording, after every CG iteration, the relative error
@@ -637,6 +644,7 @@ impl Simulation {
         d.set_item("converged", info.converged)?;
         d.set_item("wall_time", info.wall_time)?;
         d.set_item("time", info.time)?;
+        d.set_item("preconditioner_setup", info.preconditioner_setup)?;
         Ok(d)
     }
 
@@ -687,6 +695,21 @@ impl Simulation {
         let c: Vec<i64> = t.iter().map(|e| e.1 as i64).collect();
         let v: Vec<f64> = t.iter().map(|e| e.2).collect();
         (PyArray1::from_vec(py, r), PyArray1::from_vec(py, c), PyArray1::from_vec(py, v))
+    }
+
+    /// Multilevel preconditioner parameters: Chebyshev degree of the pre/post smoother,
+    /// lower end of the smoothing interval (fraction of λ_max), and the largest DOF count
+    /// solved directly at the coarsest level.
+    #[pyo3(signature = (smoother_degree=2, smoothing_range=0.1, coarse_max_dofs=1000))]
+    fn set_multigrid(&mut self, py: Python<'_>, smoother_degree: usize, smoothing_range: f64, coarse_max_dofs: usize) -> PyResult<()> {
+        guard(py, || {
+            if smoother_degree == 0 || !(smoothing_range > 0.0 && smoothing_range < 1.0) {
+                return Err(CoreError::Input(format!("smoother_degree must be >= 1 and 0 < smoothing_range < 1 (got {smoother_degree}, {smoothing_range})")));
+            }
+            self.inner.multigrid = core::MultigridParams { smoother_degree, smoothing_range, coarse_max_dofs, ..self.inner.multigrid };
+            self.inner.invalidate_preconditioner();
+            Ok(())
+        })
     }
 
     /// Bytes held by the assembled operators.
@@ -752,6 +775,7 @@ fn _provoke_internal_error(py: Python<'_>) -> PyResult<()> {
 
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    kernels::register(m)?;
     m.add_class::<Body>()?;
     m.add_class::<Material>()?;
     m.add_class::<Simulation>()?;

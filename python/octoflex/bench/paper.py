@@ -6,7 +6,9 @@ corner force (0, 0, -10) N at (1, 1, 1). For every size and basis, plain CG from
 until the relative residual is below 1e-10; the iterate after every iteration is compared
 with the direct (Cholesky) solution: relative Euclidean error over all nodal
 displacements. For the hierarchical basis the coefficients of the fixed face are dropped,
-which is exact because that face is closed under parents.
+which is exact because that face is closed under parents. BPX and multigrid are CG
+preconditioners on the same nodal system (Galerkin coarse operators of the constrained
+matrix); the multigrid's coarsest level is capped at 30 DOFs here.
 """
 
 from __future__ import annotations
@@ -32,9 +34,11 @@ REFERENCE_1PCT = {
     ("gravity", "hierarchical"): {8: 9, 64: 18, 512: 23, 4096: 20},
     ("corner", "nodal"): {8: 17, 64: 35, 512: 62, 4096: 116},
     ("corner", "hierarchical"): {8: 15, 64: 27, 512: 42, 4096: 62},
+    ("gravity", "bpx"): {8: 5, 64: 7, 512: 8, 4096: 8},
+    ("corner", "bpx"): {8: 10, 64: 10, 512: 12, 4096: 14},
 }
 
-BASES = ("nodal", "hierarchical")
+BASES = ("nodal", "hierarchical", "bpx", "multigrid")
 LOADS = ("gravity", "corner")
 
 
@@ -48,6 +52,10 @@ def first_below(values, threshold):
 def beam_simulation(level: int, load: str, basis: str) -> of.Simulation:
     body = of.Body.box_([0, 0, 0], [1, 1, 1], max_level=level, root=([0, 0, 0], 1.0))
     sim = of.Simulation(body, of.Material(young=1e5, poisson=0.3, density=1000.0), basis=basis)
+    if basis == "multigrid":
+        # A coarsest level of at most 30 DOFs (level 1): the iteration counts then show the
+        # V-cycle itself, not a direct solve of a fine level small enough to factorize.
+        sim.set_multigrid(coarse_max_dofs=30)
     sim.fix_box([-1, -1, -1], [0, 2, 2])
     if load == "gravity":
         sim.gravity = [0, 0, -9.81]
@@ -105,6 +113,26 @@ def fmt(v):
     return "-" if v is None else str(v)
 
 
+TARGETS = {"iters_1pct": 10, "iters_01pct": 15, "growth": 1.1}
+
+
+def targets(rows: list[dict], basis: str = "multigrid") -> str:
+    """How far the best preconditioner is from the issue's targets."""
+    out = []
+    for load in LOADS:
+        sel = sorted((r for r in rows if r["load"] == load and r["basis"] == basis), key=lambda r: r["elements"])
+        i1 = [r["iters_1pct"] for r in sel]
+        i01 = [r["iters_01pct"] for r in sel]
+        big = [r for r in sel if r["elements"] >= 64]
+        # Mean growth per level (geometric) of the 0.1 % count, from 64 elements on.
+        growth = (big[-1]["iters_01pct"] / big[0]["iters_01pct"]) ** (1 / max(1, len(big) - 1)) if len(big) > 1 else 1.0
+        ok = max(i1) <= TARGETS["iters_1pct"] and max(i01) <= TARGETS["iters_01pct"] and growth <= TARGETS["growth"] + 1e-9
+        out.append(f"target {load} ({basis}): max iterations to 1 % = {max(i1)} (target <= 10), to 0.1 % = {max(i01)} "
+                   f"(target <= 15), mean growth per level of the 0.1 % count from 64 elements = {growth:.2f}x "
+                   f"(target <= 1.1x; counts {i01}) -> {'met' if ok else 'NOT met'}")
+    return "\n".join(out)
+
+
 def table(rows: list[dict]) -> str:
     out = []
     sizes = sorted({r["elements"] for r in rows})
@@ -115,13 +143,14 @@ def table(rows: list[dict]) -> str:
         for basis in BASES:
             sel = {r["elements"]: r for r in rows if r["load"] == load and r["basis"] == basis}
             out.append(f"| {basis}: iterations to 1 % | " + " | ".join(fmt(sel[s]["iters_1pct"]) for s in sizes) + " |")
-            ref = REFERENCE_1PCT[(load, basis)]
+            ref = REFERENCE_1PCT.get((load, basis), {})
             out.append(f"| {basis}: reference code, 1 % | " + " | ".join(fmt(ref.get(s)) for s in sizes) + " |")
             out.append(f"| {basis}: iterations to 0.1 % | " + " | ".join(fmt(sel[s]["iters_01pct"]) for s in sizes) + " |")
             out.append(f"| {basis}: iterations to residual 1e-6 | " + " | ".join(fmt(sel[s]["iters_res_1e-6"]) for s in sizes) + " |")
             out.append(f"| {basis}: tip after 10 iterations, % of final | " + " | ".join(f"{sel[s]['tip_after_10_pct']:.1f}" for s in sizes) + " |")
-            paper = PAPER[(load, basis)]
-            out.append(f"| {basis}: paper's Table 1 | " + " | ".join(fmt(paper.get(s)) for s in sizes) + " |")
+            if (load, basis) in PAPER:
+                paper = PAPER[(load, basis)]
+                out.append(f"| {basis}: paper's Table 1 | " + " | ".join(fmt(paper.get(s)) for s in sizes) + " |")
     return "\n".join(out)
 
 
@@ -154,6 +183,8 @@ def main(args) -> int:
     rows = run(args.max_level, progress=not args.quiet)
     print("Paper Table 1 / Figure 5 reproduction: unit cube beam, fixed face x = 0, plain CG from zero")
     print(table(rows))
+    print()
+    print(targets(rows))
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, indent=1)

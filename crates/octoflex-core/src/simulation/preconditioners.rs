@@ -17,6 +17,10 @@ pub enum Basis {
     Jacobi,
     /// The paper's hierarchical basis (`S Sᵀ`).
     Hierarchical,
+    /// BPX: the multilevel generating system with block-diagonal scaling.
+    Bpx,
+    /// Geometric multigrid V-cycle (Galerkin coarse operators, Chebyshev smoother).
+    Multigrid,
 }
 
 impl Basis {
@@ -25,6 +29,8 @@ impl Basis {
             "nodal" => Some(Self::Nodal),
             "jacobi" => Some(Self::Jacobi),
             "hierarchical" => Some(Self::Hierarchical),
+            "bpx" => Some(Self::Bpx),
+            "multigrid" => Some(Self::Multigrid),
             _ => None,
         }
     }
@@ -34,10 +40,12 @@ impl Basis {
             Self::Nodal => "nodal",
             Self::Jacobi => "jacobi",
             Self::Hierarchical => "hierarchical",
+            Self::Bpx => "bpx",
+            Self::Multigrid => "multigrid",
         }
     }
 
-    pub const NAMES: &'static [&'static str] = &["nodal", "jacobi", "hierarchical"];
+    pub const NAMES: &'static [&'static str] = &["nodal", "jacobi", "hierarchical", "bpx", "multigrid"];
 }
 
 /// `z = S D Sᵀ r` with `D` zero on dropped coefficients.

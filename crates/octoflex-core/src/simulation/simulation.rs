@@ -14,6 +14,8 @@ use crate::geometry::embedding::embed_point;
 use crate::geometry::octree::Body;
 use crate::solver::cg::{pcg, CgInfo, CgParams, Identity, Preconditioner};
 use crate::solver::direct::{DirectError, DirectSolver};
+use crate::solver::multigrid::{Bpx, LevelOperators, Multigrid, MultigridParams};
+use crate::assembly::BlockSparseMatrix;
 use std::sync::Arc;
 use std::time::Instant;
 use thiserror::Error;
@@ -68,6 +70,8 @@ impl Default for SolverParams {
 pub struct StaticInfo {
     pub cg: CgInfo,
     pub wall_time: f64,
+    /// Seconds spent building a multilevel preconditioner (0 when reused).
+    pub preconditioner_setup: f64,
 }
 
 /// Statistics of one time step.
@@ -80,6 +84,8 @@ pub struct StepInfo {
     pub wall_time: f64,
     /// Simulated time after the step.
     pub time: f64,
+    /// Seconds spent building a multilevel preconditioner (0 when reused).
+    pub preconditioner_setup: f64,
 }
 
 /// A deformable body in a scene.
@@ -98,6 +104,22 @@ pub struct Simulation {
     time: f64,
     last_dv: Vec<f64>,
     node_coef: Vec<u32>,
+    /// Bumped whenever the system matrix changes (constraints, springs, material).
+    system_version: u64,
+    multilevel: Option<MultilevelCache>,
+    /// Parameters of the multilevel preconditioners.
+    pub multigrid: MultigridParams,
+}
+
+/// A multilevel preconditioner built for one system matrix.
+struct MultilevelCache {
+    key: (u64, u64, u64, u64, Basis),
+    pre: MultilevelPre,
+}
+
+enum MultilevelPre {
+    Mg(Multigrid),
+    Bpx(Bpx),
 }
 
 impl Simulation {
@@ -121,6 +143,9 @@ impl Simulation {
             time: 0.0,
             last_dv: vec![0.0; 3 * n],
             node_coef,
+            system_version: 0,
+            multilevel: None,
+            multigrid: MultigridParams::default(),
             body,
         })
     }
@@ -156,6 +181,7 @@ impl Simulation {
         self.ops = Operators::assemble(&self.body, &material);
         self.gravity_unit = gravity_per_unit(&self.body, material.density);
         self.material = material;
+        self.system_version += 1;
         Ok(())
     }
 
@@ -197,6 +223,7 @@ impl Simulation {
                 return Err(SimulationError::NodeIndex { index: i, nodes: n });
             }
         }
+        self.system_version += 1;
         for &i in nodes {
             self.constraints.fix(i, axes, value);
             for c in 0..3 {
@@ -240,6 +267,7 @@ impl Simulation {
     }
 
     pub fn clear_constraints(&mut self) {
+        self.system_version += 1;
         self.constraints.clear();
     }
 
@@ -295,6 +323,7 @@ impl Simulation {
         check_finite("spring target", &target)?;
         let (nodes, weights) = self.embed_checked(point)?;
         self.springs.push(Some(Spring { nodes, weights, rest: point, target, stiffness }));
+        self.system_version += 1;
         Ok(self.springs.len() - 1)
     }
 
@@ -311,6 +340,7 @@ impl Simulation {
         let (nodes, weights) = resolve(self.body.cell_nodes(), &self.body.embedding.points[vertex]);
         let rest = self.body.surface.vertices[vertex];
         self.springs.push(Some(Spring { nodes, weights, rest, target, stiffness }));
+        self.system_version += 1;
         Ok(self.springs.len() - 1)
     }
 
@@ -329,6 +359,7 @@ impl Simulation {
         match self.springs.get_mut(id) {
             Some(s @ Some(_)) => {
                 *s = None;
+                self.system_version += 1;
                 Ok(())
             }
             _ => Err(SimulationError::NoSpring(id)),
@@ -410,22 +441,87 @@ impl Simulation {
         d
     }
 
+    /// Drops the cached multilevel preconditioner (rebuilt at the next solve).
+    pub fn invalidate_preconditioner(&mut self) {
+        self.multilevel = None;
+    }
+
+    /// The assembled system matrix `c_m M + c_k K + c_s K_s` (springs included).
+    pub fn system_matrix(&self, cm: f64, ck: f64, cs: f64) -> BlockSparseMatrix {
+        let k = &self.ops.stiffness;
+        let vals: Vec<[f64; 9]> = k
+            .vals
+            .iter()
+            .zip(&self.ops.mass)
+            .map(|(kb, mb)| {
+                let mut o = [0.0; 9];
+                for q in 0..9 {
+                    o[q] = ck * kb[q] + cm * mb[q];
+                }
+                o
+            })
+            .collect();
+        let mut a = BlockSparseMatrix { n: k.n, row_ptr: k.row_ptr.clone(), cols: k.cols.clone(), vals };
+        if cs != 0.0 {
+            for s in self.springs.iter().flatten() {
+                for p in 0..8 {
+                    for q in 0..8 {
+                        let v = cs * s.stiffness * s.weights[p] * s.weights[q];
+                        if v != 0.0 {
+                            let e = a.block_index(s.nodes[p] as usize, s.nodes[q] as usize).expect("spring nodes share a cell") as usize;
+                            a.vals[e][0] += v;
+                            a.vals[e][4] += v;
+                            a.vals[e][8] += v;
+                        }
+                    }
+                }
+            }
+        }
+        a
+    }
+
+    /// Builds (or reuses) the multilevel preconditioner for `(c_m, c_k, c_s)`.
+    /// Returns the seconds spent building (0 when reused).
+    fn prepare_multilevel(&mut self, cm: f64, ck: f64, cs: f64) -> f64 {
+        let basis = self.solver.basis;
+        if !matches!(basis, Basis::Bpx | Basis::Multigrid) {
+            return 0.0;
+        }
+        let key = (cm.to_bits(), ck.to_bits(), cs.to_bits(), self.system_version, basis);
+        if self.multilevel.as_ref().is_some_and(|c| c.key == key) {
+            return 0.0;
+        }
+        let t0 = Instant::now();
+        let a = self.system_matrix(cm, ck, cs);
+        let ops = LevelOperators::new(&self.body.hierarchy, a, &self.constraints.fixed, &self.multigrid);
+        let pre = match basis {
+            Basis::Multigrid => MultilevelPre::Mg(Multigrid::new(ops, self.multigrid)),
+            _ => MultilevelPre::Bpx(Bpx::new(&ops, true)),
+        };
+        self.multilevel = Some(MultilevelCache { key, pre });
+        t0.elapsed().as_secs_f64()
+    }
+
     /// Runs projected PCG on `(c_m M + c_k K + c_s K_s) x = b` with the configured basis.
-    fn run_cg(&self, cm: f64, ck: f64, cs: f64, b: &[f64], x: &mut [f64], monitor: Option<&mut dyn FnMut(usize, &[f64])>) -> CgInfo {
+    /// Returns the CG info and the preconditioner set-up time.
+    fn run_cg(&mut self, cm: f64, ck: f64, cs: f64, b: &[f64], x: &mut [f64], monitor: Option<&mut dyn FnMut(usize, &[f64])>) -> (CgInfo, f64) {
+        let setup = self.prepare_multilevel(cm, ck, cs);
+        let mut cache = self.multilevel.take();
         let params = CgParams { tolerance: self.solver.tolerance, max_iterations: self.solver.max_iterations };
-        let fixed = &self.constraints.fixed;
-        let mut apply = |p: &[f64], q: &mut [f64]| self.apply_system(cm, ck, cs, p, q);
-        match self.solver.basis {
+        let this = &*self;
+        let fixed = &this.constraints.fixed;
+        let mut apply = |p: &[f64], q: &mut [f64]| this.apply_system(cm, ck, cs, p, q);
+        let info = match this.solver.basis {
             Basis::Nodal => pcg(&mut apply, &mut Identity, b, x, fixed, &params, monitor),
             Basis::Jacobi => {
-                let k = &self.ops.stiffness;
+                let k = &this.ops.stiffness;
                 let mut terms = vec![(ck, &k.vals)];
                 if cm != 0.0 {
-                    terms.push((cm, &self.ops.mass));
+                    terms.push((cm, &this.ops.mass));
                 }
                 let mut diag = k.diagonal_blocks(&terms);
                 if cs != 0.0 {
-                    for s in self.springs.iter().flatten() {
+                    for s in this.springs.iter().flatten() {
                         for a in 0..8 {
                             let w2 = cs * s.stiffness * s.weights[a] * s.weights[a];
                             let d = &mut diag[s.nodes[a] as usize];
@@ -439,11 +535,21 @@ impl Simulation {
                 pcg(&mut apply, &mut pre, b, x, fixed, &params, monitor)
             }
             Basis::Hierarchical => {
-                let dropped = self.dropped_coefficients();
-                let mut pre = HierarchicalPreconditioner::new(&self.body.hierarchy, &dropped);
+                let dropped = this.dropped_coefficients();
+                let mut pre = HierarchicalPreconditioner::new(&this.body.hierarchy, &dropped);
                 pcg(&mut apply, &mut pre as &mut dyn Preconditioner, b, x, fixed, &params, monitor)
             }
-        }
+            Basis::Bpx | Basis::Multigrid => {
+                let h = &this.body.hierarchy;
+                match cache.as_mut().map(|c| &mut c.pre) {
+                    Some(MultilevelPre::Mg(mg)) => pcg(&mut apply, &mut mg.with(h), b, x, fixed, &params, monitor),
+                    Some(MultilevelPre::Bpx(bpx)) => pcg(&mut apply, &mut bpx.with(h), b, x, fixed, &params, monitor),
+                    None => unreachable!("prepared above"),
+                }
+            }
+        };
+        self.multilevel = cache;
+        (info, setup)
     }
 
     // ---------------------------------------------------------------- solves
@@ -460,13 +566,13 @@ impl Simulation {
         let f = self.external_force();
         let mut x = self.u.clone();
         self.apply_prescribed(&mut x);
-        let cg = self.run_cg(0.0, 1.0, 1.0, &f, &mut x, monitor);
+        let (cg, setup) = self.run_cg(0.0, 1.0, 1.0, &f, &mut x, monitor);
         if x.iter().any(|v| !v.is_finite()) {
             return Err(SimulationError::Diverged { iterations: cg.iterations });
         }
         self.u = x;
         self.v.iter_mut().for_each(|v| *v = 0.0);
-        let info = StaticInfo { wall_time: t0.elapsed().as_secs_f64(), cg };
+        let info = StaticInfo { wall_time: t0.elapsed().as_secs_f64(), cg, preconditioner_setup: setup };
         if !info.cg.converged && self.solver.tolerance > 0.0 {
             return Err(SimulationError::NoConvergence {
                 residual: info.cg.relative_residual,
@@ -531,7 +637,7 @@ impl Simulation {
         let cm = 1.0 + dt * beta;
         let ck = dt * alpha + dt * dt;
         let cs = dt * dt;
-        let cg = self.run_cg(cm, ck, cs, &rhs, &mut dv, None);
+        let (cg, setup) = self.run_cg(cm, ck, cs, &rhs, &mut dv, None);
         if dv.iter().any(|x| !x.is_finite()) || !cg.relative_residual.is_finite() {
             return Err(SimulationError::Diverged { iterations: cg.iterations });
         }
@@ -547,6 +653,7 @@ impl Simulation {
             converged: cg.converged,
             wall_time: t0.elapsed().as_secs_f64(),
             time: self.time,
+            preconditioner_setup: setup,
         })
     }
 

@@ -2,3 +2,4 @@
 //! Cholesky reference.
 pub mod cg;
 pub mod direct;
+pub mod multigrid;

@@ -1,0 +1,323 @@
+//! Geometric multigrid on the octree hierarchy, and the BPX preconditioner.
+//!
+//! Levels are the lattice levels of [`Hierarchy`]: level `l` has one 3-vector per vertex
+//! of an active level-`l` cell, and `P_l` is the trilinear prolongation from level `l−1`.
+//! Coarse operators are Galerkin products `A_{l−1} = P̃_lᵀ A_l P̃_l` of the *assembled*
+//! fine system (stiffness, mass, springs: whatever CG solves), where `P̃ = Π_l P_l Π_{l−1}`
+//! masks constrained DOFs, so partially filled and fill-weighted coarse cells are exact
+//! and Dirichlet conditions on any vertex set carry down. Fixed DOFs are decoupled
+//! (identity-scaled rows) at every level.
+//!
+//! * [`Multigrid`]: a V-cycle with a Chebyshev–block-Jacobi smoother (the same polynomial
+//!   before and after the coarse correction, so the cycle is symmetric positive
+//!   definite), the coarsest level solved by sparse Cholesky (faer). Used as the CG
+//!   preconditioner.
+//! * [`Bpx`]: the multilevel generating system — every vertex of every active cell at
+//!   every level — with diagonal scaling: `z = Σ_l Q_l D_l⁻¹ Q_lᵀ r`, `Q_l` the
+//!   prolongation from level `l` to the finest, `D_l` the diagonal of `A_l`. O(N).
+
+mod galerkin;
+mod smoother;
+
+use crate::assembly::BlockSparseMatrix;
+use crate::hierarchy::Hierarchy;
+use crate::solver::cg::Preconditioner;
+use crate::solver::direct::DirectSolver;
+pub use galerkin::{galerkin_product, masked_level_matrix};
+pub use smoother::Chebyshev;
+
+/// Parameters of the multigrid hierarchy.
+#[derive(Debug, Clone, Copy)]
+pub struct MultigridParams {
+    /// Chebyshev degree of the pre- and post-smoother. Default 2.
+    pub smoother_degree: usize,
+    /// Lower end of the smoothing interval as a fraction of the estimated λ_max of
+    /// `D⁻¹A`. Default 0.1.
+    pub smoothing_range: f64,
+    /// Use the deepest level with at most this many DOFs as the directly solved coarsest
+    /// level. Default 1000.
+    pub coarse_max_dofs: usize,
+    /// Power iterations for λ_max. Default 12.
+    pub power_iterations: usize,
+}
+
+impl Default for MultigridParams {
+    fn default() -> Self {
+        Self { smoother_degree: 2, smoothing_range: 0.1, coarse_max_dofs: 1000, power_iterations: 12 }
+    }
+}
+
+/// One level: the operator with constrained DOFs decoupled, its mask and smoother.
+pub struct Level {
+    pub a: BlockSparseMatrix,
+    pub fixed: Vec<bool>,
+    pub smoother: Chebyshev,
+}
+
+/// Level operators from the finest down to level 0 (index = lattice level).
+pub struct LevelOperators {
+    pub levels: Vec<Level>,
+}
+
+impl LevelOperators {
+    /// Builds every level from the fine system `fine` (pattern + values) and the fine
+    /// fixed mask.
+    pub fn new(hierarchy: &Hierarchy, fine: BlockSparseMatrix, fine_fixed: &[bool], params: &MultigridParams) -> Self {
+        let nl = hierarchy.levels.len();
+        let mut levels: Vec<Option<Level>> = (0..nl).map(|_| None).collect();
+        let (a, fixed) = masked_level_matrix(fine, fine_fixed.to_vec());
+        levels[nl - 1] = Some(Level { smoother: Chebyshev::new(&a, params), a, fixed });
+        for l in (1..nl).rev() {
+            let fine_level = levels[l].as_ref().expect("built");
+            let coarse_fixed = coarse_mask(hierarchy, l, &fine_level.fixed);
+            let (a, fixed) = galerkin_product(hierarchy, l, &fine_level.a, &fine_level.fixed, coarse_fixed);
+            levels[l - 1] = Some(Level { smoother: Chebyshev::new(&a, params), a, fixed });
+        }
+        Self { levels: levels.into_iter().map(|l| l.expect("built")).collect() }
+    }
+
+    /// Bytes held by the level matrices (excluding the finest).
+    pub fn coarse_bytes(&self) -> usize {
+        self.levels[..self.levels.len() - 1].iter().map(|l| l.a.bytes() + l.smoother.bytes()).sum()
+    }
+}
+
+/// A coarse DOF is fixed when its copy on the finer level is fixed.
+fn coarse_mask(hierarchy: &Hierarchy, l: usize, fine_fixed: &[bool]) -> Vec<bool> {
+    let fine = &hierarchy.levels[l];
+    let coarse = &hierarchy.levels[l - 1];
+    let mut mask = vec![false; 3 * coarse.keys.len()];
+    for v in 0..fine.keys.len() {
+        let (a, b) = (fine.parent_ptr[v] as usize, fine.parent_ptr[v + 1] as usize);
+        if b - a == 1 {
+            let p = fine.parent_idx[a] as usize;
+            for c in 0..3 {
+                mask[3 * p + c] = fine_fixed[3 * v + c];
+            }
+        }
+    }
+    mask
+}
+
+/// `y_l += P̃ x_{l−1}` (prolongation, masked on fixed fine DOFs).
+pub fn prolongate_add(hierarchy: &Hierarchy, l: usize, coarse: &[f64], fine: &mut [f64], fine_fixed: &[bool]) {
+    use rayon::prelude::*;
+    let lv = &hierarchy.levels[l];
+    fine.par_chunks_mut(3).enumerate().for_each(|(v, y)| {
+        let (a, b) = (lv.parent_ptr[v] as usize, lv.parent_ptr[v + 1] as usize);
+        let mut s = [0.0; 3];
+        for e in a..b {
+            let p = 3 * lv.parent_idx[e] as usize;
+            let w = lv.parent_w[e];
+            s[0] += w * coarse[p];
+            s[1] += w * coarse[p + 1];
+            s[2] += w * coarse[p + 2];
+        }
+        for c in 0..3 {
+            if !fine_fixed[3 * v + c] {
+                y[c] += s[c];
+            }
+        }
+    });
+}
+
+/// `x_{l−1} = P̃ᵀ r_l` (restriction), masked on fixed DOFs of both levels.
+pub fn restrict(hierarchy: &Hierarchy, l: usize, fine: &[f64], fine_fixed: &[bool], coarse: &mut [f64], coarse_fixed: &[bool]) {
+    let lv = &hierarchy.levels[l];
+    coarse.iter_mut().for_each(|x| *x = 0.0);
+    for v in 0..lv.keys.len() {
+        let r = [
+            if fine_fixed[3 * v] { 0.0 } else { fine[3 * v] },
+            if fine_fixed[3 * v + 1] { 0.0 } else { fine[3 * v + 1] },
+            if fine_fixed[3 * v + 2] { 0.0 } else { fine[3 * v + 2] },
+        ];
+        for e in lv.parent_ptr[v] as usize..lv.parent_ptr[v + 1] as usize {
+            let p = 3 * lv.parent_idx[e] as usize;
+            let w = lv.parent_w[e];
+            coarse[p] += w * r[0];
+            coarse[p + 1] += w * r[1];
+            coarse[p + 2] += w * r[2];
+        }
+    }
+    for (x, &f) in coarse.iter_mut().zip(coarse_fixed) {
+        if f {
+            *x = 0.0;
+        }
+    }
+}
+
+/// V-cycle preconditioner.
+pub struct Multigrid {
+    ops: LevelOperators,
+    coarsest: usize,
+    coarse: DirectSolver,
+    params: MultigridParams,
+    work: Vec<[Vec<f64>; 3]>,
+}
+
+impl Multigrid {
+    pub fn new(ops: LevelOperators, params: MultigridParams) -> Self {
+        let nl = ops.levels.len();
+        let mut coarsest = 0;
+        for l in 0..nl {
+            if ops.levels[l].a.n * 3 <= params.coarse_max_dofs {
+                coarsest = l;
+            }
+        }
+        let ca = &ops.levels[coarsest].a;
+        let trip = ca.triplets(&[(1.0, &ca.vals)]);
+        let n = 3 * ca.n;
+        let coarse = DirectSolver::new(n, &trip, &vec![false; n]).unwrap_or_else(|_| {
+            // Semi-definite coarsest operator (e.g. a free body): regularize slightly.
+            let dmax = (0..n).filter_map(|i| trip.iter().find(|t| t.0 == i && t.1 == i).map(|t| t.2)).fold(0.0f64, f64::max);
+            let mut t2 = trip.clone();
+            for i in 0..n {
+                t2.push((i, i, 1e-10 * dmax.max(1e-300)));
+            }
+            DirectSolver::new(n, &t2, &vec![false; n]).expect("regularized coarsest operator is positive definite")
+        });
+        let work = ops.levels.iter().map(|l| [vec![0.0; 3 * l.a.n], vec![0.0; 3 * l.a.n], vec![0.0; 3 * l.a.n]]).collect();
+        Self { ops, coarsest, coarse, params, work }
+    }
+
+    pub fn coarsest_level(&self) -> usize {
+        self.coarsest
+    }
+
+    pub fn operators(&self) -> &LevelOperators {
+        &self.ops
+    }
+
+    /// `x = V(b)` on level `l`, from a zero initial guess; `b` is in `work[l][0]`,
+    /// the result is left in `work[l][1]`.
+    fn vcycle(&mut self, hierarchy: &Hierarchy, l: usize) {
+        if l == self.coarsest {
+            let [b, x, _] = &mut self.work[l];
+            let fixed = vec![false; b.len()];
+            let a = &self.ops.levels[l].a;
+            let mut apply = |p: &[f64], q: &mut [f64]| a.apply(p, q);
+            x.iter_mut().for_each(|v| *v = 0.0);
+            self.coarse.solve(&mut apply, b, x, &fixed);
+            return;
+        }
+        let degree = self.params.smoother_degree;
+        {
+            let level = &self.ops.levels[l];
+            let [b, x, r] = &mut self.work[l];
+            x.iter_mut().for_each(|v| *v = 0.0);
+            level.smoother.smooth(&level.a, b, x, r, degree);
+            // r = b − A x
+            level.a.apply(x, r);
+            for i in 0..r.len() {
+                r[i] = b[i] - r[i];
+            }
+        }
+        {
+            let (lo, hi) = self.work.split_at_mut(l);
+            let fine_fixed = &self.ops.levels[l].fixed;
+            let coarse_fixed = &self.ops.levels[l - 1].fixed;
+            restrict(hierarchy, l, &hi[0][2], fine_fixed, &mut lo[l - 1][0], coarse_fixed);
+        }
+        self.vcycle(hierarchy, l - 1);
+        {
+            let (lo, hi) = self.work.split_at_mut(l);
+            prolongate_add(hierarchy, l, &lo[l - 1][1], &mut hi[0][1], &self.ops.levels[l].fixed);
+        }
+        let level = &self.ops.levels[l];
+        let [b, x, r] = &mut self.work[l];
+        level.smoother.smooth(&level.a, b, x, r, degree);
+    }
+
+    /// Binds the hierarchy for use as a CG preconditioner.
+    pub fn with<'a>(&'a mut self, hierarchy: &'a Hierarchy) -> WithHierarchy<'a, Self> {
+        WithHierarchy { inner: self, hierarchy }
+    }
+
+    fn apply_vcycle(&mut self, hierarchy: &Hierarchy, r: &[f64], z: &mut [f64]) {
+        let top = self.ops.levels.len() - 1;
+        let fixed = &self.ops.levels[top].fixed;
+        for (i, (w, &x)) in self.work[top][0].iter_mut().zip(r).enumerate() {
+            *w = if fixed[i] { 0.0 } else { x };
+        }
+        self.vcycle(hierarchy, top);
+        z.copy_from_slice(&self.work[top][1]);
+    }
+}
+
+/// A multilevel preconditioner bound to its hierarchy.
+pub struct WithHierarchy<'a, T> {
+    inner: &'a mut T,
+    hierarchy: &'a Hierarchy,
+}
+
+impl Preconditioner for WithHierarchy<'_, Multigrid> {
+    fn apply(&mut self, r: &[f64], z: &mut [f64]) {
+        self.inner.apply_vcycle(self.hierarchy, r, z)
+    }
+}
+
+impl Preconditioner for WithHierarchy<'_, Bpx> {
+    fn apply(&mut self, r: &[f64], z: &mut [f64]) {
+        self.inner.apply_bpx(self.hierarchy, r, z)
+    }
+}
+
+/// The BPX preconditioner with (block-)diagonal scaling on every level.
+pub struct Bpx {
+    inv_diag: Vec<Vec<[f64; 9]>>,
+    fixed: Vec<Vec<bool>>,
+    r: Vec<Vec<f64>>,
+    z: Vec<Vec<f64>>,
+}
+
+impl Bpx {
+    /// `block = true` scales by inverse 3×3 diagonal blocks, otherwise by the scalar diagonal.
+    pub fn new(ops: &LevelOperators, block: bool) -> Self {
+        let inv_diag = ops
+            .levels
+            .iter()
+            .map(|l| {
+                let d = l.a.diagonal_blocks(&[(1.0, &l.a.vals)]);
+                d.iter()
+                    .map(|b| if block { smoother::invert3(b) } else { [1.0 / b[0], 0.0, 0.0, 0.0, 1.0 / b[4], 0.0, 0.0, 0.0, 1.0 / b[8]] })
+                    .collect()
+            })
+            .collect();
+        let fixed = ops.levels.iter().map(|l| l.fixed.clone()).collect();
+        let r = ops.levels.iter().map(|l| vec![0.0; 3 * l.a.n]).collect();
+        let z = ops.levels.iter().map(|l| vec![0.0; 3 * l.a.n]).collect();
+        Self { inv_diag, fixed, r, z }
+    }
+
+    pub fn with<'a>(&'a mut self, hierarchy: &'a Hierarchy) -> WithHierarchy<'a, Self> {
+        WithHierarchy { inner: self, hierarchy }
+    }
+
+    fn apply_bpx(&mut self, hierarchy: &Hierarchy, r: &[f64], z: &mut [f64]) {
+        let nl = self.r.len();
+        self.r[nl - 1].copy_from_slice(r);
+        for l in (1..nl).rev() {
+            let (lo, hi) = self.r.split_at_mut(l);
+            restrict(hierarchy, l, &hi[0], &self.fixed[l], &mut lo[l - 1], &self.fixed[l - 1]);
+        }
+        for l in 0..nl {
+            let (rl, zl, d, fx) = (&self.r[l], &mut self.z[l], &self.inv_diag[l], &self.fixed[l]);
+            for (i, b) in d.iter().enumerate() {
+                let (x0, x1, x2) = (rl[3 * i], rl[3 * i + 1], rl[3 * i + 2]);
+                zl[3 * i] = b[0] * x0 + b[1] * x1 + b[2] * x2;
+                zl[3 * i + 1] = b[3] * x0 + b[4] * x1 + b[5] * x2;
+                zl[3 * i + 2] = b[6] * x0 + b[7] * x1 + b[8] * x2;
+            }
+            for (x, &f) in zl.iter_mut().zip(fx) {
+                if f {
+                    *x = 0.0;
+                }
+            }
+            if l > 0 {
+                let (lo, hi) = self.z.split_at_mut(l);
+                prolongate_add(hierarchy, l, &lo[l - 1], &mut hi[0], &self.fixed[l]);
+            }
+        }
+        z.copy_from_slice(&self.z[nl - 1]);
+    }
+}

@@ -1,0 +1,110 @@
+//! Chebyshev smoother on `D⁻¹ A` (block Jacobi `D`).
+//!
+//! For the interval `[a, b]` of `D⁻¹A` eigenvalues to damp (`b = 1.1 λ_max` estimated by
+//! power iteration, `a = range · b`), `k` steps of the Chebyshev recurrence
+//! `x += d`, `d ← ρ_k ρ_{k−1} d + (2ρ_k/δ) D⁻¹ (b − A x)` with `θ = (a+b)/2`, `δ = (b−a)/2`,
+//! `ρ_k = 1 / (2θ/δ − ρ_{k−1})`, `ρ_0 = δ/θ`, apply a fixed polynomial in `D⁻¹A`, which keeps
+//! a V-cycle that uses it before and after the coarse correction symmetric.
+
+use super::MultigridParams;
+use crate::assembly::BlockSparseMatrix;
+
+pub fn invert3(d: &[f64; 9]) -> [f64; 9] {
+    let m = nalgebra::Matrix3::from_row_slice(d);
+    match m.try_inverse() {
+        Some(i) => {
+            let mut o = [0.0; 9];
+            for p in 0..3 {
+                for q in 0..3 {
+                    o[3 * p + q] = i[(p, q)];
+                }
+            }
+            o
+        }
+        None => {
+            let s = |x: f64| if x.abs() > 0.0 { 1.0 / x } else { 0.0 };
+            [s(d[0]), 0.0, 0.0, 0.0, s(d[4]), 0.0, 0.0, 0.0, s(d[8])]
+        }
+    }
+}
+
+#[inline]
+fn apply_blocks(inv: &[[f64; 9]], r: &[f64], z: &mut [f64]) {
+    for (i, b) in inv.iter().enumerate() {
+        let (x0, x1, x2) = (r[3 * i], r[3 * i + 1], r[3 * i + 2]);
+        z[3 * i] = b[0] * x0 + b[1] * x1 + b[2] * x2;
+        z[3 * i + 1] = b[3] * x0 + b[4] * x1 + b[5] * x2;
+        z[3 * i + 2] = b[6] * x0 + b[7] * x1 + b[8] * x2;
+    }
+}
+
+pub struct Chebyshev {
+    pub inv_diag: Vec<[f64; 9]>,
+    pub lambda_max: f64,
+    pub lower: f64,
+    pub upper: f64,
+}
+
+impl Chebyshev {
+    pub fn new(a: &BlockSparseMatrix, params: &MultigridParams) -> Self {
+        let inv_diag: Vec<[f64; 9]> = a.diagonal_blocks(&[(1.0, &a.vals)]).iter().map(invert3).collect();
+        let n = 3 * a.n;
+        // Power iteration on D⁻¹A from a deterministic, non-smooth start.
+        let mut x: Vec<f64> = (0..n).map(|i| 1.0 + ((i * 2654435761) % 1000) as f64 / 1000.0).collect();
+        let mut y = vec![0.0; n];
+        let mut z = vec![0.0; n];
+        let mut lambda = 1.0;
+        for _ in 0..params.power_iterations.max(1) {
+            let nx = x.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if nx == 0.0 {
+                break;
+            }
+            x.iter_mut().for_each(|v| *v /= nx);
+            a.apply(&x, &mut y);
+            apply_blocks(&inv_diag, &y, &mut z);
+            lambda = x.iter().zip(&z).map(|(a, b)| a * b).sum::<f64>();
+            std::mem::swap(&mut x, &mut z);
+        }
+        let upper = 1.1 * lambda.max(1e-12);
+        Self { inv_diag, lambda_max: lambda, lower: params.smoothing_range * upper, upper }
+    }
+
+    /// `degree` Chebyshev steps on `A x = b` from the current `x`; `r` is scratch.
+    pub fn smooth(&self, a: &BlockSparseMatrix, b: &[f64], x: &mut [f64], r: &mut [f64], degree: usize) {
+        let n = b.len();
+        let theta = 0.5 * (self.upper + self.lower);
+        let delta = 0.5 * (self.upper - self.lower);
+        let sigma = theta / delta;
+        let mut rho_old = 1.0 / sigma;
+        let mut d = vec![0.0; n];
+        let mut res = vec![0.0; n];
+        a.apply(x, r);
+        for i in 0..n {
+            res[i] = b[i] - r[i];
+        }
+        apply_blocks(&self.inv_diag, &res, &mut d);
+        d.iter_mut().for_each(|v| *v /= theta);
+        for k in 0..degree {
+            for i in 0..n {
+                x[i] += d[i];
+            }
+            if k + 1 == degree {
+                break;
+            }
+            a.apply(x, r);
+            for i in 0..n {
+                res[i] = b[i] - r[i];
+            }
+            apply_blocks(&self.inv_diag, &res, r);
+            let rho = 1.0 / (2.0 * sigma - rho_old);
+            for i in 0..n {
+                d[i] = rho * rho_old * d[i] + 2.0 * rho / delta * r[i];
+            }
+            rho_old = rho;
+        }
+    }
+
+    pub fn bytes(&self) -> usize {
+        self.inv_diag.len() * 72
+    }
+}
