@@ -188,12 +188,24 @@ def cmd_simulate(args) -> int:
 
 # ---------------------------------------------------------------- bench
 
-def cmd_bench(args) -> int:
-    if args.which == "paper":
-        from .bench import paper
+# Each benchmark is a module of octoflex.bench with `add_arguments(parser)` and `main(args)`.
+BENCHMARKS = {
+    "paper": "the paper's Table 1 / Figure 5 on the cube beam, with the multilevel rows",
+    "realtime": "implicit steps per second of the liver and the beam at 1 % error and at 10 iterations",
+    "peers": "the static cantilever against scikit-fem + scipy / pyamg (and warp.fem where it installs)",
+    "kernels": "operator application against this machine's triad bandwidth and FLOP rate; bytes per cell",
+    "soak": "a long run of the demo body with random pushes: finite, bounded, memory flat",
+}
 
-        return paper.main(args)
-    raise SystemExit(f"unknown benchmark {args.which!r}")
+
+def _bench_module(name: str):
+    import importlib
+
+    return importlib.import_module(f"octoflex.bench.{name}")
+
+
+def cmd_bench(args) -> int:
+    return _bench_module(args.which).main(args)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -220,13 +232,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", help="write a summary (per-step statistics, probes) to this file")
     s.set_defaults(func=cmd_simulate)
 
-    b = sub.add_parser("bench", help="benchmarks that print tables")
-    b.add_argument("which", choices=["paper"])
-    b.add_argument("--json", help="write the results as JSON")
-    b.add_argument("--plot", help="write a PNG plot")
-    b.add_argument("--max-level", type=int, default=4, help="largest beam level (4 = 4096 elements, 5 = 32768)")
-    b.add_argument("--quiet", action="store_true")
-    b.set_defaults(func=cmd_bench)
+    b = sub.add_parser("bench", help="benchmarks that print tables (and write --json / --plot)")
+    bsub = b.add_subparsers(dest="which", required=True)
+    for name, help_text in BENCHMARKS.items():
+        import importlib.util
+
+        if importlib.util.find_spec(f"octoflex.bench.{name}") is None:  # not in this version
+            continue
+        module = _bench_module(name)
+        bp = bsub.add_parser(name, help=help_text, description=help_text)
+        bp.add_argument("--json", help="write the results as JSON to this file")
+        bp.add_argument("--quiet", action="store_true", help="no progress lines")
+        module.add_arguments(bp)
+        bp.set_defaults(func=cmd_bench)
     return p
 
 

@@ -469,6 +469,20 @@ impl Simulation {
         })
     }
 
+    /// The next step's CG initial guess, float64 (n, 3) (the last velocity change).
+    #[getter]
+    fn warm_start<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        flat_to_array2(py, self.inner.warm_start())
+    }
+
+    /// Sets the next step's CG initial guess, float64 (n, 3) (``set_state`` zeroes it).
+    fn set_warm_start(&mut self, py: Python<'_>, values: PyReadonlyArray2<'_, f64>) -> PyResult<()> {
+        guard(py, || {
+            let w: Vec<f64> = rows3(&values, "values")?.into_iter().flatten().collect();
+            Ok(self.inner.set_warm_start(&w)?)
+        })
+    }
+
     /// Zero displacement and velocity, time 0 (constraints and loads are kept).
     fn reset(&mut self) {
         self.inner.reset()

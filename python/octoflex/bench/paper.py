@@ -179,6 +179,11 @@ def plot(rows: list[dict], path: str) -> None:
     fig.savefig(path, dpi=110)
 
 
+def add_arguments(parser) -> None:
+    parser.add_argument("--plot", help="write the Figure 5 plot (PNG) to this file")
+    parser.add_argument("--max-level", type=int, default=4, help="largest beam level (4 = 4096 elements, 5 = 32768)")
+
+
 def main(args) -> int:
     rows = run(args.max_level, progress=not args.quiet)
     print("Paper Table 1 / Figure 5 reproduction: unit cube beam, fixed face x = 0, plain CG from zero")

@@ -8,7 +8,7 @@
 use super::constraints::Constraints;
 use super::loads::{resolve, PointLoad, Spring, SpringId};
 use super::preconditioners::{Basis, BlockJacobi, HierarchicalPreconditioner};
-use crate::assembly::Operators;
+use crate::assembly::{MatrixFreeOperator, Operators};
 use crate::fem::{Material, MaterialError};
 use crate::geometry::embedding::embed_point;
 use crate::geometry::octree::Body;
@@ -30,6 +30,8 @@ pub enum SimulationError {
     NoConvergence { residual: f64, iterations: usize, tolerance: f64 },
     #[error("time step must be a finite number > 0 (s), got {0}; 0.01 is a good start")]
     TimeStep(f64),
+    #[error("{what} must have {expected} values (3 per node), got {got}")]
+    StateLength { what: &'static str, expected: usize, got: usize },
     #[error("{what} must be finite, got {value:?}")]
     NonFinite { what: &'static str, value: Vec<f64> },
     #[error("node index {index} is out of range: the body has {nodes} nodes")]
@@ -93,6 +95,8 @@ pub struct Simulation {
     body: Arc<Body>,
     material: Material,
     ops: Operators,
+    /// Matrix-free `a K + b M` of the fine cells (the fast path of every CG iteration).
+    matrix_free: MatrixFreeOperator,
     constraints: Constraints,
     gravity: [f64; 3],
     gravity_unit: Vec<f64>,
@@ -126,12 +130,14 @@ impl Simulation {
     pub fn new(body: Arc<Body>, material: Material) -> Result<Self, SimulationError> {
         material.validate()?;
         let ops = Operators::assemble(&body, &material);
+        let matrix_free = MatrixFreeOperator::new(&body, &material);
         let n = body.node_count();
         let gravity_unit = gravity_per_unit(&body, material.density);
         let node_coef = body.hierarchy.fine_node_coefficients();
         Ok(Self {
             material,
             ops,
+            matrix_free,
             constraints: Constraints::new(n),
             gravity: [0.0; 3],
             gravity_unit,
@@ -179,6 +185,7 @@ impl Simulation {
     pub fn set_material(&mut self, material: Material) -> Result<(), SimulationError> {
         material.validate()?;
         self.ops = Operators::assemble(&self.body, &material);
+        self.matrix_free = MatrixFreeOperator::new(&self.body, &material);
         self.gravity_unit = gravity_per_unit(&self.body, material.density);
         self.material = material;
         self.system_version += 1;
@@ -201,6 +208,24 @@ impl Simulation {
         self.u.copy_from_slice(u);
         self.v.copy_from_slice(v);
         self.time = time;
+        self.last_dv.iter_mut().for_each(|x| *x = 0.0);
+        Ok(())
+    }
+
+    /// The initial guess of the next step's CG (the last step's velocity change).
+    /// Part of the state: restoring it makes a resumed run bit-for-bit identical.
+    pub fn warm_start(&self) -> &[f64] {
+        &self.last_dv
+    }
+
+    /// Sets the next step's CG initial guess (`3 n` values; [`set_state`](Self::set_state)
+    /// zeroes it).
+    pub fn set_warm_start(&mut self, w: &[f64]) -> Result<(), SimulationError> {
+        check_finite("warm start", w)?;
+        if w.len() != self.last_dv.len() {
+            return Err(SimulationError::StateLength { what: "warm start", expected: self.last_dv.len(), got: w.len() });
+        }
+        self.last_dv.copy_from_slice(w);
         Ok(())
     }
 
@@ -405,12 +430,7 @@ impl Simulation {
 
     /// `y = c_m M x + c_k K x + c_s K_springs x`.
     fn apply_system(&self, cm: f64, ck: f64, cs: f64, x: &[f64], y: &mut [f64]) {
-        let k = &self.ops.stiffness;
-        if cm == 0.0 {
-            k.apply_combined(&[(ck, &k.vals)], x, y);
-        } else {
-            k.apply_combined(&[(ck, &k.vals), (cm, &self.ops.mass)], x, y);
-        }
+        self.matrix_free.apply_combined(ck, cm, x, y);
         if cs != 0.0 {
             for s in self.springs.iter().flatten() {
                 s.apply_add(cs, x, y);
@@ -542,7 +562,10 @@ impl Simulation {
             Basis::Bpx | Basis::Multigrid => {
                 let h = &this.body.hierarchy;
                 match cache.as_mut().map(|c| &mut c.pre) {
-                    Some(MultilevelPre::Mg(mg)) => pcg(&mut apply, &mut mg.with(h), b, x, fixed, &params, monitor),
+                    Some(MultilevelPre::Mg(mg)) => {
+                        let fine = |p: &[f64], q: &mut [f64]| this.apply_system(cm, ck, cs, p, q);
+                        pcg(&mut apply, &mut mg.with_fine(h, &fine), b, x, fixed, &params, monitor)
+                    }
                     Some(MultilevelPre::Bpx(bpx)) => pcg(&mut apply, &mut bpx.with(h), b, x, fixed, &params, monitor),
                     None => unreachable!("prepared above"),
                 }
@@ -561,7 +584,14 @@ impl Simulation {
     }
 
     /// As [`solve_static`](Self::solve_static), calling `monitor(k, u_k)` every iteration.
-    pub fn solve_static_monitored(&mut self, monitor: Option<&mut dyn FnMut(usize, &[f64])>) -> Result<StaticInfo, SimulationError> {
+    pub fn solve_static_monitored(&mut self, monitor: Option<&mut (dyn FnMut(usize, &[f64]) + Send)>) -> Result<StaticInfo, SimulationError> {
+        // The whole solve runs on a rayon worker: its many short parallel loops then fork
+        // within the pool instead of each being injected from (and waited on by) an
+        // outside thread, which costs more than the loops themselves on small bodies.
+        rayon::scope(|_| self.solve_static_on_pool(monitor.map(|m| m as &mut dyn FnMut(usize, &[f64]))))
+    }
+
+    fn solve_static_on_pool(&mut self, monitor: Option<&mut dyn FnMut(usize, &[f64])>) -> Result<StaticInfo, SimulationError> {
         let t0 = Instant::now();
         let f = self.external_force();
         let mut x = self.u.clone();
@@ -614,6 +644,11 @@ impl Simulation {
         if !(dt.is_finite() && dt > 0.0) {
             return Err(SimulationError::TimeStep(dt));
         }
+        // On a rayon worker, as in `solve_static_monitored`.
+        rayon::scope(|_| self.step_on_pool(dt))
+    }
+
+    fn step_on_pool(&mut self, dt: f64) -> Result<StepInfo, SimulationError> {
         let t0 = Instant::now();
         let (alpha, beta) = (self.material.rayleigh_stiffness, self.material.rayleigh_mass);
         let n = self.u.len();

@@ -52,7 +52,19 @@ pub struct Level {
     pub a: BlockSparseMatrix,
     pub fixed: Vec<bool>,
     pub smoother: Chebyshev,
+    /// Diagonal entry kept on each DOF of the masked operator (used where it is fixed).
+    pub diag: Vec<f64>,
 }
+
+impl Level {
+    fn new(a: BlockSparseMatrix, fixed: Vec<bool>, params: &MultigridParams) -> Self {
+        let diag = a.diagonal_blocks(&[(1.0, &a.vals)]).iter().flat_map(|b| [b[0], b[4], b[8]]).collect();
+        Self { smoother: Chebyshev::new(&a, params), a, fixed, diag }
+    }
+}
+
+/// An operator `q = A p` given as a function, e.g. a matrix-free fine level.
+pub type OperatorFn<'a> = &'a (dyn Fn(&[f64], &mut [f64]) + 'a);
 
 /// Level operators from the finest down to level 0 (index = lattice level).
 pub struct LevelOperators {
@@ -66,12 +78,12 @@ impl LevelOperators {
         let nl = hierarchy.levels.len();
         let mut levels: Vec<Option<Level>> = (0..nl).map(|_| None).collect();
         let (a, fixed) = masked_level_matrix(fine, fine_fixed.to_vec());
-        levels[nl - 1] = Some(Level { smoother: Chebyshev::new(&a, params), a, fixed });
+        levels[nl - 1] = Some(Level::new(a, fixed, params));
         for l in (1..nl).rev() {
             let fine_level = levels[l].as_ref().expect("built");
             let coarse_fixed = coarse_mask(hierarchy, l, &fine_level.fixed);
             let (a, fixed) = galerkin_product(hierarchy, l, &fine_level.a, &fine_level.fixed, coarse_fixed);
-            levels[l - 1] = Some(Level { smoother: Chebyshev::new(&a, params), a, fixed });
+            levels[l - 1] = Some(Level::new(a, fixed, params));
         }
         Self { levels: levels.into_iter().map(|l| l.expect("built")).collect() }
     }
@@ -103,7 +115,7 @@ fn coarse_mask(hierarchy: &Hierarchy, l: usize, fine_fixed: &[bool]) -> Vec<bool
 pub fn prolongate_add(hierarchy: &Hierarchy, l: usize, coarse: &[f64], fine: &mut [f64], fine_fixed: &[bool]) {
     use rayon::prelude::*;
     let lv = &hierarchy.levels[l];
-    fine.par_chunks_mut(3).enumerate().for_each(|(v, y)| {
+    fine.par_chunks_mut(3).enumerate().with_min_len(1024).for_each(|(v, y)| {
         let (a, b) = (lv.parent_ptr[v] as usize, lv.parent_ptr[v + 1] as usize);
         let mut s = [0.0; 3];
         for e in a..b {
@@ -153,6 +165,8 @@ pub struct Multigrid {
     coarse: DirectSolver,
     params: MultigridParams,
     work: Vec<[Vec<f64>; 3]>,
+    /// Scratch for the masked fine operator.
+    masked: Vec<f64>,
 }
 
 impl Multigrid {
@@ -177,7 +191,8 @@ impl Multigrid {
             DirectSolver::new(n, &t2, &vec![false; n]).expect("regularized coarsest operator is positive definite")
         });
         let work = ops.levels.iter().map(|l| [vec![0.0; 3 * l.a.n], vec![0.0; 3 * l.a.n], vec![0.0; 3 * l.a.n]]).collect();
-        Self { ops, coarsest, coarse, params, work }
+        let masked = vec![0.0; 3 * ops.levels[nl - 1].a.n];
+        Self { ops, coarsest, coarse, params, work, masked }
     }
 
     pub fn coarsest_level(&self) -> usize {
@@ -189,8 +204,9 @@ impl Multigrid {
     }
 
     /// `x = V(b)` on level `l`, from a zero initial guess; `b` is in `work[l][0]`,
-    /// the result is left in `work[l][1]`.
-    fn vcycle(&mut self, hierarchy: &Hierarchy, l: usize) {
+    /// the result is left in `work[l][1]`. On the finest level `fine` (the unmasked
+    /// operator, e.g. matrix-free) replaces the assembled matrix when given.
+    fn vcycle(&mut self, hierarchy: &Hierarchy, l: usize, fine: Option<OperatorFn<'_>>) {
         if l == self.coarsest {
             let [b, x, _] = &mut self.work[l];
             let fixed = vec![false; b.len()];
@@ -201,13 +217,15 @@ impl Multigrid {
             return;
         }
         let degree = self.params.smoother_degree;
+        let top = l + 1 == self.ops.levels.len();
         {
             let level = &self.ops.levels[l];
             let [b, x, r] = &mut self.work[l];
+            let mut apply = level_operator(level, if top { fine } else { None }, &mut self.masked);
             x.iter_mut().for_each(|v| *v = 0.0);
-            level.smoother.smooth(&level.a, b, x, r, degree);
+            level.smoother.smooth(&mut apply, b, x, r, degree, true);
             // r = b − A x
-            level.a.apply(x, r);
+            apply(x, r);
             for i in 0..r.len() {
                 r[i] = b[i] - r[i];
             }
@@ -218,28 +236,36 @@ impl Multigrid {
             let coarse_fixed = &self.ops.levels[l - 1].fixed;
             restrict(hierarchy, l, &hi[0][2], fine_fixed, &mut lo[l - 1][0], coarse_fixed);
         }
-        self.vcycle(hierarchy, l - 1);
+        self.vcycle(hierarchy, l - 1, None);
         {
             let (lo, hi) = self.work.split_at_mut(l);
             prolongate_add(hierarchy, l, &lo[l - 1][1], &mut hi[0][1], &self.ops.levels[l].fixed);
         }
         let level = &self.ops.levels[l];
         let [b, x, r] = &mut self.work[l];
-        level.smoother.smooth(&level.a, b, x, r, degree);
+        let mut apply = level_operator(level, if top { fine } else { None }, &mut self.masked);
+        level.smoother.smooth(&mut apply, b, x, r, degree, false);
     }
 
     /// Binds the hierarchy for use as a CG preconditioner.
     pub fn with<'a>(&'a mut self, hierarchy: &'a Hierarchy) -> WithHierarchy<'a, Self> {
-        WithHierarchy { inner: self, hierarchy }
+        WithHierarchy { inner: self, hierarchy, fine: None }
     }
 
-    fn apply_vcycle(&mut self, hierarchy: &Hierarchy, r: &[f64], z: &mut [f64]) {
+    /// As [`with`](Self::with), applying the finest level through `fine` (`q = A p` of the
+    /// unmasked fine system, the one the multigrid was built from) instead of its assembled
+    /// matrix: the matrix-free kernel is several times faster than the block-sparse one.
+    pub fn with_fine<'a>(&'a mut self, hierarchy: &'a Hierarchy, fine: OperatorFn<'a>) -> WithHierarchy<'a, Self> {
+        WithHierarchy { inner: self, hierarchy, fine: Some(fine) }
+    }
+
+    fn apply_vcycle(&mut self, hierarchy: &Hierarchy, r: &[f64], z: &mut [f64], fine: Option<OperatorFn<'_>>) {
         let top = self.ops.levels.len() - 1;
         let fixed = &self.ops.levels[top].fixed;
         for (i, (w, &x)) in self.work[top][0].iter_mut().zip(r).enumerate() {
             *w = if fixed[i] { 0.0 } else { x };
         }
-        self.vcycle(hierarchy, top);
+        self.vcycle(hierarchy, top, fine);
         z.copy_from_slice(&self.work[top][1]);
     }
 }
@@ -248,11 +274,31 @@ impl Multigrid {
 pub struct WithHierarchy<'a, T> {
     inner: &'a mut T,
     hierarchy: &'a Hierarchy,
+    fine: Option<OperatorFn<'a>>,
+}
+
+/// `q = A_l p` of a level with its fixed DOFs decoupled: the assembled (already masked)
+/// matrix, or `fine` wrapped as `Π A Π p + diag·(I − Π) p`.
+fn level_operator<'b>(level: &'b Level, fine: Option<OperatorFn<'b>>, scratch: &'b mut Vec<f64>) -> impl FnMut(&[f64], &mut [f64]) + 'b {
+    move |p: &[f64], q: &mut [f64]| match fine {
+        None => level.a.apply(p, q),
+        Some(f) => {
+            for ((s, &x), &fx) in scratch.iter_mut().zip(p).zip(&level.fixed) {
+                *s = if fx { 0.0 } else { x };
+            }
+            f(scratch, q);
+            for i in 0..q.len() {
+                if level.fixed[i] {
+                    q[i] = level.diag[i] * p[i];
+                }
+            }
+        }
+    }
 }
 
 impl Preconditioner for WithHierarchy<'_, Multigrid> {
     fn apply(&mut self, r: &[f64], z: &mut [f64]) {
-        self.inner.apply_vcycle(self.hierarchy, r, z)
+        self.inner.apply_vcycle(self.hierarchy, r, z, self.fine)
     }
 }
 
@@ -290,7 +336,7 @@ impl Bpx {
     }
 
     pub fn with<'a>(&'a mut self, hierarchy: &'a Hierarchy) -> WithHierarchy<'a, Self> {
-        WithHierarchy { inner: self, hierarchy }
+        WithHierarchy { inner: self, hierarchy, fine: None }
     }
 
     fn apply_bpx(&mut self, hierarchy: &Hierarchy, r: &[f64], z: &mut [f64]) {

@@ -69,8 +69,10 @@ impl Chebyshev {
         Self { inv_diag, lambda_max: lambda, lower: params.smoothing_range * upper, upper }
     }
 
-    /// `degree` Chebyshev steps on `A x = b` from the current `x`; `r` is scratch.
-    pub fn smooth(&self, a: &BlockSparseMatrix, b: &[f64], x: &mut [f64], r: &mut [f64], degree: usize) {
+    /// `degree` Chebyshev steps on `A x = b` from the current `x` (taken as zero when
+    /// `x_is_zero`, which saves one application of `A`); `apply(p, q)` computes `q = A p`,
+    /// `r` is scratch.
+    pub fn smooth(&self, apply: &mut dyn FnMut(&[f64], &mut [f64]), b: &[f64], x: &mut [f64], r: &mut [f64], degree: usize, x_is_zero: bool) {
         let n = b.len();
         let theta = 0.5 * (self.upper + self.lower);
         let delta = 0.5 * (self.upper - self.lower);
@@ -78,9 +80,13 @@ impl Chebyshev {
         let mut rho_old = 1.0 / sigma;
         let mut d = vec![0.0; n];
         let mut res = vec![0.0; n];
-        a.apply(x, r);
-        for i in 0..n {
-            res[i] = b[i] - r[i];
+        if x_is_zero {
+            res.copy_from_slice(b);
+        } else {
+            apply(x, r);
+            for i in 0..n {
+                res[i] = b[i] - r[i];
+            }
         }
         apply_blocks(&self.inv_diag, &res, &mut d);
         d.iter_mut().for_each(|v| *v /= theta);
@@ -91,7 +97,7 @@ impl Chebyshev {
             if k + 1 == degree {
                 break;
             }
-            a.apply(x, r);
+            apply(x, r);
             for i in 0..n {
                 res[i] = b[i] - r[i];
             }
