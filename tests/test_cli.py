@@ -112,3 +112,27 @@ def test_readme_gives_the_two_setup_commands_first():
     text = (ROOT / "README.md").read_text()
     first_code = re.search(r"```(?:sh|bash)?\n(.*?)```", text, re.S).group(1)
     assert "make demo" in first_code and "make test" in first_code
+
+
+def test_bench_realtime_small(tmp_path):
+    out = run("bench", "realtime", "--levels", "3", "--beam-levels", "2", "--bases", "multigrid", "jacobi",
+              "--steps", "6", "--calibration-steps", "3", "--json", tmp_path / "r.json", "--quiet")
+    assert "steps/s at 1 %" in out
+    data = json.loads((tmp_path / "r.json").read_text())
+    for r in data["runs"]:
+        # Every "1 %" run is checked against the exact step: the calibration must hold.
+        assert r["one_percent"]["max_error"] <= 1e-2, r
+        assert r["one_percent"]["steps_per_second"] > 0
+        assert r["ten_iterations"]["max_iterations"] <= 10
+    mg = [r for r in data["runs"] if r["basis"] == "multigrid"]
+    assert mg and all(r["ten_iterations"]["max_error"] < 1e-3 for r in mg)
+
+
+def test_bench_kernels_small(tmp_path):
+    out = run("bench", "kernels", "--beam-levels", "3", "--liver-levels", "--repeats", "3", "--triad-mib", "8",
+              "--json", tmp_path / "k.json", "--quiet")
+    assert "fraction of bound" in out and "Bytes per active fine cell" in out
+    data = json.loads((tmp_path / "k.json").read_text())
+    body = data["bodies"][0]
+    assert body["relative_difference_k_plus_m"] < 1e-12
+    assert data["limits"]["triad_bytes_per_second"] > 0 and data["limits"]["matmul_flops_per_second"] > 0

@@ -367,3 +367,78 @@ impl Bpx {
         z.copy_from_slice(&self.z[nl - 1]);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::octree::{Body, BodyParams, FillSource, RootCube};
+    use crate::{Material, Simulation};
+    use std::sync::Arc;
+
+    fn random(n: usize, seed: u64) -> Vec<f64> {
+        let mut s = seed | 1;
+        (0..n)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                (s >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+            })
+            .collect()
+    }
+
+    fn dot(a: &[f64], b: &[f64]) -> f64 {
+        a.iter().zip(b).map(|(x, y)| x * y).sum()
+    }
+
+    /// The V-cycle and BPX are symmetric positive definite on the free DOFs: for random
+    /// `x, y`, `xᵀ B y = yᵀ B x` and `xᵀ B x > 0` (fixed DOFs are masked to zero).
+    #[test]
+    fn preconditioners_are_symmetric_positive_definite_on_random_vectors() {
+        let p = BodyParams { max_level: 4, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
+        // A half-filled body (cells cut by the box faces) so coarse cells are partial.
+        let body = Arc::new(Body::new(FillSource::Box { lo: [0.0, 0.03, 0.0], hi: [0.97, 0.6, 0.47] }, &p).unwrap());
+        let mut sim = Simulation::new(body.clone(), Material::default()).unwrap();
+        let fixed = sim.nodes_in_box([-1.0; 3], [0.1, 1.0, 1.0]);
+        sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
+        let odd: Vec<usize> = (0..body.node_count()).filter(|i| i % 37 == 5).collect();
+        sim.fix_nodes(&odd, [false, true, false], [0.0; 3]).unwrap();
+        let a = sim.system_matrix(1.0, 1e-3, 0.0);
+        let mask = sim.constraints().fixed.clone();
+        for coarse in [30, 1000] {
+            let params = MultigridParams { coarse_max_dofs: coarse, ..Default::default() };
+            let ops = LevelOperators::new(&body.hierarchy, a.clone(), &mask, &params);
+            let mut bpx = Bpx::new(&ops, true);
+            let mut mg = Multigrid::new(ops, params);
+            let n = mask.len();
+            for trial in 0..5 {
+                let mut x = random(n, 11 + trial);
+                let mut y = random(n, 97 + trial);
+                for i in 0..n {
+                    if mask[i] {
+                        x[i] = 0.0;
+                        y[i] = 0.0;
+                    }
+                }
+                let (mut bx, mut by) = (vec![0.0; n], vec![0.0; n]);
+                for name in ["multigrid", "bpx"] {
+                    {
+                        let mut pre: Box<dyn Preconditioner + '_> =
+                            if name == "multigrid" { Box::new(mg.with(&body.hierarchy)) } else { Box::new(bpx.with(&body.hierarchy)) };
+                        pre.apply(&x, &mut bx);
+                        pre.apply(&y, &mut by);
+                    }
+                    let (xby, ybx, xbx) = (dot(&x, &by), dot(&y, &bx), dot(&x, &bx));
+                    let scale = dot(&x, &x).sqrt() * dot(&bx, &bx).sqrt();
+                    assert!((xby - ybx).abs() <= 1e-10 * scale, "{name} (coarse {coarse}): x'By = {xby:e}, y'Bx = {ybx:e}");
+                    assert!(xbx > 0.0, "{name}: x'Bx = {xbx:e}");
+                    for i in 0..n {
+                        if mask[i] {
+                            assert_eq!(bx[i], 0.0, "{name}: fixed DOF {i} stays zero");
+                        }
+                    }
+                }
+            }
+        }
+    }
+}

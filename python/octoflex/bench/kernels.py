@@ -1,0 +1,103 @@
+"""Kernel benchmark: operator application against this machine's limits, in one run.
+
+The limits are measured first, in the same process and on the same threads: a
+STREAM-style triad ``a = b + s c`` (bytes/s, 24 bytes per element) and a dense f64
+matrix product (faer, ``2 n^3`` flops). Every kernel then gets two model times,
+``bytes / triad_bandwidth`` and ``flops / matmul_rate``; the larger one is the bound
+that binds, and the fraction printed is ``bound / measured`` (1.0 = at the limit).
+The byte and flop models are those of ``octoflex._core.kernel_benchmark`` (every array
+read once, vectors read and written once, ideal caches).
+
+Bodies: the cube beam at 16^3, 32^3 and 64^3 cells and the liver at Nmax 5 and 6 (when
+``../shared/data/liver-smooth.obj`` is present). A second table lists the bytes per
+active fine cell of every data structure.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import octoflex as of
+from octoflex import _core
+
+KERNELS = ("bsr_k", "bsr_k_plus_m", "matrix_free_k", "matrix_free_k_plus_m")
+TARGET_FRACTION = 0.5
+
+
+def bodies(beam_levels, liver_levels):
+    for level in beam_levels:
+        yield f"cube {2**level}^3", of.Body.box_([0, 0, 0], [1, 1, 1], max_level=level, root=([0, 0, 0], 1.0))
+    from .realtime import liver_surface
+
+    surface = liver_surface()
+    if surface is None:
+        if liver_levels:
+            print("liver: ../shared/data/liver-smooth.obj not found: liver rows skipped")
+        return
+    for level in liver_levels:
+        yield f"liver Nmax {level}", of.Body.from_mesh(*surface, max_level=level)
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--beam-levels", type=int, nargs="*", default=[4, 5, 6], help="cube depths (default 4 5 6)")
+    parser.add_argument("--liver-levels", type=int, nargs="*", default=[5, 6], help="liver depths (default 5 6)")
+    parser.add_argument("--repeats", type=int, default=20, help="timed repetitions per kernel (best is reported)")
+    parser.add_argument("--triad-mib", type=float, default=64.0, help="MiB per triad array (default 64)")
+
+
+def main(args) -> int:
+    quiet = getattr(args, "quiet", False)
+    limits = _core.machine_limits(triad_mib=args.triad_mib, matmul_n=1024, repeats=max(3, args.repeats // 2))
+    bw, fl = limits["triad_bytes_per_second"], limits["matmul_flops_per_second"]
+    material = of.Material(young=1e5, poisson=0.3, density=1000.0)
+    rows = []
+    for name, body in bodies(args.beam_levels, args.liver_levels):
+        if not quiet:
+            print(f"  {name}", file=sys.stderr, flush=True)
+        r = _core.kernel_benchmark(body, material, repeats=args.repeats)
+        r["name"] = name
+        rows.append(r)
+    print(f"Machine, measured in this run on {limits['threads']} threads: triad {bw / 1e9:.1f} GB/s, "
+          f"dense f64 product {fl / 1e9:.1f} GFLOP/s (n = {limits['matmul_n']}); "
+          f"matrix-free kernel: {limits['matrix_free_kernel']}")
+    print()
+    print("| body | cells | DOFs | kernel | time ms | GB/s (model) | GFLOP/s (model) | bound | fraction of bound |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    summary = []
+    for r in rows:
+        for k in KERNELS:
+            t = r["kernels"][k]
+            s = t["seconds"]
+            tb, tf = t["bytes"] / bw, t["flops"] / fl
+            bound = "bandwidth" if tb >= tf else "FLOPs"
+            frac = max(tb, tf) / s
+            summary.append({"body": r["name"], "kernel": k, "fraction": frac, "bound": bound})
+            print(f"| {r['name']} | {r['cells']} | {r['dofs']} | {k} | {s * 1e3:.3f} | {t['bytes'] / s / 1e9:.1f} | "
+                  f"{t['flops'] / s / 1e9:.1f} | {bound} | {frac:.2f} |")
+    print()
+    for r in rows:
+        mf, bsr = r["kernels"]["matrix_free_k_plus_m"]["seconds"], r["kernels"]["bsr_k_plus_m"]["seconds"]
+        print(f"{r['name']}: matrix-free K+M is {bsr / mf:.1f}x faster than block-sparse K+M; "
+              f"agreement {r['relative_difference_k_plus_m']:.1e}; tile 2^{r['matrix_free_tile_log2']}; "
+              f"assembly {r['assemble_seconds'] * 1e3:.0f} ms vs matrix-free set-up {r['matrix_free_setup_seconds'] * 1e3:.1f} ms")
+    mf_rows = [s for s in summary if s["kernel"].startswith("matrix_free")]
+    if mf_rows:
+        worst = min(mf_rows, key=lambda s: s["fraction"])
+        print(f"\ntarget: operator application at >= {TARGET_FRACTION:.0%} of the binding limit -> matrix-free worst "
+              f"{worst['fraction']:.0%} ({worst['body']}, {worst['kernel']}, {worst['bound']}-bound): "
+              f"{'met' if worst['fraction'] >= TARGET_FRACTION else 'NOT met'}")
+    print()
+    names = list(rows[0]["bytes_per_cell"]) if rows else []
+    print("Bytes per active fine cell")
+    print()
+    print("| structure | " + " | ".join(r["name"] for r in rows) + " |")
+    print("|---|" + "---|" * len(rows))
+    for n in names:
+        print(f"| {n} | " + " | ".join(f"{r['bytes_per_cell'][n]:.1f}" for r in rows) + " |")
+    print("| total | " + " | ".join(f"{sum(r['bytes_per_cell'].values()):.0f}" for r in rows) + " |")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"limits": limits, "bodies": rows, "summary": summary}, fh, indent=1)
+        print(f"\nwrote {args.json}")
+    return 0

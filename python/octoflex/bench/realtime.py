@@ -1,0 +1,246 @@
+"""Real-time benchmark: implicit Euler steps per second of the liver and the cube beam.
+
+Scenes (dt = 10 ms, implicit Euler, Rayleigh damping):
+
+* **liver**: ``liver-smooth.obj`` from the shared data folder (centimetres, scaled to
+  metres: about 6.4 x 4.9 x 4.4 cm), E = 10 kPa, nu = 0.45, rho = 1000 kg/m^3,
+  alpha = 0.01 s, beta = 0.1 /s; every vertex with x in the first 15 % of the extent
+  fixed; gravity and 0.5 N along -z at the surface vertex of largest x. Octree depth
+  Nmax 4, 5, 6 (skipped with a message when the file is absent).
+* **beam**: the paper's unit cube beam (E = 100 kPa, nu = 0.3), fixed on x = 0, gravity
+  and (0, 0, -10) N at (1, 1, 1), at 8^3, 16^3, 32^3 cells.
+
+Two ways to solve each step:
+
+* **1 %**: CG to a relative-residual tolerance, the loosest of 1e-1, 3e-2, 1e-2, ... whose
+  steps all come within 1 % of the exact step (checked on a calibration run). The
+  *error of a step* is ``|dv - dv*| / |dv*|``, ``dv*`` the step's velocity change solved
+  to 1e-11 from the same state (same displacement, velocity and warm start): the
+  unknown CG solves for, not the accumulated trajectory.
+* **10 iterations**: a fixed budget of 10 CG iterations (tolerance 0), and the error it
+  leaves.
+
+Timed runs contain no reference solves; errors come from a second, untimed run of the
+same (deterministic) trajectory. Steps per second = steps / wall time of the timed run,
+set-up of the preconditioner included (it is built once: the system matrix of a linear
+material does not change between steps).
+
+A second table gives the static liver solve from zero: CG iterations to 1 % and 0.1 %
+error against the direct solution, nu = 0.3 and 0.45, Nmax 4-6 (issue target: flat).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+import octoflex as of
+
+LIVER = os.path.join(os.path.dirname(__file__), "..", "..", "..", "..", "shared", "data", "liver-smooth.obj")
+TOLERANCES = (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 1e-6)
+DT = 0.01
+# Issue targets (steps per second, liver, solved to 1 %) and SOFA's figures measured on this
+# kind of machine (single-threaded corotational HexahedronFEMForceField, CG capped at 25).
+TARGETS = {5: 100.0, 6: 15.0}
+SOFA = {"liver 5801 hexahedra": 19.7, "liver 18641 hexahedra": 2.7, "cube 16^3": 79.0}
+
+
+def liver_path() -> str | None:
+    for p in (os.environ.get("OCTOFLEX_LIVER"), LIVER, "../shared/data/liver-smooth.obj", "/work/shared/data/liver-smooth.obj"):
+        if p and os.path.exists(p):
+            return os.path.abspath(p)
+    return None
+
+
+def liver_surface():
+    from octoflex.io import read_surface
+
+    path = liver_path()
+    if path is None:
+        return None
+    v, t = read_surface(path)
+    return v * 0.01, t
+
+
+def liver_simulation(surface, level: int, basis: str, poisson: float = 0.45, force: bool = True) -> of.Simulation:
+    v, t = surface
+    body = of.Body.from_mesh(v, t, max_level=level)
+    mat = of.Material(young=1e4, poisson=poisson, density=1000.0, rayleigh_stiffness=0.01, rayleigh_mass=0.1)
+    sim = of.Simulation(body, mat, basis=basis)
+    lo, hi = v.min(0), v.max(0)
+    sim.fix_box(lo - 1.0, [lo[0] + 0.15 * (hi[0] - lo[0]), hi[1] + 1.0, hi[2] + 1.0])
+    sim.gravity = [0.0, 0.0, -9.81]
+    if force:
+        sim.add_surface_force(int(np.argmax(v[:, 0])), [0.0, 0.0, -0.5])
+    return sim
+
+
+def beam_simulation(level: int, basis: str) -> of.Simulation:
+    body = of.Body.box_([0, 0, 0], [1, 1, 1], max_level=level, root=([0, 0, 0], 1.0))
+    sim = of.Simulation(body, of.Material(young=1e5, poisson=0.3, density=1000.0, rayleigh_stiffness=0.01, rayleigh_mass=0.1), basis=basis)
+    sim.fix_box([-1, -1, -1], [0, 2, 2])
+    sim.gravity = [0.0, 0.0, -9.81]
+    sim.add_force([1.0, 1.0, 1.0], [0.0, 0.0, -10.0])
+    return sim
+
+
+def timed_run(sim: of.Simulation, steps: int, tolerance: float, max_iterations: int) -> dict:
+    sim.reset()
+    sim.tolerance = tolerance
+    sim.max_iterations = max_iterations
+    its, setup = [], 0.0
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        s = sim.step(DT)
+        its.append(s["iterations"])
+        setup += s["preconditioner_setup"]
+    wall = time.perf_counter() - t0
+    return {"steps_per_second": steps / wall, "wall_seconds": wall, "setup_seconds": setup,
+            "mean_iterations": float(np.mean(its)), "max_iterations": int(max(its))}
+
+
+def step_errors(sim: of.Simulation, steps: int, tolerance: float, max_iterations: int) -> list[float]:
+    """Errors of every step of the trajectory solved with (tolerance, max_iterations)."""
+    sim.reset()
+    errs = []
+    for _ in range(steps):
+        u, v, w, t = sim.displacement.copy(), sim.velocity.copy(), sim.warm_start.copy(), sim.time
+        sim.tolerance, sim.max_iterations = 1e-11, 5000
+        sim.step(DT)
+        dv_ref = sim.velocity - v
+        sim.set_state(u, v, t)
+        sim.set_warm_start(w)
+        sim.tolerance, sim.max_iterations = tolerance, max_iterations
+        sim.step(DT)
+        dv = sim.velocity - v
+        errs.append(float(np.linalg.norm(dv - dv_ref) / max(np.linalg.norm(dv_ref), 1e-300)))
+    return errs
+
+
+def calibrate(sim: of.Simulation, steps: int) -> tuple[float, list[float]]:
+    """The loosest tolerance whose steps are all within 1 % (on `steps` steps)."""
+    for tol in TOLERANCES:
+        errs = step_errors(sim, steps, tol, 2000)
+        if max(errs) <= 1e-2:
+            return tol, errs
+    return TOLERANCES[-1], errs
+
+
+def run_case(scene: str, level: int, basis: str, make, steps: int, calibration_steps: int) -> dict:
+    sim = make(level, basis)
+    tol, _ = calibrate(sim, min(steps, calibration_steps))
+    one = timed_run(sim, steps, tol, 2000)
+    one_errs = step_errors(sim, steps, tol, 2000)
+    ten = timed_run(sim, steps, 0.0, 10)
+    ten_errs = step_errors(sim, steps, 0.0, 10)
+    body = sim.body
+    return {
+        "scene": scene, "level": level, "basis": basis, "cells": int(body.cells(level).shape[0]), "dofs": sim.dofs,
+        "steps": steps, "tolerance_1pct": tol,
+        "one_percent": {**one, "max_error": max(one_errs), "mean_error": float(np.mean(one_errs))},
+        "ten_iterations": {**ten, "max_error": max(ten_errs), "mean_error": float(np.mean(ten_errs))},
+    }
+
+
+def static_flatness(surface, levels, bases, poissons) -> list[dict]:
+    """Static liver from zero: CG iterations to 1 % and 0.1 % error vs the direct solve."""
+    rows = []
+    probe = surface[0][int(np.argmax(surface[0][:, 0]))].tolist()
+    for nu in poissons:
+        for level in levels:
+            for basis in bases:
+                sim = liver_simulation(surface, level, basis, poisson=nu)
+                sim.solve_static_direct()
+                ref = sim.displacement.copy()
+                sim.reset()
+                sim.tolerance, sim.max_iterations = 1e-9, 5000
+                errs, _, info = sim.solve_static_traced(ref, probe)
+                first = lambda th: next((k for k, e in enumerate(errs) if e < th), None)
+                rows.append({"level": level, "basis": basis, "poisson": nu, "dofs": sim.dofs,
+                             "iters_1pct": first(1e-2), "iters_01pct": first(1e-3)})
+    return rows
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--levels", type=int, nargs="+", default=[4, 5, 6], help="liver octree depths (default 4 5 6)")
+    parser.add_argument("--beam-levels", type=int, nargs="*", default=[3, 4, 5], help="beam depths (default 3 4 5: 8^3..32^3 cells)")
+    parser.add_argument("--bases", nargs="+", default=["multigrid", "bpx", "hierarchical", "jacobi"], help="bases / preconditioners to compare")
+    parser.add_argument("--steps", type=int, default=60, help="time steps per run (default 60)")
+    parser.add_argument("--calibration-steps", type=int, default=30, help="steps of the tolerance calibration (default 30)")
+    parser.add_argument("--no-static", action="store_true", help="skip the static iteration-count table")
+
+
+def fmt_case(r: dict) -> str:
+    o, t = r["one_percent"], r["ten_iterations"]
+    return (f"| {r['scene']} | {r['level']} | {r['cells']} | {r['dofs']} | {r['basis']} | {r['tolerance_1pct']:.0e} | "
+            f"{o['mean_iterations']:.1f} | **{o['steps_per_second']:.1f}** | {o['max_error'] * 100:.2f} | "
+            f"{t['steps_per_second']:.1f} | {t['max_error'] * 100:.3f} | {o['setup_seconds'] * 1e3:.0f} |")
+
+
+def main(args) -> int:
+    quiet = getattr(args, "quiet", False)
+    rows: list[dict] = []
+    surface = liver_surface()
+    jobs = []
+    if surface is None:
+        print("liver: ../shared/data/liver-smooth.obj not found (set OCTOFLEX_LIVER): liver rows skipped")
+    else:
+        for level in args.levels:
+            jobs.append(("liver", level, lambda l, b: liver_simulation(surface, l, b)))
+    for level in args.beam_levels:
+        jobs.append(("beam", level, beam_simulation))
+    t0 = time.perf_counter()
+    for scene, level, make in jobs:
+        for basis in args.bases:
+            if not quiet:
+                print(f"  {scene} Nmax {level} {basis} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
+            rows.append(run_case(scene, level, basis, make, args.steps, args.calibration_steps))
+    print(f"Real-time benchmark: implicit Euler, dt = {DT * 1e3:.0f} ms, {args.steps} steps per run, "
+          f"{os.cpu_count()} CPU threads")
+    print()
+    print("| scene | Nmax | cells | DOFs | basis | tol for 1 % | its/step | steps/s at 1 % | max err % | "
+          "steps/s at 10 its | err % at 10 its | precond. set-up ms |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(fmt_case(r))
+    print()
+    for level, target in TARGETS.items():
+        sel = [r for r in rows if r["scene"] == "liver" and r["level"] == level]
+        if not sel:
+            continue
+        best = max(sel, key=lambda r: r["one_percent"]["steps_per_second"])
+        sps = best["one_percent"]["steps_per_second"]
+        print(f"target liver Nmax {level}: {sps:.1f} steps/s at 1 % ({best['basis']}), target >= {target:.0f} "
+              f"-> {'met' if sps >= target else 'NOT met'} ({sps / target:.2f}x the target)")
+    print("SOFA on this kind of machine (single thread, corotational, CG capped at 25): "
+          + ", ".join(f"{k}: {v} steps/s" for k, v in SOFA.items()))
+    static = []
+    if surface is not None and not args.no_static:
+        if not quiet:
+            print("  static liver iteration counts", file=sys.stderr, flush=True)
+        static = static_flatness(surface, args.levels, [b for b in ("multigrid", "bpx", "hierarchical") if b in args.bases], (0.3, 0.45))
+        print()
+        print("Static liver from zero (gravity + 0.5 N): CG iterations to 1 % / 0.1 % error against the direct solve")
+        print()
+        print("| basis | nu | " + " | ".join(f"Nmax {l}" for l in args.levels) + " |")
+        print("|---|---|" + "---|" * len(args.levels))
+        for basis in sorted({r["basis"] for r in static}, key=["multigrid", "bpx", "hierarchical"].index):
+            for nu in (0.3, 0.45):
+                sel = {r["level"]: r for r in static if r["basis"] == basis and r["poisson"] == nu}
+                print(f"| {basis} | {nu} | " + " | ".join(f"{sel[l]['iters_1pct']} / {sel[l]['iters_01pct']}" for l in args.levels) + " |")
+        mg = [r for r in static if r["basis"] == "multigrid"]
+        if mg:
+            worst1 = max(r["iters_1pct"] or 10**9 for r in mg)
+            worst01 = max(r["iters_01pct"] or 10**9 for r in mg)
+            ok = worst1 <= 10 and worst01 <= 15
+            print(f"\ntarget liver flatness (multigrid, nu 0.3 and 0.45, Nmax {min(args.levels)}-{max(args.levels)}): "
+                  f"max iterations to 1 % = {worst1} (<= 10), to 0.1 % = {worst01} (<= 15) -> {'met' if ok else 'NOT met'}")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"dt": DT, "steps": args.steps, "threads": os.cpu_count(), "runs": rows, "static": static}, fh, indent=1)
+        print(f"\nwrote {args.json}")
+    return 0
