@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	@command -v cargo >/dev/null || { echo "cargo not found: install Rust (https://rustup.rs) or run .ci/install-rust"; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet "maturin>=1.5,<2" numpy meshio matplotlib pytest scipy scikit-fem
+	$(PY) -m pip install --quiet "maturin>=1.5,<2" numpy meshio matplotlib pytest scipy scikit-fem "viser>=1.1,<2" playwright imageio imageio-ffmpeg
 	touch $@
 
 $(BUILT): $(STAMP) $(RUST_SOURCES) $(shell find python -name '*.py' -o -name '*.pyi')
@@ -33,8 +33,16 @@ test: build rust-test py-test
 rust-test:
 	cargo test --release --workspace --exclude octoflex-py
 
-py-test: build
+py-test: build browser
 	$(PY) -m pytest tests
+
+## Debian's chromium for the headless browser test of the viewer (tests/test_viewer.py);
+## if it cannot be installed (no root, no apt) that test is skipped with a message.
+.PHONY: browser
+browser:
+	@command -v chromium >/dev/null || command -v chromium-browser >/dev/null || \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium) >/dev/null 2>&1 || \
+	  echo "note: could not install chromium (needs root and apt-get); the browser test of the viewer will be skipped"
 
 bench: build
 	$(VENV)/bin/octoflex bench paper --json docs/bench-paper.json --plot docs/bench-paper.png

@@ -1,4 +1,4 @@
-"""The ``octoflex`` command line: demo, info, simulate, bench."""
+"""The ``octoflex`` command line: demo, info, simulate, view, bench."""
 
 from __future__ import annotations
 
@@ -141,6 +141,11 @@ def cmd_simulate(args) -> int:
     run = sc.run
     out = Path(args.out) if args.out else None
     writer = SeriesWriter(out, sc.name) if out else None
+    recorder = None
+    if args.render:
+        from .render import Recorder
+
+        recorder = Recorder(sim, args.render, dt=run["dt"] if run["mode"] == "dynamic" else None, title=sc.name)
     probes = np.array([p for _, p in sc.probes], float).reshape(-1, 3)
     summary = {"scene": str(args.scene), "mode": run["mode"], "dofs": sim.dofs, "basis": sim.basis, "steps": []}
 
@@ -159,6 +164,8 @@ def cmd_simulate(args) -> int:
         print(f"static solve: {info['iterations']} CG iterations ({sim.basis}), relative residual {info['residual']:.2e}, {info['wall_time']:.3f} s")
         if writer:
             writer.write(sim)
+        if recorder:
+            recorder.add(sim)
     else:
         dt, steps, every = run["dt"], run["steps"], run["output_every"]
         summary["probes"] = {name: [] for name, _ in sc.probes}
@@ -171,6 +178,8 @@ def cmd_simulate(args) -> int:
                 summary["probes"][name].append(v)
             if writer and k % every == 0:
                 writer.write(sim)
+            if recorder:
+                recorder.add(sim)
             _progress(k, steps, "simulating", t0)
         wall = time.perf_counter() - t0
         it = [s["iterations"] for s in summary["steps"]]
@@ -183,6 +192,36 @@ def cmd_simulate(args) -> int:
         print(f"wrote {args.json}")
     if writer:
         print(f"wrote {out / (sc.name + '.pvd')}")
+    if recorder:
+        print(f"wrote {recorder.write()} (offscreen render)")
+    return 0
+
+
+# ---------------------------------------------------------------- view
+
+def cmd_view(args) -> int:
+    from .viewer import default_simulation, demo_viewer_simulation, view
+
+    target = args.target
+    dt = args.dt
+    if target is None:
+        sim, title = demo_viewer_simulation(args.max_level or 5), "octoflex: demo organ"
+    elif target.lower().endswith(".toml"):
+        from . import scene as scene_mod
+
+        sc = scene_mod.load(target)
+        if args.max_level is not None:
+            sc.data["body"]["max_level"] = args.max_level
+        sim, title = sc.build(), f"octoflex: {sc.name}"
+        dt = dt or sc.run["dt"]
+    else:
+        from .io import read_surface
+
+        v, f = read_surface(target)
+        body = Body.from_mesh(np.asarray(v, float) * args.scale, f, max_level=args.max_level or 5)
+        sim, title = default_simulation(body), f"octoflex: {Path(target).name}"
+    octree = {"off": "off", "leaves": "mechanical leaves", "all": "all levels"}[args.octree]
+    view(sim, dt=dt or 0.01, host=args.host, port=args.port, title=title, octree=octree)
     return 0
 
 
@@ -230,7 +269,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("scene")
     s.add_argument("--out", help="write the deformed surface series (.vtu + .pvd) here")
     s.add_argument("--json", help="write a summary (per-step statistics, probes) to this file")
+    s.add_argument("--render", metavar="FILE", help="render the run offscreen to FILE.gif or FILE.mp4 (no display needed)")
     s.set_defaults(func=cmd_simulate)
+
+    v = sub.add_parser("view", help="interactive browser viewer: watch the body move, drag it with the mouse")
+    v.add_argument("target", nargs="?", help="SCENE.toml, or a closed surface mesh (default: the built-in demo organ)")
+    v.add_argument("--max-level", type=int, help="octree depth Nmax (default 5, or the scene's)")
+    v.add_argument("--scale", type=float, default=1.0, help="mesh units to metres, e.g. 0.01 for centimetres (default 1)")
+    v.add_argument("--dt", type=float, help="time step in seconds (default 0.01, or the scene's run.dt)")
+    v.add_argument("--octree", default="off", choices=["off", "leaves", "all"],
+                   help="initial octree overlay: the mechanical leaves (live) or every level (default off)")
+    v.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1, loopback only)")
+    v.add_argument("--port", type=int, default=8080, help="port (default 8080; the next free one if taken)")
+    v.set_defaults(func=cmd_view)
 
     b = sub.add_parser("bench", help="benchmarks that print tables (and write --json / --plot)")
     bsub = b.add_subparsers(dest="which", required=True)

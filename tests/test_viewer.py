@@ -1,0 +1,160 @@
+"""The browser viewer, end to end: headless Chromium (Debian's package) driven by
+Playwright opens the viser client, the mesh is drawn, a mouse drag on the surface goes
+through the viewer's own event path (the client's ray cast and drag messages), and the
+simulation state shows the grabbed point following the drag and coming back after
+release. Also: ``octoflex simulate --render`` writes an animation with no display."""
+
+import io
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                 "--enable-unsafe-swiftshader", "--use-angle=swiftshader"]
+
+
+def _chromium() -> str:
+    for name in ("chromium", "chromium-browser"):
+        path = shutil.which(name)
+        if path:
+            return path
+    pytest.skip("Chromium is not installed (make py-test installs Debian's chromium package when it can: "
+                "`apt-get install chromium` as root); the browser test needs it")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait(cond, timeout, what):
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        v = cond()
+        if v is not None and v is not False:
+            return v
+        time.sleep(0.1)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def _body_pixels(png: bytes, width: int) -> np.ndarray:
+    """(y, x) of the pixels with the body's reddish colour, left of the GUI panel."""
+    from PIL import Image
+
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    mask = (r > g + 35) & (r > b + 45) & (r > 90)
+    mask[:, int(0.62 * width):] = False
+    return np.argwhere(mask)
+
+
+def test_browser_drag_moves_the_grabbed_point_and_release_lets_go():
+    exe = _chromium()
+    sync_playwright = pytest.importorskip("playwright.sync_api", reason="playwright is not installed").sync_playwright
+    pytest.importorskip("viser")
+    from octoflex.viewer import Viewer, demo_viewer_simulation
+
+    viewer = Viewer(demo_viewer_simulation(max_level=3, gravity=False), port=_free_port()).start()
+    width, height = 1000, 700
+    try:
+        with sync_playwright() as p:
+            try:
+                ctx = p.chromium.launch_persistent_context(tempfile.mkdtemp(prefix="octoflex-chromium-"), executable_path=exe,
+                                                           args=CHROMIUM_ARGS, headless=True,
+                                                           viewport={"width": width, "height": height})
+            except Exception as e:  # a broken browser install is not a viewer failure
+                pytest.skip(f"Chromium at {exe} does not start under Playwright: {e}")
+            try:
+                page = ctx.new_page()
+                page.goto(viewer.url)
+                page.wait_for_selector("canvas", timeout=60_000)
+                _wait(lambda: viewer.status()["camera"] if viewer.status()["clients"] >= 1 else None, 60, "the browser to connect")
+                # The mesh is drawn: enough body-coloured pixels in the 3-D view.
+                pix = _wait(lambda: (lambda q: q if len(q) > 2000 else None)(_body_pixels(page.screenshot(), width)),
+                            60, "the surface to be drawn (a non-blank screenshot)")
+                # Grab the free end (the body is fixed at its -x end, which is on the left).
+                xs = pix[:, 1]
+                x = int(np.percentile(xs, 10) + 0.75 * (np.percentile(xs, 98) - np.percentile(xs, 10)))
+                col = pix[np.abs(xs - x) <= 2][:, 0]
+                y = int(np.median(col))
+                assert viewer.status()["grab"] is None
+                page.mouse.move(x, y)
+                page.mouse.down()
+                for k in range(1, 13):                       # drag 96 px up, in steps
+                    page.mouse.move(x, y - 8 * k)
+                    time.sleep(0.05)
+                grab = _wait(lambda: viewer.status()["grab"], 20, "the drag to grab a surface vertex")
+                time.sleep(2.0)                              # hold: the body follows the spring
+                grab = viewer.status()["grab"]
+                assert grab is not None, "the grab ended while the button was held"
+                start, target, pos = (np.array(grab[k]) for k in ("start", "target", "position"))
+                pull = target - start
+                moved = pos - start
+                assert np.linalg.norm(pull) > 0.005, f"the drag target did not move: {pull}"
+                assert pull[2] > 0.5 * np.linalg.norm(pull), f"dragging up the screen should pull up (+z): {pull}"
+                along = moved @ pull / np.linalg.norm(pull)
+                assert along > 0.3 * np.linalg.norm(pull), f"grabbed point moved {moved} for a pull of {pull}"
+                page.mouse.up()
+                _wait(lambda: viewer.status()["last_grab"] if viewer.status()["grab"] is None else None, 20, "the release")
+
+                def returned():
+                    last = viewer.status()["last_grab"]
+                    back = np.linalg.norm(np.array(last["position"]) - np.array(last["start"]))
+                    return True if back < 0.2 * last["peak_displacement"] else None
+
+                _wait(returned, 30, "the released point to return towards its rest position")
+            finally:
+                ctx.close()
+        s = viewer.status()
+        assert s["error"] == "", s["error"]
+        assert s["steps_per_second"] > 0
+    finally:
+        viewer.close()
+
+
+def test_viewer_controls_take_effect_without_restart():
+    pytest.importorskip("viser")
+    from octoflex.viewer import Viewer, demo_viewer_simulation
+
+    viewer = Viewer(demo_viewer_simulation(max_level=3), port=_free_port()).start()
+    try:
+        _wait(lambda: True if viewer.status()["steps"] > 5 else None, 20, "steps")
+        viewer.submit(lambda: setattr(viewer.sim, "basis", "jacobi"))
+        _wait(lambda: True if viewer.status()["basis"] == "jacobi" else None, 10, "the basis change")
+        viewer.paused = True
+        time.sleep(0.2)
+        n = viewer.status()["steps"]
+        time.sleep(0.3)
+        assert viewer.status()["steps"] == n, "paused but still stepping"
+        viewer._single_steps += 1
+        _wait(lambda: True if viewer.status()["steps"] == n + 1 else None, 10, "one step")
+        viewer.set_octree("all levels", color_by="fill ratio")
+        _wait(lambda: viewer.octree, 10, "the octree overlay")
+        assert viewer.status()["error"] == ""
+    finally:
+        viewer.close()
+
+
+def test_simulate_render_writes_a_gif(tmp_path):
+    pytest.importorskip("imageio", reason="imageio is not installed (make build installs it)")
+    gif = tmp_path / "beam.gif"
+    r = subprocess.run([sys.executable, "-m", "octoflex.cli", "simulate", str(ROOT / "examples" / "beam_dynamic.toml"),
+                        "--render", str(gif)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    data = gif.read_bytes()
+    assert data[:6] in (b"GIF89a", b"GIF87a") and len(data) > 5000
+    import imageio.v3 as iio
+
+    frames = iio.imread(gif, index=None)
+    assert frames.shape[0] >= 5 and frames.std() > 5
+    assert not np.array_equal(frames[0], frames[-1]), "the animation does not move"
