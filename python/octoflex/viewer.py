@@ -106,11 +106,12 @@ class Viewer:
     stops everything. :meth:`status` is the machine-readable state (used by the tests)."""
 
     def __init__(self, sim: Simulation, *, dt: float = 0.01, host: str = "127.0.0.1", port: int = 8080,
-                 title: str = "octoflex", drag_stiffness: float | None = None, verbose: bool = False):
+                 title: str = "octoflex", drag_stiffness: float | None = None, fps: float = 30.0, verbose: bool = False):
         self.sim = sim
         self.body = sim.body
         self.dt = float(dt)
         self.host, self.port, self.title, self.verbose = host, port, title, verbose
+        self.fps = float(fps)          # surface updates sent to the browsers per second (at most)
         self.paused = False
         self.realtime = True
         self._rest = np.asarray(self.body.surface_vertices, float)
@@ -170,6 +171,22 @@ class Viewer:
         where the camera distance will choose a coarser N_Rend for far views."""
         return self.body.max_level
 
+    def _edges(self, lev: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Unique edges of the active cells of a level: (cell, corner a, corner b), each
+        edge shared by neighbouring cells drawn once."""
+        cache = self.__dict__.setdefault("_edge_cache", {})
+        if lev not in cache:
+            c = self.body.cells(lev).astype(np.int64)
+            m = (1 << lev) + 2
+            ids = ((c[:, None, 0] + _CORNERS[None, :, 0].astype(np.int64)) * m
+                   + c[:, None, 1] + _CORNERS[None, :, 1].astype(np.int64)) * m + c[:, None, 2] + _CORNERS[None, :, 2].astype(np.int64)
+            a, b = ids[:, _EDGES[:, 0]], ids[:, _EDGES[:, 1]]          # (n, 12)
+            key = np.minimum(a, b) * (m ** 3) + np.maximum(a, b)
+            _, first = np.unique(key.ravel(), return_index=True)
+            cell, e = np.divmod(first, 12)
+            cache[lev] = (cell, _EDGES[e, 0], _EDGES[e, 1])
+        return cache[lev]
+
     def _octree_segments(self, mode: str, level: int, color_by: str):
         body = self.body
         L = body.max_level
@@ -180,18 +197,18 @@ class Viewer:
             c = body.cells(lev)
             if len(c) == 0:
                 continue
-            h = body.cell_size(lev)
-            if lev == L and mode != "all levels":
+            if lev == L and mode != "all levels":      # the mechanical leaves, deformed
                 nodes = self._cell_nodes
                 corners = self._node_pos[nodes] + self._displacement[nodes]
             else:
-                corners = origin + (c[:, None, :] + _CORNERS[None]) * h
-            s = _cube_segments(corners)
+                corners = origin + (c[:, None, :] + _CORNERS[None]) * body.cell_size(lev)
+            cell, ea, eb = self._edges(lev)
+            s = np.stack([corners[cell, ea], corners[cell, eb]], axis=1)
             if color_by == "fill ratio":
                 import matplotlib
 
                 rgb = (np.asarray(matplotlib.colormaps["viridis"](np.clip(body.fill(lev), 0, 1)))[:, :3] * 255).astype(np.uint8)
-                col = np.repeat(rgb, 12, axis=0)
+                col = rgb[cell]
             else:
                 col = np.broadcast_to(_LEVEL_COLORS[lev % len(_LEVEL_COLORS)], (len(s), 3))
             segs.append(s)
@@ -403,9 +420,11 @@ class Viewer:
         npos = self.body.node_positions()[self._fixed_nodes]
         self.fixed_points = sc.add_point_cloud("/fixed/nodes", npos.astype(f32), _FIXED_COLOR, point_size=0.25 * h,
                                                point_shape="circle", visible=False)
-        self.spring_line = sc.add_line_segments("/drag/spring", np.zeros((1, 2, 3), f32), (250, 200, 0),
+        self.spring_line = sc.add_line_segments("/drag/spring", np.zeros((1, 2, 3), f32), (250, 190, 0),
                                                 thickness=3.0, thickness_units="screen", visible=False)
+        self.target_marker = sc.add_icosphere("/drag/target", radius=0.012 * self.size, color=(250, 190, 0), visible=False)
         self.octree = None
+        self._octree_key = None
 
         @self.mesh.on_drag("left")
         async def _on_drag(ev) -> None:
@@ -549,12 +568,18 @@ class Viewer:
 
     def _update_octree(self) -> None:
         o = self._overlay
-        segs, cols = self._octree_segments(o["mode"], o["level"], o["color"])
-        if len(segs) == 0:
+        key = (o["mode"], o["level"], o["color"])
+        segs, cols = self._octree_segments(*key)
+        if self.octree is not None and key == self._octree_key:
+            self.octree.points = segs          # same cells, moved corners: no colour resend
+            self.octree.visible = True
             return
         if self.octree is not None:
             self.octree.remove()
-        self.octree = self.server.scene.add_line_segments("/octree", segs, cols, thickness=1.0, thickness_units="screen")
+            self.octree = None
+        if len(segs):
+            self.octree = self.server.scene.add_line_segments("/octree", segs, cols, thickness=1.0, thickness_units="screen")
+            self._octree_key = key
 
     def _publish_loop(self) -> None:
         sent, last_md, last_octree = -1, 0.0, 0.0
@@ -575,9 +600,10 @@ class Viewer:
                         g = self._grab
                         if g is not None:
                             self.spring_line.points = np.array([[surf[g.vertex], g.target]], np.float32)
-                            self.spring_line.visible = True
+                            self.target_marker.position = tuple(float(x) for x in g.target)
+                            self.spring_line.visible = self.target_marker.visible = True
                         elif self.spring_line.visible:
-                            self.spring_line.visible = False
+                            self.spring_line.visible = self.target_marker.visible = False
                 o = self._overlay
                 leaves_live = o["mode"] == "mechanical leaves"
                 if o["mode"] != "off" and (self._overlay_version == -1 or (leaves_live and t0 - last_octree > 0.1 and self._overlay_version != sent)):
@@ -588,7 +614,7 @@ class Viewer:
                     last_md = t0
             except Exception as e:  # keep publishing; show the error
                 self._stats.error = f"viewer: {type(e).__name__}: {e}"
-            time.sleep(max(0.0, 1.0 / 30 - (time.perf_counter() - t0)))
+            time.sleep(max(0.0, 1.0 / self.fps - (time.perf_counter() - t0)))
 
     # ------------------------------------------------------------ lifetime
 

@@ -1,0 +1,115 @@
+"""Makes docs/viewer-liver.png and measures the step rate while the liver is dragged.
+
+    .venv/bin/python docs/viewer_screenshot.py [/work/shared/data/liver-smooth.obj] [--seconds 8]
+
+The liver (centimetres, scaled to metres) at Nmax 5 in the viewer with its defaults
+(multigrid, relative residual 1e-2, at most 10 CG iterations, dt = 10 ms), the
+mechanical-leaves overlay on; headless Chromium (Playwright, Debian's package) drags a
+point of the surface upwards and holds it while the statistics are sampled; the
+screenshot is taken mid-drag. Prints the steps per second while dragging (JSON).
+The browser renders in software (SwiftShader) on the same CPU cores as the simulation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import shutil
+import socket
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync",
+        "--enable-unsafe-swiftshader", "--use-angle=swiftshader"]
+
+
+def body_pixels(png: bytes, panel_x: int) -> np.ndarray:
+    from PIL import Image
+
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    mask = (r > g + 35) & (r > b + 45) & (r > 90)
+    mask[:, panel_x:] = False
+    return np.argwhere(mask)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("mesh", nargs="?", default=str(HERE.parent.parent / "shared" / "data" / "liver-smooth.obj"))
+    ap.add_argument("--scale", type=float, default=0.01)
+    ap.add_argument("--max-level", type=int, default=5)
+    ap.add_argument("--seconds", type=float, default=8.0, help="how long the drag is held")
+    ap.add_argument("--out", default=str(HERE / "viewer-liver.png"))
+    ap.add_argument("--fps", type=float, default=30.0, help="surface updates per second sent to the browser")
+    ap.add_argument("--octree", default="mechanical leaves")
+    args = ap.parse_args()
+
+    from playwright.sync_api import sync_playwright
+
+    import octoflex as of
+    from octoflex.io import read_surface
+    from octoflex.viewer import Viewer, default_simulation
+
+    v, f = read_surface(args.mesh)
+    body = of.Body.from_mesh(np.asarray(v, float) * args.scale, f, max_level=args.max_level)
+    sim = default_simulation(body)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    viewer = Viewer(sim, port=port, title="octoflex: liver", fps=args.fps).start()
+    viewer.set_octree(args.octree, color_by="fill ratio")
+    width, height = 1280, 800
+    samples = []
+    try:
+        with sync_playwright() as p:
+            ctx = p.chromium.launch_persistent_context(tempfile.mkdtemp(), executable_path=shutil.which("chromium"),
+                                                       args=ARGS, headless=True, viewport={"width": width, "height": height})
+            page = ctx.new_page()
+            page.goto(viewer.url)
+            page.wait_for_selector("canvas", timeout=60_000)
+            time.sleep(6)                                   # let it settle under gravity
+            try:                                            # close the "software WebGL" notice
+                page.locator("#webgl-software-rendering button").first.click(timeout=3000)
+            except Exception:
+                pass
+            pix = body_pixels(page.screenshot(), int(0.64 * width))
+            xs = pix[:, 1]
+            x = int(np.percentile(xs, 5) + 0.7 * (np.percentile(xs, 99) - np.percentile(xs, 5)))
+            y = int(np.median(pix[np.abs(xs - x) <= 2][:, 0]))
+            page.mouse.move(x, y)
+            page.mouse.down()
+            for k in range(1, 21):
+                page.mouse.move(x + 4 * k, y - 9 * k)
+                time.sleep(0.05)
+            t0 = time.time()
+            shot = False
+            while time.time() - t0 < args.seconds:
+                time.sleep(0.5)
+                s = viewer.status()
+                if s["grab"] is not None:
+                    samples.append(s["steps_per_second"])
+                if not shot and time.time() - t0 > 0.5 * args.seconds:
+                    page.screenshot(path=args.out)
+                    shot = True
+            page.mouse.up()
+            ctx.close()
+    finally:
+        s = viewer.status()
+        viewer.close()
+    res = {"mesh": args.mesh, "max_level": args.max_level, "dofs": s["dofs"], "basis": s["basis"], "dt": s["dt"],
+           "steps_per_second_while_dragging": {"mean": float(np.mean(samples)) if samples else None,
+                                               "min": float(np.min(samples)) if samples else None, "samples": len(samples)},
+           "step_seconds": s["step_seconds"], "screenshot": args.out}
+    print(json.dumps(res, indent=1))
+    return 0 if samples else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
