@@ -94,9 +94,9 @@ def test_fixed_box_selecting_nothing_and_force_outside(cube):
 def test_static_solve_of_free_body_is_reported(cube):
     v, f = cube
     sim = of.Simulation(of.Body.from_mesh(v, f, max_level=2), of.Material(), gravity=[0, 0, -9.81], max_iterations=50)
-    with pytest.raises(of.SingularSystemError, match="fixed"):
+    with pytest.raises(of.SingularSystemError, match="no fixed point"):
         sim.solve_static_direct()
-    with pytest.raises(of.ConvergenceError, match="did not converge"):
+    with pytest.raises(of.SingularSystemError, match="no fixed point"):
         sim.solve_static()
 
 

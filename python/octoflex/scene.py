@@ -245,5 +245,5 @@ def load(path: str | Path) -> Scene:
     """Reads and validates a scene file."""
     p = Path(path)
     if not p.exists():
-        raise InputError(f"scene file {str(p)!r} does not exist")
+        raise InputError(f"scene file {str(p)!r} does not exist: check the path (relative paths are from the current directory)")
     return parse(p.read_text(), base_dir=p.parent, name=p.stem)

@@ -50,5 +50,8 @@ def organ(subdivisions: int = 4):
     z = 0.035 * z * (1.0 - 0.3 * (x / 0.08) ** 2)
     y = y + 0.03 * (1.0 - (x / 0.08) ** 2)  # banana bend
     lobe = np.exp(-(((x - 0.045) / 0.03) ** 2 + ((z - 0.01) / 0.03) ** 2))
-    y = y - 0.012 * lobe * np.sign(y - 0.02)
+    # A waist pulling y towards 0.02 near the lobe. Smooth and monotone in y (the slope of
+    # the shift, 0.012 / 0.02, is below 1), so the surface cannot fold through itself (a
+    # sign() here did: the points just above and below y = 0.02 swapped sides).
+    y = y - 0.012 * lobe * np.tanh((y - 0.02) / 0.02)
     return np.stack([x, y, z], axis=1), f

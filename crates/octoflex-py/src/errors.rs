@@ -56,6 +56,7 @@ pub fn py_err(py: Python<'_>, e: CoreError) -> PyErr {
     PyErr::from_type(exception(py, name), msg)
 }
 
+        CoreError::Simulation(s @ core::SimulationError::Unconstrained) => ("SingularSystemError", s.to_string()),
 pub fn internal_error(py: Python<'_>, msg: &str) -> PyErr {
     PyErr::from_type(exception(py, "InternalError"), format!("internal error in octoflex (please report it): {msg}"))
 }

@@ -86,8 +86,8 @@ impl Body {
     #[allow(clippy::too_many_arguments)]
     fn from_mesh(
         py: Python<'_>,
-        vertices: PyReadonlyArray2<'_, f64>,
-        triangles: PyReadonlyArray2<'_, i64>,
+        vertices: &Bound<'_, PyAny>,
+        triangles: &Bound<'_, PyAny>,
         max_level: u32,
         root: Option<(Vec<f64>, f64)>,
         margin: f64,
@@ -95,6 +95,9 @@ impl Body {
         samples_per_cell: Option<u32>,
         memory_limit_gib: f64,
     ) -> PyResult<Self> {
+        // Any array-like (lists, other dtypes) through one checked conversion with clear errors.
+        let (vertices, triangles): (PyReadonlyArray2<'_, f64>, PyReadonlyArray2<'_, i64>) =
+            py.import("octoflex.io")?.getattr("mesh_arrays")?.call1((vertices, triangles))?.extract()?;
         let verts = guard(py, || rows3(&vertices, "vertices"))?;
         let tv = triangles.as_array();
         if tv.ncols() != 3 {
@@ -273,7 +276,7 @@ fn body_params(max_level: u32, root: Option<(Vec<f64>, f64)>, margin: f64, fill_
         None => None,
     };
     if !(margin.is_finite() && margin >= 0.0) {
-        return Err(CoreError::Input(format!("margin must be finite and >= 0, got {margin}")));
+        return Err(CoreError::Input(format!("margin must be finite and >= 0 (a relative enlargement of the root cube), got {margin}; 0.05 is the default")));
     }
     if !(limit_gib.is_finite() && limit_gib > 0.0) {
         return Err(CoreError::Input(format!("memory_limit_gib must be > 0, got {limit_gib}")));

@@ -100,12 +100,20 @@ pub struct MatrixFreeOperator {
 /// Largest tile side tried by [`MatrixFreeOperator::new`] (`2^4 = 16` cells per axis).
 pub const MAX_TILE_LOG2: u32 = 4;
 
+/// The thread count [`MatrixFreeOperator::new`] sizes its tiles for, whatever the rayon
+/// pool has. The tile size fixes the order in which the cells add into each node (within
+/// one tile size that order does not depend on the threads: colours run in sequence and
+/// the tiles of one colour share no node), so a fixed count makes every operator
+/// application, hence every solve, bit-for-bit the same with any number of threads.
+pub const TILE_THREADS: usize = 16;
+
 impl MatrixFreeOperator {
     /// Operator of `body` and `material` with the best kernel of this CPU and automatic
     /// tiles: the largest side `2^t`, `t ≤ MAX_TILE_LOG2`, that still gives every colour
-    /// about 4 tiles per rayon thread (at least `t = 1`).
+    /// about 4 tiles per thread for [`TILE_THREADS`] threads (at least `t = 1`), so that
+    /// the result does not depend on the size of the rayon pool.
     pub fn new(body: &Body, material: &Material) -> Self {
-        Self::with_options(body, material, auto_tile_log2(body, rayon::current_num_threads()), MatrixFreeKernel::detect())
+        Self::with_options(body, material, auto_tile_log2(body, TILE_THREADS), MatrixFreeKernel::detect())
     }
 
     /// Operator with tiles of `2^tile_log2` cells per axis and a given kernel (falls back
@@ -555,6 +563,32 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+    #[test]
+    fn bit_identical_with_any_thread_count() {
+        // Built and applied inside pools of 1, 2 and 3 threads: the same tiles, the same bits.
+        let body = sphere_body(5);
+        let mat = Material { young: 3e4, poisson: 0.42, density: 1070.0, ..Default::default() };
+        let x = test_vector(3 * body.node_count());
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let op = MatrixFreeOperator::new(&body, &mat);
+                let mut y = vec![0.0; x.len()];
+                op.apply_combined(0.7, 2.5e3, &x, &mut y);
+                (op.tile_log2(), y.iter().map(|v| v.to_bits()).collect::<Vec<u64>>())
+            })
+        };
+        // A body whose tile choice per pool size would differ (the case that was not
+        // deterministic before the choice was made for a fixed thread count).
+        assert_ne!(auto_tile_log2(&body, 1), auto_tile_log2(&body, 3));
+        let one = run(1);
+        assert_eq!(one.0, auto_tile_log2(&body, TILE_THREADS));
+        for threads in [2, 3] {
+            let other = run(threads);
+            assert_eq!(one.0, other.0, "tile size depends on the thread count");
+            assert!(one.1 == other.1, "{threads} threads: the result differs from 1 thread");
         }
     }
 }

@@ -11,7 +11,7 @@ pub enum MaterialError {
     Poisson(f64),
     #[error("density must be a finite number > 0 (kg/m^3), got {0}; water is 1000")]
     Density(f64),
-    #[error("rayleigh damping coefficients must be finite and >= 0, got stiffness={0}, mass={1}")]
+    #[error("rayleigh damping coefficients must be finite and >= 0, got stiffness={0}, mass={1}; use 0 for no damping (e.g. stiffness 0.005 s, mass 2 1/s for soft tissue)")]
     Damping(f64, f64),
 }
 

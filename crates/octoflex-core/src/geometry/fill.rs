@@ -20,9 +20,27 @@ pub fn default_samples(max_level: u32) -> u32 {
     (512u32 >> max_level.min(9)).max(4)
 }
 
+/// Rays whose winding number left `{0, 1}` (over a z interval longer than round-off): the
+/// surface intersects itself or has overlapping shells. A closed, consistently oriented,
+/// embedded surface has winding 0 outside and 1 inside everywhere.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct WindingCheck {
+    pub bad_rays: usize,
+    /// Volume sampled by those rays where the winding is not 0 or 1 (m³): the doubly
+    /// enclosed (or negatively enclosed) volume, to the resolution of the rays.
+    pub bad_volume: f64,
+    /// A point on the first such ray, inside the doubly enclosed (or negative) interval.
+    pub example: [f64; 3],
+}
+
 /// Returns `(cell key, fill)` for every fine cell with a positive fill, sorted by key.
 /// `origin`/`size` describe the root cube; `n = 2^max_level` cells per axis.
 pub fn mesh_fill(mesh: &TriMesh, origin: [f64; 3], size: f64, max_level: u32, samples: u32) -> Vec<(u64, f64)> {
+    mesh_fill_checked(mesh, origin, size, max_level, samples).0
+}
+
+/// [`mesh_fill`] and the rays along which the winding number left `{0, 1}`.
+pub fn mesh_fill_checked(mesh: &TriMesh, origin: [f64; 3], size: f64, max_level: u32, samples: u32) -> (Vec<(u64, f64)>, WindingCheck) {
     let n = 1usize << max_level;
     let h = size / n as f64;
     let k = samples.max(1) as usize;
@@ -73,12 +91,15 @@ pub fn mesh_fill(mesh: &TriMesh, origin: [f64; 3], size: f64, max_level: u32, sa
     let ray_weight = 1.0 / (h * (k * k) as f64);
     let oz = origin[2];
     let top = oz + size;
-    let columns: Vec<Vec<(u64, f64)>> = (0..n * n)
+    let eps = 1e-9 * h;
+    let ray_area = (h / k as f64) * (h / k as f64);
+    let columns: Vec<(Vec<(u64, f64)>, WindingCheck)> = (0..n * n)
         .into_par_iter()
         .map(|c| {
             let tris = &bucket[counts[c] as usize..counts[c + 1] as usize];
+            let mut check = WindingCheck::default();
             if tris.is_empty() {
-                return Vec::new();
+                return (Vec::new(), check);
             }
             let (cx, cy) = (c % n, c / n);
             let mut depth = vec![0.0f64; n];
@@ -99,9 +120,20 @@ pub fn mesh_fill(mesh: &TriMesh, origin: [f64; 3], size: f64, max_level: u32, sa
                     hits.sort_by(|a, b| a.0.total_cmp(&b.0));
                     let mut winding = 0;
                     let mut prev = oz;
+                    let mut bad = false;
                     for &(z, d) in &hits {
                         if winding > 0 {
                             deposit(&mut depth, prev.max(oz), z.min(top), oz, h);
+                        }
+                        if !(0..=1).contains(&winding) && z - prev > eps {
+                            check.bad_volume += (z - prev) * ray_area;
+                            if !bad {
+                                bad = true;
+                                if check.bad_rays == 0 {
+                                    check.example = [px, py, 0.5 * (prev + z)];
+                                }
+                                check.bad_rays += 1;
+                            }
                         }
                         winding += d;
                         prev = z;
@@ -111,17 +143,26 @@ pub fn mesh_fill(mesh: &TriMesh, origin: [f64; 3], size: f64, max_level: u32, sa
                     }
                 }
             }
-            depth
+            let cells = depth
                 .iter()
                 .enumerate()
                 .filter(|(_, &d)| d > 0.0)
                 .map(|(kz, &d)| (pack(cx as u32, cy as u32, kz as u32), (d * ray_weight).min(1.0)))
-                .collect()
+                .collect();
+            (cells, check)
         })
         .collect();
-    let mut out: Vec<(u64, f64)> = columns.into_iter().flatten().collect();
+    let mut check = WindingCheck::default();
+    for (_, c) in &columns {
+        if c.bad_rays > 0 && check.bad_rays == 0 {
+            check.example = c.example;
+        }
+        check.bad_rays += c.bad_rays;
+        check.bad_volume += c.bad_volume;
+    }
+    let mut out: Vec<(u64, f64)> = columns.into_iter().flat_map(|e| e.0).collect();
     out.sort_unstable_by_key(|e| e.0);
-    out
+    (out, check)
 }
 
 /// Adds the length of `[z0, z1]` inside each cell of the column.

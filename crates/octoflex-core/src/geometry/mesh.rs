@@ -12,6 +12,8 @@ use thiserror::Error;
 pub enum MeshError {
     #[error("the mesh is empty ({vertices} vertices, {triangles} triangles): pass a closed triangle surface")]
     Empty { vertices: usize, triangles: usize },
+    #[error("the mesh has too few elements to bound a volume ({vertices} vertices, {triangles} non-degenerate triangles): a closed surface needs at least 4 of each (a tetrahedron); pass a closed triangle surface")]
+    TooFew { vertices: usize, triangles: usize },
     #[error("vertex {vertex} has a non-finite coordinate ({value}): remove NaN/inf values from the vertex array")]
     NonFinite { vertex: usize, value: f64 },
     #[error("triangle {triangle} refers to vertex {index}, but there are only {vertices} vertices: indices are 0-based into the vertex array")]
@@ -22,10 +24,14 @@ pub enum MeshError {
     NonManifold { edges: usize, example: (u32, u32) },
     #[error("the triangle orientation is inconsistent: {edges} edges are traversed twice in the same direction (e.g. edge {example:?}); orient all triangles consistently (all normals outward)")]
     InconsistentOrientation { edges: usize, example: (u32, u32) },
-    #[error("the mesh encloses no volume (|V| = {volume:e}): it is flat or degenerate")]
+    #[error("the mesh encloses no volume (|V| = {volume:e}): it is flat or degenerate; pass a closed surface around a solid")]
     ZeroVolume { volume: f64 },
     #[error("the mesh coordinates span {extent:e}, outside the supported range [1e-9, 1e9]: rescale the mesh (octoflex works in SI units, metres)")]
     BadScale { extent: f64 },
+    #[error("the mesh lies {distance:e} from the origin, more than 1e10 (or over 1e8 times its own size {extent:e}), where float64 coordinates lose the precision of its cells: translate the mesh near the origin")]
+    FarFromOrigin { distance: f64, extent: f64 },
+    #[error("the surface intersects itself or has overlapping (or nested, same-orientation) shells: {rays} sampling rays pass through a region enclosed twice or with negative winding ({:.3}% of the volume, more than the 0.1% filled as the union), e.g. near {point:?}; remove the self-intersections (e.g. with a mesh-repair or boolean-union tool) or invert the inner shell of a cavity", 100.0 * .fraction)]
+    SelfIntersecting { rays: usize, fraction: f64, point: [f64; 3] },
 }
 
 /// What validation found and repaired.
@@ -57,8 +63,11 @@ pub struct TriMesh {
 impl TriMesh {
     /// Validates and repairs; see the module docs.
     pub fn new(vertices: Vec<[f64; 3]>, triangles_in: &[[i64; 3]]) -> Result<(Self, MeshReport), MeshError> {
-        if vertices.len() < 4 || triangles_in.len() < 4 {
+        if vertices.is_empty() || triangles_in.is_empty() {
             return Err(MeshError::Empty { vertices: vertices.len(), triangles: triangles_in.len() });
+        }
+        if vertices.len() < 4 || triangles_in.len() < 4 {
+            return Err(MeshError::TooFew { vertices: vertices.len(), triangles: triangles_in.len() });
         }
         for (i, v) in vertices.iter().enumerate() {
             for &x in v {
@@ -103,7 +112,7 @@ impl TriMesh {
             triangles.push(out);
         }
         if triangles.len() < 4 {
-            return Err(MeshError::Empty { vertices: nv, triangles: triangles.len() });
+            return Err(MeshError::TooFew { vertices: nv, triangles: triangles.len() });
         }
         // Topology: every undirected edge must be used exactly once in each direction.
         let mut edges: HashMap<(u32, u32), (u32, u32)> = HashMap::with_capacity(triangles.len() * 3 / 2 + 1);
@@ -146,8 +155,11 @@ impl TriMesh {
         let (lo, hi) = mesh.bounding_box();
         let extent = (0..3).map(|c| hi[c] - lo[c]).fold(0.0, f64::max);
         let maxabs = mesh.vertices.iter().flat_map(|v| v.iter()).fold(0.0f64, |m, x| m.max(x.abs()));
-        if !(1e-9..=1e9).contains(&extent) || maxabs > 1e10 {
+        if !(1e-9..=1e9).contains(&extent) {
             return Err(MeshError::BadScale { extent });
+        }
+        if maxabs > 1e10 || maxabs > 1e8 * extent {
+            return Err(MeshError::FarFromOrigin { distance: maxabs, extent });
         }
         let mut vol = mesh.signed_volume();
         if vol.abs() <= 1e-12 * extent.powi(3) {

@@ -2,7 +2,7 @@
 //! surface embedding. Storage is proportional to the active cells, never to `8^Nmax`.
 
 use super::embedding::Embedding;
-use super::fill::{box_fill, default_samples, mesh_fill};
+use super::fill::{box_fill, default_samples, mesh_fill_checked};
 use super::lattice::{pack, unpack, MAX_SUPPORTED_LEVEL};
 use super::mesh::{MeshError, MeshReport, TriMesh};
 use crate::hierarchy::Hierarchy;
@@ -24,6 +24,10 @@ pub enum BodyError {
     BadBox { lo: [f64; 3], hi: [f64; 3] },
     #[error("fill threshold must be in [0, 1), got {0}")]
     BadThreshold(f64),
+    #[error("the body [{lo:?}, {hi:?}] sticks out of the given root cube [{root_lo:?}, {root_hi:?}]: the part outside would be cut off; enlarge the root cube or leave it out (automatic root around the body)")]
+    OutsideRoot { lo: [f64; 3], hi: [f64; 3], root_lo: [f64; 3], root_hi: [f64; 3] },
+    #[error("margin must be finite and >= 0 (a relative enlargement of the root cube), got {0}; 0.05 is the default")]
+    BadMargin(f64),
 }
 
 /// The root cell: an axis-aligned cube.
@@ -174,9 +178,21 @@ impl Body {
                 (*lo, *hi, e[0] * e[1] * e[2], 2.0 * (e[0] * e[1] + e[1] * e[2] + e[0] * e[2]))
             }
         };
+        if !(params.margin.is_finite() && params.margin >= 0.0) {
+            return Err(BodyError::BadMargin(params.margin));
+        }
         let root = params.root.unwrap_or_else(|| RootCube::around(lo, hi, params.margin));
         if !(root.size.is_finite() && root.size > 0.0) || root.origin.iter().any(|x| !x.is_finite()) {
             return Err(BodyError::BadRoot { size: root.size });
+        }
+        {
+            // A body partly outside an explicit root cube would be silently clipped.
+            let top: [f64; 3] = std::array::from_fn(|c| root.origin[c] + root.size);
+            let tol = 1e-9 * root.size;
+            let inside_any = (0..3).all(|c| hi[c] > root.origin[c] && lo[c] < top[c]);
+            if inside_any && (0..3).any(|c| lo[c] < root.origin[c] - tol || hi[c] > top[c] + tol) {
+                return Err(BodyError::OutsideRoot { lo, hi, root_lo: root.origin, root_hi: top });
+            }
         }
         // Estimate before allocating: interior cells + a surface layer.
         let h = root.size / (1u64 << params.max_level) as f64;
@@ -192,8 +208,19 @@ impl Body {
         }
         let fine = match &source {
             FillSource::Mesh(m, _) => {
-                let k = params.samples_per_cell.unwrap_or_else(|| default_samples(params.max_level));
-                mesh_fill(m, root.origin, root.size, params.max_level, k)
+                let k = params.samples_per_cell.unwrap_or_else(|| small_body_samples(default_samples(params.max_level), lo, hi, h));
+                let (fine, check) = mesh_fill_checked(m, root.origin, root.size, params.max_level, k);
+                // Folds and overlaps enclosing more than 0.1 % of the volume twice are refused;
+                // smaller ones (a pleat of a few triangles) are filled as the union, which moves
+                // the volume by less than the fill's own accuracy.
+                if check.bad_rays > 0 && check.bad_volume > SELF_OVERLAP_TOLERANCE * volume {
+                    return Err(BodyError::Mesh(MeshError::SelfIntersecting {
+                        rays: check.bad_rays,
+                        fraction: check.bad_volume / volume,
+                        point: check.example,
+                    }));
+                }
+                fine
             }
             FillSource::Box { lo, hi } => box_fill(*lo, *hi, root.origin, root.size, params.max_level),
         };
@@ -278,6 +305,22 @@ fn box_surface(lo: [f64; 3], hi: [f64; 3], h: f64) -> TriMesh {
             let fixed = side * seg[c];
             for a in 0..seg[u] {
                 for b in 0..seg[v] {
+/// Largest doubly enclosed volume, relative to the mesh volume, filled as the union
+/// instead of refused (see [`MeshError::SelfIntersecting`]).
+pub const SELF_OVERLAP_TOLERANCE: f64 = 1e-3;
+
+/// Rays per fine cell for a body only a few cells across in x or y: enough that at least
+/// 64 rays cross its narrower xy extent (a body inside one cell gets an accurate fill
+/// ratio), at most 1024 per cell and axis. Larger bodies keep `default`.
+fn small_body_samples(default: u32, lo: [f64; 3], hi: [f64; 3], h: f64) -> u32 {
+    let ext = (hi[0] - lo[0]).min(hi[1] - lo[1]);
+    if !(ext > 0.0) || ext >= 4.0 * h {
+        return default;
+    }
+    let want = (64.0 * h / ext).ceil().min(1024.0) as u32;
+    default.max(want)
+}
+
                     let mut q = |da: usize, db: usize, verts: &mut Vec<[f64; 3]>| {
                         let mut ijk = [0usize; 3];
                         ijk[c] = fixed;

@@ -48,6 +48,8 @@ pub enum SimulationError {
     Diverged { iterations: usize },
     #[error("the point {point:?} is {distance:.3e} m from the nearest active cell (more than {limit:.3e} m): put forces and springs on or inside the body")]
     OutsideBody { point: [f64; 3], distance: f64, limit: f64 },
+    #[error("a static solve of a body with no fixed point and no spring is singular (its 6 rigid motions are free): fix part of it (fix_box, or [[fixed]] in a scene), attach springs, or run dynamic steps")]
+    Unconstrained,
 }
 
 /// Solver settings.
@@ -592,6 +594,7 @@ impl Simulation {
     }
 
     fn solve_static_on_pool(&mut self, monitor: Option<&mut dyn FnMut(usize, &[f64])>) -> Result<StaticInfo, SimulationError> {
+        self.check_constrained()?;
         let t0 = Instant::now();
         let f = self.external_force();
         let mut x = self.u.clone();
@@ -615,6 +618,7 @@ impl Simulation {
 
     /// Static equilibrium by sparse Cholesky (faer) on the free DOFs: the reference.
     pub fn solve_static_direct(&mut self) -> Result<f64, SimulationError> {
+        self.check_constrained()?;
         let t0 = Instant::now();
         let f = self.external_force();
         let trip = self.system_triplets(0.0, 1.0, 1.0);
@@ -629,6 +633,15 @@ impl Simulation {
         self.u = x;
         self.v.iter_mut().for_each(|v| *v = 0.0);
         Ok(t0.elapsed().as_secs_f64())
+    }
+
+    /// A static solve needs a fixed DOF or a spring (else `K` is singular).
+    fn check_constrained(&self) -> Result<(), SimulationError> {
+        if self.constraints.fixed.iter().any(|&f| f) || self.springs.iter().any(|s| s.is_some()) {
+            Ok(())
+        } else {
+            Err(SimulationError::Unconstrained)
+        }
     }
 
     fn apply_prescribed(&self, x: &mut [f64]) {

@@ -49,6 +49,8 @@ impl Preconditioner for Identity {
     }
 }
 
+/// Sequential on purpose: a fixed summation order makes every solve bit-for-bit the same
+/// with any number of threads (a parallel reduction would split the sum by thread count).
 #[inline]
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()

@@ -13,6 +13,14 @@ pub enum DirectError {
     Build(String),
 }
 
+/// faer's sparse Cholesky splits its work by the size of the rayon pool, which changes the
+/// rounding with the thread count; sequential, the factor and the solves are the same bits
+/// with any number of threads (the direct solves are the reference and the multigrid's
+/// coarsest level, small next to the matrix-free fine level).
+fn sequential() {
+    faer::set_global_parallelism(faer::Par::Seq);
+}
+
 /// A factorized system restricted to the free DOFs.
 pub struct DirectSolver {
     free: Vec<usize>,
@@ -23,6 +31,7 @@ impl DirectSolver {
     /// `triplets` are `(row, col, value)` of the full matrix (duplicates summed); DOFs
     /// where `fixed[i]` are removed.
     pub fn new(n: usize, triplets: &[(usize, usize, f64)], fixed: &[bool]) -> Result<Self, DirectError> {
+        sequential();
         let mut map = vec![usize::MAX; n];
         let mut free = Vec::new();
         for i in 0..n {
@@ -55,6 +64,7 @@ impl DirectSolver {
         let mut ax = vec![0.0; n];
         apply(&xd, &mut ax);
         let mut rhs = faer::Mat::<f64>::from_fn(self.free.len(), 1, |i, _| b[self.free[i]] - ax[self.free[i]]);
+        sequential();
         self.llt.solve_in_place(rhs.as_mut());
         for (i, &f) in self.free.iter().enumerate() {
             x[f] = rhs[(i, 0)];

@@ -1,0 +1,373 @@
+"""The catalogue of bad inputs (README, "Robustness"): every case is answered by an
+octoflex exception whose message names the problem and says how to fix it, or by a
+documented repair whose result is checked. One test id per case."""
+
+from __future__ import annotations
+
+import re
+import time
+
+import numpy as np
+import pytest
+
+import octoflex as of
+from octoflex import scene
+from octoflex.io import read_surface
+
+
+def cube(scale=1.0, offset=0.0):
+    v = np.array([[(a & 1), (a >> 1) & 1, (a >> 2) & 1] for a in range(8)], float) * scale + offset
+    f = np.array([[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4],
+                  [2, 6, 3], [3, 6, 7], [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5]], dtype=np.int64)
+    return v, f
+
+
+def body(**kw):
+    v, f = cube()
+    return of.Body.from_mesh(v, f, max_level=kw.pop("max_level", 2), **kw)
+
+
+def sim(fixed=True, **kw):
+    s = of.Simulation(body(), of.Material(), **kw)
+    if fixed:
+        s.fix_box([-1, -1, -1], [0.01, 2, 2])
+    return s
+
+
+def from_mesh(v, f, **kw):
+    return lambda: of.Body.from_mesh(v, f, **kw)
+
+
+def with_nan(value):
+    v, f = cube()
+    v = v.copy()
+    v[2, 1] = value
+    return v, f
+
+
+def non_manifold():
+    # Two cubes sharing the edge x = y = 1: after welding, 4 triangles use that edge.
+    v, f = cube()
+    return np.concatenate([v, v + [1, 1, 0]]), np.concatenate([f, f + 8])
+
+
+def overlapping():
+    # Two closed cubes overlapping in [0.5, 1]^3: that eighth is enclosed twice.
+    v, f = cube()
+    return np.concatenate([v, v + 0.5]), np.concatenate([f, f + 8])
+
+
+def nested():
+    # A cube inside another, both outward: the inner one encloses its volume twice.
+    v, f = cube()
+    return np.concatenate([v, 0.5 * v + 0.25]), np.concatenate([f, f + 8])
+
+
+def inconsistent():
+    v, f = cube()
+    f = f.copy()
+    f[0] = f[0][[0, 2, 1]]
+    return v, f
+
+
+def write(tmp_path, name, text):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+BOX = '[body]\nbox = { lo = [0,0,0], hi = [1,1,1] }\nmax_level = 2\n'
+
+
+def scene_case(text):
+    return lambda tmp: scene.parse(text, base_dir=tmp)
+
+
+def scene_build(text):
+    return lambda tmp: scene.parse(text, base_dir=tmp).build()
+
+
+def bad_dt(dt):
+    return lambda: sim().step(dt)
+
+
+def material(**kw):
+    return lambda: of.Material(**kw)
+
+
+# (id, callable (with or without tmp_path), exception class, problem regex, fix regex)
+ERRORS = [
+    # ---- meshes
+    ("empty-mesh", from_mesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64)), of.MeshError, r"mesh is empty \(0 vertices", r"pass a closed triangle surface"),
+    ("single-triangle", from_mesh(np.eye(3), [[0, 1, 2]]), of.MeshError, r"too few elements .*1 non-degenerate triangles", r"at least 4 .*pass a closed triangle surface"),
+    ("open-mesh", from_mesh(cube()[0], cube()[1][:-1]), of.MeshError, r"not closed: 3 edges belong to a single triangle", r"close the holes"),
+    ("non-manifold-edge", from_mesh(*non_manifold()), of.MeshError, r"not manifold: 1 edges are shared by more than two", r"split it into separate closed surfaces"),
+    ("inconsistent-orientation", from_mesh(*inconsistent()), of.MeshError, r"orientation is inconsistent", r"orient all triangles consistently"),
+    ("self-intersecting", from_mesh(*overlapping(), max_level=4), of.MeshError, r"intersects itself or has overlapping .*enclosed twice .*% of the volume", r"remove the self-intersections"),
+    ("nested-shells", from_mesh(*nested(), max_level=4), of.MeshError, r"overlapping \(or nested, same-orientation\) shells", r"invert the inner shell of a cavity"),
+    ("nan-coordinate", from_mesh(*with_nan(np.nan)), of.MeshError, r"vertex 2 has a non-finite coordinate \(NaN\)", r"remove NaN/inf values"),
+    ("inf-coordinate", from_mesh(*with_nan(np.inf)), of.MeshError, r"vertex 2 has a non-finite coordinate \(inf\)", r"remove NaN/inf values"),
+    ("huge-extent-1e12", from_mesh(*cube(1e12)), of.MeshError, r"span 1e12, outside the supported range", r"rescale the mesh"),
+    ("tiny-extent-1e-12", from_mesh(*cube(1e-12)), of.MeshError, r"span 1e-12, outside the supported range", r"rescale the mesh"),
+    ("far-from-origin-1e12", from_mesh(*cube(1.0, 1e12)), of.MeshError, r"lies 1.0+\d*e12 from the origin", r"translate the mesh near the origin"),
+    ("flat-mesh", from_mesh(cube()[0] * [1, 1, 1e-13], cube()[1]), of.MeshError, r"encloses no volume", r"closed surface around a solid"),
+    ("index-out-of-range", from_mesh(cube()[0], np.where(cube()[1] == 3, 99, cube()[1])), of.MeshError, r"refers to vertex 99, but there are only 8", r"0-based"),
+    ("negative-index", from_mesh(cube()[0], np.where(cube()[1] == 3, -1, cube()[1])), of.MeshError, r"refers to vertex -1", r"0-based"),
+    ("float-indices", from_mesh(cube()[0], cube()[1] + 0.5), of.InputError, r"integer vertex indices, got non-integer", r"pass an integer array"),
+    ("vertices-wrong-shape", from_mesh(cube()[0][:, :2], cube()[1]), of.InputError, r"vertices must have shape \(n, 3\), got \[8, 2\]", r"one row of x, y, z"),
+    ("quads-as-triangles", from_mesh(cube()[0], np.zeros((6, 4), np.int64)), of.InputError, r"triangles must have shape \(m, 3\), got \[6, 4\]", r"split quads"),
+    ("string-vertices", from_mesh([["a", "b", "c"]] * 4, cube()[1]), of.InputError, r"vertices must be numbers, got dtype <U1", r"pass a float array"),
+    # ---- body parameters and the root cube
+    ("mesh-outside-root", from_mesh(*cube(1.0, 5.0), max_level=3, root=([0, 0, 0], 1.0)), of.InputError, r"no cell of the octree contains material", r"check the root cube"),
+    ("mesh-partly-outside-root", from_mesh(*cube(1.0, 0.5), max_level=3, root=([0, 0, 0], 1.0)), of.InputError, r"sticks out of the given root cube", r"enlarge the root cube or leave it out"),
+    ("bad-root-size", from_mesh(*cube(), root=([0, 0, 0], -1.0)), of.InputError, r"root cube is invalid \(size -1\)", r"finite size > 0"),
+    ("negative-margin", from_mesh(*cube(), margin=-0.5), of.InputError, r"margin must be finite and >= 0.*got -0.5", r"0.05 is the default"),
+    ("max-level-out-of-range", from_mesh(*cube(), max_level=40), of.InputError, r"max_level 40 is out of range", r"use 0..=12"),
+    ("max-level-over-memory", from_mesh(*cube(), max_level=12, memory_limit_gib=1.0), of.MemoryLimitError, r"max_level 12 would need about \d+ fine cells \(~\d+\.\d GiB\), over the memory limit of 1\.0 GiB", r"lower max_level"),
+    ("box-inverted", lambda: of.Body.box_([1, 1, 1], [0, 2, 2]), of.InputError, r"box is empty or inverted", r"every component of hi must exceed lo"),
+    # ---- materials
+    ("young-zero", material(young=0.0), of.MaterialError, r"young's modulus must be a finite number > 0 \(Pa\), got 0", r"1e3..1e5 Pa"),
+    ("young-negative", material(young=-5.0), of.MaterialError, r"young's modulus .* got -5", r"1e3..1e5 Pa"),
+    ("poisson-0.5", material(poisson=0.5), of.MaterialError, r"poisson ratio must satisfy -1 < nu < 0.5, got 0.5", r"0.45 for nearly incompressible"),
+    ("poisson-above-0.5", material(poisson=0.7), of.MaterialError, r"poisson ratio .* got 0.7", r"0.45"),
+    ("poisson-minus-1", material(poisson=-1.0), of.MaterialError, r"poisson ratio .* got -1", r"0.45"),
+    ("density-zero", material(density=0.0), of.MaterialError, r"density must be a finite number > 0 \(kg/m\^3\), got 0", r"water is 1000"),
+    ("density-negative", material(density=-1.0), of.MaterialError, r"density .* got -1", r"water is 1000"),
+    ("damping-negative", material(rayleigh_mass=-1.0), of.MaterialError, r"rayleigh damping coefficients must be finite and >= 0", r"use 0 for no damping"),
+    # ---- simulation inputs
+    ("dt-zero", bad_dt(0.0), of.InputError, r"time step must be a finite number > 0 \(s\), got 0", r"0.01 is a good start"),
+    ("dt-negative", bad_dt(-0.01), of.InputError, r"time step .* got -0.01", r"0.01 is a good start"),
+    ("dt-nan", bad_dt(float("nan")), of.InputError, r"time step .* got NaN", r"0.01 is a good start"),
+    ("dt-inf", bad_dt(float("inf")), of.InputError, r"time step .* got inf", r"0.01 is a good start"),
+    ("static-no-fixed-point", lambda: sim(fixed=False, gravity=[0, 0, -9.81]).solve_static(), of.SingularSystemError, r"no fixed point and no spring is singular", r"fix part of it"),
+    ("static-direct-no-fixed-point", lambda: sim(fixed=False).solve_static_direct(), of.SingularSystemError, r"no fixed point and no spring is singular", r"attach springs"),
+    ("fixed-box-selects-nothing", lambda: sim().fix_box([5, 5, 5], [6, 6, 6]), of.InputError, r"fixed box .* contains no node of the body", r"enlarge it \(node spacing"),
+    ("fixed-box-bad-axes", lambda: sim().fix_box([0, 0, 0], [1, 1, 1], axes="w"), of.InputError, r"axes must be letters among 'xyz', got \"w\"", r"'xyz'"),
+    ("force-outside-body", lambda: sim().add_force([10, 10, 10], [1, 0, 0]), of.InputError, r"from the nearest active cell", r"put forces and springs on or inside the body"),
+    ("spring-outside-body", lambda: sim().add_spring([10, 10, 10], [0, 0, 0], 10.0), of.InputError, r"from the nearest active cell", r"on or inside the body"),
+    ("force-nan", lambda: sim().add_force([0.5, 0.5, 0.5], [np.nan, 0, 0]), of.InputError, r"force must be finite, got \[NaN", r"must be finite"),
+    ("spring-stiffness-zero", lambda: sim().add_spring([0.5, 0.5, 0.5], [0.5, 0.5, 0.6], 0.0), of.InputError, r"spring stiffness must be finite and > 0", r"> 0 \(N/m\)"),
+    ("surface-vertex-out-of-range", lambda: sim().add_surface_force(10**6, [0, 0, 1]), of.InputError, r"surface vertex 1000000 is out of range: the surface has 8", r"has 8 vertices"),
+    ("unknown-basis", lambda: sim(basis="magic"), of.InputError, r"unknown basis \"magic\"", r"use one of"),
+]
+
+SCENE_ERRORS = [
+    ("scene-mistyped-key", scene_case(BOX + "[material]\nyoungs = 3\n"), of.InputError, r"unknown key material\.youngs", r"did you mean 'young'"),
+    ("scene-unknown-table", scene_case(BOX + "[materal]\nyoung = 3\n"), of.InputError, r"unknown key scene\.materal", r"did you mean 'material'"),
+    ("scene-value-wrong-type", scene_case(BOX + '[material]\nyoung = "soft"\n'), of.InputError, r"material\.young must be a number, got 'soft'", r"must be a number"),
+    ("scene-missing-key", scene_case(BOX + "[[fixed]]\nlo = [0,0,0]\n"), of.InputError, r"fixed\[0\] is missing the required key 'hi'", r"required key 'hi'"),
+    ("scene-not-toml", scene_case("[body\n"), of.InputError, r"not valid TOML", r"line 1"),
+    ("scene-fixed-selects-nothing", scene_build(BOX + "[[fixed]]\nlo = [5,5,5]\nhi = [6,6,6]\n"), of.InputError, r"fixed\[0\]: the fixed box .* contains no node", r"enlarge it"),
+    ("scene-force-outside", scene_build(BOX + "[[force]]\npoint = [9,9,9]\nforce = [0,0,1]\n"), of.InputError, r"force\[0\]: the point .* from the nearest active cell", r"on or inside the body"),
+    ("scene-file-missing", lambda tmp: scene.load(tmp / "missing.toml"), of.InputError, r"scene file .*missing\.toml' does not exist", r"check the path"),
+    ("mesh-file-missing", lambda tmp: read_surface(tmp / "nowhere.obj"), of.InputError, r"mesh file .*nowhere\.obj' does not exist", r"check the path"),
+    ("file-not-a-mesh", lambda tmp: read_surface(write(tmp, "bad.stl", "garbage")), of.InputError, r"could not read .*bad\.stl' as a mesh", r"use a surface format meshio reads"),
+    ("file-without-triangles", lambda tmp: read_surface(write(tmp, "text.obj", "this is not a mesh\n")), of.MeshError, r"contains no triangles or quads", r"needs a closed surface mesh"),
+    ("file-unknown-format", lambda tmp: read_surface(write(tmp, "points.xyz", "1 2 3\n")), of.InputError, r"could not read .*points\.xyz' as a mesh", r"\.obj, \.stl, \.ply, \.off"),
+]
+
+
+def _check(exc_info, problem, fix):
+    msg = str(exc_info.value)
+    assert re.search(problem, msg), f"the message does not name the problem ({problem!r}): {msg}"
+    assert re.search(fix, msg), f"the message does not say how to fix it ({fix!r}): {msg}"
+
+
+@pytest.mark.parametrize("fn,exc,problem,fix", [c[1:] for c in ERRORS], ids=[c[0] for c in ERRORS])
+def test_bad_input_is_refused_with_a_fix(fn, exc, problem, fix):
+    with pytest.raises(exc) as e:
+        fn()
+    _check(e, problem, fix)
+
+
+@pytest.mark.parametrize("fn,exc,problem,fix", [c[1:] for c in SCENE_ERRORS], ids=[c[0] for c in SCENE_ERRORS])
+def test_bad_scene_or_file_is_refused_with_a_fix(tmp_path, fn, exc, problem, fix):
+    with pytest.raises(exc) as e:
+        fn(tmp_path)
+    _check(e, problem, fix)
+
+
+def test_catalogue_ids_are_unique_and_all_exceptions_are_octoflex_errors():
+    ids = [c[0] for c in ERRORS + SCENE_ERRORS]
+    assert len(ids) == len(set(ids))
+    assert all(issubclass(c[2], of.OctoflexError) for c in ERRORS + SCENE_ERRORS)
+
+
+def test_memory_estimate_comes_before_allocation():
+    # Level 12 of a cube is ~7e10 cells; the refusal must be immediate, not after an attempt.
+    v, f = cube()
+    t0 = time.perf_counter()
+    with pytest.raises(of.MemoryLimitError, match=r"~\d+\.\d GiB"):
+        of.Body.from_mesh(v, f, max_level=12)
+    assert time.perf_counter() - t0 < 2.0
+
+
+# ---------------------------------------------------------------- documented repairs
+
+def test_repair_inverted_orientation_is_flipped():
+    v, f = cube()
+    b = of.Body.from_mesh(v, f[:, [0, 2, 1]], max_level=2)
+    assert b.mesh_report()["flipped"] is True
+    assert b.mesh_report()["enclosed_volume"] == pytest.approx(1.0, rel=1e-12)
+    assert b.fill_volume(2) == pytest.approx(1.0, rel=5e-3)
+
+
+def test_repair_duplicate_vertices_are_welded():
+    # A triangle soup (as in STL): 36 vertices, 3 per triangle.
+    v, f = cube()
+    soup_v = v[f.ravel()]
+    soup_f = np.arange(len(soup_v)).reshape(-1, 3)
+    b = of.Body.from_mesh(soup_v, soup_f, max_level=3)
+    r = b.mesh_report()
+    assert r["welded_vertices"] == 36 - 8
+    assert r["enclosed_volume"] == pytest.approx(1.0, rel=1e-12)
+    assert b.fill_volume(3) == pytest.approx(1.0, rel=5e-3)
+
+
+def test_repair_unreferenced_vertices_are_ignored():
+    v, f = cube()
+    v2 = np.concatenate([v, [[7.0, 7.0, 7.0], [-3.0, 0.0, 0.0]]])
+    b = of.Body.from_mesh(v2, f, max_level=3)
+    ref = of.Body.from_mesh(v, f, max_level=3)
+    assert b.mesh_report()["unreferenced_vertices"] == 2
+    assert b.root == ref.root  # the root cube surrounds the referenced vertices only
+    assert np.array_equal(b.fill(3), ref.fill(3))
+
+
+def test_repair_triangles_repeating_a_vertex_are_dropped():
+    v, f = cube()
+    f2 = np.concatenate([f, [[0, 0, 5], [3, 3, 3]]])
+    b = of.Body.from_mesh(v, f2, max_level=3)
+    assert b.mesh_report()["dropped_degenerate"] == 2
+    assert b.fill_volume(3) == pytest.approx(1.0, rel=5e-3)
+
+
+def test_zero_area_collinear_triangle_is_accepted_and_adds_no_volume():
+    # Edge 0-1 of the cube split at its midpoint m = 8 on the face y = 0, and the sliver
+    # (m, 0, 1) of zero area closes the surface against the unsplit face z = 0.
+    v, f = cube()
+    v2 = np.concatenate([v, [[0.5, 0.0, 0.0]]])
+    f2 = [t for t in f.tolist() if t != [0, 1, 4]] + [[0, 8, 4], [8, 1, 4], [8, 0, 1]]
+    b = of.Body.from_mesh(v2, np.array(f2), max_level=3)
+    ref = of.Body.from_mesh(v, f, max_level=3)
+    assert b.mesh_report()["enclosed_volume"] == pytest.approx(1.0, rel=1e-12)
+    assert np.array_equal(b.fill(3), ref.fill(3))
+
+
+def test_lists_and_other_dtypes_are_converted():
+    v, f = cube()
+    a = of.Body.from_mesh(v.tolist(), f.tolist(), max_level=2)
+    b = of.Body.from_mesh(v.astype(np.float32), f.astype(np.int32), max_level=2)
+    c = of.Body.from_mesh(v, f.astype(float), max_level=2)  # integral floats are exact indices
+    ref = of.Body.from_mesh(v, f, max_level=2)
+    for x in (a, b, c):
+        assert np.array_equal(x.fill(2), ref.fill(2))
+
+
+def test_mesh_inside_one_cell_gets_an_accurate_fill():
+    # A 1 cm cube inside one 12.5 cm cell: the rays are refined so the fill stays exact.
+    v, f = cube(0.01, 0.3)
+    b = of.Body.from_mesh(v, f, max_level=3, root=([0, 0, 0], 1.0))
+    assert len(b.fill(3)) == 1
+    assert b.fill_volume(3) == pytest.approx(1e-6, rel=1e-3)
+    s = of.Simulation(b, of.Material(), gravity=[0, 0, -9.81])
+    s.fix_box([0, 0, 0], [1, 1, 0.25])
+    s.solve_static()
+    assert np.isfinite(s.displacement).all()
+
+
+def test_vertices_on_the_root_cube_faces():
+    v, f = cube()
+    b = of.Body.from_mesh(v, f, max_level=3, root=([0, 0, 0], 1.0))
+    assert np.allclose(b.fill(3), 1.0) and len(b.fill(3)) == 512
+    assert b.fill_volume(3) == pytest.approx(1.0, rel=1e-12)
+    s = of.Simulation(b, of.Material())
+    X = b.node_positions()
+    G = np.array([[0.01, 0.002, 0], [0, -0.02, 0.003], [0.001, 0, 0.01]])
+    s.set_state(X @ G.T, np.zeros_like(X))
+    # The surface vertices on the root's upper faces are embedded in the last cells.
+    assert np.allclose(s.deformed_surface(), v + v @ G.T, atol=1e-12)
+
+
+def test_vertices_on_cell_boundaries():
+    v, f = cube(0.5, 0.25)
+    b = of.Body.from_mesh(v, f, max_level=3, root=([0, 0, 0], 1.0))
+    assert len(b.fill(3)) == 64 and np.allclose(b.fill(3), 1.0)
+    assert b.fill_volume(3) == pytest.approx(0.125, rel=1e-12)
+
+
+def test_small_fold_is_filled_as_the_union():
+    # A pleat below 0.1 % of the volume (as in real scanned meshes) is accepted: the fill
+    # volume stays within the fill's accuracy of the enclosed volume.
+    from octoflex.shapes import icosphere
+
+    v, f = icosphere(3, radius=0.5)
+    v = v.copy()
+    # Push one vertex through the opposite side of its neighbours: a local fold.
+    i = int(np.argmax(v[:, 2]))
+    v[i, 2] -= 0.08
+    b = of.Body.from_mesh(v, f, max_level=5)
+    assert abs(b.fill_volume(5) / b.mesh_report()["enclosed_volume"] - 1) < 5e-3
+
+
+# ---------------------------------------------------------------- numerical guards
+
+def test_divergent_step_is_rejected_and_state_kept():
+    s = sim()
+    s.add_force([0.9, 0.5, 0.5], [1.0, 0, 0])
+    for _ in range(3):
+        s.step(0.01)
+    u, w, t = s.displacement, s.velocity, s.time
+    s.add_force([0.9, 0.5, 0.5], [1e300, 0, 0])  # finite, but overflows in the solve
+    with pytest.raises(of.DivergenceError) as e:
+        s.step(0.01)
+    _check(e, r"non-finite values \(NaN/inf\).*the step was rejected and the state kept", r"reduce dt")
+    assert np.array_equal(s.displacement, u) and np.array_equal(s.velocity, w) and s.time == t
+    s.clear_forces()
+    s.add_force([0.9, 0.5, 0.5], [1.0, 0, 0])
+    s.step(0.01)  # the simulation goes on from the kept state
+    assert np.isfinite(s.displacement).all() and s.time == pytest.approx(t + 0.01)
+
+
+def test_divergent_static_solve_keeps_state():
+    s = sim()
+    u = s.displacement
+    s.add_force([0.9, 0.5, 0.5], [1e300, 0, 0])
+    with pytest.raises((of.DivergenceError, of.ConvergenceError)):
+        s.solve_static()
+    assert np.isfinite(s.displacement).all()
+    assert np.array_equal(s.displacement, u)
+
+
+def test_panic_in_rust_becomes_a_python_exception():
+    with pytest.raises(of.InternalError, match="deliberate panic") as e:
+        of._core._provoke_internal_error()
+    assert "please report" in str(e.value)
+    # The interpreter and the library keep working after it.
+    assert body().node_count > 0
+
+
+# ---------------------------------------------------------------- regressions
+
+def test_regression_organ_surface_does_not_fold():
+    """The demo organ used sign(y - 0.02) for its waist, which folded the surface through
+    itself (found by the self-intersection check). Along vertical rays the winding
+    number of a closed, embedded surface is 0 or 1 only."""
+    from octoflex.shapes import organ
+
+    v, f = organ(4)
+    P = v[f]
+    a, b, c = P[:, 0], P[:, 1], P[:, 2]
+    area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    rng = np.random.default_rng(1)
+    lo, hi = v.min(0), v.max(0)
+    for px, py in rng.uniform(lo[:2], hi[:2], size=(400, 2)):
+        def ef(u, w):
+            return (w[:, 0] - u[:, 0]) * (py - u[:, 1]) - (w[:, 1] - u[:, 1]) * (px - u[:, 0])
+        w0, w1, w2 = ef(b, c), ef(c, a), ef(a, b)
+        hit = (((w0 > 0) & (w1 > 0) & (w2 > 0)) | ((w0 < 0) & (w1 < 0) & (w2 < 0))) & (area != 0)
+        s = (w0 + w1 + w2)[hit]
+        z = (w0[hit] * a[hit, 2] + w1[hit] * b[hit, 2] + w2[hit] * c[hit, 2]) / s
+        d = np.where(area[hit] > 0, -1, 1)[np.argsort(z)]
+        winding = np.cumsum(d)
+        assert set(winding.tolist()) <= {0, 1}, (px, py, winding)
