@@ -31,6 +31,7 @@ from .errors import (
     MeshError,
     OctoflexError,
     SingularSystemError,
+    StateFileError,
 )
 
 __version__ = "0.1.0"
@@ -52,7 +53,10 @@ __all__ = [
     "MeshError",
     "OctoflexError",
     "SingularSystemError",
+    "StateFileError",
     "load_body",
+    "save_state",
+    "load_state",
 ]
 
 
@@ -63,3 +67,18 @@ def load_body(path, max_level: int = 5, **kwargs) -> Body:
 
     vertices, triangles = read_surface(path)
     return Body.from_mesh(vertices, triangles, max_level=max_level, **kwargs)
+
+
+def save_state(simulation: Simulation, path) -> None:
+    """Saves the full state of ``simulation`` to ``path`` (see :func:`octoflex.io.save_state`)."""
+    from .io import save_state as _save
+
+    _save(simulation, path)
+
+
+def load_state(path) -> Simulation:
+    """Restores a :class:`Simulation` saved by :func:`save_state`; continuing it gives
+    bit-for-bit the trajectory the original would have followed."""
+    from .io import load_state as _load
+
+    return _load(path)

@@ -33,5 +33,9 @@ class SingularSystemError(OctoflexError, RuntimeError):
     """The system is singular (e.g. a static solve of a body with no fixed point)."""
 
 
+class StateFileError(OctoflexError, ValueError):
+    """A saved state file is truncated, corrupted, of another version, or not a state file."""
+
+
 class InternalError(OctoflexError, RuntimeError):
     """A bug in octoflex (a Rust panic caught at the boundary). Please report it."""

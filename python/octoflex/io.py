@@ -118,3 +118,31 @@ class SeriesWriter:
         self.entries.append((sim.time, f))
         write_pvd(self.dir / f"{self.name}.pvd", self.entries)
         return self.dir / f
+
+
+def save_state(simulation, path: str | os.PathLike) -> None:
+    """Saves a simulation's full state (see ``Simulation.to_bytes``) to ``path``.
+
+    The file is written to a temporary name and renamed, so an interrupted save never
+    leaves a half-written file under ``path``."""
+    path = os.fspath(path)
+    data = simulation.to_bytes()
+    tmp = path + ".tmp"
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def load_state(path: str | os.PathLike):
+    """Restores a simulation saved by :func:`save_state`. Raises ``StateFileError`` for a
+    truncated, corrupted or foreign file and ``InputError`` when the file does not exist."""
+    from . import Simulation
+    from .errors import InputError
+
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise InputError(f"state file {path!r} does not exist: pass the path given to save_state")
+    with open(path, "rb") as fh:
+        return Simulation.from_bytes(fh.read())

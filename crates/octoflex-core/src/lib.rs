@@ -36,7 +36,7 @@ pub use geometry::{
 };
 pub use hierarchy::{algorithm1, Hierarchy, LevelVertices};
 pub use simulation::{
-    Basis, Constraints, Simulation, SimulationError, SolverParams, Spring, SpringId, StaticInfo,
+    Basis, Constraints, Simulation, SimulationError, SnapshotError, SolverParams, Spring, SpringId, StaticInfo,
     StepInfo,
 };
 pub use solver::multigrid::MultigridParams;

@@ -10,6 +10,7 @@ pub enum CoreError {
     Body(core::BodyError),
     Material(core::MaterialError),
     Simulation(core::SimulationError),
+    Snapshot(core::SnapshotError),
     Input(String),
     Internal(String),
 }
@@ -33,6 +34,12 @@ impl From<core::SimulationError> for CoreError {
     }
 }
 
+impl From<core::SnapshotError> for CoreError {
+    fn from(e: core::SnapshotError) -> Self {
+        Self::Snapshot(e)
+    }
+}
+
 fn exception<'py>(py: Python<'py>, name: &str) -> Bound<'py, PyType> {
     py.import("octoflex.errors")
         .and_then(|m| m.getattr(name))
@@ -49,14 +56,15 @@ pub fn py_err(py: Python<'_>, e: CoreError) -> PyErr {
         CoreError::Simulation(s @ core::SimulationError::NoConvergence { .. }) => ("ConvergenceError", s.to_string()),
         CoreError::Simulation(s @ core::SimulationError::Diverged { .. }) => ("DivergenceError", s.to_string()),
         CoreError::Simulation(s @ core::SimulationError::Direct(_)) => ("SingularSystemError", s.to_string()),
+        CoreError::Simulation(s @ core::SimulationError::Unconstrained) => ("SingularSystemError", s.to_string()),
         CoreError::Simulation(s) => ("InputError", s.to_string()),
+        CoreError::Snapshot(s) => ("StateFileError", s.to_string()),
         CoreError::Input(s) => ("InputError", s.clone()),
         CoreError::Internal(s) => ("InternalError", s.clone()),
     };
     PyErr::from_type(exception(py, name), msg)
 }
 
-        CoreError::Simulation(s @ core::SimulationError::Unconstrained) => ("SingularSystemError", s.to_string()),
 pub fn internal_error(py: Python<'_>, msg: &str) -> PyErr {
     PyErr::from_type(exception(py, "InternalError"), format!("internal error in octoflex (please report it): {msg}"))
 }

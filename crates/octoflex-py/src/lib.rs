@@ -376,6 +376,23 @@ impl Simulation {
         Ok(Self { inner })
     }
 
+    /// The full state (body, material, constraints, loads, springs, solver, displacement,
+    /// velocity, warm start, time) as bytes; ``Simulation.from_bytes`` restores it so that
+    /// continuing gives bit-for-bit the same trajectory. ``octoflex.save_state`` writes it
+    /// to a file.
+    fn to_bytes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, pyo3::types::PyBytes>> {
+        let b = guard(py, || Ok(self.inner.to_bytes()))?;
+        Ok(pyo3::types::PyBytes::new(py, &b))
+    }
+
+    /// Restores a simulation saved by ``to_bytes``; truncated or corrupted data raises
+    /// ``StateFileError``.
+    #[staticmethod]
+    fn from_bytes(py: Python<'_>, data: &[u8]) -> PyResult<Self> {
+        let inner = guard(py, || Ok(py.detach(|| core::Simulation::from_bytes(data))?))?;
+        Ok(Self { inner })
+    }
+
     /// The body.
     #[getter]
     fn body(&self) -> Body {
@@ -727,6 +744,12 @@ impl Simulation {
             self.inner.invalidate_preconditioner();
             Ok(())
         })
+    }
+
+    /// Drops the cached multilevel preconditioner; the next solve rebuilds it (and reports
+    /// the time as ``preconditioner_setup``).
+    fn invalidate_preconditioner(&mut self) {
+        self.inner.invalidate_preconditioner();
     }
 
     /// Bytes held by the assembled operators.

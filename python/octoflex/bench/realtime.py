@@ -12,8 +12,10 @@ Scenes (dt = 10 ms, implicit Euler, Rayleigh damping):
 
 Two ways to solve each step:
 
-* **1 %**: CG to a relative-residual tolerance, the loosest of 1e-1, 3e-2, 1e-2, ... whose
-  steps all come within 1 % of the exact step (checked on a calibration run). The
+* **1 %**: the cheapest CG setting whose steps all come within 1 % of the exact step,
+  found on a calibration run: a fixed budget of 1, 2, 3, 4, 6 or 8 iterations, else the
+  loosest relative-residual tolerance of 1e-1, 3e-2, 1e-2, ... The timed run's steps are
+  all checked again afterwards (the "max err" column). The
   *error of a step* is ``|dv - dv*| / |dv*|``, ``dv*`` the step's velocity change solved
   to 1e-11 from the same state (same displacement, velocity and warm start): the
   unknown CG solves for, not the accumulated trajectory.
@@ -21,9 +23,9 @@ Two ways to solve each step:
   leaves.
 
 Timed runs contain no reference solves; errors come from a second, untimed run of the
-same (deterministic) trajectory. Steps per second = steps / wall time of the timed run,
-set-up of the preconditioner included (it is built once: the system matrix of a linear
-material does not change between steps).
+same (deterministic) trajectory. Steps per second = steps / (wall time of the timed run -
+the one-time preconditioner set-up, printed in its own column: the system matrix of a
+linear material does not change between steps, so it is built once per run).
 
 A second table gives the static liver solve from zero: CG iterations to 1 % and 0.1 %
 error against the direct solution, nu = 0.3 and 0.45, Nmax 4-6 (issue target: flat).
@@ -41,6 +43,7 @@ import numpy as np
 import octoflex as of
 
 LIVER = os.path.join(os.path.dirname(__file__), "..", "..", "..", "..", "shared", "data", "liver-smooth.obj")
+BUDGETS = (1, 2, 3, 4, 6, 8)
 TOLERANCES = (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 1e-6)
 DT = 0.01
 # Issue targets (steps per second, liver, solved to 1 %) and SOFA's figures measured on this
@@ -90,6 +93,7 @@ def beam_simulation(level: int, basis: str) -> of.Simulation:
 
 def timed_run(sim: of.Simulation, steps: int, tolerance: float, max_iterations: int) -> dict:
     sim.reset()
+    sim.invalidate_preconditioner()
     sim.tolerance = tolerance
     sim.max_iterations = max_iterations
     its, setup = [], 0.0
@@ -99,7 +103,8 @@ def timed_run(sim: of.Simulation, steps: int, tolerance: float, max_iterations: 
         its.append(s["iterations"])
         setup += s["preconditioner_setup"]
     wall = time.perf_counter() - t0
-    return {"steps_per_second": steps / wall, "wall_seconds": wall, "setup_seconds": setup,
+    # Steady-state rate: the one-time preconditioner set-up is reported on its own.
+    return {"steps_per_second": steps / (wall - setup), "wall_seconds": wall, "setup_seconds": setup,
             "mean_iterations": float(np.mean(its)), "max_iterations": int(max(its))}
 
 
@@ -121,26 +126,34 @@ def step_errors(sim: of.Simulation, steps: int, tolerance: float, max_iterations
     return errs
 
 
-def calibrate(sim: of.Simulation, steps: int) -> tuple[float, list[float]]:
-    """The loosest tolerance whose steps are all within 1 % (on `steps` steps)."""
-    for tol in TOLERANCES:
-        errs = step_errors(sim, steps, tol, 2000)
+def calibrate(sim: of.Simulation, steps: int) -> tuple[tuple[float, int], list[float]]:
+    """The cheapest solver setting whose steps all come within 1 % (on `steps` steps):
+    first fixed budgets of 1, 2, 3, 4, 6 and 8 iterations (what real-time codes use), then
+    relative-residual tolerances from the loosest. Returns ((tolerance, max_iterations),
+    errors)."""
+    for setting in [(0.0, k) for k in BUDGETS] + [(tol, 5000) for tol in TOLERANCES]:
+        errs = step_errors(sim, steps, *setting)
         if max(errs) <= 1e-2:
-            return tol, errs
-    return TOLERANCES[-1], errs
+            return setting, errs
+    return setting, errs
+
+
+def setting_name(setting) -> str:
+    tol, its = setting
+    return f"{its} its" if tol == 0.0 else f"tol {tol:.0e}"
 
 
 def run_case(scene: str, level: int, basis: str, make, steps: int, calibration_steps: int) -> dict:
     sim = make(level, basis)
-    tol, _ = calibrate(sim, min(steps, calibration_steps))
-    one = timed_run(sim, steps, tol, 2000)
-    one_errs = step_errors(sim, steps, tol, 2000)
+    setting, _ = calibrate(sim, min(steps, calibration_steps))
+    one = timed_run(sim, steps, *setting)
+    one_errs = step_errors(sim, steps, *setting)
     ten = timed_run(sim, steps, 0.0, 10)
     ten_errs = step_errors(sim, steps, 0.0, 10)
     body = sim.body
     return {
         "scene": scene, "level": level, "basis": basis, "cells": int(body.cells(level).shape[0]), "dofs": sim.dofs,
-        "steps": steps, "tolerance_1pct": tol,
+        "steps": steps, "setting_1pct": setting_name(setting), "tolerance_1pct": setting[0], "budget_1pct": setting[1],
         "one_percent": {**one, "max_error": max(one_errs), "mean_error": float(np.mean(one_errs))},
         "ten_iterations": {**ten, "max_error": max(ten_errs), "mean_error": float(np.mean(ten_errs))},
     }
@@ -176,7 +189,7 @@ def add_arguments(parser) -> None:
 
 def fmt_case(r: dict) -> str:
     o, t = r["one_percent"], r["ten_iterations"]
-    return (f"| {r['scene']} | {r['level']} | {r['cells']} | {r['dofs']} | {r['basis']} | {r['tolerance_1pct']:.0e} | "
+    return (f"| {r['scene']} | {r['level']} | {r['cells']} | {r['dofs']} | {r['basis']} | {r['setting_1pct']} | "
             f"{o['mean_iterations']:.1f} | **{o['steps_per_second']:.1f}** | {o['max_error'] * 100:.2f} | "
             f"{t['steps_per_second']:.1f} | {t['max_error'] * 100:.3f} | {o['setup_seconds'] * 1e3:.0f} |")
 
@@ -202,7 +215,7 @@ def main(args) -> int:
     print(f"Real-time benchmark: implicit Euler, dt = {DT * 1e3:.0f} ms, {args.steps} steps per run, "
           f"{os.cpu_count()} CPU threads")
     print()
-    print("| scene | Nmax | cells | DOFs | basis | tol for 1 % | its/step | steps/s at 1 % | max err % | "
+    print("| scene | Nmax | cells | DOFs | basis | setting for 1 % | its/step | steps/s at 1 % | max err % | "
           "steps/s at 10 its | err % at 10 its | precond. set-up ms |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:

@@ -243,6 +243,34 @@ impl Body {
         Ok(body)
     }
 
+    /// Rebuilds a body from its parts (as saved by a snapshot): the root cube, the active
+    /// fine cells `(key, fill)` of level `max_level`, and the surface. Deterministic: the
+    /// same parts give the same body, bit for bit.
+    pub fn from_parts(
+        root: RootCube,
+        max_level: u32,
+        fine: Vec<(u64, f64)>,
+        surface: TriMesh,
+        mesh_report: Option<MeshReport>,
+        source_volume: f64,
+    ) -> Result<Self, BodyError> {
+        if max_level > MAX_SUPPORTED_LEVEL.min(12) {
+            return Err(BodyError::Level { level: max_level, max: 12 });
+        }
+        if fine.is_empty() {
+            let mut top = root.origin;
+            for t in &mut top {
+                *t += root.size;
+            }
+            return Err(BodyError::NoMaterial { lo: root.origin, hi: top });
+        }
+        let octree = Octree::from_fine(max_level, fine);
+        let hierarchy = Hierarchy::new(&octree);
+        let mut body = Body { root, octree, hierarchy, surface, mesh_report, source_volume, embedding: Embedding::default() };
+        body.embedding = Embedding::new(&body, &body.surface.vertices);
+        Ok(body)
+    }
+
     /// Finest level `Nmax`.
     pub fn max_level(&self) -> u32 {
         self.octree.max_level
@@ -277,6 +305,22 @@ impl Body {
     }
 }
 
+/// Largest doubly enclosed volume, relative to the mesh volume, filled as the union
+/// instead of refused (see [`MeshError::SelfIntersecting`]).
+pub const SELF_OVERLAP_TOLERANCE: f64 = 1e-3;
+
+/// Rays per fine cell for a body only a few cells across in x or y: enough that at least
+/// 64 rays cross its narrower xy extent (a body inside one cell gets an accurate fill
+/// ratio), at most 1024 per cell and axis. Larger bodies keep `default`.
+fn small_body_samples(default: u32, lo: [f64; 3], hi: [f64; 3], h: f64) -> u32 {
+    let ext = (hi[0] - lo[0]).min(hi[1] - lo[1]);
+    if !(ext > 0.0) || ext >= 4.0 * h {
+        return default;
+    }
+    let want = (64.0 * h / ext).ceil().min(1024.0) as u32;
+    default.max(want)
+}
+
 /// Rough memory per fine cell of the octree, hierarchy and embedding (bytes), used to
 /// refuse a level before allocating it.
 pub const BYTES_PER_CELL_ESTIMATE: u64 = 320;
@@ -305,22 +349,6 @@ fn box_surface(lo: [f64; 3], hi: [f64; 3], h: f64) -> TriMesh {
             let fixed = side * seg[c];
             for a in 0..seg[u] {
                 for b in 0..seg[v] {
-/// Largest doubly enclosed volume, relative to the mesh volume, filled as the union
-/// instead of refused (see [`MeshError::SelfIntersecting`]).
-pub const SELF_OVERLAP_TOLERANCE: f64 = 1e-3;
-
-/// Rays per fine cell for a body only a few cells across in x or y: enough that at least
-/// 64 rays cross its narrower xy extent (a body inside one cell gets an accurate fill
-/// ratio), at most 1024 per cell and axis. Larger bodies keep `default`.
-fn small_body_samples(default: u32, lo: [f64; 3], hi: [f64; 3], h: f64) -> u32 {
-    let ext = (hi[0] - lo[0]).min(hi[1] - lo[1]);
-    if !(ext > 0.0) || ext >= 4.0 * h {
-        return default;
-    }
-    let want = (64.0 * h / ext).ceil().min(1024.0) as u32;
-    default.max(want)
-}
-
                     let mut q = |da: usize, db: usize, verts: &mut Vec<[f64; 3]>| {
                         let mut ijk = [0usize; 3];
                         ijk[c] = fixed;

@@ -3,8 +3,10 @@ mod constraints;
 mod loads;
 mod preconditioners;
 mod simulation;
+mod snapshot;
 
 pub use constraints::Constraints;
 pub use loads::{Spring, SpringId};
 pub use preconditioners::Basis;
 pub use simulation::{Simulation, SimulationError, SolverParams, StaticInfo, StepInfo};
+pub use snapshot::SnapshotError;

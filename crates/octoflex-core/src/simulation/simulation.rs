@@ -94,31 +94,31 @@ pub struct StepInfo {
 
 /// A deformable body in a scene.
 pub struct Simulation {
-    body: Arc<Body>,
-    material: Material,
-    ops: Operators,
+    pub(super) body: Arc<Body>,
+    pub(super) material: Material,
+    pub(super) ops: Operators,
     /// Matrix-free `a K + b M` of the fine cells (the fast path of every CG iteration).
-    matrix_free: MatrixFreeOperator,
-    constraints: Constraints,
-    gravity: [f64; 3],
-    gravity_unit: Vec<f64>,
-    point_loads: Vec<PointLoad>,
-    springs: Vec<Option<Spring>>,
+    pub(super) matrix_free: MatrixFreeOperator,
+    pub(super) constraints: Constraints,
+    pub(super) gravity: [f64; 3],
+    pub(super) gravity_unit: Vec<f64>,
+    pub(super) point_loads: Vec<PointLoad>,
+    pub(super) springs: Vec<Option<Spring>>,
     pub solver: SolverParams,
-    u: Vec<f64>,
-    v: Vec<f64>,
-    time: f64,
-    last_dv: Vec<f64>,
-    node_coef: Vec<u32>,
+    pub(super) u: Vec<f64>,
+    pub(super) v: Vec<f64>,
+    pub(super) time: f64,
+    pub(super) last_dv: Vec<f64>,
+    pub(super) node_coef: Vec<u32>,
     /// Bumped whenever the system matrix changes (constraints, springs, material).
-    system_version: u64,
-    multilevel: Option<MultilevelCache>,
+    pub(super) system_version: u64,
+    pub(super) multilevel: Option<MultilevelCache>,
     /// Parameters of the multilevel preconditioners.
     pub multigrid: MultigridParams,
 }
 
 /// A multilevel preconditioner built for one system matrix.
-struct MultilevelCache {
+pub(super) struct MultilevelCache {
     key: (u64, u64, u64, u64, Basis),
     pre: MultilevelPre,
 }

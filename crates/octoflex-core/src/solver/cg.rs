@@ -86,7 +86,12 @@ pub fn pcg(
             xd[i] = x[i];
         }
     }
-    apply(&xd, &mut q);
+    if xd.iter().any(|&v| v != 0.0) {
+        apply(&xd, &mut q);
+    } else {
+        // x_D = 0 (no prescribed motion): A x_D = 0 without an application.
+        q.iter_mut().for_each(|v| *v = 0.0);
+    }
     for i in 0..n {
         r[i] = if fixed[i] { 0.0 } else { b[i] - q[i] };
     }

@@ -279,14 +279,24 @@ pub struct WithHierarchy<'a, T> {
 
 /// `q = A_l p` of a level with its fixed DOFs decoupled: the assembled (already masked)
 /// matrix, or `fine` wrapped as `Π A Π p + diag·(I − Π) p`.
+///
+/// Inside a V-cycle every vector of a level is zero on its fixed DOFs (the right-hand
+/// side is masked, the smoother's decoupled rows keep them at zero, the prolongation is
+/// masked), so `Π p = p` and the wrapper needs no masked copy of `p`; the copy is made
+/// only when that does not hold.
 fn level_operator<'b>(level: &'b Level, fine: Option<OperatorFn<'b>>, scratch: &'b mut Vec<f64>) -> impl FnMut(&[f64], &mut [f64]) + 'b {
     move |p: &[f64], q: &mut [f64]| match fine {
         None => level.a.apply(p, q),
         Some(f) => {
-            for ((s, &x), &fx) in scratch.iter_mut().zip(p).zip(&level.fixed) {
-                *s = if fx { 0.0 } else { x };
+            let masked = p.iter().zip(&level.fixed).all(|(&x, &fx)| !fx || x == 0.0);
+            if masked {
+                f(p, q);
+            } else {
+                for ((s, &x), &fx) in scratch.iter_mut().zip(p).zip(&level.fixed) {
+                    *s = if fx { 0.0 } else { x };
+                }
+                f(scratch, q);
             }
-            f(scratch, q);
             for i in 0..q.len() {
                 if level.fixed[i] {
                     q[i] = level.diag[i] * p[i];

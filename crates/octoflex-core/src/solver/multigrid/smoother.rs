@@ -40,6 +40,8 @@ fn apply_blocks(inv: &[[f64; 9]], r: &[f64], z: &mut [f64]) {
 
 pub struct Chebyshev {
     pub inv_diag: Vec<[f64; 9]>,
+    /// Work vectors of `smooth` (direction, residual), kept between calls.
+    scratch: std::sync::Mutex<(Vec<f64>, Vec<f64>)>,
     pub lambda_max: f64,
     pub lower: f64,
     pub upper: f64,
@@ -66,7 +68,7 @@ impl Chebyshev {
             std::mem::swap(&mut x, &mut z);
         }
         let upper = 1.1 * lambda.max(1e-12);
-        Self { inv_diag, lambda_max: lambda, lower: params.smoothing_range * upper, upper }
+        Self { inv_diag, scratch: Default::default(), lambda_max: lambda, lower: params.smoothing_range * upper, upper }
     }
 
     /// `degree` Chebyshev steps on `A x = b` from the current `x` (taken as zero when
@@ -78,8 +80,10 @@ impl Chebyshev {
         let delta = 0.5 * (self.upper - self.lower);
         let sigma = theta / delta;
         let mut rho_old = 1.0 / sigma;
-        let mut d = vec![0.0; n];
-        let mut res = vec![0.0; n];
+        let mut scratch = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
+        let (d, res) = &mut *scratch;
+        d.resize(n, 0.0);
+        res.resize(n, 0.0);
         if x_is_zero {
             res.copy_from_slice(b);
         } else {
@@ -88,7 +92,7 @@ impl Chebyshev {
                 res[i] = b[i] - r[i];
             }
         }
-        apply_blocks(&self.inv_diag, &res, &mut d);
+        apply_blocks(&self.inv_diag, res, d);
         d.iter_mut().for_each(|v| *v /= theta);
         for k in 0..degree {
             for i in 0..n {
@@ -101,7 +105,7 @@ impl Chebyshev {
             for i in 0..n {
                 res[i] = b[i] - r[i];
             }
-            apply_blocks(&self.inv_diag, &res, r);
+            apply_blocks(&self.inv_diag, res, r);
             let rho = 1.0 / (2.0 * sigma - rho_old);
             for i in 0..n {
                 d[i] = rho * rho_old * d[i] + 2.0 * rho / delta * r[i];

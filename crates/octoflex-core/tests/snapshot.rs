@@ -1,0 +1,70 @@
+//! Save and restore (issue 7): a restored simulation continues bit for bit; damaged
+//! files are refused.
+
+use octoflex_core::*;
+use std::sync::Arc;
+
+fn scene(basis: Basis) -> Simulation {
+    let p = BodyParams { max_level: 4, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
+    let body = Arc::new(Body::new(FillSource::Box { lo: [0.0, 0.1, 0.2], hi: [0.93, 0.6, 0.55] }, &p).unwrap());
+    let mat = Material { poisson: 0.4, rayleigh_stiffness: 0.01, rayleigh_mass: 0.3, ..Default::default() };
+    let mut sim = Simulation::new(body, mat).unwrap();
+    let fixed = sim.nodes_in_box([-1.0; 3], [0.1, 1.0, 1.0]);
+    sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
+    sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
+    sim.add_force([0.9, 0.3, 0.5], [0.0, 3.0, -5.0]).unwrap();
+    let s = sim.add_spring([0.8, 0.5, 0.5], [0.85, 0.55, 0.7], 3e3).unwrap();
+    let gone = sim.add_spring([0.5, 0.5, 0.5], [0.5, 0.5, 0.5], 1e3).unwrap();
+    sim.remove_spring(gone).unwrap();
+    sim.set_spring_target(s, [0.9, 0.6, 0.75]).unwrap();
+    sim.solver = SolverParams { basis, tolerance: 1e-3, max_iterations: 50 };
+    sim
+}
+
+#[test]
+fn restored_simulation_continues_bit_for_bit() {
+    for basis in [Basis::Multigrid, Basis::Jacobi, Basis::Hierarchical] {
+        let mut a = scene(basis);
+        for _ in 0..7 {
+            a.step(0.01).unwrap();
+        }
+        let bytes = a.to_bytes();
+        let mut b = Simulation::from_bytes(&bytes).unwrap();
+        assert_eq!(b.to_bytes(), bytes, "{basis:?}: a restored state saves to the same bytes");
+        for k in 0..10 {
+            let ia = a.step(0.01).unwrap();
+            let ib = b.step(0.01).unwrap();
+            assert_eq!(ia.iterations, ib.iterations, "{basis:?} step {k}");
+            assert!(a.displacement().iter().zip(b.displacement()).all(|(x, y)| x.to_bits() == y.to_bits()), "{basis:?} step {k}: u differs");
+            assert!(a.velocity().iter().zip(b.velocity()).all(|(x, y)| x.to_bits() == y.to_bits()), "{basis:?} step {k}: v differs");
+        }
+        assert_eq!(a.time().to_bits(), b.time().to_bits());
+        // Spring ids survive: the removed one stays removed, the live one moves.
+        assert!(b.set_spring_target(1, [0.0; 3]).is_err());
+        b.set_spring_target(0, [0.9, 0.6, 0.8]).unwrap();
+    }
+}
+
+#[test]
+fn damaged_state_files_are_refused_with_the_reason() {
+    let sim = scene(Basis::Multigrid);
+    let bytes = sim.to_bytes();
+    let err = |b: &[u8]| Simulation::from_bytes(b).err().expect("refused");
+    assert_eq!(err(b"hello world, not a state"), SnapshotError::NotASnapshot);
+    assert_eq!(err(&[]), SnapshotError::NotASnapshot);
+    for cut in [9, 20, 100, bytes.len() / 2, bytes.len() - 1] {
+        assert!(matches!(err(&bytes[..cut]), SnapshotError::Truncated { .. }), "cut at {cut}: {:?}", err(&bytes[..cut]));
+    }
+    for at in [20, 40, bytes.len() / 3, bytes.len() - 9] {
+        let mut bad = bytes.clone();
+        bad[at] ^= 0x10;
+        assert_eq!(err(&bad), SnapshotError::Corrupted, "flipped byte {at}");
+    }
+    let mut v = bytes.clone();
+    v[8] = 99;
+    assert_eq!(err(&v), SnapshotError::Version(99));
+    let mut long = bytes.clone();
+    long.push(0);
+    assert!(matches!(err(&long), SnapshotError::Invalid(_)));
+    assert!(err(&bytes[..bytes.len() / 2]).to_string().contains("truncated"));
+}
