@@ -126,3 +126,15 @@ def test_scene_errors(tmp_path):
     sc = scene.parse(f'[body]\nmesh = "{bad.name}"\n', base_dir=tmp_path)
     with pytest.raises(of.OctoflexError):
         sc.build()
+
+
+def test_scene_multigrid_keys():
+    base = '[body]\nbox = { lo = [0,0,0], hi = [1,1,1] }\nmax_level = 2\n[[fixed]]\nlo = [-1,-1,-1]\nhi = [0,2,2]\n'
+    sim = scene.parse(base + '[solver]\nbasis = "multigrid"\ncoarse_max_dofs = 30\nsmoother_degree = 3\n').build()
+    assert sim.basis == "multigrid"
+    sim.gravity = [0, 0, -9.81]
+    assert sim.solve_static()["iterations"] <= 10
+    with pytest.raises(of.InputError, match="smoothing_range"):
+        scene.parse(base + '[solver]\nsmoothing_range = 1.5\n')
+    with pytest.raises(of.InputError, match="coarse_max_dof"):
+        scene.parse(base + '[solver]\ncoarse_max_dof = 30\n')

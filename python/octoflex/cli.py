@@ -33,7 +33,7 @@ def demo_simulation(max_level: int = 5) -> tuple[Simulation, int, np.ndarray]:
     v, f = organ(4)
     body = Body.from_mesh(v, f, max_level=max_level)
     mat = Material(young=3e4, poisson=0.4, density=1000.0, rayleigh_stiffness=0.005, rayleigh_mass=2.0)
-    sim = Simulation(body, mat, basis="jacobi", tolerance=1e-4, max_iterations=200, gravity=[0, 0, -9.81])
+    sim = Simulation(body, mat, basis="multigrid", tolerance=1e-4, max_iterations=200, gravity=[0, 0, -9.81])
     lo, hi = v.min(0), v.max(0)
     sim.fix_box([lo[0] - 1, lo[1] - 1, lo[2] - 1], [lo[0] + 0.18 * (hi[0] - lo[0]), hi[1] + 1, hi[2] + 1])
     tip = int(np.argmax(v[:, 0]))

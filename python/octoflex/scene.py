@@ -32,9 +32,12 @@ Example::
     stiffness = 1000            # N/m
 
     [solver]
-    basis = "hierarchical"      # nodal | jacobi | hierarchical
-    tolerance = 1e-8
+    basis = "hierarchical"      # nodal | jacobi | hierarchical | bpx | multigrid (fastest)
+    tolerance = 1e-8            # relative residual; 0 = always use max_iterations
     max_iterations = 1000
+    smoother_degree = 2         # multigrid: Chebyshev degree of the pre/post smoother
+    smoothing_range = 0.1       # multigrid: lower end of the smoothed spectrum (x lambda_max)
+    coarse_max_dofs = 1000      # multigrid: coarsest level solved directly (faer)
 
     [run]
     mode = "static"             # static | dynamic
@@ -66,7 +69,8 @@ _MATERIAL = {"young", "poisson", "density", "rayleigh_stiffness", "rayleigh_mass
 _FIXED = {"lo", "hi", "axes", "displacement"}
 _FORCE = {"point", "force"}
 _SPRING = {"point", "target", "stiffness"}
-_SOLVER = {"basis", "tolerance", "max_iterations"}
+_SOLVER = {"basis", "tolerance", "max_iterations", "smoother_degree", "smoothing_range", "coarse_max_dofs"}
+_MULTIGRID = ("smoother_degree", "smoothing_range", "coarse_max_dofs")
 _RUN = {"mode", "dt", "steps", "output_every"}
 _PROBE = {"name", "point"}
 
@@ -156,6 +160,9 @@ class Scene:
         sim = Simulation(body, mat, basis=solver.get("basis", "hierarchical"),
                          tolerance=float(solver.get("tolerance", 1e-8)),
                          max_iterations=int(solver.get("max_iterations", 1000)))
+        mg = {k: solver[k] for k in _MULTIGRID if k in solver}
+        if mg:
+            sim.set_multigrid(**{k: (float(v) if k == "smoothing_range" else int(v)) for k, v in mg.items()})
         if "gravity" in d:
             sim.gravity = _vec3(d["gravity"], "gravity")
         for i, fx in enumerate(d.get("fixed", [])):
@@ -222,6 +229,13 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
         _number(solver["tolerance"], "solver.tolerance", nonneg=True)
     if "max_iterations" in solver:
         _number(solver["max_iterations"], "solver.max_iterations", integer=True, positive=True)
+    for k in ("smoother_degree", "coarse_max_dofs"):
+        if k in solver:
+            _number(solver[k], f"solver.{k}", integer=True, positive=True)
+    if "smoothing_range" in solver:
+        r = _number(solver["smoothing_range"], "solver.smoothing_range", nonneg=True)
+        if not 0 < r < 1:
+            raise InputError(f"solver.smoothing_range must be in (0, 1), got {r}; 0.1 is the default")
     run = d.get("run", {})
     _check_keys(run, _RUN, "run")
     if run.get("mode", "static") not in ("static", "dynamic"):
