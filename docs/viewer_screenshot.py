@@ -75,18 +75,15 @@ def main() -> int:
             page.goto(viewer.url)
             page.wait_for_selector("canvas", timeout=60_000)
             time.sleep(6)                                   # let it settle under gravity
-            try:                                            # close the "software WebGL" notice
-                page.locator("#webgl-software-rendering button").first.click(timeout=3000)
-            except Exception:
-                pass
+            page.add_style_tag(content="#webgl-software-rendering { display: none !important; }")  # the "software WebGL" notice
             pix = body_pixels(page.screenshot(), int(0.64 * width))
             xs = pix[:, 1]
             x = int(np.percentile(xs, 5) + 0.7 * (np.percentile(xs, 99) - np.percentile(xs, 5)))
             y = int(np.median(pix[np.abs(xs - x) <= 2][:, 0]))
             page.mouse.move(x, y)
             page.mouse.down()
-            for k in range(1, 21):
-                page.mouse.move(x + 4 * k, y - 9 * k)
+            for k in range(1, 26):
+                page.mouse.move(x + 3 * k, y - 11 * k)
                 time.sleep(0.05)
             t0 = time.time()
             shot = False

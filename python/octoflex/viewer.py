@@ -421,8 +421,8 @@ class Viewer:
         self.fixed_points = sc.add_point_cloud("/fixed/nodes", npos.astype(f32), _FIXED_COLOR, point_size=0.25 * h,
                                                point_shape="circle", visible=False)
         self.spring_line = sc.add_line_segments("/drag/spring", np.zeros((1, 2, 3), f32), (250, 190, 0),
-                                                thickness=3.0, thickness_units="screen", visible=False)
-        self.target_marker = sc.add_icosphere("/drag/target", radius=0.012 * self.size, color=(250, 190, 0), visible=False)
+                                                thickness=4.0, thickness_units="screen", visible=False)
+        self.target_marker = sc.add_icosphere("/drag/target", radius=0.02 * self.size, color=(250, 190, 0), visible=False)
         self.octree = None
         self._octree_key = None
 
