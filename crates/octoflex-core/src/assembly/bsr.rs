@@ -129,3 +129,47 @@ impl BlockSparseMatrix {
         self.row_ptr.len() * 4 + self.cols.len() * 4 + self.vals.len() * 72
     }
 }
+
+/// A [`BlockSparseMatrix`] with its values rounded to `f32`, applied to `f64` vectors
+/// (accumulation in `f64`): half the bytes per block. For operators that only need to be
+/// close — the coarse levels of a multigrid preconditioner. Rounding each entry keeps a
+/// symmetric matrix exactly symmetric.
+#[derive(Debug, Clone, Default)]
+pub struct BlockSparseF32 {
+    pub n: usize,
+    pub row_ptr: Vec<u32>,
+    pub cols: Vec<u32>,
+    pub vals: Vec<[f32; 9]>,
+}
+
+impl BlockSparseF32 {
+    pub fn from_f64(a: &BlockSparseMatrix) -> Self {
+        Self { n: a.n, row_ptr: a.row_ptr.clone(), cols: a.cols.clone(), vals: a.vals.iter().map(|b| b.map(|v| v as f32)).collect() }
+    }
+
+    /// `y = A x` (both of length `3n`), parallel over block rows.
+    pub fn apply(&self, x: &[f64], y: &mut [f64]) {
+        const ROWS: usize = 256;
+        y.par_chunks_mut(3 * ROWS).enumerate().for_each(|(chunk, ys)| {
+            let r0 = chunk * ROWS;
+            for (ri, yr) in ys.chunks_mut(3).enumerate() {
+                let i = r0 + ri;
+                let (a, b) = (self.row_ptr[i] as usize, self.row_ptr[i + 1] as usize);
+                let mut t = [0.0f64; 3];
+                for e in a..b {
+                    let j = 3 * self.cols[e] as usize;
+                    let k = &self.vals[e];
+                    let (x0, x1, x2) = (x[j], x[j + 1], x[j + 2]);
+                    t[0] += k[0] as f64 * x0 + k[1] as f64 * x1 + k[2] as f64 * x2;
+                    t[1] += k[3] as f64 * x0 + k[4] as f64 * x1 + k[5] as f64 * x2;
+                    t[2] += k[6] as f64 * x0 + k[7] as f64 * x1 + k[8] as f64 * x2;
+                }
+                yr.copy_from_slice(&t);
+            }
+        });
+    }
+
+    pub fn bytes(&self) -> usize {
+        self.row_ptr.len() * 4 + self.cols.len() * 4 + self.vals.len() * 36
+    }
+}

@@ -4,6 +4,6 @@
 mod bsr;
 mod global;
 
-pub use bsr::BlockSparseMatrix;
+pub use bsr::{BlockSparseF32, BlockSparseMatrix};
 pub use global::Operators;
 mod matrix_free; pub use matrix_free::{MatrixFreeKernel, MatrixFreeOperator, auto_tile_log2 as matrix_free_tile_log2};

@@ -202,6 +202,7 @@ impl Simulation {
         w.f64(mg.smoothing_range);
         w.u64(mg.coarse_max_dofs as u64);
         w.u64(mg.power_iterations as u64);
+        w.u8(mg.single_precision_coarse as u8);
         // State.
         w.f64s(&self.u);
         w.f64s(&self.v);
@@ -313,6 +314,7 @@ impl Simulation {
             smoothing_range: r.f64()?,
             coarse_max_dofs: r.u64()? as usize,
             power_iterations: r.u64()? as usize,
+            single_precision_coarse: r.u8()? != 0,
         };
         let (u, v, w) = (r.f64s()?, r.f64s()?, r.f64s()?);
         if u.len() != dofs || v.len() != dofs || w.len() != dofs {

@@ -19,7 +19,7 @@
 mod galerkin;
 mod smoother;
 
-use crate::assembly::BlockSparseMatrix;
+use crate::assembly::{BlockSparseF32, BlockSparseMatrix};
 use crate::hierarchy::Hierarchy;
 use crate::solver::cg::Preconditioner;
 use crate::solver::direct::DirectSolver;
@@ -39,11 +39,13 @@ pub struct MultigridParams {
     pub coarse_max_dofs: usize,
     /// Power iterations for λ_max. Default 12.
     pub power_iterations: usize,
+    /// Apply the intermediate (coarse, not coarsest) levels in single precision. Default true.
+    pub single_precision_coarse: bool,
 }
 
 impl Default for MultigridParams {
     fn default() -> Self {
-        Self { smoother_degree: 2, smoothing_range: 0.1, coarse_max_dofs: 1000, power_iterations: 12 }
+        Self { smoother_degree: 2, smoothing_range: 0.1, coarse_max_dofs: 1000, power_iterations: 12, single_precision_coarse: true }
     }
 }
 
@@ -54,12 +56,16 @@ pub struct Level {
     pub smoother: Chebyshev,
     /// Diagonal entry kept on each DOF of the masked operator (used where it is fixed).
     pub diag: Vec<f64>,
+    /// The operator in single precision, applied by the smoother and the residual of the
+    /// intermediate levels (half the memory traffic; the preconditioner stays symmetric).
+    /// `None` on the finest level (applied exactly) and where disabled.
+    pub a32: Option<BlockSparseF32>,
 }
 
 impl Level {
     fn new(a: BlockSparseMatrix, fixed: Vec<bool>, params: &MultigridParams) -> Self {
         let diag = a.diagonal_blocks(&[(1.0, &a.vals)]).iter().flat_map(|b| [b[0], b[4], b[8]]).collect();
-        Self { smoother: Chebyshev::new(&a, params), a, fixed, diag }
+        Self { smoother: Chebyshev::new(&a, params), a, fixed, diag, a32: None }
     }
 }
 
@@ -192,6 +198,13 @@ impl Multigrid {
         });
         let work = ops.levels.iter().map(|l| [vec![0.0; 3 * l.a.n], vec![0.0; 3 * l.a.n], vec![0.0; 3 * l.a.n]]).collect();
         let masked = vec![0.0; 3 * ops.levels[nl - 1].a.n];
+        let mut ops = ops;
+        if params.single_precision_coarse {
+            for l in coarsest + 1..nl - 1 {
+                let lv = &mut ops.levels[l];
+                lv.a32 = Some(BlockSparseF32::from_f64(&lv.a));
+            }
+        }
         Self { ops, coarsest, coarse, params, work, masked }
     }
 
@@ -286,7 +299,10 @@ pub struct WithHierarchy<'a, T> {
 /// only when that does not hold.
 fn level_operator<'b>(level: &'b Level, fine: Option<OperatorFn<'b>>, scratch: &'b mut Vec<f64>) -> impl FnMut(&[f64], &mut [f64]) + 'b {
     move |p: &[f64], q: &mut [f64]| match fine {
-        None => level.a.apply(p, q),
+        None => match &level.a32 {
+            Some(a32) => a32.apply(p, q),
+            None => level.a.apply(p, q),
+        },
         Some(f) => {
             let masked = p.iter().zip(&level.fixed).all(|(&x, &fx)| !fx || x == 0.0);
             if masked {
