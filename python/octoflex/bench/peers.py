@@ -50,9 +50,12 @@ SHAPES = {"cube": 1, "beam": 4}
 PEERS = ("skfem+spsolve", "skfem+pyamg", "warp+pyamg")
 
 
+_T0 = time.perf_counter()
+
+
 def log(msg: str, quiet: bool) -> None:
     if not quiet:
-        print(msg, file=sys.stderr, flush=True)
+        print(f"{time.perf_counter() - _T0:7.1f} s  {msg}", file=sys.stderr, flush=True)
 
 
 def lame(nu: float) -> tuple[float, float]:
@@ -367,7 +370,7 @@ def run_case(shape: str, n: int, nu: float, opts) -> dict:
     if case["dofs"] <= opts.skip_direct_above:
         log(f"[{shape} n={n} nu={nu}] scipy spsolve", q)
         t0 = time.perf_counter()
-        x = spla.spsolve(sk["A"].tocsc(), sk["b"])
+        x = spla.spsolve(sk["A"].tocsc(), sk["b"], permc_spec="MMD_AT_PLUS_A")  # symmetric ordering
         t = time.perf_counter() - t0
         ref = sk_to_of(x)
         case["reference"] = "skfem+spsolve (SuperLU)"
@@ -547,8 +550,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[8, 16, 32], help="elements per unit length (powers of two)")
     parser.add_argument("--poisson", type=float, nargs="+", default=[0.3, 0.45], help="Poisson ratios")
     parser.add_argument("--shapes", nargs="+", choices=list(SHAPES), default=["cube", "beam"])
-    parser.add_argument("--skip-direct-above", type=int, default=150_000, metavar="DOFS",
-                        help="skip scipy's spsolve above this many free DOFs (default 150000)")
+    # SuperLU on the 32^3 cube (104 544 DOFs) had not finished after 10 min (3.8 GB) on the
+    # 2-core development machine: the default keeps the run near 15 min.
+    parser.add_argument("--skip-direct-above", type=int, default=60_000, metavar="DOFS",
+                        help="skip scipy's spsolve above this many free DOFs (default 60000)")
     parser.add_argument("--extra-bases", nargs="*", default=[], choices=["bpx", "hierarchical", "jacobi", "nodal"],
                         help="also time octoflex with these bases")
     parser.add_argument("--no-warp", dest="warp", action="store_false", help="leave warp.fem out even where it installs")
@@ -573,10 +578,20 @@ def main(args) -> int:
     env = environment()
     cases = []
     t0 = time.perf_counter()
+    def dump(total):
+        if args.json:
+            with open(args.json, "w") as fh:
+                json.dump({"environment": env, "warp": {k: v for k, v in _WARP.items() if k != "forms"},
+                           "ladder": LADDER, "target_error": TARGET_ERROR, "target_speedup": TARGET_SPEEDUP,
+                           "total_seconds": total, "cases": cases}, fh, indent=1)
+
     for shape in args.shapes:
         for n in args.sizes:
             for nu in args.poisson:
                 cases.append(run_case(shape, n, nu, args))
+                dump(None)  # partial results survive an interrupted run
+                log(f"done {shape} n={n} nu={nu}: " + ", ".join(
+                    f"{k} {v['seconds']:.2f} s" for k, v in cases[-1]["methods"].items() if v.get("status") == "ok"), args.quiet)
     total = time.perf_counter() - t0
     env["load_average_at_end"] = __import__("os").getloadavg()
     print("Static cantilever against peers: [0, Lx] x [0, 1]^2, fixed at x = 0, gravity, E = 1e5 Pa, rho = 1000 kg/m^3; "
@@ -595,10 +610,7 @@ def main(args) -> int:
     print(targets(cases))
     print(f"\ntotal benchmark time {total:.0f} s")
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump({"environment": env, "warp": {k: v for k, v in _WARP.items() if k != "forms"},
-                       "ladder": LADDER, "target_error": TARGET_ERROR, "target_speedup": TARGET_SPEEDUP,
-                       "total_seconds": total, "cases": cases}, fh, indent=1)
+        dump(total)
         print(f"wrote {args.json}")
     if args.plot:
         plot(cases, args.plot)
