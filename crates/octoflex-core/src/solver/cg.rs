@@ -49,19 +49,16 @@ impl Preconditioner for Identity {
     }
 }
 
-/// Sequential on purpose: a fixed summation order makes every solve bit-for-bit the same
-/// with any number of threads (a parallel reduction would split the sum by thread count).
+/// Deterministic dot product (fixed chunking: the same bits with any number of threads).
 #[inline]
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+    super::vector::dot(a, b)
 }
 
 #[inline]
-fn project(v: &mut [f64], fixed: &[bool]) {
-    for (x, &f) in v.iter_mut().zip(fixed) {
-        if f {
-            *x = 0.0;
-        }
+fn project(v: &mut [f64], fixed_idx: &[u32]) {
+    for &i in fixed_idx {
+        v[i as usize] = 0.0;
     }
 }
 
@@ -76,7 +73,9 @@ pub fn pcg(
     params: &CgParams,
     mut monitor: Option<&mut dyn FnMut(usize, &[f64])>,
 ) -> CgInfo {
+    use super::vector::{for_chunks, for_chunks2, true_indices};
     let n = b.len();
+    let fixed_idx = true_indices(fixed);
     let mut r = vec![0.0; n];
     let mut q = vec![0.0; n];
     // Reference norm: Π (b − A x_D).
@@ -125,12 +124,12 @@ pub fn pcg(
     }
     let mut z = vec![0.0; n];
     pre.apply(&r, &mut z);
-    project(&mut z, fixed);
+    project(&mut z, &fixed_idx);
     let mut p = z.clone();
     let mut rz = dot(&r, &z);
     for k in 1..=params.max_iterations {
         apply(&p, &mut q);
-        project(&mut q, fixed);
+        project(&mut q, &fixed_idx);
         let pq = dot(&p, &q);
         if !(pq > 0.0) {
             // Breakdown: semi-definite direction or NaN; stop and report.
@@ -140,9 +139,14 @@ pub fn pcg(
             return info;
         }
         let alpha = rz / pq;
-        for i in 0..n {
-            x[i] += alpha * p[i];
-            r[i] -= alpha * q[i];
+        {
+            let (p, q) = (&p, &q);
+            for_chunks2(x, &mut r, |o, xs, rs| {
+                for k in 0..xs.len() {
+                    xs[k] += alpha * p[o + k];
+                    rs[k] -= alpha * q[o + k];
+                }
+            });
         }
         rel = dot(&r, &r).sqrt() / ref_norm;
         info.residual_history.push(rel);
@@ -158,13 +162,16 @@ pub fn pcg(
             break;
         }
         pre.apply(&r, &mut z);
-        project(&mut z, fixed);
+        project(&mut z, &fixed_idx);
         let rz_new = dot(&r, &z);
         let beta = rz_new / rz;
         rz = rz_new;
-        for i in 0..n {
-            p[i] = z[i] + beta * p[i];
-        }
+        let zr = &z;
+        for_chunks(&mut p, |o, ps| {
+            for k in 0..ps.len() {
+                ps[k] = zr[o + k] + beta * ps[k];
+            }
+        });
     }
     info.relative_residual = rel;
     info

@@ -3,3 +3,4 @@
 pub mod cg;
 pub mod direct;
 pub mod multigrid;
+pub mod vector;

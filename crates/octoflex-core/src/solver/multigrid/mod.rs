@@ -60,12 +60,15 @@ pub struct Level {
     /// intermediate levels (half the memory traffic; the preconditioner stays symmetric).
     /// `None` on the finest level (applied exactly) and where disabled.
     pub a32: Option<BlockSparseF32>,
+    /// Indices of the fixed DOFs.
+    pub fixed_idx: Vec<u32>,
 }
 
 impl Level {
     fn new(a: BlockSparseMatrix, fixed: Vec<bool>, params: &MultigridParams) -> Self {
         let diag = a.diagonal_blocks(&[(1.0, &a.vals)]).iter().flat_map(|b| [b[0], b[4], b[8]]).collect();
-        Self { smoother: Chebyshev::new(&a, params), a, fixed, diag, a32: None }
+        let fixed_idx = crate::solver::vector::true_indices(&fixed);
+        Self { smoother: Chebyshev::new(&a, params), a, fixed, diag, a32: None, fixed_idx }
     }
 }
 
@@ -304,7 +307,7 @@ fn level_operator<'b>(level: &'b Level, fine: Option<OperatorFn<'b>>, scratch: &
             None => level.a.apply(p, q),
         },
         Some(f) => {
-            let masked = p.iter().zip(&level.fixed).all(|(&x, &fx)| !fx || x == 0.0);
+            let masked = level.fixed_idx.iter().all(|&i| p[i as usize] == 0.0);
             if masked {
                 f(p, q);
             } else {
@@ -313,10 +316,9 @@ fn level_operator<'b>(level: &'b Level, fine: Option<OperatorFn<'b>>, scratch: &
                 }
                 f(scratch, q);
             }
-            for i in 0..q.len() {
-                if level.fixed[i] {
-                    q[i] = level.diag[i] * p[i];
-                }
+            for &i in &level.fixed_idx {
+                let i = i as usize;
+                q[i] = level.diag[i] * p[i];
             }
         }
     }

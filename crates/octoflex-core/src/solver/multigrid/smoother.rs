@@ -8,6 +8,7 @@
 
 use super::MultigridParams;
 use crate::assembly::BlockSparseMatrix;
+use crate::solver::vector::{for_chunks, for_chunks2};
 
 pub fn invert3(d: &[f64; 9]) -> [f64; 9] {
     let m = nalgebra::Matrix3::from_row_slice(d);
@@ -28,14 +29,18 @@ pub fn invert3(d: &[f64; 9]) -> [f64; 9] {
     }
 }
 
-#[inline]
+/// `z = D⁻¹ r` with 3×3 inverse blocks (parallel over chunks of blocks).
 fn apply_blocks(inv: &[[f64; 9]], r: &[f64], z: &mut [f64]) {
-    for (i, b) in inv.iter().enumerate() {
-        let (x0, x1, x2) = (r[3 * i], r[3 * i + 1], r[3 * i + 2]);
-        z[3 * i] = b[0] * x0 + b[1] * x1 + b[2] * x2;
-        z[3 * i + 1] = b[3] * x0 + b[4] * x1 + b[5] * x2;
-        z[3 * i + 2] = b[6] * x0 + b[7] * x1 + b[8] * x2;
-    }
+    for_chunks(z, |o, zs| {
+        for (k, zb) in zs.chunks_mut(3).enumerate() {
+            let i = o / 3 + k;
+            let b = &inv[i];
+            let (x0, x1, x2) = (r[3 * i], r[3 * i + 1], r[3 * i + 2]);
+            zb[0] = b[0] * x0 + b[1] * x1 + b[2] * x2;
+            zb[1] = b[3] * x0 + b[4] * x1 + b[5] * x2;
+            zb[2] = b[6] * x0 + b[7] * x1 + b[8] * x2;
+        }
+    });
 }
 
 pub struct Chebyshev {
@@ -88,28 +93,41 @@ impl Chebyshev {
             res.copy_from_slice(b);
         } else {
             apply(x, r);
-            for i in 0..n {
-                res[i] = b[i] - r[i];
-            }
+            let rr = &*r;
+            for_chunks(res, |o, rs| {
+                for k in 0..rs.len() {
+                    rs[k] = b[o + k] - rr[o + k];
+                }
+            });
         }
         apply_blocks(&self.inv_diag, res, d);
-        d.iter_mut().for_each(|v| *v /= theta);
-        for k in 0..degree {
-            for i in 0..n {
-                x[i] += d[i];
+        let inv_theta = 1.0 / theta;
+        for_chunks2(x, d, |_, xs, ds| {
+            for k in 0..xs.len() {
+                ds[k] *= inv_theta;
+                xs[k] += ds[k];
             }
-            if k + 1 == degree {
-                break;
-            }
+        });
+        for _ in 1..degree {
             apply(x, r);
-            for i in 0..n {
-                res[i] = b[i] - r[i];
+            {
+                let rr = &*r;
+                for_chunks(res, |o, rs| {
+                    for k in 0..rs.len() {
+                        rs[k] = b[o + k] - rr[o + k];
+                    }
+                });
             }
             apply_blocks(&self.inv_diag, res, r);
             let rho = 1.0 / (2.0 * sigma - rho_old);
-            for i in 0..n {
-                d[i] = rho * rho_old * d[i] + 2.0 * rho / delta * r[i];
-            }
+            let (c1, c2) = (rho * rho_old, 2.0 * rho / delta);
+            let rr = &*r;
+            for_chunks2(x, d, |o, xs, ds| {
+                for k in 0..xs.len() {
+                    ds[k] = c1 * ds[k] + c2 * rr[o + k];
+                    xs[k] += ds[k];
+                }
+            });
             rho_old = rho;
         }
     }
