@@ -6,7 +6,7 @@ from octoflex.shapes import icosphere
 vertices, triangles = icosphere(subdivisions=4, radius=0.05)
 body = of.Body.from_mesh(vertices, triangles, max_level=4)
 material = of.Material(young=3e4, poisson=0.45, density=1000, rayleigh_mass=2.0)
-sim = of.Simulation(body, material, basis="jacobi", tolerance=1e-5, gravity=[0, 0, -9.81])
+sim = of.Simulation(body, material, basis="multigrid", tolerance=1e-5, gravity=[0, 0, -9.81])
 
 sim.fix_box([-1, -1, -1], [1, 1, -0.04])               # pin the bottom cap
 top = int(np.argmax(vertices[:, 2]))

@@ -39,6 +39,8 @@ REFERENCE_1PCT = {
 }
 
 BASES = ("nodal", "hierarchical", "bpx", "multigrid")
+# Levels from which the reference is an iterative solve to 1e-12 instead of Cholesky.
+DIRECT_MAX_LEVEL = 6
 LOADS = ("gravity", "corner")
 
 
@@ -66,7 +68,17 @@ def beam_simulation(level: int, load: str, basis: str) -> of.Simulation:
 
 def run_case(level: int, load: str, basis: str) -> dict:
     sim = beam_simulation(level, load, basis)
-    t = sim.solve_static_direct()
+    if level < DIRECT_MAX_LEVEL:
+        t = sim.solve_static_direct()
+    else:
+        # 64^3 cells (823 875 DOFs) is beyond a quick sparse Cholesky here: the reference is
+        # the multigrid-preconditioned CG solution to a relative residual of 1e-12.
+        ref_sim = beam_simulation(level, load, "multigrid")
+        ref_sim.tolerance, ref_sim.max_iterations = 1e-12, 500
+        t0 = time.perf_counter()
+        ref_sim.solve_static()
+        t = time.perf_counter() - t0
+        sim.set_state(ref_sim.displacement, np.zeros_like(ref_sim.displacement), 0.0)
     ref = sim.displacement
     tip_final = sim.probe(np.array([[1.0, 1.0, 1.0]]))[0, 2]
     sim.reset()
@@ -181,7 +193,7 @@ def plot(rows: list[dict], path: str) -> None:
 
 def add_arguments(parser) -> None:
     parser.add_argument("--plot", help="write the Figure 5 plot (PNG) to this file")
-    parser.add_argument("--max-level", type=int, default=4, help="largest beam level (4 = 4096 elements, 5 = 32768)")
+    parser.add_argument("--max-level", type=int, default=4, help="largest beam level (4 = 4096 elements, 5 = 32768, 6 = 262144)")
 
 
 def main(args) -> int:
