@@ -40,6 +40,27 @@ def body_pixels(png: bytes, panel_x: int) -> np.ndarray:
     return np.argwhere(mask)
 
 
+def renice_tree(marker: str, nice: int) -> None:
+    """Sets the niceness of every thread of the processes whose command line names our
+    browser's (unique) profile directory, and of their children."""
+    import os
+
+    pids = set()
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                if marker.encode() in Path(f"/proc/{d}/cmdline").read_bytes():
+                    pids.add(int(d))
+            except OSError:
+                pass
+    for pid in pids:
+        try:
+            for tid in os.listdir(f"/proc/{pid}/task"):
+                os.setpriority(os.PRIO_PROCESS, int(tid), nice)
+        except OSError:
+            pass
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("mesh", nargs="?", default=str(HERE.parent.parent / "shared" / "data" / "liver-smooth.obj"))
@@ -49,6 +70,9 @@ def main() -> int:
     ap.add_argument("--out", default=str(HERE / "viewer-liver.png"))
     ap.add_argument("--fps", type=float, default=30.0, help="surface updates per second sent to the browser")
     ap.add_argument("--octree", default="mechanical leaves")
+    ap.add_argument("--browser-nice", type=int, default=None,
+                    help="renice the headless browser's processes (its GPU process raises itself to nice -8 and "
+                         "renders in software on the CPU cores the simulation needs; a desktop browser renders on a GPU)")
     args = ap.parse_args()
 
     from playwright.sync_api import sync_playwright
@@ -69,22 +93,36 @@ def main() -> int:
     samples = []
     try:
         with sync_playwright() as p:
-            ctx = p.chromium.launch_persistent_context(tempfile.mkdtemp(), executable_path=shutil.which("chromium"),
+            user_dir = tempfile.mkdtemp(prefix="octoflex-shot-")
+            ctx = p.chromium.launch_persistent_context(user_dir, executable_path=shutil.which("chromium"),
                                                        args=ARGS, headless=True, viewport={"width": width, "height": height})
             page = ctx.new_page()
+            if args.browser_nice is not None:
+                renice_tree(user_dir, args.browser_nice)
             page.goto(viewer.url)
             page.wait_for_selector("canvas", timeout=60_000)
             time.sleep(6)                                   # let it settle under gravity
             page.add_style_tag(content="#webgl-software-rendering { display: none !important; }")  # the "software WebGL" notice
-            pix = body_pixels(page.screenshot(), int(0.64 * width))
-            xs = pix[:, 1]
-            x = int(np.percentile(xs, 5) + 0.7 * (np.percentile(xs, 99) - np.percentile(xs, 5)))
-            y = int(np.median(pix[np.abs(xs - x) <= 2][:, 0]))
-            page.mouse.move(x, y)
-            page.mouse.down()
-            for k in range(1, 26):
-                page.mouse.move(x + 3 * k, y - 11 * k)
-                time.sleep(0.05)
+            for attempt in range(4):                        # a press taken as an orbit is retried
+                pix = body_pixels(page.screenshot(), int(0.64 * width))
+                xs = pix[:, 1]
+                x = int(np.percentile(xs, 5) + 0.7 * (np.percentile(xs, 99) - np.percentile(xs, 5)))
+                y = int(np.median(pix[np.abs(xs - x) <= 2][:, 0]))
+                page.mouse.move(x, y)
+                time.sleep(0.2)
+                page.mouse.down()
+                for k in range(1, 26):
+                    page.mouse.move(x + 3 * k, y - 11 * k)
+                    time.sleep(0.05)
+                t1 = time.time()
+                while viewer.status()["grab"] is None and time.time() - t1 < 5:
+                    time.sleep(0.1)
+                if viewer.status()["grab"] is not None:
+                    break
+                print(f"drag attempt {attempt + 1} was not taken as a drag of the body; retrying", file=sys.stderr)
+                page.mouse.up()
+                viewer.reset_camera()
+                time.sleep(2)
             t0 = time.time()
             shot = False
             while time.time() - t0 < args.seconds:
@@ -103,7 +141,7 @@ def main() -> int:
     res = {"mesh": args.mesh, "max_level": args.max_level, "dofs": s["dofs"], "basis": s["basis"], "dt": s["dt"],
            "steps_per_second_while_dragging": {"mean": float(np.mean(samples)) if samples else None,
                                                "min": float(np.min(samples)) if samples else None, "samples": len(samples)},
-           "step_seconds": s["step_seconds"], "screenshot": args.out}
+           "step_seconds": s["step_seconds"], "browser_nice": args.browser_nice, "screenshot": args.out}
     print(json.dumps(res, indent=1))
     return 0 if samples else 1
 

@@ -58,6 +58,32 @@ def _body_pixels(png: bytes, width: int) -> np.ndarray:
     return np.argwhere(mask)
 
 
+def _drag_start(page, viewer, width, attempts=3):
+    """Presses on the free end of the body and drags 96 px up; returns the viewer's grab.
+    A press the browser did not take as a drag of the body (it orbited instead, e.g. on a
+    loaded machine) is retried from the home view."""
+    for attempt in range(attempts):
+        pix = _body_pixels(page.screenshot(), width)
+        # The free end: the body is fixed at its -x end, which is on the left.
+        xs = pix[:, 1]
+        x = int(np.percentile(xs, 10) + 0.75 * (np.percentile(xs, 98) - np.percentile(xs, 10)))
+        y = int(np.median(pix[np.abs(xs - x) <= 2][:, 0]))
+        page.mouse.move(x, y)
+        time.sleep(0.2)
+        page.mouse.down()
+        for k in range(1, 13):
+            page.mouse.move(x, y - 8 * k)
+            time.sleep(0.05)
+        try:
+            return _wait(lambda: viewer.status()["grab"], 10, "the drag to grab a surface vertex")
+        except AssertionError:
+            page.mouse.up()
+            if attempt == attempts - 1:
+                raise
+            viewer.reset_camera()
+            time.sleep(2.0)
+
+
 def test_browser_drag_moves_the_grabbed_point_and_release_lets_go():
     exe = _chromium()
     sync_playwright = pytest.importorskip("playwright.sync_api", reason="playwright is not installed").sync_playwright
@@ -80,20 +106,10 @@ def test_browser_drag_moves_the_grabbed_point_and_release_lets_go():
                 page.wait_for_selector("canvas", timeout=60_000)
                 _wait(lambda: viewer.status()["camera"] if viewer.status()["clients"] >= 1 else None, 60, "the browser to connect")
                 # The mesh is drawn: enough body-coloured pixels in the 3-D view.
-                pix = _wait(lambda: (lambda q: q if len(q) > 2000 else None)(_body_pixels(page.screenshot(), width)),
-                            60, "the surface to be drawn (a non-blank screenshot)")
-                # Grab the free end (the body is fixed at its -x end, which is on the left).
-                xs = pix[:, 1]
-                x = int(np.percentile(xs, 10) + 0.75 * (np.percentile(xs, 98) - np.percentile(xs, 10)))
-                col = pix[np.abs(xs - x) <= 2][:, 0]
-                y = int(np.median(col))
+                _wait(lambda: (lambda q: q if len(q) > 2000 else None)(_body_pixels(page.screenshot(), width)),
+                      60, "the surface to be drawn (a non-blank screenshot)")
                 assert viewer.status()["grab"] is None
-                page.mouse.move(x, y)
-                page.mouse.down()
-                for k in range(1, 13):                       # drag 96 px up, in steps
-                    page.mouse.move(x, y - 8 * k)
-                    time.sleep(0.05)
-                grab = _wait(lambda: viewer.status()["grab"], 20, "the drag to grab a surface vertex")
+                grab = _drag_start(page, viewer, width)
                 time.sleep(2.0)                              # hold: the body follows the spring
                 grab = viewer.status()["grab"]
                 assert grab is not None, "the grab ended while the button was held"

@@ -371,6 +371,19 @@ class Viewer:
     # ------------------------------------------------------------ server, scene, GUI
 
     @property
+    def home_camera(self) -> np.ndarray:
+        """The initial camera position (looking at the body's centre, +z up)."""
+        return self.center + self.size * np.array([0.25, -0.95, 0.5])
+
+    def reset_camera(self) -> None:
+        """Puts every connected browser's camera back to the initial view."""
+        for client in self.server.get_clients().values():
+            with client.atomic():
+                client.camera.up_direction = (0.0, 0.0, 1.0)
+                client.camera.look_at = tuple(self.center)
+                client.camera.position = tuple(self.home_camera)
+
+    @property
     def url(self) -> str:
         host = self.host if self.host not in ("0.0.0.0", "::") else "127.0.0.1"
         return f"http://{host}:{self.server.get_port() if self.server else self.port}"
@@ -382,7 +395,7 @@ class Viewer:
         server.scene.set_up_direction("+z")
         cam = server.initial_camera
         cam.look_at = tuple(self.center)
-        cam.position = tuple(self.center + self.size * np.array([0.25, -0.95, 0.5]))
+        cam.position = tuple(self.home_camera)
         cam.near = self.size * 0.01
         cam.far = self.size * 100
         self._build_scene()
@@ -406,9 +419,11 @@ class Viewer:
         sc = self.server.scene
         f32 = np.float32
         self.mesh = sc.add_mesh_simple("/body", self._surface.astype(f32), self._tri.astype(np.uint32),
-                                       color=_BODY_COLOR, flat_shading=False, side="double")
+                                       color=_BODY_COLOR, flat_shading=False, side="double",
+                                       cast_shadow=False, receive_shadow=False)
         self.wire = sc.add_mesh_simple("/wireframe", self._surface.astype(f32), self._tri.astype(np.uint32),
-                                       color=(30, 30, 30), wireframe=True, visible=False)
+                                       color=(30, 30, 30), wireframe=True, visible=False,
+                                       cast_shadow=False, receive_shadow=False)
         h = self.body.cell_size(self.body.max_level)
         fv = self._fixed_vertices
         self._fixed_tri = self._tri[fv[self._tri].all(axis=1)]
@@ -416,13 +431,15 @@ class Viewer:
         self.fixed_patch = None
         if len(self._fixed_tri):
             self.fixed_patch = sc.add_mesh_simple("/fixed/surface", (self._surface + self._fixed_normals).astype(f32),
-                                                  self._fixed_tri.astype(np.uint32), color=_FIXED_COLOR, side="double")
+                                                  self._fixed_tri.astype(np.uint32), color=_FIXED_COLOR, side="double",
+                                                  cast_shadow=False, receive_shadow=False)
         npos = self.body.node_positions()[self._fixed_nodes]
         self.fixed_points = sc.add_point_cloud("/fixed/nodes", npos.astype(f32), _FIXED_COLOR, point_size=0.25 * h,
                                                point_shape="circle", visible=False)
         self.spring_line = sc.add_line_segments("/drag/spring", np.zeros((1, 2, 3), f32), (250, 190, 0),
                                                 thickness=4.0, thickness_units="screen", visible=False)
-        self.target_marker = sc.add_icosphere("/drag/target", radius=0.02 * self.size, color=(250, 190, 0), visible=False)
+        self.target_marker = sc.add_icosphere("/drag/target", radius=0.02 * self.size, color=(250, 190, 0), visible=False,
+                                              cast_shadow=False, receive_shadow=False)
         self.octree = None
         self._octree_key = None
 
@@ -447,6 +464,7 @@ class Viewer:
             pause = gui.add_button("Pause", icon=None)
             step = gui.add_button("One step")
             reset = gui.add_button("Reset")
+            home = gui.add_button("Reset view")
             realtime = gui.add_checkbox("Real-time pacing", True, hint="off: step as fast as the machine can")
 
             @pause.on_click
@@ -469,6 +487,10 @@ class Viewer:
                     self._displacement = sim.displacement
                     self._version += 1
                 self.submit(do)
+
+            @home.on_click
+            def _(_) -> None:
+                self.reset_camera()
 
             @realtime.on_update
             def _(_) -> None:
