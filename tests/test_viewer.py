@@ -174,3 +174,47 @@ def test_simulate_render_writes_a_gif(tmp_path):
     frames = iio.imread(gif, index=None)
     assert frames.shape[0] >= 5 and frames.std() > 5
     assert not np.array_equal(frames[0], frames[-1]), "the animation does not move"
+
+
+@pytest.mark.parametrize("target", ["demo", "mesh", "scene"])
+def test_view_command_serves_the_client(tmp_path, target):
+    pytest.importorskip("viser")
+    import signal
+    import urllib.request
+
+    if target == "mesh":
+        import meshio
+
+        from octoflex.shapes import icosphere
+
+        v, f = icosphere(3, radius=0.05)
+        path = tmp_path / "ball.obj"
+        meshio.write(path, meshio.Mesh(v, [("triangle", f)]))
+        extra = [str(path), "--max-level", "3"]
+    elif target == "scene":
+        extra = [str(ROOT / "examples" / "beam_dynamic.toml"), "--max-level", "2"]
+    else:
+        extra = ["--max-level", "3"]
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "octoflex.cli", "view", *extra, "--port", str(port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        lines = []
+        t0 = time.time()
+        while time.time() - t0 < 120:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            lines.append(line)
+            if line.startswith("octoflex viewer: http://"):
+                break
+        assert lines and lines[-1].startswith(f"octoflex viewer: http://127.0.0.1:{port}"), "".join(lines)
+        html = urllib.request.urlopen(f"http://127.0.0.1:{port}", timeout=30).read().decode()
+        assert "<html" in html.lower()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
