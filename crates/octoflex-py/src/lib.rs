@@ -752,6 +752,11 @@ impl Simulation {
         self.inner.invalidate_preconditioner();
     }
 
+    /// Bytes held by the cached multilevel preconditioner (0 before the first solve).
+    fn preconditioner_bytes(&self) -> usize {
+        self.inner.preconditioner_bytes()
+    }
+
     /// Bytes held by the assembled operators.
     fn operator_bytes(&self) -> usize {
         self.inner.operators().bytes()

@@ -10,7 +10,9 @@ read once, vectors read and written once, ideal caches).
 
 Bodies: the cube beam at 16^3, 32^3 and 64^3 cells and the liver at Nmax 5 and 6 (when
 ``../shared/data/liver-smooth.obj`` is present). A second table lists the bytes per
-active fine cell of every data structure.
+active fine cell of every data structure (the multigrid and BPX rows: their level
+operators, single-precision copies, smoothers and work vectors, without the coarsest
+level's Cholesky factor).
 """
 
 from __future__ import annotations
@@ -57,6 +59,17 @@ def main(args) -> int:
             print(f"  {name}", file=sys.stderr, flush=True)
         r = _core.kernel_benchmark(body, material, repeats=args.repeats)
         r["name"] = name
+        # The multilevel preconditioners' data (built for a static solve fixed on x = min).
+        for basis in ("multigrid", "bpx"):
+            sim = of.Simulation(body, material, basis=basis, tolerance=0.0, max_iterations=1)
+            pos = body.node_positions()
+            lo, hi = pos.min(0), pos.max(0)
+            sim.fix_box(lo - 1.0, [lo[0] + 0.1 * (hi[0] - lo[0]), 1e9, 1e9])
+            sim.gravity = [0.0, 0.0, -9.81]
+            sim.solve_static()
+            b = sim.preconditioner_bytes()
+            r["bytes"][f"{basis}_levels"] = b
+            r["bytes_per_cell"][f"{basis}_levels"] = b / r["cells"]
         rows.append(r)
     print(f"Machine, measured in this run on {limits['threads']} threads: triad {bw / 1e9:.1f} GB/s, "
           f"dense f64 product {fl / 1e9:.1f} GFLOP/s (n = {limits['matmul_n']}); "

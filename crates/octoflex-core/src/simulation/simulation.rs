@@ -463,6 +463,16 @@ impl Simulation {
         d
     }
 
+    /// Bytes held by the cached multilevel preconditioner (0 when none is built), without
+    /// the coarsest level's Cholesky factor.
+    pub fn preconditioner_bytes(&self) -> usize {
+        match self.multilevel.as_ref().map(|c| &c.pre) {
+            Some(MultilevelPre::Mg(m)) => m.bytes(),
+            Some(MultilevelPre::Bpx(b)) => b.bytes(),
+            None => 0,
+        }
+    }
+
     /// Drops the cached multilevel preconditioner (rebuilt at the next solve).
     pub fn invalidate_preconditioner(&mut self) {
         self.multilevel = None;
@@ -517,7 +527,12 @@ impl Simulation {
         let a = self.system_matrix(cm, ck, cs);
         let ops = LevelOperators::new(&self.body.hierarchy, a, &self.constraints.fixed, &self.multigrid);
         let pre = match basis {
-            Basis::Multigrid => MultilevelPre::Mg(Multigrid::new(ops, self.multigrid)),
+            Basis::Multigrid => {
+                // CG always applies the finest level matrix-free (`with_fine`).
+                let mut mg = Multigrid::new(ops, self.multigrid);
+                mg.drop_finest_matrix();
+                MultilevelPre::Mg(mg)
+            }
             _ => MultilevelPre::Bpx(Bpx::new(&ops, true)),
         };
         self.multilevel = Some(MultilevelCache { key, pre });

@@ -65,6 +65,10 @@ pub struct Level {
 }
 
 impl Level {
+    pub fn bytes(&self) -> usize {
+        self.a.bytes() + self.a32.as_ref().map_or(0, |a| a.bytes()) + self.smoother.bytes() + self.fixed.len() + 8 * self.diag.len() + 4 * self.fixed_idx.len()
+    }
+
     fn new(a: BlockSparseMatrix, fixed: Vec<bool>, params: &MultigridParams) -> Self {
         let diag = a.diagonal_blocks(&[(1.0, &a.vals)]).iter().flat_map(|b| [b[0], b[4], b[8]]).collect();
         let fixed_idx = crate::solver::vector::true_indices(&fixed);
@@ -99,7 +103,12 @@ impl LevelOperators {
 
     /// Bytes held by the level matrices (excluding the finest).
     pub fn coarse_bytes(&self) -> usize {
-        self.levels[..self.levels.len() - 1].iter().map(|l| l.a.bytes() + l.smoother.bytes()).sum()
+        self.levels[..self.levels.len() - 1].iter().map(|l| l.bytes()).sum()
+    }
+
+    /// Bytes held by every level (matrices, single-precision copies, smoothers, masks).
+    pub fn bytes(&self) -> usize {
+        self.levels.iter().map(|l| l.bytes()).sum()
     }
 }
 
@@ -176,6 +185,8 @@ pub struct Multigrid {
     work: Vec<[Vec<f64>; 3]>,
     /// Scratch for the masked fine operator.
     masked: Vec<f64>,
+    /// The finest level's assembled values were freed (see `drop_finest_matrix`).
+    finest_dropped: bool,
 }
 
 impl Multigrid {
@@ -208,7 +219,26 @@ impl Multigrid {
                 lv.a32 = Some(BlockSparseF32::from_f64(&lv.a));
             }
         }
-        Self { ops, coarsest, coarse, params, work, masked }
+        Self { ops, coarsest, coarse, params, work, masked, finest_dropped: false }
+    }
+
+    /// Frees the finest level's assembled values (about 2 KB per fine cell) for callers
+    /// that always apply the finest level through [`with_fine`](Self::with_fine); after
+    /// this, [`with`](Self::with) must not be used.
+    pub fn drop_finest_matrix(&mut self) {
+        let top = self.ops.levels.len() - 1;
+        if top > self.coarsest {
+            let a = &mut self.ops.levels[top].a;
+            a.vals = Vec::new();
+            a.cols = Vec::new();
+            a.row_ptr = vec![0; a.n + 1];
+            self.finest_dropped = true;
+        }
+    }
+
+    /// Bytes of the level operators and work vectors (the coarsest factor not included).
+    pub fn bytes(&self) -> usize {
+        self.ops.bytes() + self.work.iter().map(|w| 24 * w[0].len()).sum::<usize>() + 8 * self.masked.len()
     }
 
     pub fn coarsest_level(&self) -> usize {
@@ -276,6 +306,7 @@ impl Multigrid {
     }
 
     fn apply_vcycle(&mut self, hierarchy: &Hierarchy, r: &[f64], z: &mut [f64], fine: Option<OperatorFn<'_>>) {
+        assert!(fine.is_some() || !self.finest_dropped, "the finest matrix was dropped: apply through with_fine");
         let top = self.ops.levels.len() - 1;
         let fixed = &self.ops.levels[top].fixed;
         for (i, (w, &x)) in self.work[top][0].iter_mut().zip(r).enumerate() {
@@ -365,6 +396,10 @@ impl Bpx {
 
     pub fn with<'a>(&'a mut self, hierarchy: &'a Hierarchy) -> WithHierarchy<'a, Self> {
         WithHierarchy { inner: self, hierarchy, fine: None }
+    }
+
+    pub fn bytes(&self) -> usize {
+        self.inv_diag.iter().map(|d| 72 * d.len()).sum::<usize>() + self.r.iter().chain(&self.z).map(|v| 8 * v.len()).sum::<usize>()
     }
 
     fn apply_bpx(&mut self, hierarchy: &Hierarchy, r: &[f64], z: &mut [f64]) {
