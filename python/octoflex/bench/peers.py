@@ -21,7 +21,7 @@ where the direct solve is skipped, CG with the pyamg hierarchy to a relative res
 all nodal displacements.
 
 Stopping rule, the same for every iterative method: the loosest relative residual
-tolerance of the ladder 1e-5, 10^-5.5, ..., 1e-13 whose stopping iterate has an error
+tolerance of the ladder 1e-2, 10^-2.5, ..., 1e-13 whose stopping iterate has an error
 <= 1e-6. It is found from an untimed traced run (the error of every iterate), then the
 timed run uses it and its achieved error is what the table reports.
 """
@@ -43,7 +43,7 @@ RHO = 1000.0
 G = 9.81
 TARGET_ERROR = 1e-6
 TARGET_SPEEDUP = 10.0
-LADDER = [10.0 ** (-k / 2) for k in range(10, 27)]  # 1e-5 ... 1e-13
+LADDER = [10.0 ** (-k / 2) for k in range(4, 27)]  # 1e-2 ... 1e-13
 # Traced (untimed) runs go to 1e-10 first, and only where that is not enough to 1e-13.
 TRACE_TOLERANCES = (1e-10, LADDER[-1])
 SHAPES = {"cube": 1, "beam": 4}
