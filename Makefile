@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	@command -v cargo >/dev/null || { echo "cargo not found: install Rust (https://rustup.rs) or run .ci/install-rust"; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet "maturin>=1.5,<2" numpy meshio matplotlib pytest scipy scikit-fem pyamg "viser>=1.1,<2" playwright imageio imageio-ffmpeg
+	$(PY) -m pip install --quiet "maturin>=1.5,<2" numpy meshio matplotlib pytest scipy scikit-fem pyamg "viser>=1.1,<2" playwright imageio imageio-ffmpeg hypothesis atheris
 	touch $@
 
 $(BUILT): $(STAMP) $(RUST_SOURCES) $(shell find python -name '*.py' -o -name '*.pyi')
@@ -49,3 +49,13 @@ bench: build
 
 clean:
 	rm -rf $(VENV) target demo-out
+
+## Coverage-guided fuzzing (atheris) of mesh ingestion and scene parsing, FUZZ_SECONDS in all
+## (half each). Findings stop the run with the input under target/fuzz/artifacts/; fixed ones
+## are kept in fuzz/regressions/ and replayed by tests/test_fuzz_regressions.py.
+FUZZ_SECONDS ?= 300
+.PHONY: fuzz
+fuzz: build
+	mkdir -p target/fuzz/mesh target/fuzz/scene target/fuzz/artifacts
+	$(PY) fuzz/fuzz_mesh.py -dict=fuzz/mesh.dict -max_total_time=$$(( $(FUZZ_SECONDS) / 2 )) -max_len=4096 -timeout=20 -rss_limit_mb=3072 -print_final_stats=1 -artifact_prefix=target/fuzz/artifacts/mesh- target/fuzz/mesh fuzz/corpus/mesh
+	$(PY) fuzz/fuzz_scene.py -dict=fuzz/scene.dict -max_total_time=$$(( $(FUZZ_SECONDS) / 2 )) -max_len=2048 -timeout=20 -rss_limit_mb=3072 -print_final_stats=1 -artifact_prefix=target/fuzz/artifacts/scene- target/fuzz/scene fuzz/corpus/scene

@@ -371,3 +371,13 @@ def test_regression_organ_surface_does_not_fold():
         d = np.where(area[hit] > 0, -1, 1)[np.argsort(z)]
         winding = np.cumsum(d)
         assert set(winding.tolist()) <= {0, 1}, (px, py, winding)
+
+
+def test_readme_lists_every_case():
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    section = text[text.index("## Robustness"):]
+    missing = [c[0] for c in ERRORS + SCENE_ERRORS if f"(`{c[0]}`)" not in section]
+    assert not missing, f"README's Robustness section lacks {missing}"
+    assert len(ERRORS + SCENE_ERRORS) >= 25

@@ -57,17 +57,52 @@ def read_surface(path: str | os.PathLike):
     p = Path(path)
     if not p.exists():
         raise InputError(f"mesh file {str(p)!r} does not exist: check the path (relative paths are from the current directory or the scene file)")
+    import contextlib
+    import io as _io
+    import logging
+
+    # meshio's PLY and OFF readers skip blank and comment lines in a loop that never ends
+    # at the end of the file: refuse such truncated headers before calling them.
+    suffix = p.suffix.lower()
+    if suffix in (".ply", ".off"):
+        with open(p, "rb") as fh:
+            head = fh.read(1 << 20).splitlines()
+        if suffix == ".ply":
+            ok = any(line.strip() == b"end_header" for line in head)
+            why = "a PLY header without an 'end_header' line in its first MiB"
+        else:
+            ok = any(line.strip() and not line.strip().startswith(b"#") for line in head[1:])
+            why = "an OFF file with nothing after its first line but blank lines and comments"
+        if not ok:
+            raise InputError(f"could not read {str(p)!r} as a mesh ({why}: a truncated or broken file); re-export it, or use a surface format meshio reads (.obj, .stl, .ply, .off, .vtk, ...)")
+
+    said = _io.StringIO()
     try:
-        m = meshio.read(p)
-    except Exception as e:  # meshio raises many types
-        raise InputError(f"could not read {str(p)!r} as a mesh ({type(e).__name__}: {e}); use a surface format meshio reads (.obj, .stl, .ply, .off, .vtk, ...)") from None
+        # meshio prints its readers' errors, logs, and calls sys.exit(1) when no reader
+        # of the extension succeeds: keep all three inside this call.
+        with contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
+            logging.disable(logging.ERROR)
+            try:
+                m = meshio.read(p)
+            finally:
+                logging.disable(logging.NOTSET)
+    except (Exception, SystemExit) as e:  # meshio raises many types (and exits)
+        why = said.getvalue().strip().splitlines()
+        detail = f"{type(e).__name__}: {e}" if not isinstance(e, SystemExit) else (why[0] if why else "no reader accepted it")
+        raise InputError(f"could not read {str(p)!r} as a mesh ({detail}); use a surface format meshio reads (.obj, .stl, .ply, .off, .vtk, ...)") from None
     tris = []
     for block in m.cells:
-        if block.type == "triangle":
-            tris.append(np.asarray(block.data, dtype=np.int64))
-        elif block.type == "quad":
-            q = np.asarray(block.data, dtype=np.int64)
-            tris.append(np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]]))
+        if block.type not in ("triangle", "quad"):
+            continue
+        data = np.asarray(block.data)
+        if data.size == 0:
+            continue
+        k = 3 if block.type == "triangle" else 4
+        if data.ndim != 2 or data.shape[1] != k or data.dtype.kind not in "iu":
+            raise MeshError(f"{str(p)!r} has malformed {block.type} cells (array of shape {list(data.shape)}, dtype {data.dtype}; "
+                            f"expected {k} integer vertex indices per cell): re-export the mesh")
+        data = data.astype(np.int64)
+        tris.append(data if k == 3 else np.concatenate([data[:, [0, 1, 2]], data[:, [0, 2, 3]]]))
     if not tris:
         raise MeshError(f"{str(p)!r} contains no triangles or quads: octoflex needs a closed surface mesh")
     pts = np.asarray(m.points, dtype=np.float64)

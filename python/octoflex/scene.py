@@ -187,6 +187,13 @@ class Scene:
         return sim
 
 
+def _array_of_tables(d: dict, key: str) -> list:
+    v = d.get(key, [])
+    if not isinstance(v, list):
+        raise InputError(f"{key} must be an array of tables (write each entry as [[{key}]]), got {type(v).__name__} {v!r}")
+    return v
+
+
 def _require(table: dict, keys: list[str], where: str) -> None:
     for k in keys:
         if k not in table:
@@ -205,18 +212,29 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
     _check_keys(d["body"], _BODY, "body")
     if ("mesh" in d["body"]) == ("box" in d["body"]):
         raise InputError("body needs exactly one of 'mesh' (a file path) or 'box' ({ lo = [...], hi = [...] })")
+    if "mesh" in d["body"] and not isinstance(d["body"]["mesh"], str):
+        raise InputError(f"body.mesh must be a file path (a string), got {d['body']['mesh']!r}")
     if "max_level" in d["body"]:
         _number(d["body"]["max_level"], "body.max_level", integer=True, nonneg=True)
+        if d["body"]["max_level"] > 12:
+            raise InputError(f"body.max_level must be in 0..12, got {d['body']['max_level']}; 5 to 7 is typical")
+    for k in ("margin", "fill_threshold"):
+        if k in d["body"]:
+            _number(d["body"][k], f"body.{k}", nonneg=True)
+    if "samples_per_cell" in d["body"]:
+        _number(d["body"]["samples_per_cell"], "body.samples_per_cell", integer=True, positive=True)
     _check_keys(d.get("material", {}), _MATERIAL, "material")
     for k, v in d.get("material", {}).items():
         _number(v, f"material.{k}")
-    for i, t in enumerate(d.get("fixed", [])):
+    for i, t in enumerate(_array_of_tables(d, "fixed")):
         _check_keys(t, _FIXED, f"fixed[{i}]")
         _require(t, ["lo", "hi"], f"fixed[{i}]")
-    for i, t in enumerate(d.get("force", [])):
+        if not isinstance(t.get("axes", "xyz"), str):
+            raise InputError(f"fixed[{i}].axes must be a string of letters among 'xyz', got {t['axes']!r}")
+    for i, t in enumerate(_array_of_tables(d, "force")):
         _check_keys(t, _FORCE, f"force[{i}]")
         _require(t, ["point", "force"], f"force[{i}]")
-    for i, t in enumerate(d.get("spring", [])):
+    for i, t in enumerate(_array_of_tables(d, "spring")):
         _check_keys(t, _SPRING, f"spring[{i}]")
         _require(t, ["point", "target", "stiffness"], f"spring[{i}]")
     solver = d.get("solver", {})
@@ -246,7 +264,7 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
         if k in run:
             _number(run[k], f"run.{k}", integer=True, positive=True)
     probes = []
-    for i, p in enumerate(d.get("probe", [])):
+    for i, p in enumerate(_array_of_tables(d, "probe")):
         _check_keys(p, _PROBE, f"probe[{i}]")
         _require(p, ["point"], f"probe[{i}]")
         probes.append((str(p.get("name", f"probe{i}")), _vec3(p["point"], f"probe[{i}].point")))
