@@ -269,4 +269,17 @@ mod tests {
         v[3][1] = f64::NAN;
         assert!(matches!(TriMesh::new(v, &f), Err(MeshError::NonFinite { vertex: 3, .. })));
     }
+
+    #[test]
+    fn too_few_scale_and_position_are_refused() {
+        let (v, f) = cube();
+        assert!(matches!(TriMesh::new(v[..3].to_vec(), &[[0, 1, 2]]), Err(MeshError::TooFew { vertices: 3, triangles: 1 })));
+        assert!(matches!(TriMesh::new(vec![], &[]), Err(MeshError::Empty { .. })));
+        let big: Vec<[f64; 3]> = v.iter().map(|p| p.map(|x| x * 1e12)).collect();
+        assert!(matches!(TriMesh::new(big, &f), Err(MeshError::BadScale { .. })));
+        let far: Vec<[f64; 3]> = v.iter().map(|p| p.map(|x| x + 1e12)).collect();
+        assert!(matches!(TriMesh::new(far, &f), Err(MeshError::FarFromOrigin { .. })));
+        let near: Vec<[f64; 3]> = v.iter().map(|p| p.map(|x| x + 1e3)).collect();
+        assert!(TriMesh::new(near, &f).is_ok());
+    }
 }

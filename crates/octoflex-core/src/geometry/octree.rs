@@ -405,4 +405,49 @@ mod tests {
         let e = Body::new(FillSource::Box { lo: [0.0; 3], hi: [1.0; 3] }, &p).unwrap_err();
         assert!(matches!(e, BodyError::TooLarge { .. }), "{e}");
     }
+
+    fn cube(scale: f64, offset: f64) -> (Vec<[f64; 3]>, Vec<[i64; 3]>) {
+        let v = (0..8).map(|a| [(a & 1) as f64, ((a >> 1) & 1) as f64, ((a >> 2) & 1) as f64].map(|x| x * scale + offset)).collect();
+        let f = vec![
+            [0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4],
+            [2, 6, 3], [3, 6, 7], [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5],
+        ];
+        (v, f)
+    }
+
+    fn mesh_body(v: Vec<[f64; 3]>, f: &[[i64; 3]], p: &BodyParams) -> Result<Body, BodyError> {
+        let (m, r) = TriMesh::new(v, f)?;
+        Body::new(FillSource::Mesh(m, r), p)
+    }
+
+    #[test]
+    fn overlapping_shells_are_refused_and_a_single_one_is_not() {
+        let (mut v, mut f) = cube(1.0, 0.0);
+        let p = BodyParams { max_level: 4, ..Default::default() };
+        assert!(mesh_body(v.clone(), &f, &p).is_ok());
+        let (v2, f2) = cube(1.0, 0.5);
+        f.extend(f2.iter().map(|t| t.map(|i| i + 8)));
+        v.extend(v2);
+        match mesh_body(v, &f, &p) {
+            Err(BodyError::Mesh(MeshError::SelfIntersecting { fraction, .. })) => {
+                // The overlap [0.5, 1]^3 is 1/16 of the enclosed volume 2.
+                assert!((fraction - 0.0625).abs() < 0.005, "{fraction}");
+            }
+            other => panic!("expected SelfIntersecting, got {:?}", other.map(|_| ())),
+        }
+    }
+
+    #[test]
+    fn body_inside_one_cell_and_outside_the_root() {
+        let root = Some(RootCube { origin: [0.0; 3], size: 1.0 });
+        let p = BodyParams { max_level: 3, root, ..Default::default() };
+        let (v, f) = cube(0.01, 0.3);
+        let b = mesh_body(v, &f, &p).unwrap();
+        assert_eq!(b.octree.fine_cells(), 1);
+        assert!((b.fill_volume(3) / 1e-6 - 1.0).abs() < 1e-3);
+        let (v, f) = cube(1.0, 0.5);
+        assert!(matches!(mesh_body(v, &f, &p), Err(BodyError::OutsideRoot { .. })));
+        let (v, f) = cube(1.0, 0.0); // exactly on the root's faces: inside
+        assert!((mesh_body(v, &f, &p).unwrap().fill_volume(3) - 1.0).abs() < 1e-12);
+    }
 }
