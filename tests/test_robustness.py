@@ -317,12 +317,13 @@ def test_divergent_step_is_rejected_and_state_kept():
     s.add_force([0.9, 0.5, 0.5], [1.0, 0, 0])
     for _ in range(3):
         s.step(0.01)
-    u, w, t = s.displacement, s.velocity, s.time
+    u, w, t, warm = s.displacement, s.velocity, s.time, s.warm_start
     s.add_force([0.9, 0.5, 0.5], [1e300, 0, 0])  # finite, but overflows in the solve
     with pytest.raises(of.DivergenceError) as e:
         s.step(0.01)
     _check(e, r"non-finite values \(NaN/inf\).*the step was rejected and the state kept", r"reduce dt")
     assert np.array_equal(s.displacement, u) and np.array_equal(s.velocity, w) and s.time == t
+    assert np.array_equal(s.warm_start, warm)  # the next step's initial guess is not poisoned
     s.clear_forces()
     s.add_force([0.9, 0.5, 0.5], [1.0, 0, 0])
     s.step(0.01)  # the simulation goes on from the kept state
