@@ -525,7 +525,8 @@ impl Simulation {
         }
         let t0 = Instant::now();
         let a = self.system_matrix(cm, ck, cs);
-        let ops = LevelOperators::new(&self.body.hierarchy, a, &self.constraints.fixed, &self.multigrid);
+        let fine = |p: &[f64], q: &mut [f64]| self.apply_system(cm, ck, cs, p, q);
+        let ops = LevelOperators::new_with(&self.body.hierarchy, a, &self.constraints.fixed, &self.multigrid, Some(&fine));
         let pre = match basis {
             Basis::Multigrid => {
                 // CG always applies the finest level matrix-free (`with_fine`).

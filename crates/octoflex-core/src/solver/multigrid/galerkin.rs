@@ -48,42 +48,71 @@ pub fn masked_level_matrix(mut a: BlockSparseMatrix, mut fixed: Vec<bool>) -> (B
 
 /// `P̃ᵀ A P̃` from level `l` to `l − 1` (`a` already masked), then masked with
 /// `coarse_fixed`.
+///
+/// Row by coarse row, in parallel: `C_pq = Σ_{i child of p} w_pi Σ_j A_ij Σ_{q parent of j} w_qj`.
+/// Every coarse row is summed by one thread in a fixed order, so the result does not
+/// depend on the number of threads.
 pub fn galerkin_product(hierarchy: &Hierarchy, l: usize, a: &BlockSparseMatrix, fine_fixed: &[bool], coarse_fixed: Vec<bool>) -> (BlockSparseMatrix, Vec<bool>) {
+    use rayon::prelude::*;
     let fine = &hierarchy.levels[l];
     let coarse_lv = &hierarchy.levels[l - 1];
-    let (mut c, _) = BlockSparseMatrix::from_cells(coarse_lv.keys.len(), &coarse_lv.cell_corners);
+    let nc = coarse_lv.keys.len();
+    let (mut c, _) = BlockSparseMatrix::from_cells(nc, &coarse_lv.cell_corners);
+    // Children of every coarse vertex (the transpose of the prolongation), CSR.
+    let mut child_ptr = vec![0u32; nc + 1];
+    for &p in &fine.parent_idx {
+        child_ptr[p as usize + 1] += 1;
+    }
+    for p in 0..nc {
+        child_ptr[p + 1] += child_ptr[p];
+    }
+    let mut fill = child_ptr.clone();
+    let mut children = vec![(0u32, 0.0f64); fine.parent_idx.len()];
     for i in 0..a.n {
-        let (pa, pb) = (fine.parent_ptr[i] as usize, fine.parent_ptr[i + 1] as usize);
-        for e in a.row_ptr[i] as usize..a.row_ptr[i + 1] as usize {
-            let j = a.cols[e] as usize;
-            let mut blk = a.vals[e];
-            // P̃ masks fixed fine DOFs (rows of P̃).
-            for p in 0..3 {
-                for q in 0..3 {
-                    if fine_fixed[3 * i + p] || fine_fixed[3 * j + q] {
-                        blk[3 * p + q] = 0.0;
-                    }
-                }
-            }
-            if blk.iter().all(|&x| x == 0.0) {
-                continue;
-            }
-            let (qa, qb) = (fine.parent_ptr[j] as usize, fine.parent_ptr[j + 1] as usize);
-            for s in pa..pb {
-                let p = fine.parent_idx[s] as usize;
-                let wp = fine.parent_w[s];
-                let row = c.row_ptr[p] as usize..c.row_ptr[p + 1] as usize;
-                for t in qa..qb {
-                    let q = fine.parent_idx[t];
-                    let w = wp * fine.parent_w[t];
-                    let k = row.start + c.cols[row.clone()].binary_search(&q).expect("Galerkin pattern within coarse cell pattern");
-                    let dst = &mut c.vals[k];
-                    for m in 0..9 {
-                        dst[m] += w * blk[m];
-                    }
-                }
-            }
+        for e in fine.parent_ptr[i] as usize..fine.parent_ptr[i + 1] as usize {
+            let p = fine.parent_idx[e] as usize;
+            children[fill[p] as usize] = (i as u32, fine.parent_w[e]);
+            fill[p] += 1;
         }
+    }
+    let rows: Vec<Vec<[f64; 9]>> = (0..nc)
+        .into_par_iter()
+        .with_min_len(64)
+        .map(|p| {
+            let cols = &c.cols[c.row_ptr[p] as usize..c.row_ptr[p + 1] as usize];
+            let mut acc = vec![[0.0f64; 9]; cols.len()];
+            for &(i, wp) in &children[child_ptr[p] as usize..child_ptr[p + 1] as usize] {
+                let i = i as usize;
+                for e in a.row_ptr[i] as usize..a.row_ptr[i + 1] as usize {
+                    let j = a.cols[e] as usize;
+                    let mut blk = a.vals[e];
+                    // P̃ masks fixed fine DOFs (rows of P̃).
+                    for r in 0..3 {
+                        for s in 0..3 {
+                            if fine_fixed[3 * i + r] || fine_fixed[3 * j + s] {
+                                blk[3 * r + s] = 0.0;
+                            }
+                        }
+                    }
+                    if blk.iter().all(|&x| x == 0.0) {
+                        continue;
+                    }
+                    for t in fine.parent_ptr[j] as usize..fine.parent_ptr[j + 1] as usize {
+                        let q = fine.parent_idx[t];
+                        let w = wp * fine.parent_w[t];
+                        let k = cols.binary_search(&q).expect("Galerkin pattern within coarse cell pattern");
+                        let dst = &mut acc[k];
+                        for m in 0..9 {
+                            dst[m] += w * blk[m];
+                        }
+                    }
+                }
+            }
+            acc
+        })
+        .collect();
+    for (p, row) in rows.into_iter().enumerate() {
+        c.vals[c.row_ptr[p] as usize..c.row_ptr[p + 1] as usize].copy_from_slice(&row);
     }
     masked_level_matrix(c, coarse_fixed)
 }

@@ -69,10 +69,28 @@ impl Level {
         self.a.bytes() + self.a32.as_ref().map_or(0, |a| a.bytes()) + self.smoother.bytes() + self.fixed.len() + 8 * self.diag.len() + 4 * self.fixed_idx.len()
     }
 
-    fn new(a: BlockSparseMatrix, fixed: Vec<bool>, params: &MultigridParams) -> Self {
-        let diag = a.diagonal_blocks(&[(1.0, &a.vals)]).iter().flat_map(|b| [b[0], b[4], b[8]]).collect();
+    fn new(a: BlockSparseMatrix, fixed: Vec<bool>, params: &MultigridParams, fine: Option<OperatorFn<'_>>) -> Self {
+        let diag: Vec<f64> = a.diagonal_blocks(&[(1.0, &a.vals)]).iter().flat_map(|b| [b[0], b[4], b[8]]).collect();
         let fixed_idx = crate::solver::vector::true_indices(&fixed);
-        Self { smoother: Chebyshev::new(&a, params), a, fixed, diag, a32: None, fixed_idx }
+        let smoother = match fine {
+            None => Chebyshev::new(&a, params),
+            Some(f) => {
+                // The masked operator through `f`: q = A Π p, then q = diag p on fixed DOFs.
+                let mut scratch = vec![0.0; diag.len()];
+                let mut apply = |p: &[f64], q: &mut [f64]| {
+                    scratch.copy_from_slice(p);
+                    for &i in &fixed_idx {
+                        scratch[i as usize] = 0.0;
+                    }
+                    f(&scratch, q);
+                    for &i in &fixed_idx {
+                        q[i as usize] = diag[i as usize] * p[i as usize];
+                    }
+                };
+                Chebyshev::new_with(&a, params, Some(&mut apply))
+            }
+        };
+        Self { smoother, a, fixed, diag, a32: None, fixed_idx }
     }
 }
 
@@ -88,15 +106,21 @@ impl LevelOperators {
     /// Builds every level from the fine system `fine` (pattern + values) and the fine
     /// fixed mask.
     pub fn new(hierarchy: &Hierarchy, fine: BlockSparseMatrix, fine_fixed: &[bool], params: &MultigridParams) -> Self {
+        Self::new_with(hierarchy, fine, fine_fixed, params, None)
+    }
+
+    /// As [`new`](Self::new); `fine_apply` (`q = A p` of the unmasked `fine`, e.g.
+    /// matrix-free) runs the finest level's power iteration, the costliest set-up step.
+    pub fn new_with(hierarchy: &Hierarchy, fine: BlockSparseMatrix, fine_fixed: &[bool], params: &MultigridParams, fine_apply: Option<OperatorFn<'_>>) -> Self {
         let nl = hierarchy.levels.len();
         let mut levels: Vec<Option<Level>> = (0..nl).map(|_| None).collect();
         let (a, fixed) = masked_level_matrix(fine, fine_fixed.to_vec());
-        levels[nl - 1] = Some(Level::new(a, fixed, params));
+        levels[nl - 1] = Some(Level::new(a, fixed, params, fine_apply));
         for l in (1..nl).rev() {
             let fine_level = levels[l].as_ref().expect("built");
             let coarse_fixed = coarse_mask(hierarchy, l, &fine_level.fixed);
             let (a, fixed) = galerkin_product(hierarchy, l, &fine_level.a, &fine_level.fixed, coarse_fixed);
-            levels[l - 1] = Some(Level::new(a, fixed, params));
+            levels[l - 1] = Some(Level::new(a, fixed, params, None));
         }
         Self { levels: levels.into_iter().map(|l| l.expect("built")).collect() }
     }

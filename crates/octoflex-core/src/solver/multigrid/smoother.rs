@@ -54,6 +54,12 @@ pub struct Chebyshev {
 
 impl Chebyshev {
     pub fn new(a: &BlockSparseMatrix, params: &MultigridParams) -> Self {
+        Self::new_with(a, params, None)
+    }
+
+    /// As [`new`](Self::new), running the power iteration with `apply` (`q = A p`, the same
+    /// operator as `a`, e.g. matrix-free) instead of `a`'s values.
+    pub fn new_with(a: &BlockSparseMatrix, params: &MultigridParams, mut apply: Option<&mut dyn FnMut(&[f64], &mut [f64])>) -> Self {
         let inv_diag: Vec<[f64; 9]> = a.diagonal_blocks(&[(1.0, &a.vals)]).iter().map(invert3).collect();
         let n = 3 * a.n;
         // Power iteration on D⁻¹A from a deterministic, non-smooth start.
@@ -67,7 +73,10 @@ impl Chebyshev {
                 break;
             }
             x.iter_mut().for_each(|v| *v /= nx);
-            a.apply(&x, &mut y);
+            match apply.as_deref_mut() {
+                Some(f) => f(&x, &mut y),
+                None => a.apply(&x, &mut y),
+            }
             apply_blocks(&inv_diag, &y, &mut z);
             lambda = x.iter().zip(&z).map(|(a, b)| a * b).sum::<f64>();
             std::mem::swap(&mut x, &mut z);
