@@ -44,6 +44,17 @@ DIRECT_MAX_LEVEL = 6
 LOADS = ("gravity", "corner")
 
 
+def fractional_below(values, threshold):
+    """Where the error history crosses `threshold`, interpolating log(error) linearly
+    between iterations (so 3.2 means "a fifth of the way from the 3rd to the 4th"): a
+    count that shows growth finer than whole iterations."""
+    k = first_below(values, threshold)
+    if k is None or k == 0:
+        return k
+    a, b = np.log(values[k - 1]), np.log(max(values[k], 1e-300))
+    return float(k - 1 + (a - np.log(threshold)) / (a - b))
+
+
 def first_below(values, threshold):
     for k, v in enumerate(values):
         if v < threshold:
@@ -97,6 +108,7 @@ def run_case(level: int, load: str, basis: str) -> dict:
         "dofs": sim.dofs,
         "iters_1pct": first_below(errs, 1e-2),
         "iters_01pct": first_below(errs, 1e-3),
+        "iters_01pct_fractional": fractional_below(errs, 1e-3),
         "iters_res_1e-6": first_below(res, 1e-6),
         "tip_after_10_pct": 100.0 * tip10 / tip_final,
         "tip_final": tip_final,
@@ -137,11 +149,13 @@ def targets(rows: list[dict], basis: str = "multigrid") -> str:
         i01 = [r["iters_01pct"] for r in sel]
         big = [r for r in sel if r["elements"] >= 64]
         # Mean growth per level (geometric) of the 0.1 % count, from 64 elements on.
-        growth = (big[-1]["iters_01pct"] / big[0]["iters_01pct"]) ** (1 / max(1, len(big) - 1)) if len(big) > 1 else 1.0
+        # On the interpolated counts: whole iterations cannot show a growth below 1.33x from 3.
+        frac = [r["iters_01pct_fractional"] for r in big]
+        growth = (frac[-1] / frac[0]) ** (1 / max(1, len(big) - 1)) if len(big) > 1 else 1.0
         ok = max(i1) <= TARGETS["iters_1pct"] and max(i01) <= TARGETS["iters_01pct"] and growth <= TARGETS["growth"] + 1e-9
         out.append(f"target {load} ({basis}): max iterations to 1 % = {max(i1)} (target <= 10), to 0.1 % = {max(i01)} "
-                   f"(target <= 15), mean growth per level of the 0.1 % count from 64 elements = {growth:.2f}x "
-                   f"(target <= 1.1x; counts {i01}) -> {'met' if ok else 'NOT met'}")
+                   f"(target <= 15), mean growth per level of the 0.1 % count from 64 elements = {growth:.3f}x "
+                   f"(target <= 1.1x; counts {i01}, interpolated {[round(f, 2) for f in frac]}) -> {'met' if ok else 'NOT met'}")
     return "\n".join(out)
 
 
