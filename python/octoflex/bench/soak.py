@@ -26,7 +26,7 @@ import octoflex as of
 def add_arguments(parser) -> None:
     parser.add_argument("--steps", type=int, default=100_000, help="implicit Euler steps (default 100000)")
     parser.add_argument("--seed", type=int, default=0, help="random seed of the pushes (default 0)")
-    parser.add_argument("--max-level", type=int, default=4, help="octree depth of the demo body (default 4)")
+    parser.add_argument("--max-level", type=int, default=5, help="octree depth of the demo body (default 5, as the demo)")
     parser.add_argument("--dt", type=float, default=0.01, help="time step in s (default 0.01)")
     parser.add_argument("--push-every", type=int, default=250, help="steps between new random pushes (default 250)")
     parser.add_argument("--push-distance", type=float, default=0.02, help="largest push spring offset in m (default 0.02)")
@@ -53,7 +53,7 @@ def memory_kib() -> dict[str, int]:
     return out
 
 
-def run(steps: int, seed: int = 0, max_level: int = 4, dt: float = 0.01, push_every: int = 250,
+def run(steps: int, seed: int = 0, max_level: int = 5, dt: float = 0.01, push_every: int = 250,
         push_distance: float = 0.02, push_force: float = 0.5, bound: float = 0.2,
         windows: int = 10, progress: bool = False) -> dict:
     from ..cli import demo_simulation
