@@ -27,7 +27,7 @@ mod solver;
 
 pub use assembly::{BlockSparseMatrix, Operators};
 pub use assembly::{matrix_free_tile_log2, MatrixFreeKernel, MatrixFreeOperator};
-pub use fem::{hex8, Material, MaterialError};
+pub use fem::{corotational, hex8, neo_hookean, Material, MaterialError};
 pub use geometry::{
     embedding::{embed_point, Embedding, EmbeddedPoint},
     lattice::{pack as pack_key, unpack as unpack_key, vertex_level},
@@ -36,8 +36,8 @@ pub use geometry::{
 };
 pub use hierarchy::{algorithm1, Hierarchy, LevelVertices};
 pub use simulation::{
-    Basis, Constraints, Simulation, SimulationError, SolverParams, Spring, SpringId, StaticInfo,
-    StepInfo,
+    Basis, Constraints, Law, NewtonParams, Simulation, SimulationError, SolverParams, Spring, SpringId,
+    StaticInfo, StepInfo, TangentPreconditioner,
 };
 pub use solver::multigrid::MultigridParams;
 pub use solver::{

@@ -95,6 +95,8 @@ pub struct MatrixFreeOperator {
     color_ptr: [usize; 9],
     tile_log2: u32,
     kernel: MatrixFreeKernel,
+    /// Body cell index of each cell in processing order (to look up per-cell rotations).
+    cell_ids: Vec<u32>,
 }
 
 /// Largest tile side tried by [`MatrixFreeOperator::new`] (`2^4 = 16` cells per axis).
@@ -148,6 +150,7 @@ impl MatrixFreeOperator {
         let mut tiles: Vec<(u32, u32)> = Vec::new();
         let mut color_ptr = [0usize; 9];
         let mut prev: Option<(u8, u64)> = None;
+        let cell_ids: Vec<u32> = order.iter().map(|o| o.3).collect();
         for (pos, &(color, tile, _, c)) in order.iter().enumerate() {
             if prev != Some((color, tile)) {
                 if let Some(last) = tiles.last_mut() {
@@ -167,7 +170,7 @@ impl MatrixFreeOperator {
             color_ptr[c] = color_ptr[c].max(color_ptr[c - 1]);
         }
         let kernel = if kernel.is_supported() { kernel } else { MatrixFreeKernel::Portable };
-        Self { n: body.node_count(), k1, m1, dofs, weights, tiles, color_ptr, tile_log2, kernel }
+        Self { n: body.node_count(), k1, m1, dofs, weights, tiles, color_ptr, tile_log2, kernel, cell_ids }
     }
 
     /// Number of nodes (`x` and `y` have `3 n` entries).
@@ -212,6 +215,19 @@ impl MatrixFreeOperator {
 
     /// `y = (a K + b M) x` (both of length `3 n`).
     pub fn apply_combined(&self, a: f64, b: f64, x: &[f64], y: &mut [f64]) {
+        self.apply_impl(a, b, None, x, y)
+    }
+
+    /// Corotational `y = (a R K Rᵀ + b M) x = Σ_c R_c (w_c E (R_cᵀ x_c))` with one rotation
+    /// per body cell (`rotations[c]`, row-major, indexed like [`Body::cell_nodes`]).
+    /// `M` commutes with the block rotation (it is `m ⊗ I₃`), so the same `E = a K1 + b ρh² M1`
+    /// serves: the cost is the linear one plus two 3×3 products per node of each cell.
+    pub fn apply_rotated(&self, a: f64, b: f64, rotations: &[[f64; 9]], x: &[f64], y: &mut [f64]) {
+        assert_eq!(rotations.len(), self.cells(), "one rotation per cell");
+        self.apply_impl(a, b, Some(rotations), x, y)
+    }
+
+    fn apply_impl(&self, a: f64, b: f64, rotations: Option<&[[f64; 9]]>, x: &[f64], y: &mut [f64]) {
         assert_eq!(x.len(), 3 * self.n, "x must have 3 entries per node");
         assert_eq!(y.len(), 3 * self.n, "y must have 3 entries per node");
         let mut e: Box<Mat24> = Box::new([[0.0; 24]; 24]);
@@ -237,7 +253,8 @@ impl MatrixFreeOperator {
                 let (s, t) = (run[0].0 as usize, run[run.len() - 1].1 as usize);
                 // SAFETY: the tiles of one colour share no node (see the module docs), every
                 // DOF offset is < 3 n (offsets of body nodes), and `y` outlives the loop.
-                unsafe { run_tile(self.kernel, e, &self.dofs[s..t], &self.weights[s..t], x, out) };
+                let rot = rotations.map(|r| Rot { ids: &self.cell_ids[s..t], r });
+                unsafe { run_tile(self.kernel, e, &self.dofs[s..t], &self.weights[s..t], rot, x, out) };
             });
         }
     }
@@ -278,14 +295,47 @@ const PREFETCH_CELLS: usize = 16;
 /// `y.0` must be valid for writes at every `dofs[c][a] + d` (`d < 3`), not written by any
 /// other thread meanwhile, every offset + 2 must be < `x.len()`, and the kernel must be
 /// supported by this CPU.
-unsafe fn run_tile(kernel: MatrixFreeKernel, e: &Mat24, dofs: &[[u32; 8]], w: &[f64], x: &[f64], y: SharedMut) {
+unsafe fn run_tile(kernel: MatrixFreeKernel, e: &Mat24, dofs: &[[u32; 8]], w: &[f64], rot: Option<Rot<'_>>, x: &[f64], y: SharedMut) {
     match kernel {
         #[cfg(target_arch = "x86_64")]
-        MatrixFreeKernel::Avx512 => x86::tile_avx512(e, dofs, w, x, y),
+        MatrixFreeKernel::Avx512 => x86::tile_avx512(e, dofs, w, rot, x, y),
         #[cfg(target_arch = "x86_64")]
-        MatrixFreeKernel::Avx2 => x86::tile_avx2(e, dofs, w, x, y),
-        _ => tile_portable(e, dofs, w, x, y),
+        MatrixFreeKernel::Avx2 => x86::tile_avx2(e, dofs, w, rot, x, y),
+        _ => tile_portable(e, dofs, w, rot, x, y),
     }
+}
+
+/// Per-cell rotations of a run of cells: `r[ids[k]]` belongs to the run's cell `k`.
+#[derive(Clone, Copy)]
+struct Rot<'a> {
+    ids: &'a [u32],
+    r: &'a [[f64; 9]],
+}
+
+/// Gathers a cell's values (scaled by `w`), rotated to the cell frame (`Rᵀ x`) if given.
+#[inline(always)]
+unsafe fn gather_cell(d: &[u32; 8], w: f64, rot: Option<Rot<'_>>, k: usize, x: *const f64, out: &mut [f64; 24]) {
+    gather(d, w, x, out);
+    if let Some(rot) = rot {
+        let r = &rot.r[rot.ids[k] as usize];
+        for a in 0..8 {
+            let v = crate::fem::corotational::rot_t(r, [out[3 * a], out[3 * a + 1], out[3 * a + 2]]);
+            out[3 * a..3 * a + 3].copy_from_slice(&v);
+        }
+    }
+}
+
+/// Rotates a cell's results back (`R y`) if given, then adds them into `y`.
+#[inline(always)]
+unsafe fn scatter_cell(d: &[u32; 8], yl: &mut [f64; 24], rot: Option<Rot<'_>>, k: usize, y: SharedMut) {
+    if let Some(rot) = rot {
+        let r = &rot.r[rot.ids[k] as usize];
+        for a in 0..8 {
+            let v = crate::fem::corotational::rot(r, [yl[3 * a], yl[3 * a + 1], yl[3 * a + 2]]);
+            yl[3 * a..3 * a + 3].copy_from_slice(&v);
+        }
+    }
+    scatter(d, yl, y);
 }
 
 /// Gathers the 24 values of a cell, scaled by its weight.
@@ -312,7 +362,7 @@ unsafe fn scatter(d: &[u32; 8], yl: &[f64; 24], y: SharedMut) {
 
 /// Portable kernel: batches of 4 cells, a loop nest the compiler vectorises for the
 /// compile-time target (no FMA contraction: Rust does not fuse `a * b + c`).
-unsafe fn tile_portable(e: &Mat24, dofs: &[[u32; 8]], w: &[f64], x: &[f64], y: SharedMut) {
+unsafe fn tile_portable(e: &Mat24, dofs: &[[u32; 8]], w: &[f64], rot: Option<Rot<'_>>, x: &[f64], y: SharedMut) {
     const B: usize = 4;
     let xp = x.as_ptr();
     let mut xl = [[0.0f64; 24]; B];
@@ -322,7 +372,7 @@ unsafe fn tile_portable(e: &Mat24, dofs: &[[u32; 8]], w: &[f64], x: &[f64], y: S
         for b in 0..B {
             // Pad a short last batch with weight 0 (its result is not scattered).
             let (cc, ww) = if b < m { (c + b, w[c + b]) } else { (c, 0.0) };
-            gather(&dofs[cc], ww, xp, &mut xl[b]);
+            gather_cell(&dofs[cc], ww, rot, cc, xp, &mut xl[b]);
         }
         let mut acc = [[0.0f64; 24]; B];
         for j in 0..24 {
@@ -335,7 +385,7 @@ unsafe fn tile_portable(e: &Mat24, dofs: &[[u32; 8]], w: &[f64], x: &[f64], y: S
             }
         }
         for b in 0..m {
-            scatter(&dofs[c + b], &acc[b], y);
+            scatter_cell(&dofs[c + b], &mut acc[b], rot, c + b, y);
         }
         c += m;
     }
@@ -347,7 +397,7 @@ mod x86 {
     //! updates, the accumulators of the whole batch in registers, each column of `E`
     //! loaded once per batch. AVX-512: 3 zmm per cell, 8 cells (24 accumulators of 32
     //! registers); AVX2: 6 ymm per cell, 2 cells (12 of 16).
-    use super::{gather, scatter, Mat24, SharedMut, PREFETCH_CELLS};
+    use super::{gather_cell, scatter_cell, Mat24, Rot, SharedMut, PREFETCH_CELLS};
     use std::arch::x86_64::*;
 
     #[inline(always)]
@@ -362,7 +412,7 @@ mod x86 {
     }
 
     #[target_feature(enable = "avx512f,fma")]
-    pub(super) unsafe fn tile_avx512(e: &Mat24, dofs: &[[u32; 8]], w: &[f64], x: &[f64], y: SharedMut) {
+    pub(super) unsafe fn tile_avx512(e: &Mat24, dofs: &[[u32; 8]], w: &[f64], rot: Option<Rot<'_>>, x: &[f64], y: SharedMut) {
         const B: usize = 8;
         let xp = x.as_ptr();
         let mut xl = [[0.0f64; 24]; B];
@@ -373,7 +423,7 @@ mod x86 {
             prefetch_cells(dofs, c + PREFETCH_CELLS, B, xp, y);
             for b in 0..B {
                 let (cc, ww) = if b < m { (c + b, w[c + b]) } else { (c, 0.0) };
-                gather(&dofs[cc], ww, xp, &mut xl[b]);
+                gather_cell(&dofs[cc], ww, rot, cc, xp, &mut xl[b]);
             }
             let mut acc = [_mm512_setzero_pd(); 3 * B];
             for j in 0..24 {
@@ -395,14 +445,14 @@ mod x86 {
                 _mm512_storeu_pd(p.add(16), acc[3 * b + 2]);
             }
             for b in 0..m {
-                scatter(&dofs[c + b], &yl[b], y);
+                scatter_cell(&dofs[c + b], &mut yl[b], rot, c + b, y);
             }
             c += m;
         }
     }
 
     #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn tile_avx2(e: &Mat24, dofs: &[[u32; 8]], w: &[f64], x: &[f64], y: SharedMut) {
+    pub(super) unsafe fn tile_avx2(e: &Mat24, dofs: &[[u32; 8]], w: &[f64], rot: Option<Rot<'_>>, x: &[f64], y: SharedMut) {
         const B: usize = 2;
         let xp = x.as_ptr();
         let mut xl = [[0.0f64; 24]; B];
@@ -413,7 +463,7 @@ mod x86 {
             prefetch_cells(dofs, c + PREFETCH_CELLS, B, xp, y);
             for b in 0..B {
                 let (cc, ww) = if b < m { (c + b, w[c + b]) } else { (c, 0.0) };
-                gather(&dofs[cc], ww, xp, &mut xl[b]);
+                gather_cell(&dofs[cc], ww, rot, cc, xp, &mut xl[b]);
             }
             let mut acc = [[_mm256_setzero_pd(); 6]; B];
             for j in 0..24 {
@@ -431,7 +481,7 @@ mod x86 {
                 }
             }
             for b in 0..m {
-                scatter(&dofs[c + b], &yl[b], y);
+                scatter_cell(&dofs[c + b], &mut yl[b], rot, c + b, y);
             }
             c += m;
         }

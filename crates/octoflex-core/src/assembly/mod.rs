@@ -5,5 +5,5 @@ mod bsr;
 mod global;
 
 pub use bsr::BlockSparseMatrix;
-pub use global::Operators;
+pub use global::{scatter, Operators};
 mod matrix_free; pub use matrix_free::{MatrixFreeKernel, MatrixFreeOperator, auto_tile_log2 as matrix_free_tile_log2};

@@ -66,3 +66,38 @@ impl Material {
         (e * nu / ((1.0 + nu) * (1.0 - 2.0 * nu)), e / (2.0 * (1.0 + nu)))
     }
 }
+
+/// Constitutive law of the elastic forces (the material parameters are shared: the
+/// nonlinear laws linearise to the linear one at rest).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Law {
+    /// Cauchy strain, small displacements: `f = K u` (the paper's implementation).
+    #[default]
+    Linear,
+    /// Corotational hexahedra: per-cell rotation `R` (polar decomposition at the cell
+    /// centre), `f = R K (Rᵀ x − X)`, tangent `R K Rᵀ`.
+    Corotational,
+    /// Stable Neo-Hookean (Smith et al. 2018), projected Newton tangent.
+    NeoHookean,
+}
+
+impl Law {
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "linear" => Some(Self::Linear),
+            "corotational" => Some(Self::Corotational),
+            "neo_hookean" | "neohookean" | "neo-hookean" => Some(Self::NeoHookean),
+            _ => None,
+        }
+    }
+
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Linear => "linear",
+            Self::Corotational => "corotational",
+            Self::NeoHookean => "neo_hookean",
+        }
+    }
+
+    pub const NAMES: &'static [&'static str] = &["linear", "corotational", "neo_hookean"];
+}

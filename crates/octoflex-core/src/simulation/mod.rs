@@ -7,4 +7,4 @@ mod simulation;
 pub use constraints::Constraints;
 pub use loads::{Spring, SpringId};
 pub use preconditioners::Basis;
-pub use simulation::{Simulation, SimulationError, SolverParams, StaticInfo, StepInfo};
+pub use simulation::{Law, NewtonParams, Simulation, SimulationError, SolverParams, StaticInfo, StepInfo, TangentPreconditioner};

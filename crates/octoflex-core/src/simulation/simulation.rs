@@ -20,6 +20,13 @@ use std::sync::Arc;
 use std::time::Instant;
 use thiserror::Error;
 
+// Large deformations (corotational, Neo-Hookean): a child module so that it extends
+// `Simulation` with the private state it needs.
+#[path = "nonlinear.rs"]
+mod nonlinear;
+pub use nonlinear::{Law, NewtonParams, TangentPreconditioner};
+use nonlinear::Linearization;
+
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum SimulationError {
     #[error(transparent)]
@@ -48,6 +55,10 @@ pub enum SimulationError {
     Diverged { iterations: usize },
     #[error("the point {point:?} is {distance:.3e} m from the nearest active cell (more than {limit:.3e} m): put forces and springs on or inside the body")]
     OutsideBody { point: [f64; 3], distance: f64, limit: f64 },
+    #[error("Newton ({law}) did not converge: relative residual {residual:.3e} after {iterations} iterations (target {tolerance:e}), {inverted} inverted cells; apply the load in smaller increments, raise newton max_iterations, or stiffen/fix the body")]
+    NewtonNoConvergence { law: &'static str, residual: f64, iterations: usize, tolerance: f64, inverted: usize },
+    #[error("newton tolerance must be finite and > 0 and max_iterations >= 1 (got tolerance={tolerance}, max_iterations={max_iterations})")]
+    NewtonParams { tolerance: f64, max_iterations: usize },
 }
 
 /// Solver settings.
@@ -74,6 +85,13 @@ pub struct StaticInfo {
     pub wall_time: f64,
     /// Seconds spent building a multilevel preconditioner (0 when reused).
     pub preconditioner_setup: f64,
+    /// Newton iterations (nonlinear laws; 0 for the linear law). `cg` then sums the CG
+    /// iterations of all Newton systems.
+    pub newton_iterations: usize,
+    /// Relative Newton residual before each iteration and at the end (nonlinear laws).
+    pub newton_residuals: Vec<f64>,
+    /// Inverted cells at the solution (nonlinear laws).
+    pub inverted_cells: usize,
 }
 
 /// Statistics of one time step.
@@ -88,6 +106,8 @@ pub struct StepInfo {
     pub time: f64,
     /// Seconds spent building a multilevel preconditioner (0 when reused).
     pub preconditioner_setup: f64,
+    /// Inverted cells at the start of the step (nonlinear laws; 0 for linear).
+    pub inverted_cells: usize,
 }
 
 /// A deformable body in a scene.
@@ -113,6 +133,12 @@ pub struct Simulation {
     multilevel: Option<MultilevelCache>,
     /// Parameters of the multilevel preconditioners.
     pub multigrid: MultigridParams,
+    /// Constitutive law and its current linearisation (see `nonlinear.rs`).
+    law: Law,
+    lin: Option<Linearization>,
+    lin_version: u64,
+    tangent_preconditioner: TangentPreconditioner,
+    newton: NewtonParams,
 }
 
 /// A multilevel preconditioner built for one system matrix.
@@ -152,6 +178,11 @@ impl Simulation {
             system_version: 0,
             multilevel: None,
             multigrid: MultigridParams::default(),
+            law: Law::Linear,
+            lin: None,
+            lin_version: 0,
+            tangent_preconditioner: TangentPreconditioner::Reuse,
+            newton: NewtonParams::default(),
             body,
         })
     }
@@ -189,6 +220,7 @@ impl Simulation {
         self.gravity_unit = gravity_per_unit(&self.body, material.density);
         self.material = material;
         self.system_version += 1;
+        self.lin = None;
         Ok(())
     }
 
@@ -209,6 +241,7 @@ impl Simulation {
         self.v.copy_from_slice(v);
         self.time = time;
         self.last_dv.iter_mut().for_each(|x| *x = 0.0);
+        self.lin = None;
         Ok(())
     }
 
@@ -235,6 +268,7 @@ impl Simulation {
         self.v.iter_mut().for_each(|x| *x = 0.0);
         self.last_dv.iter_mut().for_each(|x| *x = 0.0);
         self.time = 0.0;
+        self.lin = None;
     }
 
     // ---------------------------------------------------------------- constraints
@@ -430,7 +464,10 @@ impl Simulation {
 
     /// `y = c_m M x + c_k K x + c_s K_springs x`.
     fn apply_system(&self, cm: f64, ck: f64, cs: f64, x: &[f64], y: &mut [f64]) {
-        self.matrix_free.apply_combined(ck, cm, x, y);
+        match self.current_lin() {
+            Some(lin) => self.apply_tangent_combined(lin, cm, ck, x, y),
+            None => self.matrix_free.apply_combined(ck, cm, x, y),
+        }
         if cs != 0.0 {
             for s in self.springs.iter().flatten() {
                 s.apply_add(cs, x, y);
@@ -467,10 +504,14 @@ impl Simulation {
     }
 
     /// The assembled system matrix `c_m M + c_k K + c_s K_s` (springs included).
+    /// With a nonlinear law, `K` is the tangent of the last linearisation.
     pub fn system_matrix(&self, cm: f64, ck: f64, cs: f64) -> BlockSparseMatrix {
+        self.system_matrix_of(&self.stiffness_values(), cm, ck, cs)
+    }
+
+    fn system_matrix_of(&self, kvals: &[[f64; 9]], cm: f64, ck: f64, cs: f64) -> BlockSparseMatrix {
         let k = &self.ops.stiffness;
-        let vals: Vec<[f64; 9]> = k
-            .vals
+        let vals: Vec<[f64; 9]> = kvals
             .iter()
             .zip(&self.ops.mass)
             .map(|(kb, mb)| {
@@ -507,12 +548,16 @@ impl Simulation {
         if !matches!(basis, Basis::Bpx | Basis::Multigrid) {
             return 0.0;
         }
-        let key = (cm.to_bits(), ck.to_bits(), cs.to_bits(), self.system_version, basis);
+        // A nonlinear law's tangent changes at every linearisation: rebuild (keyed on the
+        // linearisation) or reuse the hierarchy of the linear system.
+        let rebuild = self.nonlinear() && self.tangent_preconditioner == TangentPreconditioner::Rebuild;
+        let version = if rebuild { self.lin.as_ref().map_or(0, |l| l.version) } else { 0 };
+        let key = (cm.to_bits(), ck.to_bits(), cs.to_bits(), self.system_version ^ (version << 32), basis);
         if self.multilevel.as_ref().is_some_and(|c| c.key == key) {
             return 0.0;
         }
         let t0 = Instant::now();
-        let a = self.system_matrix(cm, ck, cs);
+        let a = if rebuild { self.system_matrix(cm, ck, cs) } else { self.system_matrix_of(&self.ops.stiffness.vals, cm, ck, cs) };
         let ops = LevelOperators::new(&self.body.hierarchy, a, &self.constraints.fixed, &self.multigrid);
         let pre = match basis {
             Basis::Multigrid => MultilevelPre::Mg(Multigrid::new(ops, self.multigrid)),
@@ -535,7 +580,8 @@ impl Simulation {
             Basis::Nodal => pcg(&mut apply, &mut Identity, b, x, fixed, &params, monitor),
             Basis::Jacobi => {
                 let k = &this.ops.stiffness;
-                let mut terms = vec![(ck, &k.vals)];
+                let kvals = this.stiffness_values();
+                let mut terms = vec![(ck, &*kvals)];
                 if cm != 0.0 {
                     terms.push((cm, &this.ops.mass));
                 }
@@ -563,7 +609,21 @@ impl Simulation {
                 let h = &this.body.hierarchy;
                 match cache.as_mut().map(|c| &mut c.pre) {
                     Some(MultilevelPre::Mg(mg)) => {
-                        let fine = |p: &[f64], q: &mut [f64]| this.apply_system(cm, ck, cs, p, q);
+                        // The fine level of the V-cycle applies the operator the hierarchy
+                        // was built from (the linear one when a nonlinear law reuses it).
+                        let linear_fine = this.nonlinear() && this.tangent_preconditioner == TangentPreconditioner::Reuse;
+                        let fine = |p: &[f64], q: &mut [f64]| {
+                            if linear_fine {
+                                this.matrix_free.apply_combined(ck, cm, p, q);
+                                if cs != 0.0 {
+                                    for s in this.springs.iter().flatten() {
+                                        s.apply_add(cs, p, q);
+                                    }
+                                }
+                            } else {
+                                this.apply_system(cm, ck, cs, p, q)
+                            }
+                        };
                         pcg(&mut apply, &mut mg.with_fine(h, &fine), b, x, fixed, &params, monitor)
                     }
                     Some(MultilevelPre::Bpx(bpx)) => pcg(&mut apply, &mut bpx.with(h), b, x, fixed, &params, monitor),
@@ -592,6 +652,9 @@ impl Simulation {
     }
 
     fn solve_static_on_pool(&mut self, monitor: Option<&mut dyn FnMut(usize, &[f64])>) -> Result<StaticInfo, SimulationError> {
+        if self.nonlinear() {
+            return self.solve_static_newton(monitor, false);
+        }
         let t0 = Instant::now();
         let f = self.external_force();
         let mut x = self.u.clone();
@@ -602,7 +665,7 @@ impl Simulation {
         }
         self.u = x;
         self.v.iter_mut().for_each(|v| *v = 0.0);
-        let info = StaticInfo { wall_time: t0.elapsed().as_secs_f64(), cg, preconditioner_setup: setup };
+        let info = StaticInfo { wall_time: t0.elapsed().as_secs_f64(), cg, preconditioner_setup: setup, ..Default::default() };
         if !info.cg.converged && self.solver.tolerance > 0.0 {
             return Err(SimulationError::NoConvergence {
                 residual: info.cg.relative_residual,
@@ -614,7 +677,11 @@ impl Simulation {
     }
 
     /// Static equilibrium by sparse Cholesky (faer) on the free DOFs: the reference.
+    /// With a nonlinear law: Newton, each system solved directly.
     pub fn solve_static_direct(&mut self) -> Result<f64, SimulationError> {
+        if self.nonlinear() {
+            return rayon::scope(|_| self.solve_static_newton(None, true)).map(|i| i.wall_time);
+        }
         let t0 = Instant::now();
         let f = self.external_force();
         let trip = self.system_triplets(0.0, 1.0, 1.0);
@@ -654,8 +721,25 @@ impl Simulation {
         let n = self.u.len();
         // rhs = h (f − (K + K_s) u − (α K + β M) v)
         let f = self.external_force();
-        let mut ku = vec![0.0; n];
-        self.apply_system(0.0, 1.0, 1.0, &self.u, &mut ku);
+        // Nonlinear laws: one linearisation per step, at the start-of-step displacement;
+        // f_int(u) replaces K u.
+        let mut inverted_cells = 0;
+        let ku = if self.nonlinear() {
+            let u = std::mem::take(&mut self.u);
+            self.linearize(&u);
+            self.u = u;
+            let lin = self.lin.as_ref().expect("just linearised");
+            inverted_cells = lin.inverted;
+            let mut ku = lin.force.clone();
+            for s in self.springs.iter().flatten() {
+                s.apply_add(1.0, &self.u, &mut ku);
+            }
+            ku
+        } else {
+            let mut ku = vec![0.0; n];
+            self.apply_system(0.0, 1.0, 1.0, &self.u, &mut ku);
+            ku
+        };
         let mut dv_term = vec![0.0; n];
         if alpha != 0.0 || beta != 0.0 {
             self.apply_system(beta, alpha, 0.0, &self.v, &mut dv_term);
@@ -689,6 +773,7 @@ impl Simulation {
             wall_time: t0.elapsed().as_secs_f64(),
             time: self.time,
             preconditioner_setup: setup,
+            inverted_cells,
         })
     }
 
@@ -700,8 +785,7 @@ impl Simulation {
         let mut y = vec![0.0; n];
         self.apply_mass(&self.v, &mut y);
         let kin = 0.5 * crate::solver::cg::dot(&self.v, &y);
-        self.apply_stiffness(&self.u, &mut y);
-        let ela = 0.5 * crate::solver::cg::dot(&self.u, &y);
+        let ela = self.elastic_energy();
         let mut spr = 0.0;
         for s in self.springs.iter().flatten() {
             let p = s.anchor(&self.u);
@@ -720,8 +804,7 @@ impl Simulation {
     /// Nodal reaction forces `K u + K_s u − f` (non-zero on fixed DOFs at equilibrium).
     pub fn residual_forces(&self) -> Vec<f64> {
         let n = self.u.len();
-        let mut y = vec![0.0; n];
-        self.apply_system(0.0, 1.0, 1.0, &self.u, &mut y);
+        let y = self.internal_force(&self.u);
         let f = self.external_force();
         (0..n).map(|i| y[i] - f[i]).collect()
     }
@@ -767,7 +850,8 @@ impl Simulation {
     /// Scalar triplets of `c_m M + c_k K + c_s K_s`.
     pub fn system_triplets(&self, cm: f64, ck: f64, cs: f64) -> Vec<(usize, usize, f64)> {
         let k = &self.ops.stiffness;
-        let mut terms = vec![(ck, &k.vals)];
+        let kvals = self.stiffness_values();
+        let mut terms = vec![(ck, &*kvals)];
         if cm != 0.0 {
             terms.push((cm, &self.ops.mass));
         }

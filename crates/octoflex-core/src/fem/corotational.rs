@@ -1,0 +1,228 @@
+//! Corotational hexahedron (Nesme et al. 2005; SOFA's `HexahedronFEMForceField`,
+//! method "polar"): element-level kernels.
+//!
+//! A cell with rest corners `X_a` (an axis-aligned cube of side `h`) and current corners
+//! `x_a = X_a + u_a` is given one rotation `R`, the rotational factor of the polar
+//! decomposition of the deformation gradient at its centre,
+//!
+//! ```text
+//! F = Σ_a x_a ⊗ ∇_X N_a(0),   ∇_X N_a(0) = ξ_a / (4h),   F = R S  (S symmetric),
+//! ```
+//!
+//! computed from the SVD `F = U Σ Vᵀ` as `R = U Vᵀ`, with the column of `U` of the
+//! smallest singular value negated when `det(U Vᵀ) < 0`: `R` is then a proper rotation
+//! even for an inverted (or collapsed) cell, and never NaN for finite corners.
+//!
+//! The linear element is evaluated in the rotated frame:
+//!
+//! ```text
+//! d_a   = Rᵀ (x_a − x_0) − (X_a − X_0)                 (local displacement, per node)
+//! f_int = w R K1 d                                     (w = fill · h)
+//! E_el  = ½ w dᵀ K1 d
+//! T     = w R K1 Rᵀ                                    (tangent, rotation held fixed)
+//! ```
+//!
+//! (`K1` annihilates translations, so subtracting corner 0 only removes round-off.)
+//! For a rigid motion `x = Q X + t`, `F = Q`, `R = Q`, `d = 0`: zero force to round-off.
+//! Here `R` is block-diagonal over the 8 nodes (`R ⊗ I₈`).
+
+use super::hex8::{node_sign, ElementMatrix};
+use nalgebra::Matrix3;
+
+/// Deformation gradient at the cell centre from the nodal displacements (24, node-major)
+/// of a cube of side `h`: `F = I + Σ_a u_a ⊗ ξ_a / (4h)`.
+#[inline]
+pub fn centre_gradient(u: &[f64; 24], h: f64) -> Matrix3<f64> {
+    let mut f = Matrix3::identity();
+    let s = 1.0 / (4.0 * h);
+    for a in 0..8 {
+        for j in 0..3 {
+            let g = node_sign(a, j) * s;
+            for i in 0..3 {
+                f[(i, j)] += u[3 * a + i] * g;
+            }
+        }
+    }
+    f
+}
+
+/// Rotational factor of the polar decomposition `F = R S`, robust to inversion
+/// (see the module docs). Returns the identity for non-finite input.
+pub fn polar_rotation(f: &Matrix3<f64>) -> Matrix3<f64> {
+    if !f.iter().all(|v| v.is_finite()) {
+        return Matrix3::identity();
+    }
+    // Fast path: scaled Newton iteration X ← ½(γX + (γX)⁻ᵀ), γ = |det X|^(-1/3)
+    // (Higham), for cells far from inversion; it converges quadratically to R and has the
+    // exact rotation as a fixed point.
+    let det = f.determinant();
+    let norm = f.norm();
+    if det > 1e-2 * norm * norm * norm / (3.0f64 * 3.0f64.sqrt()) {
+        let mut x = *f;
+        for _ in 0..30 {
+            let d = x.determinant();
+            let Some(inv) = x.try_inverse() else { break };
+            let g = d.abs().powf(-1.0 / 3.0);
+            let next = 0.5 * (g * x + inv.transpose() / g);
+            let diff = (next - x).norm();
+            x = next;
+            if diff < 1e-15 {
+                break;
+            }
+        }
+        let ortho = (x.transpose() * x - Matrix3::identity()).norm();
+        if ortho < 1e-12 && x.determinant() > 0.0 {
+            return x;
+        }
+    }
+    polar_rotation_svd(f)
+}
+
+/// `R = U Vᵀ` from the SVD, with the sign fix for `det < 0`.
+pub fn polar_rotation_svd(f: &Matrix3<f64>) -> Matrix3<f64> {
+    let svd = f.svd(true, true);
+    let (Some(mut u), Some(vt)) = (svd.u, svd.v_t) else { return Matrix3::identity() };
+    let r = u * vt;
+    if r.determinant() >= 0.0 {
+        return r;
+    }
+    let mut k = 0;
+    for i in 1..3 {
+        if svd.singular_values[i] < svd.singular_values[k] {
+            k = i;
+        }
+    }
+    for i in 0..3 {
+        u[(i, k)] = -u[(i, k)];
+    }
+    u * vt
+}
+
+/// Row-major 3×3 of a rotation (the storage of per-cell rotations).
+#[inline]
+pub fn to_rows(r: &Matrix3<f64>) -> [f64; 9] {
+    [r[(0, 0)], r[(0, 1)], r[(0, 2)], r[(1, 0)], r[(1, 1)], r[(1, 2)], r[(2, 0)], r[(2, 1)], r[(2, 2)]]
+}
+
+/// `y = R x` for a row-major `R`.
+#[inline(always)]
+pub fn rot(r: &[f64; 9], x: [f64; 3]) -> [f64; 3] {
+    [
+        r[0] * x[0] + r[1] * x[1] + r[2] * x[2],
+        r[3] * x[0] + r[4] * x[1] + r[5] * x[2],
+        r[6] * x[0] + r[7] * x[1] + r[8] * x[2],
+    ]
+}
+
+/// `y = Rᵀ x` for a row-major `R`.
+#[inline(always)]
+pub fn rot_t(r: &[f64; 9], x: [f64; 3]) -> [f64; 3] {
+    [
+        r[0] * x[0] + r[3] * x[1] + r[6] * x[2],
+        r[1] * x[0] + r[4] * x[1] + r[7] * x[2],
+        r[2] * x[0] + r[5] * x[1] + r[8] * x[2],
+    ]
+}
+
+/// Rotation, local displacement `d`, force `w R K1 d` and energy `½ w dᵀ K1 d` of one
+/// cell of side `h`, weight `w = fill · h`, nodal displacements `u` (24, node-major).
+pub fn element(k1: &ElementMatrix, u: &[f64; 24], h: f64, w: f64) -> ([f64; 9], [f64; 24], f64) {
+    let r = to_rows(&polar_rotation(&centre_gradient(u, h)));
+    let mut d = [0.0; 24];
+    for a in 1..8 {
+        // x_a − x_0 = (X_a − X_0) + u_a − u_0
+        let rest = [h * ((a & 1) as f64), h * (((a >> 1) & 1) as f64), h * (((a >> 2) & 1) as f64)];
+        let dx = [rest[0] + u[3 * a] - u[0], rest[1] + u[3 * a + 1] - u[1], rest[2] + u[3 * a + 2] - u[2]];
+        let l = rot_t(&r, dx);
+        for c in 0..3 {
+            d[3 * a + c] = l[c] - rest[c];
+        }
+    }
+    let mut kd = [0.0; 24];
+    for j in 0..24 {
+        let dj = d[j];
+        if dj != 0.0 {
+            for i in 0..24 {
+                kd[i] += k1[(i, j)] * dj;
+            }
+        }
+    }
+    let energy = 0.5 * w * (0..24).map(|i| d[i] * kd[i]).sum::<f64>();
+    let mut f = [0.0; 24];
+    for a in 0..8 {
+        let g = rot(&r, [kd[3 * a], kd[3 * a + 1], kd[3 * a + 2]]);
+        for c in 0..3 {
+            f[3 * a + c] = w * g[c];
+        }
+    }
+    (r, f, energy)
+}
+
+/// Block `(a, b)` of the rotated tangent `w R K1_ab Rᵀ` (row-major 3×3).
+#[inline]
+pub fn rotated_block(k1: &ElementMatrix, r: &[f64; 9], a: usize, b: usize, w: f64) -> [f64; 9] {
+    // t = K_ab Rᵀ, then R t
+    let mut t = [0.0; 9];
+    for p in 0..3 {
+        for q in 0..3 {
+            let mut s = 0.0;
+            for k in 0..3 {
+                s += k1[(3 * a + p, 3 * b + k)] * r[3 * q + k];
+            }
+            t[3 * p + q] = s;
+        }
+    }
+    let mut o = [0.0; 9];
+    for p in 0..3 {
+        for q in 0..3 {
+            let mut s = 0.0;
+            for k in 0..3 {
+                s += r[3 * p + k] * t[3 * k + q];
+            }
+            o[3 * p + q] = w * s;
+        }
+    }
+    o
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fem::hex8::unit_stiffness;
+    use nalgebra::{Rotation3, Unit, Vector3};
+
+    #[test]
+    fn polar_of_a_rotation_is_itself_and_inversion_gives_a_rotation() {
+        for (axis, angle) in [([1.0, 2.0, 3.0], 0.3), ([0.0, 0.0, 1.0], std::f64::consts::PI), ([1.0, -1.0, 0.5], 3.1)] {
+            let q = Rotation3::from_axis_angle(&Unit::new_normalize(Vector3::from(axis)), angle).into_inner();
+            assert!((polar_rotation(&q) - q).norm() < 1e-13);
+            let s = Matrix3::new(2.0, 0.1, 0.0, 0.1, 0.5, 0.0, 0.0, 0.0, 1.3);
+            assert!((polar_rotation(&(q * s)) - q).norm() < 1e-12);
+            // Inverted: F = Q diag(1, 1, -0.2) has det < 0; R must still be a rotation.
+            let r = polar_rotation(&(q * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, -0.2))));
+            assert!((r.transpose() * r - Matrix3::identity()).norm() < 1e-12);
+            assert!((r.determinant() - 1.0).abs() < 1e-12);
+        }
+        let r = polar_rotation(&Matrix3::zeros());
+        assert!(r.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn rigid_motion_gives_zero_force() {
+        let k1 = unit_stiffness(1e4, 2e4);
+        let h = 0.1;
+        let q = Rotation3::from_axis_angle(&Unit::new_normalize(Vector3::new(0.3, -0.5, 0.8)), 2.5).into_inner();
+        let mut u = [0.0; 24];
+        for a in 0..8 {
+            let x = Vector3::new(h * ((a & 1) as f64), h * (((a >> 1) & 1) as f64), h * (((a >> 2) & 1) as f64)) + Vector3::new(1.0, 2.0, 3.0);
+            let y = q * x + Vector3::new(0.4, -0.2, 7.0);
+            for c in 0..3 {
+                u[3 * a + c] = y[c] - x[c];
+            }
+        }
+        let (_, f, e) = element(&k1, &u, h, h);
+        let fmax = f.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        assert!(fmax < 1e-9 * 2e4 * h * h, "force {fmax}");
+        assert!(e.abs() < 1e-20);
+    }
+}

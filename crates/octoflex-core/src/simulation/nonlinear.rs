@@ -1,0 +1,522 @@
+//! Large deformations in the simulation: the global side of the corotational and
+//! Neo-Hookean laws (element math in [`crate::fem::corotational`] and
+//! [`crate::fem::neo_hookean`]).
+//!
+//! A *linearisation* at a displacement `u` holds what every solve needs:
+//!
+//! * the internal force `f_int(u) = Σ_c f_c(u_c)` and elastic energy `E(u)`;
+//! * the tangent `K_T(u)`: corotational `Σ_c R_c (fill_c h K1) R_cᵀ` kept as the per-cell
+//!   rotations and applied matrix-free ([`MatrixFreeOperator::apply_rotated`], the cost
+//!   of the linear kernel plus two 3×3 products per cell node), Neo-Hookean the assembled
+//!   projected element tangents in the pattern of `K`; assembled for the corotational law
+//!   too when a preconditioner needs the matrix (Jacobi, a rebuilt multilevel hierarchy);
+//! * the number of inverted cells (`det F ≤ 0` at the centre / at a Gauss point).
+//!
+//! Every operator of [`Simulation`] (`apply_system`, `system_matrix`, the preconditioners)
+//! then uses `K_T` in place of `K`:
+//!
+//! * **implicit Euler** (one linearisation per step, at the start-of-step `u`):
+//!   `(M(1+hβ) + (hα+h²) K_T + h² K_s) Δv = h (f − f_int(u) − K_s u − (α K_T + β M) v)`;
+//! * **static equilibrium**: Newton, `K_T(x_k) Δx = f − f_int(x_k) − K_s x_k`, with a
+//!   backtracking line search (Armijo on the total potential energy for Neo-Hookean, on
+//!   the residual norm for corotational, whose tangent holds `R` fixed and is therefore
+//!   not the exact derivative: its iterations converge linearly, Neo-Hookean's
+//!   quadratically near the solution).
+//!
+//! Multilevel preconditioners with a tangent that changes every linearisation
+//! ([`TangentPreconditioner`]): `Rebuild` assembles `K_T` and rebuilds the Galerkin
+//! hierarchy from it each time; `Reuse` keeps the hierarchy of the *linear* system (built
+//! once, keyed as for the linear law) as a fixed SPD preconditioner of the CG on the
+//! current tangent — the rotated operator has the spectrum of the unrotated one cell by
+//! cell, so the preconditioner stays effective for moderate rotations.
+
+use super::*;
+use crate::assembly::scatter as scatter_element;
+use crate::fem::corotational;
+use crate::fem::hex8::{unit_stiffness, ElementMatrix};
+use crate::fem::neo_hookean::{self, NeoHookean};
+pub use crate::fem::Law;
+use rayon::prelude::*;
+use std::borrow::Cow;
+
+/// How a multilevel preconditioner (BPX, multigrid) follows a tangent that changes every
+/// linearisation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TangentPreconditioner {
+    /// Rebuild the hierarchy from the assembled current tangent at every linearisation.
+    Rebuild,
+    /// Keep the hierarchy of the linear (unrotated) system as the preconditioner.
+    Reuse,
+}
+
+impl TangentPreconditioner {
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "rebuild" => Some(Self::Rebuild),
+            "reuse" => Some(Self::Reuse),
+            _ => None,
+        }
+    }
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Rebuild => "rebuild",
+            Self::Reuse => "reuse",
+        }
+    }
+    pub const NAMES: &'static [&'static str] = &["rebuild", "reuse"];
+}
+
+/// Newton settings of the nonlinear static solve.
+#[derive(Debug, Clone, Copy)]
+pub struct NewtonParams {
+    /// Relative residual target `‖Π r‖ ≤ tol · max(‖Π f‖, ‖Π r₀‖)`. Default 1e-6.
+    pub tolerance: f64,
+    /// Newton iterations at most. Default 100.
+    pub max_iterations: usize,
+    /// Backtracking line search. Default true.
+    pub line_search: bool,
+}
+
+impl Default for NewtonParams {
+    fn default() -> Self {
+        Self { tolerance: 1e-6, max_iterations: 100, line_search: true }
+    }
+}
+
+/// The state of one linearisation (see the module docs).
+pub(super) struct Linearization {
+    /// Per-cell rotations (corotational only; empty otherwise).
+    pub rotations: Vec<[f64; 9]>,
+    /// Assembled tangent in the pattern of `K` (when needed).
+    pub tangent: Option<Vec<[f64; 9]>>,
+    /// Internal elastic force `f_int(u)`.
+    pub force: Vec<f64>,
+    pub energy: f64,
+    pub inverted: usize,
+    /// Bumped at every linearisation (keys rebuilt preconditioners).
+    pub version: u64,
+}
+
+/// Gathers the 24 nodal values of a cell.
+#[inline]
+fn cell_values(nodes: &[u32; 8], u: &[f64]) -> [f64; 24] {
+    let mut out = [0.0; 24];
+    for a in 0..8 {
+        let n = 3 * nodes[a] as usize;
+        out[3 * a..3 * a + 3].copy_from_slice(&u[n..n + 3]);
+    }
+    out
+}
+
+/// Per-cell result of an evaluation.
+struct CellEval {
+    rotation: [f64; 9],
+    force: [f64; 24],
+    energy: f64,
+    inverted: bool,
+    tangent: Option<Box<ElementMatrix>>,
+}
+
+/// Cells evaluated in parallel per chunk, then scattered serially (bounded memory).
+const CHUNK: usize = 2048;
+
+/// Evaluates the law at `u`: force, energy, inverted cells, rotations and (when
+/// `assemble`) the assembled tangent. `u` must be finite.
+pub(super) fn evaluate(body: &Body, material: &Material, ops: &Operators, law: Law, u: &[f64], assemble: bool) -> Linearization {
+    let l = body.max_level();
+    let h = body.cell_size(l);
+    let fill = &body.octree.levels[l as usize].fill;
+    let cells = body.cell_nodes();
+    let (lambda, mu) = material.lame();
+    let k1 = unit_stiffness(lambda, mu);
+    let nh = NeoHookean::from_lame(lambda, mu);
+    let grads = neo_hookean::gauss_gradients(h);
+    let mut force = vec![0.0; u.len()];
+    let mut rotations = if law == Law::Corotational { vec![[0.0; 9]; cells.len()] } else { Vec::new() };
+    let mut tangent = if assemble { Some(vec![[0.0; 9]; ops.mass.len()]) } else { None };
+    let mut energy = 0.0;
+    let mut inverted = 0;
+    let mut start = 0;
+    while start < cells.len() {
+        let end = (start + CHUNK).min(cells.len());
+        let evals: Vec<CellEval> = (start..end)
+            .into_par_iter()
+            .map(|c| {
+                let uc = cell_values(&cells[c], u);
+                match law {
+                    Law::Corotational | Law::Linear => {
+                        let w = fill[c] * h;
+                        let (rotation, force, energy) = corotational::element(&k1, &uc, h, w);
+                        let inverted = corotational::centre_gradient(&uc, h).determinant() <= 0.0;
+                        CellEval { rotation, force, energy, inverted, tangent: None }
+                    }
+                    Law::NeoHookean => {
+                        let s = neo_hookean::element(&nh, &grads, &uc, h, fill[c], assemble);
+                        CellEval { rotation: [0.0; 9], force: s.force, energy: s.energy, inverted: s.min_j <= 0.0, tangent: s.tangent }
+                    }
+                }
+            })
+            .collect();
+        for (k, e) in evals.iter().enumerate() {
+            let c = start + k;
+            let nodes = &cells[c];
+            for a in 0..8 {
+                let n = 3 * nodes[a] as usize;
+                for d in 0..3 {
+                    force[n + d] += e.force[3 * a + d];
+                }
+            }
+            energy += e.energy;
+            inverted += e.inverted as usize;
+            if law == Law::Corotational {
+                rotations[c] = e.rotation;
+            }
+            if let Some(t) = tangent.as_mut() {
+                let blocks = &ops.cell_blocks[c];
+                match &e.tangent {
+                    Some(kt) => scatter_element(t, blocks, kt, 1.0),
+                    None => {
+                        let w = fill[c] * h;
+                        for a in 0..8 {
+                            for b in 0..8 {
+                                let blk = corotational::rotated_block(&k1, &e.rotation, a, b, w);
+                                let dst = &mut t[blocks[8 * a + b] as usize];
+                                for q in 0..9 {
+                                    dst[q] += blk[q];
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        start = end;
+    }
+    Linearization { rotations, tangent, force, energy, inverted, version: 0 }
+}
+
+fn norm(v: &[f64]) -> f64 {
+    v.iter().map(|x| x * x).sum::<f64>().sqrt()
+}
+
+impl Simulation {
+    /// The constitutive law of the elastic forces.
+    pub fn law(&self) -> Law {
+        self.law
+    }
+
+    /// Selects the law. The state is kept; the next step or solve linearises at it.
+    pub fn set_law(&mut self, law: Law) {
+        self.law = law;
+        self.lin = None;
+        self.system_version += 1;
+        self.multilevel = None;
+    }
+
+    /// How multilevel preconditioners follow the changing tangent of a nonlinear law.
+    pub fn tangent_preconditioner(&self) -> TangentPreconditioner {
+        self.tangent_preconditioner
+    }
+
+    pub fn set_tangent_preconditioner(&mut self, mode: TangentPreconditioner) {
+        self.tangent_preconditioner = mode;
+        self.multilevel = None;
+    }
+
+    /// Newton settings of the nonlinear static solve.
+    pub fn newton_params(&self) -> NewtonParams {
+        self.newton
+    }
+
+    pub fn set_newton_params(&mut self, p: NewtonParams) -> Result<(), SimulationError> {
+        if !(p.tolerance.is_finite() && p.tolerance > 0.0) || p.max_iterations == 0 {
+            return Err(SimulationError::NewtonParams { tolerance: p.tolerance, max_iterations: p.max_iterations });
+        }
+        self.newton = p;
+        Ok(())
+    }
+
+    pub(super) fn nonlinear(&self) -> bool {
+        self.law != Law::Linear
+    }
+
+    /// Whether the current basis needs the assembled tangent.
+    fn needs_assembled_tangent(&self) -> bool {
+        self.law == Law::NeoHookean
+            || match self.solver.basis {
+                Basis::Jacobi => true,
+                Basis::Bpx | Basis::Multigrid => self.tangent_preconditioner == TangentPreconditioner::Rebuild,
+                _ => false,
+            }
+    }
+
+    /// Linearises the law at `u` (stored; every operator then uses its tangent).
+    pub(super) fn linearize(&mut self, u: &[f64]) {
+        let assemble = self.needs_assembled_tangent();
+        let mut lin = evaluate(&self.body, &self.material, &self.ops, self.law, u, assemble);
+        self.lin_version += 1;
+        lin.version = self.lin_version;
+        self.lin = Some(lin);
+    }
+
+    /// The current linearisation when the law is nonlinear and one exists.
+    pub(super) fn current_lin(&self) -> Option<&Linearization> {
+        if self.nonlinear() { self.lin.as_ref() } else { None }
+    }
+
+    /// Values of the current stiffness (tangent) in the pattern of `K`: the linear `K`,
+    /// the assembled tangent, or the rotated matrix assembled on demand.
+    pub(super) fn stiffness_values(&self) -> Cow<'_, Vec<[f64; 9]>> {
+        match self.current_lin() {
+            None => Cow::Borrowed(&self.ops.stiffness.vals),
+            Some(lin) => match &lin.tangent {
+                Some(t) => Cow::Borrowed(t),
+                None => Cow::Owned(self.assemble_rotated(&lin.rotations)),
+            },
+        }
+    }
+
+    fn assemble_rotated(&self, rotations: &[[f64; 9]]) -> Vec<[f64; 9]> {
+        let l = self.body.max_level();
+        let h = self.body.cell_size(l);
+        let fill = &self.body.octree.levels[l as usize].fill;
+        let (lambda, mu) = self.material.lame();
+        let k1 = unit_stiffness(lambda, mu);
+        let mut t = vec![[0.0; 9]; self.ops.mass.len()];
+        for (c, blocks) in self.ops.cell_blocks.iter().enumerate() {
+            for a in 0..8 {
+                for b in 0..8 {
+                    let blk = corotational::rotated_block(&k1, &rotations[c], a, b, fill[c] * h);
+                    let dst = &mut t[blocks[8 * a + b] as usize];
+                    for q in 0..9 {
+                        dst[q] += blk[q];
+                    }
+                }
+            }
+        }
+        t
+    }
+
+    /// `y = c_m M x + c_k K_T x` with the current tangent (no springs).
+    pub(super) fn apply_tangent_combined(&self, lin: &Linearization, cm: f64, ck: f64, x: &[f64], y: &mut [f64]) {
+        match (&lin.tangent, self.law) {
+            (_, Law::Corotational) => self.matrix_free.apply_rotated(ck, cm, &lin.rotations, x, y),
+            (Some(t), _) => {
+                if cm != 0.0 {
+                    self.ops.stiffness.apply_combined(&[(ck, t), (cm, &self.ops.mass)], x, y)
+                } else {
+                    self.ops.stiffness.apply_combined(&[(ck, t)], x, y)
+                }
+            }
+            (None, _) => self.matrix_free.apply_combined(ck, cm, x, y),
+        }
+    }
+
+    /// Elastic force of the current law at `u` plus the spring stiffness part `K_s u`.
+    pub(super) fn internal_force(&self, u: &[f64]) -> Vec<f64> {
+        let mut y = vec![0.0; u.len()];
+        if self.nonlinear() {
+            y = evaluate(&self.body, &self.material, &self.ops, self.law, u, false).force;
+        } else {
+            self.matrix_free.apply_combined(1.0, 0.0, u, &mut y);
+        }
+        for s in self.springs.iter().flatten() {
+            s.apply_add(1.0, u, &mut y);
+        }
+        y
+    }
+
+    /// Elastic energy of the current law at the current displacement.
+    pub fn elastic_energy(&self) -> f64 {
+        if self.nonlinear() {
+            evaluate(&self.body, &self.material, &self.ops, self.law, &self.u, false).energy
+        } else {
+            let mut y = vec![0.0; self.u.len()];
+            self.matrix_free.apply_combined(1.0, 0.0, &self.u, &mut y);
+            0.5 * crate::solver::cg::dot(&self.u, &y)
+        }
+    }
+
+    /// Elastic force of the current law at the current displacement (no springs).
+    pub fn elastic_force(&self) -> Vec<f64> {
+        self.elastic_force_at(&self.u)
+    }
+
+    /// Elastic force of the current law at a displacement `u` (`3 n` values).
+    pub fn elastic_force_at(&self, u: &[f64]) -> Vec<f64> {
+        if self.nonlinear() {
+            evaluate(&self.body, &self.material, &self.ops, self.law, u, false).force
+        } else {
+            let mut y = vec![0.0; u.len()];
+            self.matrix_free.apply_combined(1.0, 0.0, u, &mut y);
+            y
+        }
+    }
+
+    /// Number of inverted cells at the current displacement (`det F ≤ 0` at the cell
+    /// centre for linear/corotational, at any Gauss point for Neo-Hookean).
+    pub fn inverted_cells(&self) -> usize {
+        let law = if self.law == Law::NeoHookean { Law::NeoHookean } else { Law::Corotational };
+        evaluate(&self.body, &self.material, &self.ops, law, &self.u, false).inverted
+    }
+
+    /// Total potential `E(x) + ½ xᵀ K_s x − fᵀ x` (the Newton merit of Neo-Hookean).
+    fn potential(&self, energy: f64, x: &[f64], f: &[f64]) -> f64 {
+        let mut ks = vec![0.0; x.len()];
+        for s in self.springs.iter().flatten() {
+            s.apply_add(1.0, x, &mut ks);
+        }
+        energy + 0.5 * crate::solver::cg::dot(x, &ks) - crate::solver::cg::dot(f, x)
+    }
+
+    /// Residual `Π (f − f_int(x) − K_s x)` from a force.
+    fn residual_from(&self, f: &[f64], force: &[f64], x: &[f64]) -> Vec<f64> {
+        let mut r: Vec<f64> = (0..x.len()).map(|i| f[i] - force[i]).collect();
+        for s in self.springs.iter().flatten() {
+            s.apply_add(-1.0, x, &mut r);
+        }
+        for (ri, &fx) in r.iter_mut().zip(&self.constraints.fixed) {
+            if fx {
+                *ri = 0.0;
+            }
+        }
+        r
+    }
+
+    /// Newton's method for the static equilibrium of a nonlinear law (see the module
+    /// docs). `direct` solves each Newton system by sparse Cholesky instead of CG.
+    pub(super) fn solve_static_newton(&mut self, mut monitor: Option<&mut dyn FnMut(usize, &[f64])>, direct: bool) -> Result<StaticInfo, SimulationError> {
+        let t0 = Instant::now();
+        let f = self.external_force();
+        let mut x = self.u.clone();
+        self.apply_prescribed(&mut x);
+        let free_norm = |v: &[f64], fixed: &[bool]| v.iter().zip(fixed).filter(|p| !*p.1).map(|p| p.0 * p.0).sum::<f64>().sqrt();
+        let fnorm = free_norm(&f, &self.constraints.fixed);
+        let params = self.newton;
+        let mut history = Vec::new();
+        let mut cg_total = CgInfo::default();
+        let mut setup = 0.0;
+        let mut converged = false;
+        let mut reference = fnorm;
+        let mut rn = 0.0;
+        let mut newton_iterations = 0;
+        for it in 0..=params.max_iterations {
+            self.linearize(&x);
+            let lin = self.lin.as_ref().expect("just linearised");
+            if !lin.energy.is_finite() || lin.force.iter().any(|v| !v.is_finite()) {
+                return Err(SimulationError::Diverged { iterations: cg_total.iterations });
+            }
+            let r = self.residual_from(&f, &lin.force, &x);
+            let energy = lin.energy;
+            rn = norm(&r);
+            if it == 0 {
+                reference = fnorm.max(rn).max(f64::MIN_POSITIVE);
+            }
+            history.push(rn / reference);
+            if let Some(m) = monitor.as_mut() {
+                m(it, &x);
+            }
+            if rn <= params.tolerance * reference {
+                converged = true;
+                break;
+            }
+            if it == params.max_iterations {
+                break;
+            }
+            newton_iterations = it + 1;
+            // Solve K_T dx = r, dx = 0 on fixed DOFs.
+            let mut dx = vec![0.0; x.len()];
+            if direct {
+                let trip = self.system_triplets(0.0, 1.0, 1.0);
+                let solver = DirectSolver::new(x.len(), &trip, &self.constraints.fixed)?;
+                let mut apply = |p: &[f64], q: &mut [f64]| self.apply_system(0.0, 1.0, 1.0, p, q);
+                solver.solve(&mut apply, &r, &mut dx, &self.constraints.fixed);
+            } else {
+                let (cg, s) = self.run_cg(0.0, 1.0, 1.0, &r, &mut dx, None);
+                setup += s;
+                cg_total.iterations += cg.iterations;
+                cg_total.relative_residual = cg.relative_residual;
+                cg_total.converged = cg.converged;
+            }
+            if dx.iter().any(|v| !v.is_finite()) {
+                return Err(SimulationError::Diverged { iterations: cg_total.iterations });
+            }
+            // Backtracking line search.
+            let mut alpha = 1.0;
+            let slope = -crate::solver::cg::dot(&r, &dx);
+            let merit0 = if self.law == Law::NeoHookean { self.potential(energy, &x, &f) } else { rn };
+            let min_alpha = if self.law == Law::NeoHookean { 1.0 / 1024.0 } else { 1.0 / 64.0 };
+            let mut xt = x.clone();
+            loop {
+                for i in 0..x.len() {
+                    xt[i] = x[i] + alpha * dx[i];
+                }
+                if !params.line_search || alpha <= min_alpha {
+                    break;
+                }
+                let e = evaluate(&self.body, &self.material, &self.ops, self.law, &xt, false);
+                let ok = if self.law == Law::NeoHookean {
+                    let m = self.potential(e.energy, &xt, &f);
+                    m.is_finite() && m <= merit0 + 1e-4 * alpha * slope
+                } else {
+                    let m = norm(&self.residual_from(&f, &e.force, &xt));
+                    m.is_finite() && m <= (1.0 - 1e-4 * alpha) * merit0
+                };
+                if ok {
+                    break;
+                }
+                alpha *= 0.5;
+            }
+            x = xt;
+        }
+        let inverted = self.lin.as_ref().map_or(0, |l| l.inverted);
+        if x.iter().any(|v| !v.is_finite()) {
+            return Err(SimulationError::Diverged { iterations: cg_total.iterations });
+        }
+        self.u = x;
+        self.v.iter_mut().for_each(|v| *v = 0.0);
+        if !converged {
+            return Err(SimulationError::NewtonNoConvergence {
+                law: self.law.name(),
+                residual: rn / reference,
+                iterations: newton_iterations,
+                tolerance: params.tolerance,
+                inverted,
+            });
+        }
+        Ok(StaticInfo {
+            cg: cg_total,
+            wall_time: t0.elapsed().as_secs_f64(),
+            preconditioner_setup: setup,
+            newton_iterations,
+            newton_residuals: history,
+            inverted_cells: inverted,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::octree::{BodyParams, FillSource, RootCube};
+
+    #[test]
+    fn rotated_matrix_free_equals_assembled_rotated_tangent() {
+        let p = BodyParams { max_level: 3, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
+        let body = Arc::new(Body::new(FillSource::Box { lo: [0.0; 3], hi: [0.93, 0.61, 0.47] }, &p).unwrap());
+        let mut sim = Simulation::new(body.clone(), Material::default()).unwrap();
+        sim.set_law(Law::Corotational);
+        let n = sim.dofs();
+        let u: Vec<f64> = (0..n).map(|i| 0.05 * ((i as f64) * 0.37).sin()).collect();
+        sim.linearize(&u);
+        let lin = sim.lin.as_ref().unwrap();
+        let x: Vec<f64> = (0..n).map(|i| ((i as f64) * 1.3).cos()).collect();
+        let mut y = vec![0.0; n];
+        sim.apply_tangent_combined(lin, 0.7, 2.0, &x, &mut y);
+        let t = sim.assemble_rotated(&lin.rotations);
+        let mut want = vec![0.0; n];
+        sim.ops.stiffness.apply_combined(&[(2.0, &t), (0.7, &sim.ops.mass)], &x, &mut want);
+        let err = norm(&y.iter().zip(&want).map(|(a, b)| a - b).collect::<Vec<_>>()) / norm(&want);
+        assert!(err < 1e-12, "{err}");
+    }
+}

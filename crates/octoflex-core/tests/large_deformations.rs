@@ -1,0 +1,397 @@
+//! Large deformations (issue 4): corotational and stable Neo-Hookean laws.
+//! Run with `--nocapture` to see the measured numbers.
+
+use octoflex_core::*;
+use std::sync::Arc;
+
+fn boxed(lo: [f64; 3], hi: [f64; 3], root: f64, level: u32) -> Arc<Body> {
+    let p = BodyParams { max_level: level, root: Some(RootCube { origin: [0.0; 3], size: root }), ..Default::default() };
+    Arc::new(Body::new(FillSource::Box { lo, hi }, &p).unwrap())
+}
+
+/// A sphere-ish body with partial fills (a UV sphere mesh).
+fn sphere_body(level: u32) -> Arc<Body> {
+    let (r, nu, nv, c) = (0.4, 48, 24, [0.51, 0.49, 0.5]);
+    let mut v = vec![[c[0], c[1], c[2] + r], [c[0], c[1], c[2] - r]];
+    for i in 1..nv {
+        let th = std::f64::consts::PI * i as f64 / nv as f64;
+        for j in 0..nu {
+            let ph = 2.0 * std::f64::consts::PI * j as f64 / nu as f64;
+            v.push([c[0] + r * th.sin() * ph.cos(), c[1] + r * th.sin() * ph.sin(), c[2] + r * th.cos()]);
+        }
+    }
+    let idx = |i: usize, j: usize| (2 + (i - 1) * nu + (j % nu)) as i64;
+    let mut f = Vec::new();
+    for j in 0..nu {
+        f.push([0, idx(1, j), idx(1, j + 1)]);
+        f.push([1, idx(nv - 1, j + 1), idx(nv - 1, j)]);
+    }
+    for i in 1..nv - 1 {
+        for j in 0..nu {
+            f.push([idx(i, j), idx(i + 1, j), idx(i + 1, j + 1)]);
+            f.push([idx(i, j), idx(i + 1, j + 1), idx(i, j + 1)]);
+        }
+    }
+    let (m, rep) = TriMesh::new(v, &f).unwrap();
+    Arc::new(Body::new(FillSource::Mesh(m, rep), &BodyParams { max_level: level, ..Default::default() }).unwrap())
+}
+
+/// Deterministic xorshift in [0, 1).
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> f64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+fn rotation(axis: [f64; 3], angle: f64) -> [[f64; 3]; 3] {
+    let n = (axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2]).sqrt();
+    let [x, y, z] = [axis[0] / n, axis[1] / n, axis[2] / n];
+    let (s, c) = angle.sin_cos();
+    let t = 1.0 - c;
+    [
+        [t * x * x + c, t * x * y - s * z, t * x * z + s * y],
+        [t * x * y + s * z, t * y * y + c, t * y * z - s * x],
+        [t * x * z - s * y, t * y * z + s * x, t * z * z + c],
+    ]
+}
+
+fn max_abs(v: &[f64]) -> f64 {
+    v.iter().fold(0.0f64, |m, x| m.max(x.abs()))
+}
+
+/// Force scale of a unit strain on one fine cell: `E h²`.
+fn force_scale(sim: &Simulation) -> f64 {
+    let h = sim.body().cell_size(sim.body().max_level());
+    sim.material().young * h * h
+}
+
+#[test]
+fn rigid_motions_give_zero_force_for_corotational_and_neo_hookean_not_linear() {
+    let body = sphere_body(4);
+    let mut sim = Simulation::new(body.clone(), Material { young: 3e4, poisson: 0.45, density: 1000.0, ..Default::default() }).unwrap();
+    let scale = force_scale(&sim);
+    let mut rng = Rng(0x1234_5678_9abc_def1);
+    let n = body.node_count();
+    let mut worst = [0.0f64; 3];
+    let mut linear_min = f64::INFINITY;
+    for trial in 0..12 {
+        let axis = [rng.next() - 0.5, rng.next() - 0.5, rng.next() - 0.5];
+        // Angles up to 180°, the last trial exactly 180°.
+        let angle = if trial == 11 { std::f64::consts::PI } else { std::f64::consts::PI * rng.next() };
+        let q = rotation(axis, angle);
+        let t = [rng.next() - 0.5, 2.0 * rng.next(), -3.0 * rng.next()];
+        let mut u = vec![0.0; 3 * n];
+        for i in 0..n {
+            let x = body.node_position(i);
+            for r in 0..3 {
+                u[3 * i + r] = q[r][0] * x[0] + q[r][1] * x[1] + q[r][2] * x[2] + t[r] - x[r];
+            }
+        }
+        for (k, law) in [Law::Linear, Law::Corotational, Law::NeoHookean].into_iter().enumerate() {
+            sim.set_law(law);
+            let f = sim.elastic_force_at(&u);
+            let rel = max_abs(&f) / scale;
+            worst[k] = worst[k].max(rel);
+            if law == Law::Linear && angle > 0.3 {
+                linear_min = linear_min.min(rel);
+            }
+        }
+    }
+    println!("rigid motions (max |f| / (E h^2)): linear {:.3e} (min over angles > 0.3 rad {:.3e}), corotational {:.3e}, neo-hookean {:.3e}", worst[0], linear_min, worst[1], worst[2]);
+    assert!(worst[1] < 1e-11, "corotational spurious force {}", worst[1]);
+    assert!(worst[2] < 1e-11, "neo-hookean spurious force {}", worst[2]);
+    // Linear elasticity is not rotation invariant: a rotation produces a large spurious force.
+    assert!(linear_min > 1e-2, "linear should show the spurious force, got {linear_min}");
+}
+
+fn tip_z(sim: &Simulation) -> f64 {
+    sim.probe(&[[1.0, 1.0, 1.0]]).unwrap()[0][2]
+}
+
+#[test]
+fn small_loads_agree_with_linear_on_the_cube_beam() {
+    let body = boxed([0.0; 3], [1.0; 3], 1.0, 3);
+    let mut sim = Simulation::new(body, Material::default()).unwrap();
+    let fixed = sim.nodes_in_box([0.0, 0.0, 0.0], [0.0, 1.0, 1.0]);
+    sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
+    // 1/100 of the benchmark's gravity: tip deflection 0.28 % of the length.
+    sim.set_gravity([0.0, 0.0, -0.0981]).unwrap();
+    sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 1e-10, max_iterations: 500 }).unwrap();
+    sim.solve_static().unwrap();
+    let lin = tip_z(&sim);
+    let mut out = vec![];
+    for law in [Law::Corotational, Law::NeoHookean] {
+        sim.reset();
+        sim.set_law(law);
+        let info = sim.solve_static().unwrap();
+        let z = tip_z(&sim);
+        let rel = (z / lin - 1.0).abs();
+        println!("small load: {} tip z {z:.6e} vs linear {lin:.6e}: {:.4} % ({} Newton iterations)", law.name(), 100.0 * rel, info.newton_iterations);
+        out.push(rel);
+        assert!(rel < 0.01, "{}: {rel}", law.name());
+    }
+}
+
+/// Centre line of the cantilever: the nodes at (x, a/2, a/2), ordered by x.
+fn centre_line(sim: &Simulation, a: f64, h: f64) -> Vec<usize> {
+    let mut nodes = sim.nodes_in_box([0.0, a / 2.0, a / 2.0], [100.0, a / 2.0, a / 2.0]);
+    nodes.sort_by(|&i, &j| sim.body().node_position(i)[0].partial_cmp(&sim.body().node_position(j)[0]).unwrap());
+    assert!(nodes.len() > 4, "centre line needs nodes (h = {h})");
+    nodes
+}
+
+/// Deformed volume `Σ_c fill_c ∫ det F` over the fine cells (8 Gauss points each).
+fn deformed_volume(sim: &Simulation) -> f64 {
+    let body = sim.body();
+    let l = body.max_level();
+    let h = body.cell_size(l);
+    let fill = &body.octree.levels[l as usize].fill;
+    let u = sim.displacement();
+    let grads = neo_hookean::gauss_gradients(h);
+    let mut vol = 0.0;
+    for (c, nodes) in body.cell_nodes().iter().enumerate() {
+        for g in &grads {
+            let mut f = [[0.0; 3]; 3];
+            for i in 0..3 {
+                f[i][i] = 1.0;
+            }
+            for a in 0..8 {
+                for i in 0..3 {
+                    for j in 0..3 {
+                        f[i][j] += u[3 * nodes[a] as usize + i] * g[a][j];
+                    }
+                }
+            }
+            let det = f[0][0] * (f[1][1] * f[2][2] - f[1][2] * f[2][1]) - f[0][1] * (f[1][0] * f[2][2] - f[1][2] * f[2][0]) + f[0][2] * (f[1][0] * f[2][1] - f[1][1] * f[2][0]);
+            vol += fill[c] * det * h * h * h / 8.0;
+        }
+    }
+    vol
+}
+
+/// Length change, volume change and tip angle (degrees below horizontal) of the centre line.
+fn cantilever_measures(sim: &Simulation, line: &[usize], l0: f64, v0: f64) -> (f64, f64, f64) {
+    let u = sim.displacement();
+    let pos = |i: usize| {
+        let x = sim.body().node_position(i);
+        [x[0] + u[3 * i], x[1] + u[3 * i + 1], x[2] + u[3 * i + 2]]
+    };
+    let mut len = 0.0;
+    for w in line.windows(2) {
+        let (p, q) = (pos(w[0]), pos(w[1]));
+        len += ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
+    }
+    let (p, q) = (pos(line[line.len() - 2]), pos(line[line.len() - 1]));
+    let angle = (-(q[2] - p[2])).atan2(q[0] - p[0]).to_degrees();
+    (len / l0 - 1.0, deformed_volume(sim) / v0 - 1.0, angle)
+}
+
+#[test]
+fn soft_cantilever_past_45_degrees_keeps_length_and_volume_with_corotational() {
+    // 4:1 beam 0.4 × 0.1 × 0.1 m, fixed at x = 0, E = 1e5 Pa, under gravity.
+    let (len, a, level) = (0.4, 0.1, 5);
+    let body = boxed([0.0; 3], [len, a, a], len, level);
+    let h = body.cell_size(level);
+    let mut sim = Simulation::new(body.clone(), Material { young: 1e5, poisson: 0.3, density: 1000.0, ..Default::default() }).unwrap();
+    let fixed = sim.nodes_in_box([0.0; 3], [0.0, a, a]);
+    sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
+    sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 1e-8, max_iterations: 500 }).unwrap();
+    let line = centre_line(&sim, a, h);
+    let v0 = deformed_volume(&sim);
+    let g = 9.81;
+    sim.set_gravity([0.0, 0.0, -g]).unwrap();
+    sim.solve_static().unwrap();
+    let (dl_lin, dv_lin, ang_lin) = cantilever_measures(&sim, &line, len, v0);
+    sim.reset();
+    sim.set_law(Law::Corotational);
+    // Load in increments (Newton from the previous equilibrium).
+    let steps = 8;
+    let mut newton = 0;
+    for k in 1..=steps {
+        sim.set_gravity([0.0, 0.0, -g * k as f64 / steps as f64]).unwrap();
+        newton += sim.solve_static().unwrap().newton_iterations;
+    }
+    let (dl_cr, dv_cr, ang_cr) = cantilever_measures(&sim, &line, len, v0);
+    println!("cantilever: linear tip angle {ang_lin:.1} deg, length {:+.2} %, volume {:+.2} %", 100.0 * dl_lin, 100.0 * dv_lin);
+    println!("cantilever: corotational tip angle {ang_cr:.1} deg, length {:+.2} %, volume {:+.2} % ({newton} Newton iterations in {steps} load steps)", 100.0 * dl_cr, 100.0 * dv_cr);
+    assert!(ang_cr > 45.0, "corotational tip angle {ang_cr}");
+    assert!(dl_cr.abs() < 0.02 && dv_cr.abs() < 0.02, "corotational length {dl_cr} volume {dv_cr}");
+    assert!(dl_lin.abs() > 0.02 || dv_lin.abs() > 0.02, "linear should not keep length/volume: {dl_lin} {dv_lin}");
+}
+
+#[test]
+fn newton_converges_quadratically_on_the_neo_hookean_beam() {
+    let body = boxed([0.0; 3], [1.0; 3], 1.0, 3);
+    let mut sim = Simulation::new(body, Material::default()).unwrap();
+    let fixed = sim.nodes_in_box([0.0, 0.0, 0.0], [0.0, 1.0, 1.0]);
+    sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
+    // Full benchmark gravity: tip deflection ~28 % of the length (geometrically nonlinear).
+    sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
+    sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 1e-13, max_iterations: 2000 }).unwrap();
+    sim.set_law(Law::NeoHookean);
+    sim.set_newton_params(NewtonParams { tolerance: 1e-11, max_iterations: 30, line_search: true }).unwrap();
+    let info = sim.solve_static().unwrap();
+    let r = &info.newton_residuals;
+    println!("neo-hookean Newton residuals: {}", r.iter().map(|x| format!("{x:.3e}")).collect::<Vec<_>>().join(", "));
+    assert_eq!(info.inverted_cells, 0);
+    // Quadratic: some step in the asymptotic range has log r_{k+1} / log r_k ≥ 1.7.
+    let mut best: f64 = 0.0;
+    for w in r.windows(2) {
+        if w[0] < 1e-2 && w[1] > 1e-14 {
+            best = best.max(w[1].ln() / w[0].ln());
+        }
+    }
+    assert!(best > 1.7, "no quadratic step in {r:?} (best order {best})");
+    // Much larger than linear would say? At least differs (nonlinear).
+    assert!(info.newton_iterations >= 3);
+}
+
+#[test]
+fn neo_hookean_reports_inverted_cells_without_nan() {
+    // A thin slab crushed by a huge point load: cells invert; no NaN, a clear error or report.
+    let body = boxed([0.0; 3], [1.0, 1.0, 0.25], 1.0, 3);
+    let mut sim = Simulation::new(body, Material { young: 1e3, poisson: 0.3, density: 1000.0, ..Default::default() }).unwrap();
+    let fixed = sim.nodes_in_box([0.0; 3], [1.0, 1.0, 0.0]);
+    sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
+    sim.add_force([0.5, 0.5, 0.25], [0.0, 0.0, -1e5]).unwrap();
+    sim.set_law(Law::NeoHookean);
+    sim.set_newton_params(NewtonParams { tolerance: 1e-8, max_iterations: 8, line_search: true }).unwrap();
+    match sim.solve_static() {
+        Ok(info) => println!("crushed slab converged, {} inverted cells", info.inverted_cells),
+        Err(e) => {
+            let msg = e.to_string();
+            println!("crushed slab: {msg}");
+            assert!(matches!(e, SimulationError::NewtonNoConvergence { .. }), "{msg}");
+            assert!(msg.contains("inverted cells"));
+        }
+    }
+    assert!(sim.displacement().iter().all(|v| v.is_finite()));
+    // Dynamics through inversion stays finite too.
+    sim.reset();
+    for _ in 0..20 {
+        let s = sim.step(0.01).unwrap();
+        assert!(s.relative_residual.is_finite());
+    }
+    assert!(sim.displacement().iter().all(|v| v.is_finite()));
+    println!("after 20 steps: {} inverted cells", sim.inverted_cells());
+}
+
+#[test]
+fn every_basis_solves_the_corotational_step() {
+    let body = boxed([0.0; 3], [0.4, 0.1, 0.1], 0.4, 4);
+    let mut results = vec![];
+    for basis in [Basis::Nodal, Basis::Jacobi, Basis::Hierarchical, Basis::Bpx, Basis::Multigrid] {
+        for mode in [TangentPreconditioner::Reuse, TangentPreconditioner::Rebuild] {
+            let mut sim = Simulation::new(body.clone(), Material { young: 1e5, rayleigh_mass: 1.0, ..Default::default() }).unwrap();
+            let fixed = sim.nodes_in_box([0.0; 3], [0.0, 0.1, 0.1]);
+            sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
+            sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
+            sim.set_law(Law::Corotational);
+            sim.set_tangent_preconditioner(mode);
+            sim.set_solver(SolverParams { basis, tolerance: 1e-10, max_iterations: 5000 }).unwrap();
+            for _ in 0..10 {
+                assert!(sim.step(0.01).unwrap().converged);
+            }
+            results.push(sim.displacement().to_vec());
+        }
+    }
+    for r in &results[1..] {
+        let d: f64 = r.iter().zip(&results[0]).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt();
+        let n: f64 = results[0].iter().map(|a| a * a).sum::<f64>().sqrt();
+        assert!(d / n < 1e-7, "bases disagree: {}", d / n);
+    }
+}
+
+/// Minimal OBJ reader (v / f lines, polygon fans).
+fn read_obj(path: &str) -> Option<(Vec<[f64; 3]>, Vec<[i64; 3]>)> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let (mut v, mut f) = (Vec::new(), Vec::new());
+    for line in text.lines() {
+        let mut it = line.split_whitespace();
+        match it.next() {
+            Some("v") => {
+                let p: Vec<f64> = it.take(3).map(|s| s.parse().unwrap()).collect();
+                v.push([p[0] * 0.01, p[1] * 0.01, p[2] * 0.01]);
+            }
+            Some("f") => {
+                let idx: Vec<i64> = it.map(|s| s.split('/').next().unwrap().parse::<i64>().unwrap() - 1).collect();
+                for k in 1..idx.len() - 1 {
+                    f.push([idx[0], idx[k], idx[k + 1]]);
+                }
+            }
+            _ => {}
+        }
+    }
+    Some((v, f))
+}
+
+const LIVER: &str = "/work/shared/data/liver-smooth.obj";
+
+fn liver(level: u32) -> Option<Arc<Body>> {
+    let path = std::env::var("OCTOFLEX_LIVER").unwrap_or_else(|_| LIVER.to_string());
+    let Some((v, f)) = read_obj(&path) else {
+        eprintln!("SKIPPED: liver mesh {path} not found (set OCTOFLEX_LIVER)");
+        return None;
+    };
+    let (m, rep) = TriMesh::new(v, &f).unwrap();
+    Some(Arc::new(Body::new(FillSource::Mesh(m, rep), &BodyParams { max_level: level, ..Default::default() }).unwrap()))
+}
+
+/// A liver scene: left end fixed, gravity, a stiff spring pulling a right-hand surface
+/// vertex 5 cm up and out.
+fn liver_scene(body: Arc<Body>, law: Law, basis: Basis) -> Simulation {
+    let mut sim = Simulation::new(body.clone(), Material { young: 3e4, poisson: 0.45, density: 1070.0, rayleigh_stiffness: 0.01, rayleigh_mass: 1.0 }).unwrap();
+    let (lo, hi) = body.surface.bounding_box();
+    let xcut = lo[0] + 0.15 * (hi[0] - lo[0]);
+    let fixed = sim.nodes_in_box([lo[0] - 1.0, lo[1] - 1.0, lo[2] - 1.0], [xcut, hi[1] + 1.0, hi[2] + 1.0]);
+    sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
+    sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
+    let verts = &body.surface.vertices;
+    let far = (0..verts.len()).max_by(|&i, &j| verts[i][0].partial_cmp(&verts[j][0]).unwrap()).unwrap();
+    let p = verts[far];
+    sim.add_surface_spring(far, [p[0] + 0.05, p[1], p[2] + 0.05], 200.0).unwrap();
+    sim.set_law(law);
+    sim.set_solver(SolverParams { basis, tolerance: 1e-3, max_iterations: 200 }).unwrap();
+    sim
+}
+
+#[test]
+fn liver_10000_corotational_steps_stay_finite_and_energy_decays() {
+    let Some(body) = liver(5) else { return };
+    let mut sim = liver_scene(body, Law::Corotational, Basis::Multigrid);
+    let total = |sim: &Simulation| sim.energies().iter().sum::<f64>();
+    let t0 = std::time::Instant::now();
+    let mut samples = vec![];
+    let mut peak_kin: f64 = 0.0;
+    let mut iters = 0;
+    for k in 0..10_000 {
+        let s = sim.step(0.01).unwrap();
+        iters += s.iterations;
+        let e = sim.energies();
+        peak_kin = peak_kin.max(e[0]);
+        if k % 1000 == 999 {
+            samples.push(total(&sim));
+        }
+    }
+    let e = sim.energies();
+    println!(
+        "liver Nmax 5, {} cells, 10000 corotational steps in {:.1} s ({:.0} steps/s, {:.1} CG it/step): total energy every 1000 steps {:?}; kinetic peak {:.3e} J, final {:.3e} J; {} inverted cells",
+        sim.body().octree.fine_cells(),
+        t0.elapsed().as_secs_f64(),
+        1e4 / t0.elapsed().as_secs_f64(),
+        iters as f64 / 1e4,
+        samples.iter().map(|x| format!("{x:.6e}")).collect::<Vec<_>>(),
+        peak_kin,
+        e[0],
+        sim.inverted_cells()
+    );
+    assert!(sim.displacement().iter().all(|v| v.is_finite()));
+    assert!(e[0] < 1e-6 * peak_kin.max(1e-300), "kinetic energy must decay: {} of peak {}", e[0], peak_kin);
+    for w in samples.windows(2) {
+        assert!(w[1] <= w[0] + 1e-9 * w[0].abs().max(1e-12), "total energy must not grow: {samples:?}");
+    }
+}
