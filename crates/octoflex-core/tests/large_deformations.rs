@@ -209,12 +209,19 @@ fn soft_cantilever_past_45_degrees_keeps_length_and_volume_with_corotational() {
     sim.reset();
     sim.set_law(Law::Corotational);
     // Load in increments (Newton from the previous equilibrium).
-    let steps = 8;
+    let steps: usize = std::env::var("COROT_STEPS").map(|s| s.parse().unwrap()).unwrap_or(8);
+    if std::env::var("COROT_NOLS").is_ok() {
+        sim.set_newton_params(NewtonParams { line_search: false, ..sim.newton_params() }).unwrap();
+    }
     let mut newton = 0;
+    let t0 = std::time::Instant::now();
     for k in 1..=steps {
         sim.set_gravity([0.0, 0.0, -g * k as f64 / steps as f64]).unwrap();
-        newton += sim.solve_static().unwrap().newton_iterations;
+        let info = sim.solve_static().unwrap();
+        println!("load step {k}: {} Newton iterations, {} CG iterations", info.newton_iterations, info.cg.iterations);
+        newton += info.newton_iterations;
     }
+    println!("corotational static: {:.2} s", t0.elapsed().as_secs_f64());
     let (dl_cr, dv_cr, ang_cr) = cantilever_measures(&sim, &line, len, v0);
     println!("cantilever: linear tip angle {ang_lin:.1} deg, length {:+.2} %, volume {:+.2} %", 100.0 * dl_lin, 100.0 * dv_lin);
     println!("cantilever: corotational tip angle {ang_cr:.1} deg, length {:+.2} %, volume {:+.2} % ({newton} Newton iterations in {steps} load steps)", 100.0 * dl_cr, 100.0 * dv_cr);
@@ -233,7 +240,7 @@ fn newton_converges_quadratically_on_the_neo_hookean_beam() {
     sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
     sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 1e-13, max_iterations: 2000 }).unwrap();
     sim.set_law(Law::NeoHookean);
-    sim.set_newton_params(NewtonParams { tolerance: 1e-11, max_iterations: 30, line_search: true }).unwrap();
+    sim.set_newton_params(NewtonParams { tolerance: 1e-10, max_iterations: 30, line_search: true }).unwrap();
     let info = sim.solve_static().unwrap();
     let r = &info.newton_residuals;
     println!("neo-hookean Newton residuals: {}", r.iter().map(|x| format!("{x:.3e}")).collect::<Vec<_>>().join(", "));

@@ -25,9 +25,12 @@
 //! ```
 //!
 //! where `Π` clamps negative eigenvalues of the 9×9 Hessian to zero (projected Newton):
-//! the element tangent is always symmetric positive semi-definite, so CG applies, and it
-//! equals the exact tangent wherever the exact one is already positive (near the rest
-//! state and near a stable equilibrium), so Newton keeps its quadratic convergence there.
+//! the element tangent is then always symmetric positive semi-definite, so CG applies
+//! anywhere, even through inversion. The pointwise Hessian is only semi-definite at
+//! rest already (`μ I₉ − μ H_J` has zero eigenvalues), so the projection alters it under
+//! any deformation; the Newton solver therefore switches to the exact (`Π = I`) tangent
+//! near the solution, where the *global* Hessian of a stable equilibrium is positive
+//! definite, and gets quadratic convergence (see `simulation/nonlinear.rs`).
 
 use super::hex8::{shape_gradients, ElementMatrix, GAUSS_1D};
 use nalgebra::{Matrix3, SMatrix, Vector3};
@@ -136,8 +139,9 @@ pub struct ElementState {
     pub min_j: f64,
 }
 
-/// Evaluates a cell of side `h` and fill `fill` with nodal displacements `u`.
-pub fn element(law: &NeoHookean, grads: &[[[f64; 3]; 8]; 8], u: &[f64; 24], h: f64, fill: f64, tangent: bool) -> ElementState {
+/// Evaluates a cell of side `h` and fill `fill` with nodal displacements `u`. With
+/// `project`, the tangent is the projected (SPD) one, else the exact Hessian.
+pub fn element(law: &NeoHookean, grads: &[[[f64; 3]; 8]; 8], u: &[f64; 24], h: f64, fill: f64, tangent: bool, project: bool) -> ElementState {
     let wg = fill * h * h * h / 8.0;
     let mut energy = 0.0;
     let mut force = [0.0; 24];
@@ -161,7 +165,8 @@ pub fn element(law: &NeoHookean, grads: &[[[f64; 3]; 8]; 8], u: &[f64; 24], h: f
             }
         }
         if let Some(k) = k.as_mut() {
-            let hp = project_spd(&law.hessian(&f));
+            let hx = law.hessian(&f);
+            let hp = if project { project_spd(&hx) } else { hx };
             // t[(3j+i), (b,k)] = Σ_l H[(3j+i),(3l+k)] ∇_l N_b
             let mut t = SMatrix::<f64, 9, 24>::zeros();
             for row in 0..9 {
@@ -219,7 +224,7 @@ mod tests {
         let (lambda, mu) = (2.0, 0.7);
         let law = NeoHookean::from_lame(lambda, mu);
         let g = gauss_gradients(1.0);
-        let s = element(&law, &g, &[0.0; 24], 1.0, 1.0, true);
+        let s = element(&law, &g, &[0.0; 24], 1.0, 1.0, true, true);
         assert!(s.force.iter().all(|v| v.abs() < 1e-15));
         let k = s.tangent.unwrap();
         assert!((*k - unit_stiffness(lambda, mu)).norm() < 1e-12);
@@ -235,7 +240,7 @@ mod tests {
                 u[3 * a + 2] = -0.25; // the top face pushed through the bottom
             }
         }
-        let s = element(&law, &g, &u, 0.1, 1.0, true);
+        let s = element(&law, &g, &u, 0.1, 1.0, true, true);
         assert!(s.min_j < 0.0);
         assert!(s.energy.is_finite() && s.force.iter().all(|v| v.is_finite()));
         let k = s.tangent.unwrap();

@@ -117,12 +117,20 @@ struct CellEval {
     tangent: Option<Box<ElementMatrix>>,
 }
 
+/// Relative residual below which Newton uses the exact Neo-Hookean Hessian.
+const EXACT_TANGENT_BELOW: f64 = 1e-2;
+
 /// Cells evaluated in parallel per chunk, then scattered serially (bounded memory).
 const CHUNK: usize = 2048;
 
 /// Evaluates the law at `u`: force, energy, inverted cells, rotations and (when
 /// `assemble`) the assembled tangent. `u` must be finite.
 pub(super) fn evaluate(body: &Body, material: &Material, ops: &Operators, law: Law, u: &[f64], assemble: bool) -> Linearization {
+    evaluate_with(body, material, ops, law, u, assemble, true)
+}
+
+/// As [`evaluate`]; `project` selects the projected (SPD) or exact Neo-Hookean tangent.
+pub(super) fn evaluate_with(body: &Body, material: &Material, ops: &Operators, law: Law, u: &[f64], assemble: bool, project: bool) -> Linearization {
     let l = body.max_level();
     let h = body.cell_size(l);
     let fill = &body.octree.levels[l as usize].fill;
@@ -151,7 +159,7 @@ pub(super) fn evaluate(body: &Body, material: &Material, ops: &Operators, law: L
                         CellEval { rotation, force, energy, inverted, tangent: None }
                     }
                     Law::NeoHookean => {
-                        let s = neo_hookean::element(&nh, &grads, &uc, h, fill[c], assemble);
+                        let s = neo_hookean::element(&nh, &grads, &uc, h, fill[c], assemble, project);
                         CellEval { rotation: [0.0; 9], force: s.force, energy: s.energy, inverted: s.min_j <= 0.0, tangent: s.tangent }
                     }
                 }
@@ -252,8 +260,14 @@ impl Simulation {
 
     /// Linearises the law at `u` (stored; every operator then uses its tangent).
     pub(super) fn linearize(&mut self, u: &[f64]) {
+        self.linearize_with(u, true)
+    }
+
+    /// As [`linearize`](Self::linearize); `project = false` keeps the exact Neo-Hookean
+    /// Hessian (possibly indefinite).
+    fn linearize_with(&mut self, u: &[f64], project: bool) {
         let assemble = self.needs_assembled_tangent();
-        let mut lin = evaluate(&self.body, &self.material, &self.ops, self.law, u, assemble);
+        let mut lin = evaluate_with(&self.body, &self.material, &self.ops, self.law, u, assemble, project);
         self.lin_version += 1;
         lin.version = self.lin_version;
         self.lin = Some(lin);
@@ -383,6 +397,33 @@ impl Simulation {
         r
     }
 
+    /// Solves `K_T dx = r` (`dx = 0` on fixed DOFs) with the current linearisation.
+    fn newton_direction(&mut self, r: &[f64], relative: f64, direct: bool, cg_total: &mut CgInfo, setup: &mut f64) -> Result<Vec<f64>, SimulationError> {
+        let mut dx = vec![0.0; r.len()];
+        if direct {
+            let trip = self.system_triplets(0.0, 1.0, 1.0);
+            let solver = DirectSolver::new(r.len(), &trip, &self.constraints.fixed)?;
+            let mut apply = |p: &[f64], q: &mut [f64]| self.apply_system(0.0, 1.0, 1.0, p, q);
+            solver.solve(&mut apply, r, &mut dx, &self.constraints.fixed);
+        } else {
+            // Neo-Hookean: inexact Newton, CG to the forcing tolerance
+            // η_k = min(0.1, ‖r_k‖/‖r_0‖) (never below the solver tolerance); η_k → 0 like
+            // ‖r_k‖ keeps the quadratic convergence. Corotational (a linearly convergent
+            // fixed-tangent iteration) solves to the solver tolerance.
+            let saved = self.solver.tolerance;
+            if self.law == Law::NeoHookean {
+                self.solver.tolerance = saved.max(0.1f64.min(relative));
+            }
+            let (cg, s) = self.run_cg(0.0, 1.0, 1.0, r, &mut dx, None);
+            self.solver.tolerance = saved;
+            *setup += s;
+            cg_total.iterations += cg.iterations;
+            cg_total.relative_residual = cg.relative_residual;
+            cg_total.converged = cg.converged;
+        }
+        Ok(dx)
+    }
+
     /// Newton's method for the static equilibrium of a nonlinear law (see the module
     /// docs). `direct` solves each Newton system by sparse Cholesky instead of CG.
     pub(super) fn solve_static_newton(&mut self, mut monitor: Option<&mut dyn FnMut(usize, &[f64])>, direct: bool) -> Result<StaticInfo, SimulationError> {
@@ -400,8 +441,15 @@ impl Simulation {
         let mut reference = fnorm;
         let mut rn = 0.0;
         let mut newton_iterations = 0;
+        // Neo-Hookean: projected tangent far from the solution, the exact Hessian once the
+        // residual is small (quadratic convergence), falling back to the projected one when
+        // the exact step is not a descent direction. Not with a multilevel hierarchy rebuilt
+        // from the tangent (its coarse Cholesky needs a definite matrix).
+        let exact_allowed = self.law == Law::NeoHookean
+            && !(matches!(self.solver.basis, Basis::Bpx | Basis::Multigrid) && self.tangent_preconditioner == TangentPreconditioner::Rebuild);
+        let mut exact = false;
         for it in 0..=params.max_iterations {
-            self.linearize(&x);
+            self.linearize_with(&x, !exact);
             let lin = self.lin.as_ref().expect("just linearised");
             if !lin.energy.is_finite() || lin.force.iter().any(|v| !v.is_finite()) {
                 return Err(SimulationError::Diverged { iterations: cg_total.iterations });
@@ -424,19 +472,17 @@ impl Simulation {
                 break;
             }
             newton_iterations = it + 1;
+            if exact_allowed && !exact && rn <= EXACT_TANGENT_BELOW * reference {
+                exact = true;
+                self.linearize_with(&x, false);
+            }
             // Solve K_T dx = r, dx = 0 on fixed DOFs.
-            let mut dx = vec![0.0; x.len()];
-            if direct {
-                let trip = self.system_triplets(0.0, 1.0, 1.0);
-                let solver = DirectSolver::new(x.len(), &trip, &self.constraints.fixed)?;
-                let mut apply = |p: &[f64], q: &mut [f64]| self.apply_system(0.0, 1.0, 1.0, p, q);
-                solver.solve(&mut apply, &r, &mut dx, &self.constraints.fixed);
-            } else {
-                let (cg, s) = self.run_cg(0.0, 1.0, 1.0, &r, &mut dx, None);
-                setup += s;
-                cg_total.iterations += cg.iterations;
-                cg_total.relative_residual = cg.relative_residual;
-                cg_total.converged = cg.converged;
+            let mut dx = self.newton_direction(&r, rn / reference, direct, &mut cg_total, &mut setup)?;
+            if exact && !(crate::solver::cg::dot(&r, &dx) > 0.0) {
+                // Not a descent direction: back to the projected tangent for good.
+                exact = false;
+                self.linearize_with(&x, true);
+                dx = self.newton_direction(&r, rn / reference, direct, &mut cg_total, &mut setup)?;
             }
             if dx.iter().any(|v| !v.is_finite()) {
                 return Err(SimulationError::Diverged { iterations: cg_total.iterations });
