@@ -4,7 +4,8 @@ Three nouns:
 
 * :class:`Body` -- the octree of the volume inside a closed surface (or a box), with
   fill ratios, the level hierarchy and the embedded surface.
-* :class:`Material` -- isotropic linear elasticity (E, nu, rho) with Rayleigh damping.
+* :class:`Material` -- isotropic elasticity (E, nu, rho) with Rayleigh damping; the law
+  (``"linear"``, ``"corotational"``, ``"neo_hookean"``) is chosen on the simulation.
 * :class:`Simulation` -- a body and a material with constraints, loads and springs;
   static solves and implicit Euler steps; numpy in and out (float64 arrays of shape (n, 3)).
 
@@ -14,6 +15,7 @@ series, ``octoflex.shapes`` for built-in bodies and ``octoflex.scene`` for scene
 
 from ._core import (
     BASES,
+    LAWS,
     Body,
     Material,
     Simulation,
@@ -37,6 +39,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "BASES",
+    "LAWS",
     "Body",
     "Material",
     "Simulation",

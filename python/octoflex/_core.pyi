@@ -12,6 +12,7 @@ BoolArray = npt.NDArray[np.bool_]
 Vec3 = Sequence[float]
 
 BASES: list[str]
+LAWS: list[str]
 
 class Body:
     @staticmethod
@@ -92,10 +93,19 @@ class Simulation:
         tolerance: float = 1e-8,
         max_iterations: int = 1000,
         gravity: Vec3 | None = None,
+        law: str = "linear",
     ) -> None: ...
     @property
     def body(self) -> Body: ...
     material: Material
+    law: str
+    """Constitutive law: "linear", "corotational" or "neo_hookean"."""
+    tangent_preconditioner: str
+    """BPX / multigrid with a nonlinear law: "reuse" (linear hierarchy) or "rebuild"."""
+    def set_newton(self, tolerance: float = 1e-6, max_iterations: int = 100, line_search: bool = True) -> None: ...
+    def elastic_force(self) -> FloatArray:
+        """Elastic nodal forces of the current law, (n, 3)."""
+    def inverted_cells(self) -> int: ...
     basis: str
     tolerance: float
     max_iterations: int

@@ -16,6 +16,7 @@ Example::
     density = 1000              # kg/m^3
     rayleigh_stiffness = 0.0    # s
     rayleigh_mass = 0.0         # 1/s
+    law = "linear"              # linear | corotational | neo_hookean (large deformations)
 
     [[fixed]]                   # every node inside the closed box
     lo = [-1, -1, -1]
@@ -32,7 +33,8 @@ Example::
     stiffness = 1000            # N/m
 
     [solver]
-    basis = "hierarchical"      # nodal | jacobi | hierarchical
+    basis = "hierarchical"      # nodal | jacobi | hierarchical | bpx | multigrid
+    # tangent_preconditioner = "reuse"   # bpx/multigrid with a nonlinear law: reuse | rebuild
     tolerance = 1e-8
     max_iterations = 1000
 
@@ -62,11 +64,11 @@ from .errors import InputError
 
 _TOP = {"body", "material", "fixed", "force", "spring", "solver", "run", "probe", "gravity", "name"}
 _BODY = {"mesh", "box", "max_level", "root", "margin", "fill_threshold", "samples_per_cell"}
-_MATERIAL = {"young", "poisson", "density", "rayleigh_stiffness", "rayleigh_mass"}
+_MATERIAL = {"young", "poisson", "density", "rayleigh_stiffness", "rayleigh_mass", "law"}
 _FIXED = {"lo", "hi", "axes", "displacement"}
 _FORCE = {"point", "force"}
 _SPRING = {"point", "target", "stiffness"}
-_SOLVER = {"basis", "tolerance", "max_iterations"}
+_SOLVER = {"basis", "tolerance", "max_iterations", "tangent_preconditioner"}
 _RUN = {"mode", "dt", "steps", "output_every"}
 _PROBE = {"name", "point"}
 
@@ -151,11 +153,15 @@ class Scene:
     def build(self, body: Body | None = None) -> Simulation:
         d = self.data
         body = body or self.build_body()
-        mat = Material(**d.get("material", {}))
+        material = dict(d.get("material", {}))
+        law = material.pop("law", "linear")
+        mat = Material(**material)
         solver = d.get("solver", {})
         sim = Simulation(body, mat, basis=solver.get("basis", "hierarchical"),
                          tolerance=float(solver.get("tolerance", 1e-8)),
-                         max_iterations=int(solver.get("max_iterations", 1000)))
+                         max_iterations=int(solver.get("max_iterations", 1000)), law=law)
+        if "tangent_preconditioner" in solver:
+            sim.tangent_preconditioner = solver["tangent_preconditioner"]
         if "gravity" in d:
             sim.gravity = _vec3(d["gravity"], "gravity")
         for i, fx in enumerate(d.get("fixed", [])):
@@ -201,7 +207,13 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
     if "max_level" in d["body"]:
         _number(d["body"]["max_level"], "body.max_level", integer=True, nonneg=True)
     _check_keys(d.get("material", {}), _MATERIAL, "material")
+    from . import LAWS
+
     for k, v in d.get("material", {}).items():
+        if k == "law":
+            if v not in LAWS:
+                raise InputError(f"material.law must be one of {list(LAWS)}, got {v!r}")
+            continue
         _number(v, f"material.{k}")
     for i, t in enumerate(d.get("fixed", [])):
         _check_keys(t, _FIXED, f"fixed[{i}]")
@@ -218,6 +230,8 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
 
     if "basis" in solver and solver["basis"] not in BASES:
         raise InputError(f"solver.basis must be one of {list(BASES)}, got {solver['basis']!r}")
+    if "tangent_preconditioner" in solver and solver["tangent_preconditioner"] not in ("reuse", "rebuild"):
+        raise InputError(f"solver.tangent_preconditioner must be 'reuse' or 'rebuild', got {solver['tangent_preconditioner']!r}")
     if "tolerance" in solver:
         _number(solver["tolerance"], "solver.tolerance", nonneg=True)
     if "max_iterations" in solver:

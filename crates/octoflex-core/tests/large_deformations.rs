@@ -210,8 +210,12 @@ fn soft_cantilever_past_45_degrees_keeps_length_and_volume_with_corotational() {
     sim.set_law(Law::Corotational);
     // Load in increments (Newton from the previous equilibrium).
     let steps: usize = std::env::var("COROT_STEPS").map(|s| s.parse().unwrap()).unwrap_or(8);
-    if std::env::var("COROT_NOLS").is_ok() {
-        sim.set_newton_params(NewtonParams { line_search: false, ..sim.newton_params() }).unwrap();
+    // The corotational tangent holds R fixed, so its Newton iterations converge linearly:
+    // a 1e-4 relative residual is plenty for 2 % length/volume measurements.
+    sim.set_newton_params(NewtonParams { tolerance: 1e-4, max_iterations: 200, line_search: std::env::var("COROT_NOLS").is_err() }).unwrap();
+    sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 1e-6, max_iterations: 500 }).unwrap();
+    if std::env::var("COROT_REBUILD").is_ok() {
+        sim.set_tangent_preconditioner(TangentPreconditioner::Rebuild);
     }
     let mut newton = 0;
     let t0 = std::time::Instant::now();

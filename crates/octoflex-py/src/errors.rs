@@ -47,6 +47,7 @@ pub fn py_err(py: Python<'_>, e: CoreError) -> PyErr {
         CoreError::Body(b) => ("InputError", b.to_string()),
         CoreError::Material(m) => ("MaterialError", m.to_string()),
         CoreError::Simulation(s @ core::SimulationError::NoConvergence { .. }) => ("ConvergenceError", s.to_string()),
+        CoreError::Simulation(s @ core::SimulationError::NewtonNoConvergence { .. }) => ("ConvergenceError", s.to_string()),
         CoreError::Simulation(s @ core::SimulationError::Diverged { .. }) => ("DivergenceError", s.to_string()),
         CoreError::Simulation(s @ core::SimulationError::Direct(_)) => ("SingularSystemError", s.to_string()),
         CoreError::Simulation(s) => ("InputError", s.to_string()),

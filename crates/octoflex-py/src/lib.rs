@@ -352,14 +352,18 @@ fn cg_dict<'py>(py: Python<'py>, cg: &core::CgInfo, wall: f64) -> PyResult<Bound
 fn static_dict<'py>(py: Python<'py>, info: &core::StaticInfo) -> PyResult<Bound<'py, PyDict>> {
     let d = cg_dict(py, &info.cg, info.wall_time)?;
     d.set_item("preconditioner_setup", info.preconditioner_setup)?;
+    d.set_item("newton_iterations", info.newton_iterations)?;
+    d.set_item("newton_residuals", info.newton_residuals.clone())?;
+    d.set_item("inverted_cells", info.inverted_cells)?;
     Ok(d)
 }
 
 #[pymethods]
 impl Simulation {
     #[new]
-    #[pyo3(signature = (body, material, basis="hierarchical", tolerance=1e-8, max_iterations=1000, gravity=None))]
-    fn new(py: Python<'_>, body: &Body, material: &Material, basis: &str, tolerance: f64, max_iterations: usize, gravity: Option<Vec<f64>>) -> PyResult<Self> {
+    #[pyo3(signature = (body, material, basis="hierarchical", tolerance=1e-8, max_iterations=1000, gravity=None, law="linear"))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(py: Python<'_>, body: &Body, material: &Material, basis: &str, tolerance: f64, max_iterations: usize, gravity: Option<Vec<f64>>, law: &str) -> PyResult<Self> {
         let b = body.inner.clone();
         let m = material.inner;
         let mut inner = guard(py, || Ok(py.detach(|| core::Simulation::new(b, m))?))?;
@@ -368,6 +372,7 @@ impl Simulation {
             if let Some(g) = gravity {
                 inner.set_gravity(vec3(&g, "gravity")?)?;
             }
+            inner.set_law(parse_law(law)?);
             Ok(())
         })?;
         Ok(Self { inner })
@@ -387,6 +392,53 @@ impl Simulation {
     #[setter]
     fn set_material(&mut self, py: Python<'_>, m: &Material) -> PyResult<()> {
         guard(py, || Ok(self.inner.set_material(m.inner)?))
+    }
+
+    /// Constitutive law: "linear", "corotational" or "neo_hookean".
+    #[getter]
+    fn law(&self) -> &'static str {
+        self.inner.law().name()
+    }
+    #[setter]
+    fn set_law(&mut self, py: Python<'_>, law: &str) -> PyResult<()> {
+        guard(py, || {
+            self.inner.set_law(parse_law(law)?);
+            Ok(())
+        })
+    }
+
+    /// How BPX / multigrid follow a nonlinear law's tangent: "reuse" (the hierarchy of
+    /// the linear system, built once) or "rebuild" (from the tangent at every
+    /// linearisation).
+    #[getter]
+    fn tangent_preconditioner(&self) -> &'static str {
+        self.inner.tangent_preconditioner().name()
+    }
+    #[setter]
+    fn set_tangent_preconditioner(&mut self, py: Python<'_>, mode: &str) -> PyResult<()> {
+        guard(py, || {
+            let m = core::TangentPreconditioner::parse(mode)
+                .ok_or_else(|| CoreError::Input(format!("unknown tangent_preconditioner {mode:?}: use one of {:?}", core::TangentPreconditioner::NAMES)))?;
+            self.inner.set_tangent_preconditioner(m);
+            Ok(())
+        })
+    }
+
+    /// Newton settings of nonlinear static solves: relative residual target, iteration
+    /// limit, backtracking line search.
+    #[pyo3(signature = (tolerance=1e-6, max_iterations=100, line_search=true))]
+    fn set_newton(&mut self, py: Python<'_>, tolerance: f64, max_iterations: usize, line_search: bool) -> PyResult<()> {
+        guard(py, || Ok(self.inner.set_newton_params(core::NewtonParams { tolerance, max_iterations, line_search })?))
+    }
+
+    /// Elastic nodal forces of the current law at the current displacement, (n, 3).
+    fn elastic_force<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        flat_to_array2(py, &self.inner.elastic_force())
+    }
+
+    /// Cells with `det F <= 0` at the current displacement.
+    fn inverted_cells(&self) -> usize {
+        self.inner.inverted_cells()
     }
 
     /// Basis / preconditioner name: "nodal", "jacobi" or "hierarchical".
@@ -659,6 +711,7 @@ impl Simulation {
         d.set_item("wall_time", info.wall_time)?;
         d.set_item("time", info.time)?;
         d.set_item("preconditioner_setup", info.preconditioner_setup)?;
+        d.set_item("inverted_cells", info.inverted_cells)?;
         Ok(d)
     }
 
@@ -736,6 +789,10 @@ impl Simulation {
     }
 }
 
+fn parse_law(s: &str) -> Result<core::Law, CoreError> {
+    core::Law::parse(s).ok_or_else(|| CoreError::Input(format!("unknown law {s:?}: use one of {:?}", core::Law::NAMES)))
+}
+
 fn parse_basis(s: &str) -> Result<core::Basis, CoreError> {
     core::Basis::parse(s).ok_or_else(|| CoreError::Input(format!("unknown basis {s:?}: use one of {:?}", core::Basis::NAMES)))
 }
@@ -798,5 +855,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(nodal_to_hierarchical, m)?)?;
     m.add_function(wrap_pyfunction!(_provoke_internal_error, m)?)?;
     m.add("BASES", core::Basis::NAMES.to_vec())?;
+    m.add("LAWS", core::Law::NAMES.to_vec())?;
     Ok(())
 }
