@@ -448,6 +448,7 @@ impl Simulation {
         let exact_allowed = self.law == Law::NeoHookean
             && !(matches!(self.solver.basis, Basis::Bpx | Basis::Multigrid) && self.tangent_preconditioner == TangentPreconditioner::Rebuild);
         let mut exact = false;
+        let (mut best_residual, mut stalled, mut growth) = (f64::INFINITY, 0, 2.0);
         for it in 0..=params.max_iterations {
             self.linearize_with(&x, !exact);
             let lin = self.lin.as_ref().expect("just linearised");
@@ -487,26 +488,42 @@ impl Simulation {
             if dx.iter().any(|v| !v.is_finite()) {
                 return Err(SimulationError::Diverged { iterations: cg_total.iterations });
             }
-            // Backtracking line search.
+            // Line search. Neo-Hookean: backtracking (Armijo) on the total potential
+            // `E(x) + ½ xᵀK_s x − fᵀx`. Corotational: the fixed-rotation tangent is not the
+            // derivative of the force and neither the potential nor ‖r‖ decreases
+            // monotonically along its steps (a monotone merit rejects good full steps and
+            // slowed the cantilever ten-fold), so the full step is kept unless it makes the
+            // residual non-finite or more than twice as large (a safeguard against blow-up),
+            // and turns monotone once the iteration stalls.
+            // Once the residual stops improving (3 iterations above the best one), the
+            // corotational safeguard turns monotone (‖r‖ must decrease) for good.
+            if rn < best_residual {
+                best_residual = rn;
+                stalled = 0;
+            } else {
+                stalled += 1;
+            }
+            if stalled >= 3 {
+                growth = 1.0;
+            }
             let mut alpha = 1.0;
             let slope = -crate::solver::cg::dot(&r, &dx);
             let merit0 = if self.law == Law::NeoHookean { self.potential(energy, &x, &f) } else { rn };
-            let min_alpha = if self.law == Law::NeoHookean { 1.0 / 1024.0 } else { 1.0 / 64.0 };
             let mut xt = x.clone();
             loop {
                 for i in 0..x.len() {
                     xt[i] = x[i] + alpha * dx[i];
                 }
-                if !params.line_search || alpha <= min_alpha {
+                if !params.line_search || alpha <= 1.0 / 1024.0 {
                     break;
                 }
                 let e = evaluate(&self.body, &self.material, &self.ops, self.law, &xt, false);
                 let ok = if self.law == Law::NeoHookean {
                     let m = self.potential(e.energy, &xt, &f);
-                    m.is_finite() && m <= merit0 + 1e-4 * alpha * slope
+                    m.is_finite() && m <= merit0 + 1e-4 * alpha * slope.min(0.0)
                 } else {
                     let m = norm(&self.residual_from(&f, &e.force, &xt));
-                    m.is_finite() && m <= (1.0 - 1e-4 * alpha) * merit0
+                    m.is_finite() && m <= growth * merit0
                 };
                 if ok {
                     break;
