@@ -448,7 +448,6 @@ impl Simulation {
         let exact_allowed = self.law == Law::NeoHookean
             && !(matches!(self.solver.basis, Basis::Bpx | Basis::Multigrid) && self.tangent_preconditioner == TangentPreconditioner::Rebuild);
         let mut exact = false;
-        let (mut best_residual, mut stalled, mut growth) = (f64::INFINITY, 0, 2.0);
         for it in 0..=params.max_iterations {
             self.linearize_with(&x, !exact);
             let lin = self.lin.as_ref().expect("just linearised");
@@ -489,23 +488,11 @@ impl Simulation {
                 return Err(SimulationError::Diverged { iterations: cg_total.iterations });
             }
             // Line search. Neo-Hookean: backtracking (Armijo) on the total potential
-            // `E(x) + ½ xᵀK_s x − fᵀx`. Corotational: the fixed-rotation tangent is not the
-            // derivative of the force and neither the potential nor ‖r‖ decreases
-            // monotonically along its steps (a monotone merit rejects good full steps and
-            // slowed the cantilever ten-fold), so the full step is kept unless it makes the
-            // residual non-finite or more than twice as large (a safeguard against blow-up),
-            // and turns monotone once the iteration stalls.
-            // Once the residual stops improving (3 iterations above the best one), the
-            // corotational safeguard turns monotone (‖r‖ must decrease) for good.
-            if rn < best_residual {
-                best_residual = rn;
-                stalled = 0;
-            } else {
-                stalled += 1;
-            }
-            if stalled >= 3 {
-                growth = 1.0;
-            }
+            // `E(x) + ½ xᵀK_s x − fᵀx`. Corotational: backtracking until ‖r‖ decreases.
+            // (Measured on the 45° cantilever: full steps without a safeguard converge
+            // faster at small loads but diverge near the full load; a merit on the
+            // corotational potential, whose gradient f_int is only up to O(strain²), fails
+            // too; the monotone residual is slow but the only robust choice found.)
             let mut alpha = 1.0;
             let slope = -crate::solver::cg::dot(&r, &dx);
             let merit0 = if self.law == Law::NeoHookean { self.potential(energy, &x, &f) } else { rn };
@@ -523,7 +510,7 @@ impl Simulation {
                     m.is_finite() && m <= merit0 + 1e-4 * alpha * slope.min(0.0)
                 } else {
                     let m = norm(&self.residual_from(&f, &e.force, &xt));
-                    m.is_finite() && m <= growth * merit0
+                    m.is_finite() && m <= (1.0 - 1e-4 * alpha) * merit0
                 };
                 if ok {
                     break;
