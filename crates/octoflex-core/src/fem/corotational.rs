@@ -185,6 +185,123 @@ pub fn rotated_block(k1: &ElementMatrix, r: &[f64; 9], a: usize, b: usize, w: f6
     o
 }
 
+/// Consistent tangent of the corotational force, symmetrised and projected to positive
+/// semi-definite, in the global frame: `R⊗ Π(sym(w K1 + C)) R⊗ᵀ` with
+///
+/// ```text
+/// C = (w K1 Y − F̃) A⁻¹ L,    A = tr(S) I − S,  S = Rᵀ F,
+/// Y = [[y_a]×]_a,  y_a = Rᵀ(x_a − x_0),   F̃ = [[f̃_a]×]_a,  f̃ = w K1 d,
+/// L = [[n_1]×, …, [n_8]×],  n_a = ξ_a / (4h),
+/// ```
+///
+/// from `δR = R [ω]×`, `A ω = Σ_a n_a × (Rᵀ δx_a)` (the skew part of `Rᵀ δF`), so
+/// `δf̃ = w K1 (Rᵀδx) + w K1 Y ω − F̃ ω`. `C` is the change of the rotation that
+/// `R K Rᵀ` ignores; without it Newton on the static problem converges only linearly and
+/// stalls at large rotations. `C` is not symmetric (the corotational force is the
+/// gradient of `½ dᵀK d` only up to O(strain²)); its symmetric part is used, optionally
+/// projected (negative eigenvalues clamped). Stressed elements have negative
+/// eigenvalues in their rotation modes that cancel in the assembled matrix of a stable
+/// equilibrium, so the projection removes exactly the part Newton needs: the solver
+/// uses the unprojected matrix and falls back to `R K Rᵀ` when it is not definite.
+pub fn consistent_tangent(k1: &ElementMatrix, u: &[f64; 24], h: f64, w: f64, project: bool) -> ElementMatrix {
+    let (kl, r) = consistent_tangent_local(k1, u, h, w);
+    let mut kl = 0.5 * (kl + kl.transpose());
+    if !project {
+        return to_global(&kl, &r);
+    }
+    let eig = kl.symmetric_eigen();
+    if eig.eigenvalues.iter().any(|&l| l < 0.0) {
+        let mut v = eig.eigenvectors;
+        for k in 0..24 {
+            let l = eig.eigenvalues[k].max(0.0);
+            for i in 0..24 {
+                v[(i, k)] *= l.sqrt();
+            }
+        }
+        kl = v * v.transpose();
+    }
+    to_global(&kl, &r)
+}
+
+/// `R⊗ K R⊗ᵀ` of a local element matrix.
+pub fn to_global(kl: &ElementMatrix, r: &[f64; 9]) -> ElementMatrix {
+    let mut out = ElementMatrix::zeros();
+    for a in 0..8 {
+        for b in 0..8 {
+            let blk = rotated_block(kl, r, a, b, 1.0);
+            for p in 0..3 {
+                for q in 0..3 {
+                    out[(3 * a + p, 3 * b + q)] = blk[3 * p + q];
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The exact (non-symmetric) local Jacobian `w K1 + C` and the rotation.
+pub fn consistent_tangent_local(k1: &ElementMatrix, u: &[f64; 24], h: f64, w: f64) -> (ElementMatrix, [f64; 9]) {
+    let f = centre_gradient(u, h);
+    let rm = polar_rotation(&f);
+    let r = to_rows(&rm);
+    let s = rm.transpose() * f;
+    let s = 0.5 * (s + s.transpose());
+    let a = Matrix3::identity() * s.trace() - s;
+    let Some(a_inv) = a.try_inverse() else {
+        return (w * k1, r);
+    };
+    // Local positions y, local displacement d, local force f̃ = w K1 d.
+    let mut y = [0.0; 24];
+    let mut d = [0.0; 24];
+    for n in 1..8 {
+        let rest = [h * ((n & 1) as f64), h * (((n >> 1) & 1) as f64), h * (((n >> 2) & 1) as f64)];
+        let dx = [rest[0] + u[3 * n] - u[0], rest[1] + u[3 * n + 1] - u[1], rest[2] + u[3 * n + 2] - u[2]];
+        let l = rot_t(&r, dx);
+        for c in 0..3 {
+            y[3 * n + c] = l[c];
+            d[3 * n + c] = l[c] - rest[c];
+        }
+    }
+    let dv = nalgebra::SVector::<f64, 24>::from_column_slice(&d);
+    let ft = w * (k1 * dv);
+    let cross = |v: [f64; 3]| Matrix3::new(0.0, -v[2], v[1], v[2], 0.0, -v[0], -v[1], v[0], 0.0);
+    let mut ymat = nalgebra::SMatrix::<f64, 24, 3>::zeros();
+    let mut fmat = nalgebra::SMatrix::<f64, 24, 3>::zeros();
+    let mut lmat = nalgebra::SMatrix::<f64, 3, 24>::zeros();
+    let s4 = 1.0 / (4.0 * h);
+    for n in 0..8 {
+        let yc = cross([y[3 * n], y[3 * n + 1], y[3 * n + 2]]);
+        let fc = cross([ft[3 * n], ft[3 * n + 1], ft[3 * n + 2]]);
+        let nc = cross([node_sign(n, 0) * s4, node_sign(n, 1) * s4, node_sign(n, 2) * s4]);
+        for p in 0..3 {
+            for q in 0..3 {
+                ymat[(3 * n + p, q)] = yc[(p, q)];
+                fmat[(3 * n + p, q)] = fc[(p, q)];
+                lmat[(p, 3 * n + q)] = nc[(p, q)];
+            }
+        }
+    }
+    let umat = w * (k1 * ymat) - fmat;
+    let c = umat * (a_inv * lmat);
+    (w * k1 + c, r)
+}
+
+/// `R⊗ (w K1) R⊗ᵀ` as a dense element matrix.
+pub fn rotated_matrix(k1: &ElementMatrix, r: &[f64; 9], w: f64) -> ElementMatrix {
+    let mut out = ElementMatrix::zeros();
+    for a in 0..8 {
+        for b in 0..8 {
+            let blk = rotated_block(k1, r, a, b, w);
+            for p in 0..3 {
+                for q in 0..3 {
+                    out[(3 * a + p, 3 * b + q)] = blk[3 * p + q];
+                }
+            }
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -205,6 +322,46 @@ mod tests {
         }
         let r = polar_rotation(&Matrix3::zeros());
         assert!(r.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn consistent_tangent_matches_finite_differences_where_symmetric() {
+        // Compare the symmetrised exact Jacobian with finite differences of the force: the
+        // symmetric part of the FD Jacobian must match (before projection, so use a state
+        // where the tangent is definite apart from the rigid modes).
+        let k1 = unit_stiffness(1.0, 1.0);
+        let h = 1.0;
+        let q = Rotation3::from_axis_angle(&Unit::new_normalize(Vector3::new(0.3, -0.5, 0.8)), 0.9).into_inner();
+        let mut u = [0.0; 24];
+        for a in 0..8 {
+            let x = Vector3::new((a & 1) as f64, ((a >> 1) & 1) as f64, ((a >> 2) & 1) as f64);
+            let y = q * (x + 0.05 * Vector3::new((a as f64 * 1.7).sin(), (a as f64 * 2.3).cos(), (a as f64 * 0.7).sin()));
+            for c in 0..3 {
+                u[3 * a + c] = y[c] - x[c];
+            }
+        }
+        let kt = consistent_tangent(&k1, &u, h, 1.0, false);
+        let eps = 1e-6;
+        let mut fd = ElementMatrix::zeros();
+        for j in 0..24 {
+            let (mut up, mut um) = (u, u);
+            up[j] += eps;
+            um[j] -= eps;
+            let (_, fp, _) = element(&k1, &up, h, 1.0);
+            let (_, fm, _) = element(&k1, &um, h, 1.0);
+            for i in 0..24 {
+                fd[(i, j)] = (fp[i] - fm[i]) / (2.0 * eps);
+            }
+        }
+        let (kl, r) = consistent_tangent_local(&k1, &u, h, 1.0);
+        let full = to_global(&kl, &r);
+        let err_full = (full - fd).norm() / fd.norm();
+        assert!(err_full < 1e-6, "exact Jacobian vs FD: {err_full}");
+        let fd_sym = 0.5 * (fd + fd.transpose());
+        let err = (kt - fd_sym).norm() / fd_sym.norm();
+        let plain = (rotated_matrix(&k1, &to_rows(&polar_rotation(&centre_gradient(&u, h))), 1.0) - fd_sym).norm() / fd_sym.norm();
+        assert!(err < 1e-6, "consistent tangent vs FD: {err} (R K R^T alone: {plain})");
+        assert!(plain > 10.0 * err);
     }
 
     #[test]

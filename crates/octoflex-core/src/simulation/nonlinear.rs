@@ -95,6 +95,9 @@ pub(super) struct Linearization {
     pub inverted: usize,
     /// Bumped at every linearisation (keys rebuilt preconditioners).
     pub version: u64,
+    /// Corotational with the consistent tangent: `tangent` (assembled) is the operator,
+    /// not the rotations.
+    pub matrix_tangent: bool,
 }
 
 /// Gathers the 24 nodal values of a cell.
@@ -117,6 +120,7 @@ struct CellEval {
     tangent: Option<Box<ElementMatrix>>,
 }
 
+
 /// Relative residual below which Newton uses the exact Neo-Hookean Hessian.
 const EXACT_TANGENT_BELOW: f64 = 1e-2;
 
@@ -129,7 +133,9 @@ pub(super) fn evaluate(body: &Body, material: &Material, ops: &Operators, law: L
     evaluate_with(body, material, ops, law, u, assemble, true)
 }
 
-/// As [`evaluate`]; `project` selects the projected (SPD) or exact Neo-Hookean tangent.
+/// As [`evaluate`]. `project = true`: the default tangents (projected Neo-Hookean,
+/// `R K Rᵀ` corotational); `false`: the exact ones (Neo-Hookean Hessian, symmetrised
+/// consistent corotational tangent, assembled when `assemble`), possibly indefinite.
 pub(super) fn evaluate_with(body: &Body, material: &Material, ops: &Operators, law: Law, u: &[f64], assemble: bool, project: bool) -> Linearization {
     let l = body.max_level();
     let h = body.cell_size(l);
@@ -156,7 +162,8 @@ pub(super) fn evaluate_with(body: &Body, material: &Material, ops: &Operators, l
                         let w = fill[c] * h;
                         let (rotation, force, energy) = corotational::element(&k1, &uc, h, w);
                         let inverted = corotational::centre_gradient(&uc, h).determinant() <= 0.0;
-                        CellEval { rotation, force, energy, inverted, tangent: None }
+                        let tangent = (assemble && !project).then(|| Box::new(corotational::consistent_tangent(&k1, &uc, h, w, false)));
+                        CellEval { rotation, force, energy, inverted, tangent }
                     }
                     Law::NeoHookean => {
                         let s = neo_hookean::element(&nh, &grads, &uc, h, fill[c], assemble, project);
@@ -200,7 +207,7 @@ pub(super) fn evaluate_with(body: &Body, material: &Material, ops: &Operators, l
         }
         start = end;
     }
-    Linearization { rotations, tangent, force, energy, inverted, version: 0 }
+    Linearization { rotations, tangent, force, energy, inverted, version: 0, matrix_tangent: law == Law::Corotational && !project && assemble }
 }
 
 fn norm(v: &[f64]) -> f64 {
@@ -266,7 +273,7 @@ impl Simulation {
     /// As [`linearize`](Self::linearize); `project = false` keeps the exact Neo-Hookean
     /// Hessian (possibly indefinite).
     fn linearize_with(&mut self, u: &[f64], project: bool) {
-        let assemble = self.needs_assembled_tangent();
+        let assemble = self.needs_assembled_tangent() || !project;
         let mut lin = evaluate_with(&self.body, &self.material, &self.ops, self.law, u, assemble, project);
         self.lin_version += 1;
         lin.version = self.lin_version;
@@ -314,7 +321,7 @@ impl Simulation {
     /// `y = c_m M x + c_k K_T x` with the current tangent (no springs).
     pub(super) fn apply_tangent_combined(&self, lin: &Linearization, cm: f64, ck: f64, x: &[f64], y: &mut [f64]) {
         match (&lin.tangent, self.law) {
-            (_, Law::Corotational) => self.matrix_free.apply_rotated(ck, cm, &lin.rotations, x, y),
+            (_, Law::Corotational) if !lin.matrix_tangent => self.matrix_free.apply_rotated(ck, cm, &lin.rotations, x, y),
             (Some(t), _) => {
                 if cm != 0.0 {
                     self.ops.stiffness.apply_combined(&[(ck, t), (cm, &self.ops.mass)], x, y)
@@ -442,12 +449,14 @@ impl Simulation {
         let mut rn = 0.0;
         let mut newton_iterations = 0;
         // Neo-Hookean: projected tangent far from the solution, the exact Hessian once the
-        // residual is small (quadratic convergence), falling back to the projected one when
-        // the exact step is not a descent direction. Not with a multilevel hierarchy rebuilt
-        // from the tangent (its coarse Cholesky needs a definite matrix).
-        let exact_allowed = self.law == Law::NeoHookean
-            && !(matches!(self.solver.basis, Basis::Bpx | Basis::Multigrid) && self.tangent_preconditioner == TangentPreconditioner::Rebuild);
+        // residual is small (quadratic convergence). Corotational: the symmetrised
+        // consistent tangent from the start (`R K Rᵀ` alone converges linearly and stalls at
+        // large rotations). Both fall back to the default tangent for good when the exact
+        // step is not a descent direction. Not with a multilevel hierarchy rebuilt from the
+        // tangent (its coarse Cholesky needs a definite matrix).
+        let exact_allowed = !(matches!(self.solver.basis, Basis::Bpx | Basis::Multigrid) && self.tangent_preconditioner == TangentPreconditioner::Rebuild);
         let mut exact = false;
+        let mut exact_failed = false;
         for it in 0..=params.max_iterations {
             self.linearize_with(&x, !exact);
             let lin = self.lin.as_ref().expect("just linearised");
@@ -472,7 +481,8 @@ impl Simulation {
                 break;
             }
             newton_iterations = it + 1;
-            if exact_allowed && !exact && rn <= EXACT_TANGENT_BELOW * reference {
+            let switch_below = if self.law == Law::NeoHookean { EXACT_TANGENT_BELOW } else { f64::INFINITY };
+            if exact_allowed && !exact && !exact_failed && rn <= switch_below * reference {
                 exact = true;
                 self.linearize_with(&x, false);
             }
@@ -481,6 +491,7 @@ impl Simulation {
             if exact && !(crate::solver::cg::dot(&r, &dx) > 0.0) {
                 // Not a descent direction: back to the projected tangent for good.
                 exact = false;
+                exact_failed = true;
                 self.linearize_with(&x, true);
                 dx = self.newton_direction(&r, rn / reference, direct, &mut cg_total, &mut setup)?;
             }
