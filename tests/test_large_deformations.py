@@ -29,7 +29,7 @@ def test_laws_are_listed_and_selectable():
 
 def test_bad_law_and_newton_settings_are_clear_errors():
     body = of.Body.box_([0, 0, 0], [1, 1, 1], max_level=2, root=([0, 0, 0], 1.0))
-    with pytest.raises(of.InputError, match="unknown law 'hyper'.*corotational"):
+    with pytest.raises(of.InputError, match='unknown law "hyper".*corotational'):
         of.Simulation(body, of.Material(), law="hyper")
     sim = of.Simulation(body, of.Material())
     with pytest.raises(of.InputError, match="unknown law"):
