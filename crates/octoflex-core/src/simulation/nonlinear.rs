@@ -47,6 +47,13 @@ pub enum TangentPreconditioner {
     Rebuild,
     /// Keep the hierarchy of the linear (unrotated) system as the preconditioner.
     Reuse,
+    /// Multigrid: the linear hierarchy for the coarse levels and its smoother, but the
+    /// fine level of the V-cycle applies the current tangent (matrix-free, rotated).
+    Hybrid,
+    /// Rebuild from the current tangent only when a step's CG needs more than twice the
+    /// iterations (+2) of the first step after the last rebuild; in between the (slightly
+    /// old) hierarchy preconditions the current, matrix-free tangent.
+    Lagged,
 }
 
 impl TangentPreconditioner {
@@ -54,6 +61,8 @@ impl TangentPreconditioner {
         match s {
             "rebuild" => Some(Self::Rebuild),
             "reuse" => Some(Self::Reuse),
+            "hybrid" => Some(Self::Hybrid),
+            "lagged" => Some(Self::Lagged),
             _ => None,
         }
     }
@@ -61,9 +70,11 @@ impl TangentPreconditioner {
         match self {
             Self::Rebuild => "rebuild",
             Self::Reuse => "reuse",
+            Self::Hybrid => "hybrid",
+            Self::Lagged => "lagged",
         }
     }
-    pub const NAMES: &'static [&'static str] = &["rebuild", "reuse"];
+    pub const NAMES: &'static [&'static str] = &["rebuild", "reuse", "hybrid", "lagged"];
 }
 
 /// Newton settings of the nonlinear static solve.
@@ -236,6 +247,7 @@ impl Simulation {
     pub fn set_tangent_preconditioner(&mut self, mode: TangentPreconditioner) {
         self.tangent_preconditioner = mode;
         self.multilevel = None;
+        self.lag = None;
     }
 
     /// Newton settings of the nonlinear static solve.
@@ -251,6 +263,18 @@ impl Simulation {
         Ok(())
     }
 
+    /// `Lagged` bookkeeping after a step's CG: marks the hierarchy stale when the
+    /// iterations exceed twice (+2) those of the first solve after its build.
+    pub(super) fn note_lagged_iterations(&mut self, iterations: usize, rebuilt: bool) {
+        if !(self.nonlinear() && self.tangent_preconditioner == TangentPreconditioner::Lagged) {
+            return;
+        }
+        match (&mut self.lag, rebuilt) {
+            (Some(l), false) => l.1 = iterations > 2 * l.0 + 2,
+            _ => self.lag = Some((iterations, false)),
+        }
+    }
+
     pub(super) fn nonlinear(&self) -> bool {
         self.law != Law::Linear
     }
@@ -261,6 +285,7 @@ impl Simulation {
             || match self.solver.basis {
                 Basis::Jacobi => true,
                 Basis::Bpx | Basis::Multigrid => self.tangent_preconditioner == TangentPreconditioner::Rebuild,
+                // (`Lagged` assembles the tangent on demand, only when it rebuilds.)
                 _ => false,
             }
     }
@@ -454,7 +479,8 @@ impl Simulation {
         // large rotations). Both fall back to the default tangent for good when the exact
         // step is not a descent direction. Not with a multilevel hierarchy rebuilt from the
         // tangent (its coarse Cholesky needs a definite matrix).
-        let exact_allowed = !(matches!(self.solver.basis, Basis::Bpx | Basis::Multigrid) && self.tangent_preconditioner == TangentPreconditioner::Rebuild);
+        let exact_allowed = !(matches!(self.solver.basis, Basis::Bpx | Basis::Multigrid)
+            && matches!(self.tangent_preconditioner, TangentPreconditioner::Rebuild | TangentPreconditioner::Lagged));
         let mut exact = false;
         let mut exact_failed = false;
         for it in 0..=params.max_iterations {

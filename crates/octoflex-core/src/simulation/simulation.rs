@@ -139,6 +139,8 @@ pub struct Simulation {
     lin_version: u64,
     tangent_preconditioner: TangentPreconditioner,
     newton: NewtonParams,
+    /// `Lagged`: (CG iterations of the first solve after the last rebuild, stale).
+    lag: Option<(usize, bool)>,
 }
 
 /// A multilevel preconditioner built for one system matrix.
@@ -181,8 +183,10 @@ impl Simulation {
             law: Law::Linear,
             lin: None,
             lin_version: 0,
-            tangent_preconditioner: TangentPreconditioner::Reuse,
+            // The fastest at equal accuracy on the liver (see README "Large deformations").
+            tangent_preconditioner: TangentPreconditioner::Lagged,
             newton: NewtonParams::default(),
+            lag: None,
             body,
         })
     }
@@ -550,11 +554,16 @@ impl Simulation {
         }
         // A nonlinear law's tangent changes at every linearisation: rebuild (keyed on the
         // linearisation) or reuse the hierarchy of the linear system.
-        let rebuild = self.nonlinear() && self.tangent_preconditioner == TangentPreconditioner::Rebuild;
+        let mode = self.tangent_preconditioner;
+        let rebuild = self.nonlinear() && matches!(mode, TangentPreconditioner::Rebuild | TangentPreconditioner::Lagged);
         let version = if rebuild { self.lin.as_ref().map_or(0, |l| l.version) } else { 0 };
         let key = (cm.to_bits(), ck.to_bits(), cs.to_bits(), self.system_version ^ (version << 32), basis);
-        if self.multilevel.as_ref().is_some_and(|c| c.key == key) {
-            return 0.0;
+        if let Some(c) = self.multilevel.as_ref() {
+            let same_system = (c.key.0, c.key.1, c.key.2, c.key.4) == (key.0, key.1, key.2, key.4) && (c.key.3 & 0xffff_ffff) == (key.3 & 0xffff_ffff);
+            let lag_ok = self.nonlinear() && mode == TangentPreconditioner::Lagged && same_system && !self.lag.is_some_and(|l| l.1);
+            if c.key == key || lag_ok {
+                return 0.0;
+            }
         }
         let t0 = Instant::now();
         let a = if rebuild { self.system_matrix(cm, ck, cs) } else { self.system_matrix_of(&self.ops.stiffness.vals, cm, ck, cs) };
@@ -612,6 +621,7 @@ impl Simulation {
                         // The fine level of the V-cycle applies the operator the hierarchy
                         // was built from (the linear one when a nonlinear law reuses it).
                         let linear_fine = this.nonlinear() && this.tangent_preconditioner == TangentPreconditioner::Reuse;
+                        // (`Hybrid`: the linear hierarchy with the current fine operator.)
                         let fine = |p: &[f64], q: &mut [f64]| {
                             if linear_fine {
                                 this.matrix_free.apply_combined(ck, cm, p, q);
@@ -757,6 +767,7 @@ impl Simulation {
         let ck = dt * alpha + dt * dt;
         let cs = dt * dt;
         let (cg, setup) = self.run_cg(cm, ck, cs, &rhs, &mut dv, None);
+        self.note_lagged_iterations(cg.iterations, setup > 0.0);
         if dv.iter().any(|x| !x.is_finite()) || !cg.relative_residual.is_finite() {
             return Err(SimulationError::Diverged { iterations: cg.iterations });
         }
