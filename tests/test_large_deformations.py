@@ -22,9 +22,10 @@ def test_laws_are_listed_and_selectable():
     assert sim.law == "corotational"
     sim.law = "neo_hookean"
     assert sim.law == "neo_hookean"
-    assert sim.tangent_preconditioner == "reuse"
-    sim.tangent_preconditioner = "rebuild"
-    assert sim.tangent_preconditioner == "rebuild"
+    assert sim.tangent_preconditioner == "lagged"
+    for mode in ("reuse", "rebuild", "hybrid", "lagged"):
+        sim.tangent_preconditioner = mode
+        assert sim.tangent_preconditioner == mode
 
 
 def test_bad_law_and_newton_settings_are_clear_errors():

@@ -34,7 +34,7 @@ Example::
 
     [solver]
     basis = "hierarchical"      # nodal | jacobi | hierarchical | bpx | multigrid
-    # tangent_preconditioner = "reuse"   # bpx/multigrid with a nonlinear law: reuse | rebuild
+    # tangent_preconditioner = "lagged"  # bpx/multigrid, nonlinear law: lagged | reuse | rebuild | hybrid
     tolerance = 1e-8
     max_iterations = 1000
 
@@ -230,8 +230,9 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
 
     if "basis" in solver and solver["basis"] not in BASES:
         raise InputError(f"solver.basis must be one of {list(BASES)}, got {solver['basis']!r}")
-    if "tangent_preconditioner" in solver and solver["tangent_preconditioner"] not in ("reuse", "rebuild"):
-        raise InputError(f"solver.tangent_preconditioner must be 'reuse' or 'rebuild', got {solver['tangent_preconditioner']!r}")
+    modes = ("lagged", "reuse", "rebuild", "hybrid")
+    if "tangent_preconditioner" in solver and solver["tangent_preconditioner"] not in modes:
+        raise InputError(f"solver.tangent_preconditioner must be one of {list(modes)}, got {solver['tangent_preconditioner']!r}")
     if "tolerance" in solver:
         _number(solver["tolerance"], "solver.tolerance", nonneg=True)
     if "max_iterations" in solver:

@@ -407,9 +407,10 @@ impl Simulation {
         })
     }
 
-    /// How BPX / multigrid follow a nonlinear law's tangent: "reuse" (the hierarchy of
-    /// the linear system, built once) or "rebuild" (from the tangent at every
-    /// linearisation).
+    /// How BPX / multigrid follow a nonlinear law's tangent: "lagged" (rebuilt from the
+    /// tangent when CG needs twice the iterations of the last rebuild; default), "reuse"
+    /// (the linear hierarchy), "rebuild" (every linearisation), "hybrid" (linear hierarchy,
+    /// current fine operator).
     #[getter]
     fn tangent_preconditioner(&self) -> &'static str {
         self.inner.tangent_preconditioner().name()

@@ -12,7 +12,8 @@ length at the low-x end fixed, gravity, a 200 N/m spring pulling the high-x tip 
 and out; E = 3e4 Pa, nu = 0.45, rho = 1070, Rayleigh 0.01 s / 1 /s, dt = 10 ms. Both laws
 solve every step to the same relative CG residual (equal accuracy), multigrid basis; for
 corotational both ways of following the changing tangent are timed ("reuse" the linear
-hierarchy, "rebuild" it from the rotated tangent every step).
+hierarchy, "rebuild" it from the rotated tangent every step, "lagged" rebuild it only when
+CG needs more than twice the iterations of the first step after the last rebuild).
 """
 
 from __future__ import annotations
@@ -128,7 +129,7 @@ def cantilever(plot: str | None, quiet: bool) -> dict:
         ax.set_xlabel("x (m)")
         ax.set_ylabel("z (m)")
         ax.set_title("Soft 4:1 cantilever under gravity (mid-plane, Nmax 5)")
-        ax.legend(loc="lower left", fontsize=8)
+        ax.legend(loc="upper right", fontsize=8)
         fig.tight_layout()
         fig.savefig(plot, dpi=130)
         plt.close(fig)
@@ -164,7 +165,7 @@ def liver(levels, steps: int, tolerance: float, path: str, quiet: bool) -> list[
     for level in levels:
         body = of.Body.from_mesh(verts, tris, max_level=level)
         base = None
-        for law, mode in (("linear", "reuse"), ("corotational", "reuse"), ("corotational", "rebuild")):
+        for law, mode in (("linear", "reuse"), ("corotational", "reuse"), ("corotational", "rebuild"), ("corotational", "lagged")):
             sim = liver_simulation(body, law, tolerance, mode)
             sim.step(0.01)  # warm-up (builds the preconditioner)
             its, setup = [], 0.0
