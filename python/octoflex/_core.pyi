@@ -101,8 +101,9 @@ class Simulation:
     law: str
     """Constitutive law: "linear", "corotational" or "neo_hookean"."""
     tangent_preconditioner: str
-    """BPX / multigrid with a nonlinear law: "lagged" (default: rebuilt from the tangent when
-    CG slows down), "reuse" (linear hierarchy), "rebuild" (every step), "hybrid"."""
+    """BPX / multigrid with a nonlinear law: "rotated" (default: the linear hierarchy
+    conjugated by per-node rotations), "lagged" (rebuilt when CG slows down), "reuse"
+    (linear hierarchy), "rebuild" (every step), "hybrid"."""
     def set_newton(self, tolerance: float = 1e-6, max_iterations: int = 100, line_search: bool = True) -> None: ...
     def elastic_force(self) -> FloatArray:
         """Elastic nodal forces of the current law, (n, 3)."""

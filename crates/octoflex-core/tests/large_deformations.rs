@@ -296,7 +296,7 @@ fn every_basis_solves_the_corotational_step() {
     let body = boxed([0.0; 3], [0.4, 0.1, 0.1], 0.4, 4);
     let mut results = vec![];
     for basis in [Basis::Nodal, Basis::Jacobi, Basis::Hierarchical, Basis::Bpx, Basis::Multigrid] {
-        for mode in [TangentPreconditioner::Reuse, TangentPreconditioner::Rebuild, TangentPreconditioner::Lagged, TangentPreconditioner::Hybrid] {
+        for mode in [TangentPreconditioner::Reuse, TangentPreconditioner::Rebuild, TangentPreconditioner::Lagged, TangentPreconditioner::Hybrid, TangentPreconditioner::Rotated] {
             let mut sim = Simulation::new(body.clone(), Material { young: 1e5, rayleigh_mass: 1.0, ..Default::default() }).unwrap();
             let fixed = sim.nodes_in_box([0.0; 3], [0.0, 0.1, 0.1]);
             sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
@@ -435,7 +435,7 @@ fn liver_step_timing() {
     let tol: f64 = std::env::var("LIVER_TOL").map(|s| s.parse().unwrap()).unwrap_or(1e-3);
     let Some(body) = liver(level) else { return };
     let mut base = 0.0;
-    for (law, mode) in [(Law::Linear, TangentPreconditioner::Reuse), (Law::Corotational, TangentPreconditioner::Reuse), (Law::Corotational, TangentPreconditioner::Hybrid), (Law::Corotational, TangentPreconditioner::Rebuild), (Law::Corotational, TangentPreconditioner::Lagged)] {
+    for (law, mode) in [(Law::Linear, TangentPreconditioner::Reuse), (Law::Corotational, TangentPreconditioner::Reuse), (Law::Corotational, TangentPreconditioner::Hybrid), (Law::Corotational, TangentPreconditioner::Rebuild), (Law::Corotational, TangentPreconditioner::Lagged), (Law::Corotational, TangentPreconditioner::Rotated)] {
         let mut sim = liver_scene(body.clone(), law, Basis::Multigrid);
         sim.set_tangent_preconditioner(mode);
         sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: tol, max_iterations: 500 }).unwrap();

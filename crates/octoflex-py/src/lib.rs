@@ -407,8 +407,9 @@ impl Simulation {
         })
     }
 
-    /// How BPX / multigrid follow a nonlinear law's tangent: "lagged" (rebuilt from the
-    /// tangent when CG needs twice the iterations of the last rebuild; default), "reuse"
+    /// How BPX / multigrid follow a nonlinear law's tangent: "rotated" (default: the
+    /// linear hierarchy conjugated by per-node rotations), "lagged" (rebuilt from the
+    /// tangent when CG needs twice the iterations of the last rebuild), "reuse"
     /// (the linear hierarchy), "rebuild" (every linearisation), "hybrid" (linear hierarchy,
     /// current fine operator).
     #[getter]

@@ -165,7 +165,7 @@ def liver(levels, steps: int, tolerance: float, path: str, quiet: bool) -> list[
     for level in levels:
         body = of.Body.from_mesh(verts, tris, max_level=level)
         base = None
-        for law, mode in (("linear", "reuse"), ("corotational", "reuse"), ("corotational", "rebuild"), ("corotational", "lagged")):
+        for law, mode in (("linear", "reuse"), ("corotational", "reuse"), ("corotational", "rebuild"), ("corotational", "lagged"), ("corotational", "rotated")):
             sim = liver_simulation(body, law, tolerance, mode)
             sim.step(0.01)  # warm-up (builds the preconditioner)
             its, setup = [], 0.0

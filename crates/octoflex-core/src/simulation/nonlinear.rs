@@ -54,6 +54,13 @@ pub enum TangentPreconditioner {
     /// iterations (+2) of the first step after the last rebuild; in between the (slightly
     /// old) hierarchy preconditions the current, matrix-free tangent.
     Lagged,
+    /// The linear hierarchy conjugated by per-node rotations `R̄` (the polar factor of the
+    /// sum of the adjacent cells' rotations; identity on nodes with a fixed axis):
+    /// `z = R̄ P_lin(R̄ᵀ r)`. Where a region has rotated rigidly by `Q`, its tangent is
+    /// `Q K Qᵀ` and `Q P_lin Qᵀ` preconditions it as well as `P_lin` does `K`. Symmetric
+    /// positive definite (an orthogonal congruence of `P_lin`), no rebuild, two 3×3
+    /// products per node per application.
+    Rotated,
 }
 
 impl TangentPreconditioner {
@@ -63,6 +70,7 @@ impl TangentPreconditioner {
             "reuse" => Some(Self::Reuse),
             "hybrid" => Some(Self::Hybrid),
             "lagged" => Some(Self::Lagged),
+            "rotated" => Some(Self::Rotated),
             _ => None,
         }
     }
@@ -72,9 +80,10 @@ impl TangentPreconditioner {
             Self::Reuse => "reuse",
             Self::Hybrid => "hybrid",
             Self::Lagged => "lagged",
+            Self::Rotated => "rotated",
         }
     }
-    pub const NAMES: &'static [&'static str] = &["rebuild", "reuse", "hybrid", "lagged"];
+    pub const NAMES: &'static [&'static str] = &["rebuild", "reuse", "hybrid", "lagged", "rotated"];
 }
 
 /// Newton settings of the nonlinear static solve.
@@ -109,6 +118,8 @@ pub(super) struct Linearization {
     /// Corotational with the consistent tangent: `tangent` (assembled) is the operator,
     /// not the rotations.
     pub matrix_tangent: bool,
+    /// Per-node rotations (corotational, `TangentPreconditioner::Rotated`; else empty).
+    pub node_rotations: Vec<[f64; 9]>,
 }
 
 /// Gathers the 24 nodal values of a cell.
@@ -218,7 +229,28 @@ pub(super) fn evaluate_with(body: &Body, material: &Material, ops: &Operators, l
         }
         start = end;
     }
-    Linearization { rotations, tangent, force, energy, inverted, version: 0, matrix_tangent: law == Law::Corotational && !project && assemble }
+    Linearization { rotations, tangent, force, energy, inverted, version: 0, matrix_tangent: law == Law::Corotational && !project && assemble, node_rotations: Vec::new() }
+}
+
+/// `z = R̄ P(R̄ᵀ r)` with per-node rotations `R̄` (see [`TangentPreconditioner::Rotated`]).
+pub(super) struct RotatedPreconditioner<'a, P: Preconditioner> {
+    pub inner: P,
+    pub rotations: &'a [[f64; 9]],
+    pub tmp: Vec<f64>,
+    pub tmp2: Vec<f64>,
+}
+
+impl<P: Preconditioner> Preconditioner for RotatedPreconditioner<'_, P> {
+    fn apply(&mut self, r: &[f64], z: &mut [f64]) {
+        let rot = self.rotations;
+        self.tmp.par_chunks_mut(3).zip(r.par_chunks(3)).enumerate().with_min_len(1024).for_each(|(i, (t, x))| {
+            t.copy_from_slice(&corotational::rot_t(&rot[i], [x[0], x[1], x[2]]));
+        });
+        self.inner.apply(&self.tmp, &mut self.tmp2);
+        z.par_chunks_mut(3).zip(self.tmp2.par_chunks(3)).enumerate().with_min_len(1024).for_each(|(i, (o, x))| {
+            o.copy_from_slice(&corotational::rot(&rot[i], [x[0], x[1], x[2]]));
+        });
+    }
 }
 
 fn norm(v: &[f64]) -> f64 {
@@ -300,9 +332,45 @@ impl Simulation {
     fn linearize_with(&mut self, u: &[f64], project: bool) {
         let assemble = self.needs_assembled_tangent() || !project;
         let mut lin = evaluate_with(&self.body, &self.material, &self.ops, self.law, u, assemble, project);
+        if self.law == Law::Corotational && self.tangent_preconditioner == TangentPreconditioner::Rotated {
+            lin.node_rotations = self.node_rotations(&lin.rotations);
+        }
         self.lin_version += 1;
         lin.version = self.lin_version;
         self.lin = Some(lin);
+    }
+
+    /// Per-node rotations: polar factor of the sum of the adjacent cells' rotations;
+    /// identity where any axis of the node is fixed.
+    fn node_rotations(&self, cell_rot: &[[f64; 9]]) -> Vec<[f64; 9]> {
+        let n = self.body.node_count();
+        let mut sum = vec![[0.0; 9]; n];
+        for (c, nodes) in self.body.cell_nodes().iter().enumerate() {
+            for &a in nodes {
+                for q in 0..9 {
+                    sum[a as usize][q] += cell_rot[c][q];
+                }
+            }
+        }
+        let fixed = &self.constraints.fixed;
+        sum.par_iter()
+            .enumerate()
+            .map(|(i, m)| {
+                if fixed[3 * i] || fixed[3 * i + 1] || fixed[3 * i + 2] {
+                    return [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+                }
+                let f = nalgebra::Matrix3::from_row_slice(m);
+                corotational::to_rows(&corotational::polar_rotation(&f))
+            })
+            .collect()
+    }
+
+    /// Per-node rotations of the `Rotated` preconditioner, when in use.
+    pub(super) fn rotated_nodes(&self) -> Option<&[[f64; 9]]> {
+        match self.current_lin() {
+            Some(l) if self.tangent_preconditioner == TangentPreconditioner::Rotated && !l.node_rotations.is_empty() => Some(&l.node_rotations),
+            _ => None,
+        }
     }
 
     /// The current linearisation when the law is nonlinear and one exists.
@@ -458,7 +526,20 @@ impl Simulation {
 
     /// Newton's method for the static equilibrium of a nonlinear law (see the module
     /// docs). `direct` solves each Newton system by sparse Cholesky instead of CG.
-    pub(super) fn solve_static_newton(&mut self, mut monitor: Option<&mut dyn FnMut(usize, &[f64])>, direct: bool) -> Result<StaticInfo, SimulationError> {
+    pub(super) fn solve_static_newton(&mut self, monitor: Option<&mut dyn FnMut(usize, &[f64])>, direct: bool) -> Result<StaticInfo, SimulationError> {
+        // `Lagged` is a time-stepping policy (it watches the CG iterations of steps); a
+        // static solve, which wants the exact (possibly indefinite element-wise) tangent,
+        // uses the linear hierarchy instead.
+        let mode = self.tangent_preconditioner;
+        if mode == TangentPreconditioner::Lagged {
+            self.tangent_preconditioner = TangentPreconditioner::Reuse;
+        }
+        let r = self.solve_static_newton_inner(monitor, direct);
+        self.tangent_preconditioner = mode;
+        r
+    }
+
+    fn solve_static_newton_inner(&mut self, mut monitor: Option<&mut dyn FnMut(usize, &[f64])>, direct: bool) -> Result<StaticInfo, SimulationError> {
         let t0 = Instant::now();
         let f = self.external_force();
         let mut x = self.u.clone();

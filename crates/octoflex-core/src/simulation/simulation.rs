@@ -184,7 +184,7 @@ impl Simulation {
             lin: None,
             lin_version: 0,
             // The fastest at equal accuracy on the liver (see README "Large deformations").
-            tangent_preconditioner: TangentPreconditioner::Lagged,
+            tangent_preconditioner: TangentPreconditioner::Rotated,
             newton: NewtonParams::default(),
             lag: None,
             body,
@@ -620,7 +620,7 @@ impl Simulation {
                     Some(MultilevelPre::Mg(mg)) => {
                         // The fine level of the V-cycle applies the operator the hierarchy
                         // was built from (the linear one when a nonlinear law reuses it).
-                        let linear_fine = this.nonlinear() && this.tangent_preconditioner == TangentPreconditioner::Reuse;
+                        let linear_fine = this.nonlinear() && matches!(this.tangent_preconditioner, TangentPreconditioner::Reuse | TangentPreconditioner::Rotated);
                         // (`Hybrid`: the linear hierarchy with the current fine operator.)
                         let fine = |p: &[f64], q: &mut [f64]| {
                             if linear_fine {
@@ -634,9 +634,21 @@ impl Simulation {
                                 this.apply_system(cm, ck, cs, p, q)
                             }
                         };
-                        pcg(&mut apply, &mut mg.with_fine(h, &fine), b, x, fixed, &params, monitor)
+                        match this.rotated_nodes() {
+                            Some(rot) => {
+                                let mut pre = nonlinear::RotatedPreconditioner { inner: mg.with_fine(h, &fine), rotations: rot, tmp: vec![0.0; b.len()], tmp2: vec![0.0; b.len()] };
+                                pcg(&mut apply, &mut pre, b, x, fixed, &params, monitor)
+                            }
+                            None => pcg(&mut apply, &mut mg.with_fine(h, &fine), b, x, fixed, &params, monitor),
+                        }
                     }
-                    Some(MultilevelPre::Bpx(bpx)) => pcg(&mut apply, &mut bpx.with(h), b, x, fixed, &params, monitor),
+                    Some(MultilevelPre::Bpx(bpx)) => match this.rotated_nodes() {
+                        Some(rot) => {
+                            let mut pre = nonlinear::RotatedPreconditioner { inner: bpx.with(h), rotations: rot, tmp: vec![0.0; b.len()], tmp2: vec![0.0; b.len()] };
+                            pcg(&mut apply, &mut pre, b, x, fixed, &params, monitor)
+                        }
+                        None => pcg(&mut apply, &mut bpx.with(h), b, x, fixed, &params, monitor),
+                    },
                     None => unreachable!("prepared above"),
                 }
             }
