@@ -110,7 +110,7 @@ def cantilever(plot: str | None, quiet: bool) -> dict:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig, ax = plt.subplots(figsize=(7, 4.2))
+        fig, ax = plt.subplots(figsize=(7, 5.2))
         cells = body.cell_nodes()
         mid = np.where(np.abs(x[:, 1] - a / 2) < 1e-9)[0]
         mask = np.zeros(len(x), bool)
@@ -129,7 +129,7 @@ def cantilever(plot: str | None, quiet: bool) -> dict:
         ax.set_xlabel("x (m)")
         ax.set_ylabel("z (m)")
         ax.set_title("Soft 4:1 cantilever under gravity (mid-plane, Nmax 5)")
-        ax.legend(loc="upper right", fontsize=8)
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), fontsize=8)
         fig.tight_layout()
         fig.savefig(plot, dpi=130)
         plt.close(fig)
