@@ -373,9 +373,10 @@ fn liver_scene(body: Arc<Body>, law: Law, basis: Basis) -> Simulation {
 /// 10 000 corotational steps, each to a relative residual of 1e-3, Nmax 4 (`LIVER_10K_LEVEL`
 /// for another level). Ignored by default: it takes 4–5 minutes on 2 shared cores; run it
 /// with `cargo test --release -p octoflex-core --test large_deformations -- --ignored liver_10000`.
-/// Measured (Nmax 4, 907 cells): finite; total energy 0.5 J at rest (the spring) → 0.14 J,
-/// kinetic 1.4e-2 J peak → 1.2e-5 J; the total fluctuates by ±10 % between samples (3 cells
-/// inverted under the spring anchor), so only the overall decay is asserted.
+/// Measured (Nmax 4, 907 cells, `rotated` preconditioner, 170 s): finite; total energy
+/// 0.5 J at rest (the spring) → 0.14 J, kinetic 1.4e-2 J peak → 8.7e-6 J; the total
+/// fluctuates by ±3 % between the 1000-step samples (4 cells inverted under the spring
+/// anchor), so only the overall decay is asserted, not monotonicity.
 #[test]
 #[ignore]
 fn liver_10000_corotational_steps_stay_finite_and_energy_decays() {
