@@ -16,6 +16,7 @@ Example::
     density = 1000              # kg/m^3
     rayleigh_stiffness = 0.0    # s
     rayleigh_mass = 0.0         # 1/s
+    law = "linear"              # linear | corotational | neo_hookean (large deformations)
 
     [[fixed]]                   # every node inside the closed box
     lo = [-1, -1, -1]
@@ -33,6 +34,7 @@ Example::
 
     [solver]
     basis = "hierarchical"      # nodal | jacobi | hierarchical | bpx | multigrid (fastest)
+    # tangent_preconditioner = "rotated" # bpx/multigrid, nonlinear law: rotated | lagged | reuse | rebuild | hybrid
     tolerance = 1e-8            # relative residual; 0 = always use max_iterations
     max_iterations = 1000
     smoother_degree = 2         # multigrid: Chebyshev degree of the pre/post smoother
@@ -65,11 +67,11 @@ from .errors import InputError
 
 _TOP = {"body", "material", "fixed", "force", "spring", "solver", "run", "probe", "gravity", "name"}
 _BODY = {"mesh", "box", "max_level", "root", "margin", "fill_threshold", "samples_per_cell"}
-_MATERIAL = {"young", "poisson", "density", "rayleigh_stiffness", "rayleigh_mass"}
+_MATERIAL = {"young", "poisson", "density", "rayleigh_stiffness", "rayleigh_mass", "law"}
 _FIXED = {"lo", "hi", "axes", "displacement"}
 _FORCE = {"point", "force"}
 _SPRING = {"point", "target", "stiffness"}
-_SOLVER = {"basis", "tolerance", "max_iterations", "smoother_degree", "smoothing_range", "coarse_max_dofs"}
+_SOLVER = {"basis", "tolerance", "max_iterations", "tangent_preconditioner", "smoother_degree", "smoothing_range", "coarse_max_dofs"}
 _MULTIGRID = ("smoother_degree", "smoothing_range", "coarse_max_dofs")
 _RUN = {"mode", "dt", "steps", "output_every"}
 _PROBE = {"name", "point"}
@@ -155,11 +157,15 @@ class Scene:
     def build(self, body: Body | None = None) -> Simulation:
         d = self.data
         body = body or self.build_body()
-        mat = Material(**d.get("material", {}))
+        material = dict(d.get("material", {}))
+        law = material.pop("law", "linear")
+        mat = Material(**material)
         solver = d.get("solver", {})
         sim = Simulation(body, mat, basis=solver.get("basis", "hierarchical"),
                          tolerance=float(solver.get("tolerance", 1e-8)),
-                         max_iterations=int(solver.get("max_iterations", 1000)))
+                         max_iterations=int(solver.get("max_iterations", 1000)), law=law)
+        if "tangent_preconditioner" in solver:
+            sim.tangent_preconditioner = solver["tangent_preconditioner"]
         mg = {k: solver[k] for k in _MULTIGRID if k in solver}
         if mg:
             sim.set_multigrid(**{k: (float(v) if k == "smoothing_range" else int(v)) for k, v in mg.items()})
@@ -224,7 +230,13 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
     if "samples_per_cell" in d["body"]:
         _number(d["body"]["samples_per_cell"], "body.samples_per_cell", integer=True, positive=True)
     _check_keys(d.get("material", {}), _MATERIAL, "material")
+    from . import LAWS
+
     for k, v in d.get("material", {}).items():
+        if k == "law":
+            if v not in LAWS:
+                raise InputError(f"material.law must be one of {list(LAWS)}, got {v!r}")
+            continue
         _number(v, f"material.{k}")
     for i, t in enumerate(_array_of_tables(d, "fixed")):
         _check_keys(t, _FIXED, f"fixed[{i}]")
@@ -243,6 +255,9 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
 
     if "basis" in solver and solver["basis"] not in BASES:
         raise InputError(f"solver.basis must be one of {list(BASES)}, got {solver['basis']!r}")
+    modes = ("rotated", "lagged", "reuse", "rebuild", "hybrid")
+    if "tangent_preconditioner" in solver and solver["tangent_preconditioner"] not in modes:
+        raise InputError(f"solver.tangent_preconditioner must be one of {list(modes)}, got {solver['tangent_preconditioner']!r}")
     if "tolerance" in solver:
         _number(solver["tolerance"], "solver.tolerance", nonneg=True)
     if "max_iterations" in solver:

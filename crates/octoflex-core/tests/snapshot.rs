@@ -68,3 +68,19 @@ fn damaged_state_files_are_refused_with_the_reason() {
     assert!(matches!(err(&long), SnapshotError::Invalid(_)));
     assert!(err(&bytes[..bytes.len() / 2]).to_string().contains("truncated"));
 }
+
+#[test]
+fn restored_corotational_run_continues_bit_for_bit() {
+    let mut a = scene(Basis::Multigrid);
+    a.set_law(Law::Corotational);
+    for _ in 0..5 {
+        a.step(0.01).unwrap();
+    }
+    let mut b = Simulation::from_bytes(&a.to_bytes()).unwrap();
+    assert_eq!(b.law(), Law::Corotational);
+    for k in 0..5 {
+        a.step(0.01).unwrap();
+        b.step(0.01).unwrap();
+        assert!(a.displacement().iter().zip(b.displacement()).all(|(x, y)| x.to_bits() == y.to_bits()), "step {k}");
+    }
+}

@@ -20,6 +20,13 @@ use std::sync::Arc;
 use std::time::Instant;
 use thiserror::Error;
 
+// Large deformations (corotational, Neo-Hookean): a child module so that it extends
+// `Simulation` with the private state it needs.
+#[path = "nonlinear.rs"]
+mod nonlinear;
+pub use nonlinear::{Law, NewtonParams, TangentPreconditioner};
+use nonlinear::Linearization;
+
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum SimulationError {
     #[error(transparent)]
@@ -50,6 +57,10 @@ pub enum SimulationError {
     OutsideBody { point: [f64; 3], distance: f64, limit: f64 },
     #[error("a static solve of a body with no fixed point and no spring is singular (its 6 rigid motions are free): fix part of it (fix_box, or [[fixed]] in a scene), attach springs, or run dynamic steps")]
     Unconstrained,
+    #[error("Newton ({law}) did not converge: relative residual {residual:.3e} after {iterations} iterations (target {tolerance:e}), {inverted} inverted cells; apply the load in smaller increments, raise newton max_iterations, or stiffen/fix the body")]
+    NewtonNoConvergence { law: &'static str, residual: f64, iterations: usize, tolerance: f64, inverted: usize },
+    #[error("newton tolerance must be finite and > 0 and max_iterations >= 1 (got tolerance={tolerance}, max_iterations={max_iterations})")]
+    NewtonParams { tolerance: f64, max_iterations: usize },
 }
 
 /// Solver settings.
@@ -76,6 +87,13 @@ pub struct StaticInfo {
     pub wall_time: f64,
     /// Seconds spent building a multilevel preconditioner (0 when reused).
     pub preconditioner_setup: f64,
+    /// Newton iterations (nonlinear laws; 0 for the linear law). `cg` then sums the CG
+    /// iterations of all Newton systems.
+    pub newton_iterations: usize,
+    /// Relative Newton residual before each iteration and at the end (nonlinear laws).
+    pub newton_residuals: Vec<f64>,
+    /// Inverted cells at the solution (nonlinear laws).
+    pub inverted_cells: usize,
 }
 
 /// Statistics of one time step.
@@ -90,6 +108,8 @@ pub struct StepInfo {
     pub time: f64,
     /// Seconds spent building a multilevel preconditioner (0 when reused).
     pub preconditioner_setup: f64,
+    /// Inverted cells at the start of the step (nonlinear laws; 0 for linear).
+    pub inverted_cells: usize,
 }
 
 /// A deformable body in a scene.
@@ -115,6 +135,14 @@ pub struct Simulation {
     pub(super) multilevel: Option<MultilevelCache>,
     /// Parameters of the multilevel preconditioners.
     pub multigrid: MultigridParams,
+    /// Constitutive law and its current linearisation (see `nonlinear.rs`).
+    law: Law,
+    lin: Option<Linearization>,
+    lin_version: u64,
+    tangent_preconditioner: TangentPreconditioner,
+    newton: NewtonParams,
+    /// `Lagged`: (CG iterations of the first solve after the last rebuild, stale).
+    lag: Option<(usize, bool)>,
 }
 
 /// A multilevel preconditioner built for one system matrix.
@@ -154,6 +182,13 @@ impl Simulation {
             system_version: 0,
             multilevel: None,
             multigrid: MultigridParams::default(),
+            law: Law::Linear,
+            lin: None,
+            lin_version: 0,
+            // The fastest at equal accuracy on the liver (see README "Large deformations").
+            tangent_preconditioner: TangentPreconditioner::Rotated,
+            newton: NewtonParams::default(),
+            lag: None,
             body,
         })
     }
@@ -191,6 +226,7 @@ impl Simulation {
         self.gravity_unit = gravity_per_unit(&self.body, material.density);
         self.material = material;
         self.system_version += 1;
+        self.lin = None;
         Ok(())
     }
 
@@ -211,6 +247,7 @@ impl Simulation {
         self.v.copy_from_slice(v);
         self.time = time;
         self.last_dv.iter_mut().for_each(|x| *x = 0.0);
+        self.lin = None;
         Ok(())
     }
 
@@ -237,6 +274,7 @@ impl Simulation {
         self.v.iter_mut().for_each(|x| *x = 0.0);
         self.last_dv.iter_mut().for_each(|x| *x = 0.0);
         self.time = 0.0;
+        self.lin = None;
     }
 
     // ---------------------------------------------------------------- constraints
@@ -432,7 +470,10 @@ impl Simulation {
 
     /// `y = c_m M x + c_k K x + c_s K_springs x`.
     fn apply_system(&self, cm: f64, ck: f64, cs: f64, x: &[f64], y: &mut [f64]) {
-        self.matrix_free.apply_combined(ck, cm, x, y);
+        match self.current_lin() {
+            Some(lin) => self.apply_tangent_combined(lin, cm, ck, x, y),
+            None => self.matrix_free.apply_combined(ck, cm, x, y),
+        }
         if cs != 0.0 {
             for s in self.springs.iter().flatten() {
                 s.apply_add(cs, x, y);
@@ -479,10 +520,14 @@ impl Simulation {
     }
 
     /// The assembled system matrix `c_m M + c_k K + c_s K_s` (springs included).
+    /// With a nonlinear law, `K` is the tangent of the last linearisation.
     pub fn system_matrix(&self, cm: f64, ck: f64, cs: f64) -> BlockSparseMatrix {
+        self.system_matrix_of(&self.stiffness_values(), cm, ck, cs)
+    }
+
+    fn system_matrix_of(&self, kvals: &[[f64; 9]], cm: f64, ck: f64, cs: f64) -> BlockSparseMatrix {
         let k = &self.ops.stiffness;
-        let vals: Vec<[f64; 9]> = k
-            .vals
+        let vals: Vec<[f64; 9]> = kvals
             .iter()
             .zip(&self.ops.mass)
             .map(|(kb, mb)| {
@@ -519,13 +564,36 @@ impl Simulation {
         if !matches!(basis, Basis::Bpx | Basis::Multigrid) {
             return 0.0;
         }
-        let key = (cm.to_bits(), ck.to_bits(), cs.to_bits(), self.system_version, basis);
-        if self.multilevel.as_ref().is_some_and(|c| c.key == key) {
-            return 0.0;
+        // A nonlinear law's tangent changes at every linearisation: rebuild (keyed on the
+        // linearisation) or reuse the hierarchy of the linear system.
+        let mode = self.tangent_preconditioner;
+        let rebuild = self.nonlinear() && matches!(mode, TangentPreconditioner::Rebuild | TangentPreconditioner::Lagged);
+        let version = if rebuild { self.lin.as_ref().map_or(0, |l| l.version) } else { 0 };
+        let key = (cm.to_bits(), ck.to_bits(), cs.to_bits(), self.system_version ^ (version << 32), basis);
+        if let Some(c) = self.multilevel.as_ref() {
+            let same_system = (c.key.0, c.key.1, c.key.2, c.key.4) == (key.0, key.1, key.2, key.4) && (c.key.3 & 0xffff_ffff) == (key.3 & 0xffff_ffff);
+            let lag_ok = self.nonlinear() && mode == TangentPreconditioner::Lagged && same_system && !self.lag.is_some_and(|l| l.1);
+            if c.key == key || lag_ok {
+                return 0.0;
+            }
         }
         let t0 = Instant::now();
-        let a = self.system_matrix(cm, ck, cs);
-        let fine = |p: &[f64], q: &mut [f64]| self.apply_system(cm, ck, cs, p, q);
+        let a = if rebuild { self.system_matrix(cm, ck, cs) } else { self.system_matrix_of(&self.ops.stiffness.vals, cm, ck, cs) };
+        // The finest level's power iteration runs matrix-free on the operator `a` holds:
+        // the current tangent when rebuilding, else the linear system.
+        let linear_fine = !rebuild && self.nonlinear();
+        let fine = |p: &[f64], q: &mut [f64]| {
+            if linear_fine {
+                self.matrix_free.apply_combined(ck, cm, p, q);
+                if cs != 0.0 {
+                    for s in self.springs.iter().flatten() {
+                        s.apply_add(cs, p, q);
+                    }
+                }
+            } else {
+                self.apply_system(cm, ck, cs, p, q)
+            }
+        };
         let ops = LevelOperators::new_with(&self.body.hierarchy, a, &self.constraints.fixed, &self.multigrid, Some(&fine));
         let pre = match basis {
             Basis::Multigrid => {
@@ -553,7 +621,8 @@ impl Simulation {
             Basis::Nodal => pcg(&mut apply, &mut Identity, b, x, fixed, &params, monitor),
             Basis::Jacobi => {
                 let k = &this.ops.stiffness;
-                let mut terms = vec![(ck, &k.vals)];
+                let kvals = this.stiffness_values();
+                let mut terms = vec![(ck, &*kvals)];
                 if cm != 0.0 {
                     terms.push((cm, &this.ops.mass));
                 }
@@ -581,10 +650,37 @@ impl Simulation {
                 let h = &this.body.hierarchy;
                 match cache.as_mut().map(|c| &mut c.pre) {
                     Some(MultilevelPre::Mg(mg)) => {
-                        let fine = |p: &[f64], q: &mut [f64]| this.apply_system(cm, ck, cs, p, q);
-                        pcg(&mut apply, &mut mg.with_fine(h, &fine), b, x, fixed, &params, monitor)
+                        // The fine level of the V-cycle applies the operator the hierarchy
+                        // was built from (the linear one when a nonlinear law reuses it).
+                        let linear_fine = this.nonlinear() && matches!(this.tangent_preconditioner, TangentPreconditioner::Reuse | TangentPreconditioner::Rotated);
+                        // (`Hybrid`: the linear hierarchy with the current fine operator.)
+                        let fine = |p: &[f64], q: &mut [f64]| {
+                            if linear_fine {
+                                this.matrix_free.apply_combined(ck, cm, p, q);
+                                if cs != 0.0 {
+                                    for s in this.springs.iter().flatten() {
+                                        s.apply_add(cs, p, q);
+                                    }
+                                }
+                            } else {
+                                this.apply_system(cm, ck, cs, p, q)
+                            }
+                        };
+                        match this.rotated_nodes() {
+                            Some(rot) => {
+                                let mut pre = nonlinear::RotatedPreconditioner { inner: mg.with_fine(h, &fine), rotations: rot, tmp: vec![0.0; b.len()], tmp2: vec![0.0; b.len()] };
+                                pcg(&mut apply, &mut pre, b, x, fixed, &params, monitor)
+                            }
+                            None => pcg(&mut apply, &mut mg.with_fine(h, &fine), b, x, fixed, &params, monitor),
+                        }
                     }
-                    Some(MultilevelPre::Bpx(bpx)) => pcg(&mut apply, &mut bpx.with(h), b, x, fixed, &params, monitor),
+                    Some(MultilevelPre::Bpx(bpx)) => match this.rotated_nodes() {
+                        Some(rot) => {
+                            let mut pre = nonlinear::RotatedPreconditioner { inner: bpx.with(h), rotations: rot, tmp: vec![0.0; b.len()], tmp2: vec![0.0; b.len()] };
+                            pcg(&mut apply, &mut pre, b, x, fixed, &params, monitor)
+                        }
+                        None => pcg(&mut apply, &mut bpx.with(h), b, x, fixed, &params, monitor),
+                    },
                     None => unreachable!("prepared above"),
                 }
             }
@@ -611,6 +707,9 @@ impl Simulation {
 
     fn solve_static_on_pool(&mut self, monitor: Option<&mut dyn FnMut(usize, &[f64])>) -> Result<StaticInfo, SimulationError> {
         self.check_constrained()?;
+        if self.nonlinear() {
+            return self.solve_static_newton(monitor, false);
+        }
         let t0 = Instant::now();
         let f = self.external_force();
         let mut x = self.u.clone();
@@ -621,7 +720,7 @@ impl Simulation {
         }
         self.u = x;
         self.v.iter_mut().for_each(|v| *v = 0.0);
-        let info = StaticInfo { wall_time: t0.elapsed().as_secs_f64(), cg, preconditioner_setup: setup };
+        let info = StaticInfo { wall_time: t0.elapsed().as_secs_f64(), cg, preconditioner_setup: setup, ..Default::default() };
         if !info.cg.converged && self.solver.tolerance > 0.0 {
             return Err(SimulationError::NoConvergence {
                 residual: info.cg.relative_residual,
@@ -633,8 +732,12 @@ impl Simulation {
     }
 
     /// Static equilibrium by sparse Cholesky (faer) on the free DOFs: the reference.
+    /// With a nonlinear law: Newton, each system solved directly.
     pub fn solve_static_direct(&mut self) -> Result<f64, SimulationError> {
         self.check_constrained()?;
+        if self.nonlinear() {
+            return rayon::scope(|_| self.solve_static_newton(None, true)).map(|i| i.wall_time);
+        }
         let t0 = Instant::now();
         let f = self.external_force();
         let trip = self.system_triplets(0.0, 1.0, 1.0);
@@ -683,8 +786,25 @@ impl Simulation {
         let n = self.u.len();
         // rhs = h (f − (K + K_s) u − (α K + β M) v)
         let f = self.external_force();
-        let mut ku = vec![0.0; n];
-        self.apply_system(0.0, 1.0, 1.0, &self.u, &mut ku);
+        // Nonlinear laws: one linearisation per step, at the start-of-step displacement;
+        // f_int(u) replaces K u.
+        let mut inverted_cells = 0;
+        let ku = if self.nonlinear() {
+            let u = std::mem::take(&mut self.u);
+            self.linearize(&u);
+            self.u = u;
+            let lin = self.lin.as_ref().expect("just linearised");
+            inverted_cells = lin.inverted;
+            let mut ku = lin.force.clone();
+            for s in self.springs.iter().flatten() {
+                s.apply_add(1.0, &self.u, &mut ku);
+            }
+            ku
+        } else {
+            let mut ku = vec![0.0; n];
+            self.apply_system(0.0, 1.0, 1.0, &self.u, &mut ku);
+            ku
+        };
         let mut dv_term = vec![0.0; n];
         if alpha != 0.0 || beta != 0.0 {
             self.apply_system(beta, alpha, 0.0, &self.v, &mut dv_term);
@@ -702,6 +822,7 @@ impl Simulation {
         let ck = dt * alpha + dt * dt;
         let cs = dt * dt;
         let (cg, setup) = self.run_cg(cm, ck, cs, &rhs, &mut dv, None);
+        self.note_lagged_iterations(cg.iterations, setup > 0.0);
         if dv.iter().any(|x| !x.is_finite()) || !cg.relative_residual.is_finite() {
             return Err(SimulationError::Diverged { iterations: cg.iterations });
         }
@@ -718,6 +839,7 @@ impl Simulation {
             wall_time: t0.elapsed().as_secs_f64(),
             time: self.time,
             preconditioner_setup: setup,
+            inverted_cells,
         })
     }
 
@@ -729,8 +851,7 @@ impl Simulation {
         let mut y = vec![0.0; n];
         self.apply_mass(&self.v, &mut y);
         let kin = 0.5 * crate::solver::cg::dot(&self.v, &y);
-        self.apply_stiffness(&self.u, &mut y);
-        let ela = 0.5 * crate::solver::cg::dot(&self.u, &y);
+        let ela = self.elastic_energy();
         let mut spr = 0.0;
         for s in self.springs.iter().flatten() {
             let p = s.anchor(&self.u);
@@ -749,8 +870,7 @@ impl Simulation {
     /// Nodal reaction forces `K u + K_s u − f` (non-zero on fixed DOFs at equilibrium).
     pub fn residual_forces(&self) -> Vec<f64> {
         let n = self.u.len();
-        let mut y = vec![0.0; n];
-        self.apply_system(0.0, 1.0, 1.0, &self.u, &mut y);
+        let y = self.internal_force(&self.u);
         let f = self.external_force();
         (0..n).map(|i| y[i] - f[i]).collect()
     }
@@ -796,7 +916,8 @@ impl Simulation {
     /// Scalar triplets of `c_m M + c_k K + c_s K_s`.
     pub fn system_triplets(&self, cm: f64, ck: f64, cs: f64) -> Vec<(usize, usize, f64)> {
         let k = &self.ops.stiffness;
-        let mut terms = vec![(ck, &k.vals)];
+        let kvals = self.stiffness_values();
+        let mut terms = vec![(ck, &*kvals)];
         if cm != 0.0 {
             terms.push((cm, &self.ops.mass));
         }

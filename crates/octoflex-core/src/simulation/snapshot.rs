@@ -2,8 +2,11 @@
 //!
 //! Everything that determines the future trajectory is stored: the body (root cube, the
 //! active fine cells with their fill ratios, the surface), the material, constraints,
-//! gravity, point loads, springs (with their ids), solver and multigrid parameters, and
-//! the state `u`, `v`, time and the CG warm start. Derived data (hierarchy, operators,
+//! gravity, point loads, springs (with their ids), solver and multigrid parameters, the
+//! constitutive law with its Newton settings, and the state `u`, `v`, time and the CG warm
+//! start. (With `tangent_preconditioner = "lagged"` the preconditioner is rebuilt at the
+//! restore rather than when the original would have: the trajectory stays within the
+//! solver tolerance of the original but is not bit-for-bit; every other mode is.) Derived data (hierarchy, operators,
 //! preconditioners) is rebuilt deterministically, so a restored simulation continues
 //! bit for bit like the original.
 //!
@@ -13,9 +16,10 @@
 
 use super::constraints::Constraints;
 use super::loads::{PointLoad, Spring};
+use super::simulation::{NewtonParams, TangentPreconditioner};
 use super::preconditioners::Basis;
 use super::simulation::{Simulation, SimulationError, SolverParams};
-use crate::fem::Material;
+use crate::fem::{Law, Material};
 use crate::geometry::mesh::{MeshReport, TriMesh};
 use crate::geometry::octree::{Body, BodyError, RootCube};
 use crate::solver::multigrid::MultigridParams;
@@ -76,6 +80,10 @@ impl Writer {
         self.u64(xs.len() as u64);
         xs.iter().for_each(|&x| self.u8(x as u8));
     }
+    fn str(&mut self, s: &str) {
+        self.u64(s.len() as u64);
+        self.0.extend_from_slice(s.as_bytes());
+    }
     fn embedded(&mut self, nodes: &[u32; 8], weights: &[f64; 8]) {
         nodes.iter().for_each(|&n| self.u32(n));
         weights.iter().for_each(|&w| self.f64(w));
@@ -121,6 +129,10 @@ impl Reader<'_> {
     fn bools(&mut self) -> Result<Vec<bool>, SnapshotError> {
         let n = self.len(1)?;
         (0..n).map(|_| Ok(self.u8()? != 0)).collect()
+    }
+    fn string(&mut self) -> Result<String, SnapshotError> {
+        let n = self.len(1)?;
+        String::from_utf8(self.take(n)?.to_vec()).map_err(|_| SnapshotError::Invalid("a name is not UTF-8".into()))
     }
     fn embedded(&mut self) -> Result<([u32; 8], [f64; 8]), SnapshotError> {
         let mut nodes = [0u32; 8];
@@ -203,6 +215,13 @@ impl Simulation {
         w.u64(mg.coarse_max_dofs as u64);
         w.u64(mg.power_iterations as u64);
         w.u8(mg.single_precision_coarse as u8);
+        // Constitutive law and its nonlinear solver settings.
+        w.str(self.law().name());
+        w.str(self.tangent_preconditioner().name());
+        let nw = self.newton_params();
+        w.f64(nw.tolerance);
+        w.u64(nw.max_iterations as u64);
+        w.u8(nw.line_search as u8);
         // State.
         w.f64s(&self.u);
         w.f64s(&self.v);
@@ -316,6 +335,11 @@ impl Simulation {
             power_iterations: r.u64()? as usize,
             single_precision_coarse: r.u8()? != 0,
         };
+        let law = r.string()?;
+        sim.set_law(Law::parse(&law).ok_or_else(|| SnapshotError::Invalid(format!("unknown law {law:?}")))?);
+        let mode = r.string()?;
+        sim.set_tangent_preconditioner(TangentPreconditioner::parse(&mode).ok_or_else(|| SnapshotError::Invalid(format!("unknown tangent preconditioner {mode:?}")))?);
+        sim.set_newton_params(NewtonParams { tolerance: r.f64()?, max_iterations: r.u64()? as usize, line_search: r.u8()? != 0 })?;
         let (u, v, w) = (r.f64s()?, r.f64s()?, r.f64s()?);
         if u.len() != dofs || v.len() != dofs || w.len() != dofs {
             return Err(SnapshotError::Invalid(format!("state vectors of {} values on a body of {dofs} DOFs", u.len())));
