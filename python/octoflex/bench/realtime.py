@@ -108,17 +108,19 @@ def timed_run(sim: of.Simulation, steps: int, tolerance: float, max_iterations: 
             "mean_iterations": float(np.mean(its)), "max_iterations": int(max(its))}
 
 
-def step_errors(sim: of.Simulation, steps: int, tolerance: float, max_iterations: int) -> list[float]:
-    """Errors of every step of the trajectory solved with (tolerance, max_iterations)."""
+def step_errors(sim: of.Simulation, steps: int, tolerance: float, max_iterations: int, ref: of.Simulation) -> list[float]:
+    """Errors of every step of the trajectory solved with (tolerance, max_iterations).
+    `ref` is the same scene with the multigrid: it solves each step exactly (1e-11) from
+    the trajectory's current state."""
     sim.reset()
     errs = []
+    ref.tolerance, ref.max_iterations = 1e-11, 500
     for _ in range(steps):
         u, v, w, t = sim.displacement.copy(), sim.velocity.copy(), sim.warm_start.copy(), sim.time
-        sim.tolerance, sim.max_iterations = 1e-11, 5000
-        sim.step(DT)
-        dv_ref = sim.velocity - v
-        sim.set_state(u, v, t)
-        sim.set_warm_start(w)
+        ref.set_state(u, v, t)
+        ref.set_warm_start(w)
+        ref.step(DT)
+        dv_ref = ref.velocity - v
         sim.tolerance, sim.max_iterations = tolerance, max_iterations
         sim.step(DT)
         dv = sim.velocity - v
@@ -126,13 +128,13 @@ def step_errors(sim: of.Simulation, steps: int, tolerance: float, max_iterations
     return errs
 
 
-def calibrate(sim: of.Simulation, steps: int) -> tuple[tuple[float, int], list[float]]:
+def calibrate(sim: of.Simulation, steps: int, ref: of.Simulation) -> tuple[tuple[float, int], list[float]]:
     """The cheapest solver setting whose steps all come within 1 % (on `steps` steps):
     first fixed budgets of 1, 2, 3, 4, 6 and 8 iterations (what real-time codes use), then
     relative-residual tolerances from the loosest. Returns ((tolerance, max_iterations),
     errors)."""
     for setting in [(0.0, k) for k in BUDGETS] + [(tol, 5000) for tol in TOLERANCES]:
-        errs = step_errors(sim, steps, *setting)
+        errs = step_errors(sim, steps, *setting, ref)
         if max(errs) <= 1e-2:
             return setting, errs
     return setting, errs
@@ -143,16 +145,19 @@ def setting_name(setting) -> str:
     return f"{its} its" if tol == 0.0 else f"tol {tol:.0e}"
 
 
-def run_case(scene: str, level: int, basis: str, make, steps: int, calibration_steps: int) -> dict:
+def run_case(scene: str, level: int, basis: str, make, steps: int, calibration_steps: int, law: str = "linear") -> dict:
     sim = make(level, basis)
-    setting, _ = calibrate(sim, min(steps, calibration_steps))
+    ref = make(level, "multigrid")
+    sim.law = law
+    ref.law = law
+    setting, _ = calibrate(sim, min(steps, calibration_steps), ref)
     one = timed_run(sim, steps, *setting)
-    one_errs = step_errors(sim, steps, *setting)
+    one_errs = step_errors(sim, steps, *setting, ref)
     ten = timed_run(sim, steps, 0.0, 10)
-    ten_errs = step_errors(sim, steps, 0.0, 10)
+    ten_errs = step_errors(sim, steps, 0.0, 10, ref)
     body = sim.body
     return {
-        "scene": scene, "level": level, "basis": basis, "cells": int(body.cells(level).shape[0]), "dofs": sim.dofs,
+        "scene": scene, "level": level, "basis": basis, "law": law, "cells": int(body.cells(level).shape[0]), "dofs": sim.dofs,
         "steps": steps, "setting_1pct": setting_name(setting), "tolerance_1pct": setting[0], "budget_1pct": setting[1],
         "one_percent": {**one, "max_error": max(one_errs), "mean_error": float(np.mean(one_errs))},
         "ten_iterations": {**ten, "max_error": max(ten_errs), "mean_error": float(np.mean(ten_errs))},
@@ -182,6 +187,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--levels", type=int, nargs="+", default=[4, 5, 6], help="liver octree depths (default 4 5 6)")
     parser.add_argument("--beam-levels", type=int, nargs="*", default=[3, 4, 5], help="beam depths (default 3 4 5: 8^3..32^3 cells)")
     parser.add_argument("--bases", nargs="+", default=["multigrid", "bpx", "hierarchical", "jacobi"], help="bases / preconditioners to compare")
+    parser.add_argument("--laws", nargs="+", default=["linear", "corotational"],
+                        help="constitutive laws (default linear corotational; nonlinear laws run with the first basis only)")
     parser.add_argument("--steps", type=int, default=60, help="time steps per run (default 60)")
     parser.add_argument("--calibration-steps", type=int, default=30, help="steps of the tolerance calibration (default 30)")
     parser.add_argument("--no-static", action="store_true", help="skip the static iteration-count table")
@@ -189,7 +196,7 @@ def add_arguments(parser) -> None:
 
 def fmt_case(r: dict) -> str:
     o, t = r["one_percent"], r["ten_iterations"]
-    return (f"| {r['scene']} | {r['level']} | {r['cells']} | {r['dofs']} | {r['basis']} | {r['setting_1pct']} | "
+    return (f"| {r['scene']} | {r['level']} | {r['cells']} | {r['dofs']} | {r['basis']} | {r['law']} | {r['setting_1pct']} | "
             f"{o['mean_iterations']:.1f} | **{o['steps_per_second']:.1f}** | {o['max_error'] * 100:.2f} | "
             f"{t['steps_per_second']:.1f} | {t['max_error'] * 100:.3f} | {o['setup_seconds'] * 1e3:.0f} |")
 
@@ -208,27 +215,37 @@ def main(args) -> int:
         jobs.append(("beam", level, beam_simulation))
     t0 = time.perf_counter()
     for scene, level, make in jobs:
-        for basis in args.bases:
+        runs = [(b, "linear") for b in args.bases if "linear" in args.laws]
+        runs += [(args.bases[0], law) for law in args.laws if law != "linear"]
+        for basis, law in runs:
             if not quiet:
-                print(f"  {scene} Nmax {level} {basis} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
-            rows.append(run_case(scene, level, basis, make, args.steps, args.calibration_steps))
+                print(f"  {scene} Nmax {level} {basis} {law} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
+            rows.append(run_case(scene, level, basis, make, args.steps, args.calibration_steps, law))
     print(f"Real-time benchmark: implicit Euler, dt = {DT * 1e3:.0f} ms, {args.steps} steps per run, "
           f"{os.cpu_count()} CPU threads")
     print()
-    print("| scene | Nmax | cells | DOFs | basis | setting for 1 % | its/step | steps/s at 1 % | max err % | "
+    print("| scene | Nmax | cells | DOFs | basis | law | setting for 1 % | its/step | steps/s at 1 % | max err % | "
           "steps/s at 10 its | err % at 10 its | precond. set-up ms |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(fmt_case(r))
     print()
     for level, target in TARGETS.items():
-        sel = [r for r in rows if r["scene"] == "liver" and r["level"] == level]
+        sel = [r for r in rows if r["scene"] == "liver" and r["level"] == level and r["law"] == "linear"]
         if not sel:
             continue
         best = max(sel, key=lambda r: r["one_percent"]["steps_per_second"])
         sps = best["one_percent"]["steps_per_second"]
         print(f"target liver Nmax {level}: {sps:.1f} steps/s at 1 % ({best['basis']}), target >= {target:.0f} "
               f"-> {'met' if sps >= target else 'NOT met'} ({sps / target:.2f}x the target)")
+    for r in rows:
+        if r["law"] == "linear":
+            continue
+        lin = next((x for x in rows if x["scene"] == r["scene"] and x["level"] == r["level"] and x["basis"] == r["basis"] and x["law"] == "linear"), None)
+        if lin:
+            ratio = lin["one_percent"]["steps_per_second"] / r["one_percent"]["steps_per_second"]
+            print(f"target {r['law']} cost per step at 1 %, {r['scene']} Nmax {r['level']} ({r['basis']}): {ratio:.2f}x linear "
+                  f"(target <= 1.5x) -> {'met' if ratio <= 1.5 else 'NOT met'}")
     print("SOFA on this kind of machine (single thread, corotational, CG capped at 25): "
           + ", ".join(f"{k}: {v} steps/s" for k, v in SOFA.items()))
     static = []
