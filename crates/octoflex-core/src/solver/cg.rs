@@ -161,6 +161,11 @@ pub fn pcg(
             info.converged = true;
             break;
         }
+        if k == params.max_iterations {
+            // The budget is spent: the next direction would never be used, so skip its
+            // preconditioner application (a whole V-cycle with the multigrid).
+            break;
+        }
         pre.apply(&r, &mut z);
         project(&mut z, &fixed_idx);
         let rz_new = dot(&r, &z);
