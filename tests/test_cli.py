@@ -124,8 +124,10 @@ def test_bench_realtime_small(tmp_path):
         assert r["one_percent"]["max_error"] <= 1e-2, r
         assert r["one_percent"]["steps_per_second"] > 0
         assert r["ten_iterations"]["max_iterations"] <= 10
-    mg = [r for r in data["runs"] if r["basis"] == "multigrid"]
+    mg = [r for r in data["runs"] if r["basis"] == "multigrid" and r["law"] == "linear"]
     assert mg and all(r["ten_iterations"]["max_error"] < 1e-3 for r in mg)
+    # The corotational rows run next to the linear ones (issue 4's comparison).
+    assert any(r["law"] == "corotational" for r in data["runs"])
 
 
 def test_bench_kernels_small(tmp_path):
