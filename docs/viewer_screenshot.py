@@ -1,6 +1,6 @@
 """Makes docs/viewer-liver.png and measures the step rate while the liver is dragged.
 
-    .venv/bin/python docs/viewer_screenshot.py [/work/shared/data/liver-smooth.obj] [--seconds 8]
+    .venv/bin/python docs/viewer_screenshot.py [../shared/data/liver-smooth.obj] [--seconds 8]
 
 The liver (centimetres, scaled to metres) at Nmax 5 in the viewer with its defaults
 (multigrid, relative residual 1e-2, at most 10 CG iterations, dt = 10 ms), the

@@ -340,7 +340,8 @@ fn read_obj(path: &str) -> Option<(Vec<[f64; 3]>, Vec<[i64; 3]>)> {
     Some((v, f))
 }
 
-const LIVER: &str = "/work/shared/data/liver-smooth.obj";
+/// The shared liver, relative to the repository (`../shared/data` beside the checkout).
+const LIVER: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data/liver-smooth.obj");
 
 fn liver(level: u32) -> Option<Arc<Body>> {
     let path = std::env::var("OCTOFLEX_LIVER").unwrap_or_else(|_| LIVER.to_string());

@@ -53,7 +53,7 @@ SOFA = {"liver 5801 hexahedra": 19.7, "liver 18641 hexahedra": 2.7, "cube 16^3":
 
 
 def liver_path() -> str | None:
-    for p in (os.environ.get("OCTOFLEX_LIVER"), LIVER, "../shared/data/liver-smooth.obj", "/work/shared/data/liver-smooth.obj"):
+    for p in (os.environ.get("OCTOFLEX_LIVER"), LIVER, "../shared/data/liver-smooth.obj"):
         if p and os.path.exists(p):
             return os.path.abspath(p)
     return None
