@@ -31,7 +31,7 @@ pub use fem::{corotational, hex8, neo_hookean, Material, MaterialError};
 pub use geometry::{
     embedding::{embed_point, Embedding, EmbeddedPoint},
     lattice::{pack as pack_key, unpack as unpack_key, vertex_level},
-    mesh::{MeshError, MeshReport, TriMesh},
+    mesh::{uv_sphere, MeshError, MeshReport, TriMesh},
     octree::{Body, BodyError, BodyParams, FillSource, Octree, RootCube},
 };
 pub use hierarchy::{algorithm1, Hierarchy, LevelVertices};

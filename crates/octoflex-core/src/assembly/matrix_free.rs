@@ -504,27 +504,7 @@ mod tests {
     use crate::geometry::octree::{BodyParams, FillSource, RootCube};
 
     fn sphere_body(level: u32) -> Body {
-        let (r, nu, nv, c) = (0.4, 48, 24, [0.51, 0.49, 0.5]);
-        let mut v = vec![[c[0], c[1], c[2] + r], [c[0], c[1], c[2] - r]];
-        for i in 1..nv {
-            let th = std::f64::consts::PI * i as f64 / nv as f64;
-            for j in 0..nu {
-                let ph = 2.0 * std::f64::consts::PI * j as f64 / nu as f64;
-                v.push([c[0] + r * th.sin() * ph.cos(), c[1] + r * th.sin() * ph.sin(), c[2] + r * th.cos()]);
-            }
-        }
-        let idx = |i: usize, j: usize| (2 + (i - 1) * nu + (j % nu)) as i64;
-        let mut f = Vec::new();
-        for j in 0..nu {
-            f.push([0, idx(1, j), idx(1, j + 1)]);
-            f.push([1, idx(nv - 1, j + 1), idx(nv - 1, j)]);
-        }
-        for i in 1..nv - 1 {
-            for j in 0..nu {
-                f.push([idx(i, j), idx(i + 1, j), idx(i + 1, j + 1)]);
-                f.push([idx(i, j), idx(i + 1, j + 1), idx(i, j + 1)]);
-            }
-        }
+        let (v, f) = crate::geometry::mesh::uv_sphere(0.4, 48, 24, [0.51, 0.49, 0.5]);
         let (m, rep) = TriMesh::new(v, &f).unwrap();
         Body::new(FillSource::Mesh(m, rep), &BodyParams { max_level: level, ..Default::default() }).unwrap()
     }

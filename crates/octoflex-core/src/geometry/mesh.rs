@@ -283,3 +283,31 @@ mod tests {
         assert!(TriMesh::new(near, &f).is_ok());
     }
 }
+
+/// A closed, outward-oriented UV sphere of radius `r` centred at `c`: `nu` segments around
+/// the axis, `nv` bands from pole to pole (`nv ≥ 2`, `nu ≥ 3`). Vertices and triangle
+/// indices in the form [`TriMesh::new`] takes. Used by tests and examples as a body with
+/// partly filled cells everywhere on its surface.
+pub fn uv_sphere(r: f64, nu: usize, nv: usize, c: [f64; 3]) -> (Vec<[f64; 3]>, Vec<[i64; 3]>) {
+    let mut v = vec![[c[0], c[1], c[2] + r], [c[0], c[1], c[2] - r]];
+    for i in 1..nv {
+        let th = std::f64::consts::PI * i as f64 / nv as f64;
+        for j in 0..nu {
+            let ph = 2.0 * std::f64::consts::PI * j as f64 / nu as f64;
+            v.push([c[0] + r * th.sin() * ph.cos(), c[1] + r * th.sin() * ph.sin(), c[2] + r * th.cos()]);
+        }
+    }
+    let idx = |i: usize, j: usize| (2 + (i - 1) * nu + (j % nu)) as i64;
+    let mut f = Vec::new();
+    for j in 0..nu {
+        f.push([0, idx(1, j), idx(1, j + 1)]);
+        f.push([1, idx(nv - 1, j + 1), idx(nv - 1, j)]);
+    }
+    for i in 1..nv - 1 {
+        for j in 0..nu {
+            f.push([idx(i, j), idx(i + 1, j), idx(i + 1, j + 1)]);
+            f.push([idx(i, j), idx(i + 1, j + 1), idx(i, j + 1)]);
+        }
+    }
+    (v, f)
+}
