@@ -17,6 +17,7 @@
 //!
 //! No Python, no IO, no GUI: those live in the `octoflex` Python package.
 
+pub mod adaptivity;
 mod assembly;
 mod fem;
 mod geometry;
