@@ -15,6 +15,8 @@ series, ``octoflex.shapes`` for built-in bodies and ``octoflex.scene`` for scene
 
 from ._core import (
     BASES,
+    COARSE_MATERIALS,
+    AdaptiveSimulation,
     LAWS,
     Body,
     Material,
@@ -40,6 +42,8 @@ __version__ = "0.1.0"
 
 __all__ = [
     "BASES",
+    "COARSE_MATERIALS",
+    "AdaptiveSimulation",
     "LAWS",
     "Body",
     "Material",

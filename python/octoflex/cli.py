@@ -234,6 +234,7 @@ BENCHMARKS = {
     "peers": "the static cantilever against scikit-fem + scipy / pyamg (and warp.fem where it installs)",
     "kernels": "operator application against this machine's triad bandwidth and FLOP rate; bytes per cell",
     "soak": "a long run of the demo body with random pushes: finite, bounded, memory flat",
+    "adaptive": "adaptive N_FE on the liver against uniform Nmax; coarse material (fill vs condensation)",
     "large": "large deformations: the 45° cantilever (linear vs corotational) and liver steps/s, corotational vs linear",
 }
 

@@ -55,3 +55,25 @@ def organ(subdivisions: int = 4):
     # sign() here did: the points just above and below y = 0.02 swapped sides).
     y = y - 0.012 * lobe * np.tanh((y - 0.02) / 0.02)
     return np.stack([x, y, z], axis=1), f
+
+
+def c_shape(scale: float = 0.9, y0: float = 0.3, y1: float = 0.6):
+    """A C-shaped prism: the polygon (x, z) = (0,0) (1,0) (1,0.3) (0.3,0.3) (0.3,0.7) (1,0.7)
+    (1,1) (0,1), times ``scale``, extruded along y from ``y0`` to ``y1`` (metres). Its thin
+    arms leave coarse octree cells partly empty (the coarse-material benchmark)."""
+    poly = np.array([[0, 0], [1, 0], [1, 0.3], [0.3, 0.3], [0.3, 0.7], [1, 0.7], [1, 1], [0, 1]], float) * scale
+    cap = [[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 7], [7, 4, 5], [7, 5, 6]]
+    v = np.array([[x, y, z] for y in (y0, y1) for x, z in poly])
+    f = []
+    for a, b, c in cap:
+        f.append([a, c, b])
+        f.append([8 + a, 8 + b, 8 + c])
+    for i in range(8):
+        j = (i + 1) % 8
+        f += [[i, j, 8 + j], [i, 8 + j, 8 + i]]
+    f = np.array(f, dtype=np.int64)
+    # Orient outward: positive signed volume.
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    if np.einsum("ij,ij->i", a, np.cross(b, c)).sum() < 0:
+        f = f[:, [0, 2, 1]]
+    return v, f

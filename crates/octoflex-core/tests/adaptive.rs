@@ -70,10 +70,10 @@ fn refinement_keeps_the_field_and_merges_respect_the_tolerance() {
     let info = ad.solve_static().unwrap();
     assert!(info.converged && info.iterations < 60, "{info:?}");
     let before = ad.deformed_surface();
-    // Refine every leaf down to Nmax (two stages for the level-3 leaves): the field is unchanged.
+    // Refine every leaf down to Nmax (two stages for the level-3 leaves; only the interior
+    // of the fixed box, all held at zero, stays coarse): the field is unchanged.
     let info = ad.force_level([-1.0; 3], [2.0; 3], 5).unwrap();
-    assert!(info.refined > 0 && info.merged == 0);
-    assert_eq!(ad.mesh().hanging_count(), 0);
+    assert!(info.refined > 0);
     let after = ad.deformed_surface();
     let d = max_abs_diff(&before, &after);
     assert!(d < 1e-12, "refinement moved the surface by {d:e}");
@@ -82,6 +82,9 @@ fn refinement_keeps_the_field_and_merges_respect_the_tolerance() {
     p2.min_level = 3;
     p2.interval = 1;
     p2.coarsen_tolerance = 1e-4;
+    p2.min_change_fraction = 0.0;
+    p2.refine_strain = 0.01;
+    p2.coarsen_strain = 0.0025;
     let mut ad = AdaptiveSimulation::new(body.clone(), material, p2).unwrap();
     ad.fix_box([-1.0; 3], [1.0, 1.0, 0.25]).unwrap();
     let spring = ad.add_spring([0.5, 0.5, 0.88], [0.55, 0.5, 1.0], 2000.0).unwrap();
@@ -107,7 +110,9 @@ fn refinement_keeps_the_field_and_merges_respect_the_tolerance() {
     p3.min_level = 3;
     p3.interval = 0;
     p3.coarsen_tolerance = 2e-4;
-    p3.indicator_floor = 1.0; // the indicator alone would merge everything: the tolerance decides
+    p3.min_change_fraction = 0.0;
+    p3.coarsen_strain = 1.0; // the indicator alone would merge everything: the tolerance decides
+    p3.refine_strain = 2.0;
     let mut ad = AdaptiveSimulation::new(body.clone(), material, p3).unwrap();
     ad.fix_box([-1.0; 3], [1.0, 1.0, 0.25]).unwrap();
     ad.set_gravity([0.0, 0.0, -9.81]).unwrap();

@@ -11,6 +11,7 @@ pub enum CoreError {
     Material(core::MaterialError),
     Simulation(core::SimulationError),
     Snapshot(core::SnapshotError),
+    Adaptive(core::adaptivity::AdaptiveError),
     Input(String),
     Internal(String),
 }
@@ -60,6 +61,10 @@ pub fn py_err(py: Python<'_>, e: CoreError) -> PyErr {
         CoreError::Simulation(s @ core::SimulationError::Unconstrained) => ("SingularSystemError", s.to_string()),
         CoreError::Simulation(s) => ("InputError", s.to_string()),
         CoreError::Snapshot(s) => ("StateFileError", s.to_string()),
+        CoreError::Adaptive(core::adaptivity::AdaptiveError::Material(m)) => ("MaterialError", m.to_string()),
+        CoreError::Adaptive(a @ core::adaptivity::AdaptiveError::Diverged { .. }) => ("DivergenceError", a.to_string()),
+        CoreError::Adaptive(a @ core::adaptivity::AdaptiveError::Unconstrained) => ("SingularSystemError", a.to_string()),
+        CoreError::Adaptive(a) => ("InputError", a.to_string()),
         CoreError::Input(s) => ("InputError", s.clone()),
         CoreError::Internal(s) => ("InternalError", s.clone()),
     };

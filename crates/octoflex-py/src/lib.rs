@@ -11,6 +11,7 @@ use pyo3::types::PyDict;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::Arc;
 
+mod adaptive;
 mod errors;
 mod kernels;
 use errors::{internal_error, py_err, CoreError};
@@ -880,6 +881,7 @@ fn _provoke_internal_error(py: Python<'_>) -> PyResult<()> {
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     kernels::register(m)?;
+    adaptive::register(m)?;
     m.add_class::<Body>()?;
     m.add_class::<Material>()?;
     m.add_class::<Simulation>()?;

@@ -45,6 +45,10 @@ pub struct ForcedLevel {
     pub lo: [f64; 3],
     pub hi: [f64; 3],
     pub level: u32,
+    /// Level of the leaves lying entirely inside the box, if different (a fixed box: its
+    /// interior is all held, so it needs no resolution; only the leaves crossing its
+    /// boundary keep `level`).
+    pub interior: Option<u32>,
 }
 
 /// What one adaptation changed.
@@ -114,6 +118,9 @@ pub struct AdaptiveSimulation {
     forced: Vec<ForcedLevel>,
     /// Forced levels of the fixed boxes (checked before `forced`).
     held: Vec<ForcedLevel>,
+    /// Finest-level regions around spring anchors (by spring id) and point forces.
+    spring_regions: Vec<(usize, ForcedLevel)>,
+    force_regions: Vec<ForcedLevel>,
     gravity: [f64; 3],
     springs: Vec<Option<AdaptiveSpring>>,
     forces: Vec<([f64; 3], PointTie)>,
@@ -147,6 +154,8 @@ impl AdaptiveSimulation {
             fixed: Vec::new(),
             forced: Vec::new(),
             held: Vec::new(),
+            spring_regions: Vec::new(),
+            force_regions: Vec::new(),
             gravity: [0.0; 3],
             springs: Vec::new(),
             forces: Vec::new(),
@@ -197,7 +206,10 @@ impl AdaptiveSimulation {
             .iter()
             .map(|l| leaf_matrices(&self.body.octree, &self.re, self.material.density, self.body.root.size, l.level, l.key, self.params.coarse_material, &self.cache))
             .collect();
+        let mut tt = Instant::now();
+        trace("leaf matrices", &mut tt);
         let (k, m, node_mass) = mesh.assemble(&matrices, &self.re);
+        trace("assembly", &mut tt);
         let n = 3 * mesh.free_count();
         let (u, v, dv) = match old {
             None => (vec![0.0; n], vec![0.0; n], vec![0.0; n]),
@@ -224,8 +236,10 @@ impl AdaptiveSimulation {
         self.u = u;
         self.v = v;
         self.dv = dv;
+        trace("transfer", &mut tt);
         self.refresh_ties();
         self.refresh_fixed();
+        trace("ties", &mut tt);
         self.system = None;
     }
 
@@ -267,15 +281,26 @@ impl AdaptiveSimulation {
         finite("box corner", hi)?;
         self.fixed_boxes.push((lo, hi));
         let level = self.params.fixed_level.unwrap_or(self.params.max_level).clamp(self.params.min_level, self.params.max_level);
-        self.held.push(ForcedLevel { lo, hi, level });
+        self.held.push(ForcedLevel { lo, hi, level, interior: Some(self.params.min_level) });
         self.refresh_fixed();
+        self.settle();
+        Ok(self.fixed.iter().filter(|&&f| f).count() / 3)
+    }
+
+    /// Adapts until the forced regions have their levels.
+    fn settle(&mut self) {
         for _ in 0..=self.params.max_level {
             let a = self.adapt();
             if a.refined + a.merged == 0 {
                 break;
             }
         }
-        Ok(self.fixed.iter().filter(|&&f| f).count() / 3)
+    }
+
+    /// The region around a load point kept at `max_level` (one min-level cell wide).
+    fn load_region(&self, p: [f64; 3]) -> ForcedLevel {
+        let r = 0.5 * self.body.cell_size(self.params.min_level);
+        ForcedLevel { lo: std::array::from_fn(|c| p[c] - r), hi: std::array::from_fn(|c| p[c] + r), level: self.params.max_level, interior: None }
     }
 
     pub fn set_gravity(&mut self, g: [f64; 3]) -> Result<(), AdaptiveError> {
@@ -296,7 +321,12 @@ impl AdaptiveSimulation {
         tie.exp = self.mesh.expansion_in_fine_cell(tie.fine_key, tie.t).expect("fine cell in a leaf");
         self.springs.push(Some(AdaptiveSpring { rest: point, target, stiffness, tie }));
         self.system = None;
-        Ok(self.springs.len() - 1)
+        let id = self.springs.len() - 1;
+        // Where the user pulls, the body is resolved at the finest level.
+        let region = self.load_region(point);
+        self.spring_regions.push((id, region));
+        self.settle();
+        Ok(id)
     }
 
     pub fn set_spring_target(&mut self, id: usize, target: [f64; 3]) -> Result<(), AdaptiveError> {
@@ -315,6 +345,7 @@ impl AdaptiveSimulation {
             Some(s @ Some(_)) => {
                 *s = None;
                 self.system = None;
+                self.spring_regions.retain(|r| r.0 != id);
                 Ok(())
             }
             _ => Err(AdaptiveError::NoSpring(id)),
@@ -328,6 +359,9 @@ impl AdaptiveSimulation {
         let mut tie = self.tie_point(point);
         tie.exp = self.mesh.expansion_in_fine_cell(tie.fine_key, tie.t).expect("fine cell in a leaf");
         self.forces.push((force, tie));
+        let region = self.load_region(point);
+        self.force_regions.push(region);
+        self.settle();
         Ok(())
     }
 
@@ -338,7 +372,7 @@ impl AdaptiveSimulation {
         if level < self.params.min_level || level > self.params.max_level {
             return Err(AdaptiveError::Level { level, min: self.params.min_level, max: self.params.max_level });
         }
-        self.forced.push(ForcedLevel { lo, hi, level });
+        self.forced.push(ForcedLevel { lo, hi, level, interior: None });
         // One level per adaptation: repeat until the region has reached its level.
         let mut total = self.adapt();
         for _ in 0..self.params.max_level {
@@ -544,7 +578,10 @@ impl AdaptiveSimulation {
         coarse.reverse();
         let mut meshes: Vec<&AdaptiveMesh> = coarse.iter().collect();
         meshes.push(&self.mesh);
+        let mut tt = Instant::now();
+        trace("coarse meshes", &mut tt);
         let mg = AdaptiveMultigrid::new(&meshes, a.clone(), &self.fixed, &self.multigrid);
+        trace("multigrid", &mut tt);
         self.system = Some(System { dt: key, a, mg });
     }
 
@@ -573,7 +610,7 @@ impl AdaptiveSimulation {
 
     fn step_on_pool(&mut self, dt: f64) -> Result<AdaptiveStepInfo, AdaptiveError> {
         let t0 = Instant::now();
-        let adapt = if self.params.interval > 0 && self.steps > 0 && self.steps % self.params.interval == 0 { Some(self.adapt()) } else { None };
+        let adapt = if self.params.interval > 0 && self.steps % self.params.interval == 0 { Some(self.adapt()) } else { None };
         let adapt_time = adapt.as_ref().map_or(0.0, |a| a.wall_time);
         let t1 = Instant::now();
         let (alpha, beta) = (self.material.rayleigh_stiffness, self.material.rayleigh_mass);
@@ -660,15 +697,21 @@ impl AdaptiveSimulation {
         mesh.expand(&self.u, &mut un);
         mesh.expand(&self.v, &mut vn);
         let eta = leaf_indicators(mesh, self.body.root.size, &un, &vn, p.rate_time);
-        let eta_max = eta.iter().cloned().fold(0.0, f64::max);
-        let refine_at = (p.refine_fraction * eta_max).max(p.indicator_floor);
-        let coarsen_at = (p.coarsen_fraction * eta_max).max(p.indicator_floor * p.coarsen_fraction / p.refine_fraction.max(1e-300));
+        let (refine_at, coarsen_at) = (p.refine_strain, p.coarsen_strain);
         let forced_level = |l: Leaf| -> Option<u32> {
             let h = self.body.cell_size(l.level);
             let c = unpack(l.key);
             let lo: [f64; 3] = std::array::from_fn(|x| self.body.root.origin[x] + c[x] as f64 * h);
             let meets = |f: &&ForcedLevel| (0..3).all(|x| lo[x] <= f.hi[x] && lo[x] + h >= f.lo[x]);
-            self.held.iter().rev().find(meets).or_else(|| self.forced.iter().rev().find(meets)).map(|f| f.level)
+            let inside = |f: &ForcedLevel| (0..3).all(|x| lo[x] >= f.lo[x] && lo[x] + h <= f.hi[x]);
+            let level_in = |f: &ForcedLevel| if inside(f) { f.interior.unwrap_or(f.level) } else { f.level };
+            self.held
+                .iter()
+                .rev()
+                .find(meets)
+                .map(level_in)
+                .or_else(|| self.spring_regions.iter().map(|r| &r.1).chain(&self.force_regions).filter(meets).map(|f| f.level).max())
+                .or_else(|| self.forced.iter().rev().find(meets).map(level_in))
         };
         // Refinements, largest indicator first.
         let mut refine: Vec<(f64, usize)> = Vec::new();
@@ -758,14 +801,18 @@ impl AdaptiveSimulation {
             (out, refined.len(), merged.len())
         };
         let mut info = AdaptInfo::default();
-        if refined.is_empty() && kept.is_empty() {
+        let forced_changes = forced_refine.len() + kept.iter().filter(|m| m.1).count();
+        let small = ((refine.len() + free_merges) as f64) < p.min_change_fraction * mesh.leaves.len() as f64;
+        if (refined.is_empty() && kept.is_empty()) || (forced_changes == 0 && small) {
             info.leaves = mesh.leaves.len();
             info.dofs = self.dofs();
             info.wall_time = t0.elapsed().as_secs_f64();
             return info;
         }
         let (leaves, nr, nm) = build(true);
+        let mut tt = Instant::now();
         let mut new_mesh = AdaptiveMesh::new(LeafSet::new(nmax, leaves));
+        trace("mesh", &mut tt);
         let mut jump = self.jump_to(&new_mesh, &un);
         let (mut nr, mut nm) = (nr, nm);
         if jump > p.coarsen_tolerance && free_merges > 0 {
@@ -776,6 +823,7 @@ impl AdaptiveSimulation {
             nm = m2;
             info.merges_withdrawn = true;
         }
+        trace("jump", &mut tt);
         self.switch_to(new_mesh);
         info.refined = nr;
         info.merged = nm;
@@ -822,6 +870,15 @@ impl AdaptiveSimulation {
     }
 }
 
+/// `OCTOFLEX_TRACE_ADAPT=1` prints the time of each adaptation stage (for profiling).
+fn trace(stage: &str, t: &mut Instant) {
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    if *ON.get_or_init(|| std::env::var_os("OCTOFLEX_TRACE_ADAPT").is_some()) {
+        eprintln!("adapt {stage}: {:.1} ms", 1e3 * t.elapsed().as_secs_f64());
+    }
+    *t = Instant::now();
+}
+
 fn finite(what: &'static str, v: [f64; 3]) -> Result<(), AdaptiveError> {
     if v.iter().all(|x| x.is_finite()) {
         Ok(())
@@ -837,13 +894,13 @@ fn check_params(p: &AdaptParams, nmax: u32) -> Result<(), AdaptiveError> {
     if p.min_level > p.max_level || p.max_level > nmax {
         return Err(AdaptiveError::Params(format!("need min_level ≤ max_level ≤ Nmax = {nmax} (got {} and {})", p.min_level, p.max_level)));
     }
-    if !(p.refine_fraction > 0.0 && p.coarsen_fraction >= 0.0 && p.coarsen_fraction < p.refine_fraction) {
+    if !(p.refine_strain > 0.0 && p.coarsen_strain >= 0.0 && p.coarsen_strain < p.refine_strain) {
         return Err(AdaptiveError::Params(format!(
-            "need 0 ≤ coarsen_fraction < refine_fraction (got {} and {}): the gap is the hysteresis",
-            p.coarsen_fraction, p.refine_fraction
+            "need 0 ≤ coarsen_strain < refine_strain (got {} and {}): the gap is the hysteresis, e.g. 0.0025 and 0.01",
+            p.coarsen_strain, p.refine_strain
         )));
     }
-    for (name, v) in [("indicator_floor", p.indicator_floor), ("rate_time", p.rate_time), ("coarsen_tolerance", p.coarsen_tolerance)] {
+    for (name, v) in [("rate_time", p.rate_time), ("coarsen_tolerance", p.coarsen_tolerance), ("min_change_fraction", p.min_change_fraction)] {
         if !(v.is_finite() && v >= 0.0) {
             return Err(AdaptiveError::Params(format!("{name} must be finite and ≥ 0 (got {v})")));
         }
