@@ -276,7 +276,7 @@ fn every_basis_solves_the_corotational_step() {
     let body = boxed([0.0; 3], [0.4, 0.1, 0.1], 0.4, 4);
     let mut results = vec![];
     for basis in [Basis::Nodal, Basis::Jacobi, Basis::Hierarchical, Basis::Bpx, Basis::Multigrid] {
-        for mode in [TangentPreconditioner::Reuse, TangentPreconditioner::Rebuild, TangentPreconditioner::Lagged, TangentPreconditioner::Hybrid, TangentPreconditioner::Rotated] {
+        for mode in [TangentPreconditioner::Reuse, TangentPreconditioner::Rebuild, TangentPreconditioner::Lagged, TangentPreconditioner::Hybrid, TangentPreconditioner::Rotated, TangentPreconditioner::RotatedTangent] {
             let mut sim = Simulation::new(body.clone(), Material { young: 1e5, rayleigh_mass: 1.0, ..Default::default() }).unwrap();
             let fixed = sim.nodes_in_box([0.0; 3], [0.0, 0.1, 0.1]);
             sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
@@ -407,6 +407,61 @@ fn liver_10000_corotational_steps_stay_finite_and_energy_decays() {
     assert!(e_end < 0.5 * e_start, "damping must dissipate: total energy {e_start} at rest -> {e_end}");
 }
 
+/// The liver check in CI, shortened: the liver at Nmax 5 (5 594 cells, 21 375 DOFs)
+/// dropped under gravity with a fixed region and a large spring pull, solved as the
+/// viewer's real-time loop does (relative residual 1e-2, at most 10 multigrid-CG
+/// iterations, the default `rotated_tangent` preconditioner), for `LIVER_CI_STEPS`
+/// (default 1 000) corotational steps: every energy stays finite, the kinetic energy decays
+/// to below 1 % of its peak and damping dissipates more than half the initial energy.
+/// The full 10 000 steps (`LIVER_CI_STEPS=10000`, about 4 minutes at ~47 steps/s on the
+/// shared 2-core machine) are too long for `make test`; so is the ignored variant above.
+/// Measured: a fixed budget of 3 iterations per step (tolerance 0) diverges here after
+/// 650-810 steps with both `rotated` and `rotated_tangent`, so the real-time setting
+/// needs the residual test.
+#[test]
+fn liver_nmax5_real_time_steps_stay_finite_and_energy_decays() {
+    let Some(body) = liver(5) else { return };
+    let mut sim = liver_scene(body, Law::Corotational, Basis::Multigrid);
+    let budget: usize = std::env::var("LIVER_CI_ITERATIONS").map(|s| s.parse().unwrap()).unwrap_or(10);
+    let tolerance: f64 = std::env::var("LIVER_CI_TOL").map(|s| s.parse().unwrap()).unwrap_or(1e-2);
+    sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance, max_iterations: budget }).unwrap();
+    if let Ok(m) = std::env::var("LIVER_CI_MODE") {
+        sim.set_tangent_preconditioner(TangentPreconditioner::parse(&m).unwrap());
+    }
+    let steps: usize = std::env::var("LIVER_CI_STEPS").map(|s| s.parse().unwrap()).unwrap_or(1000);
+    let total = |sim: &Simulation| sim.energies().iter().sum::<f64>();
+    let e_start = total(&sim);
+    let t0 = std::time::Instant::now();
+    let mut peak_kin: f64 = 0.0;
+    let mut samples = vec![];
+    let mut iters = 0;
+    for k in 0..steps {
+        iters += sim.step(0.01).unwrap_or_else(|e| panic!("step {k}: {e}")).iterations;
+        let e = sim.energies();
+        assert!(e.iter().all(|v| v.is_finite()), "step {k}: energies {e:?}");
+        peak_kin = peak_kin.max(e[0]);
+        if k % 100 == 99 {
+            samples.push(total(&sim));
+        }
+    }
+    let e = sim.energies();
+    println!(
+        "liver Nmax 5, {steps} corotational steps (tol {tolerance:e}, at most {budget} its, {}) in {:.1} s ({:.0} steps/s, {:.1} its/step): total energy every 100 steps {:?}; kinetic peak {:.3e} J, final {:.3e} J; {} inverted cells",
+        sim.tangent_preconditioner().name(),
+        t0.elapsed().as_secs_f64(),
+        steps as f64 / t0.elapsed().as_secs_f64(),
+        iters as f64 / steps as f64,
+        samples.iter().map(|x| format!("{x:.4e}")).collect::<Vec<_>>(),
+        peak_kin,
+        e[0],
+        sim.inverted_cells()
+    );
+    assert!(sim.displacement().iter().all(|v| v.is_finite()));
+    assert!(e[0] < 1e-2 * peak_kin.max(1e-300), "kinetic energy must decay: {} of peak {}", e[0], peak_kin);
+    let e_end = total(&sim);
+    assert!(e_end < 0.5 * e_start, "damping must dissipate: total energy {e_start} at rest -> {e_end}");
+}
+
 /// Timing of liver steps (run with `--ignored --nocapture`): linear vs corotational with
 /// each tangent preconditioner, every step to the same relative residual.
 #[test]
@@ -417,7 +472,7 @@ fn liver_step_timing() {
     let tol: f64 = std::env::var("LIVER_TOL").map(|s| s.parse().unwrap()).unwrap_or(1e-3);
     let Some(body) = liver(level) else { return };
     let mut base = 0.0;
-    for (law, mode) in [(Law::Linear, TangentPreconditioner::Reuse), (Law::Corotational, TangentPreconditioner::Reuse), (Law::Corotational, TangentPreconditioner::Hybrid), (Law::Corotational, TangentPreconditioner::Rebuild), (Law::Corotational, TangentPreconditioner::Lagged), (Law::Corotational, TangentPreconditioner::Rotated)] {
+    for (law, mode) in [(Law::Linear, TangentPreconditioner::Reuse), (Law::Corotational, TangentPreconditioner::Reuse), (Law::Corotational, TangentPreconditioner::Hybrid), (Law::Corotational, TangentPreconditioner::Rebuild), (Law::Corotational, TangentPreconditioner::Lagged), (Law::Corotational, TangentPreconditioner::Rotated), (Law::Corotational, TangentPreconditioner::RotatedTangent)] {
         let mut sim = liver_scene(body.clone(), law, Basis::Multigrid);
         sim.set_tangent_preconditioner(mode);
         sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: tol, max_iterations: 500 }).unwrap();

@@ -427,8 +427,9 @@ impl Simulation {
         })
     }
 
-    /// How BPX / multigrid follow a nonlinear law's tangent: "rotated" (default: the
-    /// linear hierarchy conjugated by per-node rotations), "lagged" (rebuilt from the
+    /// How BPX / multigrid follow a nonlinear law's tangent: "rotated_tangent" (default:
+    /// the linear hierarchy conjugated by per-node rotations, its finest level smoothing the
+    /// current tangent), "rotated" (the same with the linear fine level), "lagged" (rebuilt from the
     /// tangent when CG needs twice the iterations of the last rebuild), "reuse"
     /// (the linear hierarchy), "rebuild" (every linearisation), "hybrid" (linear hierarchy,
     /// current fine operator).

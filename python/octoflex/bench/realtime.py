@@ -15,7 +15,9 @@ Two ways to solve each step:
 * **1 %**: the cheapest CG setting whose steps all come within 1 % of the exact step,
   found on a calibration run: a fixed budget of 1, 2, 3, 4, 6 or 8 iterations, else the
   loosest relative-residual tolerance of 1e-1, 3e-2, 1e-2, ... The timed run's steps are
-  all checked again afterwards (the "max err" column). The
+  all checked again afterwards (the "max err" column); a setting that misses 1 % on a
+  step after the calibrated ones is replaced by the next setting that meets it on every
+  step of the run. The
   *error of a step* is ``|dv - dv*| / |dv*|``, ``dv*`` the step's velocity change solved
   to 1e-11 from the same state (same displacement, velocity and warm start): the
   unknown CG solves for, not the accumulated trajectory.
@@ -128,16 +130,19 @@ def step_errors(sim: of.Simulation, steps: int, tolerance: float, max_iterations
     return errs
 
 
-def calibrate(sim: of.Simulation, steps: int, ref: of.Simulation) -> tuple[tuple[float, int], list[float]]:
-    """The cheapest solver setting whose steps all come within 1 % (on `steps` steps):
-    first fixed budgets of 1, 2, 3, 4, 6 and 8 iterations (what real-time codes use), then
-    relative-residual tolerances from the loosest. Returns ((tolerance, max_iterations),
-    errors)."""
-    for setting in [(0.0, k) for k in BUDGETS] + [(tol, 5000) for tol in TOLERANCES]:
-        errs = step_errors(sim, steps, *setting, ref)
+SETTINGS = [(0.0, k) for k in BUDGETS] + [(tol, 5000) for tol in TOLERANCES]
+
+
+def calibrate(sim: of.Simulation, steps: int, ref: of.Simulation, start: int = 0) -> tuple[int, list[float]]:
+    """The cheapest solver setting, from ``SETTINGS[start]`` on, whose steps all come within
+    1 % (on `steps` steps): first fixed budgets of 1, 2, 3, 4, 6 and 8 iterations (what
+    real-time codes use), then relative-residual tolerances from the loosest. Returns
+    (index in SETTINGS, errors)."""
+    for i in range(start, len(SETTINGS)):
+        errs = step_errors(sim, steps, *SETTINGS[i], ref)
         if max(errs) <= 1e-2:
-            return setting, errs
-    return setting, errs
+            return i, errs
+    return len(SETTINGS) - 1, errs
 
 
 def setting_name(setting) -> str:
@@ -145,20 +150,36 @@ def setting_name(setting) -> str:
     return f"{its} its" if tol == 0.0 else f"tol {tol:.0e}"
 
 
-def run_case(scene: str, level: int, basis: str, make, steps: int, calibration_steps: int, law: str = "linear") -> dict:
+def run_case(scene: str, level: int, basis: str, make, steps: int, calibration_steps: int, law: str = "linear",
+             tangent_preconditioner: str | None = None) -> dict:
     sim = make(level, basis)
     ref = make(level, "multigrid")
     sim.law = law
     ref.law = law
-    setting, _ = calibrate(sim, min(steps, calibration_steps), ref)
+    if tangent_preconditioner is not None and law != "linear":
+        # The reference solves to 1e-11 whatever its preconditioner; both use the same one.
+        sim.tangent_preconditioner = tangent_preconditioner
+        ref.tangent_preconditioner = tangent_preconditioner
+    # Calibrate on the first `calibration_steps` steps, then check every step of the full
+    # run; a setting that misses 1 % on a later step is replaced by the next one that
+    # meets it on the whole run (so the chosen row always meets 1 % on every step).
+    index, _ = calibrate(sim, min(steps, calibration_steps), ref)
+    retries = 0
+    while True:
+        setting = SETTINGS[index]
+        one_errs = step_errors(sim, steps, *setting, ref)
+        if max(one_errs) <= 1e-2 or index == len(SETTINGS) - 1:
+            break
+        retries += 1
+        index, _ = calibrate(sim, steps, ref, index + 1)
     one = timed_run(sim, steps, *setting)
-    one_errs = step_errors(sim, steps, *setting, ref)
     ten = timed_run(sim, steps, 0.0, 10)
     ten_errs = step_errors(sim, steps, 0.0, 10, ref)
     body = sim.body
     return {
         "scene": scene, "level": level, "basis": basis, "law": law, "cells": int(body.cells(level).shape[0]), "dofs": sim.dofs,
-        "steps": steps, "setting_1pct": setting_name(setting), "tolerance_1pct": setting[0], "budget_1pct": setting[1],
+        "steps": steps, "calibration_retries": retries, "tangent_preconditioner": sim.tangent_preconditioner if law != "linear" else None,
+        "setting_1pct": setting_name(setting), "tolerance_1pct": setting[0], "budget_1pct": setting[1],
         "one_percent": {**one, "max_error": max(one_errs), "mean_error": float(np.mean(one_errs))},
         "ten_iterations": {**ten, "max_error": max(ten_errs), "mean_error": float(np.mean(ten_errs))},
     }
@@ -189,6 +210,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--bases", nargs="+", default=["multigrid", "bpx", "hierarchical", "jacobi"], help="bases / preconditioners to compare")
     parser.add_argument("--laws", nargs="+", default=["linear", "corotational"],
                         help="constitutive laws (default linear corotational; nonlinear laws run with the first basis only)")
+    parser.add_argument("--tangent-preconditioners", nargs="+", default=None,
+                        help="nonlinear laws: tangent preconditioners to compare (default: the simulation's default)")
     parser.add_argument("--steps", type=int, default=60, help="time steps per run (default 60)")
     parser.add_argument("--calibration-steps", type=int, default=30, help="steps of the tolerance calibration (default 30)")
     parser.add_argument("--no-static", action="store_true", help="skip the static iteration-count table")
@@ -196,7 +219,8 @@ def add_arguments(parser) -> None:
 
 def fmt_case(r: dict) -> str:
     o, t = r["one_percent"], r["ten_iterations"]
-    return (f"| {r['scene']} | {r['level']} | {r['cells']} | {r['dofs']} | {r['basis']} | {r['law']} | {r['setting_1pct']} | "
+    law = r["law"] + (f" ({r['tangent_preconditioner']})" if r.get("tangent_preconditioner") else "")
+    return (f"| {r['scene']} | {r['level']} | {r['cells']} | {r['dofs']} | {r['basis']} | {law} | {r['setting_1pct']} | "
             f"{o['mean_iterations']:.1f} | **{o['steps_per_second']:.1f}** | {o['max_error'] * 100:.2f} | "
             f"{t['steps_per_second']:.1f} | {t['max_error'] * 100:.3f} | {o['setup_seconds'] * 1e3:.0f} |")
 
@@ -215,12 +239,13 @@ def main(args) -> int:
         jobs.append(("beam", level, beam_simulation))
     t0 = time.perf_counter()
     for scene, level, make in jobs:
-        runs = [(b, "linear") for b in args.bases if "linear" in args.laws]
-        runs += [(args.bases[0], law) for law in args.laws if law != "linear"]
-        for basis, law in runs:
+        runs = [(b, "linear", None) for b in args.bases if "linear" in args.laws]
+        modes = getattr(args, "tangent_preconditioners", None) or [None]
+        runs += [(args.bases[0], law, m) for law in args.laws if law != "linear" for m in modes]
+        for basis, law, mode in runs:
             if not quiet:
-                print(f"  {scene} Nmax {level} {basis} {law} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
-            rows.append(run_case(scene, level, basis, make, args.steps, args.calibration_steps, law))
+                print(f"  {scene} Nmax {level} {basis} {law} {mode or ''} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
+            rows.append(run_case(scene, level, basis, make, args.steps, args.calibration_steps, law, mode))
     print(f"Real-time benchmark: implicit Euler, dt = {DT * 1e3:.0f} ms, {args.steps} steps per run, "
           f"{os.cpu_count()} CPU threads")
     print()
@@ -244,7 +269,7 @@ def main(args) -> int:
         lin = next((x for x in rows if x["scene"] == r["scene"] and x["level"] == r["level"] and x["basis"] == r["basis"] and x["law"] == "linear"), None)
         if lin:
             ratio = lin["one_percent"]["steps_per_second"] / r["one_percent"]["steps_per_second"]
-            print(f"target {r['law']} cost per step at 1 %, {r['scene']} Nmax {r['level']} ({r['basis']}): {ratio:.2f}x linear "
+            print(f"target {r['law']} cost per step at 1 %, {r['scene']} Nmax {r['level']} ({r['basis']}, {r['tangent_preconditioner']}): {ratio:.2f}x linear "
                   f"(target <= 1.5x) -> {'met' if ratio <= 1.5 else 'NOT met'}")
     print("SOFA on this kind of machine (single thread, corotational, CG capped at 25): "
           + ", ".join(f"{k}: {v} steps/s" for k, v in SOFA.items()))

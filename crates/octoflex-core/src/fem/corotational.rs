@@ -52,6 +52,90 @@ pub fn polar_rotation(f: &Matrix3<f64>) -> Matrix3<f64> {
     if !f.iter().all(|v| v.is_finite()) {
         return Matrix3::identity();
     }
+    if let Some(r) = polar_rotation_newton(&to_rows(f)) {
+        return Matrix3::from_row_slice(&r);
+    }
+    polar_rotation_svd(f)
+}
+
+/// Cofactor matrix `cof(X) = det(X) X⁻ᵀ` of a row-major 3×3 and `det X`.
+#[inline(always)]
+fn cofactor(x: &[f64; 9]) -> ([f64; 9], f64) {
+    let c = [
+        x[4] * x[8] - x[5] * x[7],
+        x[5] * x[6] - x[3] * x[8],
+        x[3] * x[7] - x[4] * x[6],
+        x[2] * x[7] - x[1] * x[8],
+        x[0] * x[8] - x[2] * x[6],
+        x[1] * x[6] - x[0] * x[7],
+        x[1] * x[5] - x[2] * x[4],
+        x[2] * x[3] - x[0] * x[5],
+        x[0] * x[4] - x[1] * x[3],
+    ];
+    let det = x[0] * c[0] + x[1] * c[1] + x[2] * c[2];
+    (c, det)
+}
+
+#[inline(always)]
+fn norm2(x: &[f64; 9]) -> f64 {
+    x.iter().map(|v| v * v).sum()
+}
+
+/// The fast path of [`polar_rotation`] on a row-major `F`: the Newton iteration
+/// `X ← ½(γX + X⁻ᵀ/γ)` with the Frobenius scaling `γ = (‖X⁻¹‖/‖X‖)^½` (Higham), the inverse
+/// from the cofactors (no general inverse, no cube root), finished by one unscaled step
+/// once it has converged to 1e-8 (quadratic convergence: the result is orthogonal to
+/// round-off). `None` for cells near or past inversion (`det F` small against `‖F‖³`)
+/// or when the result is not a proper rotation to 1e-12: the SVD then decides.
+#[inline]
+pub fn polar_rotation_newton(f: &[f64; 9]) -> Option<[f64; 9]> {
+    let n2 = norm2(f);
+    let (_, det) = cofactor(f);
+    // det > 1e-2 ‖F‖³ / 3^{3/2}: far enough from inversion for Newton.
+    if !(det > 1e-2 * n2 * n2.sqrt() / (3.0 * 3.0f64.sqrt())) {
+        return None;
+    }
+    let mut x = *f;
+    let mut finished = false;
+    for _ in 0..40 {
+        let (c, d) = cofactor(&x);
+        if !(d > 0.0) {
+            return None;
+        }
+        let (nx2, nc2) = (norm2(&x), norm2(&c));
+        // ‖X⁻ᵀ‖ = ‖cof X‖ / |det X|
+        let g = if finished { 1.0 } else { ((nc2.sqrt() / d) / nx2.sqrt()).sqrt() };
+        let (a, b) = (0.5 * g, 0.5 / (g * d));
+        let mut diff = 0.0;
+        for q in 0..9 {
+            let next = a * x[q] + b * c[q];
+            diff += (next - x[q]) * (next - x[q]);
+            x[q] = next;
+        }
+        if finished {
+            break;
+        }
+        if diff < 1e-16 * 3.0 {
+            finished = true;
+        }
+    }
+    if !finished {
+        return None;
+    }
+    // Orthogonality check: ‖XᵀX − I‖² < 1e-24.
+    let mut o = 0.0;
+    for i in 0..3 {
+        for j in 0..3 {
+            let s = x[i] * x[j] + x[3 + i] * x[3 + j] + x[6 + i] * x[6 + j] - if i == j { 1.0 } else { 0.0 };
+            o += s * s;
+        }
+    }
+    (o < 1e-24).then_some(x)
+}
+
+/// The former Newton path (kept for the comparison test).
+#[cfg(test)]
+fn polar_rotation_reference(f: &Matrix3<f64>) -> Matrix3<f64> {
     // Fast path: scaled Newton iteration X ← ½(γX + (γX)⁻ᵀ), γ = |det X|^(-1/3)
     // (Higham), for cells far from inversion; it converges quadratically to R and has the
     // exact rotation as a fixed point.
@@ -127,7 +211,47 @@ pub fn rot_t(r: &[f64; 9], x: [f64; 3]) -> [f64; 3] {
 /// Rotation, local displacement `d`, force `w R K1 d` and energy `½ w dᵀ K1 d` of one
 /// cell of side `h`, weight `w = fill · h`, nodal displacements `u` (24, node-major).
 pub fn element(k1: &ElementMatrix, u: &[f64; 24], h: f64, w: f64) -> ([f64; 9], [f64; 24], f64) {
-    let r = to_rows(&polar_rotation(&centre_gradient(u, h)));
+    let (r, _) = cell_rotation(u, h);
+    element_with_rotation(k1, u, h, w, &r)
+}
+
+/// Deformation gradient at the centre (row-major), as [`centre_gradient`].
+#[inline]
+pub fn centre_gradient_rows(u: &[f64; 24], h: f64) -> [f64; 9] {
+    let mut f = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+    let s = 1.0 / (4.0 * h);
+    for a in 0..8 {
+        for j in 0..3 {
+            let g = node_sign(a, j) * s;
+            for i in 0..3 {
+                f[3 * i + j] += u[3 * a + i] * g;
+            }
+        }
+    }
+    f
+}
+
+/// The cell's rotation (row-major) and whether it is inverted (`det F ≤ 0` at the
+/// centre), from one evaluation of `F`.
+#[inline]
+pub fn cell_rotation(u: &[f64; 24], h: f64) -> ([f64; 9], bool) {
+    let f = centre_gradient_rows(u, h);
+    let (_, det) = cofactor(&f);
+    let r = if !f.iter().all(|v| v.is_finite()) {
+        [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    } else {
+        match polar_rotation_newton(&f) {
+            Some(r) => r,
+            None => to_rows(&polar_rotation_svd(&Matrix3::from_row_slice(&f))),
+        }
+    };
+    (r, !(det > 0.0))
+}
+
+/// As [`element`] with the rotation given.
+#[inline]
+pub fn element_with_rotation(k1: &ElementMatrix, u: &[f64; 24], h: f64, w: f64, r: &[f64; 9]) -> ([f64; 9], [f64; 24], f64) {
+    let r = *r;
     let mut d = [0.0; 24];
     for a in 1..8 {
         // x_a − x_0 = (X_a − X_0) + u_a − u_0
@@ -139,12 +263,12 @@ pub fn element(k1: &ElementMatrix, u: &[f64; 24], h: f64, w: f64) -> ([f64; 9], 
         }
     }
     let mut kd = [0.0; 24];
-    for j in 0..24 {
+    let ks = k1.as_slice();
+    for j in 3..24 {
         let dj = d[j];
-        if dj != 0.0 {
-            for i in 0..24 {
-                kd[i] += k1[(i, j)] * dj;
-            }
+        let col = &ks[24 * j..24 * j + 24];
+        for i in 0..24 {
+            kd[i] += col[i] * dj;
         }
     }
     let energy = 0.5 * w * (0..24).map(|i| d[i] * kd[i]).sum::<f64>();
@@ -362,6 +486,31 @@ mod tests {
         let plain = (rotated_matrix(&k1, &to_rows(&polar_rotation(&centre_gradient(&u, h))), 1.0) - fd_sym).norm() / fd_sym.norm();
         assert!(err < 1e-6, "consistent tangent vs FD: {err} (R K R^T alone: {plain})");
         assert!(plain > 10.0 * err);
+    }
+
+    #[test]
+    fn fast_polar_equals_the_reference_newton_and_the_svd() {
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut rnd = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let mut fast = 0;
+        for _ in 0..2000 {
+            let q = Rotation3::from_axis_angle(&Unit::new_normalize(Vector3::new(rnd(), rnd(), rnd())), 6.0 * rnd()).into_inner();
+            let a = 0.6 * Matrix3::from_fn(|_, _| rnd());
+            let s = Matrix3::identity() + 0.5 * (a + a.transpose());
+            let f = q * s;
+            let r = polar_rotation(&f);
+            let want = polar_rotation_svd(&f);
+            assert!((r - want).norm() < 1e-10, "{f}: {r} vs {want}");
+            assert!((r - polar_rotation_reference(&f)).norm() < 1e-12);
+            assert!((r.transpose() * r - Matrix3::identity()).norm() < 1e-12);
+            fast += polar_rotation_newton(&to_rows(&f)).is_some() as usize;
+        }
+        assert!(fast > 1000, "the Newton path served {fast} of 2000");
     }
 
     #[test]

@@ -61,6 +61,15 @@ pub enum TangentPreconditioner {
     /// positive definite (an orthogonal congruence of `P_lin`), no rebuild, two 3×3
     /// products per node per application.
     Rotated,
+    /// `Rotated`, but the finest level of the V-cycle (its smoother and residual) applies
+    /// the current tangent seen in the node frames, `R̄ᵀ K_T R̄` (matrix-free, rotated),
+    /// instead of the linear `K`: `z = R̄ V(R̄ᵀ K_T R̄; R̄ᵀ r)`. The smoother then removes
+    /// the local mismatch between each cell's rotation and its nodes' (strongly bent or
+    /// nearly inverted cells), the coarse levels stay those of the linear hierarchy.
+    /// Symmetric as long as the linear smoothing interval covers the rotated operator.
+    /// Fewer CG iterations than `Rotated` where rotations vary from cell to cell, at the
+    /// cost of the rotated kernel in the smoother. Multigrid only (BPX: as `Rotated`).
+    RotatedTangent,
 }
 
 impl TangentPreconditioner {
@@ -71,6 +80,7 @@ impl TangentPreconditioner {
             "hybrid" => Some(Self::Hybrid),
             "lagged" => Some(Self::Lagged),
             "rotated" => Some(Self::Rotated),
+            "rotated_tangent" => Some(Self::RotatedTangent),
             _ => None,
         }
     }
@@ -81,9 +91,10 @@ impl TangentPreconditioner {
             Self::Hybrid => "hybrid",
             Self::Lagged => "lagged",
             Self::Rotated => "rotated",
+            Self::RotatedTangent => "rotated_tangent",
         }
     }
-    pub const NAMES: &'static [&'static str] = &["rebuild", "reuse", "hybrid", "lagged", "rotated"];
+    pub const NAMES: &'static [&'static str] = &["rebuild", "reuse", "hybrid", "lagged", "rotated", "rotated_tangent"];
 }
 
 /// Newton settings of the nonlinear static solve.
@@ -182,8 +193,8 @@ pub(super) fn evaluate_with(body: &Body, material: &Material, ops: &Operators, l
                 match law {
                     Law::Corotational | Law::Linear => {
                         let w = fill[c] * h;
-                        let (rotation, force, energy) = corotational::element(&k1, &uc, h, w);
-                        let inverted = corotational::centre_gradient(&uc, h).determinant() <= 0.0;
+                        let (rotation, inverted) = corotational::cell_rotation(&uc, h);
+                        let (rotation, force, energy) = corotational::element_with_rotation(&k1, &uc, h, w, &rotation);
                         let tangent = (assemble && !project).then(|| Box::new(corotational::consistent_tangent(&k1, &uc, h, w, false)));
                         CellEval { rotation, force, energy, inverted, tangent }
                     }
@@ -251,6 +262,14 @@ impl<P: Preconditioner> Preconditioner for RotatedPreconditioner<'_, P> {
             o.copy_from_slice(&corotational::rot(&rot[i], [x[0], x[1], x[2]]));
         });
     }
+}
+
+/// `y_i = R̄_i x_i` (`transpose`: `R̄_iᵀ x_i`) for every node `i`.
+pub(super) fn rotate_nodes(rot: &[[f64; 9]], x: &[f64], y: &mut [f64], transpose: bool) {
+    y.par_chunks_mut(3).zip(x.par_chunks(3)).enumerate().with_min_len(1024).for_each(|(i, (o, v))| {
+        let v = [v[0], v[1], v[2]];
+        o.copy_from_slice(&if transpose { corotational::rot_t(&rot[i], v) } else { corotational::rot(&rot[i], v) });
+    });
 }
 
 fn norm(v: &[f64]) -> f64 {
@@ -332,7 +351,7 @@ impl Simulation {
     fn linearize_with(&mut self, u: &[f64], project: bool) {
         let assemble = self.needs_assembled_tangent() || !project;
         let mut lin = evaluate_with(&self.body, &self.material, &self.ops, self.law, u, assemble, project);
-        if self.law == Law::Corotational && self.tangent_preconditioner == TangentPreconditioner::Rotated {
+        if self.law == Law::Corotational && self.rotates_nodes() {
             lin.node_rotations = self.node_rotations(&lin.rotations);
         }
         self.lin_version += 1;
@@ -365,10 +384,15 @@ impl Simulation {
             .collect()
     }
 
-    /// Per-node rotations of the `Rotated` preconditioner, when in use.
+    /// Whether the tangent preconditioner conjugates by per-node rotations.
+    fn rotates_nodes(&self) -> bool {
+        matches!(self.tangent_preconditioner, TangentPreconditioner::Rotated | TangentPreconditioner::RotatedTangent)
+    }
+
+    /// Per-node rotations of the `Rotated` / `RotatedTangent` preconditioners, when in use.
     pub(super) fn rotated_nodes(&self) -> Option<&[[f64; 9]]> {
         match self.current_lin() {
-            Some(l) if self.tangent_preconditioner == TangentPreconditioner::Rotated && !l.node_rotations.is_empty() => Some(&l.node_rotations),
+            Some(l) if self.rotates_nodes() && !l.node_rotations.is_empty() => Some(&l.node_rotations),
             _ => None,
         }
     }
@@ -534,6 +558,11 @@ impl Simulation {
         if mode == TangentPreconditioner::Lagged {
             self.tangent_preconditioner = TangentPreconditioner::Reuse;
         }
+        // `RotatedTangent` would smooth with the exact (possibly indefinite) tangent:
+        // Newton uses the plain rotated hierarchy.
+        if mode == TangentPreconditioner::RotatedTangent {
+            self.tangent_preconditioner = TangentPreconditioner::Rotated;
+        }
         let r = self.solve_static_newton_inner(monitor, direct);
         self.tangent_preconditioner = mode;
         r
@@ -686,5 +715,122 @@ mod tests {
         sim.ops.stiffness.apply_combined(&[(2.0, &t), (0.7, &sim.ops.mass)], &x, &mut want);
         let err = norm(&y.iter().zip(&want).map(|(a, b)| a - b).collect::<Vec<_>>()) / norm(&want);
         assert!(err < 1e-12, "{err}");
+    }
+}
+
+#[cfg(test)]
+mod profile {
+    use super::*;
+    use crate::geometry::mesh::TriMesh;
+    use crate::geometry::octree::{BodyParams, FillSource};
+
+    fn liver_body(level: u32) -> Option<Arc<Body>> {
+        let path = std::env::var("OCTOFLEX_LIVER").unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data/liver-smooth.obj").to_string());
+        let text = std::fs::read_to_string(&path).ok()?;
+        let (mut v, mut f) = (Vec::new(), Vec::new());
+        for line in text.lines() {
+            let mut it = line.split_whitespace();
+            match it.next() {
+                Some("v") => {
+                    let p: Vec<f64> = it.take(3).map(|s| s.parse().unwrap()).collect();
+                    v.push([p[0] * 0.01, p[1] * 0.01, p[2] * 0.01]);
+                }
+                Some("f") => {
+                    let idx: Vec<i64> = it.map(|s| s.split('/').next().unwrap().parse::<i64>().unwrap() - 1).collect();
+                    for k in 1..idx.len() - 1 {
+                        f.push([idx[0], idx[k], idx[k + 1]]);
+                    }
+                }
+                _ => {}
+            }
+        }
+        let (m, rep) = TriMesh::new(v, &f).unwrap();
+        Some(Arc::new(Body::new(FillSource::Mesh(m, rep), &BodyParams { max_level: level, ..Default::default() }).unwrap()))
+    }
+
+    /// The realtime bench's liver scene (python/octoflex/bench/realtime.py).
+    fn bench_liver(body: Arc<Body>, law: Law) -> Simulation {
+        let mut sim = Simulation::new(body.clone(), Material { young: 1e4, poisson: 0.45, density: 1000.0, rayleigh_stiffness: 0.01, rayleigh_mass: 0.1 }).unwrap();
+        let (lo, hi) = body.surface.bounding_box();
+        let xcut = lo[0] + 0.15 * (hi[0] - lo[0]);
+        let fixed = sim.nodes_in_box([lo[0] - 1.0, lo[1] - 1.0, lo[2] - 1.0], [xcut, hi[1] + 1.0, hi[2] + 1.0]);
+        sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
+        sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
+        let verts = &body.surface.vertices;
+        let far = (0..verts.len()).max_by(|&i, &j| verts[i][0].partial_cmp(&verts[j][0]).unwrap()).unwrap();
+        sim.add_surface_force(far, [0.0, 0.0, -0.5]).unwrap();
+        sim.set_law(law);
+        sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 3 }).unwrap();
+        sim
+    }
+
+    fn time_ms(reps: usize, mut f: impl FnMut()) -> f64 {
+        f();
+        let t0 = Instant::now();
+        for _ in 0..reps {
+            f();
+        }
+        1e3 * t0.elapsed().as_secs_f64() / reps as f64
+    }
+
+    /// Cost of the parts of a corotational step against a linear one (run with
+    /// `cargo test --release -p octoflex-core profile_corotational_step -- --ignored --nocapture`).
+    #[test]
+    #[ignore]
+    fn profile_corotational_step() {
+        let level: u32 = std::env::var("LIVER_LEVEL").map(|s| s.parse().unwrap()).unwrap_or(5);
+        let Some(body) = liver_body(level) else { return };
+        let reps = 30;
+        let mut lin = bench_liver(body.clone(), Law::Linear);
+        let mut cor = bench_liver(body.clone(), Law::Corotational);
+        for _ in 0..10 {
+            lin.step(0.01).unwrap();
+            cor.step(0.01).unwrap();
+        }
+        let n = cor.dofs();
+        let cells = body.octree.fine_cells();
+        let (cm, ck) = (1.0 + 0.01 * 0.1, 0.01 * 0.01 + 0.01 * 0.01);
+        let x: Vec<f64> = (0..n).map(|i| ((i as f64) * 0.37).sin()).collect();
+        let mut y = vec![0.0; n];
+        let u = cor.u.clone();
+        rayon::scope(|_| {
+            let t_eval = time_ms(reps, || {
+                std::hint::black_box(evaluate(&cor.body, &cor.material, &cor.ops, Law::Corotational, &u, false));
+            });
+            cor.linearize(&u);
+            let rots = cor.lin.as_ref().unwrap().rotations.clone();
+            let t_noderot = time_ms(reps, || {
+                std::hint::black_box(cor.node_rotations(&rots));
+            });
+            let t_plain = time_ms(reps, || cor.matrix_free.apply_combined(ck, cm, &x, &mut y));
+            let t_rot = time_ms(reps, || cor.matrix_free.apply_rotated(ck, cm, &rots, &x, &mut y));
+            let mut t = vec![0.0; n];
+            let nrot = cor.lin.as_ref().unwrap().node_rotations.clone();
+            let t_conj = time_ms(reps, || rotate_nodes(&nrot, &x, &mut t, false));
+            let t_step_lin = time_ms(reps, || {
+                let s = lin.u.clone();
+                let v = lin.v.clone();
+                let w = lin.last_dv.clone();
+                lin.step(0.01).unwrap();
+                lin.u = s;
+                lin.v = v;
+                lin.last_dv = w;
+            });
+            let mut its = 0;
+            let t_step_cor = time_ms(reps, || {
+                let s = cor.u.clone();
+                let v = cor.v.clone();
+                let w = cor.last_dv.clone();
+                its = cor.step(0.01).unwrap().iterations;
+                cor.u = s;
+                cor.v = v;
+                cor.last_dv = w;
+            });
+            println!("liver Nmax {level}: {cells} cells, {n} DOFs, {} threads", rayon::current_num_threads());
+            println!("  linear step (3 its): {t_step_lin:.3} ms; corotational step (3 its): {t_step_cor:.3} ms ({:.2}x), its {its}", t_step_cor / t_step_lin);
+            println!("  evaluate (polar + force + energy + inverted): {t_eval:.3} ms ({:.0} ns/cell)", 1e6 * t_eval / cells as f64);
+            println!("  node rotations: {t_noderot:.3} ms; per-node conjugation pass: {t_conj:.3} ms");
+            println!("  operator apply: plain {t_plain:.3} ms, rotated {t_rot:.3} ms ({:.2}x)", t_rot / t_plain);
+        });
     }
 }

@@ -186,7 +186,7 @@ impl Simulation {
             lin: None,
             lin_version: 0,
             // The fastest at equal accuracy on the liver (see README "Large deformations").
-            tangent_preconditioner: TangentPreconditioner::Rotated,
+            tangent_preconditioner: TangentPreconditioner::RotatedTangent,
             newton: NewtonParams::default(),
             lag: None,
             body,
@@ -653,9 +653,18 @@ impl Simulation {
                         // The fine level of the V-cycle applies the operator the hierarchy
                         // was built from (the linear one when a nonlinear law reuses it).
                         let linear_fine = this.nonlinear() && matches!(this.tangent_preconditioner, TangentPreconditioner::Reuse | TangentPreconditioner::Rotated);
+                        // `RotatedTangent`: the current tangent in the node frames, R̄ᵀ K_T R̄.
+                        let conj = if this.tangent_preconditioner == TangentPreconditioner::RotatedTangent { this.rotated_nodes() } else { None };
+                        let tmp_in = std::cell::RefCell::new(vec![0.0; if conj.is_some() { b.len() } else { 0 }]);
                         // (`Hybrid`: the linear hierarchy with the current fine operator.)
                         let fine = |p: &[f64], q: &mut [f64]| {
-                            if linear_fine {
+                            if let Some(rot) = conj {
+                                let mut t = tmp_in.borrow_mut();
+                                nonlinear::rotate_nodes(rot, p, &mut t, false);
+                                this.apply_system(cm, ck, cs, &t, q);
+                                t.copy_from_slice(q);
+                                nonlinear::rotate_nodes(rot, &t, q, true);
+                            } else if linear_fine {
                                 this.matrix_free.apply_combined(ck, cm, p, q);
                                 if cs != 0.0 {
                                     for s in this.springs.iter().flatten() {
