@@ -34,6 +34,7 @@ pub use geometry::{
     mesh::{uv_sphere, MeshError, MeshReport, TriMesh},
     octree::{Body, BodyError, BodyParams, FillSource, Octree, RootCube},
 };
+pub use geometry::render_level::{Camera, CameraFrame, CameraSurface, RenderError, RenderParams, RenderStats, SurfaceLevels};
 pub use hierarchy::{algorithm1, Hierarchy, LevelVertices};
 pub use simulation::{
     Basis, Constraints, Law, NewtonParams, Simulation, SimulationError, SnapshotError, SolverParams, Spring, SpringId,
