@@ -155,6 +155,19 @@ class Simulation:
     def residual_forces(self) -> FloatArray: ...
     def probe(self, points: npt.ArrayLike) -> FloatArray: ...
     def deformed_surface(self) -> FloatArray: ...
+    # N_Rend (see octoflex.rendering): the surface truncated at a level, and for a camera.
+    def surface_at_level(self, level: int) -> FloatArray:
+        """float64 (n, 3): the surface from the field truncated at ``level`` (Nmax = deformed_surface)."""
+    def surface_for_camera(
+        self,
+        camera: Any,
+        tolerance_px: float = 0.5,
+        hidden_level: int = 1,
+        probe_level: int | None = None,
+        backface_cos: float = 0.0,
+        frustum_margin_px: float = 2.0,
+    ) -> tuple[FloatArray, npt.NDArray[np.uint8], dict[str, Any]]:
+        """(vertices float64 (n, 3), levels uint8 (n,), info); camera: octoflex.rendering.Camera or dict."""
     def system_triplets(self, mass: float = 0.0, stiffness: float = 1.0, springs: float = 0.0) -> tuple[IntArray, IntArray, FloatArray]: ...
     def set_multigrid(self, smoother_degree: int = 2, smoothing_range: float = 0.1, coarse_max_dofs: int = 1000) -> None: ...
     def invalidate_preconditioner(self) -> None: ...

@@ -235,6 +235,7 @@ BENCHMARKS = {
     "kernels": "operator application against this machine's triad bandwidth and FLOP rate; bytes per cell",
     "soak": "a long run of the demo body with random pushes: finite, bounded, memory flat",
     "large": "large deformations: the 45° cantilever (linear vs corotational) and liver steps/s, corotational vs linear",
+    "nrend": "N_Rend: the surface for a camera against the full-level surface (pixel error, work saved, time)",
 }
 
 

@@ -774,6 +774,86 @@ impl Simulation {
         to_array2(py, self.inner.deformed_surface())
     }
 
+    // ---- N_Rend: the surface for a camera (core: geometry::render_level) ----
+
+    /// The surface from the displacement truncated at one octree level (`level = Nmax`:
+    /// identical to `deformed_surface`), float64 (n, 3).
+    fn surface_at_level<'py>(&self, py: Python<'py>, level: u32) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let body = self.inner.body().clone();
+        let levels = surface_levels(py, &body);
+        let u = self.inner.displacement();
+        let r = guard(py, || levels.surface_at_level(&body, u, level).map_err(render_err))?;
+        Ok(to_array2(py, r))
+    }
+
+    /// The surface for a camera: `(vertices float64 (n, 3), levels uint8 (n,), info dict)`;
+    /// see `octoflex.rendering` for the camera and the info keys.
+    #[pyo3(signature = (camera, tolerance_px=0.5, hidden_level=1, probe_level=None, backface_cos=0.0, frustum_margin_px=2.0))]
+    #[allow(clippy::too_many_arguments, clippy::type_complexity)]
+    fn surface_for_camera<'py>(
+        &self,
+        py: Python<'py>,
+        camera: &Bound<'_, PyAny>,
+        tolerance_px: f64,
+        hidden_level: u32,
+        probe_level: Option<u32>,
+        backface_cos: f64,
+        frustum_margin_px: f64,
+    ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<u8>>, Bound<'py, PyDict>)> {
+        #[allow(clippy::type_complexity)]
+        let (position, forward, up, fov, height, width): (Vec<f64>, Vec<f64>, Vec<f64>, f64, f64, f64) =
+            py.import("octoflex.rendering")?.getattr("camera_arguments")?.call1((camera,))?.extract()?;
+        let cam = guard(py, || {
+            Ok(core::Camera {
+                position: vec3(&position, "camera position")?,
+                forward: vec3(&forward, "camera forward")?,
+                up: vec3(&up, "camera up")?,
+                fov_y_degrees: fov,
+                height_px: height,
+                width_px: width,
+            })
+        })?;
+        let params = core::RenderParams { tolerance_px, hidden_level, probe_level, backface_cos, frustum_margin_px };
+        let body = self.inner.body().clone();
+        let t0 = std::time::Instant::now();
+        let levels = surface_levels(py, &body);
+        let setup = t0.elapsed().as_secs_f64();
+        let u = self.inner.displacement();
+        let out = guard(py, || {
+            py.detach(|| catch_unwind(AssertUnwindSafe(|| levels.surface_for_camera(&body, u, &cam, &params))))
+                .map_err(|_| CoreError::Internal("panic in surface_for_camera".into()))?
+                .map_err(render_err)
+        })?;
+        let s = &out.stats;
+        let d = PyDict::new(py);
+        d.set_item("vertices", s.vertices)?;
+        d.set_item("visible", PyArray1::from_vec(py, out.visible.clone()))?;
+        d.set_item("visible_count", s.visible)?;
+        d.set_item("bound", PyArray1::from_vec(py, out.bound.clone()))?;
+        d.set_item("at_full_level", s.at_full_level)?;
+        d.set_item("per_level", s.per_level.clone())?;
+        d.set_item("coefficient_reads", s.coefficient_reads)?;
+        d.set_item("coefficient_reads_full", s.coefficient_reads_full)?;
+        d.set_item("work_saved", s.work_saved())?;
+        d.set_item("visibility_reads", s.visibility_reads)?;
+        d.set_item("work_saved_with_visibility", s.work_saved_with_visibility())?;
+        d.set_item("values_read", s.values_read)?;
+        d.set_item("values_read_full", s.values_read_full)?;
+        d.set_item("pyramid_values", s.pyramid_values)?;
+        d.set_item("detail_values", s.detail_values)?;
+        d.set_item("exact_facing_evaluations", s.exact_facing_evaluations)?;
+        d.set_item("reused_positions", s.reused_positions)?;
+        d.set_item("pyramid_seconds", s.pyramid_seconds)?;
+        d.set_item("visibility_seconds", s.visibility_seconds)?;
+        d.set_item("evaluation_seconds", s.evaluation_seconds)?;
+        d.set_item("total_seconds", s.total_seconds)?;
+        d.set_item("setup_seconds", setup)?;
+        d.set_item("tolerance_px", tolerance_px)?;
+        d.set_item("max_level", body.max_level())?;
+        let lv = PyArray1::from_vec(py, out.levels);
+        Ok((to_array2(py, out.positions), lv, d))
+    }
+
     /// Scalar triplets `(rows, cols, values)` of `mass·M + stiffness·K + springs·K_s`,
     /// for building a scipy sparse matrix (duplicates must be summed).
     #[pyo3(signature = (mass=0.0, stiffness=1.0, springs=0.0))]
@@ -869,6 +949,32 @@ fn nodal_to_hierarchical<'py>(py: Python<'py>, body: &Body, values: PyReadonlyAr
     let mut out = vec![0.0; 3 * h.n_coefficients];
     h.apply_st(&g, &mut out, &mut h.scratch());
     Ok(flat_to_array2(py, &out))
+}
+
+// ---- N_Rend support: per-body precomputation, cached while the body lives ----
+
+/// The [`core::SurfaceLevels`] of a body, built once per body (a small cache of weak
+/// references, so a dropped body frees its entry).
+fn surface_levels(py: Python<'_>, body: &Arc<core::Body>) -> Arc<core::SurfaceLevels> {
+    use std::sync::{Mutex, Weak};
+    type Entry = (Weak<core::Body>, Arc<core::SurfaceLevels>);
+    static CACHE: Mutex<Vec<Entry>> = Mutex::new(Vec::new());
+    {
+        let mut c = CACHE.lock().unwrap_or_else(|e| e.into_inner());
+        c.retain(|e| e.0.strong_count() > 0);
+        if let Some(e) = c.iter().find(|e| std::ptr::eq(e.0.as_ptr(), Arc::as_ptr(body))) {
+            return e.1.clone();
+        }
+    }
+    let b = body.clone();
+    let levels = Arc::new(py.detach(move || core::SurfaceLevels::new(&b)));
+    let mut c = CACHE.lock().unwrap_or_else(|e| e.into_inner());
+    c.push((Arc::downgrade(body), levels.clone()));
+    levels
+}
+
+fn render_err(e: core::RenderError) -> CoreError {
+    CoreError::Input(e.to_string())
 }
 
 /// Deliberately panics inside Rust (tests check it arrives as `InternalError`).

@@ -35,12 +35,15 @@
 //! `κ = √(1 + tan²(fov_x/2) + tan²(fov_y/2))` the frustum's widest ray), so a visible
 //! vertex takes the coarsest `L` whose bound projects below the pixel tolerance.
 //!
-//! **Visibility.** The surface is first evaluated at a coarse *probe* level (default
-//! `Nmax − 2`) with its bound `B_probe`. A vertex is hidden when it lies outside the view
+//! **Visibility.** The surface is first evaluated at a *probe* level (default `Nmax`, an
+//! option for coarser) with its bound `B_probe`. A vertex is hidden when it lies outside the view
 //! frustum widened by `B_probe` and a pixel margin, or when every triangle around it faces
-//! away from the camera (`n̂ · t̂ > backface_cos`, `t̂` the unit ray from the eye to the
-//! triangle's centroid, `n̂` the probe-level normal; the margin absorbs the probe's normal
-//! error). Hidden vertices take `hidden_level`. No occlusion test (depth buffer) is made:
+//! away from the camera on the *full-level* surface (`n̂ · t̂ > backface_cos`, `t̂` the unit
+//! ray from the eye to the triangle's centroid). The probe decides a triangle's facing when
+//! its margin (from `B_probe` and the edge lengths) allows; otherwise the triangle's
+//! vertices are evaluated at `Nmax` and tested exactly, so the classification is the full
+//! surface's, not an estimate. Vertices whose required level is at most `hidden_level`
+//! (small on screen) skip the facing test. Hidden vertices take `hidden_level`. No occlusion test (depth buffer) is made:
 //! front-facing vertices hidden behind another part of the body stay at the visible level.
 
 use super::lattice::{pack, unpack};
@@ -178,10 +181,13 @@ pub struct RenderParams {
     pub tolerance_px: f64,
     /// Level of hidden vertices (off-screen or back-facing), clamped to `Nmax`. Default 1.
     pub hidden_level: u32,
-    /// Level of the visibility pass; `None` = `Nmax − 2` (at least 0).
+    /// Level of the visibility pass; `None` = `Nmax` (exact facing and depth). A coarser
+    /// probe reads fewer coefficients but its margins leave more triangles undecided
+    /// (evaluated at `Nmax`); on the liver the full-level probe costs least in total.
     pub probe_level: Option<u32>,
-    /// A triangle faces away when `n̂ · t̂ > backface_cos` (`t̂` from the eye). Default 0.2
-    /// (about 12° of margin for the probe's normal error).
+    /// A triangle of the full-level surface faces away when `n̂ · t̂ > backface_cos` (`t̂`
+    /// the unit ray from the eye to its centroid), in [0, 1). Default 0 (geometric
+    /// back-facing); larger keeps more grazing triangles visible.
     pub backface_cos: f64,
     /// Extra margin of the frustum test, in pixels (beyond the probe bound). Default 2.
     pub frustum_margin_px: f64,
@@ -189,7 +195,7 @@ pub struct RenderParams {
 
 impl Default for RenderParams {
     fn default() -> Self {
-        Self { tolerance_px: 0.5, hidden_level: 1, probe_level: None, backface_cos: 0.2, frustum_margin_px: 2.0 }
+        Self { tolerance_px: 0.5, hidden_level: 1, probe_level: None, backface_cos: 0.0, frustum_margin_px: 2.0 }
     }
 }
 
@@ -208,6 +214,9 @@ pub struct RenderStats {
     /// coefficients per level `0..=L`; the full surface reads `8 (Nmax + 1)` per vertex.
     pub coefficient_reads: u64,
     pub coefficient_reads_full: u64,
+    /// Coefficient reads of the visibility pass (the probe surface, and the exact facing
+    /// evaluations at `Nmax`), counted the same way.
+    pub visibility_reads: u64,
     /// Distinct vertex values the evaluation reads (what a GPU skinning pass would upload):
     /// distinct `(level, vertex)` pairs against distinct fine nodes of the surface cells.
     pub values_read: usize,
@@ -215,6 +224,10 @@ pub struct RenderStats {
     /// Vertex values computed by the pyramid (coarse levels) and details evaluated.
     pub pyramid_values: usize,
     pub detail_values: usize,
+    /// Vertices evaluated at `Nmax` for the exact facing test of undecided triangles.
+    pub exact_facing_evaluations: usize,
+    /// Displayed vertices taken from the visibility pass (probe or exact) unchanged.
+    pub reused_positions: usize,
     /// Seconds: pyramid and details, probe and visibility, level choice and evaluation.
     pub pyramid_seconds: f64,
     pub visibility_seconds: f64,
@@ -229,6 +242,14 @@ impl RenderStats {
             0.0
         } else {
             1.0 - self.coefficient_reads as f64 / self.coefficient_reads_full as f64
+        }
+    }
+    /// The same, counting the visibility pass as spent work.
+    pub fn work_saved_with_visibility(&self) -> f64 {
+        if self.coefficient_reads_full == 0 {
+            0.0
+        } else {
+            1.0 - (self.coefficient_reads + self.visibility_reads) as f64 / self.coefficient_reads_full as f64
         }
     }
 }
@@ -511,14 +532,14 @@ impl SurfaceLevels {
         if !(params.tolerance_px > 0.0 && params.tolerance_px.is_finite()) {
             return Err(RenderError::Params(format!("tolerance_px must be finite and > 0, got {}", params.tolerance_px)));
         }
-        if !(params.backface_cos.is_finite() && params.backface_cos > -1.0 && params.backface_cos < 1.0) {
-            return Err(RenderError::Params(format!("backface_cos must be in (-1, 1), got {}", params.backface_cos)));
+        if !(params.backface_cos.is_finite() && params.backface_cos >= 0.0 && params.backface_cos < 1.0) {
+            return Err(RenderError::Params(format!("backface_cos must be in [0, 1), got {}", params.backface_cos)));
         }
         if !(params.frustum_margin_px.is_finite() && params.frustum_margin_px >= 0.0) {
             return Err(RenderError::Params(format!("frustum_margin_px must be finite and >= 0, got {}", params.frustum_margin_px)));
         }
         let nmax = self.nmax;
-        let probe = params.probe_level.unwrap_or(nmax.saturating_sub(2));
+        let probe = params.probe_level.unwrap_or(nmax);
         if probe > nmax {
             return Err(RenderError::Level { level: probe, max: nmax });
         }
@@ -530,32 +551,17 @@ impl SurfaceLevels {
         let (bounds, detail_values) = self.error_bounds(body, u, &pyr);
         let t1 = Instant::now();
 
-        // Probe surface, then visibility.
+        // 1. Probe surface; per vertex the frustum test (widened by the probe bound) and the
+        //    level a visible vertex would need (from the depth lower bound).
         let pvals = self.values(&pyr, u, probe);
         let probe_pos: Vec<[f64; 3]> = (0..n).map(|i| self.position_at(body, pvals, i, probe)).collect();
-        let mut facing = vec![false; n];
-        for t in &body.surface.triangles {
-            let [a, b, c] = [probe_pos[t[0] as usize], probe_pos[t[1] as usize], probe_pos[t[2] as usize]];
-            let nrm = cross(sub(b, a), sub(c, a));
-            let centroid = [(a[0] + b[0] + c[0]) / 3.0, (a[1] + b[1] + c[1]) / 3.0, (a[2] + b[2] + c[2]) / 3.0];
-            let ray = sub(centroid, frame.eye);
-            let (ln, lr) = (norm(nrm), norm(ray));
-            // Degenerate triangles and triangles at the eye count as front-facing.
-            let front = !(ln > 0.0 && lr > 0.0) || dot(nrm, ray) / (ln * lr) <= params.backface_cos;
-            if front {
-                for &v in t {
-                    facing[v as usize] = true;
-                }
-            }
-        }
-        let mut visible = vec![false; n];
+        let mut in_frustum = vec![false; n];
+        let mut need = vec![0u32; n];
         for i in 0..n {
-            if !facing[i] {
-                continue;
-            }
-            let bc = bounds[i * np1 + probe as usize];
+            let b = &bounds[i * np1..(i + 1) * np1];
+            let bc = b[probe as usize];
             let c = frame.to_camera(probe_pos[i]);
-            visible[i] = if c[2] + bc <= 0.0 {
+            in_frustum[i] = if c[2] + bc <= 0.0 {
                 false // behind the eye even with the bound
             } else if c[2] - bc <= 0.0 {
                 true // may reach the eye plane: keep it
@@ -565,28 +571,85 @@ impl SurfaceLevels {
                 let py = frame.focal_px * c[1] / c[2];
                 px.abs() <= frame.half_width_px + margin && py.abs() <= frame.half_height_px + margin
             };
+            let z = c[2] - bc; // lower bound of the full-level depth
+            need[i] = (0..=nmax).find(|&l| frame.pixel_bound(b[l as usize], z) <= params.tolerance_px).unwrap_or(nmax);
         }
+        // 2. Facing, only where it matters (a vertex in the frustum needing more than
+        //    `hidden_level`). s = n · (centroid − eye) > c |n| |r| means facing away
+        //    (c = backface_cos). Every full-level vertex is within B (the probe bound) of its
+        //    probe position, so |Δn| ≤ 2B(|e1| + |e2|) + 4B², |Δs| ≤ |Δn||r| + (|n| + |Δn|)B:
+        //    a triangle is surely front- or back-facing when the margin decides; otherwise
+        //    (near the silhouette, or small against B) its vertices are evaluated at Nmax and
+        //    tested exactly. At the default probe level (Nmax) every test is exact.
+        let c = params.backface_cos;
+        let mut facing = vec![false; n];
+        let mut exact: Vec<Option<[f64; 3]>> = vec![None; n];
+        let mut exact_evaluations = 0usize;
+        let facing_away = |p: [[f64; 3]; 3], slack: Option<f64>| -> Option<bool> {
+            let nrm = cross(sub(p[1], p[0]), sub(p[2], p[0]));
+            let centroid = [(p[0][0] + p[1][0] + p[2][0]) / 3.0, (p[0][1] + p[1][1] + p[2][1]) / 3.0, (p[0][2] + p[1][2] + p[2][2]) / 3.0];
+            let ray = sub(centroid, frame.eye);
+            let (ln, lr) = (norm(nrm), norm(ray));
+            let sv = dot(nrm, ray);
+            match slack {
+                None => Some(ln > 0.0 && lr > 0.0 && sv > c * ln * lr),
+                Some(b) => {
+                    let dn = 2.0 * b * (norm(sub(p[1], p[0])) + norm(sub(p[2], p[0]))) + 4.0 * b * b;
+                    let ds = dn * lr + (ln + dn) * b;
+                    if sv - ds > c * (ln + dn) * (lr + b) {
+                        Some(true)
+                    } else if sv + ds <= c * (ln - dn).max(0.0) * (lr - b).max(0.0) {
+                        Some(false)
+                    } else {
+                        None
+                    }
+                }
+            }
+        };
+        let matters = |i: usize| in_frustum[i] && need[i] > hidden;
+        for t in &body.surface.triangles {
+            let ids = [t[0] as usize, t[1] as usize, t[2] as usize];
+            if !ids.iter().any(|&i| matters(i)) {
+                continue;
+            }
+            let b = if probe == nmax { 0.0 } else { ids.iter().map(|&i| bounds[i * np1 + probe as usize]).fold(0.0, f64::max) };
+            let decided = if probe == nmax { facing_away(ids.map(|i| probe_pos[i]), None) } else { facing_away(ids.map(|i| probe_pos[i]), Some(b)) };
+            let away = match decided {
+                Some(a) => a,
+                None => {
+                    let full = ids.map(|i| {
+                        *exact[i].get_or_insert_with(|| {
+                            exact_evaluations += 1;
+                            self.position_at(body, u, i, nmax)
+                        })
+                    });
+                    facing_away(full, None).unwrap_or(false)
+                }
+            };
+            if !away {
+                for &v in &ids {
+                    facing[v] = true;
+                }
+            }
+        }
+        // A vertex is visible when in the frustum and, if it needs more than hidden_level,
+        // on a camera-facing triangle (coarse-enough vertices need no facing test).
+        let visible: Vec<bool> = (0..n).map(|i| in_frustum[i] && (need[i] <= hidden || facing[i])).collect();
         let t2 = Instant::now();
 
-        // Level choice and evaluation.
+        // 3. Level choice and evaluation (positions already evaluated at Nmax are reused).
         let mut levels = vec![0u8; n];
         let mut bound = vec![0.0; n];
         for i in 0..n {
-            let b = &bounds[i * np1..(i + 1) * np1];
-            let l = if visible[i] {
-                let bc = b[probe as usize];
-                let z = frame.to_camera(probe_pos[i])[2] - bc; // lower bound of the full depth
-                (0..=nmax).find(|&l| frame.pixel_bound(b[l as usize], z) <= params.tolerance_px).unwrap_or(nmax)
-            } else {
-                hidden
-            };
+            let l = if visible[i] { need[i] } else { hidden };
             levels[i] = l as u8;
-            bound[i] = b[l as usize];
+            bound[i] = bounds[i * np1 + l as usize];
         }
         let mut per_level = vec![0usize; np1];
         let mut marks: Vec<Vec<bool>> = body.hierarchy.levels.iter().map(|lv| vec![false; lv.keys.len()]).collect();
         let mut values_read = 0usize;
         let mut positions = Vec::with_capacity(n);
+        let mut reused = 0usize;
         for i in 0..n {
             let l = levels[i] as u32;
             per_level[l as usize] += 1;
@@ -597,7 +660,14 @@ impl SurfaceLevels {
                     values_read += 1;
                 }
             }
-            positions.push(self.position_at(body, self.values(&pyr, u, l), i, l));
+            let reuse = if l == nmax { exact[i].or(if probe == nmax { Some(probe_pos[i]) } else { None }) } else if l == probe { Some(probe_pos[i]) } else { None };
+            positions.push(match reuse {
+                Some(p) => {
+                    reused += 1;
+                    p
+                }
+                None => self.position_at(body, self.values(&pyr, u, l), i, l),
+            });
         }
         let t3 = Instant::now();
         let coefficient_reads: u64 = levels.iter().map(|&l| 8 * (l as u64 + 1)).sum();
@@ -608,10 +678,15 @@ impl SurfaceLevels {
             per_level,
             coefficient_reads,
             coefficient_reads_full: 8 * (nmax as u64 + 1) * n as u64,
+            // The probe and exact evaluations, less what the displayed surface reused.
+            visibility_reads: (8 * (probe as u64 + 1) * n as u64 + 8 * (nmax as u64 + 1) * exact_evaluations as u64)
+                .saturating_sub(levels.iter().zip(0..n).filter(|(&l, i)| (l as u32 == nmax && exact[*i].is_some()) || l as u32 == probe).map(|(&l, _)| 8 * (l as u64 + 1)).sum::<u64>()),
+            reused_positions: reused,
             values_read,
             values_read_full: self.fine_values,
             pyramid_values: pyr.iter().map(|p| p.len() / 3).sum(),
             detail_values,
+            exact_facing_evaluations: exact_evaluations,
             pyramid_seconds: (t1 - t0).as_secs_f64(),
             visibility_seconds: (t2 - t1).as_secs_f64(),
             evaluation_seconds: (t3 - t2).as_secs_f64(),
