@@ -131,3 +131,31 @@ def test_liver_one_side_within_one_pixel():
         assert r["max_visible_error_px"] <= 1.0
         assert r["hidden_coarser"]
         assert r["work_saved"] > 0.25
+
+
+def test_viewer_shows_the_camera_surface_and_its_statistics():
+    from octoflex.viewer import Viewer, demo_viewer_simulation
+
+    viewer = Viewer(demo_viewer_simulation(max_level=4, gravity=True))
+    assert viewer.render_level() == 4 and viewer.render_statistics() is None
+    viewer._step()
+    viewer._step()
+    assert viewer._shown is viewer._surface            # no browser camera yet: the full surface
+    c = viewer.center
+    viewer.camera = {"position": (c + viewer.size * np.array([0.0, -0.5, 0.2])).tolist(), "look_at": c.tolist(),
+                     "fov": np.radians(40.0), "aspect": 1.5, "distance": 1.0, "up": [0.0, 0.0, 1.0],
+                     "image_height": 600, "image_width": 900}
+    viewer._camera_version += 1
+    viewer._step()
+    st = viewer.render_statistics()
+    assert st is not None and st["vertices"] == len(viewer._surface)
+    assert st["min_level_used"] < 4 and viewer.render_level() <= 4
+    assert 0 < st["work_saved"] < 1
+    assert viewer._shown.shape == viewer._surface.shape
+    bound = viewer.sim.surface_for_camera(viewer.render_camera())[2]["bound"]
+    assert np.all(np.linalg.norm(viewer._shown - viewer._surface, axis=1) <= bound * (1 + 1e-9) + 1e-14)
+    md = viewer._stats_markdown()
+    assert "N_Rend (camera)" in md and "work saved" in md
+    viewer.nrend = False
+    viewer._step()
+    assert viewer._shown is viewer._surface and "N_Rend: off" in viewer._stats_markdown()

@@ -140,6 +140,13 @@ class Viewer:
         self._single_steps = 0
         self.slow = False            # True while steps cannot keep up with wall time
         self.camera: dict | None = None
+        # N_Rend: the surface shown is evaluated for the (last reporting) browser camera.
+        self.nrend = True                # toggle ("Camera N_Rend" in Overlays)
+        self.nrend_tolerance_px = 0.5    # on-screen tolerance of the level choice
+        self._nrend: dict | None = None  # statistics of the last camera surface
+        self._shown = self._surface      # what the browsers get (camera surface or full)
+        self._camera_version = 0
+        self._shown_camera = -1
         self.server = None
         self._threads: list[threading.Thread] = []
         fixed = sim.fixed_mask().any(axis=1)
@@ -164,12 +171,51 @@ class Viewer:
         allfixed = fixed_nodes[self.body.cell_nodes()].all(axis=1)
         return found & allfixed[cell]
 
+    def render_camera(self):
+        """The browser camera as an :class:`octoflex.rendering.Camera` (None before a
+        browser reports one). viser's fov is vertical, in radians."""
+        c = self.camera
+        if not c:
+            return None
+        from .rendering import Camera
+
+        h = float(c.get("image_height") or 0) or 720.0
+        w = float(c.get("image_width") or 0) or h * float(c.get("aspect") or 1.0)
+        return Camera(position=c["position"], look_at=c["look_at"], up=c.get("up", (0.0, 0.0, 1.0)),
+                      fov_y_degrees=math.degrees(float(c["fov"])), height_px=h, width_px=w)
+
     def render_level(self) -> int:
-        """The octree level the surface is rendered from (N_Rend). The camera the browsers
-        report is kept in :attr:`camera` (position, look_at, fov, distance to the body);
-        until the multiresolution model lands every view renders from Nmax, so this is
-        where the camera distance will choose a coarser N_Rend for far views."""
+        """The finest octree level the shown surface uses (N_Rend): the camera-chosen
+        levels when "Camera N_Rend" is on and a browser reported its camera, else Nmax.
+        Per-vertex levels and the work saved are in :meth:`render_statistics`."""
+        if self.nrend and self._nrend is not None:
+            return int(self._nrend["max_level_used"])
         return self.body.max_level
+
+    def render_statistics(self) -> dict | None:
+        """The last camera surface: levels used, vertices at Nmax, visible vertices, work
+        saved (hierarchical coefficient reads) and its time; None when N_Rend is off."""
+        return self._nrend if self.nrend else None
+
+    def _update_shown(self) -> None:
+        """On the simulation thread: the surface the browsers get, for the current camera."""
+        cam = self.render_camera() if self.nrend else None
+        self._shown_camera = self._camera_version
+        if cam is None:
+            self._shown = self._surface
+            self._nrend = None
+            return
+        try:
+            verts, levels, info = self.sim.surface_for_camera(cam, tolerance_px=self.nrend_tolerance_px)
+        except Exception as e:  # a degenerate browser camera must not stop the run
+            self._stats.error = f"N_Rend: {type(e).__name__}: {e}"
+            self._shown, self._nrend = self._surface, None
+            return
+        self._shown = verts
+        self._nrend = {"min_level_used": int(levels.min()), "max_level_used": int(levels.max()),
+                       "at_full_level": int(info["at_full_level"]), "vertices": int(info["vertices"]),
+                       "visible": int(info["visible_count"]), "work_saved": float(info["work_saved"]),
+                       "seconds": float(info["total_seconds"]), "per_level": list(info["per_level"])}
 
     def _edges(self, lev: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Unique edges of the active cells of a level: (cell, corner a, corner b), each
@@ -247,6 +293,7 @@ class Viewer:
         surf = sim.deformed_surface()
         self._displacement = sim.displacement
         self._surface = surf
+        self._update_shown()
         self._version += 1
         st = self._stats
         st.steps += 1
@@ -266,6 +313,9 @@ class Viewer:
                 anchor_wall, anchor_sim = time.perf_counter(), self.sim.time
                 continue
             if self.paused:
+                if self.nrend and self._shown_camera != self._camera_version:
+                    self._update_shown()        # the camera moved: new levels, same state
+                    self._version += 1
                 time.sleep(0.01)
                 anchor_wall, anchor_sim = time.perf_counter(), self.sim.time
                 self.slow = False
@@ -342,6 +392,7 @@ class Viewer:
             "dofs": self._cache["dofs"], "basis": self._cache["basis"], "grab": grab, "last_grab": last,
             "clients": len(self.server.get_clients()) if self.server else 0, "camera": self.camera,
             "error": self._stats.error, "max_displacement": float(np.linalg.norm(surf - self._rest, axis=1).max()),
+            "nrend": self.render_statistics(),
         }
 
     def _stats_markdown(self) -> str:
@@ -362,6 +413,13 @@ class Viewer:
             f"DOFs {s['dofs']} &nbsp; {fine} leaves at level {L} &nbsp; basis {s['basis']}",
             f"t = {s['time']:.2f} s, N_Rend = {self.render_level()}",
         ]
+        nr = s["nrend"]
+        if nr is not None:
+            lines.append(f"N_Rend (camera): levels {nr['min_level_used']}–{nr['max_level_used']}, {nr['at_full_level']} of "
+                         f"{nr['vertices']} vertices at Nmax, {nr['visible']} visible; work saved {100 * nr['work_saved']:.0f} %, "
+                         f"{1000 * nr['seconds']:.2f} ms")
+        elif not self.nrend:
+            lines.append("N_Rend: off (full level everywhere)")
         if s["grab"]:
             lines.append(f"dragging vertex {s['grab']['vertex']} (spring {self.drag_stiffness:.3g} N/m)")
         if s["error"]:
@@ -407,7 +465,11 @@ class Viewer:
             def _(c) -> None:
                 pos, at = np.asarray(c.position), np.asarray(c.look_at)
                 self.camera = {"position": pos.tolist(), "look_at": at.tolist(), "fov": float(c.fov),
-                               "aspect": float(c.aspect), "distance": float(np.linalg.norm(pos - self.center))}
+                               "aspect": float(c.aspect), "distance": float(np.linalg.norm(pos - self.center)),
+                               "up": [float(x) for x in c.up_direction],
+                               "image_height": int(getattr(c, "image_height", 0) or 0),
+                               "image_width": int(getattr(c, "image_width", 0) or 0)}
+                self._camera_version += 1
 
         for target in (self._sim_loop, self._publish_loop):
             t = threading.Thread(target=target, daemon=True, name=f"octoflex-{target.__name__}")
@@ -485,6 +547,7 @@ class Viewer:
                     sim.reset()
                     self._surface = sim.deformed_surface()
                     self._displacement = sim.displacement
+                    self._update_shown()
                     self._version += 1
                 self.submit(do)
 
@@ -558,6 +621,17 @@ class Viewer:
             wire = gui.add_checkbox("Surface wireframe", False)
             fixed = gui.add_checkbox("Fixed region", True, hint="fixed surface patch (blue); the fixed nodes as points")
             nodes = gui.add_checkbox("Fixed nodes", False)
+            nrend = gui.add_checkbox("Camera N_Rend", self.nrend,
+                                     hint="evaluate the surface per vertex at the level the camera needs (within the tolerance)")
+            nrend_tol = gui.add_slider("N_Rend tolerance (px)", min=0.1, max=5.0, step=0.1, initial_value=self.nrend_tolerance_px)
+
+            def set_nrend(_=None) -> None:
+                self.nrend = bool(nrend.value)
+                self.nrend_tolerance_px = float(nrend_tol.value)
+                self._camera_version += 1       # recompute the shown surface (also when paused)
+
+            for h in (nrend, nrend_tol):
+                h.on_update(set_nrend)
             self._overlay = {"mode": "off", "level": self.body.max_level, "color": "level"}
 
             def set_octree(_=None) -> None:
@@ -611,7 +685,7 @@ class Viewer:
             try:
                 if self._version != sent:
                     sent = self._version
-                    surf = self._surface
+                    surf = self._shown
                     s32 = surf.astype(np.float32)
                     with self.server.atomic():
                         self.mesh.vertices = s32
