@@ -123,7 +123,7 @@ def test_liver_one_side_within_one_pixel():
     v, t = read_surface(shared_mesh("liver-smooth.obj"))
     v = v * 0.01
     sim = loaded_simulation(v, t, 5)
-    assert np.linalg.norm(sim.deformed_surface() - v, axis=1).max() > 0.01  # clearly deformed (> 1 cm)
+    assert np.linalg.norm(sim.deformed_surface() - v, axis=1).max() > 0.005  # clearly deformed (> 5 mm of 6.4 cm)
     for cam in (side_camera(v), far_camera(v)):
         r = check(sim, cam, tolerance_px=0.5, repeats=1)
         assert r["truly_visible"] > 300

@@ -225,6 +225,42 @@ def cmd_view(args) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- show-levels
+
+
+def cmd_show_levels(args) -> int:
+    """Figures 1 and 4 of the paper as PNGs: octree, mechanical and geometric leaves, density."""
+    from .bench.nrend import loaded_simulation
+    from .levels_figures import write_level_pictures
+
+    target = args.target
+    if target is None:
+        from .shapes import organ
+
+        v, f = organ()
+        sim, name = loaded_simulation(v, f, args.max_level or 5), "the demo organ"
+    elif target.lower().endswith(".toml"):
+        from . import scene as scene_mod
+
+        sc = scene_mod.load(target)
+        if args.max_level is not None:
+            sc.data["body"]["max_level"] = args.max_level
+        sim, name = sc.build(), sc.name
+        try:
+            sim.solve_static()          # the scene's loads, so that N_Rend sees a deformation
+        except OctoflexError as e:
+            print(f"show-levels: static solve of the scene failed ({e}); levels of the rest shape")
+    else:
+        from .io import read_surface
+
+        v, f = read_surface(target)
+        sim, name = loaded_simulation(np.asarray(v, float) * args.scale, f, args.max_level or 5), Path(target).name
+    paths = write_level_pictures(sim, args.out, name=f"{name}, Nmax {sim.body.max_level}")
+    for p in paths:
+        print(f"wrote {p}")
+    return 0
+
+
 # ---------------------------------------------------------------- bench
 
 # Each benchmark is a module of octoflex.bench with `add_arguments(parser)` and `main(args)`.
@@ -284,6 +320,13 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1, loopback only)")
     v.add_argument("--port", type=int, default=8080, help="port (default 8080; the next free one if taken)")
     v.set_defaults(func=cmd_view)
+
+    sl = sub.add_parser("show-levels", help="PNGs of the octree, mechanical and geometric (N_Rend) leaves and the leaf density (paper Figs. 1, 4)")
+    sl.add_argument("target", nargs="?", help="SCENE.toml or a closed surface mesh (default: the built-in demo organ)")
+    sl.add_argument("--out", default="levels-out", help="output directory (default levels-out)")
+    sl.add_argument("--max-level", type=int, help="octree depth Nmax (default 5, or the scene's)")
+    sl.add_argument("--scale", type=float, default=1.0, help="mesh units to metres, e.g. 0.01 for centimetres (default 1)")
+    sl.set_defaults(func=cmd_show_levels)
 
     b = sub.add_parser("bench", help="benchmarks that print tables (and write --json / --plot)")
     bsub = b.add_subparsers(dest="which", required=True)

@@ -2,8 +2,8 @@
 
 The body (the shared liver ``liver-smooth.obj`` scaled from centimetres to metres, or the
 built-in demo organ) is fixed over the first 15 % of its x extent, loaded by gravity and a
-0.5 N downward force on its far tip, and solved statically (E = 10 kPa: a sag of several
-centimetres). A camera looks at one side of it (from -y and above, aimed at the free half,
+0.5 N downward force on its far tip, and solved statically (E = 200 kPa: the liver's tip
+sags by about 8 mm, 12 % of its length). A camera looks at one side of it (from -y and above, aimed at the free half,
 so part of the body is off-screen and the far side faces away; 1920 x 1080), and a far
 camera sees all of it from about 3 body sizes (1280 x 720: small on screen). For each Nmax the table
 gives: the vertices the camera classifies visible, the largest on-screen distance between
@@ -35,10 +35,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--demo-body", action="store_true", help="use the built-in organ instead of the liver")
 
 
-def loaded_simulation(vertices: np.ndarray, triangles: np.ndarray, level: int) -> of.Simulation:
-    """Fixed over the first 15 % of x, gravity and 0.5 N down on the far tip, static."""
+def loaded_simulation(vertices: np.ndarray, triangles: np.ndarray, level: int, young: float = 2e5) -> of.Simulation:
+    """Fixed over the first 15 % of x, gravity and 0.5 N down on the far tip, static
+    (E = 200 kPa: the liver's tip sags by about 8 mm, 12 % of its length)."""
     body = of.Body.from_mesh(vertices, triangles, max_level=level)
-    sim = of.Simulation(body, of.Material(young=1e4, poisson=0.45, density=1000.0), basis="multigrid", tolerance=1e-8,
+    sim = of.Simulation(body, of.Material(young=young, poisson=0.45, density=1000.0), basis="multigrid", tolerance=1e-8,
                         gravity=[0.0, 0.0, -9.81])
     lo, hi = vertices.min(0), vertices.max(0)
     sim.fix_box(lo - 1.0, [lo[0] + 0.15 * (hi[0] - lo[0]), hi[1] + 1.0, hi[2] + 1.0])

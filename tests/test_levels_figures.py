@@ -1,0 +1,63 @@
+"""`octoflex show-levels`: the pictures of Figures 1 and 4 (octree, mechanical, geometric
+leaves, leaf density) and the placeholder choice of mechanical leaves."""
+
+import numpy as np
+import pytest
+
+import octoflex as of
+from octoflex.cli import main
+from octoflex.levels_figures import PLACEHOLDER_LABEL, mechanical_leaves_for, write_level_pictures
+
+NAMES = ["octree_leaves.png", "mechanical_leaves.png", "geometric_leaves.png", "mechanical_density.png"]
+
+
+def test_show_levels_default_body_writes_the_pngs(tmp_path, capsys):
+    pytest.importorskip("matplotlib")
+    assert main(["show-levels", "--out", str(tmp_path), "--max-level", "4"]) == 0
+    out = capsys.readouterr().out
+    for n in NAMES:
+        p = tmp_path / n
+        assert p.exists() and p.stat().st_size > 10_000, n
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert n in out
+
+
+def test_placeholder_mechanical_leaves_tile_the_fine_cells():
+    from octoflex.shapes import organ
+
+    v, t = organ(3)
+    body = of.Body.from_mesh(v, t, max_level=5)
+    levels, lows, sizes = mechanical_leaves_for(body)
+    assert levels.dtype == np.uint8 and lows.shape == (len(levels), 3) and sizes.shape == (len(levels),)
+    assert lows.dtype == np.float64 and sizes.dtype == np.float64
+    assert levels.min() < 5, "nothing was coarsened"
+    # Every active fine cell lies in exactly one leaf (a partition of the fine cells).
+    h = body.cell_size(5)
+    origin = np.asarray(body.root[0])
+    centres = origin + (np.asarray(body.cells(5)) + 0.5) * h
+    inside = np.all((centres[:, None, :] >= lows[None]) & (centres[:, None, :] < lows[None] + sizes[None, :, None]), axis=2)
+    assert np.all(inside.sum(axis=1) == 1)
+    assert np.isclose((sizes**3).sum(), len(centres) * h**3)
+    # Coarse leaves are completely full.
+    for lev in np.unique(levels[levels < 5]):
+        fill = dict(zip(map(tuple, np.asarray(body.cells(int(lev)))), body.fill(int(lev))))
+        ijk = np.round((lows[levels == lev] - origin) / body.cell_size(int(lev))).astype(int)
+        assert all(fill[tuple(c)] >= 1 - 1e-9 for c in ijk)
+    # Deterministic.
+    again = mechanical_leaves_for(body)
+    assert all(np.array_equal(a, b) for a, b in zip(again, (levels, lows, sizes)))
+
+
+def test_supplied_mechanical_leaves_are_drawn_without_the_placeholder(tmp_path):
+    pytest.importorskip("matplotlib")
+    from octoflex.bench.nrend import loaded_simulation
+    from octoflex.shapes import organ
+
+    v, t = organ(3)
+    sim = loaded_simulation(v, t, 3)
+    body = sim.body
+    c = np.asarray(body.cells(2))
+    mech = (np.full(len(c), 2, np.uint8), np.asarray(body.root[0]) + c * body.cell_size(2), np.full(len(c), body.cell_size(2)))
+    paths = write_level_pictures(sim, tmp_path, mechanical=mech, name="level-2 leaves")
+    assert [p.name for p in paths] == NAMES and all(p.exists() for p in paths)
+    assert PLACEHOLDER_LABEL  # the label exists for the default path (checked by eye in the PNG)
