@@ -36,6 +36,8 @@ from .errors import (
     StateFileError,
 )
 
+from .rendering import Camera  # N_Rend: Simulation.surface_for_camera(Camera(...))
+
 __version__ = "0.1.0"
 
 __all__ = [
@@ -44,6 +46,7 @@ __all__ = [
     "Body",
     "Material",
     "Simulation",
+    "Camera",
     "algorithm1_matrices",
     "hierarchical_to_nodal",
     "nodal_to_hierarchical",
