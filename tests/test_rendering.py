@@ -159,3 +159,12 @@ def test_viewer_shows_the_camera_surface_and_its_statistics():
     viewer.nrend = False
     viewer._step()
     assert viewer._shown is viewer._surface and "N_Rend: off" in viewer._stats_markdown()
+
+
+def test_bench_nrend_prints_the_check(capsys):
+    from octoflex.cli import main
+
+    assert main(["bench", "nrend", "--demo-body", "--levels", "4", "--repeats", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "N_Rend organ close camera Nmax 4: max visible error" in out and "work saved" in out
+    assert "PASS" in out

@@ -53,6 +53,15 @@ fn affine_displacement_is_exact_at_every_level() {
         let err = s.iter().zip(&full).map(|(a, b)| dist(*a, *b)).fold(0.0, f64::max);
         assert!(err < 1e-12, "level {l}: affine field not reproduced, error {err}");
     }
+    // The restricted pyramid agrees with the full one where it is computed (it is what the
+    // camera surface reads).
+    let (part, computed) = levels.pyramid_for_surface(&u);
+    assert!(computed > 0 && computed < pyr.iter().map(|p| p.len() / 3).sum::<usize>());
+    for (a, b) in part.iter().zip(&pyr) {
+        for (x, y) in a.iter().zip(b) {
+            assert!(*x == 0.0 || x == y);
+        }
+    }
     // And every detail vanishes, so a camera picks the coarsest level everywhere.
     let (bounds, _) = levels.error_bounds(&body, &u, &pyr);
     assert!(bounds.iter().all(|&b| b < 1e-12));
@@ -156,4 +165,23 @@ fn camera_is_validated() {
     let p = RenderParams { tolerance_px: 0.0, ..Default::default() };
     assert!(matches!(levels.surface_for_camera(&body, &u, &good, &p), Err(RenderError::Params(_))));
     assert!(matches!(levels.surface_at_level(&body, &u, 9), Err(RenderError::Level { .. })));
+}
+
+#[test]
+fn camera_surface_equals_the_levels_it_reports() {
+    // The restricted pyramid must give the same positions as the full one at each
+    // vertex's level.
+    let body = sphere_body(5);
+    let levels = SurfaceLevels::new(&body);
+    let u = nodal(&body, wavy);
+    let cam = Camera::look_at([0.5, -1.2, 0.6], [0.5, 0.5, 0.5], 45.0, 500.0);
+    let out = levels.surface_for_camera(&body, &u, &cam, &RenderParams::default()).unwrap();
+    let per: Vec<Vec<[f64; 3]>> = (0..=body.max_level()).map(|l| levels.surface_at_level(&body, &u, l).unwrap()).collect();
+    let mut used = std::collections::BTreeSet::new();
+    for (i, p) in out.positions.iter().enumerate() {
+        let l = out.levels[i] as usize;
+        used.insert(l);
+        assert_eq!(*p, per[l][i], "vertex {i} at level {l}");
+    }
+    assert!(used.len() >= 2, "levels used {used:?}");
 }

@@ -11,7 +11,8 @@ the camera surface and the full-level surface over the *truly* visible vertices 
 image, in front, on a camera-facing triangle of the full surface), the vertices evaluated
 at Nmax, the mean level of hidden vertices, the evaluation work saved (hierarchical
 coefficient reads; distinct vertex values), and the time of one camera surface (median of
-repeats: pyramid + details + visibility + evaluation) against ``deformed_surface()``.
+repeats: pyramid + details + visibility + evaluation; the pyramid-and-details and the
+visibility parts beside) against ``deformed_surface()``.
 
 Target: max visible error ≤ 1 px (the level choice proves ≤ ``--tolerance-px``).
 """
@@ -77,11 +78,12 @@ def check(sim: of.Simulation, camera: Camera, tolerance_px: float = 0.5, repeats
     err = np.linalg.norm(pa - pb, axis=1)
     nmax = body.max_level
     hidden = ~info["visible"]
-    t_cam, t_full = [], []
+    t_cam, t_full, phases = [], [], []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        sim.surface_for_camera(camera, tolerance_px=tolerance_px)
+        inf = sim.surface_for_camera(camera, tolerance_px=tolerance_px)[2]
         t1 = time.perf_counter()
+        phases.append([inf["pyramid_seconds"], inf["visibility_seconds"], inf["evaluation_seconds"]])
         sim.deformed_surface()
         t2 = time.perf_counter()
         t_cam.append(t1 - t0)
@@ -102,8 +104,8 @@ def check(sim: of.Simulation, camera: Camera, tolerance_px: float = 0.5, repeats
         "values_read": int(info["values_read"]), "values_read_full": int(info["values_read_full"]),
         "values_saved": 1.0 - info["values_read"] / max(1, info["values_read_full"]),
         "camera_seconds": float(np.median(t_cam)), "full_seconds": float(np.median(t_full)),
-        "pyramid_seconds": float(info["pyramid_seconds"]), "visibility_seconds": float(info["visibility_seconds"]),
-        "evaluation_seconds": float(info["evaluation_seconds"]), "tolerance_px": tolerance_px,
+        "pyramid_seconds": float(np.median([p[0] for p in phases])), "visibility_seconds": float(np.median([p[1] for p in phases])),
+        "evaluation_seconds": float(np.median([p[2] for p in phases])), "tolerance_px": tolerance_px,
     }
 
 
@@ -129,18 +131,19 @@ def main(args) -> int:
         surf, name = organ(), "organ"
     v, t = surf
     rows = []
-    hdr = f"{'body, camera':<12}{'Nmax':>5}{'verts':>7}{'visible':>8}{'miss':>5}{'err px':>8}{'at Nmax':>8}{'saved reads':>12}{'saved vals':>11}{'camera ms':>10}{'full ms':>9}{'pyr ms':>8}"
+    hdr = f"{'body, camera':<12}{'Nmax':>5}{'verts':>7}{'visible':>8}{'miss':>5}{'err px':>8}{'at Nmax':>8}{'saved reads':>12}{'saved vals':>11}{'camera ms':>10}{'full ms':>9}{'pyr ms':>8}{'vis ms':>8}"
     out = []
     cams = [("close", side_camera(v, args.height_px)), ("far", far_camera(v, args.height_px * 2 / 3))]
     for level in args.levels:
         sim = loaded_simulation(v, t, level)
+        sim.surface_for_camera(cams[0][1])          # the per-body precomputation, once
         for cname, cam in cams:
             r = check(sim, cam, args.tolerance_px, args.repeats)
             r["body"], r["camera"] = name, cname
             rows.append(r)
             out.append(f"{name + ' ' + cname:<12}{level:>5}{r['vertices']:>7}{r['truly_visible']:>8}{r['missed_visible']:>5}{r['max_visible_error_px']:>8.3f}"
                        f"{r['at_full_level']:>8}{100 * r['work_saved']:>11.0f}%{100 * r['values_saved']:>10.0f}%"
-                       f"{1e3 * r['camera_seconds']:>10.2f}{1e3 * r['full_seconds']:>9.2f}{1e3 * r['pyramid_seconds']:>8.2f}")
+                       f"{1e3 * r['camera_seconds']:>10.2f}{1e3 * r['full_seconds']:>9.2f}{1e3 * r['pyramid_seconds']:>8.2f}{1e3 * r['visibility_seconds']:>8.2f}")
     print(hdr)
     print("\n".join(out))
     for r in rows:

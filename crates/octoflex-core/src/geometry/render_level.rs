@@ -17,7 +17,8 @@
 //! truncation (the interpolating hierarchical coefficients `d_l = ũ_l − P_l ũ_{l−1}` of
 //! levels `> L` are dropped). Vertices of `V_l` outside the material (corners of partly
 //! filled coarse cells that are not in `V_{l+1}`) get the weighted least-squares affine fit
-//! of the `V_{l+1}` values in the closed active level-`l` cells around them:
+//! of the nearest `V_{l+1}` values (the 3×3×3 block at level-`(l+1)` spacing around them,
+//! or, when those do not span 3-D, all of the closed active level-`l` cells around them):
 //! `α_j = w_j m_jᵀ N⁻¹ e₀`, `m_j = [1, (x_j − x_v)/h]`, `N = Σ w_j m_j m_jᵀ`,
 //! `w_j = 1/(1 + |x_j − x_v|²/h²)`. `Σ α_j = 1` and `Σ α_j (x_j − x_v) = 0`, so an affine
 //! `u` is reproduced exactly at every level (by induction over the levels), and the values
@@ -286,6 +287,15 @@ pub struct SurfaceLevels {
     fine_cell: Vec<[u32; 3]>,
     /// Sorted distinct cells holding surface vertices, per level.
     surface_cells: Vec<Vec<u32>>,
+    /// Position of each surface vertex's ancestor in `surface_cells[l]`: `anc_slot[l][v]`.
+    anc_slot: Vec<Vec<u32>>,
+    /// Sorted distinct corner vertices (indices into `V_l`) of the surface cells, and each
+    /// surface cell's 8 corners as positions in that list.
+    corner_vertices: Vec<Vec<u32>>,
+    corner_slots: Vec<Vec<[u32; 8]>>,
+    /// Per level `l < Nmax`, the sorted vertices of `V_l` whose pyramid value a camera
+    /// surface needs (corners of surface cells, and the sources of those of level `l − 1`).
+    needed: Vec<Vec<u32>>,
     /// Distinct fine nodes of the surface cells (the full surface's values read).
     fine_values: usize,
 }
@@ -312,39 +322,63 @@ impl SurfaceLevels {
                     w.push(1.0);
                 } else {
                     let v = unpack(k);
-                    // V_{l+1} points in the closed active level-l cells around v.
+                    let fit = |pts: &[u32]| -> Option<Vec<f64>> {
+                        let rows: Vec<[f64; 4]> = pts
+                            .iter()
+                            .map(|&j| {
+                                let q = unpack(next.keys[j as usize]);
+                                [1.0, (q[0] as f64 - v[0] as f64) / step as f64, (q[1] as f64 - v[1] as f64) / step as f64, (q[2] as f64 - v[2] as f64) / step as f64]
+                            })
+                            .collect();
+                        let weights: Vec<f64> = rows.iter().map(|m| 1.0 / (1.0 + m[1] * m[1] + m[2] * m[2] + m[3] * m[3])).collect();
+                        affine_fit_weights(&rows, &weights)
+                    };
+                    // First the V_{l+1} points next to v (the 3×3×3 block at level-(l+1)
+                    // spacing: all lie in active level-l cells around v); when they do not
+                    // span 3-D, every V_{l+1} point of the closed active level-l cells around v.
                     let mut pts: Vec<u32> = Vec::new();
-                    for a in 0..8u32 {
-                        let o = [a & 1, (a >> 1) & 1, (a >> 2) & 1];
-                        if (0..3).any(|c| v[c] < o[c] * step) {
-                            continue;
-                        }
-                        let c = [v[0] / step - o[0], v[1] / step - o[1], v[2] / step - o[2]];
-                        if oct.find(l, pack(c[0], c[1], c[2])).is_none() {
-                            continue;
-                        }
-                        for dz in 0..3u32 {
-                            for dy in 0..3u32 {
-                                for dx in 0..3u32 {
-                                    let q = pack(c[0] * step + dx * half, c[1] * step + dy * half, c[2] * step + dz * half);
-                                    if let Some(j) = next.find(q) {
-                                        pts.push(j as u32);
-                                    }
+                    for dz in -1i64..=1 {
+                        for dy in -1i64..=1 {
+                            for dx in -1i64..=1 {
+                                let q = [v[0] as i64 + dx * half as i64, v[1] as i64 + dy * half as i64, v[2] as i64 + dz * half as i64];
+                                if q.iter().any(|&x| x < 0 || x > u32::MAX as i64) {
+                                    continue;
+                                }
+                                if let Some(j) = next.find(pack(q[0] as u32, q[1] as u32, q[2] as u32)) {
+                                    pts.push(j as u32);
                                 }
                             }
                         }
                     }
                     pts.sort_unstable();
-                    pts.dedup();
-                    let rows: Vec<[f64; 4]> = pts
-                        .iter()
-                        .map(|&j| {
-                            let q = unpack(next.keys[j as usize]);
-                            [1.0, (q[0] as f64 - v[0] as f64) / step as f64, (q[1] as f64 - v[1] as f64) / step as f64, (q[2] as f64 - v[2] as f64) / step as f64]
-                        })
-                        .collect();
-                    let weights: Vec<f64> = rows.iter().map(|m| 1.0 / (1.0 + m[1] * m[1] + m[2] * m[2] + m[3] * m[3])).collect();
-                    let alpha = affine_fit_weights(&rows, &weights);
+                    let mut alpha = fit(&pts);
+                    if alpha.is_none() {
+                        pts.clear();
+                        for a in 0..8u32 {
+                            let o = [a & 1, (a >> 1) & 1, (a >> 2) & 1];
+                            if (0..3).any(|c| v[c] < o[c] * step) {
+                                continue;
+                            }
+                            let c = [v[0] / step - o[0], v[1] / step - o[1], v[2] / step - o[2]];
+                            if oct.find(l, pack(c[0], c[1], c[2])).is_none() {
+                                continue;
+                            }
+                            for dz in 0..3u32 {
+                                for dy in 0..3u32 {
+                                    for dx in 0..3u32 {
+                                        let q = pack(c[0] * step + dx * half, c[1] * step + dy * half, c[2] * step + dz * half);
+                                        if let Some(j) = next.find(q) {
+                                            pts.push(j as u32);
+                                        }
+                                    }
+                                }
+                            }
+                        }
+                        pts.sort_unstable();
+                        pts.dedup();
+                        alpha = Some(fit(&pts).unwrap_or_else(|| vec![1.0 / pts.len() as f64; pts.len()]));
+                    }
+                    let alpha = alpha.expect("a fit or the mean");
                     for (j, a) in pts.iter().zip(alpha) {
                         idx.push(*j);
                         w.push(a);
@@ -381,11 +415,38 @@ impl SurfaceLevels {
                 s
             })
             .collect();
-        let corners = &h.fine().cell_corners;
-        let mut nodes: Vec<u32> = surface_cells[nmax as usize].iter().flat_map(|&c| corners[c as usize]).collect();
-        nodes.sort_unstable();
-        nodes.dedup();
-        Self { nmax, pyramid_ptr, pyramid_idx, pyramid_w, ancestors, local_fine, fine_cell, surface_cells, fine_values: nodes.len() }
+        let anc_slot: Vec<Vec<u32>> = ancestors
+            .iter()
+            .zip(&surface_cells)
+            .map(|(a, sc)| a.iter().map(|c| sc.binary_search(c).expect("ancestor is a surface cell") as u32).collect())
+            .collect();
+        let mut corner_vertices = Vec::with_capacity(nmax as usize + 1);
+        let mut corner_slots = Vec::with_capacity(nmax as usize + 1);
+        for (l, sc) in surface_cells.iter().enumerate() {
+            let cc = &h.levels[l].cell_corners;
+            let mut vs: Vec<u32> = sc.iter().flat_map(|&c| cc[c as usize]).collect();
+            vs.sort_unstable();
+            vs.dedup();
+            let slots: Vec<[u32; 8]> = sc.iter().map(|&c| cc[c as usize].map(|v| vs.binary_search(&v).expect("corner listed") as u32)).collect();
+            corner_vertices.push(vs);
+            corner_slots.push(slots);
+        }
+        let fine_values = corner_vertices[nmax as usize].len();
+        let mut needed: Vec<Vec<u32>> = Vec::with_capacity(nmax as usize);
+        for l in 0..nmax as usize {
+            let mut vs = corner_vertices[l].clone();
+            if l > 0 {
+                let prev: &Vec<u32> = &needed[l - 1];
+                for &v in prev {
+                    let (a, b) = (pyramid_ptr[l - 1][v as usize] as usize, pyramid_ptr[l - 1][v as usize + 1] as usize);
+                    vs.extend_from_slice(&pyramid_idx[l - 1][a..b]);
+                }
+            }
+            vs.sort_unstable();
+            vs.dedup();
+            needed.push(vs);
+        }
+        Self { nmax, pyramid_ptr, pyramid_idx, pyramid_w, ancestors, local_fine, fine_cell, surface_cells, anc_slot, corner_vertices, corner_slots, needed, fine_values }
     }
 
     /// Finest level.
@@ -427,6 +488,37 @@ impl SurfaceLevels {
             out[l] = cur;
         }
         out
+    }
+
+    /// The pyramid restricted to what a camera surface reads (other entries stay 0);
+    /// returns also the number of values computed.
+    pub fn pyramid_for_surface(&self, u: &[f64]) -> (Vec<Vec<f64>>, usize) {
+        let nmax = self.nmax as usize;
+        let mut out: Vec<Vec<f64>> = vec![Vec::new(); nmax];
+        let mut computed = 0;
+        for l in (0..nmax).rev() {
+            let ptr = &self.pyramid_ptr[l];
+            let idx = &self.pyramid_idx[l];
+            let w = &self.pyramid_w[l];
+            let mut cur = vec![0.0; 3 * (ptr.len() - 1)];
+            {
+                let next: &[f64] = if l + 1 == nmax { u } else { &out[l + 1] };
+                for &v in &self.needed[l] {
+                    let v = v as usize;
+                    let mut s = [0.0; 3];
+                    for e in ptr[v] as usize..ptr[v + 1] as usize {
+                        let j = 3 * idx[e] as usize;
+                        s[0] += w[e] * next[j];
+                        s[1] += w[e] * next[j + 1];
+                        s[2] += w[e] * next[j + 2];
+                    }
+                    cur[3 * v..3 * v + 3].copy_from_slice(&s);
+                }
+            }
+            computed += self.needed[l].len();
+            out[l] = cur;
+        }
+        (out, computed)
     }
 
     /// Level-`l` values: the pyramid's, or `u` at `Nmax`.
@@ -480,44 +572,37 @@ impl SurfaceLevels {
     pub fn error_bounds(&self, body: &Body, u: &[f64], pyr: &[Vec<f64>]) -> (Vec<f64>, usize) {
         let nmax = self.nmax as usize;
         let h = &body.hierarchy;
-        // m_l(c) for the surface cells of each level l >= 1.
+        // m_l(c) for the surface cells of each level l >= 1 (in surface-cell order).
         let mut m: Vec<Vec<f64>> = vec![Vec::new(); nmax + 1];
         let mut details = 0usize;
         for l in 1..=nmax {
             let lv = &h.levels[l];
             let cur = self.values(pyr, u, l as u32);
             let prev = &pyr[l - 1];
-            let mut ml = vec![0.0; body.octree.levels[l].keys.len()];
-            // Details per vertex of the surface cells (memoised per vertex).
-            let mut dv: Vec<f64> = vec![-1.0; lv.keys.len()];
-            for &c in &self.surface_cells[l] {
-                let mut mx: f64 = 0.0;
-                for &v in &lv.cell_corners[c as usize] {
+            let dv: Vec<f64> = self.corner_vertices[l]
+                .iter()
+                .map(|&v| {
                     let v = v as usize;
-                    if dv[v] < 0.0 {
-                        let mut s = [cur[3 * v], cur[3 * v + 1], cur[3 * v + 2]];
-                        for e in lv.parent_ptr[v] as usize..lv.parent_ptr[v + 1] as usize {
-                            let p = 3 * lv.parent_idx[e] as usize;
-                            let w = lv.parent_w[e];
-                            s[0] -= w * prev[p];
-                            s[1] -= w * prev[p + 1];
-                            s[2] -= w * prev[p + 2];
-                        }
-                        dv[v] = norm(s);
-                        details += 1;
+                    let mut s = [cur[3 * v], cur[3 * v + 1], cur[3 * v + 2]];
+                    for e in lv.parent_ptr[v] as usize..lv.parent_ptr[v + 1] as usize {
+                        let p = 3 * lv.parent_idx[e] as usize;
+                        let w = lv.parent_w[e];
+                        s[0] -= w * prev[p];
+                        s[1] -= w * prev[p + 1];
+                        s[2] -= w * prev[p + 2];
                     }
-                    mx = mx.max(dv[v]);
-                }
-                ml[c as usize] = mx;
-            }
-            m[l] = ml;
+                    norm(s)
+                })
+                .collect();
+            details += dv.len();
+            m[l] = self.corner_slots[l].iter().map(|sl| sl.iter().fold(0.0f64, |mx, &k| mx.max(dv[k as usize]))).collect();
         }
         let n = self.local_fine.len();
         let mut bounds = vec![0.0; n * (nmax + 1)];
         for i in 0..n {
             let b = &mut bounds[i * (nmax + 1)..(i + 1) * (nmax + 1)];
             for l in (1..=nmax).rev() {
-                b[l - 1] = b[l] + m[l][self.ancestors[l][i] as usize];
+                b[l - 1] = b[l] + m[l][self.anc_slot[l][i] as usize];
             }
         }
         (bounds, details)
@@ -547,7 +632,7 @@ impl SurfaceLevels {
         let n = self.local_fine.len();
         let np1 = nmax as usize + 1;
 
-        let pyr = self.pyramid(u);
+        let (pyr, pyramid_values) = self.pyramid_for_surface(u);
         let (bounds, detail_values) = self.error_bounds(body, u, &pyr);
         let t1 = Instant::now();
 
@@ -684,7 +769,7 @@ impl SurfaceLevels {
             reused_positions: reused,
             values_read,
             values_read_full: self.fine_values,
-            pyramid_values: pyr.iter().map(|p| p.len() / 3).sum(),
+            pyramid_values,
             detail_values,
             exact_facing_evaluations: exact_evaluations,
             pyramid_seconds: (t1 - t0).as_secs_f64(),
@@ -697,9 +782,11 @@ impl SurfaceLevels {
 }
 
 /// Weights `α_j = w_j m_jᵀ N⁻¹ e₀` of the weighted least-squares affine fit evaluated at
-/// the origin (`m_j = [1, dx, dy, dz]`); falls back to the weighted mean when the points
-/// do not span 3-D.
-fn affine_fit_weights(rows: &[[f64; 4]], w: &[f64]) -> Vec<f64> {
+/// the origin (`m_j = [1, dx, dy, dz]`); `None` when the points do not span 3-D.
+fn affine_fit_weights(rows: &[[f64; 4]], w: &[f64]) -> Option<Vec<f64>> {
+    if rows.len() < 4 {
+        return None;
+    }
     let mut nm = [[0.0f64; 4]; 4];
     for (m, &wj) in rows.iter().zip(w) {
         for r in 0..4 {
@@ -711,12 +798,10 @@ fn affine_fit_weights(rows: &[[f64; 4]], w: &[f64]) -> Vec<f64> {
     // Solve N y = e0 by Gaussian elimination with partial pivoting.
     let mut a = nm;
     let mut y = [1.0, 0.0, 0.0, 0.0];
-    let mut ok = true;
     for k in 0..4 {
         let p = (k..4).max_by(|&i, &j| a[i][k].abs().partial_cmp(&a[j][k].abs()).unwrap_or(std::cmp::Ordering::Equal)).unwrap_or(k);
         if a[p][k].abs() < 1e-10 * nm[0][0].max(1e-300) {
-            ok = false;
-            break;
+            return None;
         }
         a.swap(k, p);
         y.swap(k, p);
@@ -728,19 +813,14 @@ fn affine_fit_weights(rows: &[[f64; 4]], w: &[f64]) -> Vec<f64> {
             y[i] -= f * y[k];
         }
     }
-    if ok {
-        for k in (0..4).rev() {
-            let mut s = y[k];
-            for j in k + 1..4 {
-                s -= a[k][j] * y[j];
-            }
-            y[k] = s / a[k][k];
+    for k in (0..4).rev() {
+        let mut s = y[k];
+        for j in k + 1..4 {
+            s -= a[k][j] * y[j];
         }
-        rows.iter().zip(w).map(|(m, &wj)| wj * (y[0] * m[0] + y[1] * m[1] + y[2] * m[2] + y[3] * m[3])).collect()
-    } else {
-        let total: f64 = w.iter().sum();
-        w.iter().map(|&wj| wj / total).collect()
+        y[k] = s / a[k][k];
     }
+    Some(rows.iter().zip(w).map(|(m, &wj)| wj * (y[0] * m[0] + y[1] * m[1] + y[2] * m[2] + y[3] * m[3])).collect())
 }
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
