@@ -36,8 +36,8 @@
 //! `κ = √(1 + tan²(fov_x/2) + tan²(fov_y/2))` the frustum's widest ray), so a visible
 //! vertex takes the coarsest `L` whose bound projects below the pixel tolerance.
 //!
-//! **Visibility.** The surface is first evaluated at a *probe* level (default `Nmax`, an
-//! option for coarser) with its bound `B_probe`. A vertex is hidden when it lies outside the view
+//! **Visibility.** The surface is first evaluated at a *probe* level (default `Nmax − 1`)
+//! with its bound `B_probe`. A vertex is hidden when it lies outside the view
 //! frustum widened by `B_probe` and a pixel margin, or when every triangle around it faces
 //! away from the camera on the *full-level* surface (`n̂ · t̂ > backface_cos`, `t̂` the unit
 //! ray from the eye to the triangle's centroid). The probe decides a triangle's facing when
@@ -182,9 +182,9 @@ pub struct RenderParams {
     pub tolerance_px: f64,
     /// Level of hidden vertices (off-screen or back-facing), clamped to `Nmax`. Default 1.
     pub hidden_level: u32,
-    /// Level of the visibility pass; `None` = `Nmax` (exact facing and depth). A coarser
-    /// probe reads fewer coefficients but its margins leave more triangles undecided
-    /// (evaluated at `Nmax`); on the liver the full-level probe costs least in total.
+    /// Level of the visibility pass; `None` = `Nmax − 1` (at least 0). A coarser probe
+    /// reads fewer coefficients but its margins leave more triangles undecided (evaluated
+    /// at `Nmax`); on the liver `Nmax − 1` costs least in total (`Nmax`: every test exact).
     pub probe_level: Option<u32>,
     /// A triangle of the full-level surface faces away when `n̂ · t̂ > backface_cos` (`t̂`
     /// the unit ray from the eye to its centroid), in [0, 1). Default 0 (geometric
@@ -624,7 +624,7 @@ impl SurfaceLevels {
             return Err(RenderError::Params(format!("frustum_margin_px must be finite and >= 0, got {}", params.frustum_margin_px)));
         }
         let nmax = self.nmax;
-        let probe = params.probe_level.unwrap_or(nmax);
+        let probe = params.probe_level.unwrap_or(nmax.saturating_sub(1));
         if probe > nmax {
             return Err(RenderError::Level { level: probe, max: nmax });
         }
@@ -665,7 +665,7 @@ impl SurfaceLevels {
         //    probe position, so |Δn| ≤ 2B(|e1| + |e2|) + 4B², |Δs| ≤ |Δn||r| + (|n| + |Δn|)B:
         //    a triangle is surely front- or back-facing when the margin decides; otherwise
         //    (near the silhouette, or small against B) its vertices are evaluated at Nmax and
-        //    tested exactly. At the default probe level (Nmax) every test is exact.
+        //    tested exactly. With the probe at Nmax every test is exact.
         let c = params.backface_cos;
         let mut facing = vec![false; n];
         let mut exact: Vec<Option<[f64; 3]>> = vec![None; n];
