@@ -59,7 +59,7 @@ class Camera:
         pos, fwd, up, fov, h, w = camera_arguments(self)
         f = np.asarray(fwd) / np.linalg.norm(fwd)
         r = np.cross(f, up)
-        if np.linalg.norm(r) < 1e-6:
+        if np.linalg.norm(r) < 1e-6 * max(np.linalg.norm(up), 1e-300):   # as the core does
             r = np.cross(f, [0.0, 0.0, 1.0] if abs(f[2]) < 0.9 else [0.0, 1.0, 0.0])
         r /= np.linalg.norm(r)
         u = np.cross(r, f)

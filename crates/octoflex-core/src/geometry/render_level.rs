@@ -101,11 +101,11 @@ impl Camera {
         if !(self.fov_y_degrees > 0.0 && self.fov_y_degrees < 180.0) {
             return Err(RenderError::Camera(format!("the vertical field of view must be in (0, 180) degrees, got {}", self.fov_y_degrees)));
         }
-        if !(self.height_px > 0.0 && self.height_px.is_finite()) || !(self.width_px > 0.0 && self.width_px.is_finite()) {
+        if !(self.height_px > 0.0 && self.height_px.is_finite() && self.width_px > 0.0 && self.width_px.is_finite()) {
             return Err(RenderError::Camera(format!("image height and width must be > 0 pixels, got {} x {}", self.width_px, self.height_px)));
         }
         let fl = norm(self.forward);
-        if !(fl > 0.0) {
+        if fl.is_nan() || fl <= 0.0 {
             return Err(RenderError::Camera("the view direction is zero: give a forward vector or a look-at point away from the position".into()));
         }
         let f = scale(self.forward, 1.0 / fl);
@@ -285,9 +285,8 @@ pub struct SurfaceLevels {
     /// lattice coordinates.
     local_fine: Vec<[f64; 3]>,
     fine_cell: Vec<[u32; 3]>,
-    /// Sorted distinct cells holding surface vertices, per level.
-    surface_cells: Vec<Vec<u32>>,
-    /// Position of each surface vertex's ancestor in `surface_cells[l]`: `anc_slot[l][v]`.
+    /// Position of each surface vertex's ancestor among the sorted distinct cells of level
+    /// `l` that hold surface vertices: `anc_slot[l][v]`.
     anc_slot: Vec<Vec<u32>>,
     /// Sorted distinct corner vertices (indices into `V_l`) of the surface cells, and each
     /// surface cell's 8 corners as positions in that list.
@@ -446,7 +445,7 @@ impl SurfaceLevels {
             vs.dedup();
             needed.push(vs);
         }
-        Self { nmax, pyramid_ptr, pyramid_idx, pyramid_w, ancestors, local_fine, fine_cell, surface_cells, anc_slot, corner_vertices, corner_slots, needed, fine_values }
+        Self { nmax, pyramid_ptr, pyramid_idx, pyramid_w, ancestors, local_fine, fine_cell, anc_slot, corner_vertices, corner_slots, needed, fine_values }
     }
 
     /// Finest level.
@@ -807,8 +806,9 @@ fn affine_fit_weights(rows: &[[f64; 4]], w: &[f64]) -> Option<Vec<f64>> {
         y.swap(k, p);
         for i in k + 1..4 {
             let f = a[i][k] / a[k][k];
-            for j in k..4 {
-                a[i][j] -= f * a[k][j];
+            let pivot_row = a[k];
+            for (aij, akj) in a[i].iter_mut().zip(pivot_row).skip(k) {
+                *aij -= f * akj;
             }
             y[i] -= f * y[k];
         }
