@@ -1,5 +1,5 @@
 """`octoflex show-levels`: the pictures of Figures 1 and 4 (octree, mechanical, geometric
-leaves, leaf density) and the placeholder choice of mechanical leaves."""
+leaves, leaf density) and the mechanical leaves from the adaptive model."""
 
 import numpy as np
 import pytest
@@ -22,29 +22,23 @@ def test_show_levels_default_body_writes_the_pngs(tmp_path, capsys):
         assert n in out
 
 
-def test_placeholder_mechanical_leaves_tile_the_fine_cells():
+def test_adaptive_mechanical_leaves_tile_the_fine_cells():
     from octoflex.shapes import organ
 
     v, t = organ(3)
     body = of.Body.from_mesh(v, t, max_level=5)
-    levels, lows, sizes = mechanical_leaves_for(body)
+    levels, lows, sizes = mechanical_leaves_for(body, steps=10)
     assert levels.dtype == np.uint8 and lows.shape == (len(levels), 3) and sizes.shape == (len(levels),)
     assert lows.dtype == np.float64 and sizes.dtype == np.float64
-    assert levels.min() < 5, "nothing was coarsened"
+    assert levels.min() < 5 and levels.max() == 5, "the adaptive leaves mix levels"
     # Every active fine cell lies in exactly one leaf (a partition of the fine cells).
     h = body.cell_size(5)
     origin = np.asarray(body.root[0])
     centres = origin + (np.asarray(body.cells(5)) + 0.5) * h
     inside = np.all((centres[:, None, :] >= lows[None]) & (centres[:, None, :] < lows[None] + sizes[None, :, None]), axis=2)
     assert np.all(inside.sum(axis=1) == 1)
-    assert np.isclose((sizes**3).sum(), len(centres) * h**3)
-    # Coarse leaves are completely full.
-    for lev in np.unique(levels[levels < 5]):
-        fill = dict(zip(map(tuple, np.asarray(body.cells(int(lev)))), body.fill(int(lev))))
-        ijk = np.round((lows[levels == lev] - origin) / body.cell_size(int(lev))).astype(int)
-        assert all(fill[tuple(c)] >= 1 - 1e-9 for c in ijk)
     # Deterministic.
-    again = mechanical_leaves_for(body)
+    again = mechanical_leaves_for(body, steps=10)
     assert all(np.array_equal(a, b) for a, b in zip(again, (levels, lows, sizes)))
 
 

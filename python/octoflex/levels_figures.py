@@ -12,11 +12,10 @@
   stands for ``8^l`` leaves per root volume).
 
 Cells are passed around as ``(levels uint8 (n,), lower corners float64 (n, 3) in metres,
-sizes float64 (n,) in metres)``. :func:`mechanical_leaves_for` is the one place that
-chooses the mechanical leaves; until the adaptive N_FE model supplies them it returns a
-**placeholder**: the fine cells, merged into their parent wherever the parent is
-completely full and so are its 6 face neighbours (coarse inside, fine along the surface),
-down to ``min_level``. Pass ``mechanical=`` to draw real ones.
+sizes float64 (n,) in metres)``. :func:`mechanical_leaves_for` chooses the mechanical
+leaves by running the adaptive N_FE model (:class:`octoflex.AdaptiveSimulation`) under a
+reference load; pass ``mechanical=`` to draw others (e.g. ``AdaptiveSimulation.leaves()``
+of your own run).
 """
 
 from __future__ import annotations
@@ -27,8 +26,8 @@ import numpy as np
 
 Cells = tuple[np.ndarray, np.ndarray, np.ndarray]
 
-#: Marks the pictures made with the placeholder of :func:`mechanical_leaves_for`.
-PLACEHOLDER_LABEL = "placeholder N_FE: merged where full and away from the surface"
+#: Labels the pictures made with the reference load of :func:`mechanical_leaves_for`.
+PLACEHOLDER_LABEL = "adaptive N_FE after 30 steps of a reference pull (held at x < 15 %, spring at the far tip)"
 
 _BOX_EDGES = np.array([[0, 1], [2, 3], [4, 5], [6, 7], [0, 2], [1, 3], [4, 6], [5, 7], [0, 4], [1, 5], [2, 6], [3, 7]])
 _CORNERS = np.array([[a & 1, (a >> 1) & 1, (a >> 2) & 1] for a in range(8)], float)
@@ -45,41 +44,28 @@ def octree_leaves(body) -> Cells:
     return _cells_of_level(body, body.max_level)
 
 
-def mechanical_leaves_for(body, min_level: int | None = None) -> Cells:
-    """The mechanical leaves to draw. **Placeholder** until the adaptive N_FE model
-    provides them: starting from the fine cells, level by level upwards (to ``min_level``,
-    default ``max(1, Nmax − 3)``), a cell replaces its 8 children when they are all leaves,
-    the cell is completely full (fill 1) and so are its 6 face neighbours at its level.
-    Deterministic; returns ``(levels uint8 (n,), lower corners float64 (n, 3), sizes (n,))``."""
-    nmax = body.max_level
-    lo_level = max(1, nmax - 3) if min_level is None else int(min_level)
-    leaves: dict[int, set] = {nmax: {tuple(c) for c in np.asarray(body.cells(nmax), np.int64).tolist()}}
-    for lev in range(nmax - 1, lo_level - 1, -1):
-        cells = np.asarray(body.cells(lev), np.int64)
-        fill = np.asarray(body.fill(lev), float)
-        full = {tuple(c) for c, f in zip(cells.tolist(), fill) if f >= 1.0 - 1e-9}
-        leaves.setdefault(lev, set())
-        children = leaves.get(lev + 1, set())
-        merged = []
-        for c in sorted(full):
-            if any((c[0] + d[0], c[1] + d[1], c[2] + d[2]) not in full
-                   for d in ((-1, 0, 0), (1, 0, 0), (0, -1, 0), (0, 1, 0), (0, 0, -1), (0, 0, 1))):
-                continue
-            kids = [(2 * c[0] + a, 2 * c[1] + b, 2 * c[2] + d) for a in (0, 1) for b in (0, 1) for d in (0, 1)]
-            if all(k in children for k in kids):
-                merged.append((c, kids))
-        for c, kids in merged:
-            children.difference_update(kids)
-            leaves[lev].add(c)
-    origin = np.asarray(body.root[0], float)
-    levels, lows, sizes = [], [], []
-    for lev in sorted(leaves):
-        cs = np.array(sorted(leaves[lev]), np.int64).reshape(-1, 3)
-        h = body.cell_size(lev)
-        levels.append(np.full(len(cs), lev, np.uint8))
-        lows.append(origin + cs * h)
-        sizes.append(np.full(len(cs), h))
-    return np.concatenate(levels), np.concatenate(lows), np.concatenate(sizes)
+def mechanical_leaves_for(body, steps: int = 30, dt: float = 0.01) -> Cells:
+    """The mechanical leaves of :class:`octoflex.AdaptiveSimulation` on ``body`` after
+    ``steps`` implicit steps of a reference load (the first 15 % of the surface's x extent
+    held, gravity, and a spring pulling the surface vertex of largest x 15 % of the body
+    size downwards; E = 10 kPa, nu = 0.45): fine where the strain varies and at the
+    support and the pull, merged to Nmax - 2 elsewhere. Deterministic; returns
+    ``(levels uint8 (n,), lower corners float64 (n, 3), sizes (n,))``."""
+    from . import AdaptiveSimulation, Material
+
+    v = np.asarray(body.surface_vertices, float)
+    lo, hi = v.min(0), v.max(0)
+    size = float((hi - lo).max())
+    mat = Material(young=1e4, poisson=0.45, density=1000.0, rayleigh_stiffness=0.01, rayleigh_mass=0.1)
+    sim = AdaptiveSimulation(body, mat, tolerance=1e-4)
+    sim.fix_box(lo - size, [lo[0] + 0.15 * (hi[0] - lo[0]), hi[1] + size, hi[2] + size])
+    sim.set_gravity([0.0, 0.0, -9.81])
+    tip = v[int(np.argmax(v[:, 0]))]
+    sim.add_spring(tip, tip + np.array([0.0, 0.0, -0.15 * size]), 20.0 * size / 0.064)
+    for _ in range(steps):
+        sim.step(dt)
+    levels, lows, sizes = sim.leaves()
+    return np.asarray(levels, np.uint8), np.asarray(lows, float), np.asarray(sizes, float)
 
 
 def geometric_leaves(sim, camera, **kwargs) -> tuple[Cells, np.ndarray, np.ndarray]:
@@ -164,7 +150,7 @@ def write_level_pictures(sim, out_dir, camera=None, mechanical: Cells | None = N
     """Writes the four PNGs (see the module docstring) into ``out_dir``; returns their paths.
     ``camera``: an :class:`octoflex.rendering.Camera` (default: looking at one side, as in
     ``octoflex bench nrend``); ``mechanical``: the mechanical leaves as cells (default:
-    :func:`mechanical_leaves_for`, a labelled placeholder)."""
+    :func:`mechanical_leaves_for`, the adaptive model under a reference load)."""
     import matplotlib
 
     matplotlib.use("Agg")
