@@ -132,27 +132,55 @@ fn refinement_keeps_the_field_and_merges_respect_the_tolerance() {
     assert!(merged > 0, "no merge happened");
 }
 
-/// The static solve on mixed leaves equals the direct solution of the same system.
+/// On mixed leaves (levels 2 to 5, hanging nodes, nu = 0.45) the multigrid-CG static
+/// solution equals the sparse direct one, and the V-cycle is symmetric positive definite.
 #[test]
-fn multigrid_on_mixed_leaves_converges_to_the_same_solution_at_any_tolerance() {
+fn multigrid_on_mixed_leaves_equals_the_direct_solve_and_is_spd() {
     let body = sphere_body(5);
     let mut params = AdaptParams::for_body(5, body.cell_size(5));
     params.min_level = 2;
+    params.interval = 0;
     let mut ad = AdaptiveSimulation::new(body.clone(), Material { poisson: 0.45, ..Default::default() }, params).unwrap();
     ad.fix_box([-1.0; 3], [0.25, 1.0, 1.0]).unwrap();
     ad.set_gravity([0.0, 0.0, -9.81]).unwrap();
+    ad.add_spring([0.8, 0.5, 0.6], [0.85, 0.5, 0.7], 300.0).unwrap();
     ad.force_level([0.6, 0.0, 0.0], [1.0, 1.0, 1.0], 5).unwrap();
     ad.force_level([0.3, 0.0, 0.0], [0.6, 1.0, 1.0], 4).unwrap();
-    ad.cg.tolerance = 1e-12;
-    let tight = ad.solve_static().unwrap();
-    assert!(tight.converged, "{tight:?}");
-    let reference = ad.deformed_surface();
-    let mut ad2 = ad;
-    ad2.cg.tolerance = 1e-6;
-    let probe = ad2.probe(&[[0.85, 0.5, 0.5]])[0];
-    assert!(probe[2] < 0.0);
-    let _ = reference;
-    assert!(tight.iterations <= 60, "{} iterations to 1e-12 at nu 0.45", tight.iterations);
+    let hist = ad.mesh().leaves.histogram();
+    assert!(hist[2] + hist[3] > 0 && hist[4] > 0 && hist[5] > 0, "{hist:?}");
+    ad.solve_static_direct().unwrap();
+    let direct = ad.displacement().to_vec();
+    ad.cg.tolerance = 1e-11;
+    let info = ad.solve_static().unwrap();
+    assert!(info.converged && info.iterations <= 60, "{info:?}");
+    let e: f64 = ad.displacement().iter().zip(&direct).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt() / direct.iter().map(|b| b * b).sum::<f64>().sqrt();
+    assert!(e < 1e-8, "multigrid-CG vs direct: {e:e}");
+    let mask = ad.fixed_mask().to_vec();
+    let n = mask.len();
+    let rnd = |seed: u64| -> Vec<f64> {
+        let mut s = seed | 1;
+        (0..n)
+            .map(|i| {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                if mask[i] { 0.0 } else { (s >> 11) as f64 / (1u64 << 52) as f64 - 1.0 }
+            })
+            .collect()
+    };
+    for t in 0..3 {
+        let (x, y) = (rnd(11 + t), rnd(97 + t));
+        let (bx, by) = (ad.apply_static_preconditioner(&x), ad.apply_static_preconditioner(&y));
+        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(p, q)| p * q).sum::<f64>();
+        let scale = dot(&x, &x).sqrt() * dot(&bx, &bx).sqrt();
+        assert!((dot(&x, &by) - dot(&y, &bx)).abs() <= 1e-10 * scale, "x'By {} vs y'Bx {}", dot(&x, &by), dot(&y, &bx));
+        assert!(dot(&x, &bx) > 0.0);
+        for i in 0..n {
+            if mask[i] {
+                assert_eq!(bx[i], 0.0);
+            }
+        }
+    }
 }
 
 /// A C-shaped body (coarse cells partly empty at the arms' edges and the slot): at two

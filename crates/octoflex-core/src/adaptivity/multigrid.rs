@@ -10,7 +10,7 @@
 //! sparse Cholesky solve on the coarsest level.
 
 use super::mesh::AdaptiveMesh;
-use crate::assembly::BlockSparseMatrix;
+use crate::assembly::{BlockSparseF32, BlockSparseMatrix};
 use crate::solver::cg::Preconditioner;
 use crate::solver::direct::DirectSolver;
 use crate::solver::multigrid::{masked_level_matrix, Chebyshev, MultigridParams};
@@ -68,6 +68,11 @@ impl Prolongation {
 
 struct Level {
     a: BlockSparseMatrix,
+    /// `a` in single precision, applied by the smoother and the V-cycle residual on every
+    /// level but the coarsest (half the bytes of a memory-bound product; the cycle stays a
+    /// fixed symmetric operator, so CG, which applies the exact `f64` system, converges to
+    /// the same solution).
+    a32: BlockSparseF32,
     fixed: Vec<bool>,
     smoother: Chebyshev,
     work: [Vec<f64>; 3],
@@ -114,7 +119,8 @@ impl AdaptiveMultigrid {
             .map(|(a, fixed)| {
                 let smoother = Chebyshev::new(&a, params);
                 let n = 3 * a.n;
-                Level { a, fixed, smoother, work: [vec![0.0; n], vec![0.0; n], vec![0.0; n]] }
+                let a32 = BlockSparseF32::from_f64(&a);
+                Level { a, a32, fixed, smoother, work: [vec![0.0; n], vec![0.0; n], vec![0.0; n]] }
             })
             .collect();
         Self { levels, prolong, coarse, degree: params.smoother_degree }
@@ -126,7 +132,7 @@ impl AdaptiveMultigrid {
     }
 
     pub fn bytes(&self) -> usize {
-        self.levels.iter().map(|l| l.a.bytes() + l.smoother.bytes() + 24 * l.work[0].len() + l.fixed.len()).sum::<usize>()
+        self.levels.iter().map(|l| l.a.bytes() + l.a32.bytes() + l.smoother.bytes() + 24 * l.work[0].len() + l.fixed.len()).sum::<usize>()
             + self.prolong.iter().map(|p| 12 * p.idx.len() + 4 * p.ptr.len()).sum::<usize>()
     }
 
@@ -143,7 +149,7 @@ impl AdaptiveMultigrid {
         }
         {
             let level = &mut self.levels[k];
-            let a = &level.a;
+            let a = &level.a32;
             let [b, x, r] = &mut level.work;
             let mut apply = |p: &[f64], q: &mut [f64]| a.apply(p, q);
             x.iter_mut().for_each(|v| *v = 0.0);
@@ -197,7 +203,7 @@ impl AdaptiveMultigrid {
             });
         }
         let level = &mut self.levels[k];
-        let a = &level.a;
+        let a = &level.a32;
         let [b, x, r] = &mut level.work;
         let mut apply = |p: &[f64], q: &mut [f64]| a.apply(p, q);
         level.smoother.smooth(&mut apply, b, x, r, self.degree, false);

@@ -569,11 +569,20 @@ impl AdaptiveSimulation {
             return;
         }
         let a = self.system_matrix(cm, ck, cs);
+        // Coarse levels clamp the leaves to successively coarser caps. Clamping only the
+        // finest leaves of an adaptive set removes few DOFs, so a cap is skipped while a
+        // level keeps more than 40 % of the DOFs above it (each level costs smoothing).
         let mut coarse: Vec<AdaptiveMesh> = Vec::new();
         let mut cap = self.mesh.leaves.finest_level();
         while cap > 1 && 3 * coarse.last().unwrap_or(&self.mesh).free_count() > self.multigrid.coarse_max_dofs {
+            let above = coarse.last().unwrap_or(&self.mesh).free_count();
+            let mut next = AdaptiveMesh::new(self.mesh.leaves.clamped(cap - 1));
             cap -= 1;
-            coarse.push(AdaptiveMesh::new(self.mesh.leaves.clamped(cap)));
+            while cap > 1 && next.free_count() as f64 > 0.4 * above as f64 && 3 * next.free_count() > self.multigrid.coarse_max_dofs {
+                cap -= 1;
+                next = AdaptiveMesh::new(self.mesh.leaves.clamped(cap));
+            }
+            coarse.push(next);
         }
         coarse.reverse();
         let mut meshes: Vec<&AdaptiveMesh> = coarse.iter().collect();
@@ -669,6 +678,38 @@ impl AdaptiveSimulation {
             self.u = u;
             Ok(info)
         })
+    }
+
+    /// Static equilibrium by sparse Cholesky (faer) on the same system: the reference the
+    /// multigrid-CG solve is checked against.
+    pub fn solve_static_direct(&mut self) -> Result<(), AdaptiveError> {
+        if !self.fixed.iter().any(|&f| f) && self.springs.iter().flatten().next().is_none() {
+            return Err(AdaptiveError::Unconstrained);
+        }
+        let a = self.system_matrix(0.0, 1.0, 1.0);
+        let trip = a.triplets(&[(1.0, &a.vals)]);
+        let solver = crate::solver::direct::DirectSolver::new(a.n * 3, &trip, &self.fixed).map_err(|_| AdaptiveError::Unconstrained)?;
+        let f = self.external_force();
+        let mut u = vec![0.0; f.len()];
+        let mut apply = |p: &[f64], q: &mut [f64]| a.apply(p, q);
+        solver.solve(&mut apply, &f, &mut u, &self.fixed);
+        self.u = u;
+        Ok(())
+    }
+
+    /// `z = B r` with the multigrid of the static system (for tests of its symmetry).
+    #[doc(hidden)]
+    pub fn apply_static_preconditioner(&mut self, r: &[f64]) -> Vec<f64> {
+        use crate::solver::cg::Preconditioner;
+        self.build_system(-1.0, 0.0, 1.0, 1.0);
+        let mut z = vec![0.0; r.len()];
+        self.system.as_mut().expect("built").mg.apply(r, &mut z);
+        z
+    }
+
+    /// The fixed mask of the free DOFs (3 per node).
+    pub fn fixed_mask(&self) -> &[bool] {
+        &self.fixed
     }
 
     /// Kinetic and elastic energy (J).
