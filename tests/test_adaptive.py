@@ -80,7 +80,9 @@ def test_refinement_starts_new_details_at_zero():
 
 
 def test_fill_and_condensation_differ_only_on_cut_cells():
-    v, t = of.shapes.c_shape()
+    from octoflex.shapes import c_shape
+
+    v, t = c_shape()
     body = of.Body.from_mesh(v, t, max_level=4, root=([0, 0, 0], 1.0))
     tips = {}
     for mode in of.COARSE_MATERIALS:
@@ -149,3 +151,19 @@ def test_bench_adaptive_prints_targets(tmp_path, capsys):
         assert r["uniform_dofs"] > r["adaptive_dofs_mean"] > 0 and r["max_jump_m"] <= r["coarsen_tolerance_m"] * (1 + 1e-9)
     else:
         assert "skipped" in text
+
+
+def test_readme_adaptive_example_is_examples_adaptive_and_runs():
+    import re
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    blocks = re.findall(r"```python\n(.*?)```", (root / "README.md").read_text(), re.S)
+    code = next(b for b in blocks if "AdaptiveSimulation" in b)
+    assert code.strip() == (root / "examples" / "adaptive.py").read_text().strip()
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    dofs, uniform = map(int, r.stdout.split()[:2])
+    assert 0 < dofs < uniform / 2, r.stdout
