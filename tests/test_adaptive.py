@@ -147,7 +147,8 @@ def test_bench_adaptive_prints_targets(tmp_path, capsys):
     assert len(data["coarse_material"]) == 3
     if data["liver"] is not None:
         r = data["liver"]
-        assert ">= 3x" in text and ">= 2x" in text and "< 5 %" in text
+        assert ">= 3x" in text and ">= 2x" in text and "< 5 %" in text and "N_Rend within one pixel" in text
+        assert r["nrend"]["max_visible_error_px"] <= 1.0
         assert r["uniform_dofs"] > r["adaptive_dofs_mean"] > 0 and r["max_jump_m"] <= r["coarsen_tolerance_m"] * (1 + 1e-9)
     else:
         assert "skipped" in text

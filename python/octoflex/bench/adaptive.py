@@ -17,6 +17,10 @@ Three tables:
   cells partly empty) fixed at its spine, under gravity: the tip deflection with every leaf
   at Nmax - 1, - 2, - 3 against every leaf at Nmax, for the fill ratio and for
   condensation. Target: condensation within 10 % two levels coarser.
+* **N_Rend**: for a camera looking at one side of the pulled liver (the uniform run's
+  last state), the camera-chosen surface (``Simulation.surface_for_camera``) against the
+  full-level one: the largest error on visible vertices in pixels (target: within one
+  pixel) and the evaluation work saved.
 * **switching**: the largest jump of any node when leaves change level during the liver
   run (refinement keeps the field exactly; a merge is made only if it moves no node by
   more than the coarsening tolerance), against that tolerance.
@@ -80,7 +84,11 @@ def liver_row(surface, level: int, steps: int, tolerance: float, quiet: bool) ->
         if not quiet and (s % 50 == 0 or s == steps - 1):
             print(f"  liver Nmax {level} step {s}: adaptive {ia['dofs']} DOFs, leaves per level {ad.level_histogram()}", flush=True)
     n_uni = 3 * body.node_count
+    from octoflex.bench.nrend import check, side_camera
+
+    nrend = check(uni, side_camera(np.asarray(rest)), tolerance_px=0.5)
     return {
+        "nrend": nrend,
         "level": level, "steps": steps, "tolerance": tolerance,
         "uniform_dofs": n_uni, "adaptive_dofs_mean": float(np.mean(dofs)), "adaptive_dofs_final": dofs[-1],
         "dof_ratio": n_uni / float(np.mean(dofs)),
@@ -143,6 +151,12 @@ def main(args) -> int:
         print(f"switching: {r['refined']} leaves refined, {r['merged']} groups merged; largest jump {r['max_jump_m']:.2e} m "
               f"(coarsening tolerance {r['coarsen_tolerance_m']:.2e} m): {'within' if r['max_jump_m'] <= r['coarsen_tolerance_m'] * (1 + 1e-9) else 'ABOVE'}")
         print(f"adaptive leaves per level at the end: {r['leaves_per_level']}")
+        from octoflex.bench.nrend import line
+
+        n = r["nrend"]
+        print(line("side camera, the pulled liver at the end of the run", n))
+        print(f"N_Rend within one pixel where visible: {'met' if n['max_visible_error_px'] <= 1.0 and n['missed_visible'] == 0 else 'NOT met'} "
+              f"({n['truly_visible']} visible vertices, {n['at_full_level']} evaluated at Nmax)")
     rows = coarse_material_rows(args.c_level)
     out["coarse_material"] = rows
     print(f"\nCoarse material: C-shaped prism under gravity, tip deflection against every leaf at level {args.c_level}")
