@@ -244,32 +244,3 @@ pub fn c_shape(scale: f64, y0: f64, y1: f64) -> TriMesh {
         }
     }
 }
-
-#[test]
-#[ignore]
-fn print_condensation_study() {
-    for nmax in [5u32, 6] {
-        let m = c_shape(0.9, 0.3, 0.6);
-        let tri: Vec<[i64; 3]> = m.triangles.iter().map(|t| [t[0] as i64, t[1] as i64, t[2] as i64]).collect();
-        let (m, r) = TriMesh::new(m.vertices.clone(), &tri).unwrap();
-        let p = BodyParams { max_level: nmax, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
-        let body = Arc::new(Body::new(FillSource::Mesh(m, r), &p).unwrap());
-        let tip = |level: u32, mode: CoarseMaterial| -> f64 {
-            let mut params = AdaptParams::for_body(nmax, body.cell_size(nmax));
-            params.min_level = level;
-            params.coarse_material = mode;
-            let mut ad = AdaptiveSimulation::new(body.clone(), Material::default(), params).unwrap();
-            ad.fix_box([-1.0; 3], [0.05, 1.0, 1.0]).unwrap();
-            ad.set_gravity([0.0, 0.0, -9.81]).unwrap();
-            ad.cg.tolerance = 1e-10;
-            ad.solve_static().unwrap();
-            ad.probe(&[[0.88, 0.45, 0.85]])[0][2]
-        };
-        let fine = tip(nmax, CoarseMaterial::Condensation);
-        for l in [nmax - 1, nmax - 2, nmax - 3] {
-            let c = tip(l, CoarseMaterial::Condensation);
-            let f = tip(l, CoarseMaterial::FillRatio);
-            println!("nmax {nmax} level {l}: fine {fine:.4e} cond {c:.4e} ({:+.1}%) fill {f:.4e} ({:+.1}%)", 100.0 * (c / fine - 1.0), 100.0 * (f / fine - 1.0));
-        }
-    }
-}

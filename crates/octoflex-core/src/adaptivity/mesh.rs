@@ -228,19 +228,8 @@ impl AdaptiveMesh {
                 d
             })
             .collect();
-        let mut pairs: Vec<u64> = leaf_dofs.par_iter().flat_map_iter(|d| d.iter().flat_map(move |&a| d.iter().map(move |&b| ((a as u64) << 32) | b as u64))).collect();
-        pairs.par_sort_unstable();
-        pairs.dedup();
-        let mut row_ptr = vec![0u32; n + 1];
-        let mut cols = Vec::with_capacity(pairs.len());
-        for &p in &pairs {
-            row_ptr[(p >> 32) as usize + 1] += 1;
-            cols.push(p as u32);
-        }
-        for i in 0..n {
-            row_ptr[i + 1] += row_ptr[i];
-        }
-        (BlockSparseMatrix { n, vals: vec![[0.0; 9]; cols.len()], row_ptr, cols }, leaf_dofs)
+        let pairs: Vec<u64> = leaf_dofs.par_iter().flat_map_iter(|d| d.iter().flat_map(move |&a| d.iter().map(move |&b| ((a as u64) << 32) | b as u64))).collect();
+        (BlockSparseMatrix::from_pairs(n, pairs), leaf_dofs)
     }
 
     /// Assembles stiffness and mass on the free DOFs (one pattern, two value arrays) and

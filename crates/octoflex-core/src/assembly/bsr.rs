@@ -25,18 +25,7 @@ impl BlockSparseMatrix {
                 }
             }
         }
-        pairs.par_sort_unstable();
-        pairs.dedup();
-        let mut row_ptr = vec![0u32; n + 1];
-        let mut cols = Vec::with_capacity(pairs.len());
-        for &p in &pairs {
-            row_ptr[(p >> 32) as usize + 1] += 1;
-            cols.push(p as u32);
-        }
-        for i in 0..n {
-            row_ptr[i + 1] += row_ptr[i];
-        }
-        let m = Self { n, vals: vec![[0.0; 9]; cols.len()], row_ptr, cols };
+        let m = Self::from_pairs(n, pairs);
         let maps = cells
             .par_iter()
             .map(|c| {
@@ -50,6 +39,23 @@ impl BlockSparseMatrix {
             })
             .collect();
         (m, maps)
+    }
+
+    /// Pattern (zero values) from block coordinates packed as `(row << 32) | col`, in any
+    /// order and with repeats.
+    pub fn from_pairs(n: usize, mut pairs: Vec<u64>) -> Self {
+        pairs.par_sort_unstable();
+        pairs.dedup();
+        let mut row_ptr = vec![0u32; n + 1];
+        let mut cols = Vec::with_capacity(pairs.len());
+        for &p in &pairs {
+            row_ptr[(p >> 32) as usize + 1] += 1;
+            cols.push(p as u32);
+        }
+        for i in 0..n {
+            row_ptr[i + 1] += row_ptr[i];
+        }
+        Self { n, vals: vec![[0.0; 9]; cols.len()], row_ptr, cols }
     }
 
     /// Index of block `(i, j)` if present.
