@@ -168,3 +168,32 @@ def test_readme_adaptive_example_is_examples_adaptive_and_runs():
     assert r.returncode == 0, r.stderr
     dofs, uniform = map(int, r.stdout.split()[:2])
     assert 0 < dofs < uniform / 2, r.stdout
+
+
+def test_scene_with_an_adaptive_table_runs_from_the_command_line(tmp_path, capsys):
+    from pathlib import Path
+
+    scene = Path(__file__).resolve().parents[1] / "examples" / "beam_adaptive.toml"
+    out = tmp_path / "s.json"
+    assert main(["simulate", str(scene), "--json", str(out), "--out", str(tmp_path / "o")]) == 0
+    data = json.loads(out.read_text())
+    assert data["basis"] == "adaptive" and len(data["steps"]) == 40
+    tip = np.asarray(data["probes"]["tip"][-1])
+    assert tip[2] < -0.01, "the spring pulls the tip down"
+    assert (tmp_path / "o" / "beam_adaptive.pvd").exists()
+
+
+@pytest.mark.parametrize(
+    "extra, match",
+    [
+        ("[adaptive]\nmin_levl = 3\n", "unknown key adaptive.min_levl"),
+        ("[adaptive]\ncoarse_material = 'mean'\n", "coarse_material"),
+        ("[adaptive]\n[material]\nlaw = 'corotational'\n", "linear"),
+    ],
+)
+def test_bad_adaptive_scenes_are_refused(extra, match):
+    from octoflex import scene
+
+    text = "[body]\nbox = { lo = [0,0,0], hi = [1,1,1] }\nmax_level = 3\n" + extra
+    with pytest.raises(of.InputError, match=match):
+        scene.parse(text)

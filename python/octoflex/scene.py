@@ -41,6 +41,13 @@ Example::
     smoothing_range = 0.1       # multigrid: lower end of the smoothed spectrum (x lambda_max)
     coarse_max_dofs = 1000      # multigrid: coarsest level solved directly (faer)
 
+    # [adaptive]                # optional: adaptive mechanical leaves (N_FE), linear law
+    # min_level = 4             # coarsest leaf level (default Nmax - 2)
+    # refine_strain = 0.15      # strain-error indicator above which a leaf refines
+    # coarsen_strain = 0.04     # ... below which 8 siblings merge (hysteresis)
+    # coarse_material = "condensation"   # condensation | fill
+    # interval = 5              # adapt every N steps
+
     [run]
     mode = "static"             # static | dynamic
     dt = 0.01                   # s (dynamic)
@@ -65,7 +72,9 @@ import numpy as np
 from . import Body, Material, Simulation
 from .errors import InputError
 
-_TOP = {"body", "material", "fixed", "force", "spring", "solver", "run", "probe", "gravity", "name"}
+_TOP = {"body", "material", "fixed", "force", "spring", "solver", "run", "probe", "gravity", "name", "adaptive"}
+_ADAPTIVE = {"min_level", "max_level", "refine_strain", "coarsen_strain", "rate_time", "coarsen_tolerance", "max_changes",
+             "min_change_fraction", "interval", "coarse_material", "fixed_level"}
 _BODY = {"mesh", "box", "max_level", "root", "margin", "fill_threshold", "samples_per_cell"}
 _MATERIAL = {"young", "poisson", "density", "rayleigh_stiffness", "rayleigh_mass", "law"}
 _FIXED = {"lo", "hi", "axes", "displacement"}
@@ -161,6 +170,8 @@ class Scene:
         law = material.pop("law", "linear")
         mat = Material(**material)
         solver = d.get("solver", {})
+        if "adaptive" in d:
+            return self._build_adaptive(body, mat)
         sim = Simulation(body, mat, basis=solver.get("basis", "hierarchical"),
                          tolerance=float(solver.get("tolerance", 1e-8)),
                          max_iterations=int(solver.get("max_iterations", 1000)), law=law)
@@ -190,6 +201,26 @@ class Scene:
                                float(_number(sp["stiffness"], f"spring[{i}].stiffness", positive=True)))
             except InputError as e:
                 raise InputError(f"spring[{i}]: {e}") from None
+        return sim
+
+
+    def _build_adaptive(self, body: Body, mat: Material):
+        """An :class:`octoflex.AdaptiveSimulation` for a scene with an ``[adaptive]`` table."""
+        from . import AdaptiveSimulation
+
+        d = self.data
+        solver = d.get("solver", {})
+        sim = AdaptiveSimulation(body, mat, tolerance=float(solver.get("tolerance", 1e-6)) or 1e-6,
+                                 max_iterations=int(solver.get("max_iterations", 500)), **d["adaptive"])
+        if "gravity" in d:
+            sim.set_gravity(_vec3(d["gravity"], "gravity"))
+        for i, fx in enumerate(d.get("fixed", [])):
+            sim.fix_box(_vec3(fx["lo"], f"fixed[{i}].lo"), _vec3(fx["hi"], f"fixed[{i}].hi"))
+        for i, fo in enumerate(d.get("force", [])):
+            sim.add_force(_vec3(fo["point"], f"force[{i}].point"), _vec3(fo["force"], f"force[{i}].force"))
+        for i, sp in enumerate(d.get("spring", [])):
+            sim.add_spring(_vec3(sp["point"], f"spring[{i}].point"), _vec3(sp["target"], f"spring[{i}].target"),
+                           float(_number(sp["stiffness"], f"spring[{i}].stiffness", positive=True)))
         return sim
 
 
@@ -269,6 +300,28 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
         r = _number(solver["smoothing_range"], "solver.smoothing_range", nonneg=True)
         if not 0 < r < 1:
             raise InputError(f"solver.smoothing_range must be in (0, 1), got {r}; 0.1 is the default")
+    if "adaptive" in d:
+        a = d["adaptive"]
+        if not isinstance(a, dict):
+            raise InputError("adaptive must be a table: write [adaptive] with keys such as min_level, refine_strain")
+        _check_keys(a, _ADAPTIVE, "adaptive")
+        for k, v in a.items():
+            if k == "coarse_material":
+                from . import COARSE_MATERIALS
+
+                if v not in COARSE_MATERIALS:
+                    raise InputError(f"adaptive.coarse_material must be one of {COARSE_MATERIALS}, got {v!r}")
+            elif k in ("min_level", "max_level", "max_changes", "interval", "fixed_level"):
+                _number(v, f"adaptive.{k}", integer=True, nonneg=True)
+            else:
+                _number(v, f"adaptive.{k}", nonneg=True)
+        if d.get("material", {}).get("law", "linear") != "linear":
+            raise InputError("[adaptive] works with material.law = 'linear' only; remove [adaptive] for corotational or neo_hookean")
+        if d.get("solver", {}).get("basis") not in (None, "multigrid"):
+            raise InputError("[adaptive] solves with its own multigrid: drop solver.basis (or set it to 'multigrid')")
+        for i, t in enumerate(d.get("fixed", [])):
+            if t.get("axes", "xyz") != "xyz" or "displacement" in t:
+                raise InputError(f"fixed[{i}]: with [adaptive] a fixed box holds all three axes at zero (no 'axes', no 'displacement')")
     run = d.get("run", {})
     _check_keys(run, _RUN, "run")
     if run.get("mode", "static") not in ("static", "dynamic"):

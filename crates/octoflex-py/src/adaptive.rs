@@ -151,14 +151,17 @@ impl AdaptiveSimulation {
         d.set_item("solve_time", info.solve_time)?;
         d.set_item("adapt_time", info.adapt_time)?;
         d.set_item("wall_time", info.wall_time)?;
+        d.set_item("time", self.inner.time())?;
         d.set_item("adapt", info.adapt.as_ref().map(|a| adapt_dict(py, a)).transpose()?)?;
         Ok(d)
     }
 
     /// Static equilibrium on the current leaves.
     fn solve_static<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let t0 = std::time::Instant::now();
         let info = guard(py, || py.detach(|| self.inner.solve_static()).map_err(CoreError::Adaptive))?;
         let d = PyDict::new(py);
+        d.set_item("wall_time", t0.elapsed().as_secs_f64())?;
         d.set_item("iterations", info.iterations)?;
         d.set_item("residual", info.relative_residual)?;
         d.set_item("converged", info.converged)?;
@@ -224,6 +227,18 @@ impl AdaptiveSimulation {
     /// DOFs of the multigrid levels after a solve, coarse first.
     fn multigrid_levels(&self) -> Vec<usize> {
         self.inner.multigrid_levels()
+    }
+
+    /// The body simulated.
+    #[getter]
+    fn body(&self) -> Body {
+        Body { inner: self.inner.body().clone() }
+    }
+
+    /// Always ``"adaptive"`` (PCG with the multigrid of the adaptive leaves).
+    #[getter]
+    fn basis(&self) -> &'static str {
+        "adaptive"
     }
 
     #[getter]
