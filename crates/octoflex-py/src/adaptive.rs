@@ -31,7 +31,7 @@ pub struct AdaptiveSimulation {
 #[pymethods]
 impl AdaptiveSimulation {
     #[new]
-    #[pyo3(signature = (body, material, min_level=None, max_level=None, refine_strain=0.15, coarsen_strain=0.04, rate_time=0.05, coarsen_tolerance=None, max_changes=2000, min_change_fraction=0.02, interval=5, coarse_material="condensation", fixed_level=None, tolerance=1e-6, max_iterations=500))]
+    #[pyo3(signature = (body, material, min_level=None, max_level=None, refine_strain=0.15, coarsen_strain=0.04, rate_time=0.05, coarsen_tolerance=None, max_changes=2000, min_change_fraction=0.02, interval=5, coarse_material="condensation", fixed_level=None, tolerance=1e-6, max_iterations=500, smoother_degree=2))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -50,6 +50,7 @@ impl AdaptiveSimulation {
         fixed_level: Option<u32>,
         tolerance: f64,
         max_iterations: usize,
+        smoother_degree: usize,
     ) -> PyResult<Self> {
         let b = body.inner.clone();
         let inner = guard(py, || {
@@ -80,6 +81,10 @@ impl AdaptiveSimulation {
             let mut s = py.detach(|| ad::AdaptiveSimulation::new(b, material.inner, p)).map_err(CoreError::Adaptive)?;
             s.cg.tolerance = tolerance;
             s.cg.max_iterations = max_iterations;
+            if smoother_degree == 0 || smoother_degree > 8 {
+                return Err(CoreError::Input(format!("smoother_degree must be in 1..=8, got {smoother_degree}; 2 is the default")));
+            }
+            s.multigrid.smoother_degree = smoother_degree;
             Ok(s)
         })?;
         Ok(Self { inner })
