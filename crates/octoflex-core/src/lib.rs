@@ -26,7 +26,7 @@ mod simulation;
 mod solver;
 
 pub use assembly::{BlockSparseMatrix, Operators};
-pub use assembly::{matrix_free_tile_log2, MatrixFreeKernel, MatrixFreeOperator};
+pub use assembly::{MatrixFreeKernel, MatrixFreeOperator, MatrixFreeParams};
 pub use fem::{corotational, hex8, neo_hookean, Material, MaterialError};
 pub use geometry::{
     embedding::{embed_point, Embedding, EmbeddedPoint},

@@ -68,6 +68,7 @@ struct Report {
     nodes: usize,
     nnz_blocks: usize,
     tile_log2: u32,
+    slabs: [usize; 2],
     kernel: &'static str,
     assemble_seconds: f64,
     matrix_free_setup_seconds: f64,
@@ -158,6 +159,7 @@ fn run(body: &core::Body, material: &core::Material, repeats: usize) -> Report {
         nodes: n,
         nnz_blocks: nnzb,
         tile_log2: mf.tile_log2(),
+        slabs: mf.slabs_per_phase(),
         kernel: mf.kernel().name(),
         assemble_seconds,
         matrix_free_setup_seconds,
@@ -178,13 +180,14 @@ fn run(body: &core::Body, material: &core::Material, repeats: usize) -> Report {
 /// Model, bytes per apply (every array read once, the vectors once each, ideal caches):
 /// BSR ``K``: ``72 nnzb`` (values) ``+ 4 nnzb + 4 (n+1)`` (pattern) ``+ 24 n`` (x) ``+ 24 n``
 /// (y); BSR ``K+M``: the same with ``144 nnzb`` values. Matrix-free: ``40`` per cell (8 u32
-/// DOF offsets + one f64 weight) ``+ 8`` per tile ``+ 24 n`` (x) ``+ 48 n`` (y zeroed, then
-/// read and written). Flops per apply: BSR ``K`` ``18 nnzb``; BSR ``K+M`` ``36 nnzb + 12 n``;
+/// DOF offsets + one f64 weight) ``+ 16`` per slab ``+ 8`` per cleared run ``+ 24 n`` (x)
+/// ``+ 48 n`` (y cleared, then read and written). Flops per apply: BSR ``K`` ``18 nnzb``; BSR ``K+M`` ``36 nnzb + 12 n``;
 /// matrix-free ``(2·24·24 + 48)`` per cell (the 24x24 product, the gather scaling and the
 /// scatter adds), for ``K`` and ``K+M`` alike.
 ///
 /// Returns a dict: ``cells, nodes, dofs, nnz_blocks, threads, matrix_free_kernel,
-/// matrix_free_tile_log2, assemble_seconds, matrix_free_setup_seconds,
+/// matrix_free_tile_log2 (column tiles inside a slab), matrix_free_slabs (slabs of the
+/// two phases), assemble_seconds, matrix_free_setup_seconds,
 /// relative_difference_k, relative_difference_k_plus_m`` (matrix-free vs BSR,
 /// relative 2-norm), ``kernels`` (name -> dict ``seconds`` (best), ``median_seconds``,
 /// ``bytes``, ``flops``), ``bytes`` (structure -> bytes) and ``bytes_per_cell`` (structure
@@ -211,6 +214,7 @@ fn kernel_benchmark<'py>(py: Python<'py>, body: &Body, material: &Material, repe
     d.set_item("threads", core::limits::threads())?;
     d.set_item("matrix_free_kernel", r.kernel)?;
     d.set_item("matrix_free_tile_log2", r.tile_log2)?;
+    d.set_item("matrix_free_slabs", r.slabs.to_vec())?;
     d.set_item("assemble_seconds", r.assemble_seconds)?;
     d.set_item("matrix_free_setup_seconds", r.matrix_free_setup_seconds)?;
     d.set_item("relative_difference_k", r.diff_k)?;

@@ -92,7 +92,7 @@ def main(args) -> int:
     for r in rows:
         mf, bsr = r["kernels"]["matrix_free_k_plus_m"]["seconds"], r["kernels"]["bsr_k_plus_m"]["seconds"]
         print(f"{r['name']}: matrix-free K+M is {bsr / mf:.1f}x faster than block-sparse K+M; "
-              f"agreement {r['relative_difference_k_plus_m']:.1e}; tile 2^{r['matrix_free_tile_log2']}; "
+              f"agreement {r['relative_difference_k_plus_m']:.1e}; {'+'.join(map(str, r['matrix_free_slabs']))} slabs, tile 2^{r['matrix_free_tile_log2']}; "
               f"assembly {r['assemble_seconds'] * 1e3:.0f} ms vs matrix-free set-up {r['matrix_free_setup_seconds'] * 1e3:.1f} ms")
     mf_rows = [s for s in summary if s["kernel"].startswith("matrix_free")]
     if mf_rows:

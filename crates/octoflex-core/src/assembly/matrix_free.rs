@@ -11,14 +11,29 @@
 //! runtime-selected AVX-512 / AVX2+FMA instantiations of one portable kernel) and adds
 //! the 24 results back.
 //!
-//! **Threads without atomics.** Cells are grouped in cubic tiles of `2^t` cells per axis
-//! and the tiles are coloured by the parity of their tile coordinates
-//! `(I mod 2, J mod 2, K mod 2)` (8 colours). Two tiles of one colour are at least one
-//! tile apart along some axis, so they share no node: the tiles of one colour run in
-//! parallel, each writing its nodes of `y` without synchronisation, and the colours run
-//! one after the other. With `t = 0` a tile is one cell (plain cell-parity colouring);
-//! larger tiles keep consecutive cells of one thread adjacent, so the gathered and
-//! scattered nodes stay in L1/L2 instead of sweeping the whole vector once per colour.
+//! **Threads without atomics, two phases.** The cells are cut into `S` slabs of whole
+//! cell planes across one axis (the one with the most planes, `z` on ties), each with about
+//! `N / S` cells. Slab `s` touches the node planes `p0_s ..= p1_s + 1` of its cell planes
+//! `p0_s ..= p1_s`, so two slabs of one parity, separated by at least one plane of the other
+//! parity, share no node: phase 0 runs the even slabs in parallel, each writing its nodes
+//! of `y` without synchronisation, then phase 1 runs the odd ones. Two fork/joins per
+//! application instead of one per colour of a 3D colouring (8), with the phases balanced
+//! by cell count.
+//!
+//! **Zeroing fused in.** Every node plane `q` gets one owner: the even slab whose node
+//! planes hold `q`, if any, else the odd one. Nodes are numbered by their lattice key,
+//! which orders them plane by plane along `z`, so an owner's nodes are a few contiguous
+//! index runs; each slab clears its runs of `y` just before adding into them. No separate
+//! pass over `y`, and no node is read before it is cleared (an owner runs no later than
+//! any other slab touching the node).
+//!
+//! **Determinism.** Inside a slab the cells run in a fixed order: by column tiles of
+//! `2^t × 2^t` cells across the two other axes (so consecutive cells share nodes that are
+//! still in L1), then by lattice key. Every node receives the contributions of at most
+//! one even and one odd slab, even first. That order depends on the body only (the slab
+//! count is a constant, not the thread count), so every application is bit-for-bit the
+//! same with any number of threads, and with the sequential path that small bodies take
+//! (one fork/join costs more than they do).
 
 use crate::fem::hex8::{unit_mass, unit_stiffness};
 use crate::fem::Material;
@@ -77,6 +92,42 @@ impl MatrixFreeKernel {
     }
 }
 
+/// Layout options of [`MatrixFreeOperator::with_params`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MatrixFreeParams {
+    /// Target number of slabs (at most one per cell plane of the slab axis). Default
+    /// [`DEFAULT_SLABS`]. Fixes the order of the additions, so it must not depend on the
+    /// machine (it does not affect correctness, only that order and the speed).
+    pub slabs: usize,
+    /// Column tiles inside a slab are `2^column_tile_log2` cells on a side. Default 2.
+    pub column_tile_log2: u32,
+    /// Kernel; `None` = the best this CPU runs ([`MatrixFreeKernel::detect`]).
+    pub kernel: Option<MatrixFreeKernel>,
+    /// Bodies with fewer cells run on the calling thread (same result, no fork/join).
+    /// Default [`DEFAULT_SEQUENTIAL_CELLS`].
+    pub sequential_below_cells: usize,
+}
+
+/// Default [`MatrixFreeParams::slabs`]: 16 slabs per phase, so up to 16 threads get work.
+pub const DEFAULT_SLABS: usize = 32;
+
+/// Default [`MatrixFreeParams::sequential_below_cells`] (measured on 2 cores: below this
+/// one thread beats two fork/joins).
+pub const DEFAULT_SEQUENTIAL_CELLS: usize = 512;
+
+impl Default for MatrixFreeParams {
+    fn default() -> Self {
+        Self { slabs: DEFAULT_SLABS, column_tile_log2: 2, kernel: None, sequential_below_cells: DEFAULT_SEQUENTIAL_CELLS }
+    }
+}
+
+/// One slab: its cells (a range of the processing order) and the runs of `y` it clears.
+#[derive(Debug, Clone, Copy)]
+struct Slab {
+    cells: (u32, u32),
+    zero_runs: (u32, u32),
+}
+
 /// Matrix-free `K` and `a K + b M` of the active fine cells of a body.
 #[derive(Debug, Clone)]
 pub struct MatrixFreeOperator {
@@ -86,43 +137,36 @@ pub struct MatrixFreeOperator {
     k1: Box<Mat24>,
     /// `ρ h² M1`, by columns.
     m1: Box<Mat24>,
-    /// Cells in processing order (colour, tile, cell): the 8 nodes times 3 (DOF offsets).
+    /// Cells in processing order (phase, slab, column tile, cell): the 8 nodes times 3
+    /// (DOF offsets).
     dofs: Vec<[u32; 8]>,
     /// Weight `fill_c h` of each cell in processing order.
     weights: Vec<f64>,
-    /// Cell ranges of the tiles, colour by colour: `tiles[color_ptr[c]..color_ptr[c+1]]`.
-    tiles: Vec<(u32, u32)>,
-    color_ptr: [usize; 9],
-    tile_log2: u32,
+    /// Slabs in processing order: `slabs[phase_ptr[p]..phase_ptr[p + 1]]` run in phase `p`.
+    slabs: Vec<Slab>,
+    phase_ptr: [usize; 3],
+    /// DOF ranges `[start, end)` of `y` cleared by the slabs (`Slab::zero_runs` indexes it).
+    zero_runs: Vec<(u32, u32)>,
+    /// Axis the slabs cut across (0 = x, 1 = y, 2 = z).
+    axis: usize,
+    column_tile_log2: u32,
+    sequential_below_cells: usize,
     kernel: MatrixFreeKernel,
     /// Body cell index of each cell in processing order (to look up per-cell rotations).
     cell_ids: Vec<u32>,
 }
 
-/// Largest tile side tried by [`MatrixFreeOperator::new`] (`2^4 = 16` cells per axis).
-pub const MAX_TILE_LOG2: u32 = 4;
-
-/// The thread count [`MatrixFreeOperator::new`] sizes its tiles for, whatever the rayon
-/// pool has. The tile size fixes the order in which the cells add into each node (within
-/// one tile size that order does not depend on the threads: colours run in sequence and
-/// the tiles of one colour share no node), so a fixed count makes every operator
-/// application, hence every solve, bit-for-bit the same with any number of threads.
-pub const TILE_THREADS: usize = 16;
-
 impl MatrixFreeOperator {
-    /// Operator of `body` and `material` with the best kernel of this CPU and automatic
-    /// tiles: the largest side `2^t`, `t ≤ MAX_TILE_LOG2`, that still gives every colour
-    /// about 4 tiles per thread for [`TILE_THREADS`] threads (at least `t = 1`), so that
-    /// the result does not depend on the size of the rayon pool.
+    /// Operator of `body` and `material` with the default layout
+    /// ([`MatrixFreeParams::default`]) and the best kernel of this CPU.
     pub fn new(body: &Body, material: &Material) -> Self {
-        Self::with_options(body, material, auto_tile_log2(body, TILE_THREADS), MatrixFreeKernel::detect())
+        Self::with_params(body, material, &MatrixFreeParams::default())
     }
 
-    /// Operator with tiles of `2^tile_log2` cells per axis and a given kernel (falls back
-    /// to [`MatrixFreeKernel::Portable`] when the CPU lacks the instructions).
-    pub fn with_options(body: &Body, material: &Material, tile_log2: u32, kernel: MatrixFreeKernel) -> Self {
+    /// Operator with a given layout (a kernel the CPU lacks falls back to
+    /// [`MatrixFreeKernel::Portable`]).
+    pub fn with_params(body: &Body, material: &Material, params: &MatrixFreeParams) -> Self {
         let l = body.max_level();
-        let tile_log2 = tile_log2.min(l);
         let h = body.cell_size(l);
         let (lambda, mu) = material.lame();
         let k = unit_stiffness(lambda, mu);
@@ -138,47 +182,133 @@ impl MatrixFreeOperator {
         }
         let cells = &body.octree.levels[l as usize];
         let nodes = body.cell_nodes();
-        // Sort key: colour (3 bits), then the tile's lattice key, then the cell's own key
-        // (so tiles are contiguous and their cells keep the lattice order).
-        let mut order: Vec<(u8, u64, u64, u32)> = cells
-            .keys
+        let n = body.node_count();
+        let coords: Vec<[u32; 3]> = cells.keys.iter().map(|&key| unpack(key)).collect();
+        // Slab axis: the most cell planes, z first on ties (z-slabs clear one run each).
+        let mut lo = [u32::MAX; 3];
+        let mut hi = [0u32; 3];
+        for c in &coords {
+            for a in 0..3 {
+                lo[a] = lo[a].min(c[a]);
+                hi[a] = hi[a].max(c[a]);
+            }
+        }
+        let extent = |a: usize| if coords.is_empty() { 0 } else { hi[a] - lo[a] + 1 };
+        let axis = [2usize, 1, 0].into_iter().max_by_key(|&a| (extent(a), a)).unwrap();
+        let planes = extent(axis) as usize;
+        // Slabs of whole planes with about N / S cells each (greedy on the running count).
+        let mut per_plane = vec![0usize; planes];
+        for c in &coords {
+            per_plane[(c[axis] - lo[axis]) as usize] += 1;
+        }
+        let target = params.slabs.max(1);
+        let mut slab_of_plane = vec![0u32; planes];
+        let (mut slab, mut running) = (0u32, 0usize);
+        for p in 0..planes {
+            slab_of_plane[p] = slab;
+            running += per_plane[p];
+            // Close the slab once the running count reaches its share (not after the last plane).
+            if p + 1 < planes && running * target >= (slab as usize + 1) * coords.len() {
+                slab += 1;
+            }
+        }
+        let slab_count = if planes == 0 { 0 } else { slab as usize + 1 };
+        // Sort key: phase, slab, column tile across the other two axes, lattice key.
+        let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
+        let t = params.column_tile_log2.min(l);
+        let mut order: Vec<(u32, u32, u64, u64, u32)> = coords
             .iter()
+            .zip(&cells.keys)
             .enumerate()
-            .map(|(c, &key)| {
-                let [i, j, k] = unpack(key);
-                let (ti, tj, tk) = (i >> tile_log2, j >> tile_log2, k >> tile_log2);
-                let color = ((ti & 1) | ((tj & 1) << 1) | ((tk & 1) << 2)) as u8;
-                let tile = crate::geometry::lattice::pack(ti, tj, tk);
-                (color, tile, key, c as u32)
+            .map(|(c, (x, &key))| {
+                let s = slab_of_plane[(x[axis] - lo[axis]) as usize];
+                let column = ((x[v] >> t) as u64) << 32 | (x[u] >> t) as u64;
+                (s & 1, s, column, key, c as u32)
             })
             .collect();
         order.par_sort_unstable();
+        // Slab processing order: even slabs, then odd ones.
+        let mut rank = vec![0usize; slab_count];
+        let mut slab_order: Vec<u32> = (0..slab_count as u32).collect();
+        slab_order.sort_by_key(|&s| (s & 1, s));
+        for (r, &s) in slab_order.iter().enumerate() {
+            rank[s as usize] = r;
+        }
+        let mut slabs = vec![Slab { cells: (0, 0), zero_runs: (0, 0) }; slab_count];
         let mut dofs = Vec::with_capacity(order.len());
         let mut weights = Vec::with_capacity(order.len());
-        let mut tiles: Vec<(u32, u32)> = Vec::new();
-        let mut color_ptr = [0usize; 9];
-        let mut prev: Option<(u8, u64)> = None;
-        let cell_ids: Vec<u32> = order.iter().map(|o| o.3).collect();
-        for (pos, &(color, tile, _, c)) in order.iter().enumerate() {
-            if prev != Some((color, tile)) {
-                if let Some(last) = tiles.last_mut() {
-                    last.1 = pos as u32;
-                }
-                tiles.push((pos as u32, 0));
-                prev = Some((color, tile));
+        let mut cell_ids = Vec::with_capacity(order.len());
+        for (pos, &(_, s, _, _, c)) in order.iter().enumerate() {
+            let r = &mut slabs[rank[s as usize]];
+            if r.cells.1 == 0 {
+                r.cells.0 = pos as u32;
             }
-            color_ptr[color as usize + 1] = tiles.len();
+            r.cells.1 = pos as u32 + 1;
             dofs.push(nodes[c as usize].map(|v| 3 * v));
             weights.push(cells.fill[c as usize] * h);
+            cell_ids.push(c);
         }
-        if let Some(last) = tiles.last_mut() {
-            last.1 = order.len() as u32;
+        // Owner of each node plane q (cell planes p touch node planes p and p + 1): the even
+        // slab whose node planes hold q, else the odd one.
+        let mut owner_of_plane = vec![u32::MAX; planes + 1];
+        for parity in [1u32, 0] {
+            for p in 0..planes {
+                let s = slab_of_plane[p];
+                if s & 1 == parity {
+                    owner_of_plane[p] = s;
+                    owner_of_plane[p + 1] = s;
+                }
+            }
         }
-        for c in 1..9 {
-            color_ptr[c] = color_ptr[c].max(color_ptr[c - 1]);
+        // Runs of consecutive node indices with one owner, gathered per slab.
+        let mut runs_of: Vec<Vec<(u32, u32)>> = vec![Vec::new(); slab_count];
+        let node_keys = &body.hierarchy.fine().keys;
+        let mut current: Option<(u32, u32, u32)> = None; // (owner, first node, end node)
+        let flush = |run: Option<(u32, u32, u32)>, runs_of: &mut Vec<Vec<(u32, u32)>>| {
+            if let Some((o, a, b)) = run {
+                runs_of[o as usize].push((3 * a, 3 * b));
+            }
+        };
+        for (i, &key) in node_keys.iter().enumerate().take(n) {
+            let q = unpack(key)[axis].saturating_sub(lo[axis]).min(planes as u32) as usize;
+            let o = if slab_count == 0 { 0 } else { owner_of_plane[q] };
+            let i = i as u32;
+            match current {
+                Some((co, a, b)) if co == o && b == i => current = Some((co, a, b + 1)),
+                _ => {
+                    flush(current, &mut runs_of);
+                    current = Some((o, i, i + 1));
+                }
+            }
         }
-        let kernel = if kernel.is_supported() { kernel } else { MatrixFreeKernel::Portable };
-        Self { n: body.node_count(), k1, m1, dofs, weights, tiles, color_ptr, tile_log2, kernel, cell_ids }
+        if slab_count > 0 {
+            flush(current, &mut runs_of);
+        }
+        let mut zero_runs = Vec::new();
+        for (r, &s) in slab_order.iter().enumerate() {
+            let first = zero_runs.len() as u32;
+            zero_runs.extend_from_slice(&runs_of[s as usize]);
+            slabs[r].zero_runs = (first, zero_runs.len() as u32);
+        }
+        assert_eq!(zero_runs.iter().map(|r| (r.1 - r.0) as usize).sum::<usize>(), if slab_count == 0 { 0 } else { 3 * n });
+        let even = slab_count.div_ceil(2);
+        let phase_ptr = [0, even, slab_count];
+        let kernel = params.kernel.filter(|k| k.is_supported()).unwrap_or_else(MatrixFreeKernel::detect);
+        Self {
+            n,
+            k1,
+            m1,
+            dofs,
+            weights,
+            slabs,
+            phase_ptr,
+            zero_runs,
+            axis,
+            column_tile_log2: t,
+            sequential_below_cells: params.sequential_below_cells,
+            kernel,
+            cell_ids,
+        }
     }
 
     /// Number of nodes (`x` and `y` have `3 n` entries).
@@ -191,23 +321,29 @@ impl MatrixFreeOperator {
         self.weights.len()
     }
 
-    /// Number of tiles (parallel tasks) of each colour.
-    pub fn tiles_per_color(&self) -> [usize; 8] {
-        std::array::from_fn(|c| self.color_ptr[c + 1] - self.color_ptr[c])
+    /// Number of slabs of each phase (the parallel tasks).
+    pub fn slabs_per_phase(&self) -> [usize; 2] {
+        [self.phase_ptr[1] - self.phase_ptr[0], self.phase_ptr[2] - self.phase_ptr[1]]
     }
 
+    /// Axis the slabs cut across (0 = x, 1 = y, 2 = z).
+    pub fn slab_axis(&self) -> usize {
+        self.axis
+    }
+
+    /// Column tiles inside a slab are `2^tile_log2` cells on a side.
     pub fn tile_log2(&self) -> u32 {
-        self.tile_log2
+        self.column_tile_log2
     }
 
     pub fn kernel(&self) -> MatrixFreeKernel {
         self.kernel
     }
 
-    /// Bytes held: per cell 8 DOF offsets (32) and a weight (8), the tile ranges and the
-    /// two reference matrices.
+    /// Bytes held: per cell 8 DOF offsets (32) and a weight (8), per slab its ranges (16),
+    /// the runs of `y` it clears (8 each) and the two reference matrices.
     pub fn bytes(&self) -> usize {
-        self.dofs.len() * 32 + self.weights.len() * 8 + self.tiles.len() * 8 + 2 * 24 * 24 * 8
+        self.dofs.len() * 32 + self.weights.len() * 8 + self.slabs.len() * 16 + self.zero_runs.len() * 8 + 2 * 24 * 24 * 8
     }
 
     /// Floating-point operations of one application by the model `2·24·24` per cell
@@ -244,48 +380,33 @@ impl MatrixFreeOperator {
                 e[j][i] = a * self.k1[j][i] + b * self.m1[j][i];
             }
         }
-        y.par_chunks_mut(1 << 14).for_each(|c| c.fill(0.0));
         let out = SharedMut(y.as_mut_ptr());
         let e: &Mat24 = &e;
-        // Tasks of one colour: runs of consecutive tiles, about 4 per thread. The cells of a
-        // run are contiguous, so one task streams through them (and prefetches across its
-        // tile boundaries); different runs of one colour share no node.
-        let tasks = 4 * rayon::current_num_threads();
-        for color in 0..8 {
-            let tiles = &self.tiles[self.color_ptr[color]..self.color_ptr[color + 1]];
-            if tiles.is_empty() {
-                continue;
-            }
-            let per_task = tiles.len().div_ceil(tasks);
-            tiles.par_chunks(per_task).for_each(|run| {
-                let (s, t) = (run[0].0 as usize, run[run.len() - 1].1 as usize);
-                // SAFETY: the tiles of one colour share no node (see the module docs), every
-                // DOF offset is < 3 n (offsets of body nodes), and `y` outlives the loop.
+        let run_slab = |slab: &Slab| {
+            let (s, t) = (slab.cells.0 as usize, slab.cells.1 as usize);
+            // SAFETY: the runs are in bounds (they partition 0..3n); the slabs of one phase
+            // share no node and clear only nodes no slab of that phase touches but them (see
+            // the module docs); every DOF offset is < 3 n; `y` outlives the loop.
+            unsafe {
+                for &(a, b) in &self.zero_runs[slab.zero_runs.0 as usize..slab.zero_runs.1 as usize] {
+                    std::ptr::write_bytes(out.0.add(a as usize), 0, (b - a) as usize);
+                }
                 let rot = rotations.map(|r| Rot { ids: &self.cell_ids[s..t], r });
-                unsafe { run_tile(self.kernel, e, &self.dofs[s..t], &self.weights[s..t], rot, x, out) };
-            });
+                run_tile(self.kernel, e, &self.dofs[s..t], &self.weights[s..t], rot, x, out);
+            }
+        };
+        if self.cells() < self.sequential_below_cells || rayon::current_num_threads() == 1 {
+            self.slabs.iter().for_each(run_slab);
+            return;
         }
+        // One entry into the pool per application (a caller outside the pool, e.g. Python,
+        // would otherwise pay a cold injection per phase), then one fork/join per phase.
+        rayon::scope(|_| {
+            for phase in 0..2 {
+                self.slabs[self.phase_ptr[phase]..self.phase_ptr[phase + 1]].par_iter().with_max_len(1).for_each(run_slab);
+            }
+        });
     }
-}
-
-/// Tile choice of [`MatrixFreeOperator::new`] for `threads` threads.
-pub fn auto_tile_log2(body: &Body, threads: usize) -> u32 {
-    let keys = &body.octree.levels[body.max_level() as usize].keys;
-    for t in (2..=MAX_TILE_LOG2).rev() {
-        let mut tiles: Vec<u64> = keys
-            .iter()
-            .map(|&k| {
-                let [i, j, k] = unpack(k);
-                crate::geometry::lattice::pack(i >> t, j >> t, k >> t)
-            })
-            .collect();
-        tiles.sort_unstable();
-        tiles.dedup();
-        if tiles.len() >= 8 * 4 * threads {
-            return t;
-        }
-    }
-    1
 }
 
 /// `y`'s pointer, shared by the threads of one colour (they write disjoint entries).
@@ -534,6 +655,49 @@ mod tests {
         d / n
     }
 
+    /// A liver-like irregular body: a flattened, elongated, lumpy (non-convex) blob.
+    fn blob_body(level: u32) -> Body {
+        let (mut v, f) = crate::geometry::mesh::uv_sphere(1.0, 48, 24, [0.0; 3]);
+        for p in &mut v {
+            let (x, y, z) = (p[0], p[1], p[2]);
+            let theta = y.atan2(x);
+            let phi = z.clamp(-1.0, 1.0).acos();
+            let r = 1.0 + 0.3 * (3.0 * theta).sin() * (2.0 * phi).cos() + 0.15 * (5.0 * theta + 1.0).cos();
+            *p = [0.5 + 0.42 * r * x, 0.5 + 0.23 * r * y + 0.05 * x * x, 0.5 + 0.17 * r * z];
+        }
+        let (m, rep) = TriMesh::new(v, &f).unwrap();
+        Body::new(FillSource::Mesh(m, rep), &BodyParams { max_level: level, ..Default::default() }).unwrap()
+    }
+
+    /// Boxes of 1 to 8 fine cells in the unit root cube.
+    fn tiny_bodies() -> Vec<Body> {
+        let unit = |level: u32, hi: [f64; 3]| {
+            let p = BodyParams { max_level: level, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
+            Body::new(FillSource::Box { lo: [0.0; 3], hi }, &p).unwrap()
+        };
+        vec![
+            unit(0, [0.7, 0.9, 0.8]),
+            unit(2, [0.5, 0.25, 0.25]),
+            unit(2, [0.75, 0.5, 0.2]),
+            unit(1, [1.0, 0.9, 0.6]),
+            unit(3, [0.125, 0.125, 0.99]),
+        ]
+    }
+
+    /// Layouts tried by [`check`]: the default, one slab, few and many slabs, cell tiles,
+    /// forced parallel and forced sequential paths.
+    fn layouts(kernel: MatrixFreeKernel) -> Vec<MatrixFreeParams> {
+        let mut out = vec![];
+        for slabs in [1, 2, 3, 7, DEFAULT_SLABS, 100_000] {
+            for column_tile_log2 in [0, 2] {
+                for sequential_below_cells in [0, usize::MAX] {
+                    out.push(MatrixFreeParams { slabs, column_tile_log2, kernel: Some(kernel), sequential_below_cells });
+                }
+            }
+        }
+        out
+    }
+
     fn check(body: &Body) {
         let mat = Material { young: 3e4, poisson: 0.42, density: 1070.0, ..Default::default() };
         let ops = Operators::assemble(body, &mat);
@@ -551,16 +715,19 @@ mod tests {
             }
         }
         for kernel in kernels {
-            for t in [0, 1, 2, 3] {
-                let op = MatrixFreeOperator::with_options(body, &mat, t, kernel);
+            for params in layouts(kernel) {
+                let op = MatrixFreeOperator::with_params(body, &mat, &params);
                 assert_eq!(op.cells(), body.octree.fine_cells());
+                assert_eq!(op.kernel(), kernel);
+                // NaN everywhere: a node the zeroing misses shows up.
                 let mut y = vec![f64::NAN; 3 * n];
                 op.apply(&x, &mut y);
                 let e = rel_err(&y, &want_k);
-                assert!(e < 1e-12, "K: kernel {kernel:?} tile {t}: relative error {e}");
+                assert!(e < 1e-12, "K: kernel {kernel:?} {params:?}: relative error {e}");
+                y.fill(f64::NAN);
                 op.apply_combined(a, b, &x, &mut y);
                 let e = rel_err(&y, &want_c);
-                assert!(e < 1e-12, "aK+bM: kernel {kernel:?} tile {t}: relative error {e}");
+                assert!(e < 1e-12, "aK+bM: kernel {kernel:?} {params:?}: relative error {e}");
             }
         }
     }
@@ -576,49 +743,109 @@ mod tests {
     }
 
     #[test]
-    fn colours_share_no_node() {
-        let body = sphere_body(4);
-        let mat = Material::default();
-        for t in [0, 2] {
-            let op = MatrixFreeOperator::with_options(&body, &mat, t, MatrixFreeKernel::Portable);
-            for color in 0..8 {
-                let mut owner = vec![u32::MAX; body.node_count()];
-                for (ti, &(s, e)) in op.tiles[op.color_ptr[color]..op.color_ptr[color + 1]].iter().enumerate() {
-                    for d in &op.dofs[s as usize..e as usize] {
-                        for &o in d {
-                            let v = (o / 3) as usize;
-                            assert!(owner[v] == u32::MAX || owner[v] == ti as u32, "node {v} in two tiles of colour {color}");
-                            owner[v] = ti as u32;
-                        }
+    fn equals_assembled_on_an_irregular_body() {
+        check(&blob_body(4));
+    }
+
+    #[test]
+    fn equals_assembled_on_tiny_bodies() {
+        for (i, body) in tiny_bodies().iter().enumerate() {
+            let cells = body.octree.fine_cells();
+            assert!((1..=8).contains(&cells), "tiny body {i}: {cells} cells");
+            check(body);
+        }
+    }
+
+    /// The layout invariants the unsynchronised writes rely on: the slabs of one phase
+    /// share no node, every DOF is cleared exactly once, by a slab that runs no later than
+    /// any slab touching it, and within a phase only by the one slab of that phase that
+    /// touches it.
+    fn check_layout(body: &Body, params: &MatrixFreeParams) {
+        let op = MatrixFreeOperator::with_params(body, &Material::default(), params);
+        let nodes = body.node_count();
+        let mut cleared_by = vec![usize::MAX; 3 * nodes];
+        for (r, slab) in op.slabs.iter().enumerate() {
+            for &(a, b) in &op.zero_runs[slab.zero_runs.0 as usize..slab.zero_runs.1 as usize] {
+                for d in a..b {
+                    assert_eq!(cleared_by[d as usize], usize::MAX, "DOF {d} cleared twice");
+                    cleared_by[d as usize] = r;
+                }
+            }
+        }
+        assert!(cleared_by.iter().all(|&r| r != usize::MAX), "a DOF is never cleared");
+        let phase_of = |r: usize| usize::from(r >= op.phase_ptr[1]);
+        for phase in 0..2 {
+            let mut owner = vec![usize::MAX; nodes];
+            for r in op.phase_ptr[phase]..op.phase_ptr[phase + 1] {
+                let slab = op.slabs[r];
+                for d in &op.dofs[slab.cells.0 as usize..slab.cells.1 as usize] {
+                    for &o in d {
+                        let v = (o / 3) as usize;
+                        assert!(owner[v] == usize::MAX || owner[v] == r, "node {v} in two slabs of phase {phase}");
+                        owner[v] = r;
+                        let c = cleared_by[o as usize];
+                        assert!(c <= r && (phase_of(c) < phase || c == r), "node {v}: cleared by slab {c}, touched by {r}");
                     }
                 }
             }
         }
     }
+
+    #[test]
+    fn phases_share_no_node_and_every_node_is_cleared_first() {
+        let mut bodies = vec![sphere_body(4), box_body(4), blob_body(5)];
+        bodies.extend(tiny_bodies());
+        for body in &bodies {
+            for params in layouts(MatrixFreeKernel::Portable) {
+                check_layout(body, &params);
+            }
+        }
+    }
+
+    #[test]
+    fn default_layout_balances_the_phases() {
+        // Equal-count slabs: on a 32^3 cube and the irregular blob every slab of a phase has
+        // no more than twice the mean cells of its phase, and both phases have many slabs.
+        for body in [blob_body(5), box_body(5)] {
+            let op = MatrixFreeOperator::new(&body, &Material::default());
+            let [even, odd] = op.slabs_per_phase();
+            assert!(even >= 8 && odd >= 8, "{even} + {odd} slabs");
+            for phase in 0..2 {
+                let sizes: Vec<u32> = op.slabs[op.phase_ptr[phase]..op.phase_ptr[phase + 1]].iter().map(|s| s.cells.1 - s.cells.0).collect();
+                let mean = sizes.iter().sum::<u32>() as f64 / sizes.len() as f64;
+                assert!(sizes.iter().all(|&s| (s as f64) <= 2.0 * mean), "phase {phase}: slab sizes {sizes:?}");
+            }
+        }
+    }
+
     #[test]
     fn bit_identical_with_any_thread_count() {
-        // Built and applied inside pools of 1, 2 and 3 threads: the same tiles, the same bits.
-        let body = sphere_body(5);
+        // Built and applied inside pools of 1, 2 and 3 threads, on the parallel path and the
+        // sequential one, linear and rotated: the same bits.
+        let body = blob_body(5);
         let mat = Material { young: 3e4, poisson: 0.42, density: 1070.0, ..Default::default() };
         let x = test_vector(3 * body.node_count());
-        let run = |threads: usize| {
+        let rotations: Vec<[f64; 9]> = (0..body.octree.fine_cells())
+            .map(|c| {
+                let (s, co) = (0.1 * c as f64).sin_cos();
+                [co, -s, 0.0, s, co, 0.0, 0.0, 0.0, 1.0]
+            })
+            .collect();
+        let run = |threads: usize, sequential_below_cells: usize| {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
             pool.install(|| {
-                let op = MatrixFreeOperator::new(&body, &mat);
+                let params = MatrixFreeParams { sequential_below_cells, ..Default::default() };
+                let op = MatrixFreeOperator::with_params(&body, &mat, &params);
                 let mut y = vec![0.0; x.len()];
                 op.apply_combined(0.7, 2.5e3, &x, &mut y);
-                (op.tile_log2(), y.iter().map(|v| v.to_bits()).collect::<Vec<u64>>())
+                let mut z = vec![0.0; x.len()];
+                op.apply_rotated(0.7, 2.5e3, &rotations, &x, &mut z);
+                y.iter().chain(&z).map(|v| v.to_bits()).collect::<Vec<u64>>()
             })
         };
-        // A body whose tile choice per pool size would differ (the case that was not
-        // deterministic before the choice was made for a fixed thread count).
-        assert_ne!(auto_tile_log2(&body, 1), auto_tile_log2(&body, 3));
-        let one = run(1);
-        assert_eq!(one.0, auto_tile_log2(&body, TILE_THREADS));
-        for threads in [2, 3] {
-            let other = run(threads);
-            assert_eq!(one.0, other.0, "tile size depends on the thread count");
-            assert!(one.1 == other.1, "{threads} threads: the result differs from 1 thread");
+        let one = run(1, 0);
+        for (threads, seq) in [(2, 0), (3, 0), (2, usize::MAX), (2, DEFAULT_SEQUENTIAL_CELLS)] {
+            assert!(one == run(threads, seq), "{threads} threads (sequential below {seq}): the result differs from 1 thread");
         }
     }
 }

@@ -1,6 +1,9 @@
 //! Profiles the matrix-free operator application per body size, tile size and thread
-//! count: `cargo run --release -p octoflex-core --example matrix_free_profile`.
+//! count: `cargo run --release -p octoflex-core --example matrix_free_profile`
+//! (`ONLY=liver` for some bodies, `VARIANTS=layout` for the slab/tile sweep, `REPEATS=n`).
 //! Times are the best of `REPEATS` applications (after a warm-up), in microseconds.
+mod old_layout;
+
 use octoflex_core::*;
 use std::time::Instant;
 
@@ -56,38 +59,50 @@ fn main() {
     let only: Option<String> = std::env::var("ONLY").ok();
     let mat = Material { young: 1e5, poisson: 0.3, density: 1000.0, ..Default::default() };
     let threads: Vec<usize> = vec![1, rayon::current_num_threads()];
-    println!("body | cells | threads | tile | tiles/colour | us | GFLOP/s");
+    let variants: Vec<(String, MatrixFreeParams)> = match std::env::var("VARIANTS").as_deref() {
+        Ok("layout") => {
+            let mut v = vec![];
+            for slabs in [16, 32, 64] {
+                for column_tile_log2 in [1, 2, 3] {
+                    v.push((format!("S{slabs} t{column_tile_log2}"), MatrixFreeParams { slabs, column_tile_log2, ..Default::default() }));
+                }
+            }
+            v
+        }
+        _ => vec![
+            ("default".into(), MatrixFreeParams::default()),
+            ("parallel".into(), MatrixFreeParams { sequential_below_cells: 0, ..Default::default() }),
+            ("sequential".into(), MatrixFreeParams { sequential_below_cells: usize::MAX, ..Default::default() }),
+        ],
+    };
+    println!("body | cells | caller | layout | slabs per phase | us | GFLOP/s (model 1200/cell)");
     for (name, body) in &bodies {
         if only.as_ref().is_some_and(|o| !name.contains(o.as_str())) {
             continue;
         }
         let x: Vec<f64> = (0..3 * body.node_count()).map(|i| ((i * 7919) % 1000) as f64 * 1e-3 - 0.5).collect();
-        {
-            // From the main thread (not a pool worker), as Python calls it: every parallel
-            // loop inside enters the global pool cold.
-            let op = MatrixFreeOperator::new(body, &mat);
-            let mut y = vec![0.0; x.len()];
+        let mut y = vec![0.0; x.len()];
+        if std::env::var("VARIANTS").is_err() {
+            // The previous layout (8 colours of tiles sized for 16 threads), same run.
+            let op = old_layout::MatrixFreeOperator::new(body, &mat);
+            let row = |caller: &str, t: f64| {
+                println!("{name} | {} | {caller} | old 8 colours, tile 2^{} | {:?} | {:.1} | {:.1}", op.cells(), op.tile_log2(), op.tiles_per_color(), t * 1e6, op.flops_per_apply() / t / 1e9);
+            };
             let t = best_of(repeats, || op.apply_combined(1e-4, 1.0, &x, &mut y));
-            println!("{name} | {} | cold {} | auto {} | {} | {:.1} | {:.1}", op.cells(), rayon::current_num_threads(), op.tile_log2(), op.tiles_per_color().iter().sum::<usize>() / 8, t * 1e6, op.flops_per_apply() / t / 1e9);
+            row("main", t);
             let t = best_of(repeats, || rayon::scope(|_| op.apply_combined(1e-4, 1.0, &x, &mut y)));
-            println!("{name} | {} | scoped {} | auto {} | {} | {:.1} | {:.1}", op.cells(), rayon::current_num_threads(), op.tile_log2(), op.tiles_per_color().iter().sum::<usize>() / 8, t * 1e6, op.flops_per_apply() / t / 1e9);
+            row("pool", t);
         }
-        if std::env::var("COLD_ONLY").is_ok() {
-            continue;
-        }
-        for &nt in &threads {
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(nt).build().unwrap();
-            pool.install(|| {
-                let auto = MatrixFreeOperator::new(body, &mat);
-                let mut y = vec![0.0; x.len()];
-                let t = best_of(repeats, || auto.apply_combined(1e-4, 1.0, &x, &mut y));
-                println!("{name} | {} | {nt} | auto {} | {:?} | {:.1} | {:.1}", auto.cells(), auto.tile_log2(), auto.tiles_per_color().iter().sum::<usize>() / 8, t * 1e6, auto.flops_per_apply() / t / 1e9);
-                for tl in 0..=4 {
-                    let op = MatrixFreeOperator::with_options(body, &mat, tl, auto.kernel());
-                    let t = best_of(repeats, || op.apply_combined(1e-4, 1.0, &x, &mut y));
-                    println!("{name} | {} | {nt} | {tl} | {} | {:.1} | {:.1}", op.cells(), op.tiles_per_color().iter().sum::<usize>() / 8, t * 1e6, op.flops_per_apply() / t / 1e9);
-                }
-            });
+        for (label, params) in &variants {
+            let op = MatrixFreeOperator::with_params(body, &mat, params);
+            let row = |caller: &str, t: f64| {
+                println!("{name} | {} | {caller} | {label} | {:?} | {:.1} | {:.1}", op.cells(), op.slabs_per_phase(), t * 1e6, op.flops_per_apply() / t / 1e9);
+            };
+            // From the main thread (as Python calls it) and from inside the pool (as CG runs).
+            let t = best_of(repeats, || op.apply_combined(1e-4, 1.0, &x, &mut y));
+            row("main", t);
+            let t = best_of(repeats, || rayon::scope(|_| op.apply_combined(1e-4, 1.0, &x, &mut y)));
+            row("pool", t);
         }
     }
 }
