@@ -58,7 +58,6 @@ fn main() {
     }
     let only: Option<String> = std::env::var("ONLY").ok();
     let mat = Material { young: 1e5, poisson: 0.3, density: 1000.0, ..Default::default() };
-    let threads: Vec<usize> = vec![1, rayon::current_num_threads()];
     let variants: Vec<(String, MatrixFreeParams)> = match std::env::var("VARIANTS").as_deref() {
         Ok("layout") => {
             let mut v = vec![];
@@ -70,39 +69,41 @@ fn main() {
             v
         }
         _ => vec![
-            ("default".into(), MatrixFreeParams::default()),
-            ("parallel".into(), MatrixFreeParams { sequential_below_cells: 0, ..Default::default() }),
-            ("sequential".into(), MatrixFreeParams { sequential_below_cells: usize::MAX, ..Default::default() }),
+            ("new default".into(), MatrixFreeParams::default()),
+            ("new parallel".into(), MatrixFreeParams { sequential_below_cells: 0, ..Default::default() }),
+            ("new sequential".into(), MatrixFreeParams { sequential_below_cells: usize::MAX, ..Default::default() }),
         ],
     };
-    println!("body | cells | caller | layout | slabs per phase | us | GFLOP/s (model 1200/cell)");
+    // Rounds of every variant in turn, the best of each kept: on a shared machine the
+    // minimum over interleaved rounds compares the variants under the same conditions.
+    let rounds: usize = std::env::var("ROUNDS").ok().and_then(|s| s.parse().ok()).unwrap_or(10);
+    println!("body | cells | caller | layout | slabs per phase | best us | GFLOP/s (model 1200/cell)");
     for (name, body) in &bodies {
         if only.as_ref().is_some_and(|o| !name.contains(o.as_str())) {
             continue;
         }
         let x: Vec<f64> = (0..3 * body.node_count()).map(|i| ((i * 7919) % 1000) as f64 * 1e-3 - 0.5).collect();
         let mut y = vec![0.0; x.len()];
-        if std::env::var("VARIANTS").is_err() {
-            // The previous layout (8 colours of tiles sized for 16 threads), same run.
-            let op = old_layout::MatrixFreeOperator::new(body, &mat);
-            let row = |caller: &str, t: f64| {
-                println!("{name} | {} | {caller} | old 8 colours, tile 2^{} | {:?} | {:.1} | {:.1}", op.cells(), op.tile_log2(), op.tiles_per_color(), t * 1e6, op.flops_per_apply() / t / 1e9);
-            };
-            let t = best_of(repeats, || op.apply_combined(1e-4, 1.0, &x, &mut y));
-            row("main", t);
-            let t = best_of(repeats, || rayon::scope(|_| op.apply_combined(1e-4, 1.0, &x, &mut y)));
-            row("pool", t);
+        let old = old_layout::MatrixFreeOperator::new(body, &mat);
+        let new: Vec<MatrixFreeOperator> = variants.iter().map(|(_, p)| MatrixFreeOperator::with_params(body, &mat, p)).collect();
+        let mut labels: Vec<(String, String)> = vec![(format!("old 8 colours, tile 2^{}", old.tile_log2()), format!("{:?}", old.tiles_per_color()))];
+        for ((l, _), op) in variants.iter().zip(&new) {
+            labels.push((l.clone(), format!("{:?}", op.slabs_per_phase())));
         }
-        for (label, params) in &variants {
-            let op = MatrixFreeOperator::with_params(body, &mat, params);
-            let row = |caller: &str, t: f64| {
-                println!("{name} | {} | {caller} | {label} | {:?} | {:.1} | {:.1}", op.cells(), op.slabs_per_phase(), t * 1e6, op.flops_per_apply() / t / 1e9);
-            };
-            // From the main thread (as Python calls it) and from inside the pool (as CG runs).
-            let t = best_of(repeats, || op.apply_combined(1e-4, 1.0, &x, &mut y));
-            row("main", t);
-            let t = best_of(repeats, || rayon::scope(|_| op.apply_combined(1e-4, 1.0, &x, &mut y)));
-            row("pool", t);
+        let mut best = vec![[f64::INFINITY; 2]; labels.len()];
+        for _ in 0..rounds {
+            for (k, b) in best.iter_mut().enumerate() {
+                let mut apply = |y: &mut Vec<f64>| if k == 0 { old.apply_combined(1e-4, 1.0, &x, y) } else { new[k - 1].apply_combined(1e-4, 1.0, &x, y) };
+                // From the main thread (as Python calls it) and from inside the pool (as CG runs).
+                b[0] = b[0].min(best_of(repeats, || apply(&mut y)));
+                b[1] = b[1].min(best_of(repeats, || rayon::scope(|_| apply(&mut y))));
+            }
+        }
+        let flops = new[0].flops_per_apply();
+        for ((label, slabs), b) in labels.iter().zip(&best) {
+            for (caller, t) in [("main", b[0]), ("pool", b[1])] {
+                println!("{name} | {} | {caller} | {label} | {slabs} | {:.1} | {:.1}", new[0].cells(), t * 1e6, flops / t / 1e9);
+            }
         }
     }
 }
