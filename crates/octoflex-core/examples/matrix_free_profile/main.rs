@@ -88,12 +88,12 @@ fn main() {
         let new: Vec<MatrixFreeOperator> = variants.iter().map(|(_, p)| MatrixFreeOperator::with_params(body, &mat, p)).collect();
         let mut labels: Vec<(String, String)> = vec![(format!("old 8 colours, tile 2^{}", old.tile_log2()), format!("{:?}", old.tiles_per_color()))];
         for ((l, _), op) in variants.iter().zip(&new) {
-            labels.push((l.clone(), format!("{:?}", op.slabs_per_phase())));
+            labels.push((l.clone(), format!("{:?} axis {}", op.slabs_per_phase(), op.slab_axis())));
         }
         let mut best = vec![[f64::INFINITY; 2]; labels.len()];
         for _ in 0..rounds {
             for (k, b) in best.iter_mut().enumerate() {
-                let mut apply = |y: &mut Vec<f64>| if k == 0 { old.apply_combined(1e-4, 1.0, &x, y) } else { new[k - 1].apply_combined(1e-4, 1.0, &x, y) };
+                let apply = |y: &mut Vec<f64>| if k == 0 { old.apply_combined(1e-4, 1.0, &x, y) } else { new[k - 1].apply_combined(1e-4, 1.0, &x, y) };
                 // From the main thread (as Python calls it) and from inside the pool (as CG runs).
                 b[0] = b[0].min(best_of(repeats, || apply(&mut y)));
                 b[1] = b[1].min(best_of(repeats, || rayon::scope(|_| apply(&mut y))));

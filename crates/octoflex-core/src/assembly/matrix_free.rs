@@ -111,6 +111,11 @@ pub struct MatrixFreeParams {
 /// Default [`MatrixFreeParams::slabs`]: 16 slabs per phase, so up to 16 threads get work.
 pub const DEFAULT_SLABS: usize = 32;
 
+/// Slabs cut across z when the body has at least this many cell planes along z. Across x
+/// or y a slab's nodes are scattered over the whole vector in short runs, and the runs of
+/// two slabs of one phase share cache lines (false sharing between the threads).
+pub const MIN_Z_PLANES: usize = 8;
+
 /// Default [`MatrixFreeParams::sequential_below_cells`] (measured on 2 cores: below this
 /// one thread beats two fork/joins).
 pub const DEFAULT_SEQUENTIAL_CELLS: usize = 512;
@@ -184,7 +189,8 @@ impl MatrixFreeOperator {
         let nodes = body.cell_nodes();
         let n = body.node_count();
         let coords: Vec<[u32; 3]> = cells.keys.iter().map(|&key| unpack(key)).collect();
-        // Slab axis: the most cell planes, z first on ties (z-slabs clear one run each).
+        // Slab axis: z, whose slabs own contiguous node ranges (nodes are numbered z-major),
+        // unless the body is too flat along z; then the axis with the most cell planes.
         let mut lo = [u32::MAX; 3];
         let mut hi = [0u32; 3];
         for c in &coords {
@@ -194,7 +200,7 @@ impl MatrixFreeOperator {
             }
         }
         let extent = |a: usize| if coords.is_empty() { 0 } else { hi[a] - lo[a] + 1 };
-        let axis = [2usize, 1, 0].into_iter().max_by_key(|&a| (extent(a), a)).unwrap();
+        let axis = if extent(2) as usize >= MIN_Z_PLANES { 2 } else { [2usize, 1, 0].into_iter().max_by_key(|&a| (extent(a), a)).unwrap() };
         let planes = extent(axis) as usize;
         // Slabs of whole planes with about N / S cells each (greedy on the running count).
         let mut per_plane = vec![0usize; planes];
@@ -748,6 +754,16 @@ mod tests {
     }
 
     #[test]
+    fn equals_assembled_on_a_body_flat_along_z() {
+        // Fewer than MIN_Z_PLANES planes along z: slabs across y, cleared in many short runs.
+        let p = BodyParams { max_level: 4, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
+        let flat = Body::new(FillSource::Box { lo: [0.0; 3], hi: [0.4, 0.9, 0.3] }, &p).unwrap();
+        assert_eq!(MatrixFreeOperator::new(&flat, &Material::default()).slab_axis(), 1);
+        check(&flat);
+        check_layout(&flat, &MatrixFreeParams::default());
+    }
+
+    #[test]
     fn equals_assembled_on_tiny_bodies() {
         for (i, body) in tiny_bodies().iter().enumerate() {
             let cells = body.octree.fine_cells();
@@ -804,18 +820,29 @@ mod tests {
 
     #[test]
     fn default_layout_balances_the_phases() {
-        // Equal-count slabs: on a 32^3 cube and the irregular blob every slab of a phase has
-        // no more than twice the mean cells of its phase, and both phases have many slabs.
-        for body in [blob_body(5), box_body(5)] {
+        // Equal-count slabs across z: every phase has several slabs, and a slab holds at most
+        // twice the mean cells of its phase unless it is a single cell plane (the finest cut).
+        for body in [blob_body(5), box_body(5), sphere_body(5)] {
             let op = MatrixFreeOperator::new(&body, &Material::default());
+            assert_eq!(op.slab_axis(), 2);
             let [even, odd] = op.slabs_per_phase();
-            assert!(even >= 8 && odd >= 8, "{even} + {odd} slabs");
+            assert!(even >= 6 && odd >= 6, "{even} + {odd} slabs");
+            let keys = &body.octree.levels[body.max_level() as usize].keys;
             for phase in 0..2 {
-                let sizes: Vec<u32> = op.slabs[op.phase_ptr[phase]..op.phase_ptr[phase + 1]].iter().map(|s| s.cells.1 - s.cells.0).collect();
-                let mean = sizes.iter().sum::<u32>() as f64 / sizes.len() as f64;
-                assert!(sizes.iter().all(|&s| (s as f64) <= 2.0 * mean), "phase {phase}: slab sizes {sizes:?}");
+                let slabs = &op.slabs[op.phase_ptr[phase]..op.phase_ptr[phase + 1]];
+                let mean = slabs.iter().map(|s| (s.cells.1 - s.cells.0) as f64).sum::<f64>() / slabs.len() as f64;
+                for s in slabs {
+                    let planes: std::collections::BTreeSet<u32> =
+                        op.cell_ids[s.cells.0 as usize..s.cells.1 as usize].iter().map(|&c| unpack(keys[c as usize])[2]).collect();
+                    let size = (s.cells.1 - s.cells.0) as f64;
+                    assert!(size <= 2.0 * mean || planes.len() == 1, "phase {phase}: a slab of {size} cells, {} planes, mean {mean}", planes.len());
+                }
             }
         }
+        // A body flat along z cuts across its longest axis instead.
+        let p = BodyParams { max_level: 5, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
+        let flat = Body::new(FillSource::Box { lo: [0.0; 3], hi: [0.4, 0.9, 0.1] }, &p).unwrap();
+        assert_eq!(MatrixFreeOperator::new(&flat, &Material::default()).slab_axis(), 1);
     }
 
     #[test]
