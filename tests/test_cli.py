@@ -137,4 +137,5 @@ def test_bench_kernels_small(tmp_path):
     data = json.loads((tmp_path / "k.json").read_text())
     body = data["bodies"][0]
     assert body["relative_difference_k_plus_m"] < 1e-12
+    assert len(body["matrix_free_slabs"]) == 2 and sum(body["matrix_free_slabs"]) >= 1
     assert data["limits"]["triad_bytes_per_second"] > 0 and data["limits"]["matmul_flops_per_second"] > 0
