@@ -415,13 +415,13 @@ impl MatrixFreeOperator {
     }
 }
 
-/// `y`'s pointer, shared by the threads of one colour (they write disjoint entries).
+/// `y`'s pointer, shared by the threads of one phase (they write disjoint entries).
 #[derive(Clone, Copy)]
 struct SharedMut(*mut f64);
 unsafe impl Send for SharedMut {}
 unsafe impl Sync for SharedMut {}
 
-/// Cells ahead whose nodes are prefetched (x86-64 kernels): the nodes of one tile row are
+/// Cells ahead whose nodes are prefetched (x86-64 kernels): the nodes of one column-tile row are
 /// contiguous, the rows are not, and the hardware prefetchers miss the row jumps once the
 /// vectors outgrow L2.
 const PREFETCH_CELLS: usize = 16;
