@@ -5,8 +5,18 @@ Scenes (dt = 10 ms, implicit Euler, Rayleigh damping):
 * **liver**: ``liver-smooth.obj`` from the shared data folder (centimetres, scaled to
   metres: about 6.4 x 4.9 x 4.4 cm), E = 10 kPa, nu = 0.45, rho = 1000 kg/m^3,
   alpha = 0.01 s, beta = 0.1 /s; every vertex with x in the first 15 % of the extent
-  fixed; gravity and 0.5 N along -z at the surface vertex of largest x. Octree depth
-  Nmax 4, 5, 6 (skipped with a message when the file is absent).
+  fixed; gravity and a total of 0.5 N along -z spread over the surface vertices within
+  ``LOAD_RADIUS`` = 6 mm of the vertex of largest x (the tip), in shares proportional to
+  their vertex areas (a third of the adjacent triangles' areas): a 0.5 N pressure on a
+  patch of about 1 cm^2 (42 vertices). Octree depth Nmax 4, 5, 6 (skipped with a message
+  when the file is absent).
+
+  (Until issue 4's cost work the 0.5 N sat on the tip vertex alone. That vertex lies in a
+  fine cell only 0.9 % filled, so the point force acted on an almost empty cell: one
+  10 ms step moved the tip by 7.9 cm on a 6.4 cm body, cells rotated by up to 112 deg and
+  inverted after two steps. The load was unphysical, it made every corotational
+  preconditioner struggle, and the linear law's figures came from that same scene. Both
+  laws now see the distributed load; the beam scene is unchanged.)
 * **beam**: the paper's unit cube beam (E = 100 kPa, nu = 0.3), fixed on x = 0, gravity
   and (0, 0, -10) N at (1, 1, 1), at 8^3, 16^3, 32^3 cells.
 
@@ -48,6 +58,9 @@ LIVER = os.path.join(os.path.dirname(__file__), "..", "..", "..", "..", "shared"
 BUDGETS = (1, 2, 3, 4, 6, 8)
 TOLERANCES = (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 1e-6)
 DT = 0.01
+# Liver load: 0.5 N in total over the surface vertices within this distance of the tip (m).
+LOAD_RADIUS = 0.006
+LOAD_TOTAL = 0.5
 # Issue targets (steps per second, liver, solved to 1 %) and SOFA's figures measured on this
 # kind of machine (single-threaded corotational HexahedronFEMForceField, CG capped at 25).
 TARGETS = {5: 100.0, 6: 15.0}
@@ -80,8 +93,25 @@ def liver_simulation(surface, level: int, basis: str, poisson: float = 0.45, for
     sim.fix_box(lo - 1.0, [lo[0] + 0.15 * (hi[0] - lo[0]), hi[1] + 1.0, hi[2] + 1.0])
     sim.gravity = [0.0, 0.0, -9.81]
     if force:
-        sim.add_surface_force(int(np.argmax(v[:, 0])), [0.0, 0.0, -0.5])
+        for vertex, share in liver_load_shares(v, t):
+            sim.add_surface_force(vertex, [0.0, 0.0, -LOAD_TOTAL * share])
     return sim
+
+
+def liver_load_shares(v: np.ndarray, t: np.ndarray, radius: float = LOAD_RADIUS) -> list[tuple[int, float]]:
+    """(vertex, share) of the liver's tip load: the surface vertices within `radius` of the
+    vertex of largest x, shares proportional to the vertex areas (a third of the adjacent
+    triangles' areas), summing to 1."""
+    tip = v[int(np.argmax(v[:, 0]))]
+    tri = np.asarray(t, dtype=np.int64)
+    area = 0.5 * np.linalg.norm(np.cross(v[tri[:, 1]] - v[tri[:, 0]], v[tri[:, 2]] - v[tri[:, 0]]), axis=1)
+    vertex_area = np.zeros(len(v))
+    for k in range(3):
+        np.add.at(vertex_area, tri[:, k], area / 3.0)
+    near = np.flatnonzero(np.linalg.norm(v - tip, axis=1) <= radius)
+    weights = vertex_area[near]
+    weights = weights / weights.sum()
+    return [(int(i), float(w)) for i, w in zip(near, weights)]
 
 
 def beam_simulation(level: int, basis: str) -> of.Simulation:
@@ -279,7 +309,7 @@ def main(args) -> int:
             print("  static liver iteration counts", file=sys.stderr, flush=True)
         static = static_flatness(surface, args.levels, [b for b in ("multigrid", "bpx", "hierarchical") if b in args.bases], (0.3, 0.45))
         print()
-        print("Static liver from zero (gravity + 0.5 N): CG iterations to 1 % / 0.1 % error against the direct solve")
+        print(f"Static liver from zero (gravity + 0.5 N over {LOAD_RADIUS * 1e3:.0f} mm around the tip): CG iterations to 1 % / 0.1 % error against the direct solve")
         print()
         print("| basis | nu | " + " | ".join(f"Nmax {l}" for l in args.levels) + " |")
         print("|---|---|" + "---|" * len(args.levels))
