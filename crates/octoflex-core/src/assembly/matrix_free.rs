@@ -325,11 +325,8 @@ struct Rot<'a> {
 unsafe fn gather_cell(d: &[u32; 8], w: f64, rot: Option<Rot<'_>>, k: usize, x: *const f64, out: &mut [f64; 24]) {
     gather(d, w, x, out);
     if let Some(rot) = rot {
-        let r = &rot.r[rot.ids[k] as usize];
-        for a in 0..8 {
-            let v = crate::fem::corotational::rot_t(r, [out[3 * a], out[3 * a + 1], out[3 * a + 2]]);
-            out[3 * a..3 * a + 3].copy_from_slice(&v);
-        }
+        // 8 nodes at once (SIMD, bit-identical to the scalar `rot_t`).
+        super::rotate_simd::rotate_cell(&rot.r[rot.ids[k] as usize], out, true);
     }
 }
 
@@ -337,11 +334,7 @@ unsafe fn gather_cell(d: &[u32; 8], w: f64, rot: Option<Rot<'_>>, k: usize, x: *
 #[inline(always)]
 unsafe fn scatter_cell(d: &[u32; 8], yl: &mut [f64; 24], rot: Option<Rot<'_>>, k: usize, y: SharedMut) {
     if let Some(rot) = rot {
-        let r = &rot.r[rot.ids[k] as usize];
-        for a in 0..8 {
-            let v = crate::fem::corotational::rot(r, [yl[3 * a], yl[3 * a + 1], yl[3 * a + 2]]);
-            yl[3 * a..3 * a + 3].copy_from_slice(&v);
-        }
+        super::rotate_simd::rotate_cell(&rot.r[rot.ids[k] as usize], yl, false);
     }
     scatter(d, yl, y);
 }

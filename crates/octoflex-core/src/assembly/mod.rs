@@ -6,4 +6,5 @@ mod global;
 
 pub use bsr::{BlockSparseF32, BlockSparseMatrix};
 pub use global::{scatter, Operators};
+pub mod rotate_simd;
 mod matrix_free; pub use matrix_free::{MatrixFreeKernel, MatrixFreeOperator, auto_tile_log2 as matrix_free_tile_log2};

@@ -756,9 +756,25 @@ mod profile {
         let fixed = sim.nodes_in_box([lo[0] - 1.0, lo[1] - 1.0, lo[2] - 1.0], [xcut, hi[1] + 1.0, hi[2] + 1.0]);
         sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
         sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
+        // 0.5 N over the surface vertices within 6 mm of the tip, area-weighted (as the bench).
         let verts = &body.surface.vertices;
         let far = (0..verts.len()).max_by(|&i, &j| verts[i][0].partial_cmp(&verts[j][0]).unwrap()).unwrap();
-        sim.add_surface_force(far, [0.0, 0.0, -0.5]).unwrap();
+        let mut area = vec![0.0; verts.len()];
+        for t in &body.surface.triangles {
+            let [p, q, r] = t.map(|i| verts[i as usize]);
+            let (e1, e2) = ([q[0] - p[0], q[1] - p[1], q[2] - p[2]], [r[0] - p[0], r[1] - p[1], r[2] - p[2]]);
+            let c = [e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]];
+            let a = 0.5 * (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
+            for &i in t {
+                area[i as usize] += a / 3.0;
+            }
+        }
+        let dist = |i: usize| (0..3).map(|d| (verts[i][d] - verts[far][d]).powi(2)).sum::<f64>().sqrt();
+        let near: Vec<usize> = (0..verts.len()).filter(|&i| dist(i) <= 0.006).collect();
+        let total: f64 = near.iter().map(|&i| area[i]).sum();
+        for &i in &near {
+            sim.add_surface_force(i, [0.0, 0.0, -0.5 * area[i] / total]).unwrap();
+        }
         sim.set_law(law);
         sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 3 }).unwrap();
         sim
@@ -807,6 +823,46 @@ mod profile {
             let mut t = vec![0.0; n];
             let nrot = cor.lin.as_ref().unwrap().node_rotations.clone();
             let t_conj = time_ms(reps, || rotate_nodes(&nrot, &x, &mut t, false));
+            // Parts of `evaluate`, one thread: the polar rotations alone, the element alone.
+            {
+                let l = body.max_level();
+                let h = body.cell_size(l);
+                let fill = &body.octree.levels[l as usize].fill;
+                let (lambda, mu) = cor.material.lame();
+                let k1 = unit_stiffness(lambda, mu);
+                let cn = body.cell_nodes();
+                let uc: Vec<[f64; 24]> = cn.iter().map(|nodes| cell_values(nodes, &u)).collect();
+                let t_polar = (0..40).map(|_| {
+                    let t0 = Instant::now();
+                    for v in uc.iter() {
+                        std::hint::black_box(corotational::cell_rotation(std::hint::black_box(v), h));
+                    }
+                    t0.elapsed().as_secs_f64() * 1e3
+                }).fold(f64::INFINITY, f64::min);
+                let t_elem = time_ms(reps, || {
+                    for (c, nodes) in cn.iter().enumerate() {
+                        std::hint::black_box(corotational::element_with_rotation(&k1, &cell_values(nodes, &u), h, fill[c] * h, &rots[c]));
+                    }
+                });
+                println!("  one thread: cell_rotation (best of 40) {:.0} ns/cell, element_with_rotation {:.0} ns/cell", 1e6 * t_polar / cells as f64, 1e6 * t_elem / cells as f64);
+            }
+            // The per-cell node rotations of the rotated operator alone (both directions).
+            let cell_nodes = body.cell_nodes();
+            let mut t_cellrot = Vec::new();
+            for k in crate::assembly::rotate_simd::RotateKernel::available() {
+                let mut buf = [0.0; 24];
+                let ms = time_ms(reps, || {
+                    for (c, nodes) in cell_nodes.iter().enumerate() {
+                        for a in 0..8 {
+                            buf[3 * a..3 * a + 3].copy_from_slice(&x[3 * nodes[a] as usize..3 * nodes[a] as usize + 3]);
+                        }
+                        crate::assembly::rotate_simd::rotate_cell_with(k, &rots[c], &mut buf, true);
+                        crate::assembly::rotate_simd::rotate_cell_with(k, &rots[c], &mut buf, false);
+                        std::hint::black_box(&buf);
+                    }
+                });
+                t_cellrot.push(format!("{k:?} {ms:.3} ms"));
+            }
             let t_step_lin = time_ms(reps, || {
                 let s = lin.u.clone();
                 let v = lin.v.clone();
@@ -831,6 +887,22 @@ mod profile {
             println!("  evaluate (polar + force + energy + inverted): {t_eval:.3} ms ({:.0} ns/cell)", 1e6 * t_eval / cells as f64);
             println!("  node rotations: {t_noderot:.3} ms; per-node conjugation pass: {t_conj:.3} ms");
             println!("  operator apply: plain {t_plain:.3} ms, rotated {t_rot:.3} ms ({:.2}x)", t_rot / t_plain);
+            println!("  cell rotations Rᵀ then R, all cells, one thread: {}", t_cellrot.join(", "));
+            // Rotated operator with each rotation path: best of 200 applies (noise-robust),
+            // and bit-identical results.
+            let mut y_ref = vec![0.0; n];
+            cor.matrix_free.apply_rotated(ck, cm, &rots, &x, &mut y_ref);
+            let best = |f: &mut dyn FnMut()| (0..200).map(|_| { let t0 = Instant::now(); f(); t0.elapsed().as_secs_f64() * 1e3 }).fold(f64::INFINITY, f64::min);
+            let b_plain = best(&mut || cor.matrix_free.apply_combined(ck, cm, &x, &mut y));
+            let mut parts = vec![format!("plain {b_plain:.3} ms")];
+            for k in crate::assembly::rotate_simd::RotateKernel::available() {
+                crate::assembly::rotate_simd::force_kernel(k);
+                let b = best(&mut || cor.matrix_free.apply_rotated(ck, cm, &rots, &x, &mut y));
+                assert!(y.iter().zip(&y_ref).all(|(a, b)| a.to_bits() == b.to_bits()), "{k:?} differs");
+                parts.push(format!("rotated/{k:?} {b:.3} ms ({:.2}x)", b / b_plain));
+            }
+            crate::assembly::rotate_simd::force_kernel(crate::assembly::rotate_simd::RotateKernel::Auto);
+            println!("  operator apply, best of 200: {}", parts.join(", "));
         });
     }
 }
