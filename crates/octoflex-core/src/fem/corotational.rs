@@ -97,27 +97,15 @@ pub fn polar_rotation_newton(f: &[f64; 9]) -> Option<[f64; 9]> {
     }
     let mut x = *f;
     let mut finished = false;
-    let mut scaled = true;
     for _ in 0..40 {
         let (c, d) = cofactor(&x);
         if !(d > 0.0) {
             return None;
         }
-        // ‖X⁻ᵀ‖ = ‖cof X‖ / |det X|, so γ² = ‖cof X‖ / (det X ‖X‖) and the step is
-        // X ← (γ/2) X + (1/(2γ det X)) cof X. The scaled steps compute γ and 1/(γ det X)
-        // from two independent quotients (t = ‖cof X‖² / (det² ‖X‖²) and its inverse;
-        // γ = t^¼): the latency chain of one step is one division and two square roots
-        // instead of three of each. Once the step is below 1e-2 the scaling is dropped
-        // (γ → 1 anyway; Higham): one division per step.
-        let (a, b) = if scaled {
-            let (nx2, nc2) = (norm2(&x), norm2(&c));
-            let (dd, inv_d) = (d * d, 1.0 / d);
-            let t = nc2 / (dd * nx2);
-            let ti = (dd * nx2) / nc2;
-            (0.5 * t.sqrt().sqrt(), 0.5 * ti.sqrt().sqrt() * inv_d)
-        } else {
-            (0.5, 0.5 / d)
-        };
+        let (nx2, nc2) = (norm2(&x), norm2(&c));
+        // ‖X⁻ᵀ‖ = ‖cof X‖ / |det X|
+        let g = if finished { 1.0 } else { ((nc2.sqrt() / d) / nx2.sqrt()).sqrt() };
+        let (a, b) = (0.5 * g, 0.5 / (g * d));
         let mut diff = 0.0;
         for q in 0..9 {
             let next = a * x[q] + b * c[q];
@@ -126,9 +114,6 @@ pub fn polar_rotation_newton(f: &[f64; 9]) -> Option<[f64; 9]> {
         }
         if finished {
             break;
-        }
-        if diff < 1e-4 * 3.0 {
-            scaled = false;
         }
         if diff < 1e-16 * 3.0 {
             finished = true;
