@@ -323,10 +323,10 @@ struct Rot<'a> {
 /// Gathers a cell's values (scaled by `w`), rotated to the cell frame (`Rᵀ x`) if given.
 #[inline(always)]
 unsafe fn gather_cell(d: &[u32; 8], w: f64, rot: Option<Rot<'_>>, k: usize, x: *const f64, out: &mut [f64; 24]) {
-    gather(d, w, x, out);
-    if let Some(rot) = rot {
-        // 8 nodes at once (SIMD, bit-identical to the scalar `rot_t`).
-        super::rotate_simd::rotate_cell(&rot.r[rot.ids[k] as usize], out, true);
+    match rot {
+        // Gather and rotation fused, 8 nodes at once (SIMD, bit-identical to the scalar path).
+        Some(rot) => super::rotate_simd::gather_rotate_cell(d, w, &rot.r[rot.ids[k] as usize], x, out),
+        None => gather(d, w, x, out),
     }
 }
 

@@ -99,6 +99,45 @@ pub fn force_kernel(kernel: RotateKernel) {
     FORCED.store(code, Ordering::Relaxed);
 }
 
+/// `out_a = Rᵀ (w x[d_a..d_a+3])` for the 8 nodes of a cell: the gather of the rotated
+/// kernel fused with its rotation. The SIMD paths load the three components of the 8
+/// nodes straight into vectors (hardware gathers) and store the rotated values once; the
+/// former scalar gather followed by wide loads of the same 24 values stalled on
+/// store-to-load forwarding. Same bits as [`rotate_scalar`] after the scaled gather.
+///
+/// # Safety
+/// Every `d_a + 2` must be a valid index of `x`.
+#[inline(always)]
+pub unsafe fn gather_rotate_cell(d: &[u32; 8], w: f64, r: &[f64; 9], x: *const f64, out: &mut [f64; 24]) {
+    let forced = FORCED.load(Ordering::Relaxed);
+    #[cfg(target_arch = "x86_64")]
+    {
+        if forced == 3 || (forced == 0 && std::arch::is_x86_feature_detected!("avx512f")) {
+            return x86::gather_rotate_avx512(d, w, r, x, out);
+        }
+        if forced == 2 || (forced == 0 && std::arch::is_x86_feature_detected!("avx2")) {
+            return x86::gather_rotate_avx2(d, w, r, x, out);
+        }
+    }
+    let _ = forced;
+    gather_rotate_scalar(d, w, r, x, out)
+}
+
+/// The portable [`gather_rotate_cell`]: scaled gather, then [`rotate_scalar`].
+///
+/// # Safety
+/// As [`gather_rotate_cell`].
+#[inline(always)]
+pub unsafe fn gather_rotate_scalar(d: &[u32; 8], w: f64, r: &[f64; 9], x: *const f64, out: &mut [f64; 24]) {
+    for a in 0..8 {
+        let p = x.add(d[a] as usize);
+        out[3 * a] = w * *p;
+        out[3 * a + 1] = w * *p.add(1);
+        out[3 * a + 2] = w * *p.add(2);
+    }
+    rotate_scalar(r, out, true);
+}
+
 /// [`rotate_cell`] with the implementation chosen (for tests and benchmarks).
 ///
 /// # Panics
@@ -178,6 +217,40 @@ mod x86 {
     }
 
     #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn gather_rotate_avx512(d: &[u32; 8], w: f64, r: &[f64; 9], x: *const f64, out: &mut [f64; 24]) {
+        let m = coefficients(r, true);
+        let ix = _mm256_loadu_si256(d.as_ptr() as *const __m256i);
+        let wv = _mm512_set1_pd(w);
+        let xg = _mm512_mul_pd(wv, _mm512_i32gather_pd::<8>(ix, x as *const _));
+        let yg = _mm512_mul_pd(wv, _mm512_i32gather_pd::<8>(ix, x.add(1) as *const _));
+        let zg = _mm512_mul_pd(wv, _mm512_i32gather_pd::<8>(ix, x.add(2) as *const _));
+        let xn = row512(m[0], m[1], m[2], xg, yg, zg);
+        let yn = row512(m[3], m[4], m[5], xg, yg, zg);
+        let zn = row512(m[6], m[7], m[8], xg, yg, zg);
+        let p = out.as_mut_ptr();
+        _mm512_storeu_pd(p, _mm512_permutex2var_pd(_mm512_permutex2var_pd(xn, idx(&A_XY), yn), idx(&A_TZ), zn));
+        _mm512_storeu_pd(p.add(8), _mm512_permutex2var_pd(_mm512_permutex2var_pd(xn, idx(&B_XY), yn), idx(&B_TZ), zn));
+        _mm512_storeu_pd(p.add(16), _mm512_permutex2var_pd(_mm512_permutex2var_pd(xn, idx(&C_XY), yn), idx(&C_TZ), zn));
+    }
+
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn gather_rotate_avx2(d: &[u32; 8], w: f64, r: &[f64; 9], x: *const f64, out: &mut [f64; 24]) {
+        let c = coefficients(r, true);
+        let m: [__m256d; 9] = std::array::from_fn(|q| _mm256_set1_pd(c[q]));
+        let wv = _mm256_set1_pd(w);
+        for half in 0..2 {
+            let ix = _mm_loadu_si128(d.as_ptr().add(4 * half) as *const __m128i);
+            let xg = _mm256_mul_pd(wv, _mm256_i32gather_pd::<8>(x as *const _, ix));
+            let yg = _mm256_mul_pd(wv, _mm256_i32gather_pd::<8>(x.add(1) as *const _, ix));
+            let zg = _mm256_mul_pd(wv, _mm256_i32gather_pd::<8>(x.add(2) as *const _, ix));
+            let xn = row256(m[0], m[1], m[2], xg, yg, zg);
+            let yn = row256(m[3], m[4], m[5], xg, yg, zg);
+            let zn = row256(m[6], m[7], m[8], xg, yg, zg);
+            interleave4(xn, yn, zn, out.as_mut_ptr().add(12 * half));
+        }
+    }
+
+    #[target_feature(enable = "avx512f")]
     pub(super) unsafe fn rotate_avx512(r: &[f64; 9], v: &mut [f64; 24], transpose: bool) {
         let m = coefficients(r, transpose);
         let p = v.as_mut_ptr();
@@ -221,7 +294,13 @@ mod x86 {
         let yn = row256(m[3], m[4], m[5], x, y, z);
         let zn = row256(m[6], m[7], m[8], x, y, z);
         // Back: ab_lo' = [x0 y0 | x2 y2], ac_mid' = [z0 x1 | z2 x3], bc_hi' = [y1 z1 | y3 z3]
-        // Back (`_mm256_shuffle_pd(a, b, k) = [a[k0], b[k1], a[2 + k2], b[2 + k3]]`):
+        interleave4(xn, yn, zn, p);
+    }
+
+    /// Components of 4 nodes back to node-major order at `p` (12 values).
+    #[inline(always)]
+    unsafe fn interleave4(xn: __m256d, yn: __m256d, zn: __m256d, p: *mut f64) {
+        // `_mm256_shuffle_pd(a, b, k) = [a[k0], b[k1], a[2 + k2], b[2 + k3]]`:
         let ab_lo = _mm256_shuffle_pd::<0b0000>(xn, yn); // [x0 y0 | x2 y2]
         let ac_mid = _mm256_shuffle_pd::<0b1010>(zn, xn); // [z0 x1 | z2 x3]
         let bc_hi = _mm256_shuffle_pd::<0b1111>(yn, zn); // [y1 z1 | y3 z3]
@@ -279,6 +358,36 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    #[test]
+    fn fused_gather_is_bit_identical_to_gather_then_rotate() {
+        let mut seed = 11u64;
+        let x: Vec<f64> = (0..3 * 100).map(|_| lcg(&mut seed)).collect();
+        for _ in 0..200 {
+            let d: [u32; 8] = std::array::from_fn(|_| 3 * ((lcg(&mut seed).abs() * 99.0) as u32));
+            let r: [f64; 9] = std::array::from_fn(|_| lcg(&mut seed));
+            let w = lcg(&mut seed);
+            let mut want = [0.0; 24];
+            for a in 0..8 {
+                for i in 0..3 {
+                    want[3 * a + i] = w * x[d[a] as usize + i];
+                }
+            }
+            rotate_scalar(&r, &mut want, true);
+            let mut kernels = RotateKernel::available();
+            kernels.push(RotateKernel::Auto);
+            for k in kernels {
+                force_kernel(k);
+                let mut got = [0.0; 24];
+                // SAFETY: every offset + 2 < x.len().
+                unsafe { gather_rotate_cell(&d, w, &r, x.as_ptr(), &mut got) };
+                for i in 0..24 {
+                    assert_eq!(got[i].to_bits(), want[i].to_bits(), "{k:?} entry {i}");
+                }
+            }
+            force_kernel(RotateKernel::Auto);
         }
     }
 
