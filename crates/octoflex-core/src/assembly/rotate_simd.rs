@@ -12,6 +12,10 @@
 //! R  v:  X' = (r0 X + r1 Y) + r2 Z,   Y' = (r3 X + r4 Y) + r5 Z,   Z' = (r6 X + r7 Y) + r8 Z
 //! ```
 //!
+//! On the gather side the rotation is fused with the load ([`gather_rotate_cell`]): the
+//! components of the 8 nodes are gathered straight into `X, Y, Z` (no scalar stores read
+//! back by wide loads, which stall on store-to-load forwarding).
+//!
 //! Products and sums are separate instructions (no FMA) in exactly the order of the scalar
 //! [`crate::fem::corotational::rot`] / [`rot_t`](crate::fem::corotational::rot_t), so every
 //! path gives the same bits as the scalar one: results do not depend on the CPU, the
