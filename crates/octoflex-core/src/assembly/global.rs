@@ -15,6 +15,12 @@ pub struct Operators {
     pub mass: Vec<[f64; 9]>,
     /// Per fine cell, the block index of each node pair `8a + b`.
     pub cell_blocks: Vec<[u32; 64]>,
+    /// Node → cell incidence (CSR): the entries `8c + a` (node `a` of cell `c`) of node `n`
+    /// are `node_cells[node_cells_ptr[n]..node_cells_ptr[n + 1]]`, in increasing `c`.
+    /// Per-node sums over the incident cells in this order have the bits of a serial
+    /// scatter over the cells in order, and can run in parallel over the nodes.
+    pub node_cells: Vec<u32>,
+    pub node_cells_ptr: Vec<u32>,
 }
 
 impl Operators {
@@ -32,13 +38,37 @@ impl Operators {
             scatter(&mut k.vals, blocks, &re.k1, fill[c] * h);
             scatter(&mut mass, blocks, &re.m1, fill[c] * material.density * h * h * h);
         }
-        Self { stiffness: k, mass, cell_blocks }
+        let (node_cells, node_cells_ptr) = node_cell_incidence(n, body.cell_nodes());
+        Self { stiffness: k, mass, cell_blocks, node_cells, node_cells_ptr }
     }
 
     /// Bytes held (pattern, K, M, scatter map).
     pub fn bytes(&self) -> usize {
-        self.stiffness.bytes() + self.mass.len() * 72 + self.cell_blocks.len() * 256
+        self.stiffness.bytes() + self.mass.len() * 72 + self.cell_blocks.len() * 256 + 4 * (self.node_cells.len() + self.node_cells_ptr.len())
     }
+}
+
+/// Node → cell incidence of `cells` (see [`Operators::node_cells`]), by a counting sort
+/// over the cells in order.
+pub fn node_cell_incidence(nodes: usize, cells: &[[u32; 8]]) -> (Vec<u32>, Vec<u32>) {
+    let mut ptr = vec![0u32; nodes + 1];
+    for c in cells {
+        for &a in c {
+            ptr[a as usize + 1] += 1;
+        }
+    }
+    for i in 0..nodes {
+        ptr[i + 1] += ptr[i];
+    }
+    let mut next: Vec<u32> = ptr[..nodes].to_vec();
+    let mut out = vec![0u32; 8 * cells.len()];
+    for (c, nodes_of_c) in cells.iter().enumerate() {
+        for (a, &n) in nodes_of_c.iter().enumerate() {
+            out[next[n as usize] as usize] = (8 * c + a) as u32;
+            next[n as usize] += 1;
+        }
+    }
+    (out, ptr)
 }
 
 /// Adds `s · E` into the blocks of one cell.

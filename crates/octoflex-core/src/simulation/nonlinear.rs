@@ -160,6 +160,11 @@ const EXACT_TANGENT_BELOW: f64 = 1e-2;
 /// Cells evaluated in parallel per chunk, then scattered serially (bounded memory).
 const CHUNK: usize = 2048;
 
+/// Up to this many cells, forces without an assembled tangent are evaluated for all cells
+/// at once (~280 bytes per cell) and gathered per node in parallel; same bits as the
+/// chunked serial scatter.
+const PARALLEL_SCATTER_CELLS: usize = 1 << 18;
+
 /// Evaluates the law at `u`: force, energy, inverted cells, rotations and (when
 /// `assemble`) the assembled tangent. `u` must be finite.
 pub(super) fn evaluate(body: &Body, material: &Material, ops: &Operators, law: Law, u: &[f64], assemble: bool) -> Linearization {
@@ -183,6 +188,37 @@ pub(super) fn evaluate_with(body: &Body, material: &Material, ops: &Operators, l
     let mut tangent = if assemble { Some(vec![[0.0; 9]; ops.mass.len()]) } else { None };
     let mut energy = 0.0;
     let mut inverted = 0;
+    if !assemble && law != Law::NeoHookean && cells.len() <= PARALLEL_SCATTER_CELLS && ops.node_cells_ptr.len() == u.len() / 3 + 1 {
+        // All cells at once, then the force gathered per node in parallel over the node →
+        // cell incidence (cells in increasing order: the bits of the serial scatter below).
+        let w_of = |c: usize| fill[c] * h;
+        let evals: Vec<([f64; 9], [f64; 24], f64, bool)> = (0..cells.len())
+            .into_par_iter()
+            .map(|c| {
+                let uc = cell_values(&cells[c], u);
+                let (rotation, inverted) = corotational::cell_rotation(&uc, h);
+                let (rotation, force, energy) = corotational::element_with_rotation(&k1, &uc, h, w_of(c), &rotation);
+                (rotation, force, energy, inverted)
+            })
+            .collect();
+        let (nc, ptr) = (&ops.node_cells, &ops.node_cells_ptr);
+        force.par_chunks_mut(3).enumerate().with_min_len(256).for_each(|(n, f)| {
+            for &e in &nc[ptr[n] as usize..ptr[n + 1] as usize] {
+                let (c, a) = ((e / 8) as usize, (e % 8) as usize);
+                for d in 0..3 {
+                    f[d] += evals[c].1[3 * a + d];
+                }
+            }
+        });
+        for e in &evals {
+            energy += e.2;
+            inverted += e.3 as usize;
+        }
+        if law == Law::Corotational {
+            rotations = evals.iter().map(|e| e.0).collect();
+        }
+        return Linearization { rotations, tangent, force, energy, inverted, version: 0, matrix_tangent: false, node_rotations: Vec::new() };
+    }
     let mut start = 0;
     while start < cells.len() {
         let end = (start + CHUNK).min(cells.len());
@@ -363,22 +399,25 @@ impl Simulation {
     /// identity where any axis of the node is fixed.
     fn node_rotations(&self, cell_rot: &[[f64; 9]]) -> Vec<[f64; 9]> {
         let n = self.body.node_count();
-        let mut sum = vec![[0.0; 9]; n];
-        for (c, nodes) in self.body.cell_nodes().iter().enumerate() {
-            for &a in nodes {
-                for q in 0..9 {
-                    sum[a as usize][q] += cell_rot[c][q];
-                }
-            }
-        }
         let fixed = &self.constraints.fixed;
-        sum.par_iter()
-            .enumerate()
-            .map(|(i, m)| {
+        let (nc, ptr) = (&self.ops.node_cells, &self.ops.node_cells_ptr);
+        // Per node, the sum over the incident cells in increasing cell order (the bits of a
+        // serial scatter over the cells), in parallel over the nodes.
+        (0..n)
+            .into_par_iter()
+            .with_min_len(256)
+            .map(|i| {
                 if fixed[3 * i] || fixed[3 * i + 1] || fixed[3 * i + 2] {
                     return [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
                 }
-                let f = nalgebra::Matrix3::from_row_slice(m);
+                let mut m = [0.0; 9];
+                for &e in &nc[ptr[i] as usize..ptr[i + 1] as usize] {
+                    let r = &cell_rot[(e / 8) as usize];
+                    for q in 0..9 {
+                        m[q] += r[q];
+                    }
+                }
+                let f = nalgebra::Matrix3::from_row_slice(&m);
                 corotational::to_rows(&corotational::polar_rotation(&f))
             })
             .collect()
@@ -696,6 +735,49 @@ impl Simulation {
 mod tests {
     use super::*;
     use crate::geometry::octree::{BodyParams, FillSource, RootCube};
+
+    /// The parallel per-node gather of `evaluate` and of the node rotations gives the bits
+    /// of the serial scatter over the cells in order (the former code, written out here).
+    #[test]
+    fn parallel_force_and_node_rotation_sums_match_the_serial_scatter_bitwise() {
+        let p = BodyParams { max_level: 3, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
+        let body = Arc::new(Body::new(FillSource::Box { lo: [0.0; 3], hi: [0.93, 0.61, 0.47] }, &p).unwrap());
+        let mut sim = Simulation::new(body.clone(), Material::default()).unwrap();
+        sim.set_law(Law::Corotational);
+        let n = sim.dofs();
+        let u: Vec<f64> = (0..n).map(|i| 0.05 * ((i as f64) * 0.37).sin()).collect();
+        let lin = evaluate(&sim.body, &sim.material, &sim.ops, Law::Corotational, &u, false);
+        let l = body.max_level();
+        let h = body.cell_size(l);
+        let fill = &body.octree.levels[l as usize].fill;
+        let (lambda, mu) = sim.material.lame();
+        let k1 = unit_stiffness(lambda, mu);
+        let mut force = vec![0.0; n];
+        let mut energy = 0.0;
+        let mut sum = vec![[0.0; 9]; body.node_count()];
+        for (c, nodes) in body.cell_nodes().iter().enumerate() {
+            let uc = cell_values(nodes, &u);
+            let (r, _) = corotational::cell_rotation(&uc, h);
+            let (r, f, e) = corotational::element_with_rotation(&k1, &uc, h, fill[c] * h, &r);
+            assert_eq!(r, lin.rotations[c]);
+            for a in 0..8 {
+                for d in 0..3 {
+                    force[3 * nodes[a] as usize + d] += f[3 * a + d];
+                }
+                for q in 0..9 {
+                    sum[nodes[a] as usize][q] += r[q];
+                }
+            }
+            energy += e;
+        }
+        assert!(force.iter().zip(&lin.force).all(|(a, b)| a.to_bits() == b.to_bits()), "force bits differ");
+        assert_eq!(energy.to_bits(), lin.energy.to_bits());
+        let nodes = sim.node_rotations(&lin.rotations);
+        for (i, m) in sum.iter().enumerate() {
+            let want = corotational::to_rows(&corotational::polar_rotation(&nalgebra::Matrix3::from_row_slice(m)));
+            assert_eq!(nodes[i], want, "node {i}");
+        }
+    }
 
     #[test]
     fn rotated_matrix_free_equals_assembled_rotated_tangent() {
