@@ -28,6 +28,7 @@ mod solver;
 
 pub use assembly::{BlockSparseMatrix, Operators};
 pub use assembly::{matrix_free_tile_log2, MatrixFreeKernel, MatrixFreeOperator};
+pub use assembly::rotate_simd;
 pub use fem::{corotational, hex8, neo_hookean, Material, MaterialError};
 pub use geometry::{
     embedding::{embed_point, Embedding, EmbeddedPoint},

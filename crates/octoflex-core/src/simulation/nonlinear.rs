@@ -205,8 +205,8 @@ pub(super) fn evaluate_with(body: &Body, material: &Material, ops: &Operators, l
         force.par_chunks_mut(3).enumerate().with_min_len(256).for_each(|(n, f)| {
             for &e in &nc[ptr[n] as usize..ptr[n + 1] as usize] {
                 let (c, a) = ((e / 8) as usize, (e % 8) as usize);
-                for d in 0..3 {
-                    f[d] += evals[c].1[3 * a + d];
+                for (fd, &g) in f.iter_mut().zip(&evals[c].1[3 * a..3 * a + 3]) {
+                    *fd += g;
                 }
             }
         });
