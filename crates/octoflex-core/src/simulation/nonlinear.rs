@@ -160,6 +160,11 @@ const EXACT_TANGENT_BELOW: f64 = 1e-2;
 /// Cells evaluated in parallel per chunk, then scattered serially (bounded memory).
 const CHUNK: usize = 2048;
 
+/// Up to this many cells, forces without an assembled tangent are evaluated for all cells
+/// at once (~280 bytes per cell) and gathered per node in parallel; same bits as the
+/// chunked serial scatter.
+const PARALLEL_SCATTER_CELLS: usize = 1 << 18;
+
 /// Evaluates the law at `u`: force, energy, inverted cells, rotations and (when
 /// `assemble`) the assembled tangent. `u` must be finite.
 pub(super) fn evaluate(body: &Body, material: &Material, ops: &Operators, law: Law, u: &[f64], assemble: bool) -> Linearization {
@@ -183,6 +188,37 @@ pub(super) fn evaluate_with(body: &Body, material: &Material, ops: &Operators, l
     let mut tangent = if assemble { Some(vec![[0.0; 9]; ops.mass.len()]) } else { None };
     let mut energy = 0.0;
     let mut inverted = 0;
+    if !assemble && law != Law::NeoHookean && cells.len() <= PARALLEL_SCATTER_CELLS && ops.node_cells_ptr.len() == u.len() / 3 + 1 {
+        // All cells at once, then the force gathered per node in parallel over the node →
+        // cell incidence (cells in increasing order: the bits of the serial scatter below).
+        let w_of = |c: usize| fill[c] * h;
+        let evals: Vec<([f64; 9], [f64; 24], f64, bool)> = (0..cells.len())
+            .into_par_iter()
+            .map(|c| {
+                let uc = cell_values(&cells[c], u);
+                let (rotation, inverted) = corotational::cell_rotation(&uc, h);
+                let (rotation, force, energy) = corotational::element_with_rotation(&k1, &uc, h, w_of(c), &rotation);
+                (rotation, force, energy, inverted)
+            })
+            .collect();
+        let (nc, ptr) = (&ops.node_cells, &ops.node_cells_ptr);
+        force.par_chunks_mut(3).enumerate().with_min_len(256).for_each(|(n, f)| {
+            for &e in &nc[ptr[n] as usize..ptr[n + 1] as usize] {
+                let (c, a) = ((e / 8) as usize, (e % 8) as usize);
+                for (fd, &g) in f.iter_mut().zip(&evals[c].1[3 * a..3 * a + 3]) {
+                    *fd += g;
+                }
+            }
+        });
+        for e in &evals {
+            energy += e.2;
+            inverted += e.3 as usize;
+        }
+        if law == Law::Corotational {
+            rotations = evals.iter().map(|e| e.0).collect();
+        }
+        return Linearization { rotations, tangent, force, energy, inverted, version: 0, matrix_tangent: false, node_rotations: Vec::new() };
+    }
     let mut start = 0;
     while start < cells.len() {
         let end = (start + CHUNK).min(cells.len());
@@ -363,22 +399,25 @@ impl Simulation {
     /// identity where any axis of the node is fixed.
     fn node_rotations(&self, cell_rot: &[[f64; 9]]) -> Vec<[f64; 9]> {
         let n = self.body.node_count();
-        let mut sum = vec![[0.0; 9]; n];
-        for (c, nodes) in self.body.cell_nodes().iter().enumerate() {
-            for &a in nodes {
-                for q in 0..9 {
-                    sum[a as usize][q] += cell_rot[c][q];
-                }
-            }
-        }
         let fixed = &self.constraints.fixed;
-        sum.par_iter()
-            .enumerate()
-            .map(|(i, m)| {
+        let (nc, ptr) = (&self.ops.node_cells, &self.ops.node_cells_ptr);
+        // Per node, the sum over the incident cells in increasing cell order (the bits of a
+        // serial scatter over the cells), in parallel over the nodes.
+        (0..n)
+            .into_par_iter()
+            .with_min_len(256)
+            .map(|i| {
                 if fixed[3 * i] || fixed[3 * i + 1] || fixed[3 * i + 2] {
                     return [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
                 }
-                let f = nalgebra::Matrix3::from_row_slice(m);
+                let mut m = [0.0; 9];
+                for &e in &nc[ptr[i] as usize..ptr[i + 1] as usize] {
+                    let r = &cell_rot[(e / 8) as usize];
+                    for q in 0..9 {
+                        m[q] += r[q];
+                    }
+                }
+                let f = nalgebra::Matrix3::from_row_slice(&m);
                 corotational::to_rows(&corotational::polar_rotation(&f))
             })
             .collect()
@@ -697,6 +736,49 @@ mod tests {
     use super::*;
     use crate::geometry::octree::{BodyParams, FillSource, RootCube};
 
+    /// The parallel per-node gather of `evaluate` and of the node rotations gives the bits
+    /// of the serial scatter over the cells in order (the former code, written out here).
+    #[test]
+    fn parallel_force_and_node_rotation_sums_match_the_serial_scatter_bitwise() {
+        let p = BodyParams { max_level: 3, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
+        let body = Arc::new(Body::new(FillSource::Box { lo: [0.0; 3], hi: [0.93, 0.61, 0.47] }, &p).unwrap());
+        let mut sim = Simulation::new(body.clone(), Material::default()).unwrap();
+        sim.set_law(Law::Corotational);
+        let n = sim.dofs();
+        let u: Vec<f64> = (0..n).map(|i| 0.05 * ((i as f64) * 0.37).sin()).collect();
+        let lin = evaluate(&sim.body, &sim.material, &sim.ops, Law::Corotational, &u, false);
+        let l = body.max_level();
+        let h = body.cell_size(l);
+        let fill = &body.octree.levels[l as usize].fill;
+        let (lambda, mu) = sim.material.lame();
+        let k1 = unit_stiffness(lambda, mu);
+        let mut force = vec![0.0; n];
+        let mut energy = 0.0;
+        let mut sum = vec![[0.0; 9]; body.node_count()];
+        for (c, nodes) in body.cell_nodes().iter().enumerate() {
+            let uc = cell_values(nodes, &u);
+            let (r, _) = corotational::cell_rotation(&uc, h);
+            let (r, f, e) = corotational::element_with_rotation(&k1, &uc, h, fill[c] * h, &r);
+            assert_eq!(r, lin.rotations[c]);
+            for a in 0..8 {
+                for d in 0..3 {
+                    force[3 * nodes[a] as usize + d] += f[3 * a + d];
+                }
+                for q in 0..9 {
+                    sum[nodes[a] as usize][q] += r[q];
+                }
+            }
+            energy += e;
+        }
+        assert!(force.iter().zip(&lin.force).all(|(a, b)| a.to_bits() == b.to_bits()), "force bits differ");
+        assert_eq!(energy.to_bits(), lin.energy.to_bits());
+        let nodes = sim.node_rotations(&lin.rotations);
+        for (i, m) in sum.iter().enumerate() {
+            let want = corotational::to_rows(&corotational::polar_rotation(&nalgebra::Matrix3::from_row_slice(m)));
+            assert_eq!(nodes[i], want, "node {i}");
+        }
+    }
+
     #[test]
     fn rotated_matrix_free_equals_assembled_rotated_tangent() {
         let p = BodyParams { max_level: 3, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
@@ -756,9 +838,25 @@ mod profile {
         let fixed = sim.nodes_in_box([lo[0] - 1.0, lo[1] - 1.0, lo[2] - 1.0], [xcut, hi[1] + 1.0, hi[2] + 1.0]);
         sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
         sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
+        // 0.5 N over the surface vertices within 6 mm of the tip, area-weighted (as the bench).
         let verts = &body.surface.vertices;
         let far = (0..verts.len()).max_by(|&i, &j| verts[i][0].partial_cmp(&verts[j][0]).unwrap()).unwrap();
-        sim.add_surface_force(far, [0.0, 0.0, -0.5]).unwrap();
+        let mut area = vec![0.0; verts.len()];
+        for t in &body.surface.triangles {
+            let [p, q, r] = t.map(|i| verts[i as usize]);
+            let (e1, e2) = ([q[0] - p[0], q[1] - p[1], q[2] - p[2]], [r[0] - p[0], r[1] - p[1], r[2] - p[2]]);
+            let c = [e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]];
+            let a = 0.5 * (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
+            for &i in t {
+                area[i as usize] += a / 3.0;
+            }
+        }
+        let dist = |i: usize| (0..3).map(|d| (verts[i][d] - verts[far][d]).powi(2)).sum::<f64>().sqrt();
+        let near: Vec<usize> = (0..verts.len()).filter(|&i| dist(i) <= 0.006).collect();
+        let total: f64 = near.iter().map(|&i| area[i]).sum();
+        for &i in &near {
+            sim.add_surface_force(i, [0.0, 0.0, -0.5 * area[i] / total]).unwrap();
+        }
         sim.set_law(law);
         sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 3 }).unwrap();
         sim
@@ -807,6 +905,46 @@ mod profile {
             let mut t = vec![0.0; n];
             let nrot = cor.lin.as_ref().unwrap().node_rotations.clone();
             let t_conj = time_ms(reps, || rotate_nodes(&nrot, &x, &mut t, false));
+            // Parts of `evaluate`, one thread: the polar rotations alone, the element alone.
+            {
+                let l = body.max_level();
+                let h = body.cell_size(l);
+                let fill = &body.octree.levels[l as usize].fill;
+                let (lambda, mu) = cor.material.lame();
+                let k1 = unit_stiffness(lambda, mu);
+                let cn = body.cell_nodes();
+                let uc: Vec<[f64; 24]> = cn.iter().map(|nodes| cell_values(nodes, &u)).collect();
+                let t_polar = (0..40).map(|_| {
+                    let t0 = Instant::now();
+                    for v in uc.iter() {
+                        std::hint::black_box(corotational::cell_rotation(std::hint::black_box(v), h));
+                    }
+                    t0.elapsed().as_secs_f64() * 1e3
+                }).fold(f64::INFINITY, f64::min);
+                let t_elem = time_ms(reps, || {
+                    for (c, nodes) in cn.iter().enumerate() {
+                        std::hint::black_box(corotational::element_with_rotation(&k1, &cell_values(nodes, &u), h, fill[c] * h, &rots[c]));
+                    }
+                });
+                println!("  one thread: cell_rotation (best of 40) {:.0} ns/cell, element_with_rotation {:.0} ns/cell", 1e6 * t_polar / cells as f64, 1e6 * t_elem / cells as f64);
+            }
+            // The per-cell node rotations of the rotated operator alone (both directions).
+            let cell_nodes = body.cell_nodes();
+            let mut t_cellrot = Vec::new();
+            for k in crate::assembly::rotate_simd::RotateKernel::available() {
+                let mut buf = [0.0; 24];
+                let ms = time_ms(reps, || {
+                    for (c, nodes) in cell_nodes.iter().enumerate() {
+                        for a in 0..8 {
+                            buf[3 * a..3 * a + 3].copy_from_slice(&x[3 * nodes[a] as usize..3 * nodes[a] as usize + 3]);
+                        }
+                        crate::assembly::rotate_simd::rotate_cell_with(k, &rots[c], &mut buf, true);
+                        crate::assembly::rotate_simd::rotate_cell_with(k, &rots[c], &mut buf, false);
+                        std::hint::black_box(&buf);
+                    }
+                });
+                t_cellrot.push(format!("{k:?} {ms:.3} ms"));
+            }
             let t_step_lin = time_ms(reps, || {
                 let s = lin.u.clone();
                 let v = lin.v.clone();
@@ -831,6 +969,22 @@ mod profile {
             println!("  evaluate (polar + force + energy + inverted): {t_eval:.3} ms ({:.0} ns/cell)", 1e6 * t_eval / cells as f64);
             println!("  node rotations: {t_noderot:.3} ms; per-node conjugation pass: {t_conj:.3} ms");
             println!("  operator apply: plain {t_plain:.3} ms, rotated {t_rot:.3} ms ({:.2}x)", t_rot / t_plain);
+            println!("  cell rotations Rᵀ then R, all cells, one thread: {}", t_cellrot.join(", "));
+            // Rotated operator with each rotation path: best of 200 applies (noise-robust),
+            // and bit-identical results.
+            let mut y_ref = vec![0.0; n];
+            cor.matrix_free.apply_rotated(ck, cm, &rots, &x, &mut y_ref);
+            let best = |f: &mut dyn FnMut()| (0..200).map(|_| { let t0 = Instant::now(); f(); t0.elapsed().as_secs_f64() * 1e3 }).fold(f64::INFINITY, f64::min);
+            let b_plain = best(&mut || cor.matrix_free.apply_combined(ck, cm, &x, &mut y));
+            let mut parts = vec![format!("plain {b_plain:.3} ms")];
+            for k in crate::assembly::rotate_simd::RotateKernel::available() {
+                crate::assembly::rotate_simd::force_kernel(k);
+                let b = best(&mut || cor.matrix_free.apply_rotated(ck, cm, &rots, &x, &mut y));
+                assert!(y.iter().zip(&y_ref).all(|(a, b)| a.to_bits() == b.to_bits()), "{k:?} differs");
+                parts.push(format!("rotated/{k:?} {b:.3} ms ({:.2}x)", b / b_plain));
+            }
+            crate::assembly::rotate_simd::force_kernel(crate::assembly::rotate_simd::RotateKernel::Auto);
+            println!("  operator apply, best of 200: {}", parts.join(", "));
         });
     }
 }
