@@ -40,8 +40,10 @@ pub struct AdaptParams {
     pub interval: usize,
     /// How coarse leaves get their material. Default condensation.
     pub coarse_material: CoarseMaterial,
-    /// Level of the leaves meeting a fixed box (they never change after `fix_box`, so the
-    /// set of held nodes, and the field, never jumps there). `None`: `max_level`.
+    /// Level of the leaves crossing a fixed box's boundary (they never change after
+    /// `fix_box`, so the set of held nodes, and the field, never jumps there). `None`:
+    /// `max_level − 1` (the liver bench: 21 % fewer DOFs than `max_level`, 26 % faster,
+    /// surface difference 2.41 % against 2.38 %).
     pub fixed_level: Option<u32>,
 }
 

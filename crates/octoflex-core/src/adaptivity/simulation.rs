@@ -280,7 +280,7 @@ impl AdaptiveSimulation {
         finite("box corner", lo)?;
         finite("box corner", hi)?;
         self.fixed_boxes.push((lo, hi));
-        let level = self.params.fixed_level.unwrap_or(self.params.max_level).clamp(self.params.min_level, self.params.max_level);
+        let level = self.params.fixed_level.unwrap_or(self.params.max_level.saturating_sub(1)).clamp(self.params.min_level, self.params.max_level);
         self.held.push(ForcedLevel { lo, hi, level, interior: Some(self.params.min_level) });
         self.refresh_fixed();
         self.settle();
