@@ -10,7 +10,7 @@ use crate::assembly::BlockSparseMatrix;
 use crate::fem::hex8::ReferenceElement;
 use crate::fem::{Material, MaterialError};
 use crate::geometry::embedding::embed_point;
-use crate::geometry::lattice::{corner_offset, pack, unpack};
+use crate::geometry::lattice::{corner_offset, unpack};
 use crate::geometry::octree::Body;
 use crate::solver::cg::{pcg, CgParams};
 use crate::solver::multigrid::MultigridParams;
@@ -199,7 +199,6 @@ impl AdaptiveSimulation {
 
     /// Installs a mesh: matrices, assembly, constraints and ties; `old` carries the state.
     fn install_mesh(&mut self, mesh: AdaptiveMesh, old: Option<(&AdaptiveMesh, &[f64], &[f64], &[f64])>) {
-        let nmax = self.body.max_level();
         let matrices: Vec<LeafMatrices> = mesh
             .leaves
             .leaves
@@ -228,7 +227,6 @@ impl AdaptiveSimulation {
                 out
             }
         };
-        let _ = nmax;
         self.mesh = mesh;
         self.k = k;
         self.m = m;
@@ -947,9 +945,4 @@ fn check_params(p: &AdaptParams, nmax: u32) -> Result<(), AdaptiveError> {
         }
     }
     Ok(())
-}
-
-#[allow(dead_code)]
-fn key_of(c: [u32; 3]) -> u64 {
-    pack(c[0], c[1], c[2])
 }
