@@ -1,6 +1,6 @@
 """octoflex: real-time soft bodies with octree hierarchical hexahedral finite elements.
 
-Three nouns:
+Four nouns:
 
 * :class:`Body` -- the octree of the volume inside a closed surface (or a box), with
   fill ratios, the level hierarchy and the embedded surface.
@@ -8,6 +8,8 @@ Three nouns:
   (``"linear"``, ``"corotational"``, ``"neo_hookean"``) is chosen on the simulation.
 * :class:`Simulation` -- a body and a material with constraints, loads and springs;
   static solves and implicit Euler steps; numpy in and out (float64 arrays of shape (n, 3)).
+* :class:`AdaptiveSimulation` -- the same on adaptive mechanical leaves (N_FE): fine where
+  the strain varies and where the body is held or pulled, coarse elsewhere.
 
 See ``octoflex.io`` for reading meshes (any format meshio reads) and writing ParaView
 series, ``octoflex.shapes`` for built-in bodies and ``octoflex.scene`` for scene files.
