@@ -297,35 +297,12 @@ fn every_basis_solves_the_corotational_step() {
     }
 }
 
-/// Minimal OBJ reader (v / f lines, polygon fans).
-fn read_obj(path: &str) -> Option<(Vec<[f64; 3]>, Vec<[i64; 3]>)> {
-    let text = std::fs::read_to_string(path).ok()?;
-    let (mut v, mut f) = (Vec::new(), Vec::new());
-    for line in text.lines() {
-        let mut it = line.split_whitespace();
-        match it.next() {
-            Some("v") => {
-                let p: Vec<f64> = it.take(3).map(|s| s.parse().unwrap()).collect();
-                v.push([p[0] * 0.01, p[1] * 0.01, p[2] * 0.01]);
-            }
-            Some("f") => {
-                let idx: Vec<i64> = it.map(|s| s.split('/').next().unwrap().parse::<i64>().unwrap() - 1).collect();
-                for k in 1..idx.len() - 1 {
-                    f.push([idx[0], idx[k], idx[k + 1]]);
-                }
-            }
-            _ => {}
-        }
-    }
-    Some((v, f))
-}
-
-/// The shared liver, relative to the repository (`../shared/data` beside the checkout).
-const LIVER: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data/liver-smooth.obj");
+#[path = "support/liver.rs"]
+mod support_liver;
 
 fn liver(level: u32) -> Option<Arc<Body>> {
-    let path = std::env::var("OCTOFLEX_LIVER").unwrap_or_else(|_| LIVER.to_string());
-    let Some((v, f)) = read_obj(&path) else {
+    let path = support_liver::liver_path();
+    let Some((v, f)) = support_liver::read_obj(&path, 0.01) else {
         eprintln!("SKIPPED: liver mesh {path} not found (set OCTOFLEX_LIVER)");
         return None;
     };

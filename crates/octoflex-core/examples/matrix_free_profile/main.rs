@@ -7,29 +7,8 @@ mod old_layout;
 use octoflex_core::*;
 use std::time::Instant;
 
-const LIVER: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data/liver-smooth.obj");
-
-fn read_obj(path: &str) -> Option<(Vec<[f64; 3]>, Vec<[i64; 3]>)> {
-    let text = std::fs::read_to_string(path).ok()?;
-    let (mut v, mut f) = (Vec::new(), Vec::new());
-    for line in text.lines() {
-        let mut it = line.split_whitespace();
-        match it.next() {
-            Some("v") => {
-                let p: Vec<f64> = it.take(3).map(|s| s.parse().unwrap()).collect();
-                v.push([p[0] * 0.01, p[1] * 0.01, p[2] * 0.01]);
-            }
-            Some("f") => {
-                let idx: Vec<i64> = it.map(|s| s.split('/').next().unwrap().parse::<i64>().unwrap() - 1).collect();
-                for k in 1..idx.len() - 1 {
-                    f.push([idx[0], idx[k], idx[k + 1]]);
-                }
-            }
-            _ => {}
-        }
-    }
-    Some((v, f))
-}
+#[path = "../../tests/support/liver.rs"]
+mod support_liver;
 
 fn best_of(repeats: usize, mut f: impl FnMut()) -> f64 {
     f();
@@ -49,8 +28,8 @@ fn main() {
         let p = BodyParams { max_level: level, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
         bodies.push((format!("cube {}^3", 1 << level), Body::new(FillSource::Box { lo: [0.0; 3], hi: [1.0; 3] }, &p).unwrap()));
     }
-    let path = std::env::var("OCTOFLEX_LIVER").unwrap_or_else(|_| LIVER.to_string());
-    if let Some((v, f)) = read_obj(&path) {
+    let path = support_liver::liver_path();
+    if let Some((v, f)) = support_liver::read_obj(&path, 0.01) {
         for level in [4u32, 5, 6] {
             let (m, rep) = TriMesh::new(v.clone(), &f).unwrap();
             bodies.push((format!("liver {level}"), Body::new(FillSource::Mesh(m, rep), &BodyParams { max_level: level, ..Default::default() }).unwrap()));

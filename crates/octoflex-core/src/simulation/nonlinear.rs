@@ -806,26 +806,12 @@ mod profile {
     use crate::geometry::mesh::TriMesh;
     use crate::geometry::octree::{BodyParams, FillSource};
 
+    mod support_liver {
+        include!(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/support/liver.rs"));
+    }
+
     fn liver_body(level: u32) -> Option<Arc<Body>> {
-        let path = std::env::var("OCTOFLEX_LIVER").unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data/liver-smooth.obj").to_string());
-        let text = std::fs::read_to_string(&path).ok()?;
-        let (mut v, mut f) = (Vec::new(), Vec::new());
-        for line in text.lines() {
-            let mut it = line.split_whitespace();
-            match it.next() {
-                Some("v") => {
-                    let p: Vec<f64> = it.take(3).map(|s| s.parse().unwrap()).collect();
-                    v.push([p[0] * 0.01, p[1] * 0.01, p[2] * 0.01]);
-                }
-                Some("f") => {
-                    let idx: Vec<i64> = it.map(|s| s.split('/').next().unwrap().parse::<i64>().unwrap() - 1).collect();
-                    for k in 1..idx.len() - 1 {
-                        f.push([idx[0], idx[k], idx[k + 1]]);
-                    }
-                }
-                _ => {}
-            }
-        }
+        let (v, f) = support_liver::liver_surface()?;
         let (m, rep) = TriMesh::new(v, &f).unwrap();
         Some(Arc::new(Body::new(FillSource::Mesh(m, rep), &BodyParams { max_level: level, ..Default::default() }).unwrap()))
     }
