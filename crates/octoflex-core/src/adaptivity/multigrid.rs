@@ -13,7 +13,7 @@ use super::mesh::AdaptiveMesh;
 use crate::assembly::{BlockSparseF32, BlockSparseMatrix};
 use crate::solver::cg::Preconditioner;
 use crate::solver::direct::DirectSolver;
-use crate::solver::multigrid::{masked_level_matrix, Chebyshev, MultigridParams};
+use crate::solver::multigrid::{masked_block, masked_level_matrix, Chebyshev, MultigridParams};
 use rayon::prelude::*;
 
 /// Scalar-weight prolongation rows (fine free node → coarse free nodes), CSR.
@@ -251,13 +251,9 @@ fn galerkin(a: &BlockSparseMatrix, fixed: &[bool], p: &Prolongation) -> BlockSpa
                 let i = i as usize;
                 for e in a.row_ptr[i] as usize..a.row_ptr[i + 1] as usize {
                     let j = a.cols[e] as usize;
-                    let mut blk = a.vals[e];
-                    for r in 0..3 {
-                        for c in 0..3 {
-                            if fixed[3 * i + r] || fixed[3 * j + c] {
-                                blk[3 * r + c] = 0.0;
-                            }
-                        }
+                    let blk = masked_block(a.vals[e], i, j, fixed);
+                    if blk.iter().all(|&x| x == 0.0) {
+                        continue;
                     }
                     for (q, wj) in p.row(j) {
                         let w = wi * wj;

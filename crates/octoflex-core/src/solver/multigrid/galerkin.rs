@@ -46,6 +46,19 @@ pub fn masked_level_matrix(mut a: BlockSparseMatrix, mut fixed: Vec<bool>) -> (B
     (a, fixed)
 }
 
+/// Block `(i, j)` with the rows and columns of fixed DOFs zeroed (`Π A Π`).
+#[inline]
+pub fn masked_block(mut blk: [f64; 9], i: usize, j: usize, fixed: &[bool]) -> [f64; 9] {
+    for r in 0..3 {
+        for c in 0..3 {
+            if fixed[3 * i + r] || fixed[3 * j + c] {
+                blk[3 * r + c] = 0.0;
+            }
+        }
+    }
+    blk
+}
+
 /// `P̃ᵀ A P̃` from level `l` to `l − 1` (`a` already masked), then masked with
 /// `coarse_fixed`.
 ///
@@ -85,15 +98,8 @@ pub fn galerkin_product(hierarchy: &Hierarchy, l: usize, a: &BlockSparseMatrix, 
                 let i = i as usize;
                 for e in a.row_ptr[i] as usize..a.row_ptr[i + 1] as usize {
                     let j = a.cols[e] as usize;
-                    let mut blk = a.vals[e];
                     // P̃ masks fixed fine DOFs (rows of P̃).
-                    for r in 0..3 {
-                        for s in 0..3 {
-                            if fine_fixed[3 * i + r] || fine_fixed[3 * j + s] {
-                                blk[3 * r + s] = 0.0;
-                            }
-                        }
-                    }
+                    let blk = masked_block(a.vals[e], i, j, fine_fixed);
                     if blk.iter().all(|&x| x == 0.0) {
                         continue;
                     }

@@ -23,7 +23,7 @@ use crate::assembly::{BlockSparseF32, BlockSparseMatrix};
 use crate::hierarchy::Hierarchy;
 use crate::solver::cg::Preconditioner;
 use crate::solver::direct::DirectSolver;
-pub use galerkin::{galerkin_product, masked_level_matrix};
+pub use galerkin::{galerkin_product, masked_block, masked_level_matrix};
 pub use smoother::Chebyshev;
 
 /// Parameters of the multigrid hierarchy.
