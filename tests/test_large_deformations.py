@@ -22,8 +22,8 @@ def test_laws_are_listed_and_selectable():
     assert sim.law == "corotational"
     sim.law = "neo_hookean"
     assert sim.law == "neo_hookean"
-    assert sim.tangent_preconditioner == "rotated_tangent"
-    for mode in ("reuse", "rebuild", "hybrid", "lagged", "rotated", "rotated_tangent"):
+    assert sim.tangent_preconditioner == "corotated"
+    for mode in ("reuse", "rebuild", "hybrid", "lagged", "rotated", "rotated_tangent", "corotated"):
         sim.tangent_preconditioner = mode
         assert sim.tangent_preconditioner == mode
 

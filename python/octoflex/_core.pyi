@@ -102,9 +102,10 @@ class Simulation:
     law: str
     """Constitutive law: "linear", "corotational" or "neo_hookean"."""
     tangent_preconditioner: str
-    """BPX / multigrid with a nonlinear law: "rotated_tangent" (default: the linear
-    hierarchy conjugated by per-node rotations, its finest level smoothing the current
-    tangent), "rotated" (the same with the linear fine level), "lagged" (rebuilt when CG slows down), "reuse"
+    """BPX / multigrid with a nonlinear law: "corotated" (default: the linear hierarchy's
+    coarse operators re-rotated cell by cell at every step, the finest level smoothing the
+    current tangent), "rotated_tangent" (the linear hierarchy conjugated by per-node
+    rotations, its finest level smoothing the current tangent), "rotated" (the same with the linear fine level), "lagged" (rebuilt when CG slows down), "reuse"
     (linear hierarchy), "rebuild" (every step), "hybrid"."""
     def set_newton(self, tolerance: float = 1e-6, max_iterations: int = 100, line_search: bool = True) -> None: ...
     def elastic_force(self) -> FloatArray:

@@ -34,7 +34,7 @@ Example::
 
     [solver]
     basis = "hierarchical"      # nodal | jacobi | hierarchical | bpx | multigrid (fastest)
-    # tangent_preconditioner = "rotated" # bpx/multigrid, nonlinear law: rotated_tangent | rotated | lagged | reuse | rebuild | hybrid
+    # tangent_preconditioner = "rotated" # bpx/multigrid, nonlinear law: corotated | rotated_tangent | rotated | lagged | reuse | rebuild | hybrid
     tolerance = 1e-8            # relative residual; 0 = always use max_iterations
     max_iterations = 1000
     smoother_degree = 2         # multigrid: Chebyshev degree of the pre/post smoother
@@ -286,7 +286,7 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
 
     if "basis" in solver and solver["basis"] not in BASES:
         raise InputError(f"solver.basis must be one of {list(BASES)}, got {solver['basis']!r}")
-    modes = ("rotated", "rotated_tangent", "lagged", "reuse", "rebuild", "hybrid")
+    modes = ("corotated", "rotated", "rotated_tangent", "lagged", "reuse", "rebuild", "hybrid")
     if "tangent_preconditioner" in solver and solver["tangent_preconditioner"] not in modes:
         raise InputError(f"solver.tangent_preconditioner must be one of {list(modes)}, got {solver['tangent_preconditioner']!r}")
     if "tolerance" in solver:

@@ -276,7 +276,7 @@ fn every_basis_solves_the_corotational_step() {
     let body = boxed([0.0; 3], [0.4, 0.1, 0.1], 0.4, 4);
     let mut results = vec![];
     for basis in [Basis::Nodal, Basis::Jacobi, Basis::Hierarchical, Basis::Bpx, Basis::Multigrid] {
-        for mode in [TangentPreconditioner::Reuse, TangentPreconditioner::Rebuild, TangentPreconditioner::Lagged, TangentPreconditioner::Hybrid, TangentPreconditioner::Rotated, TangentPreconditioner::RotatedTangent] {
+        for mode in [TangentPreconditioner::Reuse, TangentPreconditioner::Rebuild, TangentPreconditioner::Lagged, TangentPreconditioner::Hybrid, TangentPreconditioner::Rotated, TangentPreconditioner::RotatedTangent, TangentPreconditioner::Corotated] {
             let mut sim = Simulation::new(body.clone(), Material { young: 1e5, rayleigh_mass: 1.0, ..Default::default() }).unwrap();
             let fixed = sim.nodes_in_box([0.0; 3], [0.0, 0.1, 0.1]);
             sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
@@ -390,7 +390,7 @@ fn liver_10000_corotational_steps_stay_finite_and_energy_decays() {
 /// The liver check in CI, shortened: the liver at Nmax 5 (5 594 cells, 21 375 DOFs)
 /// dropped under gravity with a fixed region and a large spring pull, solved as the
 /// viewer's real-time loop does (relative residual 1e-2, at most 10 multigrid-CG
-/// iterations, the default `rotated_tangent` preconditioner), for `LIVER_CI_STEPS`
+/// iterations, the default `corotated` preconditioner), for `LIVER_CI_STEPS`
 /// (default 1 000) corotational steps: every energy stays finite, the kinetic energy decays
 /// to below 1 % of its peak and damping dissipates more than half the initial energy.
 /// The full 10 000 steps (`LIVER_CI_STEPS=10000`, about 4 minutes at ~47 steps/s on the
@@ -455,7 +455,7 @@ fn liver_step_timing() {
     let tol: f64 = std::env::var("LIVER_TOL").map(|s| s.parse().unwrap()).unwrap_or(1e-3);
     let Some(body) = liver(level) else { return };
     let mut base = 0.0;
-    for (law, mode) in [(Law::Linear, TangentPreconditioner::Reuse), (Law::Corotational, TangentPreconditioner::Reuse), (Law::Corotational, TangentPreconditioner::Hybrid), (Law::Corotational, TangentPreconditioner::Rebuild), (Law::Corotational, TangentPreconditioner::Lagged), (Law::Corotational, TangentPreconditioner::Rotated), (Law::Corotational, TangentPreconditioner::RotatedTangent)] {
+    for (law, mode) in [(Law::Linear, TangentPreconditioner::Reuse), (Law::Corotational, TangentPreconditioner::Reuse), (Law::Corotational, TangentPreconditioner::Hybrid), (Law::Corotational, TangentPreconditioner::Rebuild), (Law::Corotational, TangentPreconditioner::Lagged), (Law::Corotational, TangentPreconditioner::Rotated), (Law::Corotational, TangentPreconditioner::RotatedTangent), (Law::Corotational, TangentPreconditioner::Corotated)] {
         let mut sim = liver_scene(body.clone(), law, Basis::Multigrid);
         sim.set_tangent_preconditioner(mode);
         sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: tol, max_iterations: 500 }).unwrap();
@@ -473,4 +473,41 @@ fn liver_step_timing() {
         }
         println!("Nmax {level} {} cells {} {}: {ms:.2} ms/step ({:.2}x linear), {:.1} CG it/step, setup {:.2} ms/step", sim.body().octree.fine_cells(), law.name(), mode.name(), ms / base, it as f64 / steps as f64, 1e3 * setup / steps as f64);
     }
+}
+
+/// `corotated` (the default tangent preconditioner) on a cantilever bent into a quarter
+/// circle (cell rotations from 0 to 90° along it): one implicit step to 1e-8 needs about
+/// the iterations of the hierarchy rebuilt from the rotated tangent, and far fewer than the
+/// linear hierarchy (`reuse`) or the node-frame conjugation (`rotated_tangent`).
+#[test]
+fn corotated_levels_precondition_a_bent_beam_like_the_rebuilt_hierarchy() {
+    let (len, a, level) = (0.4, 0.1, 5);
+    let body = boxed([0.0; 3], [len, a, a], len, level);
+    let rho = len / std::f64::consts::FRAC_PI_2;
+    let n = body.node_count();
+    let mut u = vec![0.0; 3 * n];
+    for i in 0..n {
+        let p = body.node_position(i);
+        let (phi, r) = (p[0] / rho, rho + (p[2] - 0.5 * a));
+        u[3 * i] = r * phi.sin() - p[0];
+        u[3 * i + 2] = 0.5 * a - rho + r * phi.cos() - p[2];
+    }
+    let mut iterations = vec![];
+    for mode in [TangentPreconditioner::Rebuild, TangentPreconditioner::Corotated, TangentPreconditioner::RotatedTangent, TangentPreconditioner::Reuse] {
+        let mut sim = Simulation::new(body.clone(), Material { young: 1e5, poisson: 0.3, density: 1000.0, ..Default::default() }).unwrap();
+        let fixed = sim.nodes_in_box([0.0; 3], [0.0, a, a]);
+        sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
+        sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
+        sim.set_law(Law::Corotational);
+        sim.set_tangent_preconditioner(mode);
+        sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 1e-8, max_iterations: 500 }).unwrap();
+        sim.set_state(&u, &vec![0.0; 3 * n], 0.0).unwrap();
+        let info = sim.step(0.01).unwrap();
+        assert!(info.converged, "{mode:?}");
+        iterations.push(info.iterations);
+    }
+    println!("bent beam, CG iterations to 1e-8: rebuild {}, corotated {}, rotated_tangent {}, reuse {}", iterations[0], iterations[1], iterations[2], iterations[3]);
+    let (rebuild, corotated, rotated_tangent, reuse) = (iterations[0], iterations[1], iterations[2], iterations[3]);
+    assert!(corotated <= rebuild + rebuild / 4 + 1, "corotated {corotated} vs rebuild {rebuild}");
+    assert!(corotated < rotated_tangent && 2 * corotated < reuse, "corotated {corotated}, rotated_tangent {rotated_tangent}, reuse {reuse}");
 }

@@ -428,9 +428,11 @@ impl Simulation {
         })
     }
 
-    /// How BPX / multigrid follow a nonlinear law's tangent: "rotated_tangent" (default:
-    /// the linear hierarchy conjugated by per-node rotations, its finest level smoothing the
-    /// current tangent), "rotated" (the same with the linear fine level), "lagged" (rebuilt from the
+    /// How BPX / multigrid follow a nonlinear law's tangent: "corotated" (default: the
+    /// linear hierarchy's coarse operators re-rotated cell by cell at every step, the finest
+    /// level smoothing the current tangent), "rotated_tangent" (the linear hierarchy
+    /// conjugated by per-node rotations, its finest level smoothing the current tangent),
+    /// "rotated" (the same with the linear fine level), "lagged" (rebuilt from the
     /// tangent when CG needs twice the iterations of the last rebuild), "reuse"
     /// (the linear hierarchy), "rebuild" (every linearisation), "hybrid" (linear hierarchy,
     /// current fine operator).

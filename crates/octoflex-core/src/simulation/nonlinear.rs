@@ -70,6 +70,19 @@ pub enum TangentPreconditioner {
     /// Fewer CG iterations than `Rotated` where rotations vary from cell to cell, at the
     /// cost of the rotated kernel in the smoother. Multigrid only (BPX: as `Rotated`).
     RotatedTangent,
+    /// Multigrid, corotational law: the linear hierarchy's coarse operators re-rotated at
+    /// every linearisation, cell by cell (`A_l = B_l + c_k Σ_C R_C K_C R_Cᵀ`, `K_C` the
+    /// condensed linear stiffness of coarse cell `C`, `R_C` the polar factor of the
+    /// fill-weighted sum of the fine rotations under it; see
+    /// [`crate::solver::multigrid::CorotatedLevels`]), the finest level smoothing the
+    /// current tangent with its rotated block diagonal and one Chebyshev degree more than
+    /// the coarse levels (`smoother_degree + 1`: strongly strained cells near a load rotate
+    /// unlike their neighbours, which only the fine smoother sees). The coarse space stays
+    /// the trilinear one (it holds the translations exactly), only its operators follow the
+    /// rotations: the rebuilt Galerkin hierarchy's iterations at a fraction of its cost,
+    /// and no state beyond the current rotations (a restored run continues bit for bit).
+    /// BPX: as `Rotated`; other laws: as `Hybrid`.
+    Corotated,
 }
 
 impl TangentPreconditioner {
@@ -81,6 +94,7 @@ impl TangentPreconditioner {
             "lagged" => Some(Self::Lagged),
             "rotated" => Some(Self::Rotated),
             "rotated_tangent" => Some(Self::RotatedTangent),
+            "corotated" => Some(Self::Corotated),
             _ => None,
         }
     }
@@ -92,9 +106,10 @@ impl TangentPreconditioner {
             Self::Lagged => "lagged",
             Self::Rotated => "rotated",
             Self::RotatedTangent => "rotated_tangent",
+            Self::Corotated => "corotated",
         }
     }
-    pub const NAMES: &'static [&'static str] = &["rebuild", "reuse", "hybrid", "lagged", "rotated", "rotated_tangent"];
+    pub const NAMES: &'static [&'static str] = &["rebuild", "reuse", "hybrid", "lagged", "rotated", "rotated_tangent", "corotated"];
 }
 
 /// Newton settings of the nonlinear static solve.
@@ -308,6 +323,16 @@ pub(super) fn rotate_nodes(rot: &[[f64; 9]], x: &[f64], y: &mut [f64], transpose
     });
 }
 
+/// `(β, s_a)` of every corner block `K1_aa = α I + β s_a s_aᵀ` of the unit stiffness.
+pub(super) fn corner_diagonal_forms(k1: &ElementMatrix) -> [(f64, [f64; 3]); 8] {
+    std::array::from_fn(|a| {
+        let s = [0, 1, 2].map(|d| if (a >> d) & 1 == 1 { 1.0 } else { -1.0 });
+        // Off-diagonal (x, y) entry is β s_x s_y.
+        let beta = k1[(3 * a, 3 * a + 1)] * s[0] * s[1];
+        (beta, s)
+    })
+}
+
 fn norm(v: &[f64]) -> f64 {
     v.iter().map(|x| x * x).sum::<f64>().sqrt()
 }
@@ -425,7 +450,52 @@ impl Simulation {
 
     /// Whether the tangent preconditioner conjugates by per-node rotations.
     fn rotates_nodes(&self) -> bool {
-        matches!(self.tangent_preconditioner, TangentPreconditioner::Rotated | TangentPreconditioner::RotatedTangent)
+        match self.tangent_preconditioner {
+            TangentPreconditioner::Rotated | TangentPreconditioner::RotatedTangent => true,
+            TangentPreconditioner::Corotated => self.solver.basis == Basis::Bpx,
+            _ => false,
+        }
+    }
+
+    /// Whether the multigrid re-rotates its coarse levels at every linearisation.
+    pub(super) fn corotates_levels(&self) -> bool {
+        self.law == Law::Corotational && self.solver.basis == Basis::Multigrid && self.tangent_preconditioner == TangentPreconditioner::Corotated
+    }
+
+    /// The corotated levels' inputs of the current linearisation: per node `i`,
+    /// `Σ_c w_c (R_c K1_aa R_cᵀ − K1_aa)` over its cells `c` (corner `a`), `w_c = fill_c h`.
+    ///
+    /// A corner block of the unit cube's stiffness is `K1_aa = α I + β s_a s_aᵀ` (`s_a` the
+    /// corner's sign vector, by the cube's reflection symmetries), so its rotated change is
+    /// `β ((R s_a)(R s_a)ᵀ − s_a s_aᵀ)`: nine multiply-adds per cell corner.
+    pub(super) fn rotated_diagonal_change(&self, rotations: &[[f64; 9]]) -> Vec<[f64; 9]> {
+        let l = self.body.max_level();
+        let h = self.body.cell_size(l);
+        let fill = &self.body.octree.levels[l as usize].fill;
+        let (lambda, mu) = self.material.lame();
+        let k1 = unit_stiffness(lambda, mu);
+        let corner = corner_diagonal_forms(&k1);
+        let (nc, ptr) = (&self.ops.node_cells, &self.ops.node_cells_ptr);
+        (0..self.body.node_count())
+            .into_par_iter()
+            .with_min_len(256)
+            .map(|i| {
+                let mut d = [0.0; 9];
+                for &e in &nc[ptr[i] as usize..ptr[i + 1] as usize] {
+                    let (c, a) = ((e / 8) as usize, (e % 8) as usize);
+                    let (beta, s) = corner[a];
+                    let r = &rotations[c];
+                    let v = corotational::rot(r, s);
+                    let w = beta * fill[c] * h;
+                    for p in 0..3 {
+                        for q in 0..3 {
+                            d[3 * p + q] += w * (v[p] * v[q] - s[p] * s[q]);
+                        }
+                    }
+                }
+                d
+            })
+            .collect()
     }
 
     /// Per-node rotations of the `Rotated` / `RotatedTangent` preconditioners, when in use.
@@ -599,7 +669,7 @@ impl Simulation {
         }
         // `RotatedTangent` would smooth with the exact (possibly indefinite) tangent:
         // Newton uses the plain rotated hierarchy.
-        if mode == TangentPreconditioner::RotatedTangent {
+        if matches!(mode, TangentPreconditioner::RotatedTangent | TangentPreconditioner::Corotated) {
             self.tangent_preconditioner = TangentPreconditioner::Rotated;
         }
         let r = self.solve_static_newton_inner(monitor, direct);
@@ -779,6 +849,94 @@ mod tests {
         }
     }
 
+    /// The corotated V-cycle stays symmetric positive definite at a strongly and unevenly
+    /// rotated state (a twisted, partially filled body, one-axis constraints included):
+    /// `xᵀBy = yᵀBx`, `xᵀBx > 0`.
+    #[test]
+    fn corotated_vcycle_is_symmetric_positive_definite_when_rotated() {
+        let p = BodyParams { max_level: 4, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
+        let body = Arc::new(Body::new(FillSource::Box { lo: [0.0, 0.03, 0.0], hi: [0.97, 0.6, 0.47] }, &p).unwrap());
+        let mut sim = Simulation::new(body.clone(), Material::default()).unwrap();
+        let fixed = sim.nodes_in_box([-1.0; 3], [0.1, 1.0, 1.0]);
+        sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
+        let odd: Vec<usize> = (0..body.node_count()).filter(|i| i % 37 == 5).collect();
+        sim.fix_nodes(&odd, [false, true, false], [0.0; 3]).unwrap();
+        sim.set_law(Law::Corotational);
+        assert_eq!(sim.tangent_preconditioner(), TangentPreconditioner::Corotated);
+        sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 1 }).unwrap();
+        // Twist about x by up to 150° along the body, plus noise.
+        let n = body.node_count();
+        let mut u = vec![0.0; 3 * n];
+        for i in 0..n {
+            let x = body.node_position(i);
+            let t = 2.6 * x[0];
+            let (y, z) = (x[1] - 0.3, x[2] - 0.25);
+            u[3 * i + 1] = y * t.cos() - z * t.sin() - y + 0.01 * ((i as f64) * 0.7).sin();
+            u[3 * i + 2] = y * t.sin() + z * t.cos() - z + 0.01 * ((i as f64) * 1.3).cos();
+        }
+        sim.linearize(&u);
+        let (cm, ck, cs) = (1.0, 2e-4, 1e-4);
+        sim.prepare_multilevel(cm, ck, cs);
+        sim.corotate_levels();
+        let mut cache = sim.multilevel.take().unwrap();
+        let MultilevelPre::Mg(mg) = &mut cache.pre else { panic!("multigrid") };
+        let mask = sim.constraints.fixed.clone();
+        let fine = |p: &[f64], q: &mut [f64]| sim.apply_system(cm, ck, cs, p, q);
+        let mut pre = mg.with_fine(&body.hierarchy, &fine);
+        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+        for trial in 0..4 {
+            let mut x: Vec<f64> = (0..3 * n).map(|i| ((i * 7 + trial * 13) as f64 * 0.618).sin()).collect();
+            let mut y: Vec<f64> = (0..3 * n).map(|i| ((i * 3 + trial * 29) as f64 * 1.414).cos()).collect();
+            for i in 0..3 * n {
+                if mask[i] {
+                    x[i] = 0.0;
+                    y[i] = 0.0;
+                }
+            }
+            let (mut bx, mut by) = (vec![0.0; 3 * n], vec![0.0; 3 * n]);
+            pre.apply(&x, &mut bx);
+            pre.apply(&y, &mut by);
+            let (xby, ybx, xbx) = (dot(&x, &by), dot(&y, &bx), dot(&x, &bx));
+            let scale = dot(&x, &x).sqrt() * dot(&bx, &bx).sqrt();
+            assert!((xby - ybx).abs() <= 1e-9 * scale, "x'By = {xby:e}, y'Bx = {ybx:e}");
+            assert!(xbx > 0.0, "x'Bx = {xbx:e}");
+        }
+    }
+
+    /// The corner-block shortcut `β ((R s)(R s)ᵀ − s sᵀ)` of `rotated_diagonal_change`
+    /// equals `R K1_aa Rᵀ − K1_aa` summed over the cells (the unit cube's corner blocks have
+    /// the form `α I + β s sᵀ`).
+    #[test]
+    fn rotated_diagonal_change_equals_the_rotated_corner_blocks() {
+        let p = BodyParams { max_level: 3, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
+        let body = Arc::new(Body::new(FillSource::Box { lo: [0.0; 3], hi: [0.93, 0.61, 0.47] }, &p).unwrap());
+        let sim = Simulation::new(body.clone(), Material { poisson: 0.41, ..Default::default() }).unwrap();
+        let cells = body.cell_nodes();
+        let rot: Vec<[f64; 9]> = (0..cells.len())
+            .map(|c| corotational::to_rows(&nalgebra::Rotation3::from_euler_angles(0.3 * c as f64, 1.0 - 0.2 * c as f64, 0.05 * c as f64).into_inner()))
+            .collect();
+        let got = sim.rotated_diagonal_change(&rot);
+        let l = body.max_level();
+        let h = body.cell_size(l);
+        let fill = &body.octree.levels[l as usize].fill;
+        let (lambda, mu) = sim.material.lame();
+        let k1 = unit_stiffness(lambda, mu);
+        let mut want = vec![[0.0; 9]; body.node_count()];
+        for (c, nodes) in cells.iter().enumerate() {
+            for a in 0..8 {
+                let w = fill[c] * h;
+                let rb = corotational::rotated_block(&k1, &rot[c], a, a, w);
+                for q in 0..9 {
+                    want[nodes[a] as usize][q] += rb[q] - w * k1[(3 * a + q / 3, 3 * a + q % 3)];
+                }
+            }
+        }
+        let scale = want.iter().flatten().fold(0.0f64, |m, x| m.max(x.abs()));
+        for (g, w) in got.iter().flatten().zip(want.iter().flatten()) {
+            assert!((g - w).abs() <= 1e-12 * scale, "{g} vs {w}");
+        }
+    }
+
     #[test]
     fn rotated_matrix_free_equals_assembled_rotated_tangent() {
         let p = BodyParams { max_level: 3, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
@@ -857,6 +1015,90 @@ mod profile {
         1e3 * t0.elapsed().as_secs_f64() / reps as f64
     }
 
+    /// Step time and per-step error (against the step solved to 1e-11) of a tangent
+    /// preconditioner on the realtime liver scene, at fixed CG budgets. `LIVER_LEVEL`,
+    /// `MODES` (comma-separated), `COARSE_DOFS` (multigrid coarsest size), `BUDGETS`.
+    /// `cargo test --release -p octoflex-core --lib profile_tangent_preconditioners -- --ignored --nocapture`
+    #[test]
+    #[ignore]
+    fn profile_tangent_preconditioners() {
+        let level: u32 = std::env::var("LIVER_LEVEL").map(|s| s.parse().unwrap()).unwrap_or(5);
+        let Some(body) = liver_body(level) else { return };
+        let modes = std::env::var("MODES").unwrap_or("rotated_tangent,corotated".into());
+        // "3" a budget of 3 iterations, "t0.03" a relative residual tolerance of 0.03.
+        let budgets: Vec<String> = std::env::var("BUDGETS").unwrap_or("3,4".into()).split(',').map(String::from).collect();
+        let coarse: Option<usize> = std::env::var("COARSE_DOFS").ok().map(|s| s.parse().unwrap());
+        let steps = std::env::var("STEPS").map(|s| s.parse().unwrap()).unwrap_or(30);
+        rayon::scope(|_| {
+            let mut lin = bench_liver(body.clone(), Law::Linear);
+            if let Some(c) = coarse {
+                lin.multigrid.coarse_max_dofs = c;
+            }
+            drop(lin);
+            println!("liver Nmax {level}");
+            for mode in std::iter::once("linear").chain(modes.split(',')) {
+                for b in &budgets {
+                    let law = if mode == "linear" { Law::Linear } else { Law::Corotational };
+                    let mut sim = bench_liver(body.clone(), law);
+                    let mut reference = bench_liver(body.clone(), law);
+                    for s in [&mut sim, &mut reference] {
+                        if let Some(m) = TangentPreconditioner::parse(mode) {
+                            s.set_tangent_preconditioner(m);
+                        }
+                        if let Some(c) = coarse {
+                            s.multigrid.coarse_max_dofs = c;
+                        }
+                        if let Ok(d) = std::env::var("SMOOTHER_DEGREE") {
+                            s.multigrid.smoother_degree = d.parse().unwrap();
+                        }
+                    }
+                    match b.strip_prefix('t') {
+                        Some(t) => {
+                            sim.solver.tolerance = t.parse().unwrap();
+                            sim.solver.max_iterations = 500;
+                        }
+                        None => sim.solver.max_iterations = b.parse().unwrap(),
+                    }
+                    let mut its = 0;
+                    reference.solver.tolerance = 1e-11;
+                    reference.solver.max_iterations = 500;
+                    let mut worst: f64 = 0.0;
+                    let mut time = 0.0;
+                    let mut setup = 0.0;
+                    let mut prev: Option<Vec<f64>> = None;
+                    let extrapolate: f64 = std::env::var("EXTRAPOLATE").map(|s| s.parse().unwrap()).unwrap_or(0.0);
+                    for _ in 0..steps {
+                        let last = sim.last_dv.clone();
+                        if let Some(p) = &prev {
+                            let w: Vec<f64> = last.iter().zip(p).map(|(a, b)| a + extrapolate * (a - b)).collect();
+                            sim.set_warm_start(&w).unwrap();
+                        }
+                        prev = Some(last);
+                        reference.set_state(&sim.u, &sim.v, sim.time).unwrap();
+                        reference.set_warm_start(&sim.last_dv).unwrap();
+                        reference.step(0.01).unwrap();
+                        let v0 = sim.v.clone();
+                        let info = sim.step(0.01).unwrap();
+                        time += info.wall_time;
+                        setup += info.preconditioner_setup;
+                        its += info.iterations;
+                        let (mut num, mut den) = (0.0, 0.0);
+                        for i in 0..v0.len() {
+                            let (d, dr) = (sim.v[i] - v0[i], reference.v[i] - v0[i]);
+                            num += (d - dr) * (d - dr);
+                            den += dr * dr;
+                        }
+                        worst = worst.max((num / den.max(1e-300)).sqrt());
+                        if std::env::var("PRINT").is_ok() {
+                            print!("{:.2}/{} ", 100.0 * (num / den.max(1e-300)).sqrt(), info.iterations);
+                        }
+                    }
+                    println!("  {mode:>16} {b}: {:.2} its, {:.2} ms/step (set-up {:.0} ms excluded), max step error {:.3} %", its as f64 / steps as f64, 1e3 * (time - setup) / steps as f64, 1e3 * setup, 100.0 * worst);
+                }
+            }
+        });
+    }
+
     /// Cost of the parts of a corotational step against a linear one (run with
     /// `cargo test --release -p octoflex-core profile_corotational_step -- --ignored --nocapture`).
     #[test]
@@ -867,6 +1109,9 @@ mod profile {
         let reps = 30;
         let mut lin = bench_liver(body.clone(), Law::Linear);
         let mut cor = bench_liver(body.clone(), Law::Corotational);
+        if let Ok(m) = std::env::var("TANGENT") {
+            cor.set_tangent_preconditioner(TangentPreconditioner::parse(&m).unwrap());
+        }
         for _ in 0..10 {
             lin.step(0.01).unwrap();
             cor.step(0.01).unwrap();
@@ -889,7 +1134,10 @@ mod profile {
             let t_plain = time_ms(reps, || cor.matrix_free.apply_combined(ck, cm, &x, &mut y));
             let t_rot = time_ms(reps, || cor.matrix_free.apply_rotated(ck, cm, &rots, &x, &mut y));
             let mut t = vec![0.0; n];
-            let nrot = cor.lin.as_ref().unwrap().node_rotations.clone();
+            let mut nrot = cor.lin.as_ref().unwrap().node_rotations.clone();
+            if nrot.is_empty() {
+                nrot = cor.node_rotations(&rots);
+            }
             let t_conj = time_ms(reps, || rotate_nodes(&nrot, &x, &mut t, false));
             // Parts of `evaluate`, one thread: the polar rotations alone, the element alone.
             {

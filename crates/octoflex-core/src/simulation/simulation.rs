@@ -14,7 +14,9 @@ use crate::geometry::embedding::embed_point;
 use crate::geometry::octree::Body;
 use crate::solver::cg::{pcg, CgInfo, CgParams, Identity, Preconditioner};
 use crate::solver::direct::{DirectError, DirectSolver};
-use crate::solver::multigrid::{Bpx, LevelOperators, Multigrid, MultigridParams};
+use crate::fem::corotational;
+use crate::fem::hex8::unit_stiffness;
+use crate::solver::multigrid::{Bpx, CellBlocks, CorotatedLevels, LevelOperators, Multigrid, MultigridParams};
 use crate::assembly::BlockSparseMatrix;
 use std::sync::Arc;
 use std::time::Instant;
@@ -149,6 +151,9 @@ pub struct Simulation {
 pub(super) struct MultilevelCache {
     key: (u64, u64, u64, u64, Basis),
     pre: MultilevelPre,
+    /// `TangentPreconditioner::Corotated`: the condensed coarse cells, and the
+    /// linearisation the levels are rotated to (0: none yet, the linear hierarchy).
+    corotated: Option<(CorotatedLevels, u64)>,
 }
 
 enum MultilevelPre {
@@ -186,7 +191,7 @@ impl Simulation {
             lin: None,
             lin_version: 0,
             // The fastest at equal accuracy on the liver (see README "Large deformations").
-            tangent_preconditioner: TangentPreconditioner::RotatedTangent,
+            tangent_preconditioner: TangentPreconditioner::Corotated,
             newton: NewtonParams::default(),
             lag: None,
             body,
@@ -595,23 +600,59 @@ impl Simulation {
             }
         };
         let ops = LevelOperators::new_with(&self.body.hierarchy, a, &self.constraints.fixed, &self.multigrid, Some(&fine));
+        let mut corotated = None;
         let pre = match basis {
             Basis::Multigrid => {
-                // CG always applies the finest level matrix-free (`with_fine`).
                 let mut mg = Multigrid::new(ops, self.multigrid);
+                if self.corotates_levels() {
+                    let l = self.body.max_level();
+                    let h = self.body.cell_size(l);
+                    let fill = &self.body.octree.levels[l as usize].fill;
+                    let (lambda, mu) = self.material.lame();
+                    let k1 = unit_stiffness(lambda, mu);
+                    let blocks: CellBlocks = std::array::from_fn(|e| std::array::from_fn(|m| k1[(3 * (e / 8) + m / 3, 3 * (e % 8) + m % 3)]));
+                    let weights: Vec<f64> = fill.iter().map(|f| f * h).collect();
+                    corotated = Some((CorotatedLevels::new(&mg, &self.body.hierarchy, &self.body.octree, &blocks, &weights, fill, ck), 0));
+                    // One more smoothing step on the finest level, where the cells' own
+                    // rotations and large strains differ from their neighbours' (the coarse
+                    // levels see them only averaged): 3 CG iterations then reach 1 % on the
+                    // realtime liver, which 2 steps do not (see `Corotated`).
+                    mg.set_fine_smoother_degree(self.multigrid.smoother_degree + 1);
+                }
+                // CG always applies the finest level matrix-free (`with_fine`).
                 mg.drop_finest_matrix();
                 MultilevelPre::Mg(mg)
             }
             _ => MultilevelPre::Bpx(Bpx::new(&ops, true)),
         };
-        self.multilevel = Some(MultilevelCache { key, pre });
+        self.multilevel = Some(MultilevelCache { key, pre, corotated });
         t0.elapsed().as_secs_f64()
+    }
+
+    /// `Corotated`: rotates the multigrid's levels to the current linearisation (part of
+    /// the step's cost, not of the one-time set-up).
+    fn corotate_levels(&mut self) {
+        if !self.corotates_levels() {
+            return;
+        }
+        let Some(lin) = self.lin.as_ref() else { return };
+        let Some(mut cache) = self.multilevel.take() else { return };
+        if let (Some((levels, version)), MultilevelPre::Mg(mg)) = (cache.corotated.as_mut(), &mut cache.pre) {
+            if *version != lin.version {
+                let change = self.rotated_diagonal_change(&lin.rotations);
+                let polar = |m: &[f64; 9]| corotational::to_rows(&corotational::polar_rotation(&nalgebra::Matrix3::from_row_slice(m)));
+                levels.corotate(mg, &lin.rotations, &change, &polar);
+                *version = lin.version;
+            }
+        }
+        self.multilevel = Some(cache);
     }
 
     /// Runs projected PCG on `(c_m M + c_k K + c_s K_s) x = b` with the configured basis.
     /// Returns the CG info and the preconditioner set-up time.
     fn run_cg(&mut self, cm: f64, ck: f64, cs: f64, b: &[f64], x: &mut [f64], monitor: Option<&mut dyn FnMut(usize, &[f64])>) -> (CgInfo, f64) {
         let setup = self.prepare_multilevel(cm, ck, cs);
+        self.corotate_levels();
         let mut cache = self.multilevel.take();
         let params = CgParams { tolerance: self.solver.tolerance, max_iterations: self.solver.max_iterations };
         let this = &*self;

@@ -1,7 +1,8 @@
 //! Sparse direct Cholesky (faer) on the free DOFs: the reference solution.
 
 use faer::linalg::solvers::Solve;
-use faer::sparse::{SparseColMat, Triplet};
+use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
+use faer::sparse::{Argsort, Pair, SparseColMat, SymbolicSparseColMat};
 use faer::Side;
 use thiserror::Error;
 
@@ -25,6 +26,13 @@ fn sequential() {
 pub struct DirectSolver {
     free: Vec<usize>,
     llt: faer::sparse::linalg::solvers::Llt<usize, f64>,
+    /// What [`refactor`](Self::refactor) reuses: the symbolic factor, the matrix pattern,
+    /// the order of its values, and which input triplets it holds.
+    symbolic: SymbolicLlt<usize>,
+    pattern: SymbolicSparseColMat<usize>,
+    order: Argsort<usize>,
+    kept: Vec<u32>,
+    n_triplets: usize,
 }
 
 impl DirectSolver {
@@ -40,15 +48,40 @@ impl DirectSolver {
                 free.push(i);
             }
         }
-        let t: Vec<Triplet<usize, usize, f64>> = triplets
-            .iter()
-            .filter(|&&(r, c, _)| map[r] != usize::MAX && map[c] != usize::MAX && map[r] >= map[c])
-            .map(|&(r, c, v)| Triplet::new(map[r], map[c], v))
+        let kept: Vec<u32> = (0..triplets.len())
+            .filter(|&k| {
+                let (r, c, _) = triplets[k];
+                map[r] != usize::MAX && map[c] != usize::MAX && map[r] >= map[c]
+            })
+            .map(|k| k as u32)
             .collect();
+        let idx: Vec<Pair<usize, usize>> = kept.iter().map(|&k| Pair::new(map[triplets[k as usize].0], map[triplets[k as usize].1])).collect();
         let nf = free.len();
-        let a = SparseColMat::<usize, f64>::try_new_from_triplets(nf, nf, &t).map_err(|e| DirectError::Build(format!("{e:?}")))?;
-        let llt = a.sp_cholesky(Side::Lower).map_err(|e| DirectError::NotPositiveDefinite(format!("{e:?}")))?;
-        Ok(Self { free, llt })
+        let (pattern, order) = SymbolicSparseColMat::try_new_from_indices(nf, nf, &idx).map_err(|e| DirectError::Build(format!("{e:?}")))?;
+        let symbolic = SymbolicLlt::try_new(pattern.as_ref(), Side::Lower).map_err(|e| DirectError::Build(format!("{e:?}")))?;
+        let values: Vec<f64> = kept.iter().map(|&k| triplets[k as usize].2).collect();
+        let llt = Self::numeric(&symbolic, &pattern, &order, &values)?;
+        Ok(Self { free, llt, symbolic, pattern, order, kept, n_triplets: triplets.len() })
+    }
+
+    fn numeric(symbolic: &SymbolicLlt<usize>, pattern: &SymbolicSparseColMat<usize>, order: &Argsort<usize>, values: &[f64]) -> Result<Llt<usize, f64>, DirectError> {
+        let a = SparseColMat::<usize, f64>::new_from_argsort(pattern.clone(), order, values).map_err(|e| DirectError::Build(format!("{e:?}")))?;
+        Llt::try_new_with_symbolic(symbolic.clone(), a.as_ref(), Side::Lower).map_err(|e| DirectError::NotPositiveDefinite(format!("{e:?}")))
+    }
+
+    /// Factorises new values in the pattern of the construction: `triplets` must list the
+    /// same `(row, col)` in the same order (e.g. the same block-sparse matrix's triplets),
+    /// only the values differ. Skips the symbolic analysis (ordering, elimination tree),
+    /// most of the cost of [`new`](Self::new) on small systems. On failure the previous
+    /// factor is kept.
+    pub fn refactor(&mut self, triplets: &[(usize, usize, f64)]) -> Result<(), DirectError> {
+        if triplets.len() != self.n_triplets {
+            return Err(DirectError::Build(format!("refactor needs the {} triplets of the construction, got {}", self.n_triplets, triplets.len())));
+        }
+        sequential();
+        let values: Vec<f64> = self.kept.iter().map(|&k| triplets[k as usize].2).collect();
+        self.llt = Self::numeric(&self.symbolic, &self.pattern, &self.order, &values)?;
+        Ok(())
     }
 
     /// Solves for the free DOFs of `x` given `b` and the prescribed values already in `x`;
@@ -71,3 +104,4 @@ impl DirectSolver {
         }
     }
 }
+

@@ -16,6 +16,7 @@
 //!   every level — with diagonal scaling: `z = Σ_l Q_l D_l⁻¹ Q_lᵀ r`, `Q_l` the
 //!   prolongation from level `l` to the finest, `D_l` the diagonal of `A_l`. O(N).
 
+mod corotated;
 mod galerkin;
 mod smoother;
 
@@ -23,6 +24,7 @@ use crate::assembly::{BlockSparseF32, BlockSparseMatrix};
 use crate::hierarchy::Hierarchy;
 use crate::solver::cg::Preconditioner;
 use crate::solver::direct::DirectSolver;
+pub use corotated::{CellBlocks, CorotatedLevels};
 pub use galerkin::{galerkin_product, masked_block, masked_level_matrix};
 pub use smoother::Chebyshev;
 
@@ -200,12 +202,42 @@ pub fn restrict(hierarchy: &Hierarchy, l: usize, fine: &[f64], fine_fixed: &[boo
     }
 }
 
+/// Triplets of the coarsest level, with `shift` added to the diagonal.
+fn coarsest_triplets(ca: &BlockSparseMatrix, shift: f64) -> Vec<(usize, usize, f64)> {
+    let mut trip = ca.triplets(&[(1.0, &ca.vals)]);
+    if shift != 0.0 {
+        trip.extend((0..3 * ca.n).map(|i| (i, i, shift)));
+    }
+    trip
+}
+
+/// Cholesky factor of the coarsest level and the diagonal shift it needed: 0, or
+/// `1e-10 max diag` when the level is semi-definite (a free body) or a nearly empty
+/// vertex's pivot rounds to zero.
+fn coarsest_solver(ca: &BlockSparseMatrix) -> (DirectSolver, f64) {
+    let n = 3 * ca.n;
+    let trip = coarsest_triplets(ca, 0.0);
+    match DirectSolver::new(n, &trip, &vec![false; n]) {
+        Ok(s) => (s, 0.0),
+        Err(_) => {
+            let dmax = (0..n).filter_map(|i| trip.iter().find(|t| t.0 == i && t.1 == i).map(|t| t.2)).fold(0.0f64, f64::max);
+            let shift = 1e-10 * dmax.max(1e-300);
+            let s = DirectSolver::new(n, &coarsest_triplets(ca, shift), &vec![false; n]).expect("regularized coarsest operator is positive definite");
+            (s, shift)
+        }
+    }
+}
+
 /// V-cycle preconditioner.
 pub struct Multigrid {
     ops: LevelOperators,
     coarsest: usize,
     coarse: DirectSolver,
+    /// Diagonal shift of the coarsest factor (see `coarsest_solver`).
+    coarse_shift: f64,
     params: MultigridParams,
+    /// Chebyshev degree on the finest level (default `params.smoother_degree`).
+    fine_degree: usize,
     work: Vec<[Vec<f64>; 3]>,
     /// Scratch for the masked fine operator.
     masked: Vec<f64>,
@@ -222,18 +254,7 @@ impl Multigrid {
                 coarsest = l;
             }
         }
-        let ca = &ops.levels[coarsest].a;
-        let trip = ca.triplets(&[(1.0, &ca.vals)]);
-        let n = 3 * ca.n;
-        let coarse = DirectSolver::new(n, &trip, &vec![false; n]).unwrap_or_else(|_| {
-            // Semi-definite coarsest operator (e.g. a free body): regularize slightly.
-            let dmax = (0..n).filter_map(|i| trip.iter().find(|t| t.0 == i && t.1 == i).map(|t| t.2)).fold(0.0f64, f64::max);
-            let mut t2 = trip.clone();
-            for i in 0..n {
-                t2.push((i, i, 1e-10 * dmax.max(1e-300)));
-            }
-            DirectSolver::new(n, &t2, &vec![false; n]).expect("regularized coarsest operator is positive definite")
-        });
+        let (coarse, coarse_shift) = coarsest_solver(&ops.levels[coarsest].a);
         let work = ops.levels.iter().map(|l| [vec![0.0; 3 * l.a.n], vec![0.0; 3 * l.a.n], vec![0.0; 3 * l.a.n]]).collect();
         let masked = vec![0.0; 3 * ops.levels[nl - 1].a.n];
         let mut ops = ops;
@@ -243,7 +264,13 @@ impl Multigrid {
                 lv.a32 = Some(BlockSparseF32::from_f64(&lv.a));
             }
         }
-        Self { ops, coarsest, coarse, params, work, masked, finest_dropped: false }
+        Self { ops, coarsest, coarse, coarse_shift, fine_degree: params.smoother_degree, params, work, masked, finest_dropped: false }
+    }
+
+    /// Sets the Chebyshev degree of the finest level's pre- and post-smoother (the coarse
+    /// levels keep `MultigridParams::smoother_degree`).
+    pub fn set_fine_smoother_degree(&mut self, degree: usize) {
+        self.fine_degree = degree.max(1);
     }
 
     /// Frees the finest level's assembled values (about 2 KB per fine cell) for callers
@@ -286,8 +313,8 @@ impl Multigrid {
             self.coarse.solve(&mut apply, b, x, &fixed);
             return;
         }
-        let degree = self.params.smoother_degree;
         let top = l + 1 == self.ops.levels.len();
+        let degree = if top { self.fine_degree } else { self.params.smoother_degree };
         {
             let level = &self.ops.levels[l];
             let [b, x, r] = &mut self.work[l];

@@ -1,0 +1,494 @@
+//! Corotated coarse levels: the multigrid of a corotational tangent, refreshed at every
+//! linearisation without a Galerkin rebuild.
+//!
+//! The corotational tangent is `K_T = Σ_f R_f K_f R_fᵀ`, one rotation per fine cell. Its
+//! Galerkin coarse operators would need every triple product again at every step. With
+//! the nested trilinear prolongation a cell's vertices interpolate from the corners of its
+//! parent cell only, so the linear Galerkin stiffness of level `l` is a sum over the
+//! level's cells of *condensed* cell matrices
+//!
+//! ```text
+//! K_C = Σ_{c child of C} P_cᵀ Π_{l+1} K_c Π_{l+1} P_c
+//! ```
+//!
+//! (`K_c` the finer level's cell matrix, `P_c` its 24×24 interpolation from `C`'s corners,
+//! `Π` the masks of the hierarchy's fixed DOFs). `P_c` acts on every displacement
+//! component alike, so it commutes with `I₈ ⊗ R`: where the fine cells under `C` share one
+//! rotation `R_C`, the Galerkin product of their rotated matrices is exactly
+//! `R_C K_C R_Cᵀ`. Each coarse level is therefore refreshed as
+//!
+//! ```text
+//! A_l = B_l + c_k Σ_C Π_l R_C K_C R_Cᵀ Π_l,      B_l = A_l^lin − c_k Σ_C Π_l K_C Π_l,
+//! ```
+//!
+//! `B_l` holding what rotations leave alone (the Galerkin mass and spring parts, the
+//! decoupled fixed rows), `R_C` the polar factor of the fill-weighted sum of the fine
+//! rotations under `C`. Where the rotations vary inside a coarse cell, `A_l` approximates
+//! the Galerkin operator; it stays symmetric positive definite (positive semi-definite
+//! congruent cells plus `B_l`), so the V-cycle remains a valid CG preconditioner. The
+//! finest level's block-Jacobi diagonal is refreshed from the caller's rotated diagonal.
+//! The Chebyshev intervals stay the linear hierarchy's: a rotation conjugates each cell's
+//! matrix and leaves its spectrum unchanged.
+//!
+//! Cost per refresh: one polar decomposition per coarse cell, 36 rotated 3×3 blocks per
+//! coarse cell (about 2000 multiply-adds), one pass over each coarse matrix, and the
+//! numeric Cholesky factorisation of the coarsest level.
+
+use super::smoother::invert3;
+use super::{coarsest_solver, coarsest_triplets, masked_block, Multigrid};
+use crate::geometry::lattice::{pack, unpack};
+use crate::geometry::octree::Octree;
+use crate::hierarchy::Hierarchy;
+use rayon::prelude::*;
+
+/// A cell matrix as its 64 row-major 3×3 blocks, block `(a, b)` at `8a + b`.
+pub type CellBlocks = [[f64; 9]; 64];
+
+/// The 36 corner pairs `(a, b)`, `a ≤ b`, of a cell's upper block triangle.
+const UPPER: [(usize, usize); 36] = {
+    let mut out = [(0, 0); 36];
+    let (mut k, mut a) = (0, 0);
+    while a < 8 {
+        let mut b = a;
+        while b < 8 {
+            out[k] = (a, b);
+            k += 1;
+            b += 1;
+        }
+        a += 1;
+    }
+    out
+};
+
+/// One corotated coarse level.
+struct CoarseLevel {
+    /// Condensed unit stiffness of every cell, the blocks of [`UPPER`].
+    cells: Vec<[[f64; 9]; 36]>,
+    /// Block index in the level matrix of every corner pair `8a + b`.
+    blocks: Vec<[u32; 64]>,
+    /// Corner vertices of every cell.
+    corners: Vec<[u32; 8]>,
+    /// Cells by colour (parity of the lattice coordinates): cells of one colour share no
+    /// vertex, so their blocks can be added in parallel with the bits of a serial loop.
+    colours: Vec<Vec<u32>>,
+    /// Whether a corner of the cell has a fixed DOF (its blocks are masked).
+    has_fixed: Vec<bool>,
+    /// Parent cell in the next coarser level (unused on the coarsest).
+    parent: Vec<u32>,
+    /// `B_l` (see the module docs) in the precision the level is applied in.
+    base32: Vec<[f32; 9]>,
+    base64: Vec<[f64; 9]>,
+    /// Index of each vertex's diagonal block.
+    diag: Vec<u32>,
+}
+
+/// What a [`Multigrid`] built for the linear system needs to follow a corotational tangent.
+pub struct CorotatedLevels {
+    /// Coarse levels, index = lattice level (empty above the coarsest's range).
+    levels: Vec<Option<CoarseLevel>>,
+    /// Parent (finest − 1) of every fine cell, and its weight in the rotation averages.
+    fine_parent: Vec<u32>,
+    fine_weight: Vec<f64>,
+    /// Diagonal blocks of the linear finest level (masked).
+    fine_diag: Vec<[f64; 9]>,
+    /// `c_k` of the system the multigrid was built for.
+    ck: f64,
+}
+
+/// `R B Rᵀ` for row-major 3×3 `R`, `B`.
+#[inline(always)]
+fn rotate_block(r: &[f64; 9], b: &[f64; 9]) -> [f64; 9] {
+    let mut t = [0.0; 9];
+    for p in 0..3 {
+        for q in 0..3 {
+            t[3 * p + q] = b[3 * p] * r[3 * q] + b[3 * p + 1] * r[3 * q + 1] + b[3 * p + 2] * r[3 * q + 2];
+        }
+    }
+    let mut o = [0.0; 9];
+    for p in 0..3 {
+        for q in 0..3 {
+            o[3 * p + q] = r[3 * p] * t[q] + r[3 * p + 1] * t[3 + q] + r[3 * p + 2] * t[6 + q];
+        }
+    }
+    o
+}
+
+#[inline(always)]
+fn transpose(b: &[f64; 9]) -> [f64; 9] {
+    [b[0], b[3], b[6], b[1], b[4], b[7], b[2], b[5], b[8]]
+}
+
+/// Trilinear weights of a child cell's corners in its parent's: `p[a][b]`, child corner `a`,
+/// parent corner `b`, for the child at offset `o ∈ {0,1}³` in its parent.
+fn child_interpolation(o: [u32; 3]) -> [[f64; 8]; 8] {
+    let mut p = [[0.0; 8]; 8];
+    for (a, row) in p.iter_mut().enumerate() {
+        let x = [0, 1, 2].map(|d| (o[d] + ((a >> d) & 1) as u32) as f64 / 2.0);
+        for (b, w) in row.iter_mut().enumerate() {
+            *w = (0..3).map(|d| if (b >> d) & 1 == 1 { x[d] } else { 1.0 - x[d] }).product();
+        }
+    }
+    p
+}
+
+/// Zeroes the rows and columns of fixed DOFs of a full cell matrix on `corners`.
+fn mask_cell(k: &mut CellBlocks, corners: &[u32; 8], fixed: &[bool]) {
+    for a in 0..8 {
+        for b in 0..8 {
+            k[8 * a + b] = masked_block(k[8 * a + b], corners[a] as usize, corners[b] as usize, fixed);
+        }
+    }
+}
+
+/// `out += Pᵀ K P` on the upper blocks, `P = p ⊗ I₃`.
+fn condense_into(k: &CellBlocks, p: &[[f64; 8]; 8], out: &mut [[f64; 9]; 36]) {
+    // T = K P: T[a][b'] = Σ_b K[a][b] p[b][b'].
+    let mut t = [[0.0; 9]; 64];
+    for a in 0..8 {
+        for b in 0..8 {
+            let blk = &k[8 * a + b];
+            for bp in 0..8 {
+                let w = p[b][bp];
+                if w != 0.0 {
+                    let dst = &mut t[8 * a + bp];
+                    for m in 0..9 {
+                        dst[m] += w * blk[m];
+                    }
+                }
+            }
+        }
+    }
+    for (k_out, &(ap, bp)) in out.iter_mut().zip(&UPPER) {
+        for a in 0..8 {
+            let w = p[a][ap];
+            if w != 0.0 {
+                let src = &t[8 * a + bp];
+                for m in 0..9 {
+                    k_out[m] += w * src[m];
+                }
+            }
+        }
+    }
+}
+
+/// The full cell matrix from its upper blocks.
+fn full(upper: &[[f64; 9]; 36]) -> CellBlocks {
+    let mut k = [[0.0; 9]; 64];
+    for (blk, &(a, b)) in upper.iter().zip(&UPPER) {
+        k[8 * a + b] = *blk;
+        k[8 * b + a] = transpose(blk);
+    }
+    k
+}
+
+/// Adds `scale · Π R K Rᵀ Π` of every cell of `lv` into `vals` (block values in the
+/// level's pattern), colour by colour, cells of a colour in parallel.
+fn add_rotated<T: Copy + Send + Sync>(lv: &CoarseLevel, rot: &[[f64; 9]], scale: f64, fixed: &[bool], vals: &mut [[T; 9]], add: fn(&mut [T; 9], &[f64; 9])) {
+    struct Shared<T>(*mut [T; 9]);
+    unsafe impl<T> Sync for Shared<T> {}
+    let dst = Shared(vals.as_mut_ptr());
+    let dst = &dst;
+    for colour in &lv.colours {
+        colour.par_iter().with_min_len(16).for_each(|&c| {
+            let c = c as usize;
+            let (r, cell, blocks, corners) = (&rot[c], &lv.cells[c], &lv.blocks[c], &lv.corners[c]);
+            let masked = lv.has_fixed[c];
+            for (k, &(a, b)) in cell.iter().zip(&UPPER) {
+                let mut blk = rotate_block(r, k);
+                blk.iter_mut().for_each(|x| *x *= scale);
+                let mut blk_t = transpose(&blk);
+                if masked {
+                    let (i, j) = (corners[a] as usize, corners[b] as usize);
+                    blk = masked_block(blk, i, j, fixed);
+                    blk_t = masked_block(blk_t, j, i, fixed);
+                }
+                // SAFETY: the blocks of a cell's corner pairs belong to its vertices' rows,
+                // and no two cells of one colour share a vertex: no other thread touches them.
+                unsafe { add(&mut *dst.0.add(blocks[8 * a + b] as usize), &blk) };
+                if a != b {
+                    unsafe { add(&mut *dst.0.add(blocks[8 * b + a] as usize), &blk_t) };
+                }
+            }
+        });
+    }
+}
+
+impl CorotatedLevels {
+    /// Condensed cells of every coarse level of `mg` (built for the linear system with
+    /// stiffness coefficient `ck`, its finest matrix not yet dropped). The fine cells'
+    /// stiffness is `cell_weight[c] · k1` (unit blocks `k1`), their weight in the
+    /// rotation averages `fill[c]`.
+    pub fn new(mg: &Multigrid, hierarchy: &Hierarchy, octree: &Octree, k1: &CellBlocks, cell_weight: &[f64], fill: &[f64], ck: f64) -> Self {
+        assert!(!mg.finest_dropped, "CorotatedLevels::new needs the finest level matrix");
+        let nl = mg.ops.levels.len();
+        let top = nl - 1;
+        let fine_a = &mg.ops.levels[top].a;
+        let fine_diag = (0..fine_a.n).map(|i| fine_a.vals[fine_a.block_index(i, i).expect("diagonal") as usize]).collect();
+        let parent_of = |l: usize| -> (Vec<u32>, Vec<[u32; 3]>) {
+            // Parent index at level l − 1 and offset in it of every level-l cell.
+            octree.levels[l]
+                .keys
+                .iter()
+                .map(|&k| {
+                    let c = unpack(k);
+                    let p = octree.find(l as u32 - 1, pack(c[0] >> 1, c[1] >> 1, c[2] >> 1)).expect("parent cell is active") as u32;
+                    (p, [c[0] & 1, c[1] & 1, c[2] & 1])
+                })
+                .unzip()
+        };
+        let mut levels: Vec<Option<CoarseLevel>> = (0..nl).map(|_| None).collect();
+        let (fine_parent, _) = if top > 0 { parent_of(top) } else { (vec![0; cell_weight.len()], Vec::new()) };
+        for l in (mg.coarsest..top).rev() {
+            let child = l + 1;
+            let (parent, offset) = parent_of(child);
+            let n_cells = octree.levels[l].keys.len();
+            // Children of every level-l cell (CSR), in increasing child order.
+            let mut ptr = vec![0usize; n_cells + 1];
+            for &p in &parent {
+                ptr[p as usize + 1] += 1;
+            }
+            for c in 0..n_cells {
+                ptr[c + 1] += ptr[c];
+            }
+            let mut next = ptr.clone();
+            let mut kids = vec![0u32; parent.len()];
+            for (c, &p) in parent.iter().enumerate() {
+                kids[next[p as usize]] = c as u32;
+                next[p as usize] += 1;
+            }
+            let child_fixed = &mg.ops.levels[child].fixed;
+            let child_corners = &hierarchy.levels[child].cell_corners;
+            let child_cells = levels[child].as_ref().map(|lv| &lv.cells);
+            let cells: Vec<[[f64; 9]; 36]> = (0..n_cells)
+                .into_par_iter()
+                .map(|cc| {
+                    let mut out = [[0.0; 9]; 36];
+                    for &k in &kids[ptr[cc]..ptr[cc + 1]] {
+                        let k = k as usize;
+                        let mut kc = match child_cells {
+                            Some(cells) => full(&cells[k]),
+                            None => k1.map(|b| b.map(|x| x * cell_weight[k])),
+                        };
+                        mask_cell(&mut kc, &child_corners[k], child_fixed);
+                        condense_into(&kc, &child_interpolation(offset[k]), &mut out);
+                    }
+                    out
+                })
+                .collect();
+            let level = &mg.ops.levels[l];
+            let a = &level.a;
+            let corners = hierarchy.levels[l].cell_corners.clone();
+            let blocks: Vec<[u32; 64]> = corners
+                .iter()
+                .map(|c| std::array::from_fn(|e| a.block_index(c[e / 8] as usize, c[e % 8] as usize).expect("cell pair in the level pattern")))
+                .collect();
+            let mut colours = vec![Vec::new(); 8];
+            for (c, &k) in octree.levels[l].keys.iter().enumerate() {
+                let x = unpack(k);
+                colours[((x[0] & 1) | ((x[1] & 1) << 1) | ((x[2] & 1) << 2)) as usize].push(c as u32);
+            }
+            let has_fixed = corners.iter().map(|c| c.iter().any(|&v| (0..3).any(|d| level.fixed[3 * v as usize + d]))).collect();
+            let mut lv = CoarseLevel { cells, blocks, corners, colours, has_fixed, parent: Vec::new(), base32: Vec::new(), base64: Vec::new(), diag: Vec::new() };
+            // B_l = A_l^lin − c_k Σ_C Π K_C Π, in f64, then in the level's precision.
+            let mut base = a.vals.clone();
+            let identity: Vec<[f64; 9]> = vec![[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]; n_cells];
+            add_rotated(&lv, &identity, -ck, &level.fixed, &mut base, |d, s| d.iter_mut().zip(s).for_each(|(x, y)| *x += y));
+            lv.diag = (0..a.n).map(|i| a.block_index(i, i).expect("diagonal") as u32).collect();
+            if l > mg.coarsest && level.a32.is_some() {
+                lv.base32 = base.iter().map(|b| b.map(|x| x as f32)).collect();
+            } else {
+                lv.base64 = base;
+            }
+            levels[l] = Some(lv);
+        }
+        for l in mg.coarsest + 1..top {
+            let (parent, _) = parent_of(l);
+            levels[l].as_mut().expect("built").parent = parent;
+        }
+        Self { levels, fine_parent, fine_weight: fill.to_vec(), fine_diag, ck }
+    }
+
+    /// Refreshes `mg`'s coarse operators and smoother diagonals for the fine cell rotations
+    /// `fine_rot` (row-major). `fine_diag_delta[i]` is `Σ_c w_c (R_c K1_aa R_cᵀ − K1_aa)`
+    /// over the cells at node `i` (unscaled, unmasked); `polar` returns the rotation of a
+    /// 3×3 (row-major) matrix.
+    pub fn corotate(&self, mg: &mut Multigrid, fine_rot: &[[f64; 9]], fine_diag_delta: &[[f64; 9]], polar: &(dyn Fn(&[f64; 9]) -> [f64; 9] + Sync)) {
+        let nl = mg.ops.levels.len();
+        let top = nl - 1;
+        if top == mg.coarsest {
+            // One level, solved directly (tiny bodies): nothing to rotate.
+            return;
+        }
+        let ck = self.ck;
+        // Rotation sums, fine to coarse (serial: fixed order, the bits do not depend on
+        // the thread count).
+        let mut sums: Vec<Vec<[f64; 9]>> = (0..nl).map(|l| vec![[0.0; 9]; self.levels[l].as_ref().map_or(0, |lv| lv.cells.len())]).collect();
+        {
+            for (c, r) in fine_rot.iter().enumerate() {
+                let s = &mut sums[top - 1][self.fine_parent[c] as usize];
+                let w = self.fine_weight[c];
+                for m in 0..9 {
+                    s[m] += w * r[m];
+                }
+            }
+            for l in (mg.coarsest + 1..top).rev() {
+                let (lo, hi) = sums.split_at_mut(l);
+                for (c, s) in hi[0].iter().enumerate() {
+                    let d = &mut lo[l - 1][self.levels[l].as_ref().expect("built").parent[c] as usize];
+                    for m in 0..9 {
+                        d[m] += s[m];
+                    }
+                }
+            }
+        }
+        let coarsest = mg.coarsest;
+        let rot: Vec<Vec<[f64; 9]>> = (0..nl).map(|l| if l >= coarsest && l < top { sums[l].par_iter().with_min_len(64).map(|s| polar(s)).collect() } else { Vec::new() }).collect();
+        // The coarsest level's assembly and (serial) factorisation on one thread, the other
+        // levels meanwhile on the rest of the pool.
+        let Multigrid { ops, coarse, coarse_shift, .. } = mg;
+        let (low, high) = ops.levels.split_at_mut(coarsest + 1);
+        let coarsest_level = &mut low[coarsest];
+        let (mid, fine) = high.split_at_mut(high.len() - 1);
+        let refresh_coarsest = || {
+            let lv = self.levels[coarsest].as_ref().expect("built");
+            let a = &mut coarsest_level.a;
+            a.vals.iter_mut().zip(&lv.base64).for_each(|(d, s)| *d = *s);
+            add_rotated(lv, &rot[coarsest], ck, &coarsest_level.fixed, &mut a.vals, |d, s| d.iter_mut().zip(s).for_each(|(x, y)| *x += y));
+            if coarse.refactor(&coarsest_triplets(a, *coarse_shift)).is_err() {
+                (*coarse, *coarse_shift) = coarsest_solver(a);
+            }
+        };
+        let refresh_others = || {
+            for (k, level) in mid.iter_mut().enumerate() {
+                let l = coarsest + 1 + k;
+                let lv = self.levels[l].as_ref().expect("built");
+                let n = level.a.n;
+                let inv: Vec<[f64; 9]> = if let Some(a32) = level.a32.as_mut().filter(|_| !lv.base32.is_empty()) {
+                    a32.vals.par_iter_mut().zip(&lv.base32).with_min_len(4096).for_each(|(d, s)| *d = *s);
+                    add_rotated(lv, &rot[l], ck, &level.fixed, &mut a32.vals, |d, s| d.iter_mut().zip(s).for_each(|(x, y)| *x += *y as f32));
+                    let vals = &a32.vals;
+                    (0..n).into_par_iter().with_min_len(256).map(|i| invert3(&vals[lv.diag[i] as usize].map(|x| x as f64))).collect()
+                } else {
+                    level.a.vals.par_iter_mut().zip(&lv.base64).with_min_len(4096).for_each(|(d, s)| *d = *s);
+                    add_rotated(lv, &rot[l], ck, &level.fixed, &mut level.a.vals, |d, s| d.iter_mut().zip(s).for_each(|(x, y)| *x += y));
+                    let vals = &level.a.vals;
+                    (0..n).into_par_iter().with_min_len(256).map(|i| invert3(&vals[lv.diag[i] as usize])).collect()
+                };
+                level.smoother.inv_diag = inv;
+            }
+            let fine = &mut fine[0];
+            let fixed = &fine.fixed;
+            let lin = &self.fine_diag;
+            fine.smoother.inv_diag = (0..lin.len())
+                .into_par_iter()
+                .with_min_len(256)
+                .map(|i| {
+                    let d = masked_block(fine_diag_delta[i], i, i, fixed);
+                    let mut b = lin[i];
+                    for m in 0..9 {
+                        b[m] += ck * d[m];
+                    }
+                    invert3(&b)
+                })
+                .collect();
+        };
+        rayon::join(refresh_coarsest, refresh_others);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fem::corotational::{polar_rotation, to_rows};
+    use crate::fem::hex8::unit_stiffness;
+    use crate::geometry::octree::{Body, BodyParams, FillSource, RootCube};
+    use crate::solver::multigrid::{LevelOperators, MultigridParams};
+    use crate::{Material, Simulation};
+    use std::sync::Arc;
+
+    /// A half-filled box fixed at one end (and one axis of scattered nodes), its linear
+    /// multigrid and corotated levels.
+    fn setup(coarse_max_dofs: usize) -> (Arc<Body>, Multigrid, CorotatedLevels, Vec<Vec<[f64; 9]>>, Vec<Vec<[f32; 9]>>, Vec<[f64; 9]>) {
+        let p = BodyParams { max_level: 4, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
+        let body = Arc::new(Body::new(FillSource::Box { lo: [0.0, 0.03, 0.0], hi: [0.97, 0.6, 0.47] }, &p).unwrap());
+        let material = Material::default();
+        let mut sim = Simulation::new(body.clone(), material).unwrap();
+        let fixed = sim.nodes_in_box([-1.0; 3], [0.1, 1.0, 1.0]);
+        sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
+        let odd: Vec<usize> = (0..body.node_count()).filter(|i| i % 37 == 5).collect();
+        sim.fix_nodes(&odd, [false, true, false], [0.0; 3]).unwrap();
+        let (cm, ck) = (1.0, 2e-4);
+        let a = sim.system_matrix(cm, ck, 0.0);
+        let params = MultigridParams { coarse_max_dofs, ..Default::default() };
+        let ops = LevelOperators::new(&body.hierarchy, a, &sim.constraints().fixed, &params);
+        let mg = Multigrid::new(ops, params);
+        let l = body.max_level();
+        let h = body.cell_size(l);
+        let fill = &body.octree.levels[l as usize].fill;
+        let (lambda, mu) = material.lame();
+        let k1 = unit_stiffness(lambda, mu);
+        let blocks: CellBlocks = std::array::from_fn(|e| std::array::from_fn(|m| k1[(3 * (e / 8) + m / 3, 3 * (e % 8) + m % 3)]));
+        let weights: Vec<f64> = fill.iter().map(|f| f * h).collect();
+        let co = CorotatedLevels::new(&mg, &body.hierarchy, &body.octree, &blocks, &weights, fill, ck);
+        let a64 = mg.ops.levels.iter().map(|lv| lv.a.vals.clone()).collect();
+        let a32 = mg.ops.levels.iter().map(|lv| lv.a32.as_ref().map_or(Vec::new(), |a| a.vals.clone())).collect();
+        let inv = mg.ops.levels.last().unwrap().smoother.inv_diag.clone();
+        (body, mg, co, a64, a32, inv)
+    }
+
+    fn polar(m: &[f64; 9]) -> [f64; 9] {
+        to_rows(&polar_rotation(&nalgebra::Matrix3::from_row_slice(m)))
+    }
+
+    /// With every rotation the identity, the corotated levels are the linear Galerkin
+    /// levels: the condensed cells reproduce the Galerkin products (masks included).
+    #[test]
+    fn identity_rotations_give_the_linear_galerkin_levels() {
+        for coarse in [30, 1000] {
+            let (body, mut mg, co, a64, a32, inv) = setup(coarse);
+            assert!(coarse > 100 || mg.coarsest < mg.ops.levels.len() - 2, "the test needs intermediate levels");
+            let id = vec![[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]; body.octree.fine_cells()];
+            co.corotate(&mut mg, &id, &vec![[0.0; 9]; body.node_count()], &polar);
+            for l in mg.coarsest..mg.ops.levels.len() - 1 {
+                let lv = &mg.ops.levels[l];
+                let scale = a64[l].iter().flatten().fold(0.0f64, |m, x| m.max(x.abs()));
+                let err = match &lv.a32 {
+                    Some(a) => a.vals.iter().flatten().zip(a32[l].iter().flatten()).map(|(x, y)| (x - y).abs() as f64).fold(0.0, f64::max),
+                    None => lv.a.vals.iter().flatten().zip(a64[l].iter().flatten()).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max),
+                };
+                let tol = if lv.a32.is_some() { 1e-6 } else { 1e-12 };
+                assert!(err <= tol * scale, "coarse {coarse}, level {l}: {err:e} vs {scale:e}");
+            }
+            let fine = &mg.ops.levels.last().unwrap().smoother.inv_diag;
+            let err = fine.iter().flatten().zip(inv.iter().flatten()).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+            assert!(err <= 1e-12 * inv.iter().flatten().fold(0.0f64, |m, x| m.max(x.abs())));
+        }
+    }
+
+    #[test]
+    fn child_interpolation_is_a_partition_of_unity_and_injects_shared_corners() {
+        for o in 0..8u32 {
+            let off = [o & 1, (o >> 1) & 1, (o >> 2) & 1];
+            let p = child_interpolation(off);
+            for a in 0..8 {
+                assert!((p[a].iter().sum::<f64>() - 1.0).abs() < 1e-15);
+            }
+            // The child's corner at its parent's corner `o` copies that corner.
+            assert_eq!(p[o as usize][o as usize], 1.0);
+        }
+    }
+
+    #[test]
+    fn rotate_block_is_r_b_rt() {
+        let r = crate::fem::corotational::to_rows(&nalgebra::Rotation3::from_euler_angles(0.3, -1.1, 2.0).into_inner());
+        let b = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.5];
+        let (rm, bm) = (nalgebra::Matrix3::from_row_slice(&r), nalgebra::Matrix3::from_row_slice(&b));
+        let want = rm * bm * rm.transpose();
+        let got = rotate_block(&r, &b);
+        for p in 0..3 {
+            for q in 0..3 {
+                assert!((got[3 * p + q] - want[(p, q)]).abs() < 1e-13);
+            }
+        }
+    }
+}
