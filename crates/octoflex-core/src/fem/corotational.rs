@@ -133,6 +133,135 @@ pub fn polar_rotation_newton(f: &[f64; 9]) -> Option<[f64; 9]> {
     (o < 1e-24).then_some(x)
 }
 
+/// [`polar_rotation_newton`] on `L` matrices at once: lane by lane the same operations in
+/// the same order, so the same bits, but the lanes' iterations are independent and
+/// overlap (one matrix alone waits on its square roots and divisions), and the lane loops
+/// vectorise. A lane stops where the scalar iteration would.
+pub fn polar_rotation_newton_lanes<const L: usize>(f: &[[f64; 9]; L]) -> [Option<[f64; 9]>; L] {
+    // Structure of arrays: x[q][l] is entry q of lane l.
+    let mut x = [[0.0f64; L]; 9];
+    for q in 0..9 {
+        for l in 0..L {
+            x[q][l] = f[l][q];
+        }
+    }
+    let mut active = [true; L];
+    let mut finished = [false; L];
+    {
+        let (_, det) = cofactor_lanes(&x);
+        let n2 = norm2_lanes(&x);
+        for l in 0..L {
+            if !(det[l] > 1e-2 * n2[l] * n2[l].sqrt() / (3.0 * 3.0f64.sqrt())) {
+                active[l] = false;
+            }
+        }
+    }
+    let mut failed = active.map(|a| !a);
+    for _ in 0..40 {
+        if !active.iter().any(|&a| a) {
+            break;
+        }
+        let (c, d) = cofactor_lanes(&x);
+        let (nx2, nc2) = (norm2_lanes(&x), norm2_lanes(&c));
+        let mut a = [0.0; L];
+        let mut b = [0.0; L];
+        for l in 0..L {
+            let g = if finished[l] { 1.0 } else { ((nc2[l].sqrt() / d[l]) / nx2[l].sqrt()).sqrt() };
+            a[l] = 0.5 * g;
+            b[l] = 0.5 / (g * d[l]);
+        }
+        let mut next = [[0.0; L]; 9];
+        let mut diff = [0.0; L];
+        for q in 0..9 {
+            for l in 0..L {
+                next[q][l] = a[l] * x[q][l] + b[l] * c[q][l];
+                diff[l] += (next[q][l] - x[q][l]) * (next[q][l] - x[q][l]);
+            }
+        }
+        for l in 0..L {
+            if !active[l] {
+                continue;
+            }
+            if !(d[l] > 0.0) {
+                active[l] = false;
+                failed[l] = true;
+                continue;
+            }
+            for q in 0..9 {
+                x[q][l] = next[q][l];
+            }
+            if finished[l] {
+                active[l] = false;
+            } else if diff[l] < 1e-16 * 3.0 {
+                finished[l] = true;
+            }
+        }
+    }
+    std::array::from_fn(|l| {
+        if failed[l] || !finished[l] {
+            return None;
+        }
+        let r: [f64; 9] = std::array::from_fn(|q| x[q][l]);
+        let mut o = 0.0;
+        for i in 0..3 {
+            for j in 0..3 {
+                let s = r[i] * r[j] + r[3 + i] * r[3 + j] + r[6 + i] * r[6 + j] - if i == j { 1.0 } else { 0.0 };
+                o += s * s;
+            }
+        }
+        (o < 1e-24).then_some(r)
+    })
+}
+
+#[inline(always)]
+fn cofactor_lanes<const L: usize>(x: &[[f64; L]; 9]) -> ([[f64; L]; 9], [f64; L]) {
+    let mut c = [[0.0; L]; 9];
+    let mut det = [0.0; L];
+    for l in 0..L {
+        c[0][l] = x[4][l] * x[8][l] - x[5][l] * x[7][l];
+        c[1][l] = x[5][l] * x[6][l] - x[3][l] * x[8][l];
+        c[2][l] = x[3][l] * x[7][l] - x[4][l] * x[6][l];
+        c[3][l] = x[2][l] * x[7][l] - x[1][l] * x[8][l];
+        c[4][l] = x[0][l] * x[8][l] - x[2][l] * x[6][l];
+        c[5][l] = x[1][l] * x[6][l] - x[0][l] * x[7][l];
+        c[6][l] = x[1][l] * x[5][l] - x[2][l] * x[4][l];
+        c[7][l] = x[2][l] * x[3][l] - x[0][l] * x[5][l];
+        c[8][l] = x[0][l] * x[4][l] - x[1][l] * x[3][l];
+        det[l] = x[0][l] * c[0][l] + x[1][l] * c[1][l] + x[2][l] * c[2][l];
+    }
+    (c, det)
+}
+
+#[inline(always)]
+fn norm2_lanes<const L: usize>(x: &[[f64; L]; 9]) -> [f64; L] {
+    let mut n = [0.0; L];
+    for q in 0..9 {
+        for l in 0..L {
+            n[l] += x[q][l] * x[q][l];
+        }
+    }
+    n
+}
+
+/// [`cell_rotation`] of `L` cells at once (the same bits, see
+/// [`polar_rotation_newton_lanes`]).
+pub fn cell_rotations<const L: usize>(u: &[[f64; 24]; L], h: f64) -> [([f64; 9], bool); L] {
+    let f: [[f64; 9]; L] = std::array::from_fn(|l| centre_gradient_rows(&u[l], h));
+    let fast = polar_rotation_newton_lanes(&f);
+    std::array::from_fn(|l| {
+        let (_, det) = cofactor(&f[l]);
+        let r = if !f[l].iter().all(|v| v.is_finite()) {
+            [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+        } else {
+            match fast[l] {
+                Some(r) => r,
+                None => to_rows(&polar_rotation_svd(&Matrix3::from_row_slice(&f[l]))),
+            }
+        };
+        (r, !(det > 0.0))
+    })
+}
+
 /// The former Newton path (kept for the comparison test).
 #[cfg(test)]
 fn polar_rotation_reference(f: &Matrix3<f64>) -> Matrix3<f64> {
@@ -431,6 +560,54 @@ mod tests {
     use super::*;
     use crate::fem::hex8::unit_stiffness;
     use nalgebra::{Rotation3, Unit, Vector3};
+
+    /// The lane-batched rotations are the scalar ones bit for bit, on mild, large,
+    /// nearly inverted, inverted and non-finite cells mixed in one batch.
+    #[test]
+    fn cell_rotations_in_lanes_equal_the_scalar_ones_bitwise() {
+        let h = 0.01;
+        let mut s = 0x9e3779b97f4a7c15u64;
+        let mut rnd = || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let mut cells: Vec<[f64; 24]> = Vec::new();
+        for k in 0..400 {
+            let q = Rotation3::from_euler_angles(6.0 * rnd(), 6.0 * rnd(), 6.0 * rnd()).into_inner();
+            let amp = [0.02, 0.3, 0.9, 2.0][k % 4];
+            let mut u = [0.0; 24];
+            for a in 0..8 {
+                let x = Vector3::new(h * ((a & 1) as f64), h * (((a >> 1) & 1) as f64), h * (((a >> 2) & 1) as f64));
+                let y = q * x;
+                for d in 0..3 {
+                    u[3 * a + d] = y[d] - x[d] + amp * h * rnd();
+                }
+            }
+            cells.push(u);
+        }
+        // Flattened (inverted) and non-finite cells.
+        let mut flat = [0.0; 24];
+        for a in 0..8 {
+            flat[3 * a + 2] = -h * (((a >> 2) & 1) as f64) * 1.5;
+        }
+        cells.push(flat);
+        let mut bad = cells[3];
+        bad[7] = f64::NAN;
+        cells.push(bad);
+        cells.push(cells[1]);
+        cells.push(cells[2]);
+        for chunk in cells.chunks_exact(4) {
+            let group: [[f64; 24]; 4] = std::array::from_fn(|l| chunk[l]);
+            let lanes = cell_rotations(&group, h);
+            for l in 0..4 {
+                let (r, inv) = cell_rotation(&group[l], h);
+                assert_eq!(lanes[l].1, inv);
+                assert!(r.iter().zip(&lanes[l].0).all(|(a, b)| a.to_bits() == b.to_bits()), "{r:?} vs {:?}", lanes[l].0);
+            }
+        }
+    }
 
     #[test]
     fn polar_of_a_rotation_is_itself_and_inversion_gives_a_rotation() {

@@ -172,6 +172,9 @@ struct CellEval {
 /// Relative residual below which Newton uses the exact Neo-Hookean Hessian.
 const EXACT_TANGENT_BELOW: f64 = 1e-2;
 
+/// Cells whose rotations are computed together (see `corotational::cell_rotations`).
+const ROTATION_LANES: usize = 4;
+
 /// Cells evaluated in parallel per chunk, then scattered serially (bounded memory).
 const CHUNK: usize = 2048;
 
@@ -207,13 +210,20 @@ pub(super) fn evaluate_with(body: &Body, material: &Material, ops: &Operators, l
         // All cells at once, then the force gathered per node in parallel over the node →
         // cell incidence (cells in increasing order: the bits of the serial scatter below).
         let w_of = |c: usize| fill[c] * h;
-        let evals: Vec<([f64; 9], [f64; 24], f64, bool)> = (0..cells.len())
+        // Rotations ROTATION_LANES cells at a time (the bits of one at a time, faster).
+        let n_cells = cells.len();
+        let k1 = &k1;
+        let evals: Vec<([f64; 9], [f64; 24], f64, bool)> = (0..n_cells.div_ceil(ROTATION_LANES))
             .into_par_iter()
-            .map(|c| {
-                let uc = cell_values(&cells[c], u);
-                let (rotation, inverted) = corotational::cell_rotation(&uc, h);
-                let (rotation, force, energy) = corotational::element_with_rotation(&k1, &uc, h, w_of(c), &rotation);
-                (rotation, force, energy, inverted)
+            .flat_map_iter(|g| {
+                let (lo, hi) = (g * ROTATION_LANES, ((g + 1) * ROTATION_LANES).min(n_cells));
+                let uc: [[f64; 24]; ROTATION_LANES] = std::array::from_fn(|l| cell_values(&cells[(lo + l).min(hi - 1)], u));
+                let rots = corotational::cell_rotations(&uc, h);
+                (lo..hi).map(move |c| {
+                    let (rotation, inverted) = rots[c - lo];
+                    let (rotation, force, energy) = corotational::element_with_rotation(k1, &uc[c - lo], h, w_of(c), &rotation);
+                    (rotation, force, energy, inverted)
+                })
             })
             .collect();
         let (nc, ptr) = (&ops.node_cells, &ops.node_cells_ptr);
@@ -1160,7 +1170,15 @@ mod profile {
                         std::hint::black_box(corotational::element_with_rotation(&k1, &cell_values(nodes, &u), h, fill[c] * h, &rots[c]));
                     }
                 });
-                println!("  one thread: cell_rotation (best of 40) {:.0} ns/cell, element_with_rotation {:.0} ns/cell", 1e6 * t_polar / cells as f64, 1e6 * t_elem / cells as f64);
+                let t_lanes = (0..40).map(|_| {
+                    let t0 = Instant::now();
+                    for g in uc.chunks_exact(ROTATION_LANES) {
+                        let group: [[f64; 24]; ROTATION_LANES] = std::array::from_fn(|l| g[l]);
+                        std::hint::black_box(corotational::cell_rotations(std::hint::black_box(&group), h));
+                    }
+                    t0.elapsed().as_secs_f64() * 1e3
+                }).fold(f64::INFINITY, f64::min);
+                println!("  one thread: cell_rotation (best of 40) {:.0} ns/cell, in lanes of {ROTATION_LANES} {:.0} ns/cell; element_with_rotation {:.0} ns/cell", 1e6 * t_polar / cells as f64, 1e6 * t_lanes / cells as f64, 1e6 * t_elem / cells as f64);
             }
             // The per-cell node rotations of the rotated operator alone (both directions).
             let cell_nodes = body.cell_nodes();
