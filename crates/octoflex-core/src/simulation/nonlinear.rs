@@ -1025,9 +1025,15 @@ mod profile {
         1e3 * t0.elapsed().as_secs_f64() / reps as f64
     }
 
-    /// Step time and per-step error (against the step solved to 1e-11) of a tangent
-    /// preconditioner on the realtime liver scene, at fixed CG budgets. `LIVER_LEVEL`,
-    /// `MODES` (comma-separated), `COARSE_DOFS` (multigrid coarsest size), `BUDGETS`.
+    /// Step time and per-step error (against the step solved to 1e-11 from the same state)
+    /// of the linear law and of tangent preconditioners on the realtime liver scene.
+    /// Environment: `LIVER_LEVEL` (5), `MODES` (comma-separated tangent preconditioners),
+    /// `BUDGETS` (comma-separated: `3` a budget of 3 CG iterations, `t0.03` a relative
+    /// residual tolerance), `STEPS` (30), `PRINT=1` (every step's error and iterations),
+    /// `COARSE_DOFS` (coarsest multigrid size), `SMOOTHER_DEGREE` (every level),
+    /// `EXTRAPOLATE=c` (warm start `dv + c (dv − dv_prev)`: measured to help linear, not
+    /// corotational). Timings here are disturbed by the reference solves between steps;
+    /// `octoflex bench realtime` times clean runs.
     /// `cargo test --release -p octoflex-core --lib profile_tangent_preconditioners -- --ignored --nocapture`
     #[test]
     #[ignore]
