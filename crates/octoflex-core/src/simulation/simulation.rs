@@ -512,11 +512,13 @@ impl Simulation {
     /// Bytes held by the cached multilevel preconditioner (0 when none is built), without
     /// the coarsest level's Cholesky factor.
     pub fn preconditioner_bytes(&self) -> usize {
-        match self.multilevel.as_ref().map(|c| &c.pre) {
-            Some(MultilevelPre::Mg(m)) => m.bytes(),
-            Some(MultilevelPre::Bpx(b)) => b.bytes(),
-            None => 0,
-        }
+        let corotated = self.multilevel.as_ref().and_then(|c| c.corotated.as_ref()).map_or(0, |(c, _)| c.bytes());
+        corotated
+            + match self.multilevel.as_ref().map(|c| &c.pre) {
+                Some(MultilevelPre::Mg(m)) => m.bytes(),
+                Some(MultilevelPre::Bpx(b)) => b.bytes(),
+                None => 0,
+            }
     }
 
     /// Drops the cached multilevel preconditioner (rebuilt at the next solve).

@@ -308,6 +308,14 @@ impl CorotatedLevels {
         Self { levels, fine_parent, fine_weight: fill.to_vec(), fine_diag, ck }
     }
 
+    /// Bytes held (condensed cells, block maps, base values, masks).
+    pub fn bytes(&self) -> usize {
+        let level = |lv: &CoarseLevel| {
+            lv.cells.len() * (36 * 72 + 64 * 4 + 32 + 4 + 1) + lv.base32.len() * 36 + lv.base64.len() * 72 + lv.diag.len() * 4 + lv.parent.len() * 4
+        };
+        self.levels.iter().flatten().map(level).sum::<usize>() + self.fine_parent.len() * 4 + self.fine_weight.len() * 8 + self.fine_diag.len() * 72
+    }
+
     /// Refreshes `mg`'s coarse operators and smoother diagonals for the fine cell rotations
     /// `fine_rot` (row-major). `fine_diag_delta[i]` is `Σ_c w_c (R_c K1_aa R_cᵀ − K1_aa)`
     /// over the cells at node `i` (unscaled, unmasked); `polar` returns the rotation of a
