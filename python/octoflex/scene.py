@@ -34,7 +34,7 @@ Example::
 
     [solver]
     basis = "hierarchical"      # nodal | jacobi | hierarchical | bpx | multigrid (fastest)
-    # tangent_preconditioner = "rotated" # bpx/multigrid, nonlinear law: corotated | rotated_tangent | rotated | lagged | reuse | rebuild | hybrid
+    # tangent_preconditioner = "corotated" # bpx/multigrid, nonlinear law: corotated | rotated_tangent | rotated | lagged | reuse | rebuild | hybrid
     tolerance = 1e-8            # relative residual; 0 = always use max_iterations
     max_iterations = 1000
     smoother_degree = 2         # multigrid: Chebyshev degree of the pre/post smoother

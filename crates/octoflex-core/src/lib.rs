@@ -25,6 +25,8 @@ mod hierarchy;
 pub mod limits;
 mod simulation;
 mod solver;
+#[cfg(test)]
+mod test_scenes;
 
 pub use assembly::{BlockSparseMatrix, Operators};
 pub use assembly::{MatrixFreeKernel, MatrixFreeOperator, MatrixFreeParams};

@@ -122,7 +122,12 @@ pub fn polar_rotation_newton(f: &[f64; 9]) -> Option<[f64; 9]> {
     if !finished {
         return None;
     }
-    // Orthogonality check: ‖XᵀX − I‖² < 1e-24.
+    orthogonal_to_round_off(&x).then_some(x)
+}
+
+/// `‖XᵀX − I‖² < 1e-24` (row-major `X`).
+#[inline]
+fn orthogonal_to_round_off(x: &[f64; 9]) -> bool {
     let mut o = 0.0;
     for i in 0..3 {
         for j in 0..3 {
@@ -130,7 +135,7 @@ pub fn polar_rotation_newton(f: &[f64; 9]) -> Option<[f64; 9]> {
             o += s * s;
         }
     }
-    (o < 1e-24).then_some(x)
+    o < 1e-24
 }
 
 /// [`polar_rotation_newton`] on `L` matrices at once: lane by lane the same operations in
@@ -202,14 +207,7 @@ pub fn polar_rotation_newton_lanes<const L: usize>(f: &[[f64; 9]; L]) -> [Option
             return None;
         }
         let r: [f64; 9] = std::array::from_fn(|q| x[q][l]);
-        let mut o = 0.0;
-        for i in 0..3 {
-            for j in 0..3 {
-                let s = r[i] * r[j] + r[3 + i] * r[3 + j] + r[6 + i] * r[6 + j] - if i == j { 1.0 } else { 0.0 };
-                o += s * s;
-            }
-        }
-        (o < 1e-24).then_some(r)
+        orthogonal_to_round_off(&r).then_some(r)
     })
 }
 

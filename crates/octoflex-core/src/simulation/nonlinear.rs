@@ -864,13 +864,7 @@ mod tests {
     /// `xᵀBy = yᵀBx`, `xᵀBx > 0`.
     #[test]
     fn corotated_vcycle_is_symmetric_positive_definite_when_rotated() {
-        let p = BodyParams { max_level: 4, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
-        let body = Arc::new(Body::new(FillSource::Box { lo: [0.0, 0.03, 0.0], hi: [0.97, 0.6, 0.47] }, &p).unwrap());
-        let mut sim = Simulation::new(body.clone(), Material::default()).unwrap();
-        let fixed = sim.nodes_in_box([-1.0; 3], [0.1, 1.0, 1.0]);
-        sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
-        let odd: Vec<usize> = (0..body.node_count()).filter(|i| i % 37 == 5).collect();
-        sim.fix_nodes(&odd, [false, true, false], [0.0; 3]).unwrap();
+        let (body, mut sim) = crate::test_scenes::constrained_half_filled_box();
         sim.set_law(Law::Corotational);
         assert_eq!(sim.tangent_preconditioner(), TangentPreconditioner::Corotated);
         sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 1 }).unwrap();

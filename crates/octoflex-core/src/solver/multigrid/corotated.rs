@@ -409,22 +409,15 @@ mod tests {
     use super::*;
     use crate::fem::corotational::{polar_rotation, to_rows};
     use crate::fem::hex8::unit_stiffness;
-    use crate::geometry::octree::{Body, BodyParams, FillSource, RootCube};
+    use crate::geometry::octree::Body;
     use crate::solver::multigrid::{LevelOperators, MultigridParams};
-    use crate::{Material, Simulation};
     use std::sync::Arc;
 
     /// A half-filled box fixed at one end (and one axis of scattered nodes), its linear
     /// multigrid and corotated levels.
     fn setup(coarse_max_dofs: usize) -> (Arc<Body>, Multigrid, CorotatedLevels, Vec<Vec<[f64; 9]>>, Vec<Vec<[f32; 9]>>, Vec<[f64; 9]>) {
-        let p = BodyParams { max_level: 4, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
-        let body = Arc::new(Body::new(FillSource::Box { lo: [0.0, 0.03, 0.0], hi: [0.97, 0.6, 0.47] }, &p).unwrap());
-        let material = Material::default();
-        let mut sim = Simulation::new(body.clone(), material).unwrap();
-        let fixed = sim.nodes_in_box([-1.0; 3], [0.1, 1.0, 1.0]);
-        sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
-        let odd: Vec<usize> = (0..body.node_count()).filter(|i| i % 37 == 5).collect();
-        sim.fix_nodes(&odd, [false, true, false], [0.0; 3]).unwrap();
+        let (body, sim) = crate::test_scenes::constrained_half_filled_box();
+        let material = *sim.material();
         let (cm, ck) = (1.0, 2e-4);
         let a = sim.system_matrix(cm, ck, 0.0);
         let params = MultigridParams { coarse_max_dofs, ..Default::default() };

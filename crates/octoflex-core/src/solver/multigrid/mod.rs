@@ -485,9 +485,6 @@ impl Bpx {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::octree::{Body, BodyParams, FillSource, RootCube};
-    use crate::{Material, Simulation};
-    use std::sync::Arc;
 
     fn random(n: usize, seed: u64) -> Vec<f64> {
         let mut s = seed | 1;
@@ -509,14 +506,7 @@ mod tests {
     /// `x, y`, `xᵀ B y = yᵀ B x` and `xᵀ B x > 0` (fixed DOFs are masked to zero).
     #[test]
     fn preconditioners_are_symmetric_positive_definite_on_random_vectors() {
-        let p = BodyParams { max_level: 4, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
-        // A half-filled body (cells cut by the box faces) so coarse cells are partial.
-        let body = Arc::new(Body::new(FillSource::Box { lo: [0.0, 0.03, 0.0], hi: [0.97, 0.6, 0.47] }, &p).unwrap());
-        let mut sim = Simulation::new(body.clone(), Material::default()).unwrap();
-        let fixed = sim.nodes_in_box([-1.0; 3], [0.1, 1.0, 1.0]);
-        sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
-        let odd: Vec<usize> = (0..body.node_count()).filter(|i| i % 37 == 5).collect();
-        sim.fix_nodes(&odd, [false, true, false], [0.0; 3]).unwrap();
+        let (body, mut sim) = crate::test_scenes::constrained_half_filled_box();
         let a = sim.system_matrix(1.0, 1e-3, 0.0);
         let mask = sim.constraints().fixed.clone();
         for coarse in [30, 1000] {
