@@ -241,6 +241,26 @@ fn norm2_lanes<const L: usize>(x: &[[f64; L]; 9]) -> [f64; L] {
     n
 }
 
+/// Replaces every matrix (row-major) by its polar rotation ([`polar_rotation`], the same
+/// bits), four at a time through [`polar_rotation_newton_lanes`].
+pub fn polar_rotations(ms: &mut [[f64; 9]]) {
+    for group in ms.chunks_mut(4) {
+        let n = group.len();
+        let f: [[f64; 9]; 4] = std::array::from_fn(|l| group[l.min(n - 1)]);
+        let fast = polar_rotation_newton_lanes(&f);
+        for l in 0..n {
+            group[l] = if !f[l].iter().all(|v| v.is_finite()) {
+                [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+            } else {
+                match fast[l] {
+                    Some(r) => r,
+                    None => to_rows(&polar_rotation_svd(&Matrix3::from_row_slice(&f[l]))),
+                }
+            };
+        }
+    }
+}
+
 /// [`cell_rotation`] of `L` cells at once (the same bits, see
 /// [`polar_rotation_newton_lanes`]).
 pub fn cell_rotations<const L: usize>(u: &[[f64; 24]; L], h: f64) -> [([f64; 9], bool); L] {
@@ -604,6 +624,24 @@ mod tests {
                 assert_eq!(lanes[l].1, inv);
                 assert!(r.iter().zip(&lanes[l].0).all(|(a, b)| a.to_bits() == b.to_bits()), "{r:?} vs {:?}", lanes[l].0);
             }
+        }
+    }
+
+    #[test]
+    fn polar_rotations_of_a_slice_equal_polar_rotation_bitwise() {
+        let mut ms: Vec<[f64; 9]> = (0..23)
+            .map(|k| {
+                let q = Rotation3::from_euler_angles(0.7 * k as f64, -0.3 * k as f64, 1.1).into_inner();
+                let s = Matrix3::new(1.0 + 0.1 * k as f64, 0.2, 0.0, 0.2, 0.9, 0.05, 0.0, 0.05, if k == 5 { -0.3 } else { 1.1 });
+                to_rows(&(q * s))
+            })
+            .collect();
+        ms[7] = [0.0; 9];
+        ms[9][4] = f64::INFINITY;
+        let want: Vec<[f64; 9]> = ms.iter().map(|m| to_rows(&polar_rotation(&Matrix3::from_row_slice(m)))).collect();
+        polar_rotations(&mut ms);
+        for (g, w) in ms.iter().zip(&want) {
+            assert!(g.iter().zip(w).all(|(a, b)| a.to_bits() == b.to_bits()), "{g:?} vs {w:?}");
         }
     }
 

@@ -210,37 +210,48 @@ pub(super) fn evaluate_with(body: &Body, material: &Material, ops: &Operators, l
         // All cells at once, then the force gathered per node in parallel over the node →
         // cell incidence (cells in increasing order: the bits of the serial scatter below).
         let w_of = |c: usize| fill[c] * h;
-        // Rotations ROTATION_LANES cells at a time (the bits of one at a time, faster).
+        // Rotations ROTATION_LANES cells at a time (the bits of one at a time, faster),
+        // every cell's results written in place (no per-thread lists to concatenate).
         let n_cells = cells.len();
         let k1 = &k1;
-        let evals: Vec<([f64; 9], [f64; 24], f64, bool)> = (0..n_cells.div_ceil(ROTATION_LANES))
-            .into_par_iter()
-            .flat_map_iter(|g| {
-                let (lo, hi) = (g * ROTATION_LANES, ((g + 1) * ROTATION_LANES).min(n_cells));
-                let uc: [[f64; 24]; ROTATION_LANES] = std::array::from_fn(|l| cell_values(&cells[(lo + l).min(hi - 1)], u));
+        let mut cell_rot = vec![[0.0; 9]; n_cells];
+        let mut cell_force = vec![[0.0; 24]; n_cells];
+        let mut cell_energy = vec![0.0; n_cells];
+        let mut cell_inverted = vec![false; n_cells];
+        cell_rot
+            .par_chunks_mut(ROTATION_LANES)
+            .zip(cell_force.par_chunks_mut(ROTATION_LANES))
+            .zip(cell_energy.par_chunks_mut(ROTATION_LANES))
+            .zip(cell_inverted.par_chunks_mut(ROTATION_LANES))
+            .enumerate()
+            .with_min_len(16)
+            .for_each(|(g, (((rot, frc), en), inv))| {
+                let (lo, m) = (g * ROTATION_LANES, rot.len());
+                let uc: [[f64; 24]; ROTATION_LANES] = std::array::from_fn(|l| cell_values(&cells[lo + l.min(m - 1)], u));
                 let rots = corotational::cell_rotations(&uc, h);
-                (lo..hi).map(move |c| {
-                    let (rotation, inverted) = rots[c - lo];
-                    let (rotation, force, energy) = corotational::element_with_rotation(k1, &uc[c - lo], h, w_of(c), &rotation);
-                    (rotation, force, energy, inverted)
-                })
-            })
-            .collect();
+                for l in 0..m {
+                    let (r, f, e) = corotational::element_with_rotation(k1, &uc[l], h, w_of(lo + l), &rots[l].0);
+                    rot[l] = r;
+                    frc[l] = f;
+                    en[l] = e;
+                    inv[l] = rots[l].1;
+                }
+            });
         let (nc, ptr) = (&ops.node_cells, &ops.node_cells_ptr);
         force.par_chunks_mut(3).enumerate().with_min_len(256).for_each(|(n, f)| {
             for &e in &nc[ptr[n] as usize..ptr[n + 1] as usize] {
                 let (c, a) = ((e / 8) as usize, (e % 8) as usize);
-                for (fd, &g) in f.iter_mut().zip(&evals[c].1[3 * a..3 * a + 3]) {
+                for (fd, &g) in f.iter_mut().zip(&cell_force[c][3 * a..3 * a + 3]) {
                     *fd += g;
                 }
             }
         });
-        for e in &evals {
-            energy += e.2;
-            inverted += e.3 as usize;
+        for c in 0..n_cells {
+            energy += cell_energy[c];
+            inverted += cell_inverted[c] as usize;
         }
         if law == Law::Corotational {
-            rotations = evals.iter().map(|e| e.0).collect();
+            rotations = cell_rot;
         }
         return Linearization { rotations, tangent, force, energy, inverted, version: 0, matrix_tangent: false, node_rotations: Vec::new() };
     }
@@ -1219,6 +1230,27 @@ mod profile {
             println!("liver Nmax {level}: {cells} cells, {n} DOFs, {} threads", rayon::current_num_threads());
             println!("  linear step (3 its): {t_step_lin:.3} ms; corotational step (3 its): {t_step_cor:.3} ms ({:.2}x), its {its}", t_step_cor / t_step_lin);
             println!("  evaluate (polar + force + energy + inverted): {t_eval:.3} ms ({:.0} ns/cell)", 1e6 * t_eval / cells as f64);
+            // The step's parts: the corotated levels' refresh, and CG alone (3 its) on the
+            // step system of each law, from the same start.
+            if cor.corotates_levels() {
+                let t_refresh = time_ms(reps, || {
+                    if let Some(l) = cor.lin.as_mut() {
+                        l.version += 1_000_000;
+                    }
+                    cor.corotate_levels();
+                });
+                println!("  corotated levels refresh: {t_refresh:.3} ms");
+            }
+            let b: Vec<f64> = (0..n).map(|i| 1e-3 * ((i as f64) * 0.37).sin()).collect();
+            for (name, sim) in [("linear", &mut lin), ("corotational", &mut cor)] {
+                let mut xs = vec![0.0; n];
+                let _ = sim.run_cg(cm, ck, 0.01 * 0.01, &b, &mut xs, None);
+                let t = time_ms(reps, || {
+                    let mut x = vec![0.0; n];
+                    std::hint::black_box(sim.run_cg(cm, ck, 0.01 * 0.01, &b, &mut x, None));
+                });
+                println!("  CG, 3 its, {name}: {t:.3} ms");
+            }
             println!("  node rotations: {t_noderot:.3} ms; per-node conjugation pass: {t_conj:.3} ms");
             println!("  operator apply: plain {t_plain:.3} ms, rotated {t_rot:.3} ms ({:.2}x)", t_rot / t_plain);
             println!("  cell rotations Rᵀ then R, all cells, one thread: {}", t_cellrot.join(", "));

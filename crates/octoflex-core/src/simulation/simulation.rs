@@ -642,7 +642,7 @@ impl Simulation {
         if let (Some((levels, version)), MultilevelPre::Mg(mg)) = (cache.corotated.as_mut(), &mut cache.pre) {
             if *version != lin.version {
                 let change = self.rotated_diagonal_change(&lin.rotations);
-                let polar = |m: &[f64; 9]| corotational::to_rows(&corotational::polar_rotation(&nalgebra::Matrix3::from_row_slice(m)));
+                let polar = |ms: &mut [[f64; 9]]| corotational::polar_rotations(ms);
                 levels.corotate(mg, &lin.rotations, &change, &polar);
                 *version = lin.version;
             }

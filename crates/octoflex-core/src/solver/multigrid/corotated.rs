@@ -318,9 +318,9 @@ impl CorotatedLevels {
 
     /// Refreshes `mg`'s coarse operators and smoother diagonals for the fine cell rotations
     /// `fine_rot` (row-major). `fine_diag_delta[i]` is `Σ_c w_c (R_c K1_aa R_cᵀ − K1_aa)`
-    /// over the cells at node `i` (unscaled, unmasked); `polar` returns the rotation of a
+    /// over the cells at node `i` (unscaled, unmasked); `polar` replaces each matrix of a slice by its rotation (row-major); the
     /// 3×3 (row-major) matrix.
-    pub fn corotate(&self, mg: &mut Multigrid, fine_rot: &[[f64; 9]], fine_diag_delta: &[[f64; 9]], polar: &(dyn Fn(&[f64; 9]) -> [f64; 9] + Sync)) {
+    pub fn corotate(&self, mg: &mut Multigrid, fine_rot: &[[f64; 9]], fine_diag_delta: &[[f64; 9]], polar: &(dyn Fn(&mut [[f64; 9]]) + Sync)) {
         let nl = mg.ops.levels.len();
         let top = nl - 1;
         if top == mg.coarsest {
@@ -350,7 +350,10 @@ impl CorotatedLevels {
             }
         }
         let coarsest = mg.coarsest;
-        let rot: Vec<Vec<[f64; 9]>> = (0..nl).map(|l| if l >= coarsest && l < top { sums[l].par_iter().with_min_len(64).map(|s| polar(s)).collect() } else { Vec::new() }).collect();
+        for l in coarsest..top {
+            sums[l].par_chunks_mut(64).for_each(|c| polar(c));
+        }
+        let rot = sums;
         // The coarsest level's assembly and (serial) factorisation on one thread, the other
         // levels meanwhile on the rest of the pool.
         let Multigrid { ops, coarse, coarse_shift, .. } = mg;
@@ -437,8 +440,10 @@ mod tests {
         (body, mg, co, a64, a32, inv)
     }
 
-    fn polar(m: &[f64; 9]) -> [f64; 9] {
-        to_rows(&polar_rotation(&nalgebra::Matrix3::from_row_slice(m)))
+    fn polar(ms: &mut [[f64; 9]]) {
+        for m in ms {
+            *m = to_rows(&polar_rotation(&nalgebra::Matrix3::from_row_slice(m)));
+        }
     }
 
     /// With every rotation the identity, the corotated levels are the linear Galerkin
