@@ -392,12 +392,14 @@ fn liver_10000_corotational_steps_stay_finite_and_energy_decays() {
 /// viewer's real-time loop does (relative residual 1e-2, at most 10 multigrid-CG
 /// iterations, the default `corotated` preconditioner), for `LIVER_CI_STEPS`
 /// (default 1 000) corotational steps: every energy stays finite, the kinetic energy decays
-/// to below 1 % of its peak and damping dissipates more than half the initial energy.
-/// The full 10 000 steps (`LIVER_CI_STEPS=10000`, about 4 minutes at ~47 steps/s on the
-/// shared 2-core machine) are too long for `make test`; so is the ignored variant above.
-/// Measured: a fixed budget of 3 iterations per step (tolerance 0) diverges here after
-/// 650-810 steps with both `rotated` and `rotated_tangent`, so the real-time setting
-/// needs the residual test.
+/// to below 5 % of its peak and damping dissipates more than half the initial energy.
+/// The full 10 000 steps (`LIVER_CI_STEPS=10000`) take about 4 minutes on the shared
+/// 2-core machine; the ignored variant above with `LIVER_10K_LEVEL=5` ran them in 268 s
+/// (37 steps/s, 5.6 CG iterations per step). Measured with `corotated`: 1000 steps in 23 s
+/// at 3.9 iterations per step (41 s at 9.8 with `rotated_tangent`); a fixed budget of 3
+/// iterations per step (`LIVER_CI_ITERATIONS=3 LIVER_CI_TOL=0`) stays finite and decays
+/// (68 steps/s, kinetic 1.1e-2 J peak -> 2.1e-5 J), where `rotated` and `rotated_tangent`
+/// diverged after 650-810 steps.
 #[test]
 fn liver_nmax5_real_time_steps_stay_finite_and_energy_decays() {
     let Some(body) = liver(5) else { return };
