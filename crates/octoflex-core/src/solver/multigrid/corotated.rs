@@ -318,8 +318,8 @@ impl CorotatedLevels {
 
     /// Refreshes `mg`'s coarse operators and smoother diagonals for the fine cell rotations
     /// `fine_rot` (row-major). `fine_diag_delta[i]` is `Σ_c w_c (R_c K1_aa R_cᵀ − K1_aa)`
-    /// over the cells at node `i` (unscaled, unmasked); `polar` replaces each matrix of a slice by its rotation (row-major); the
-    /// 3×3 (row-major) matrix.
+    /// over the cells at node `i` (unscaled, unmasked); `polar` replaces every (row-major)
+    /// 3×3 matrix of a slice by its rotation.
     pub fn corotate(&self, mg: &mut Multigrid, fine_rot: &[[f64; 9]], fine_diag_delta: &[[f64; 9]], polar: &(dyn Fn(&mut [[f64; 9]]) + Sync)) {
         let nl = mg.ops.levels.len();
         let top = nl - 1;
@@ -331,21 +331,19 @@ impl CorotatedLevels {
         // Rotation sums, fine to coarse (serial: fixed order, the bits do not depend on
         // the thread count).
         let mut sums: Vec<Vec<[f64; 9]>> = (0..nl).map(|l| vec![[0.0; 9]; self.levels[l].as_ref().map_or(0, |lv| lv.cells.len())]).collect();
-        {
-            for (c, r) in fine_rot.iter().enumerate() {
-                let s = &mut sums[top - 1][self.fine_parent[c] as usize];
-                let w = self.fine_weight[c];
-                for m in 0..9 {
-                    s[m] += w * r[m];
-                }
+        for (c, r) in fine_rot.iter().enumerate() {
+            let s = &mut sums[top - 1][self.fine_parent[c] as usize];
+            let w = self.fine_weight[c];
+            for m in 0..9 {
+                s[m] += w * r[m];
             }
-            for l in (mg.coarsest + 1..top).rev() {
-                let (lo, hi) = sums.split_at_mut(l);
-                for (c, s) in hi[0].iter().enumerate() {
-                    let d = &mut lo[l - 1][self.levels[l].as_ref().expect("built").parent[c] as usize];
-                    for m in 0..9 {
-                        d[m] += s[m];
-                    }
+        }
+        for l in (mg.coarsest + 1..top).rev() {
+            let (lo, hi) = sums.split_at_mut(l);
+            for (c, s) in hi[0].iter().enumerate() {
+                let d = &mut lo[l - 1][self.levels[l].as_ref().expect("built").parent[c] as usize];
+                for m in 0..9 {
+                    d[m] += s[m];
                 }
             }
         }
