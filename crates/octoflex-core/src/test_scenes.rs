@@ -1,6 +1,7 @@
 //! Scenes shared by unit tests of several modules.
 
 use crate::geometry::octree::{Body, BodyParams, FillSource, RootCube};
+use crate::solver::cg::Preconditioner;
 use crate::{Material, Simulation};
 use std::sync::Arc;
 
@@ -16,4 +17,29 @@ pub fn constrained_half_filled_box() -> (Arc<Body>, Simulation) {
     let odd: Vec<usize> = (0..body.node_count()).filter(|i| i % 37 == 5).collect();
     sim.fix_nodes(&odd, [false, true, false], [0.0; 3]).unwrap();
     (body, sim)
+}
+
+/// Deterministic xorshift numbers in [-0.5, 0.5).
+pub fn xorshift(seed: u64) -> impl FnMut() -> f64 {
+    let mut s = seed | 1;
+    move || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+    }
+}
+
+/// `B` is symmetric and positive on `x`, `y`: `|xᵀBy − yᵀBx| ≤ tol ‖x‖‖Bx‖` and `xᵀBx > 0`.
+/// Returns `(Bx, By)` for further checks.
+pub fn assert_symmetric_positive(pre: &mut dyn Preconditioner, x: &[f64], y: &[f64], tol: f64, what: &str) -> (Vec<f64>, Vec<f64>) {
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(p, q)| p * q).sum::<f64>();
+    let (mut bx, mut by) = (vec![0.0; x.len()], vec![0.0; y.len()]);
+    pre.apply(x, &mut bx);
+    pre.apply(y, &mut by);
+    let (xby, ybx, xbx) = (dot(x, &by), dot(y, &bx), dot(x, &bx));
+    let scale = dot(x, x).sqrt() * dot(&bx, &bx).sqrt();
+    assert!((xby - ybx).abs() <= tol * scale, "{what}: x'By = {xby:e}, y'Bx = {ybx:e}");
+    assert!(xbx > 0.0, "{what}: x'Bx = {xbx:e}");
+    (bx, by)
 }

@@ -13,7 +13,7 @@ use super::mesh::AdaptiveMesh;
 use crate::assembly::{BlockSparseF32, BlockSparseMatrix};
 use crate::solver::cg::Preconditioner;
 use crate::solver::direct::DirectSolver;
-use crate::solver::multigrid::{masked_block, masked_level_matrix, Chebyshev, MultigridParams};
+use crate::solver::multigrid::{coarsest_solver, masked_block, masked_level_matrix, Chebyshev, MultigridParams};
 use rayon::prelude::*;
 
 /// Scalar-weight prolongation rows (fine free node → coarse free nodes), CSR.
@@ -104,16 +104,7 @@ impl AdaptiveMultigrid {
         }
         mats.reverse();
         let ca = &mats[0].0;
-        let trip = ca.triplets(&[(1.0, &ca.vals)]);
-        let n = 3 * ca.n;
-        let coarse = DirectSolver::new(n, &trip, &vec![false; n]).unwrap_or_else(|_| {
-            let dmax = trip.iter().filter(|t| t.0 == t.1).map(|t| t.2).fold(0.0f64, f64::max);
-            let mut t2 = trip.clone();
-            for i in 0..n {
-                t2.push((i, i, 1e-10 * dmax.max(1e-300)));
-            }
-            DirectSolver::new(n, &t2, &vec![false; n]).expect("regularized coarsest operator is positive definite")
-        });
+        let (coarse, _) = coarsest_solver(ca);
         let levels = mats
             .into_iter()
             .map(|(a, fixed)| {

@@ -584,13 +584,7 @@ mod tests {
     #[test]
     fn cell_rotations_in_lanes_equal_the_scalar_ones_bitwise() {
         let h = 0.01;
-        let mut s = 0x9e3779b97f4a7c15u64;
-        let mut rnd = || {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut rnd = crate::test_scenes::xorshift(0x9e3779b97f4a7c15);
         let mut cells: Vec<[f64; 24]> = Vec::new();
         for k in 0..400 {
             let q = Rotation3::from_euler_angles(6.0 * rnd(), 6.0 * rnd(), 6.0 * rnd()).into_inner();
@@ -703,13 +697,7 @@ mod tests {
 
     #[test]
     fn fast_polar_equals_the_reference_newton_and_the_svd() {
-        let mut seed = 0x2545_f491_4f6c_dd1du64;
-        let mut rnd = || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut rnd = crate::test_scenes::xorshift(0x2545_f491_4f6c_dd1d);
         let mut fast = 0;
         for _ in 0..2000 {
             let q = Rotation3::from_axis_angle(&Unit::new_normalize(Vector3::new(rnd(), rnd(), rnd())), 6.0 * rnd()).into_inner();

@@ -898,7 +898,6 @@ mod tests {
         let mask = sim.constraints.fixed.clone();
         let fine = |p: &[f64], q: &mut [f64]| sim.apply_system(cm, ck, cs, p, q);
         let mut pre = mg.with_fine(&body.hierarchy, &fine);
-        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
         for trial in 0..4 {
             let mut x: Vec<f64> = (0..3 * n).map(|i| ((i * 7 + trial * 13) as f64 * 0.618).sin()).collect();
             let mut y: Vec<f64> = (0..3 * n).map(|i| ((i * 3 + trial * 29) as f64 * 1.414).cos()).collect();
@@ -908,13 +907,7 @@ mod tests {
                     y[i] = 0.0;
                 }
             }
-            let (mut bx, mut by) = (vec![0.0; 3 * n], vec![0.0; 3 * n]);
-            pre.apply(&x, &mut bx);
-            pre.apply(&y, &mut by);
-            let (xby, ybx, xbx) = (dot(&x, &by), dot(&y, &bx), dot(&x, &bx));
-            let scale = dot(&x, &x).sqrt() * dot(&bx, &bx).sqrt();
-            assert!((xby - ybx).abs() <= 1e-9 * scale, "x'By = {xby:e}, y'Bx = {ybx:e}");
-            assert!(xbx > 0.0, "x'Bx = {xbx:e}");
+            crate::test_scenes::assert_symmetric_positive(&mut pre, &x, &y, 1e-9, "corotated V-cycle");
         }
     }
 

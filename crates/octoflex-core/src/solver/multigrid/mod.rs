@@ -214,13 +214,13 @@ fn coarsest_triplets(ca: &BlockSparseMatrix, shift: f64) -> Vec<(usize, usize, f
 /// Cholesky factor of the coarsest level and the diagonal shift it needed: 0, or
 /// `1e-10 max diag` when the level is semi-definite (a free body) or a nearly empty
 /// vertex's pivot rounds to zero.
-fn coarsest_solver(ca: &BlockSparseMatrix) -> (DirectSolver, f64) {
+pub(crate) fn coarsest_solver(ca: &BlockSparseMatrix) -> (DirectSolver, f64) {
     let n = 3 * ca.n;
     let trip = coarsest_triplets(ca, 0.0);
     match DirectSolver::new(n, &trip, &vec![false; n]) {
         Ok(s) => (s, 0.0),
         Err(_) => {
-            let dmax = (0..n).filter_map(|i| trip.iter().find(|t| t.0 == i && t.1 == i).map(|t| t.2)).fold(0.0f64, f64::max);
+            let dmax = trip.iter().filter(|t| t.0 == t.1).map(|t| t.2).fold(0.0f64, f64::max);
             let shift = 1e-10 * dmax.max(1e-300);
             let s = DirectSolver::new(n, &coarsest_triplets(ca, shift), &vec![false; n]).expect("regularized coarsest operator is positive definite");
             (s, shift)
@@ -524,18 +524,10 @@ mod tests {
                         y[i] = 0.0;
                     }
                 }
-                let (mut bx, mut by) = (vec![0.0; n], vec![0.0; n]);
                 for name in ["multigrid", "bpx"] {
-                    {
-                        let mut pre: Box<dyn Preconditioner + '_> =
-                            if name == "multigrid" { Box::new(mg.with(&body.hierarchy)) } else { Box::new(bpx.with(&body.hierarchy)) };
-                        pre.apply(&x, &mut bx);
-                        pre.apply(&y, &mut by);
-                    }
-                    let (xby, ybx, xbx) = (dot(&x, &by), dot(&y, &bx), dot(&x, &bx));
-                    let scale = dot(&x, &x).sqrt() * dot(&bx, &bx).sqrt();
-                    assert!((xby - ybx).abs() <= 1e-10 * scale, "{name} (coarse {coarse}): x'By = {xby:e}, y'Bx = {ybx:e}");
-                    assert!(xbx > 0.0, "{name}: x'Bx = {xbx:e}");
+                    let mut pre: Box<dyn Preconditioner + '_> =
+                        if name == "multigrid" { Box::new(mg.with(&body.hierarchy)) } else { Box::new(bpx.with(&body.hierarchy)) };
+                    let (bx, _) = crate::test_scenes::assert_symmetric_positive(&mut *pre, &x, &y, 1e-10, &format!("{name} (coarse {coarse})"));
                     for i in 0..n {
                         if mask[i] {
                             assert_eq!(bx[i], 0.0, "{name}: fixed DOF {i} stays zero");
