@@ -513,3 +513,30 @@ fn corotated_levels_precondition_a_bent_beam_like_the_rebuilt_hierarchy() {
     assert!(corotated <= rebuild + rebuild / 4 + 1, "corotated {corotated} vs rebuild {rebuild}");
     assert!(corotated < rotated_tangent && 2 * corotated < reuse, "corotated {corotated}, rotated_tangent {rotated_tangent}, reuse {reuse}");
 }
+
+/// The corotated coarsest level is refactorised by a task that the first V-cycle waits
+/// for: with one thread the waiting thread runs the task itself, with two the other thread
+/// takes it. Both give the same bits, like a refresh done before the solve.
+#[test]
+fn overlapped_coarsest_refresh_gives_the_same_bits_with_one_or_two_threads() {
+    let body = sphere_body(5);
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let mut sim = Simulation::new(body.clone(), Material { young: 2e4, poisson: 0.45, density: 1000.0, rayleigh_stiffness: 0.01, rayleigh_mass: 0.1 }).unwrap();
+            let fixed = sim.nodes_in_box([0.0; 3], [0.3, 1.0, 1.0]);
+            sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
+            sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
+            sim.set_law(Law::Corotational);
+            assert_eq!(sim.tangent_preconditioner(), TangentPreconditioner::Corotated, "the default");
+            sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 3 }).unwrap();
+            for _ in 0..15 {
+                sim.step(0.01).unwrap();
+            }
+            sim.displacement().to_vec()
+        })
+    };
+    let (one, two) = (run(1), run(2));
+    assert!(one.iter().any(|&x| x.abs() > 1e-4), "the body moved");
+    assert!(one.iter().zip(&two).all(|(a, b)| a.to_bits() == b.to_bits()), "1 and 2 threads differ");
+}

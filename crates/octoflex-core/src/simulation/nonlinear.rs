@@ -1264,4 +1264,33 @@ mod profile {
             println!("  operator apply, best of 200: {}", parts.join(", "));
         });
     }
+
+    /// Time per step of the linear and the corotational law on the realtime liver scene at
+    /// a fixed budget of 3 CG iterations, the laws alternated in three rounds so that a
+    /// noisy machine disturbs both alike. Environment: `LIVER_LEVEL` (5), `REPS` (300).
+    /// `cargo test --release -p octoflex-core --lib profile_step_ratio -- --ignored --nocapture`
+    #[test]
+    #[ignore]
+    fn profile_step_ratio() {
+        let level: u32 = std::env::var("LIVER_LEVEL").map(|s| s.parse().unwrap()).unwrap_or(5);
+        let Some(body) = liver_body(level) else { return };
+        let mut sims: Vec<Simulation> = [Law::Linear, Law::Corotational].into_iter().map(|law| bench_liver(body.clone(), law)).collect();
+        for sim in sims.iter_mut() {
+            for _ in 0..10 {
+                sim.step(0.01).unwrap();
+            }
+        }
+        let reps: usize = std::env::var("REPS").map(|s| s.parse().unwrap()).unwrap_or(300);
+        let mut t = [0.0; 2];
+        for _round in 0..3 {
+            for (k, sim) in sims.iter_mut().enumerate() {
+                let t0 = Instant::now();
+                for _ in 0..reps / 3 {
+                    sim.step(0.01).unwrap();
+                }
+                t[k] += t0.elapsed().as_secs_f64();
+            }
+        }
+        println!("liver N{level}: linear {:.3} ms, corotational {:.3} ms, ratio {:.2}", 1e3 * t[0] / reps as f64, 1e3 * t[1] / reps as f64, t[1] / t[0]);
+    }
 }

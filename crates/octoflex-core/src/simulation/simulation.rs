@@ -634,28 +634,48 @@ impl Simulation {
     /// `Corotated`: rotates the multigrid's levels to the current linearisation (part of
     /// the step's cost, not of the one-time set-up).
     fn corotate_levels(&mut self) {
+        let mut cache = self.multilevel.take();
+        rayon::in_place_scope(|scope| self.corotate_levels_in(scope, &mut cache));
+        if let Some(MultilevelCache { pre: MultilevelPre::Mg(mg), .. }) = cache.as_mut() {
+            mg.finish_coarsest_refresh();
+        }
+        self.multilevel = cache;
+    }
+
+    /// As [`corotate_levels`](Self::corotate_levels), the coarsest level refactorised by a
+    /// task of `scope` that the next V-cycle waits for at the coarsest level.
+    fn corotate_levels_in(&self, scope: &rayon::Scope<'_>, cache: &mut Option<MultilevelCache>) {
         if !self.corotates_levels() {
             return;
         }
-        let Some(lin) = self.lin.as_ref() else { return };
-        let Some(mut cache) = self.multilevel.take() else { return };
+        let (Some(lin), Some(cache)) = (self.lin.as_ref(), cache.as_mut()) else { return };
         if let (Some((levels, version)), MultilevelPre::Mg(mg)) = (cache.corotated.as_mut(), &mut cache.pre) {
             if *version != lin.version {
                 let change = self.rotated_diagonal_change(&lin.rotations);
                 let polar = |ms: &mut [[f64; 9]]| corotational::polar_rotations(ms);
-                levels.corotate(mg, &lin.rotations, &change, &polar);
+                levels.corotate_in(scope, mg, &lin.rotations, &change, &polar);
                 *version = lin.version;
             }
         }
-        self.multilevel = Some(cache);
     }
 
     /// Runs projected PCG on `(c_m M + c_k K + c_s K_s) x = b` with the configured basis.
     /// Returns the CG info and the preconditioner set-up time.
     fn run_cg(&mut self, cm: f64, ck: f64, cs: f64, b: &[f64], x: &mut [f64], monitor: Option<&mut dyn FnMut(usize, &[f64])>) -> (CgInfo, f64) {
         let setup = self.prepare_multilevel(cm, ck, cs);
-        self.corotate_levels();
         let mut cache = self.multilevel.take();
+        // The corotated coarsest level is refactorised by a task of this scope while the
+        // other levels are refreshed and the first V-cycle descends to it.
+        let info = rayon::in_place_scope(|scope| {
+            self.corotate_levels_in(scope, &mut cache);
+            self.run_pcg(cm, ck, cs, b, x, monitor, &mut cache)
+        });
+        self.multilevel = cache;
+        (info, setup)
+    }
+
+    /// The PCG solve of [`run_cg`](Self::run_cg) with the prepared preconditioner `cache`.
+    fn run_pcg(&self, cm: f64, ck: f64, cs: f64, b: &[f64], x: &mut [f64], monitor: Option<&mut dyn FnMut(usize, &[f64])>, cache: &mut Option<MultilevelCache>) -> CgInfo {
         let params = CgParams { tolerance: self.solver.tolerance, max_iterations: self.solver.max_iterations };
         let this = &*self;
         let fixed = &this.constraints.fixed;
@@ -737,8 +757,10 @@ impl Simulation {
                 }
             }
         };
-        self.multilevel = cache;
-        (info, setup)
+        if let Some(MultilevelCache { pre: MultilevelPre::Mg(mg), .. }) = cache.as_mut() {
+            mg.finish_coarsest_refresh();
+        }
+        info
     }
 
     // ---------------------------------------------------------------- solves

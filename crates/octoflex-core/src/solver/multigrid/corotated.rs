@@ -35,11 +35,12 @@
 //! numeric Cholesky factorisation of the coarsest level.
 
 use super::smoother::invert3;
-use super::{coarsest_solver, coarsest_triplets, masked_block, Multigrid};
+use super::{coarsest_solver, coarsest_triplets, masked_block, CoarsestSlot, Multigrid};
 use crate::geometry::lattice::{pack, unpack};
 use crate::geometry::octree::Octree;
 use crate::hierarchy::Hierarchy;
 use rayon::prelude::*;
+use std::sync::Arc;
 
 /// A cell matrix as its 64 row-major 3×3 blocks, block `(a, b)` at `8a + b`.
 pub type CellBlocks = [[f64; 9]; 64];
@@ -84,8 +85,9 @@ struct CoarseLevel {
 
 /// What a [`Multigrid`] built for the linear system needs to follow a corotational tangent.
 pub struct CorotatedLevels {
-    /// Coarse levels, index = lattice level (empty above the coarsest's range).
-    levels: Vec<Option<CoarseLevel>>,
+    /// Coarse levels, index = lattice level (empty above the coarsest's range); shared
+    /// with the task that refreshes the coarsest level.
+    levels: Vec<Option<Arc<CoarseLevel>>>,
     /// Parent (finest − 1) of every fine cell, and its weight in the rotation averages.
     fine_parent: Vec<u32>,
     fine_weight: Vec<f64>,
@@ -305,6 +307,7 @@ impl CorotatedLevels {
             let (parent, _) = parent_of(l);
             levels[l].as_mut().expect("built").parent = parent;
         }
+        let levels = levels.into_iter().map(|lv| lv.map(Arc::new)).collect();
         Self { levels, fine_parent, fine_weight: fill.to_vec(), fine_diag, ck }
     }
 
@@ -313,7 +316,7 @@ impl CorotatedLevels {
         let level = |lv: &CoarseLevel| {
             lv.cells.len() * (36 * 72 + 64 * 4 + 32 + 4 + 1) + lv.base32.len() * 36 + lv.base64.len() * 72 + lv.diag.len() * 4 + lv.parent.len() * 4
         };
-        self.levels.iter().flatten().map(level).sum::<usize>() + self.fine_parent.len() * 4 + self.fine_weight.len() * 8 + self.fine_diag.len() * 72
+        self.levels.iter().flatten().map(|lv| level(lv)).sum::<usize>() + self.fine_parent.len() * 4 + self.fine_weight.len() * 8 + self.fine_diag.len() * 72
     }
 
     /// Refreshes `mg`'s coarse operators and smoother diagonals for the fine cell rotations
@@ -321,6 +324,16 @@ impl CorotatedLevels {
     /// over the cells at node `i` (unscaled, unmasked); `polar` replaces every (row-major)
     /// 3×3 matrix of a slice by its rotation.
     pub fn corotate(&self, mg: &mut Multigrid, fine_rot: &[[f64; 9]], fine_diag_delta: &[[f64; 9]], polar: &(dyn Fn(&mut [[f64; 9]]) + Sync)) {
+        rayon::in_place_scope(|scope| self.corotate_in(scope, mg, fine_rot, fine_diag_delta, polar));
+        mg.finish_coarsest_refresh();
+    }
+
+    /// As [`corotate`](Self::corotate), the coarsest level's assembly and (serial)
+    /// refactorisation left to a task of `scope`: the next V-cycle of `mg` waits for it
+    /// when it reaches the coarsest level, so the refactorisation overlaps this call's
+    /// other levels and the V-cycle's finer levels (on two threads the refresh cost of a
+    /// step was the coarsest factorisation with the other thread mostly idle).
+    pub fn corotate_in(&self, scope: &rayon::Scope<'_>, mg: &mut Multigrid, fine_rot: &[[f64; 9]], fine_diag_delta: &[[f64; 9]], polar: &(dyn Fn(&mut [[f64; 9]]) + Sync)) {
         let nl = mg.ops.levels.len();
         let top = nl - 1;
         if top == mg.coarsest {
@@ -351,23 +364,25 @@ impl CorotatedLevels {
         for l in coarsest..top {
             sums[l].par_chunks_mut(64).for_each(|c| polar(c));
         }
-        let rot = sums;
-        // The coarsest level's assembly and (serial) factorisation on one thread, the other
-        // levels meanwhile on the rest of the pool.
-        let Multigrid { ops, coarse, coarse_shift, .. } = mg;
-        let (low, high) = ops.levels.split_at_mut(coarsest + 1);
-        let coarsest_level = &mut low[coarsest];
-        let (mid, fine) = high.split_at_mut(high.len() - 1);
-        let refresh_coarsest = || {
-            let lv = self.levels[coarsest].as_ref().expect("built");
-            let a = &mut coarsest_level.a;
+        let mut rot = sums;
+        // The coarsest level: a task on its own data (the level moved out of `mg`).
+        let slot: CoarsestSlot = Default::default();
+        let mut job = mg.begin_coarsest_refresh(slot.clone());
+        let lv = self.levels[coarsest].clone().expect("built");
+        let rot_c = std::mem::take(&mut rot[coarsest]);
+        let fixed = mg.ops.levels[coarsest].fixed.clone();
+        scope.spawn(move |_| {
+            let a = &mut job.a;
             a.vals.iter_mut().zip(&lv.base64).for_each(|(d, s)| *d = *s);
-            add_rotated(lv, &rot[coarsest], ck, &coarsest_level.fixed, &mut a.vals, |d, s| d.iter_mut().zip(s).for_each(|(x, y)| *x += y));
-            if coarse.refactor(&coarsest_triplets(a, *coarse_shift)).is_err() {
-                (*coarse, *coarse_shift) = coarsest_solver(a);
+            add_rotated(&lv, &rot_c, ck, &fixed, &mut a.vals, |d, s| d.iter_mut().zip(s).for_each(|(x, y)| *x += y));
+            if job.solver.refactor(&coarsest_triplets(a, job.shift)).is_err() {
+                (job.solver, job.shift) = coarsest_solver(a);
             }
-        };
-        let refresh_others = || {
+            *slot.lock().unwrap_or_else(|e| e.into_inner()) = Some(job);
+        });
+        // The other levels and the finest smoother's diagonal, meanwhile.
+        let (mid, fine) = mg.ops.levels[coarsest + 1..].split_at_mut(nl - coarsest - 2);
+        {
             for (k, level) in mid.iter_mut().enumerate() {
                 let l = coarsest + 1 + k;
                 let lv = self.levels[l].as_ref().expect("built");
@@ -400,8 +415,7 @@ impl CorotatedLevels {
                     invert3(&b)
                 })
                 .collect();
-        };
-        rayon::join(refresh_coarsest, refresh_others);
+        }
     }
 }
 

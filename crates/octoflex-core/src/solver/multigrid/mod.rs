@@ -228,11 +228,25 @@ pub(crate) fn coarsest_solver(ca: &BlockSparseMatrix) -> (DirectSolver, f64) {
     }
 }
 
+/// The coarsest level's matrix, its Cholesky factor and diagonal shift, moved out of a
+/// [`Multigrid`] while a task refreshes them (see [`Multigrid::begin_coarsest_refresh`]).
+pub(crate) struct Coarsest {
+    pub a: BlockSparseMatrix,
+    pub solver: DirectSolver,
+    pub shift: f64,
+}
+
+/// Where a coarsest-level refresh task leaves its result.
+pub(crate) type CoarsestSlot = std::sync::Arc<std::sync::Mutex<Option<Coarsest>>>;
+
 /// V-cycle preconditioner.
 pub struct Multigrid {
     ops: LevelOperators,
     coarsest: usize,
-    coarse: DirectSolver,
+    /// `None` only while a refresh task holds it (`pending`).
+    coarse: Option<DirectSolver>,
+    /// A coarsest-level refresh in flight: the V-cycle waits for it at the coarsest level.
+    pending: Option<CoarsestSlot>,
     /// Diagonal shift of the coarsest factor (see `coarsest_solver`).
     coarse_shift: f64,
     params: MultigridParams,
@@ -264,7 +278,38 @@ impl Multigrid {
                 lv.a32 = Some(BlockSparseF32::from_f64(&lv.a));
             }
         }
-        Self { ops, coarsest, coarse, coarse_shift, fine_degree: params.smoother_degree, params, work, masked, finest_dropped: false }
+        Self { ops, coarsest, coarse: Some(coarse), pending: None, coarse_shift, fine_degree: params.smoother_degree, params, work, masked, finest_dropped: false }
+    }
+
+    /// Moves the coarsest level's matrix and factor out, for a task that refreshes them and
+    /// leaves the result in `slot`; until then a V-cycle runs down to the coarsest level
+    /// and waits there (see [`finish_coarsest_refresh`](Self::finish_coarsest_refresh)),
+    /// so the refactorisation overlaps the finer levels' work.
+    pub(crate) fn begin_coarsest_refresh(&mut self, slot: CoarsestSlot) -> Coarsest {
+        self.finish_coarsest_refresh();
+        let a = std::mem::take(&mut self.ops.levels[self.coarsest].a);
+        let solver = self.coarse.take().expect("coarsest factor present");
+        self.pending = Some(slot);
+        Coarsest { a, solver, shift: self.coarse_shift }
+    }
+
+    /// Waits for a refresh begun by [`begin_coarsest_refresh`](Self::begin_coarsest_refresh)
+    /// (running it here if no other thread took it yet) and puts its result back.
+    pub(crate) fn finish_coarsest_refresh(&mut self) {
+        let Some(slot) = self.pending.take() else { return };
+        let done = loop {
+            if let Some(c) = slot.lock().unwrap_or_else(|e| e.into_inner()).take() {
+                break c;
+            }
+            // The task is in this pool: run pending work (perhaps the task itself) or let
+            // the thread running it go on.
+            if rayon::yield_now() != Some(rayon::Yield::Executed) {
+                std::thread::yield_now();
+            }
+        };
+        self.ops.levels[self.coarsest].a = done.a;
+        self.coarse = Some(done.solver);
+        self.coarse_shift = done.shift;
     }
 
     /// Sets the Chebyshev degree of the finest level's pre- and post-smoother (the coarse
@@ -305,12 +350,13 @@ impl Multigrid {
     /// operator, e.g. matrix-free) replaces the assembled matrix when given.
     fn vcycle(&mut self, hierarchy: &Hierarchy, l: usize, fine: Option<OperatorFn<'_>>) {
         if l == self.coarsest {
+            self.finish_coarsest_refresh();
             let [b, x, _] = &mut self.work[l];
             let fixed = vec![false; b.len()];
             let a = &self.ops.levels[l].a;
             let mut apply = |p: &[f64], q: &mut [f64]| a.apply(p, q);
             x.iter_mut().for_each(|v| *v = 0.0);
-            self.coarse.solve(&mut apply, b, x, &fixed);
+            self.coarse.as_ref().expect("coarsest factor present").solve(&mut apply, b, x, &fixed);
             return;
         }
         let top = l + 1 == self.ops.levels.len();
