@@ -138,3 +138,20 @@ def test_scene_multigrid_keys():
         scene.parse(base + '[solver]\nsmoothing_range = 1.5\n')
     with pytest.raises(of.InputError, match="coarse_max_dof"):
         scene.parse(base + '[solver]\ncoarse_max_dof = 30\n')
+
+
+def test_first_coarse_cycles_setting():
+    base = '[body]\nbox = { lo = [0,0,0], hi = [1,1,1] }\nmax_level = 4\n[[fixed]]\nlo = [-1,-1,-1]\nhi = [0.1,2,2]\n'
+    iterations = {}
+    for cycles in (1, 2):
+        sim = scene.parse(base + f'[solver]\nbasis = "multigrid"\ncoarse_max_dofs = 100\nfirst_coarse_cycles = {cycles}\ntolerance = 1e-10\n').build()
+        sim.gravity = [0, 0, -9.81]
+        iterations[cycles] = sim.solve_static()["iterations"]
+    # The W-cycle on the first coarse level (the default) needs fewer iterations.
+    assert iterations[2] < iterations[1], iterations
+    with pytest.raises(of.InputError, match="first_coarse_cycles"):
+        scene.parse(base + '[solver]\nfirst_coarse_cycles = 3\n')
+    sim = scene.parse(base).build()
+    with pytest.raises(of.InputError, match="first_coarse_cycles"):
+        sim.set_multigrid(first_coarse_cycles=0)
+    sim.set_multigrid(first_coarse_cycles=1)

@@ -40,6 +40,7 @@ Example::
     smoother_degree = 2         # multigrid: Chebyshev degree of the pre/post smoother
     smoothing_range = 0.1       # multigrid: lower end of the smoothed spectrum (x lambda_max)
     coarse_max_dofs = 1000      # multigrid: coarsest level solved directly (faer)
+    first_coarse_cycles = 2     # multigrid: V-cycles on the first coarse level (2 = W-cycle there)
 
     # [adaptive]                # optional: adaptive mechanical leaves (N_FE), linear law
     # min_level = 4             # coarsest leaf level (default Nmax - 2)
@@ -80,8 +81,8 @@ _MATERIAL = {"young", "poisson", "density", "rayleigh_stiffness", "rayleigh_mass
 _FIXED = {"lo", "hi", "axes", "displacement"}
 _FORCE = {"point", "force"}
 _SPRING = {"point", "target", "stiffness"}
-_SOLVER = {"basis", "tolerance", "max_iterations", "tangent_preconditioner", "smoother_degree", "smoothing_range", "coarse_max_dofs"}
-_MULTIGRID = ("smoother_degree", "smoothing_range", "coarse_max_dofs")
+_SOLVER = {"basis", "tolerance", "max_iterations", "tangent_preconditioner", "smoother_degree", "smoothing_range", "coarse_max_dofs", "first_coarse_cycles"}
+_MULTIGRID = ("smoother_degree", "smoothing_range", "coarse_max_dofs", "first_coarse_cycles")
 _RUN = {"mode", "dt", "steps", "output_every"}
 _PROBE = {"name", "point"}
 
@@ -296,6 +297,10 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
     for k in ("smoother_degree", "coarse_max_dofs"):
         if k in solver:
             _number(solver[k], f"solver.{k}", integer=True, positive=True)
+    if "first_coarse_cycles" in solver:
+        c = _number(solver["first_coarse_cycles"], "solver.first_coarse_cycles", integer=True, positive=True)
+        if c not in (1, 2):
+            raise InputError(f"solver.first_coarse_cycles must be 1 (V-cycle) or 2 (W-cycle on the first coarse level, the default), got {c}")
     if "smoothing_range" in solver:
         r = _number(solver["smoothing_range"], "solver.smoothing_range", nonneg=True)
         if not 0 < r < 1:

@@ -97,3 +97,28 @@ fn multigrid_iterations_stay_flat_as_the_octree_deepens() {
     let (first, last) = (counts[0] as f64, *counts.last().unwrap() as f64);
     assert!(last <= 1.3 * first + 2.0, "iterations to 1e-8 per level: {counts:?}");
 }
+
+/// The first coarse level's two-cycle correction (the default) against a plain V-cycle:
+/// the same solution, fewer CG iterations, on a static solve and an implicit step of a
+/// body with four levels (coarse_max_dofs 300).
+#[test]
+fn two_cycles_on_the_first_coarse_level_need_fewer_iterations_than_a_v_cycle() {
+    let mut counts = Vec::new();
+    let mut solutions = Vec::new();
+    for cycles in [1, 2] {
+        let mut sim = scene(5, 0.45);
+        sim.multigrid.coarse_max_dofs = 300;
+        sim.multigrid.first_coarse_cycles = cycles;
+        sim.solver = SolverParams { basis: Basis::Multigrid, tolerance: 1e-10, max_iterations: 500 };
+        let stat = sim.solve_static().unwrap().cg.iterations;
+        solutions.push(sim.displacement().to_vec());
+        sim.reset();
+        sim.set_material(Material { poisson: 0.45, rayleigh_stiffness: 0.01, rayleigh_mass: 0.1, ..Default::default() }).unwrap();
+        sim.solver.tolerance = 1e-6;
+        let dynamic: usize = (0..3).map(|_| sim.step(0.01).unwrap().iterations).sum();
+        counts.push((stat, dynamic));
+    }
+    println!("CG iterations (static to 1e-10, 3 steps to 1e-6): V-cycle {:?}, two cycles {:?}", counts[0], counts[1]);
+    assert!(rel_err(&solutions[1], &solutions[0]) < 1e-8);
+    assert!(counts[1].0 < counts[0].0 && counts[1].1 < counts[0].1, "{counts:?}");
+}

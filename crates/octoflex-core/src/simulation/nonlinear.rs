@@ -75,9 +75,11 @@ pub enum TangentPreconditioner {
     /// condensed linear stiffness of coarse cell `C`, `R_C` the polar factor of the
     /// fill-weighted sum of the fine rotations under it; see
     /// [`crate::solver::multigrid::CorotatedLevels`]), the finest level smoothing the
-    /// current tangent with its rotated block diagonal and one Chebyshev degree more than
-    /// the coarse levels (`smoother_degree + 1`: strongly strained cells near a load rotate
-    /// unlike their neighbours, which only the fine smoother sees). The coarse space stays
+    /// current tangent with its rotated block diagonal. The coarser a level, the more fine
+    /// rotations its cells average: the first coarse level's correction is solved by two
+    /// V-cycles (`MultigridParams::first_coarse_cycles`, the default), or, where that is
+    /// not available (one cycle asked for, or two levels only), the finest level smooths
+    /// one Chebyshev degree more (`smoother_degree + 1`). The coarse space stays
     /// the trilinear one (it holds the translations exactly), only its operators follow the
     /// rotations: the rebuilt Galerkin hierarchy's iterations at a fraction of its cost,
     /// and no state beyond the current rotations (a restored run continues bit for bit).
@@ -872,10 +874,18 @@ mod tests {
 
     /// The corotated V-cycle stays symmetric positive definite at a strongly and unevenly
     /// rotated state (a twisted, partially filled body, one-axis constraints included):
-    /// `xᵀBy = yᵀBx`, `xᵀBx > 0`.
+    /// `xᵀBy = yᵀBx`, `xᵀBx > 0`; with two levels (one more fine smoothing degree) and
+    /// with four (the first coarse level's two-cycle correction).
     #[test]
     fn corotated_vcycle_is_symmetric_positive_definite_when_rotated() {
+        for coarse in [1000, 100] {
+            corotated_vcycle_is_spd(coarse);
+        }
+    }
+
+    fn corotated_vcycle_is_spd(coarse_max_dofs: usize) {
         let (body, mut sim) = crate::test_scenes::constrained_half_filled_box();
+        sim.multigrid.coarse_max_dofs = coarse_max_dofs;
         sim.set_law(Law::Corotational);
         assert_eq!(sim.tangent_preconditioner(), TangentPreconditioner::Corotated);
         sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 1 }).unwrap();
@@ -895,6 +905,7 @@ mod tests {
         sim.corotate_levels();
         let mut cache = sim.multilevel.take().unwrap();
         let MultilevelPre::Mg(mg) = &mut cache.pre else { panic!("multigrid") };
+        assert_eq!(mg.first_coarse_single_cycle(), coarse_max_dofs == 1000, "coarse {coarse_max_dofs}");
         let mask = sim.constraints.fixed.clone();
         let fine = |p: &[f64], q: &mut [f64]| sim.apply_system(cm, ck, cs, p, q);
         let mut pre = mg.with_fine(&body.hierarchy, &fine);
@@ -907,7 +918,7 @@ mod tests {
                     y[i] = 0.0;
                 }
             }
-            crate::test_scenes::assert_symmetric_positive(&mut pre, &x, &y, 1e-9, "corotated V-cycle");
+            crate::test_scenes::assert_symmetric_positive(&mut pre, &x, &y, 1e-9, &format!("corotated V-cycle, coarse {coarse_max_dofs}"));
         }
     }
 

@@ -615,11 +615,16 @@ impl Simulation {
                     let blocks: CellBlocks = std::array::from_fn(|e| std::array::from_fn(|m| k1[(3 * (e / 8) + m / 3, 3 * (e % 8) + m % 3)]));
                     let weights: Vec<f64> = fill.iter().map(|f| f * h).collect();
                     corotated = Some((CorotatedLevels::new(&mg, &self.body.hierarchy, &self.body.octree, &blocks, &weights, fill, ck), 0));
-                    // One more smoothing step on the finest level, where the cells' own
-                    // rotations and large strains differ from their neighbours' (the coarse
-                    // levels see them only averaged): 3 CG iterations then reach 1 % on the
-                    // realtime liver, which 2 steps do not (see `Corotated`).
-                    mg.set_fine_smoother_degree(self.multigrid.smoother_degree + 1);
+                    // The coarse levels only approximate the rotated fine operator (one
+                    // rotation per coarse cell, averaged over more fine cells the coarser
+                    // the level). The first coarse level's two-cycle correction
+                    // (`MultigridParams::first_coarse_cycles`) makes the deeper
+                    // approximations weigh less; without it (or with two levels only) the
+                    // finest level smooths one degree more instead. Either way 3 CG
+                    // iterations reach 1 % on the realtime liver (see `Corotated`).
+                    if mg.first_coarse_single_cycle() {
+                        mg.set_fine_smoother_degree(self.multigrid.smoother_degree + 1);
+                    }
                 }
                 // CG always applies the finest level matrix-free (`with_fine`).
                 mg.drop_finest_matrix();
@@ -633,6 +638,7 @@ impl Simulation {
 
     /// `Corotated`: rotates the multigrid's levels to the current linearisation (part of
     /// the step's cost, not of the one-time set-up).
+    #[cfg(test)]
     fn corotate_levels(&mut self) {
         let mut cache = self.multilevel.take();
         rayon::in_place_scope(|scope| self.corotate_levels_in(scope, &mut cache));

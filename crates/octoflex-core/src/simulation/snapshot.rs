@@ -27,13 +27,15 @@ use std::sync::Arc;
 use thiserror::Error;
 
 const MAGIC: &[u8; 8] = b"OCTOFLEX";
-const VERSION: u32 = 1;
+/// Version 2 added `MultigridParams::first_coarse_cycles`; version 1 files are still read
+/// (with the one cycle their writer used).
+const VERSION: u32 = 2;
 
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum SnapshotError {
     #[error("not an octoflex state file (it does not start with OCTOFLEX): pass a file written by Simulation.save")]
     NotASnapshot,
-    #[error("state file format version {0} is not supported by this octoflex (it reads version {VERSION}): save it again with this version")]
+    #[error("state file format version {0} is not supported by this octoflex (it reads versions 1 to {VERSION}): save it again with this version")]
     Version(u32),
     #[error("the state file is truncated: it holds {got} bytes where {expected} are needed; the copy is incomplete, save it again")]
     Truncated { expected: u64, got: u64 },
@@ -215,6 +217,7 @@ impl Simulation {
         w.u64(mg.coarse_max_dofs as u64);
         w.u64(mg.power_iterations as u64);
         w.u8(mg.single_precision_coarse as u8);
+        w.u64(mg.first_coarse_cycles as u64);
         // Constitutive law and its nonlinear solver settings.
         w.str(self.law().name());
         w.str(self.tangent_preconditioner().name());
@@ -248,7 +251,7 @@ impl Simulation {
             return Err(SnapshotError::Truncated { expected: 28, got: bytes.len() as u64 });
         }
         let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
-        if version != VERSION {
+        if !(1..=VERSION).contains(&version) {
             return Err(SnapshotError::Version(version));
         }
         let len = u64::from_le_bytes(bytes[12..20].try_into().expect("8 bytes"));
@@ -334,6 +337,7 @@ impl Simulation {
             coarse_max_dofs: r.u64()? as usize,
             power_iterations: r.u64()? as usize,
             single_precision_coarse: r.u8()? != 0,
+            first_coarse_cycles: if version >= 2 { r.u64()? as usize } else { 1 },
         };
         let law = r.string()?;
         sim.set_law(Law::parse(&law).ok_or_else(|| SnapshotError::Invalid(format!("unknown law {law:?}")))?);

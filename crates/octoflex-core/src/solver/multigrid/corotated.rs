@@ -323,6 +323,7 @@ impl CorotatedLevels {
     /// `fine_rot` (row-major). `fine_diag_delta[i]` is `Σ_c w_c (R_c K1_aa R_cᵀ − K1_aa)`
     /// over the cells at node `i` (unscaled, unmasked); `polar` replaces every (row-major)
     /// 3×3 matrix of a slice by its rotation.
+    #[cfg(test)]
     pub fn corotate(&self, mg: &mut Multigrid, fine_rot: &[[f64; 9]], fine_diag_delta: &[[f64; 9]], polar: &(dyn Fn(&mut [[f64; 9]]) + Sync)) {
         rayon::in_place_scope(|scope| self.corotate_in(scope, mg, fine_rot, fine_diag_delta, polar));
         mg.finish_coarsest_refresh();

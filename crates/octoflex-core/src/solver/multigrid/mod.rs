@@ -43,11 +43,19 @@ pub struct MultigridParams {
     pub power_iterations: usize,
     /// Apply the intermediate (coarse, not coarsest) levels in single precision. Default true.
     pub single_precision_coarse: bool,
+    /// V-cycles that solve the first coarse level's correction: 1 (a plain V-cycle) or 2
+    /// (`e = V r + V (r − A V r)`, a W-cycle at that level only). Default 2: it costs one
+    /// V-cycle from the first coarse level, an eighth of the finest level's work, and on
+    /// the realtime liver (Nmax 5 and 6) it brings the linear step to 1 % in 2 CG
+    /// iterations instead of 3, the corotational one (whose coarse levels only approximate
+    /// the rotated fine operator) to 1 % in 3 instead of 3–4 with a cheaper fine smoother.
+    /// No effect where the first coarse level is the coarsest (solved exactly).
+    pub first_coarse_cycles: usize,
 }
 
 impl Default for MultigridParams {
     fn default() -> Self {
-        Self { smoother_degree: 2, smoothing_range: 0.1, coarse_max_dofs: 1000, power_iterations: 12, single_precision_coarse: true }
+        Self { smoother_degree: 2, smoothing_range: 0.1, coarse_max_dofs: 1000, power_iterations: 12, single_precision_coarse: true, first_coarse_cycles: 2 }
     }
 }
 
@@ -252,6 +260,9 @@ pub struct Multigrid {
     params: MultigridParams,
     /// Chebyshev degree on the finest level (default `params.smoother_degree`).
     fine_degree: usize,
+    /// The first coarse level's first correction while the second one is computed
+    /// (`MultigridParams::first_coarse_cycles`).
+    first_coarse_correction: Vec<f64>,
     work: Vec<[Vec<f64>; 3]>,
     /// Scratch for the masked fine operator.
     masked: Vec<f64>,
@@ -278,7 +289,7 @@ impl Multigrid {
                 lv.a32 = Some(BlockSparseF32::from_f64(&lv.a));
             }
         }
-        Self { ops, coarsest, coarse: Some(coarse), pending: None, coarse_shift, fine_degree: params.smoother_degree, params, work, masked, finest_dropped: false }
+        Self { ops, coarsest, coarse: Some(coarse), pending: None, coarse_shift, fine_degree: params.smoother_degree, first_coarse_correction: Vec::new(), params, work, masked, finest_dropped: false }
     }
 
     /// Moves the coarsest level's matrix and factor out, for a task that refreshes them and
@@ -310,6 +321,12 @@ impl Multigrid {
         self.ops.levels[self.coarsest].a = done.a;
         self.coarse = Some(done.solver);
         self.coarse_shift = done.shift;
+    }
+
+    /// Whether the first coarse level's correction is a single V-cycle: two cycles were not
+    /// asked for, or that level is the coarsest (solved exactly).
+    pub fn first_coarse_single_cycle(&self) -> bool {
+        self.params.first_coarse_cycles < 2 || self.ops.levels.len() <= self.coarsest + 2
     }
 
     /// Sets the Chebyshev degree of the finest level's pre- and post-smoother (the coarse
@@ -380,6 +397,29 @@ impl Multigrid {
             restrict(hierarchy, l, &hi[0][2], fine_fixed, &mut lo[l - 1][0], coarse_fixed);
         }
         self.vcycle(hierarchy, l - 1, None);
+        if top && self.params.first_coarse_cycles >= 2 && l - 1 > self.coarsest {
+            // Second correction on the residual of the first: b ← b − A e₁, e ← e₁ + V(b),
+            // i.e. (2V − VAV) r: symmetric, and positive definite since λ(VA) < 2.
+            // (The level's right-hand side is not needed after its correction.)
+            let c = l - 1;
+            let level = &self.ops.levels[c];
+            let [b, x, r] = &mut self.work[c];
+            match &level.a32 {
+                Some(a32) => a32.apply(x, r),
+                None => level.a.apply(x, r),
+            }
+            for (bi, ri) in b.iter_mut().zip(r.iter()) {
+                *bi -= ri;
+            }
+            let e1 = &mut self.first_coarse_correction;
+            e1.clear();
+            e1.extend_from_slice(x);
+            self.vcycle(hierarchy, c, None);
+            let x = &mut self.work[c][1];
+            for (xi, ei) in x.iter_mut().zip(self.first_coarse_correction.iter()) {
+                *xi += ei;
+            }
+        }
         {
             let (lo, hi) = self.work.split_at_mut(l);
             prolongate_add(hierarchy, l, &lo[l - 1][1], &mut hi[0][1], &self.ops.levels[l].fixed);
@@ -560,6 +600,8 @@ mod tests {
             let ops = LevelOperators::new(&body.hierarchy, a.clone(), &mask, &params);
             let mut bpx = Bpx::new(&ops, true);
             let mut mg = Multigrid::new(ops, params);
+            // coarse 30: four levels, the first coarse one solved by two V-cycles.
+            assert_eq!(mg.first_coarse_single_cycle(), coarse == 1000);
             let n = mask.len();
             for trial in 0..5 {
                 let mut x = random(n, 11 + trial);
