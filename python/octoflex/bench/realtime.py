@@ -181,11 +181,13 @@ def setting_name(setting) -> str:
 
 
 def run_case(scene: str, level: int, basis: str, make, steps: int, calibration_steps: int, law: str = "linear",
-             tangent_preconditioner: str | None = None) -> dict:
+             tangent_preconditioner: str | None = None, first_coarse_cycles: int | None = None) -> dict:
     sim = make(level, basis)
     ref = make(level, "multigrid")
     sim.law = law
     ref.law = law
+    if first_coarse_cycles is not None:
+        sim.set_multigrid(first_coarse_cycles=first_coarse_cycles)
     if tangent_preconditioner is not None and law != "linear":
         # The reference solves to 1e-11 whatever its preconditioner; both use the same one.
         sim.tangent_preconditioner = tangent_preconditioner
@@ -209,6 +211,7 @@ def run_case(scene: str, level: int, basis: str, make, steps: int, calibration_s
     return {
         "scene": scene, "level": level, "basis": basis, "law": law, "cells": int(body.cells(level).shape[0]), "dofs": sim.dofs,
         "steps": steps, "calibration_retries": retries, "tangent_preconditioner": sim.tangent_preconditioner if law != "linear" else None,
+        "first_coarse_cycles": first_coarse_cycles,
         "setting_1pct": setting_name(setting), "tolerance_1pct": setting[0], "budget_1pct": setting[1],
         "one_percent": {**one, "max_error": max(one_errs), "mean_error": float(np.mean(one_errs))},
         "ten_iterations": {**ten, "max_error": max(ten_errs), "mean_error": float(np.mean(ten_errs))},
@@ -245,11 +248,16 @@ def add_arguments(parser) -> None:
     parser.add_argument("--steps", type=int, default=60, help="time steps per run (default 60)")
     parser.add_argument("--calibration-steps", type=int, default=30, help="steps of the tolerance calibration (default 30)")
     parser.add_argument("--no-static", action="store_true", help="skip the static iteration-count table")
+    parser.add_argument("--first-coarse-cycles", type=int, nargs="+", default=None, choices=[1, 2],
+                        help="multigrid: V-cycles on the first coarse level to compare (1 = V-cycle, 2 = W-cycle there; "
+                             "default: the simulation's default, 2)")
 
 
 def fmt_case(r: dict) -> str:
     o, t = r["one_percent"], r["ten_iterations"]
     law = r["law"] + (f" ({r['tangent_preconditioner']})" if r.get("tangent_preconditioner") else "")
+    if r.get("first_coarse_cycles"):
+        law += f", {'W' if r['first_coarse_cycles'] == 2 else 'V'}-cycle"
     return (f"| {r['scene']} | {r['level']} | {r['cells']} | {r['dofs']} | {r['basis']} | {law} | {r['setting_1pct']} | "
             f"{o['mean_iterations']:.1f} | **{o['steps_per_second']:.1f}** | {o['max_error'] * 100:.2f} | "
             f"{t['steps_per_second']:.1f} | {t['max_error'] * 100:.3f} | {o['setup_seconds'] * 1e3:.0f} |")
@@ -269,13 +277,16 @@ def main(args) -> int:
         jobs.append(("beam", level, beam_simulation))
     t0 = time.perf_counter()
     for scene, level, make in jobs:
-        runs = [(b, "linear", None) for b in args.bases if "linear" in args.laws]
+        cycles = getattr(args, "first_coarse_cycles", None) or [None]
+        runs = [(b, "linear", None, c) for b in args.bases if "linear" in args.laws for c in (cycles if b == "multigrid" else [None])]
         modes = getattr(args, "tangent_preconditioners", None) or [None]
-        runs += [(args.bases[0], law, m) for law in args.laws if law != "linear" for m in modes]
-        for basis, law, mode in runs:
+        runs += [(args.bases[0], law, m, c) for law in args.laws if law != "linear" for m in modes
+                 for c in (cycles if args.bases[0] == "multigrid" else [None])]
+        for basis, law, mode, c in runs:
             if not quiet:
-                print(f"  {scene} Nmax {level} {basis} {law} {mode or ''} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
-            rows.append(run_case(scene, level, basis, make, args.steps, args.calibration_steps, law, mode))
+                print(f"  {scene} Nmax {level} {basis} {law} {mode or ''} {'' if c is None else f'cycles {c}'} ({time.perf_counter() - t0:.0f} s)",
+                      file=sys.stderr, flush=True)
+            rows.append(run_case(scene, level, basis, make, args.steps, args.calibration_steps, law, mode, c))
     print(f"Real-time benchmark: implicit Euler, dt = {DT * 1e3:.0f} ms, {args.steps} steps per run, "
           f"{os.cpu_count()} CPU threads")
     print()
@@ -296,10 +307,12 @@ def main(args) -> int:
     for r in rows:
         if r["law"] == "linear":
             continue
-        lin = next((x for x in rows if x["scene"] == r["scene"] and x["level"] == r["level"] and x["basis"] == r["basis"] and x["law"] == "linear"), None)
+        lin = next((x for x in rows if x["scene"] == r["scene"] and x["level"] == r["level"] and x["basis"] == r["basis"] and x["law"] == "linear"
+                    and x.get("first_coarse_cycles") == r.get("first_coarse_cycles")), None)
         if lin:
             ratio = lin["one_percent"]["steps_per_second"] / r["one_percent"]["steps_per_second"]
-            print(f"target {r['law']} cost per step at 1 %, {r['scene']} Nmax {r['level']} ({r['basis']}, {r['tangent_preconditioner']}): {ratio:.2f}x linear "
+            cyc = "" if not r.get("first_coarse_cycles") else f", both {'W' if r['first_coarse_cycles'] == 2 else 'V'}-cycle"
+            print(f"target {r['law']} cost per step at 1 %, {r['scene']} Nmax {r['level']} ({r['basis']}, {r['tangent_preconditioner']}{cyc}): {ratio:.2f}x linear "
                   f"(target <= 1.5x) -> {'met' if ratio <= 1.5 else 'NOT met'}")
     print("SOFA on this kind of machine (single thread, corotational, CG capped at 25): "
           + ", ".join(f"{k}: {v} steps/s" for k, v in SOFA.items()))

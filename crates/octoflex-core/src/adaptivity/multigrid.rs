@@ -129,13 +129,8 @@ impl AdaptiveMultigrid {
 
     fn vcycle(&mut self, k: usize) {
         if k == 0 {
-            let level = &mut self.levels[0];
-            let [b, x, _] = &mut level.work;
-            let a = &level.a;
-            let fixed = vec![false; b.len()];
-            let mut apply = |p: &[f64], q: &mut [f64]| a.apply(p, q);
-            x.iter_mut().for_each(|v| *v = 0.0);
-            self.coarse.solve(&mut apply, b, x, &fixed);
+            let [b, x, _] = &mut self.levels[0].work;
+            self.coarse.solve_homogeneous(b, x);
             return;
         }
         {

@@ -77,9 +77,9 @@ pub enum TangentPreconditioner {
     /// [`crate::solver::multigrid::CorotatedLevels`]), the finest level smoothing the
     /// current tangent with its rotated block diagonal. The coarser a level, the more fine
     /// rotations its cells average: the first coarse level's correction is solved by two
-    /// V-cycles (`MultigridParams::first_coarse_cycles`, the default), or, where that is
-    /// not available (one cycle asked for, or two levels only), the finest level smooths
-    /// one Chebyshev degree more (`smoother_degree + 1`). The coarse space stays
+    /// V-cycles (`MultigridParams::first_coarse_cycles`, the default), or, where that does
+    /// not apply (two levels, or one cycle asked for), the finest level smooths one
+    /// Chebyshev degree more (`smoother_degree + 1`). The coarse space stays
     /// the trilinear one (it holds the translations exactly), only its operators follow the
     /// rotations: the rebuilt Galerkin hierarchy's iterations at a fraction of its cost,
     /// and no state beyond the current rotations (a restored run continues bit for bit).

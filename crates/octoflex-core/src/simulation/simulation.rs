@@ -619,9 +619,9 @@ impl Simulation {
                     // rotation per coarse cell, averaged over more fine cells the coarser
                     // the level). The first coarse level's two-cycle correction
                     // (`MultigridParams::first_coarse_cycles`) makes the deeper
-                    // approximations weigh less; without it (or with two levels only) the
-                    // finest level smooths one degree more instead. Either way 3 CG
-                    // iterations reach 1 % on the realtime liver (see `Corotated`).
+                    // approximations weigh less (liver Nmax 6: 3 CG iterations for 1 % per
+                    // step instead of 4); where it does not apply (two levels, or one cycle
+                    // asked for) the finest level smooths one degree more instead.
                     if mg.first_coarse_single_cycle() {
                         mg.set_fine_smoother_degree(self.multigrid.smoother_degree + 1);
                     }

@@ -84,6 +84,18 @@ impl DirectSolver {
         Ok(())
     }
 
+    /// `x = A⁻¹ b` on the free DOFs (the others of `x` set to zero): [`solve`](Self::solve)
+    /// with every prescribed value zero, without applying `A` to move them to the right side.
+    pub fn solve_homogeneous(&self, b: &[f64], x: &mut [f64]) {
+        let mut rhs = faer::Mat::<f64>::from_fn(self.free.len(), 1, |i, _| b[self.free[i]]);
+        sequential();
+        self.llt.solve_in_place(rhs.as_mut());
+        x.iter_mut().for_each(|v| *v = 0.0);
+        for (i, &f) in self.free.iter().enumerate() {
+            x[f] = rhs[(i, 0)];
+        }
+    }
+
     /// Solves for the free DOFs of `x` given `b` and the prescribed values already in `x`;
     /// `apply(x, y)` is `y = A x` (used to move prescribed values to the right side).
     pub fn solve(&self, apply: &mut dyn FnMut(&[f64], &mut [f64]), b: &[f64], x: &mut [f64], fixed: &[bool]) {

@@ -44,12 +44,14 @@ pub struct MultigridParams {
     /// Apply the intermediate (coarse, not coarsest) levels in single precision. Default true.
     pub single_precision_coarse: bool,
     /// V-cycles that solve the first coarse level's correction: 1 (a plain V-cycle) or 2
-    /// (`e = V r + V (r − A V r)`, a W-cycle at that level only). Default 2: it costs one
-    /// V-cycle from the first coarse level, an eighth of the finest level's work, and on
-    /// the realtime liver (Nmax 5 and 6) it brings the linear step to 1 % in 2 CG
-    /// iterations instead of 3, the corotational one (whose coarse levels only approximate
-    /// the rotated fine operator) to 1 % in 3 instead of 3–4 with a cheaper fine smoother.
-    /// No effect where the first coarse level is the coarsest (solved exactly).
+    /// (`e = V r + V (r − A V r)`, a W-cycle at that level only). Default 2. The second
+    /// cycle makes a CG iteration about 1.3× as costly on the realtime liver at Nmax 5
+    /// (the first coarse level's assembled operator costs about as much to apply as the
+    /// matrix-free finest one) but the step reaches 1 % in 2 CG iterations instead of 3
+    /// (linear law, Nmax 5 and 6: 0.87–0.89× the time per step), and the corotational step
+    /// (whose coarse levels only approximate the rotated fine operator) in 3 instead of 4
+    /// at Nmax 6 without the extra fine smoothing degree. No effect where the first coarse
+    /// level is the coarsest (solved exactly).
     pub first_coarse_cycles: usize,
 }
 
@@ -369,11 +371,7 @@ impl Multigrid {
         if l == self.coarsest {
             self.finish_coarsest_refresh();
             let [b, x, _] = &mut self.work[l];
-            let fixed = vec![false; b.len()];
-            let a = &self.ops.levels[l].a;
-            let mut apply = |p: &[f64], q: &mut [f64]| a.apply(p, q);
-            x.iter_mut().for_each(|v| *v = 0.0);
-            self.coarse.as_ref().expect("coarsest factor present").solve(&mut apply, b, x, &fixed);
+            self.coarse.as_ref().expect("coarsest factor present").solve_homogeneous(b, x);
             return;
         }
         let top = l + 1 == self.ops.levels.len();
