@@ -147,11 +147,12 @@ def test_first_coarse_cycles_setting():
         sim = scene.parse(base + f'[solver]\nbasis = "multigrid"\ncoarse_max_dofs = 100\nfirst_coarse_cycles = {cycles}\ntolerance = 1e-10\n').build()
         sim.gravity = [0, 0, -9.81]
         iterations[cycles] = sim.solve_static()["iterations"]
-    # The W-cycle on the first coarse level (the default) needs fewer iterations.
+    # The W-cycle on the first coarse level (the linear law's default) needs fewer iterations.
     assert iterations[2] < iterations[1], iterations
     with pytest.raises(of.InputError, match="first_coarse_cycles"):
         scene.parse(base + '[solver]\nfirst_coarse_cycles = 3\n')
     sim = scene.parse(base).build()
     with pytest.raises(of.InputError, match="first_coarse_cycles"):
-        sim.set_multigrid(first_coarse_cycles=0)
+        sim.set_multigrid(first_coarse_cycles=3)
     sim.set_multigrid(first_coarse_cycles=1)
+    sim.set_multigrid(first_coarse_cycles=0)

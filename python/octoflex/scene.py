@@ -40,7 +40,7 @@ Example::
     smoother_degree = 2         # multigrid: Chebyshev degree of the pre/post smoother
     smoothing_range = 0.1       # multigrid: lower end of the smoothed spectrum (x lambda_max)
     coarse_max_dofs = 1000      # multigrid: coarsest level solved directly (faer)
-    first_coarse_cycles = 2     # multigrid: V-cycles on the first coarse level (2 = W-cycle there)
+    first_coarse_cycles = 0     # multigrid: V-cycles on the first coarse level (2 = W-cycle there; 0 = per law)
 
     # [adaptive]                # optional: adaptive mechanical leaves (N_FE), linear law
     # min_level = 4             # coarsest leaf level (default Nmax - 2)
@@ -298,9 +298,10 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
         if k in solver:
             _number(solver[k], f"solver.{k}", integer=True, positive=True)
     if "first_coarse_cycles" in solver:
-        c = _number(solver["first_coarse_cycles"], "solver.first_coarse_cycles", integer=True, positive=True)
-        if c not in (1, 2):
-            raise InputError(f"solver.first_coarse_cycles must be 1 (V-cycle) or 2 (W-cycle on the first coarse level, the default), got {c}")
+        c = _number(solver["first_coarse_cycles"], "solver.first_coarse_cycles", integer=True, nonneg=True)
+        if c not in (0, 1, 2):
+            raise InputError(f"solver.first_coarse_cycles must be 1 (V-cycle), 2 (W-cycle on the first coarse level) "
+                             f"or 0 (per law, the default), got {c}")
     if "smoothing_range" in solver:
         r = _number(solver["smoothing_range"], "solver.smoothing_range", nonneg=True)
         if not 0 < r < 1:

@@ -873,15 +873,16 @@ impl Simulation {
     /// Multilevel preconditioner parameters: Chebyshev degree of the pre/post smoother,
     /// lower end of the smoothing interval (fraction of λ_max), the largest DOF count
     /// solved directly at the coarsest level, and the V-cycles that solve the first coarse
-    /// level's correction (2: a W-cycle at that level, the default; 1: a plain V-cycle).
-    #[pyo3(signature = (smoother_degree=2, smoothing_range=0.1, coarse_max_dofs=1000, first_coarse_cycles=2))]
+    /// level's correction (1: a plain V-cycle; 2: a W-cycle at that level; 0, the default:
+    /// 2 for the linear and Neo-Hookean laws, 1 for the corotational tangent).
+    #[pyo3(signature = (smoother_degree=2, smoothing_range=0.1, coarse_max_dofs=1000, first_coarse_cycles=0))]
     fn set_multigrid(&mut self, py: Python<'_>, smoother_degree: usize, smoothing_range: f64, coarse_max_dofs: usize, first_coarse_cycles: usize) -> PyResult<()> {
         guard(py, || {
             if smoother_degree == 0 || !(smoothing_range > 0.0 && smoothing_range < 1.0) {
                 return Err(CoreError::Input(format!("smoother_degree must be >= 1 and 0 < smoothing_range < 1 (got {smoother_degree}, {smoothing_range})")));
             }
-            if !(1..=2).contains(&first_coarse_cycles) {
-                return Err(CoreError::Input(format!("first_coarse_cycles must be 1 (V-cycle) or 2 (the default), got {first_coarse_cycles}")));
+            if first_coarse_cycles > 2 {
+                return Err(CoreError::Input(format!("first_coarse_cycles must be 1 (V-cycle), 2 (W-cycle on the first coarse level) or 0 (per law, the default), got {first_coarse_cycles}")));
             }
             self.inner.multigrid = core::MultigridParams { smoother_degree, smoothing_range, coarse_max_dofs, first_coarse_cycles, ..self.inner.multigrid };
             self.inner.invalidate_preconditioner();

@@ -123,7 +123,16 @@ def beam_simulation(level: int, basis: str) -> of.Simulation:
     return sim
 
 
-def timed_run(sim: of.Simulation, steps: int, tolerance: float, max_iterations: int) -> dict:
+def timed_run(sim: of.Simulation, steps: int, tolerance: float, max_iterations: int, repeats: int = 1) -> dict:
+    """Steps per second of `steps` steps from rest; with `repeats` > 1 the same trajectory
+    is run that many times and the fastest kept (the work is the same each time: the
+    spread is other load on the machine)."""
+    runs = [_timed_once(sim, steps, tolerance, max_iterations) for _ in range(max(1, repeats))]
+    best = max(runs, key=lambda r: r["steps_per_second"])
+    return {**best, "repeats": len(runs), "steps_per_second_runs": [r["steps_per_second"] for r in runs]}
+
+
+def _timed_once(sim: of.Simulation, steps: int, tolerance: float, max_iterations: int) -> dict:
     sim.reset()
     sim.invalidate_preconditioner()
     sim.tolerance = tolerance
@@ -181,7 +190,7 @@ def setting_name(setting) -> str:
 
 
 def run_case(scene: str, level: int, basis: str, make, steps: int, calibration_steps: int, law: str = "linear",
-             tangent_preconditioner: str | None = None, first_coarse_cycles: int | None = None) -> dict:
+             tangent_preconditioner: str | None = None, first_coarse_cycles: int | None = None, repeats: int = 1) -> dict:
     sim = make(level, basis)
     ref = make(level, "multigrid")
     sim.law = law
@@ -204,8 +213,8 @@ def run_case(scene: str, level: int, basis: str, make, steps: int, calibration_s
             break
         retries += 1
         index, _ = calibrate(sim, steps, ref, index + 1)
-    one = timed_run(sim, steps, *setting)
-    ten = timed_run(sim, steps, 0.0, 10)
+    one = timed_run(sim, steps, *setting, repeats=repeats)
+    ten = timed_run(sim, steps, 0.0, 10, repeats=repeats)
     ten_errs = step_errors(sim, steps, 0.0, 10, ref)
     body = sim.body
     return {
@@ -248,6 +257,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--steps", type=int, default=60, help="time steps per run (default 60)")
     parser.add_argument("--calibration-steps", type=int, default=30, help="steps of the tolerance calibration (default 30)")
     parser.add_argument("--no-static", action="store_true", help="skip the static iteration-count table")
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="timed runs of each trajectory, the fastest kept (default 3; the machine's other load only slows runs down)")
     parser.add_argument("--first-coarse-cycles", type=int, nargs="+", default=None, choices=[1, 2],
                         help="multigrid: V-cycles on the first coarse level to compare (1 = V-cycle, 2 = W-cycle there; "
                              "default: the simulation's default, 2)")
@@ -286,9 +297,10 @@ def main(args) -> int:
             if not quiet:
                 print(f"  {scene} Nmax {level} {basis} {law} {mode or ''} {'' if c is None else f'cycles {c}'} ({time.perf_counter() - t0:.0f} s)",
                       file=sys.stderr, flush=True)
-            rows.append(run_case(scene, level, basis, make, args.steps, args.calibration_steps, law, mode, c))
-    print(f"Real-time benchmark: implicit Euler, dt = {DT * 1e3:.0f} ms, {args.steps} steps per run, "
-          f"{os.cpu_count()} CPU threads")
+            rows.append(run_case(scene, level, basis, make, args.steps, args.calibration_steps, law, mode, c,
+                                 getattr(args, "repeats", 1)))
+    print(f"Real-time benchmark: implicit Euler, dt = {DT * 1e3:.0f} ms, {args.steps} steps per run "
+          f"(fastest of {max(1, getattr(args, 'repeats', 1))} timed runs), {os.cpu_count()} CPU threads")
     print()
     print("| scene | Nmax | cells | DOFs | basis | law | setting for 1 % | its/step | steps/s at 1 % | max err % | "
           "steps/s at 10 its | err % at 10 its | precond. set-up ms |")

@@ -75,11 +75,11 @@ pub enum TangentPreconditioner {
     /// condensed linear stiffness of coarse cell `C`, `R_C` the polar factor of the
     /// fill-weighted sum of the fine rotations under it; see
     /// [`crate::solver::multigrid::CorotatedLevels`]), the finest level smoothing the
-    /// current tangent with its rotated block diagonal. The coarser a level, the more fine
-    /// rotations its cells average: the first coarse level's correction is solved by two
-    /// V-cycles (`MultigridParams::first_coarse_cycles`, the default), or, where that does
-    /// not apply (two levels, or one cycle asked for), the finest level smooths one
-    /// Chebyshev degree more (`smoother_degree + 1`). The coarse space stays
+    /// current tangent with its rotated block diagonal and one Chebyshev degree more than
+    /// the coarse levels (`smoother_degree + 1`: strongly strained cells near a load rotate
+    /// unlike their neighbours, which only the fine smoother sees). The first coarse
+    /// level's correction is one V-cycle unless `MultigridParams::first_coarse_cycles = 2`
+    /// asks for two (fewer CG iterations on deep hierarchies: liver Nmax 6). The coarse space stays
     /// the trilinear one (it holds the translations exactly), only its operators follow the
     /// rotations: the rebuilt Galerkin hierarchy's iterations at a fraction of its cost,
     /// and no state beyond the current rotations (a restored run continues bit for bit).
@@ -874,8 +874,8 @@ mod tests {
 
     /// The corotated V-cycle stays symmetric positive definite at a strongly and unevenly
     /// rotated state (a twisted, partially filled body, one-axis constraints included):
-    /// `xᵀBy = yᵀBx`, `xᵀBx > 0`; with two levels (one more fine smoothing degree) and
-    /// with four (the first coarse level's two-cycle correction).
+    /// `xᵀBy = yᵀBx`, `xᵀBx > 0`; with two levels and with four levels and the first coarse
+    /// level's two-cycle correction.
     #[test]
     fn corotated_vcycle_is_symmetric_positive_definite_when_rotated() {
         for coarse in [1000, 100] {
@@ -886,6 +886,7 @@ mod tests {
     fn corotated_vcycle_is_spd(coarse_max_dofs: usize) {
         let (body, mut sim) = crate::test_scenes::constrained_half_filled_box();
         sim.multigrid.coarse_max_dofs = coarse_max_dofs;
+        sim.multigrid.first_coarse_cycles = 2;
         sim.set_law(Law::Corotational);
         assert_eq!(sim.tangent_preconditioner(), TangentPreconditioner::Corotated);
         sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 1 }).unwrap();
@@ -1276,32 +1277,50 @@ mod profile {
         });
     }
 
-    /// Time per step of the linear and the corotational law on the realtime liver scene at
-    /// a fixed budget of 3 CG iterations, the laws alternated in three rounds so that a
-    /// noisy machine disturbs both alike. Environment: `LIVER_LEVEL` (5), `REPS` (300).
+    /// Time per step on the realtime liver scene of several configurations, each at a fixed
+    /// CG budget (so every step does the same work), in interleaved rounds of `PER` steps:
+    /// the fastest round of each is reported (other load on a shared machine only slows a
+    /// round down), with the median. `CONFIGS`: comma-separated `law:cycles:iterations`
+    /// (`cycles` = `MultigridParams::first_coarse_cycles`, 0 the per-law default; default:
+    /// linear and corotational with one and two cycles at their 1 % budgets on Nmax 5). Environment also
+    /// `LIVER_LEVEL` (5), `ROUNDS` (20), `PER` (10).
     /// `cargo test --release -p octoflex-core --lib profile_step_ratio -- --ignored --nocapture`
     #[test]
     #[ignore]
     fn profile_step_ratio() {
-        let level: u32 = std::env::var("LIVER_LEVEL").map(|s| s.parse().unwrap()).unwrap_or(5);
+        let env = |k: &str, d: usize| std::env::var(k).map(|s| s.parse().unwrap()).unwrap_or(d);
+        let level = env("LIVER_LEVEL", 5) as u32;
+        let (rounds, per) = (env("ROUNDS", 20), env("PER", 10));
         let Some(body) = liver_body(level) else { return };
-        let mut sims: Vec<Simulation> = [Law::Linear, Law::Corotational].into_iter().map(|law| bench_liver(body.clone(), law)).collect();
-        for sim in sims.iter_mut() {
-            for _ in 0..10 {
-                sim.step(0.01).unwrap();
-            }
-        }
-        let reps: usize = std::env::var("REPS").map(|s| s.parse().unwrap()).unwrap_or(300);
-        let mut t = [0.0; 2];
-        for _round in 0..3 {
-            for (k, sim) in sims.iter_mut().enumerate() {
-                let t0 = Instant::now();
-                for _ in 0..reps / 3 {
+        let configs = std::env::var("CONFIGS").unwrap_or("linear:1:3,linear:2:2,corotational:1:3,corotational:2:3".into());
+        let mut sims: Vec<(String, Simulation)> = configs
+            .split(',')
+            .map(|c| {
+                let f: Vec<&str> = c.split(':').collect();
+                let law = Law::parse(f[0]).expect("law");
+                let mut sim = bench_liver(body.clone(), law);
+                sim.multigrid.first_coarse_cycles = f[1].parse().unwrap();
+                sim.solver.max_iterations = f[2].parse().unwrap();
+                for _ in 0..5 {
                     sim.step(0.01).unwrap();
                 }
-                t[k] += t0.elapsed().as_secs_f64();
+                (c.to_string(), sim)
+            })
+            .collect();
+        let mut times = vec![Vec::new(); sims.len()];
+        for _ in 0..rounds {
+            for (k, (_, sim)) in sims.iter_mut().enumerate() {
+                let t0 = Instant::now();
+                for _ in 0..per {
+                    sim.step(0.01).unwrap();
+                }
+                times[k].push(1e3 * t0.elapsed().as_secs_f64() / per as f64);
             }
         }
-        println!("liver N{level}: linear {:.3} ms, corotational {:.3} ms, ratio {:.2}", 1e3 * t[0] / reps as f64, 1e3 * t[1] / reps as f64, t[1] / t[0]);
+        println!("liver Nmax {level}, {rounds} rounds of {per} steps, ms per step (fastest round, median):");
+        for ((name, _), t) in sims.iter().zip(&mut times) {
+            t.sort_by(|a, b| a.partial_cmp(b).unwrap());
+            println!("  {name:>20}: {:.2}  {:.2}", t[0], t[t.len() / 2]);
+        }
     }
 }

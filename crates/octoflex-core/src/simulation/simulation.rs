@@ -605,7 +605,12 @@ impl Simulation {
         let mut corotated = None;
         let pre = match basis {
             Basis::Multigrid => {
-                let mut mg = Multigrid::new(ops, self.multigrid);
+                let mut params = self.multigrid;
+                if params.first_coarse_cycles == 0 {
+                    // Per law (see `MultigridParams::first_coarse_cycles`).
+                    params.first_coarse_cycles = if self.corotates_levels() { 1 } else { 2 };
+                }
+                let mut mg = Multigrid::new(ops, params);
                 if self.corotates_levels() {
                     let l = self.body.max_level();
                     let h = self.body.cell_size(l);
@@ -615,16 +620,14 @@ impl Simulation {
                     let blocks: CellBlocks = std::array::from_fn(|e| std::array::from_fn(|m| k1[(3 * (e / 8) + m / 3, 3 * (e % 8) + m % 3)]));
                     let weights: Vec<f64> = fill.iter().map(|f| f * h).collect();
                     corotated = Some((CorotatedLevels::new(&mg, &self.body.hierarchy, &self.body.octree, &blocks, &weights, fill, ck), 0));
-                    // The coarse levels only approximate the rotated fine operator (one
-                    // rotation per coarse cell, averaged over more fine cells the coarser
-                    // the level). The first coarse level's two-cycle correction
-                    // (`MultigridParams::first_coarse_cycles`) makes the deeper
-                    // approximations weigh less (liver Nmax 6: 3 CG iterations for 1 % per
-                    // step instead of 4); where it does not apply (two levels, or one cycle
-                    // asked for) the finest level smooths one degree more instead.
-                    if mg.first_coarse_single_cycle() {
-                        mg.set_fine_smoother_degree(self.multigrid.smoother_degree + 1);
-                    }
+                    // One more smoothing step on the finest level, where the cells' own
+                    // rotations and large strains differ from their neighbours' (the coarse
+                    // levels see them only averaged): 3 CG iterations then reach 1 % on the
+                    // realtime liver, which 2 steps do not (see `Corotated`). It stays with
+                    // the two-cycle first coarse level (asked for explicitly): without it a
+                    // fixed budget of 3 iterations let the energy of the 1000-step liver
+                    // run creep up (0.15 → 0.31 J), with it the run stays at 0.15–0.19 J.
+                    mg.set_fine_smoother_degree(self.multigrid.smoother_degree + 1);
                 }
                 // CG always applies the finest level matrix-free (`with_fine`).
                 mg.drop_finest_matrix();

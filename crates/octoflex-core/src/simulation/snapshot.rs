@@ -337,6 +337,7 @@ impl Simulation {
             coarse_max_dofs: r.u64()? as usize,
             power_iterations: r.u64()? as usize,
             single_precision_coarse: r.u8()? != 0,
+            // Version 1 predates the setting: its writer used the per-law choice's V-cycle.
             first_coarse_cycles: if version >= 2 { r.u64()? as usize } else { 1 },
         };
         let law = r.string()?;

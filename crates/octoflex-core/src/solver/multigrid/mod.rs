@@ -43,21 +43,22 @@ pub struct MultigridParams {
     pub power_iterations: usize,
     /// Apply the intermediate (coarse, not coarsest) levels in single precision. Default true.
     pub single_precision_coarse: bool,
-    /// V-cycles that solve the first coarse level's correction: 1 (a plain V-cycle) or 2
-    /// (`e = V r + V (r − A V r)`, a W-cycle at that level only). Default 2. The second
-    /// cycle makes a CG iteration about 1.3× as costly on the realtime liver at Nmax 5
-    /// (the first coarse level's assembled operator costs about as much to apply as the
-    /// matrix-free finest one) but the step reaches 1 % in 2 CG iterations instead of 3
-    /// (linear law, Nmax 5 and 6: 0.87–0.89× the time per step), and the corotational step
-    /// (whose coarse levels only approximate the rotated fine operator) in 3 instead of 4
-    /// at Nmax 6 without the extra fine smoothing degree. No effect where the first coarse
-    /// level is the coarsest (solved exactly).
+    /// V-cycles that solve the first coarse level's correction: 1 (a plain V-cycle), 2
+    /// (`e = V r + V (r − A V r)`, a W-cycle at that level only), or 0 (the default: the
+    /// simulation picks 2 for the linear and Neo-Hookean laws, 1 for the corotational
+    /// tangent; a [`Multigrid`] built directly treats 0 as 2). The second cycle makes a CG
+    /// iteration about 1.3× as costly on the realtime liver at Nmax 5 (the first coarse
+    /// level's assembled operator costs about as much to apply as the matrix-free finest
+    /// one) but the linear step reaches 1 % in 2 CG iterations instead of 3 (Nmax 5 and 6:
+    /// 0.87–0.94× the time per step). For the corotational tangent it pays only on deep
+    /// hierarchies (Nmax 6: 3 iterations instead of 4 for 1 %) and costs 19 % at Nmax 5
+    /// (same 3 iterations). No effect where the first coarse level is the coarsest.
     pub first_coarse_cycles: usize,
 }
 
 impl Default for MultigridParams {
     fn default() -> Self {
-        Self { smoother_degree: 2, smoothing_range: 0.1, coarse_max_dofs: 1000, power_iterations: 12, single_precision_coarse: true, first_coarse_cycles: 2 }
+        Self { smoother_degree: 2, smoothing_range: 0.1, coarse_max_dofs: 1000, power_iterations: 12, single_precision_coarse: true, first_coarse_cycles: 0 }
     }
 }
 
@@ -328,7 +329,7 @@ impl Multigrid {
     /// Whether the first coarse level's correction is a single V-cycle: two cycles were not
     /// asked for, or that level is the coarsest (solved exactly).
     pub fn first_coarse_single_cycle(&self) -> bool {
-        self.params.first_coarse_cycles < 2 || self.ops.levels.len() <= self.coarsest + 2
+        self.params.first_coarse_cycles == 1 || self.ops.levels.len() <= self.coarsest + 2
     }
 
     /// Sets the Chebyshev degree of the finest level's pre- and post-smoother (the coarse
@@ -395,7 +396,7 @@ impl Multigrid {
             restrict(hierarchy, l, &hi[0][2], fine_fixed, &mut lo[l - 1][0], coarse_fixed);
         }
         self.vcycle(hierarchy, l - 1, None);
-        if top && self.params.first_coarse_cycles >= 2 && l - 1 > self.coarsest {
+        if top && self.params.first_coarse_cycles != 1 && l - 1 > self.coarsest {
             // Second correction on the residual of the first: b ← b − A e₁, e ← e₁ + V(b),
             // i.e. (2V − VAV) r: symmetric, and positive definite since λ(VA) < 2.
             // (The level's right-hand side is not needed after its correction.)
