@@ -50,9 +50,9 @@ pub struct MultigridParams {
     /// iteration about 1.3× as costly on the realtime liver at Nmax 5 (the first coarse
     /// level's assembled operator costs about as much to apply as the matrix-free finest
     /// one) but the linear step reaches 1 % in 2 CG iterations instead of 3 (Nmax 5 and 6:
-    /// 0.87–0.94× the time per step). For the corotational tangent it pays only on deep
-    /// hierarchies (Nmax 6: 3 iterations instead of 4 for 1 %) and costs 19 % at Nmax 5
-    /// (same 3 iterations). No effect where the first coarse level is the coarsest.
+    /// 0.84–0.90× the time per step). For the corotational tangent it pays only on deep
+    /// hierarchies (Nmax 6: 3 iterations instead of 4 for 1 %, 0.94×) and costs 17 % at
+    /// Nmax 5 (same 3 iterations). No effect where the first coarse level is the coarsest.
     pub first_coarse_cycles: usize,
 }
 
@@ -398,7 +398,8 @@ impl Multigrid {
         self.vcycle(hierarchy, l - 1, None);
         if top && self.params.first_coarse_cycles != 1 && l - 1 > self.coarsest {
             // Second correction on the residual of the first: b ← b − A e₁, e ← e₁ + V(b),
-            // i.e. (2V − VAV) r: symmetric, and positive definite since λ(VA) < 2.
+            // i.e. (2V − VAV) r: symmetric, positive definite while λ(VA) < 2 (a V-cycle
+            // whose smoother contracts; tested on random vectors, linear and corotated).
             // (The level's right-hand side is not needed after its correction.)
             let c = l - 1;
             let level = &self.ops.levels[c];
