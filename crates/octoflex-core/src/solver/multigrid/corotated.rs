@@ -373,13 +373,16 @@ impl CorotatedLevels {
         let rot_c = std::mem::take(&mut rot[coarsest]);
         let fixed = mg.ops.levels[coarsest].fixed.clone();
         scope.spawn(move |_| {
-            let a = &mut job.a;
-            a.vals.iter_mut().zip(&lv.base64).for_each(|(d, s)| *d = *s);
-            add_rotated(&lv, &rot_c, ck, &fixed, &mut a.vals, |d, s| d.iter_mut().zip(s).for_each(|(x, y)| *x += y));
-            if job.solver.refactor(&coarsest_triplets(a, job.shift)).is_err() {
-                (job.solver, job.shift) = coarsest_solver(a);
-            }
-            *slot.lock().unwrap_or_else(|e| e.into_inner()) = Some(job);
+            let done = std::panic::catch_unwind(std::panic::AssertUnwindSafe(move || {
+                let a = &mut job.a;
+                a.vals.iter_mut().zip(&lv.base64).for_each(|(d, s)| *d = *s);
+                add_rotated(&lv, &rot_c, ck, &fixed, &mut a.vals, |d, s| d.iter_mut().zip(s).for_each(|(x, y)| *x += y));
+                if job.solver.refactor(&coarsest_triplets(a, job.shift)).is_err() {
+                    (job.solver, job.shift) = coarsest_solver(a);
+                }
+                job
+            }));
+            *slot.lock().unwrap_or_else(|e| e.into_inner()) = Some(done);
         });
         // The other levels and the finest smoother's diagonal, meanwhile.
         let (mid, fine) = mg.ops.levels[coarsest + 1..].split_at_mut(nl - coarsest - 2);

@@ -247,8 +247,9 @@ pub(crate) struct Coarsest {
     pub shift: f64,
 }
 
-/// Where a coarsest-level refresh task leaves its result.
-pub(crate) type CoarsestSlot = std::sync::Arc<std::sync::Mutex<Option<Coarsest>>>;
+/// Where a coarsest-level refresh task leaves its result (or its panic, re-raised by the
+/// waiting V-cycle instead of leaving it to wait forever).
+pub(crate) type CoarsestSlot = std::sync::Arc<std::sync::Mutex<Option<std::thread::Result<Coarsest>>>>;
 
 /// V-cycle preconditioner.
 pub struct Multigrid {
@@ -321,6 +322,7 @@ impl Multigrid {
                 std::thread::yield_now();
             }
         };
+        let done = done.unwrap_or_else(|panic| std::panic::resume_unwind(panic));
         self.ops.levels[self.coarsest].a = done.a;
         self.coarse = Some(done.solver);
         self.coarse_shift = done.shift;
