@@ -156,6 +156,13 @@ pub(super) struct MultilevelCache {
     corotated: Option<(CorotatedLevels, u64)>,
 }
 
+/// Waits for (and puts back) a corotated coarsest-level refresh still in flight.
+fn finish_coarsest_refresh(cache: &mut Option<MultilevelCache>) {
+    if let Some(MultilevelCache { pre: MultilevelPre::Mg(mg), .. }) = cache.as_mut() {
+        mg.finish_coarsest_refresh();
+    }
+}
+
 enum MultilevelPre {
     Mg(Multigrid),
     Bpx(Bpx),
@@ -645,9 +652,7 @@ impl Simulation {
     fn corotate_levels(&mut self) {
         let mut cache = self.multilevel.take();
         rayon::in_place_scope(|scope| self.corotate_levels_in(scope, &mut cache));
-        if let Some(MultilevelCache { pre: MultilevelPre::Mg(mg), .. }) = cache.as_mut() {
-            mg.finish_coarsest_refresh();
-        }
+        finish_coarsest_refresh(&mut cache);
         self.multilevel = cache;
     }
 
@@ -766,9 +771,7 @@ impl Simulation {
                 }
             }
         };
-        if let Some(MultilevelCache { pre: MultilevelPre::Mg(mg), .. }) = cache.as_mut() {
-            mg.finish_coarsest_refresh();
-        }
+        finish_coarsest_refresh(cache);
         info
     }
 

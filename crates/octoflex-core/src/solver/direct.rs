@@ -87,12 +87,17 @@ impl DirectSolver {
     /// `x = A⁻¹ b` on the free DOFs (the others of `x` set to zero): [`solve`](Self::solve)
     /// with every prescribed value zero, without applying `A` to move them to the right side.
     pub fn solve_homogeneous(&self, b: &[f64], x: &mut [f64]) {
-        let mut rhs = faer::Mat::<f64>::from_fn(self.free.len(), 1, |i, _| b[self.free[i]]);
-        sequential();
-        self.llt.solve_in_place(rhs.as_mut());
         x.iter_mut().for_each(|v| *v = 0.0);
+        self.solve_free(|i| b[i], x);
+    }
+
+    /// `x[free] = A⁻¹ rhs[free]`, `rhs(i)` the right-hand side at DOF `i`.
+    fn solve_free(&self, rhs: impl Fn(usize) -> f64, x: &mut [f64]) {
+        let mut m = faer::Mat::<f64>::from_fn(self.free.len(), 1, |i, _| rhs(self.free[i]));
+        sequential();
+        self.llt.solve_in_place(m.as_mut());
         for (i, &f) in self.free.iter().enumerate() {
-            x[f] = rhs[(i, 0)];
+            x[f] = m[(i, 0)];
         }
     }
 
@@ -108,12 +113,7 @@ impl DirectSolver {
         }
         let mut ax = vec![0.0; n];
         apply(&xd, &mut ax);
-        let mut rhs = faer::Mat::<f64>::from_fn(self.free.len(), 1, |i, _| b[self.free[i]] - ax[self.free[i]]);
-        sequential();
-        self.llt.solve_in_place(rhs.as_mut());
-        for (i, &f) in self.free.iter().enumerate() {
-            x[f] = rhs[(i, 0)];
-        }
+        self.solve_free(|i| b[i] - ax[i], x);
     }
 }
 

@@ -398,7 +398,7 @@ impl Multigrid {
             restrict(hierarchy, l, &hi[0][2], fine_fixed, &mut lo[l - 1][0], coarse_fixed);
         }
         self.vcycle(hierarchy, l - 1, None);
-        if top && self.params.first_coarse_cycles != 1 && l - 1 > self.coarsest {
+        if top && !self.first_coarse_single_cycle() {
             // Second correction on the residual of the first: b ← b − A e₁, e ← e₁ + V(b),
             // i.e. (2V − VAV) r: symmetric, positive definite while λ(VA) < 2 (a V-cycle
             // whose smoother contracts; tested on random vectors, linear and corotated).
