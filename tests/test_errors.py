@@ -147,7 +147,7 @@ def test_first_coarse_cycles_setting():
         sim = scene.parse(base + f'[solver]\nbasis = "multigrid"\ncoarse_max_dofs = 100\nfirst_coarse_cycles = {cycles}\ntolerance = 1e-10\n').build()
         sim.gravity = [0, 0, -9.81]
         iterations[cycles] = sim.solve_static()["iterations"]
-    # The W-cycle on the first coarse level (the linear law's default) needs fewer iterations.
+    # The W-cycle on the first coarse level (the default) needs fewer iterations.
     assert iterations[2] < iterations[1], iterations
     with pytest.raises(of.InputError, match="first_coarse_cycles"):
         scene.parse(base + '[solver]\nfirst_coarse_cycles = 3\n')
@@ -156,3 +156,24 @@ def test_first_coarse_cycles_setting():
         sim.set_multigrid(first_coarse_cycles=3)
     sim.set_multigrid(first_coarse_cycles=1)
     sim.set_multigrid(first_coarse_cycles=0)
+
+
+def test_warm_start_history_setting():
+    """The CG start from the last steps' velocity changes: a scene key and a property,
+    validated; a tighter start means fewer iterations to the same tolerance."""
+    base = ('[body]\nbox = { lo = [0,0,0], hi = [1,0.4,0.4] }\nmax_level = 4\n[[fixed]]\nlo = [-1,-1,-1]\nhi = [0.1,2,2]\n'
+            '[material]\nyoung = 1e4\npoisson = 0.4\nrayleigh_mass = 0.1\n')
+    iterations = {}
+    for k in (0, 2):
+        sim = scene.parse(base + f'[solver]\nbasis = "multigrid"\ntolerance = 1e-6\nwarm_start_history = {k}\n').build()
+        assert sim.warm_start_history == k
+        sim.gravity = [0, 0, -9.81]
+        iterations[k] = sum(sim.step(0.01)["iterations"] for _ in range(20))
+    assert iterations[2] < iterations[0], iterations
+    with pytest.raises(of.InputError, match="warm_start_history"):
+        scene.parse(base + '[solver]\nwarm_start_history = 9\n')
+    sim = scene.parse(base).build()
+    assert sim.warm_start_history == 2, "the default"
+    with pytest.raises(of.InputError, match="warm_start_history"):
+        sim.warm_start_history = 9
+    sim.warm_start_history = 0

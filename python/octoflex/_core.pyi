@@ -114,6 +114,9 @@ class Simulation:
     basis: str
     tolerance: float
     max_iterations: int
+    warm_start_history: int
+    """Dynamic steps: CG starts from the energy-optimal combination of the last this many
+    steps' velocity changes (0: the last one as is; default 2, at most 8)."""
     gravity: list[float]
     @property
     def dofs(self) -> int: ...

@@ -40,7 +40,8 @@ Example::
     smoother_degree = 2         # multigrid: Chebyshev degree of the pre/post smoother
     smoothing_range = 0.1       # multigrid: lower end of the smoothed spectrum (x lambda_max)
     coarse_max_dofs = 1000      # multigrid: coarsest level solved directly (faer)
-    first_coarse_cycles = 0     # multigrid: V-cycles on the first coarse level (2 = W-cycle there; 0 = per law)
+    first_coarse_cycles = 0     # multigrid: V-cycles on the first coarse level (2 = W-cycle there; 0 = default, 2)
+    warm_start_history = 2      # dynamic steps: CG starts from the best mix of the last k velocity changes (0 = the last one)
 
     # [adaptive]                # optional: adaptive mechanical leaves (N_FE), linear law
     # min_level = 4             # coarsest leaf level (default Nmax - 2)
@@ -81,7 +82,8 @@ _MATERIAL = {"young", "poisson", "density", "rayleigh_stiffness", "rayleigh_mass
 _FIXED = {"lo", "hi", "axes", "displacement"}
 _FORCE = {"point", "force"}
 _SPRING = {"point", "target", "stiffness"}
-_SOLVER = {"basis", "tolerance", "max_iterations", "tangent_preconditioner", "smoother_degree", "smoothing_range", "coarse_max_dofs", "first_coarse_cycles"}
+_SOLVER = {"basis", "tolerance", "max_iterations", "tangent_preconditioner", "smoother_degree", "smoothing_range", "coarse_max_dofs", "first_coarse_cycles",
+           "warm_start_history"}
 _MULTIGRID = ("smoother_degree", "smoothing_range", "coarse_max_dofs", "first_coarse_cycles")
 _RUN = {"mode", "dt", "steps", "output_every"}
 _PROBE = {"name", "point"}
@@ -178,6 +180,8 @@ class Scene:
                          max_iterations=int(solver.get("max_iterations", 1000)), law=law)
         if "tangent_preconditioner" in solver:
             sim.tangent_preconditioner = solver["tangent_preconditioner"]
+        if "warm_start_history" in solver:
+            sim.warm_start_history = int(solver["warm_start_history"])
         mg = {k: solver[k] for k in _MULTIGRID if k in solver}
         if mg:
             sim.set_multigrid(**{k: (float(v) if k == "smoothing_range" else int(v)) for k, v in mg.items()})
@@ -301,7 +305,11 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
         c = _number(solver["first_coarse_cycles"], "solver.first_coarse_cycles", integer=True, nonneg=True)
         if c not in (0, 1, 2):
             raise InputError(f"solver.first_coarse_cycles must be 1 (V-cycle), 2 (W-cycle on the first coarse level) "
-                             f"or 0 (per law, the default), got {c}")
+                             f"or 0 (the default, 2), got {c}")
+    if "warm_start_history" in solver:
+        k = _number(solver["warm_start_history"], "solver.warm_start_history", integer=True, nonneg=True)
+        if k > 8:
+            raise InputError(f"solver.warm_start_history must be 0 to 8 (earlier velocity changes CG starts from), got {k}; 2 is the default")
     if "smoothing_range" in solver:
         r = _number(solver["smoothing_range"], "solver.smoothing_range", nonneg=True)
         if not 0 < r < 1:

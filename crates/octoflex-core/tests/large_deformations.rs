@@ -100,7 +100,7 @@ fn small_loads_agree_with_linear_on_the_cube_beam() {
     sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
     // 1/100 of the benchmark's gravity: tip deflection 0.28 % of the length.
     sim.set_gravity([0.0, 0.0, -0.0981]).unwrap();
-    sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 1e-10, max_iterations: 500 }).unwrap();
+    sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 1e-10, max_iterations: 500, ..Default::default() }).unwrap();
     sim.solve_static().unwrap();
     let lin = tip_z(&sim);
     let mut out = vec![];
@@ -179,7 +179,7 @@ fn soft_cantilever_past_45_degrees_keeps_length_and_volume_with_corotational() {
     let mut sim = Simulation::new(body.clone(), Material { young: 1e5, poisson: 0.3, density: 1000.0, ..Default::default() }).unwrap();
     let fixed = sim.nodes_in_box([0.0; 3], [0.0, a, a]);
     sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
-    sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 1e-8, max_iterations: 500 }).unwrap();
+    sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 1e-8, max_iterations: 500, ..Default::default() }).unwrap();
     let line = centre_line(&sim, a, h);
     let v0 = deformed_volume(&sim);
     let g = 9.81;
@@ -193,7 +193,7 @@ fn soft_cantilever_past_45_degrees_keeps_length_and_volume_with_corotational() {
     // The corotational tangent holds R fixed, so its Newton iterations converge linearly:
     // a 1e-4 relative residual is plenty for 2 % length/volume measurements.
     sim.set_newton_params(NewtonParams { tolerance: 1e-4, max_iterations: 200, line_search: std::env::var("COROT_NOLS").is_err() }).unwrap();
-    sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 1e-6, max_iterations: 500 }).unwrap();
+    sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 1e-6, max_iterations: 500, ..Default::default() }).unwrap();
     if std::env::var("COROT_REBUILD").is_ok() {
         sim.set_tangent_preconditioner(TangentPreconditioner::Rebuild);
     }
@@ -222,7 +222,7 @@ fn newton_converges_quadratically_on_the_neo_hookean_beam() {
     sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
     // Full benchmark gravity: tip deflection ~28 % of the length (geometrically nonlinear).
     sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
-    sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 1e-13, max_iterations: 2000 }).unwrap();
+    sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 1e-13, max_iterations: 2000, ..Default::default() }).unwrap();
     sim.set_law(Law::NeoHookean);
     sim.set_newton_params(NewtonParams { tolerance: 1e-10, max_iterations: 30, line_search: true }).unwrap();
     let info = sim.solve_static().unwrap();
@@ -283,7 +283,7 @@ fn every_basis_solves_the_corotational_step() {
             sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
             sim.set_law(Law::Corotational);
             sim.set_tangent_preconditioner(mode);
-            sim.set_solver(SolverParams { basis, tolerance: 1e-10, max_iterations: 5000 }).unwrap();
+            sim.set_solver(SolverParams { basis, tolerance: 1e-10, max_iterations: 5000, ..Default::default() }).unwrap();
             for _ in 0..10 {
                 assert!(sim.step(0.01).unwrap().converged);
             }
@@ -324,7 +324,7 @@ fn liver_scene(body: Arc<Body>, law: Law, basis: Basis) -> Simulation {
     let p = verts[far];
     sim.add_surface_spring(far, [p[0] + 0.05, p[1], p[2] + 0.05], 200.0).unwrap();
     sim.set_law(law);
-    sim.set_solver(SolverParams { basis, tolerance: 1e-3, max_iterations: 200 }).unwrap();
+    sim.set_solver(SolverParams { basis, tolerance: 1e-3, max_iterations: 200, ..Default::default() }).unwrap();
     sim
 }
 
@@ -406,7 +406,7 @@ fn liver_nmax5_real_time_steps_stay_finite_and_energy_decays() {
     let mut sim = liver_scene(body, Law::Corotational, Basis::Multigrid);
     let budget: usize = std::env::var("LIVER_CI_ITERATIONS").map(|s| s.parse().unwrap()).unwrap_or(10);
     let tolerance: f64 = std::env::var("LIVER_CI_TOL").map(|s| s.parse().unwrap()).unwrap_or(1e-2);
-    sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance, max_iterations: budget }).unwrap();
+    sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance, max_iterations: budget, ..Default::default() }).unwrap();
     if let Ok(m) = std::env::var("LIVER_CI_MODE") {
         sim.set_tangent_preconditioner(TangentPreconditioner::parse(&m).unwrap());
     }
@@ -460,7 +460,7 @@ fn liver_step_timing() {
     for (law, mode) in [(Law::Linear, TangentPreconditioner::Reuse), (Law::Corotational, TangentPreconditioner::Reuse), (Law::Corotational, TangentPreconditioner::Hybrid), (Law::Corotational, TangentPreconditioner::Rebuild), (Law::Corotational, TangentPreconditioner::Lagged), (Law::Corotational, TangentPreconditioner::Rotated), (Law::Corotational, TangentPreconditioner::RotatedTangent), (Law::Corotational, TangentPreconditioner::Corotated)] {
         let mut sim = liver_scene(body.clone(), law, Basis::Multigrid);
         sim.set_tangent_preconditioner(mode);
-        sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: tol, max_iterations: 500 }).unwrap();
+        sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: tol, max_iterations: 500, ..Default::default() }).unwrap();
         sim.step(0.01).unwrap();
         let t0 = std::time::Instant::now();
         let (mut it, mut setup) = (0, 0.0);
@@ -502,7 +502,7 @@ fn corotated_levels_precondition_a_bent_beam_like_the_rebuilt_hierarchy() {
         sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
         sim.set_law(Law::Corotational);
         sim.set_tangent_preconditioner(mode);
-        sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 1e-8, max_iterations: 500 }).unwrap();
+        sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 1e-8, max_iterations: 500, ..Default::default() }).unwrap();
         sim.set_state(&u, &vec![0.0; 3 * n], 0.0).unwrap();
         let info = sim.step(0.01).unwrap();
         assert!(info.converged, "{mode:?}");
@@ -529,7 +529,7 @@ fn overlapped_coarsest_refresh_gives_the_same_bits_with_one_or_two_threads() {
             sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
             sim.set_law(Law::Corotational);
             assert_eq!(sim.tangent_preconditioner(), TangentPreconditioner::Corotated, "the default");
-            sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 3 }).unwrap();
+            sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 3, ..Default::default() }).unwrap();
             for _ in 0..15 {
                 sim.step(0.01).unwrap();
             }
@@ -539,4 +539,60 @@ fn overlapped_coarsest_refresh_gives_the_same_bits_with_one_or_two_threads() {
     let (one, two) = (run(1), run(2));
     assert!(one.iter().any(|&x| x.abs() > 1e-4), "the body moved");
     assert!(one.iter().zip(&two).all(|(a, b)| a.to_bits() == b.to_bits()), "1 and 2 threads differ");
+}
+
+/// Worst step error (of `Δv`, against the step solved to 1e-11 from the same state) over
+/// dynamic steps 3 to `steps` (the first two have no full history) of a sphere fixed on
+/// one side, pulled hard on the other, at a fixed budget of 2 CG iterations with
+/// `history` earlier velocity changes in the start.
+fn worst_step_error(law: Law, history: usize, steps: usize) -> f64 {
+    let body = sphere_body(4);
+    let scene = || {
+        let mut sim = Simulation::new(body.clone(), Material { young: 1e4, poisson: 0.45, density: 1000.0, rayleigh_stiffness: 0.01, rayleigh_mass: 0.1 }).unwrap();
+        let fixed = sim.nodes_in_box([0.0; 3], [0.2, 1.0, 1.0]);
+        sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
+        sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
+        sim.add_force([0.85, 0.5, 0.5], [0.0, 20.0, -60.0]).unwrap();
+        sim.set_law(law);
+        sim
+    };
+    let mut sim = scene();
+    sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 2, warm_start_history: history }).unwrap();
+    let mut reference = scene();
+    reference.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 1e-11, max_iterations: 500, ..Default::default() }).unwrap();
+    let mut worst: f64 = 0.0;
+    for step in 0..steps {
+        reference.set_state(sim.displacement(), sim.velocity(), sim.time()).unwrap();
+        reference.step(0.01).unwrap();
+        let v0 = sim.velocity().to_vec();
+        sim.step(0.01).unwrap();
+        let (mut num, mut den) = (0.0, 0.0);
+        for i in 0..v0.len() {
+            let (d, dr) = (sim.velocity()[i] - v0[i], reference.velocity()[i] - v0[i]);
+            num += (d - dr) * (d - dr);
+            den += dr * dr;
+        }
+        if step >= 2 {
+            worst = worst.max((num / den).sqrt());
+        }
+    }
+    assert!(sim.displacement().iter().any(|x| x.abs() > 1e-3), "the body moved");
+    worst
+}
+
+/// Starting CG from the energy-optimal combination of the last two steps' velocity changes
+/// (the default) instead of the last one lowers the step error at a fixed budget, for the
+/// linear and the corotational law.
+#[test]
+fn warm_start_history_lowers_the_step_error_at_a_fixed_budget() {
+    for law in [Law::Linear, Law::Corotational] {
+        let plain = worst_step_error(law, 0, 12);
+        let combined = worst_step_error(law, 2, 12);
+        println!("{}: worst step error after 2 CG iterations, last Δv as the start {:.3} %, best combination of the last 2 {:.3} %", law.name(), 100.0 * plain, 100.0 * combined);
+        assert!(combined < 0.8 * plain, "{}: {combined} vs {plain}", law.name());
+    }
+    assert_eq!(SolverParams::default().warm_start_history, 2);
+    let mut sim = Simulation::new(sphere_body(3), Material::default()).unwrap();
+    let err = sim.set_solver(SolverParams { warm_start_history: 9, ..Default::default() }).unwrap_err();
+    assert!(err.to_string().contains("at most 8"), "{err}");
 }

@@ -44,7 +44,7 @@ fn multilevel_static_solutions_equal_the_direct_solve_and_constraints_hold_exact
             sim.reset();
             sim.multigrid.coarse_max_dofs = coarse;
             sim.invalidate_preconditioner();
-            sim.solver = SolverParams { basis, tolerance: 1e-11, max_iterations: 2000 };
+            sim.solver = SolverParams { basis, tolerance: 1e-11, max_iterations: 2000, ..Default::default() };
             let info = sim.solve_static().unwrap();
             let e = rel_err(sim.displacement(), &direct);
             assert!(e < 1e-8, "{basis:?} (coarse {coarse}), nu {poisson}: error {e:.2e} after {} iterations", info.cg.iterations);
@@ -69,8 +69,8 @@ fn multigrid_steps_equal_tightly_solved_jacobi_steps() {
     let mat = Material { poisson: 0.4, rayleigh_stiffness: 0.01, rayleigh_mass: 0.5, ..Default::default() };
     a.set_material(mat).unwrap();
     b.set_material(mat).unwrap();
-    a.solver = SolverParams { basis: Basis::Multigrid, tolerance: 1e-12, max_iterations: 500 };
-    b.solver = SolverParams { basis: Basis::Jacobi, tolerance: 1e-13, max_iterations: 20000 };
+    a.solver = SolverParams { basis: Basis::Multigrid, tolerance: 1e-12, max_iterations: 500, ..Default::default() };
+    b.solver = SolverParams { basis: Basis::Jacobi, tolerance: 1e-13, max_iterations: 20000, ..Default::default() };
     for _ in 0..5 {
         let ia = a.step(0.01).unwrap();
         b.step(0.01).unwrap();
@@ -91,7 +91,7 @@ fn multigrid_iterations_stay_flat_as_the_octree_deepens() {
     let mut counts = Vec::new();
     for level in [3, 4, 5] {
         let mut sim = scene(level, 0.45);
-        sim.solver = SolverParams { basis: Basis::Multigrid, tolerance: 1e-8, max_iterations: 500 };
+        sim.solver = SolverParams { basis: Basis::Multigrid, tolerance: 1e-8, max_iterations: 500, ..Default::default() };
         counts.push(sim.solve_static().unwrap().cg.iterations);
     }
     let (first, last) = (counts[0] as f64, *counts.last().unwrap() as f64);
@@ -109,7 +109,7 @@ fn two_cycles_on_the_first_coarse_level_need_fewer_iterations_than_a_v_cycle() {
         let mut sim = scene(5, 0.45);
         sim.multigrid.coarse_max_dofs = 300;
         sim.multigrid.first_coarse_cycles = cycles;
-        sim.solver = SolverParams { basis: Basis::Multigrid, tolerance: 1e-10, max_iterations: 500 };
+        sim.solver = SolverParams { basis: Basis::Multigrid, tolerance: 1e-10, max_iterations: 500, ..Default::default() };
         let stat = sim.solve_static().unwrap().cg.iterations;
         solutions.push(sim.displacement().to_vec());
         sim.reset();

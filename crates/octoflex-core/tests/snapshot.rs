@@ -17,7 +17,7 @@ fn scene(basis: Basis) -> Simulation {
     let gone = sim.add_spring([0.5, 0.5, 0.5], [0.5, 0.5, 0.5], 1e3).unwrap();
     sim.remove_spring(gone).unwrap();
     sim.set_spring_target(s, [0.9, 0.6, 0.75]).unwrap();
-    sim.solver = SolverParams { basis, tolerance: 1e-3, max_iterations: 50 };
+    sim.solver = SolverParams { basis, tolerance: 1e-3, max_iterations: 50, ..Default::default() };
     sim
 }
 
@@ -31,6 +31,8 @@ fn restored_simulation_continues_bit_for_bit() {
         let bytes = a.to_bytes();
         let mut b = Simulation::from_bytes(&bytes).unwrap();
         assert_eq!(b.to_bytes(), bytes, "{basis:?}: a restored state saves to the same bytes");
+        assert_eq!(b.warm_start_history().len(), 2, "the CG start's history is part of the state");
+        assert!(b.warm_start_history().iter().zip(a.warm_start_history()).all(|(x, y)| x == y));
         for k in 0..10 {
             let ia = a.step(0.01).unwrap();
             let ib = b.step(0.01).unwrap();

@@ -130,7 +130,7 @@ fn hierarchical_equals_nodal_and_direct() {
     let mut iters = Vec::new();
     for basis in [Basis::Nodal, Basis::Jacobi, Basis::Hierarchical] {
         sim.reset();
-        sim.solver = SolverParams { basis, tolerance: 1e-10, max_iterations: 5000 };
+        sim.solver = SolverParams { basis, tolerance: 1e-10, max_iterations: 5000, ..Default::default() };
         let info = sim.solve_static().unwrap();
         iters.push(info.cg.iterations);
         let err: f64 = sim.displacement().iter().zip(&direct).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt();

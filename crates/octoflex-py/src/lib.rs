@@ -372,7 +372,7 @@ impl Simulation {
         let m = material.inner;
         let mut inner = guard(py, || Ok(py.detach(|| core::Simulation::new(b, m))?))?;
         guard(py, || {
-            inner.set_solver(core::SolverParams { basis: parse_basis(basis)?, tolerance, max_iterations })?;
+            inner.set_solver(core::SolverParams { basis: parse_basis(basis)?, tolerance, max_iterations, ..Default::default() })?;
             if let Some(g) = gravity {
                 inner.set_gravity(vec3(&g, "gravity")?)?;
             }
@@ -497,6 +497,18 @@ impl Simulation {
     fn set_max_iterations(&mut self, py: Python<'_>, n: usize) -> PyResult<()> {
         let mut p = self.inner.solver;
         p.max_iterations = n;
+        guard(py, || Ok(self.inner.set_solver(p)?))
+    }
+    /// Dynamic steps: CG starts from the energy-optimal combination of the last this many
+    /// steps' velocity changes (0: from the last one as is; default 2, at most 8).
+    #[getter]
+    fn warm_start_history(&self) -> usize {
+        self.inner.solver.warm_start_history
+    }
+    #[setter]
+    fn set_warm_start_history(&mut self, py: Python<'_>, k: usize) -> PyResult<()> {
+        let mut p = self.inner.solver;
+        p.warm_start_history = k;
         guard(py, || Ok(self.inner.set_solver(p)?))
     }
 
@@ -874,7 +886,7 @@ impl Simulation {
     /// lower end of the smoothing interval (fraction of λ_max), the largest DOF count
     /// solved directly at the coarsest level, and the V-cycles that solve the first coarse
     /// level's correction (1: a plain V-cycle; 2: a W-cycle at that level; 0, the default:
-    /// 2 for the linear and Neo-Hookean laws, 1 for the corotational tangent).
+    /// 2).
     #[pyo3(signature = (smoother_degree=2, smoothing_range=0.1, coarse_max_dofs=1000, first_coarse_cycles=0))]
     fn set_multigrid(&mut self, py: Python<'_>, smoother_degree: usize, smoothing_range: f64, coarse_max_dofs: usize, first_coarse_cycles: usize) -> PyResult<()> {
         guard(py, || {
@@ -882,7 +894,7 @@ impl Simulation {
                 return Err(CoreError::Input(format!("smoother_degree must be >= 1 and 0 < smoothing_range < 1 (got {smoother_degree}, {smoothing_range})")));
             }
             if first_coarse_cycles > 2 {
-                return Err(CoreError::Input(format!("first_coarse_cycles must be 1 (V-cycle), 2 (W-cycle on the first coarse level) or 0 (per law, the default), got {first_coarse_cycles}")));
+                return Err(CoreError::Input(format!("first_coarse_cycles must be 1 (V-cycle), 2 (W-cycle on the first coarse level) or 0 (the default, 2), got {first_coarse_cycles}")));
             }
             self.inner.multigrid = core::MultigridParams { smoother_degree, smoothing_range, coarse_max_dofs, first_coarse_cycles, ..self.inner.multigrid };
             self.inner.invalidate_preconditioner();

@@ -78,8 +78,8 @@ pub enum TangentPreconditioner {
     /// current tangent with its rotated block diagonal and one Chebyshev degree more than
     /// the coarse levels (`smoother_degree + 1`: strongly strained cells near a load rotate
     /// unlike their neighbours, which only the fine smoother sees). The first coarse
-    /// level's correction is one V-cycle unless `MultigridParams::first_coarse_cycles = 2`
-    /// asks for two (fewer CG iterations on deep hierarchies: liver Nmax 6). The coarse space stays
+    /// level's correction is two V-cycles by default (`MultigridParams::first_coarse_cycles`).
+    /// The coarse space stays
     /// the trilinear one (it holds the translations exactly), only its operators follow the
     /// rotations: the rebuilt Galerkin hierarchy's iterations at a fraction of its cost,
     /// and no state beyond the current rotations (a restored run continues bit for bit).
@@ -889,7 +889,7 @@ mod tests {
         sim.multigrid.first_coarse_cycles = 2;
         sim.set_law(Law::Corotational);
         assert_eq!(sim.tangent_preconditioner(), TangentPreconditioner::Corotated);
-        sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 1 }).unwrap();
+        sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 1, ..Default::default() }).unwrap();
         // Twist about x by up to 150° along the body, plus noise.
         let n = body.node_count();
         let mut u = vec![0.0; 3 * n];
@@ -1022,7 +1022,7 @@ mod profile {
             sim.add_surface_force(i, [0.0, 0.0, -0.5 * area[i] / total]).unwrap();
         }
         sim.set_law(law);
-        sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 3 }).unwrap();
+        sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 3, ..Default::default() }).unwrap();
         sim
     }
 
@@ -1280,9 +1280,11 @@ mod profile {
     /// Time per step on the realtime liver scene of several configurations, each at a fixed
     /// CG budget (so every step does the same work), in interleaved rounds of `PER` steps:
     /// the fastest round of each is reported (other load on a shared machine only slows a
-    /// round down), with the median. `CONFIGS`: comma-separated `law:cycles:iterations`
-    /// (`cycles` = `MultigridParams::first_coarse_cycles`, 0 the per-law default; default:
-    /// linear and corotational with one and two cycles at their 1 % budgets on Nmax 5). Environment also
+    /// round down), with the median. `CONFIGS`: comma-separated `law:cycles:iterations`,
+    /// optionally `:history` (`SolverParams::warm_start_history`, else its default)
+    /// (`cycles` = `MultigridParams::first_coarse_cycles`, 0 the default; default: both laws'
+    /// defaults at their 1 % budget on Nmax 5, 2 iterations, then each with the plain warm
+    /// start at its former 1 % setting: linear 2, corotational 3 V-cycle iterations). Environment also
     /// `LIVER_LEVEL` (5), `ROUNDS` (20), `PER` (10).
     /// `cargo test --release -p octoflex-core --lib profile_step_ratio -- --ignored --nocapture`
     #[test]
@@ -1292,7 +1294,7 @@ mod profile {
         let level = env("LIVER_LEVEL", 5) as u32;
         let (rounds, per) = (env("ROUNDS", 20), env("PER", 10));
         let Some(body) = liver_body(level) else { return };
-        let configs = std::env::var("CONFIGS").unwrap_or("linear:1:3,linear:2:2,corotational:1:3,corotational:2:3".into());
+        let configs = std::env::var("CONFIGS").unwrap_or("linear:0:2,corotational:0:2,linear:0:2:0,corotational:1:3:0".into());
         let mut sims: Vec<(String, Simulation)> = configs
             .split(',')
             .map(|c| {
@@ -1301,6 +1303,9 @@ mod profile {
                 let mut sim = bench_liver(body.clone(), law);
                 sim.multigrid.first_coarse_cycles = f[1].parse().unwrap();
                 sim.solver.max_iterations = f[2].parse().unwrap();
+                if let Some(h) = f.get(3) {
+                    sim.solver.warm_start_history = h.parse().unwrap();
+                }
                 for _ in 0..5 {
                     sim.step(0.01).unwrap();
                 }
@@ -1324,3 +1329,4 @@ mod profile {
         }
     }
 }
+

@@ -3,7 +3,8 @@
 //! Static: `K u = f` (springs included). Dynamic: `M ü + D u̇ + K u = f` with
 //! `D = α K + β M`, implicit Euler in Baraff–Witkin form
 //! `(M + h D + h² K) Δv = h (f − K u − D v)`, `v ← v + Δv`, `u ← u + h v`,
-//! warm-started from the previous `Δv`.
+//! CG started from the energy-optimal combination of the last steps' `Δv`
+//! ([`SolverParams::warm_start_history`], [`SolutionHistory`]).
 
 use super::constraints::Constraints;
 use super::loads::{resolve, PointLoad, Spring, SpringId};
@@ -12,7 +13,8 @@ use crate::assembly::{MatrixFreeOperator, Operators};
 use crate::fem::{Material, MaterialError};
 use crate::geometry::embedding::embed_point;
 use crate::geometry::octree::Body;
-use crate::solver::cg::{pcg, CgInfo, CgParams, Identity, Preconditioner};
+use crate::solver::cg::{pcg_from, CgInfo, CgParams, Identity, Preconditioner};
+use crate::solver::warm_start::SolutionHistory;
 use crate::solver::direct::{DirectError, DirectSolver};
 use crate::fem::corotational;
 use crate::fem::hex8::unit_stiffness;
@@ -53,6 +55,8 @@ pub enum SimulationError {
     SpringStiffness(f64),
     #[error("solver tolerance must be finite and >= 0 and max_iterations >= 1 (got tolerance={tolerance}, max_iterations={max_iterations})")]
     SolverParams { tolerance: f64, max_iterations: usize },
+    #[error("warm_start_history must be at most {max} (earlier velocity changes kept), got {got}; 2 is the default, 0 starts from the last one as is")]
+    WarmStartHistory { got: usize, max: usize },
     #[error("the step produced non-finite values (NaN/inf) after {iterations} CG iterations; the step was rejected and the state kept: reduce dt, add damping or fix the body")]
     Diverged { iterations: usize },
     #[error("the point {point:?} is {distance:.3e} m from the nearest active cell (more than {limit:.3e} m): put forces and springs on or inside the body")]
@@ -74,11 +78,23 @@ pub struct SolverParams {
     pub tolerance: f64,
     /// Iteration budget per solve. Default 1000.
     pub max_iterations: usize,
+    /// Dynamic steps: CG starts from the energy-optimal combination of the last this many
+    /// steps' velocity changes ([`SolutionHistory`]: up to `k` applications of the step
+    /// operator, one of which CG would make anyway; with an unchanged operator, the linear
+    /// law at a fixed time step, only one); 0 starts from the last one as is. Default 2:
+    /// on the realtime liver (Nmax 5) the max step error after 2 CG iterations falls from
+    /// 0.66 % to 0.37 % (linear) and, with the W-cycle, from 2.05 % to 0.88 %
+    /// (corotational); more than 2 gave nothing more there. At most
+    /// [`MAX_WARM_START_HISTORY`].
+    pub warm_start_history: usize,
 }
+
+/// Upper bound of [`SolverParams::warm_start_history`].
+pub const MAX_WARM_START_HISTORY: usize = 8;
 
 impl Default for SolverParams {
     fn default() -> Self {
-        Self { basis: Basis::Hierarchical, tolerance: 1e-8, max_iterations: 1000 }
+        Self { basis: Basis::Hierarchical, tolerance: 1e-8, max_iterations: 1000, warm_start_history: 2 }
     }
 }
 
@@ -131,6 +147,9 @@ pub struct Simulation {
     pub(super) v: Vec<f64>,
     pub(super) time: f64,
     pub(super) last_dv: Vec<f64>,
+    /// Earlier steps' velocity changes (free parts), the latest first, at most
+    /// `solver.warm_start_history`.
+    pub(super) dv_history: SolutionHistory,
     pub(super) node_coef: Vec<u32>,
     /// Bumped whenever the system matrix changes (constraints, springs, material).
     pub(super) system_version: u64,
@@ -190,6 +209,7 @@ impl Simulation {
             v: vec![0.0; 3 * n],
             time: 0.0,
             last_dv: vec![0.0; 3 * n],
+            dv_history: SolutionHistory::new(SolverParams::default().warm_start_history),
             node_coef,
             system_version: 0,
             multilevel: None,
@@ -246,7 +266,11 @@ impl Simulation {
         if !(params.tolerance.is_finite() && params.tolerance >= 0.0) || params.max_iterations == 0 {
             return Err(SimulationError::SolverParams { tolerance: params.tolerance, max_iterations: params.max_iterations });
         }
+        if params.warm_start_history > MAX_WARM_START_HISTORY {
+            return Err(SimulationError::WarmStartHistory { got: params.warm_start_history, max: MAX_WARM_START_HISTORY });
+        }
         self.solver = params;
+        self.dv_history.set_capacity(params.warm_start_history);
         Ok(())
     }
 
@@ -259,24 +283,36 @@ impl Simulation {
         self.v.copy_from_slice(v);
         self.time = time;
         self.last_dv.iter_mut().for_each(|x| *x = 0.0);
+        self.dv_history.clear();
         self.lin = None;
         Ok(())
     }
 
-    /// The initial guess of the next step's CG (the last step's velocity change).
-    /// Part of the state: restoring it makes a resumed run bit-for-bit identical.
+    /// The initial guess of the next step's CG (the last step's velocity change; with
+    /// [`SolverParams::warm_start_history`] > 0 the first of
+    /// [`warm_start_history`](Self::warm_start_history)). Part of the state with the
+    /// history: restoring both makes a resumed run bit-for-bit identical.
     pub fn warm_start(&self) -> &[f64] {
         &self.last_dv
     }
 
+    /// The earlier steps' velocity changes the next step's CG start combines, the latest
+    /// first (empty after [`set_state`](Self::set_state) or with a history of 0).
+    pub fn warm_start_history(&self) -> &[Vec<f64>] {
+        self.dv_history.solutions()
+    }
+
     /// Sets the next step's CG initial guess (`3 n` values; [`set_state`](Self::set_state)
-    /// zeroes it).
+    /// zeroes it). With [`SolverParams::warm_start_history`] > 0 it becomes the whole
+    /// history: the step starts from its energy-optimal multiple.
     pub fn set_warm_start(&mut self, w: &[f64]) -> Result<(), SimulationError> {
         check_finite("warm start", w)?;
         if w.len() != self.last_dv.len() {
             return Err(SimulationError::StateLength { what: "warm start", expected: self.last_dv.len(), got: w.len() });
         }
         self.last_dv.copy_from_slice(w);
+        self.dv_history.clear();
+        self.dv_history.push(w, &self.constraints.fixed);
         Ok(())
     }
 
@@ -285,6 +321,7 @@ impl Simulation {
         self.u.iter_mut().for_each(|x| *x = 0.0);
         self.v.iter_mut().for_each(|x| *x = 0.0);
         self.last_dv.iter_mut().for_each(|x| *x = 0.0);
+        self.dv_history.clear();
         self.time = 0.0;
         self.lin = None;
     }
@@ -571,6 +608,13 @@ impl Simulation {
         a
     }
 
+    /// Identifies the operator `c_m M + c_k K + c_s K_s` while it does not change (the
+    /// linear law between edits of the system); `None` for a nonlinear law's tangent,
+    /// which changes at every linearisation.
+    fn operator_key(&self, cm: f64, ck: f64, cs: f64) -> Option<[u64; 4]> {
+        (!self.nonlinear()).then(|| [cm.to_bits(), ck.to_bits(), cs.to_bits(), self.system_version])
+    }
+
     /// Builds (or reuses) the multilevel preconditioner for `(c_m, c_k, c_s)`.
     /// Returns the seconds spent building (0 when reused).
     fn prepare_multilevel(&mut self, cm: f64, ck: f64, cs: f64) -> f64 {
@@ -612,12 +656,7 @@ impl Simulation {
         let mut corotated = None;
         let pre = match basis {
             Basis::Multigrid => {
-                let mut params = self.multigrid;
-                if params.first_coarse_cycles == 0 {
-                    // Per law (see `MultigridParams::first_coarse_cycles`).
-                    params.first_coarse_cycles = if self.corotates_levels() { 1 } else { 2 };
-                }
-                let mut mg = Multigrid::new(ops, params);
+                let mut mg = Multigrid::new(ops, self.multigrid);
                 if self.corotates_levels() {
                     let l = self.body.max_level();
                     let h = self.body.cell_size(l);
@@ -676,26 +715,37 @@ impl Simulation {
     /// Runs projected PCG on `(c_m M + c_k K + c_s K_s) x = b` with the configured basis.
     /// Returns the CG info and the preconditioner set-up time.
     fn run_cg(&mut self, cm: f64, ck: f64, cs: f64, b: &[f64], x: &mut [f64], monitor: Option<&mut dyn FnMut(usize, &[f64])>) -> (CgInfo, f64) {
+        self.run_cg_from(cm, ck, cs, b, x, monitor, None)
+    }
+
+    /// [`run_cg`](Self::run_cg) started by [`SolutionHistory::start`] when `history` holds
+    /// solutions (`x` then only gives the prescribed values of fixed DOFs).
+    #[allow(clippy::too_many_arguments)]
+    fn run_cg_from(&mut self, cm: f64, ck: f64, cs: f64, b: &[f64], x: &mut [f64], monitor: Option<&mut dyn FnMut(usize, &[f64])>, history: Option<&mut SolutionHistory>) -> (CgInfo, f64) {
         let setup = self.prepare_multilevel(cm, ck, cs);
         let mut cache = self.multilevel.take();
         // The corotated coarsest level is refactorised by a task of this scope while the
-        // other levels are refreshed and the first V-cycle descends to it.
+        // other levels are refreshed, the start is computed and the first V-cycle descends
+        // to it.
         let info = rayon::in_place_scope(|scope| {
             self.corotate_levels_in(scope, &mut cache);
-            self.run_pcg(cm, ck, cs, b, x, monitor, &mut cache)
+            let this = &*self;
+            let ax = history.and_then(|h| h.start(&mut |p, q| this.apply_system(cm, ck, cs, p, q), b, x, &this.constraints.fixed, this.operator_key(cm, ck, cs)));
+            self.run_pcg(cm, ck, cs, b, x, monitor, &mut cache, ax)
         });
         self.multilevel = cache;
         (info, setup)
     }
 
     /// The PCG solve of [`run_cg`](Self::run_cg) with the prepared preconditioner `cache`.
-    fn run_pcg(&self, cm: f64, ck: f64, cs: f64, b: &[f64], x: &mut [f64], monitor: Option<&mut dyn FnMut(usize, &[f64])>, cache: &mut Option<MultilevelCache>) -> CgInfo {
+    #[allow(clippy::too_many_arguments)]
+    fn run_pcg(&self, cm: f64, ck: f64, cs: f64, b: &[f64], x: &mut [f64], monitor: Option<&mut dyn FnMut(usize, &[f64])>, cache: &mut Option<MultilevelCache>, mut ax: Option<Vec<f64>>) -> CgInfo {
         let params = CgParams { tolerance: self.solver.tolerance, max_iterations: self.solver.max_iterations };
         let this = &*self;
         let fixed = &this.constraints.fixed;
         let mut apply = |p: &[f64], q: &mut [f64]| this.apply_system(cm, ck, cs, p, q);
         let info = match this.solver.basis {
-            Basis::Nodal => pcg(&mut apply, &mut Identity, b, x, fixed, &params, monitor),
+            Basis::Nodal => pcg_from(&mut apply, &mut Identity, b, x, fixed, &params, monitor, ax.take()),
             Basis::Jacobi => {
                 let k = &this.ops.stiffness;
                 let kvals = this.stiffness_values();
@@ -716,12 +766,12 @@ impl Simulation {
                     }
                 }
                 let mut pre = BlockJacobi::new(&diag);
-                pcg(&mut apply, &mut pre, b, x, fixed, &params, monitor)
+                pcg_from(&mut apply, &mut pre, b, x, fixed, &params, monitor, ax.take())
             }
             Basis::Hierarchical => {
                 let dropped = this.dropped_coefficients();
                 let mut pre = HierarchicalPreconditioner::new(&this.body.hierarchy, &dropped);
-                pcg(&mut apply, &mut pre as &mut dyn Preconditioner, b, x, fixed, &params, monitor)
+                pcg_from(&mut apply, &mut pre as &mut dyn Preconditioner, b, x, fixed, &params, monitor, ax.take())
             }
             Basis::Bpx | Basis::Multigrid => {
                 let h = &this.body.hierarchy;
@@ -755,17 +805,17 @@ impl Simulation {
                         match this.rotated_nodes() {
                             Some(rot) => {
                                 let mut pre = nonlinear::RotatedPreconditioner { inner: mg.with_fine(h, &fine), rotations: rot, tmp: vec![0.0; b.len()], tmp2: vec![0.0; b.len()] };
-                                pcg(&mut apply, &mut pre, b, x, fixed, &params, monitor)
+                                pcg_from(&mut apply, &mut pre, b, x, fixed, &params, monitor, ax.take())
                             }
-                            None => pcg(&mut apply, &mut mg.with_fine(h, &fine), b, x, fixed, &params, monitor),
+                            None => pcg_from(&mut apply, &mut mg.with_fine(h, &fine), b, x, fixed, &params, monitor, ax.take()),
                         }
                     }
                     Some(MultilevelPre::Bpx(bpx)) => match this.rotated_nodes() {
                         Some(rot) => {
                             let mut pre = nonlinear::RotatedPreconditioner { inner: bpx.with(h), rotations: rot, tmp: vec![0.0; b.len()], tmp2: vec![0.0; b.len()] };
-                            pcg(&mut apply, &mut pre, b, x, fixed, &params, monitor)
+                            pcg_from(&mut apply, &mut pre, b, x, fixed, &params, monitor, ax.take())
                         }
-                        None => pcg(&mut apply, &mut bpx.with(h), b, x, fixed, &params, monitor),
+                        None => pcg_from(&mut apply, &mut bpx.with(h), b, x, fixed, &params, monitor, ax.take()),
                     },
                     None => unreachable!("prepared above"),
                 }
@@ -907,7 +957,9 @@ impl Simulation {
         let cm = 1.0 + dt * beta;
         let ck = dt * alpha + dt * dt;
         let cs = dt * dt;
-        let (cg, setup) = self.run_cg(cm, ck, cs, &rhs, &mut dv, None);
+        let mut history = std::mem::take(&mut self.dv_history);
+        let (cg, setup) = self.run_cg_from(cm, ck, cs, &rhs, &mut dv, None, Some(&mut history));
+        self.dv_history = history;
         self.note_lagged_iterations(cg.iterations, setup > 0.0);
         if dv.iter().any(|x| !x.is_finite()) || !cg.relative_residual.is_finite() {
             return Err(SimulationError::Diverged { iterations: cg.iterations });
@@ -916,6 +968,7 @@ impl Simulation {
             self.v[i] += dv[i];
             self.u[i] += dt * self.v[i];
         }
+        self.dv_history.push(&dv, &self.constraints.fixed);
         self.last_dv = dv;
         self.time += dt;
         Ok(StepInfo {

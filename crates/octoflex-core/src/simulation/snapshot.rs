@@ -4,7 +4,7 @@
 //! active fine cells with their fill ratios, the surface), the material, constraints,
 //! gravity, point loads, springs (with their ids), solver and multigrid parameters, the
 //! constitutive law with its Newton settings, and the state `u`, `v`, time and the CG warm
-//! start. (With `tangent_preconditioner = "lagged"` the preconditioner is rebuilt at the
+//! start with its history of earlier velocity changes. (With `tangent_preconditioner = "lagged"` the preconditioner is rebuilt at the
 //! restore rather than when the original would have: the trajectory stays within the
 //! solver tolerance of the original but is not bit-for-bit; every other mode is.) Derived data (hierarchy, operators,
 //! preconditioners) is rebuilt deterministically, so a restored simulation continues
@@ -27,9 +27,10 @@ use std::sync::Arc;
 use thiserror::Error;
 
 const MAGIC: &[u8; 8] = b"OCTOFLEX";
-/// Version 2 added `MultigridParams::first_coarse_cycles`; version 1 files are still read
-/// (with the one cycle their writer used).
-const VERSION: u32 = 2;
+/// Version 2 added `MultigridParams::first_coarse_cycles`, version 3
+/// `SolverParams::warm_start_history` and the history itself; older files are still read
+/// (with the one cycle and the plain warm start their writers used).
+const VERSION: u32 = 3;
 
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum SnapshotError {
@@ -218,6 +219,7 @@ impl Simulation {
         w.u64(mg.power_iterations as u64);
         w.u8(mg.single_precision_coarse as u8);
         w.u64(mg.first_coarse_cycles as u64);
+        w.u64(self.solver.warm_start_history as u64);
         // Constitutive law and its nonlinear solver settings.
         w.str(self.law().name());
         w.str(self.tangent_preconditioner().name());
@@ -230,6 +232,9 @@ impl Simulation {
         w.f64s(&self.v);
         w.f64s(&self.last_dv);
         w.f64(self.time);
+        let history = self.dv_history.solutions();
+        w.u64(history.len() as u64);
+        history.iter().for_each(|h| w.f64s(h));
 
         let payload = w.0;
         let mut out = Vec::with_capacity(payload.len() + 28);
@@ -330,21 +335,29 @@ impl Simulation {
         }
         let basis_index = r.u8()? as usize;
         let basis = Basis::NAMES.get(basis_index).and_then(|n| Basis::parse(n)).ok_or_else(|| SnapshotError::Invalid(format!("unknown basis {basis_index}")))?;
-        sim.solver = SolverParams { basis, tolerance: r.f64()?, max_iterations: r.u64()? as usize };
+        sim.solver = SolverParams { basis, tolerance: r.f64()?, max_iterations: r.u64()? as usize, ..Default::default() };
         sim.multigrid = MultigridParams {
             smoother_degree: r.u64()? as usize,
             smoothing_range: r.f64()?,
             coarse_max_dofs: r.u64()? as usize,
             power_iterations: r.u64()? as usize,
             single_precision_coarse: r.u8()? != 0,
-            // Version 1 predates the setting: its writer used the per-law choice's V-cycle.
+            // Version 1 predates the setting: its writer used one V-cycle.
             first_coarse_cycles: if version >= 2 { r.u64()? as usize } else { 1 },
         };
+        // Older writers started CG from the last velocity change as is.
+        let history = if version >= 3 { r.u64()? as usize } else { 0 };
+        sim.set_solver(SolverParams { warm_start_history: history, ..sim.solver })?;
         let law = r.string()?;
         sim.set_law(Law::parse(&law).ok_or_else(|| SnapshotError::Invalid(format!("unknown law {law:?}")))?);
         let mode = r.string()?;
         sim.set_tangent_preconditioner(TangentPreconditioner::parse(&mode).ok_or_else(|| SnapshotError::Invalid(format!("unknown tangent preconditioner {mode:?}")))?);
         sim.set_newton_params(NewtonParams { tolerance: r.f64()?, max_iterations: r.u64()? as usize, line_search: r.u8()? != 0 })?;
+        // Version 2's default (0) meant one V-cycle for the corotated tangent.
+        let corotated = sim.law() == Law::Corotational && sim.solver.basis == Basis::Multigrid && sim.tangent_preconditioner() == TangentPreconditioner::Corotated;
+        if version == 2 && sim.multigrid.first_coarse_cycles == 0 && corotated {
+            sim.multigrid.first_coarse_cycles = 1;
+        }
         let (u, v, w) = (r.f64s()?, r.f64s()?, r.f64s()?);
         if u.len() != dofs || v.len() != dofs || w.len() != dofs {
             return Err(SnapshotError::Invalid(format!("state vectors of {} values on a body of {dofs} DOFs", u.len())));
@@ -353,6 +366,24 @@ impl Simulation {
         sim.v = v;
         sim.last_dv = w;
         sim.time = r.f64()?;
+        if version >= 3 {
+            let k = r.u64()? as usize;
+            if k > sim.solver.warm_start_history {
+                return Err(SnapshotError::Invalid(format!("{k} history vectors for a history of {}", sim.solver.warm_start_history)));
+            }
+            let mut history = Vec::with_capacity(k);
+            for _ in 0..k {
+                let h = r.f64s()?;
+                if h.len() != dofs {
+                    return Err(SnapshotError::Invalid(format!("a history vector of {} values on a body of {dofs} DOFs", h.len())));
+                }
+                history.push(h);
+            }
+            // Stored latest first; each push becomes the latest.
+            for h in history.iter().rev() {
+                sim.dv_history.push(h, &sim.constraints.fixed);
+            }
+        }
         if r.at != payload.len() {
             return Err(SnapshotError::Invalid(format!("{} unread bytes", payload.len() - r.at)));
         }

@@ -71,7 +71,24 @@ pub fn pcg(
     x: &mut [f64],
     fixed: &[bool],
     params: &CgParams,
+    monitor: Option<&mut dyn FnMut(usize, &[f64])>,
+) -> CgInfo {
+    pcg_from(apply, pre, b, x, fixed, params, monitor, None)
+}
+
+/// [`pcg`], given `ax = A x` (its free rows) for the entering `x` when known (e.g. from
+/// [`SolutionHistory::start`](super::warm_start::SolutionHistory::start)): it then skips
+/// its first application of `A`.
+#[allow(clippy::too_many_arguments)]
+pub fn pcg_from(
+    apply: &mut dyn FnMut(&[f64], &mut [f64]),
+    pre: &mut dyn Preconditioner,
+    b: &[f64],
+    x: &mut [f64],
+    fixed: &[bool],
+    params: &CgParams,
     mut monitor: Option<&mut dyn FnMut(usize, &[f64])>,
+    ax: Option<Vec<f64>>,
 ) -> CgInfo {
     use super::vector::{for_chunks, for_chunks2, true_indices};
     let n = b.len();
@@ -95,7 +112,10 @@ pub fn pcg(
         r[i] = if fixed[i] { 0.0 } else { b[i] - q[i] };
     }
     let ref_norm = dot(&r, &r).sqrt();
-    apply(x, &mut q);
+    match ax {
+        Some(ax) => q.copy_from_slice(&ax),
+        None => apply(x, &mut q),
+    }
     for i in 0..n {
         r[i] = if fixed[i] { 0.0 } else { b[i] - q[i] };
     }

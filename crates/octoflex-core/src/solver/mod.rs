@@ -4,3 +4,4 @@ pub mod cg;
 pub mod direct;
 pub mod multigrid;
 pub mod vector;
+pub mod warm_start;

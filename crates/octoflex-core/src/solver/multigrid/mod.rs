@@ -44,15 +44,15 @@ pub struct MultigridParams {
     /// Apply the intermediate (coarse, not coarsest) levels in single precision. Default true.
     pub single_precision_coarse: bool,
     /// V-cycles that solve the first coarse level's correction: 1 (a plain V-cycle), 2
-    /// (`e = V r + V (r − A V r)`, a W-cycle at that level only), or 0 (the default: the
-    /// simulation picks 2 for the linear and Neo-Hookean laws, 1 for the corotational
-    /// tangent; a [`Multigrid`] built directly treats 0 as 2). The second cycle makes a CG
-    /// iteration about 1.3× as costly on the realtime liver at Nmax 5 (the first coarse
-    /// level's assembled operator costs about as much to apply as the matrix-free finest
-    /// one) but the linear step reaches 1 % in 2 CG iterations instead of 3 (Nmax 5 and 6:
-    /// 0.84–0.90× the time per step). For the corotational tangent it pays only on deep
-    /// hierarchies (Nmax 6: 3 iterations instead of 4 for 1 %, 0.94×) and costs 17 % at
-    /// Nmax 5 (same 3 iterations). No effect where the first coarse level is the coarsest.
+    /// (`e = V r + V (r − A V r)`, a W-cycle at that level only), or 0 (the default, 2).
+    /// The second cycle makes a CG iteration about 1.3× as costly on the realtime liver at
+    /// Nmax 5 (the first coarse level's assembled operator costs about as much to apply as
+    /// the matrix-free finest one) but the linear step reaches 1 % in 2 CG iterations
+    /// instead of 3 (Nmax 5 and 6: 0.84–0.90× the time per step), and with the history
+    /// start ([`SolverParams::warm_start_history`](crate::SolverParams)) the corotational
+    /// one too (Nmax 5: 0.88 % against 2.03 % with the V-cycle; 0.87× the time per step of
+    /// the 3 V-cycle iterations it needed before; Nmax 6: 0.75×). No effect where the first
+    /// coarse level is the coarsest.
     pub first_coarse_cycles: usize,
 }
 
