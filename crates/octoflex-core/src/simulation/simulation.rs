@@ -957,6 +957,8 @@ impl Simulation {
         let cm = 1.0 + dt * beta;
         let ck = dt * alpha + dt * dt;
         let cs = dt * dt;
+        // (`solver` is a public field: follow its setting even where set directly.)
+        self.dv_history.set_capacity(self.solver.warm_start_history);
         let mut history = std::mem::take(&mut self.dv_history);
         let (cg, setup) = self.run_cg_from(cm, ck, cs, &rhs, &mut dv, None, Some(&mut history));
         self.dv_history = history;

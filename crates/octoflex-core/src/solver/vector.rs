@@ -25,6 +25,20 @@ pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     }
 }
 
+/// Several dot products `Σ a_i b_i` in one pass over the vectors, each bit for bit what
+/// [`dot`] gives for its pair.
+pub fn dots(pairs: &[(&[f64], &[f64])]) -> Vec<f64> {
+    let n = pairs.first().map_or(0, |p| p.0.len());
+    debug_assert!(pairs.iter().all(|(a, b)| a.len() == n && b.len() == n));
+    let part = |c: usize| -> Vec<f64> {
+        let r = c * CHUNK..((c + 1) * CHUNK).min(n);
+        pairs.iter().map(|(a, b)| a[r.clone()].iter().zip(&b[r.clone()]).map(|(p, q)| p * q).sum::<f64>()).collect()
+    };
+    let chunks = n.div_ceil(CHUNK);
+    let parts: Vec<Vec<f64>> = if n < PARALLEL_FROM { (0..chunks).map(part).collect() } else { (0..chunks).into_par_iter().map(part).collect() };
+    (0..pairs.len()).map(|k| parts.iter().fold(0.0, |s, p| s + p[k])).collect()
+}
+
 /// Runs `f(offset, chunk_of_y)` over the chunks of `y` (in parallel when long).
 pub fn for_chunks(y: &mut [f64], f: impl Fn(usize, &mut [f64]) + Sync + Send) {
     if y.len() < PARALLEL_FROM {
@@ -52,6 +66,17 @@ pub fn true_indices(mask: &[bool]) -> Vec<u32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fused_dots_give_the_bits_of_dot() {
+        for n in [10, 100_003] {
+            let a: Vec<f64> = (0..n).map(|i| ((i * 7919) % 1013) as f64 * 1e-3 - 0.5).collect();
+            let b: Vec<f64> = (0..n).map(|i| ((i * 104729) % 997) as f64 * 1e-2 + 0.1).collect();
+            let d = dots(&[(&a, &b), (&b, &b), (&a, &a)]);
+            assert_eq!(d.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), [dot(&a, &b), dot(&b, &b), dot(&a, &a)].map(|x| x.to_bits()));
+        }
+        assert!(dots(&[]).is_empty());
+    }
 
     #[test]
     fn dot_is_the_same_sequential_and_parallel() {

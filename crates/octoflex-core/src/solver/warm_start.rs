@@ -22,8 +22,9 @@
 //! one pass over the vectors; [`pcg_from`](super::cg::pcg_from) is handed `A x₀` and skips
 //! its own first application.
 
+use super::vector::{dots, for_chunks2, true_indices};
+#[cfg(test)]
 use super::cg::dot;
-use super::vector::for_chunks;
 
 /// Earlier solutions and their products with the operator, the latest first.
 #[derive(Debug, Clone, Default)]
@@ -97,11 +98,13 @@ impl SolutionHistory {
             self.aw.iter_mut().for_each(|a| *a = None);
         }
         self.key = key;
+        let fixed_idx = true_indices(fixed);
         // DOFs fixed since a solution was kept: drop its values there (and its product).
         for (wi, awi) in self.w.iter_mut().zip(self.aw.iter_mut()) {
             let mut changed = false;
-            for (v, &f) in wi.iter_mut().zip(fixed) {
-                if f && *v != 0.0 {
+            for &i in &fixed_idx {
+                let v = &mut wi[i as usize];
+                if *v != 0.0 {
                     *v = 0.0;
                     changed = true;
                 }
@@ -118,24 +121,35 @@ impl SolutionHistory {
             }
         }
         let aw: Vec<&[f64]> = self.aw.iter().map(|a| a.as_deref().expect("computed above")).collect();
-        // A x_D (zero without prescribed motion) and Wᵀ Π (b − A x_D) = Wᵀ (b − A x_D)
-        // (the w vanish on fixed DOFs).
+        // A x_D (zero without prescribed motion).
         let mut ax = vec![0.0; n];
-        if (0..n).any(|i| fixed[i] && x[i] != 0.0) {
-            let xd: Vec<f64> = (0..n).map(|i| if fixed[i] { x[i] } else { 0.0 }).collect();
+        let prescribed = fixed_idx.iter().any(|&i| x[i as usize] != 0.0);
+        if prescribed {
+            let mut xd = vec![0.0; n];
+            for &i in &fixed_idx {
+                xd[i as usize] = x[i as usize];
+            }
             apply(&xd, &mut ax);
         }
-        let (b_w, ax_w): (Vec<f64>, Vec<f64>) = self.w.iter().map(|wi| (dot(wi, b), dot(wi, &ax))).unzip();
-        let rhs = nalgebra::DVector::from_fn(k, |i, _| b_w[i] - ax_w[i]);
-        // Gram matrix Wᵀ A W, symmetrised against round-off.
-        let mut g = nalgebra::DMatrix::<f64>::zeros(k, k);
+        // One pass for the Gram matrix Wᵀ A W (both triangles, symmetrised against
+        // round-off) and Wᵀ Π (b − A x_D) = Wᵀ (b − A x_D) (the w vanish on fixed DOFs).
+        let w = &self.w;
+        let mut pairs: Vec<(&[f64], &[f64])> = Vec::with_capacity(k * k + 2 * k);
         for i in 0..k {
-            for j in i..k {
-                let v = if i == j { dot(&self.w[i], aw[i]) } else { 0.5 * (dot(&self.w[i], aw[j]) + dot(&self.w[j], aw[i])) };
-                g[(i, j)] = v;
-                g[(j, i)] = v;
+            for j in 0..k {
+                pairs.push((&w[i], aw[j]));
             }
         }
+        for wi in w {
+            pairs.push((wi, b));
+            if prescribed {
+                pairs.push((wi, &ax));
+            }
+        }
+        let d = dots(&pairs);
+        let g = nalgebra::DMatrix::from_fn(k, k, |i, j| 0.5 * (d[k * i + j] + d[k * j + i]));
+        let per = if prescribed { 2 } else { 1 };
+        let rhs = nalgebra::DVector::from_fn(k, |i, _| d[k * k + per * i] - if prescribed { d[k * k + per * i + 1] } else { 0.0 });
         let eig = g.symmetric_eigen();
         let emax = eig.eigenvalues.iter().cloned().fold(0.0, f64::max);
         let mut c = nalgebra::DVector::<f64>::zeros(k);
@@ -149,27 +163,21 @@ impl SolutionHistory {
         if !c.iter().all(|v| v.is_finite()) {
             c.fill(0.0);
         }
-        let w = &self.w;
-        for_chunks(x, |o, xs| {
+        // x₀ = x_D + W c (w is zero on fixed DOFs: their prescribed values stay) and
+        // A x₀ = A x_D + (A W) c, in one pass.
+        for_chunks2(x, &mut ax, |o, xs, qs| {
+            let len = xs.len();
             for (m, xi) in xs.iter_mut().enumerate() {
                 if !fixed[o + m] {
                     *xi = 0.0;
                 }
             }
-            for (j, wj) in w.iter().enumerate() {
+            for j in 0..k {
                 let cj = c[j];
-                // w is zero on fixed DOFs: adding it keeps their prescribed values.
-                let len = xs.len();
-                for (xi, wi) in xs.iter_mut().zip(&wj[o..o + len]) {
+                for (xi, wi) in xs.iter_mut().zip(&w[j][o..o + len]) {
                     *xi += cj * wi;
                 }
-            }
-        });
-        for_chunks(&mut ax, |o, qs| {
-            for (j, awj) in aw.iter().enumerate() {
-                let cj = c[j];
-                let len = qs.len();
-                for (qi, ai) in qs.iter_mut().zip(&awj[o..o + len]) {
+                for (qi, ai) in qs.iter_mut().zip(&aw[j][o..o + len]) {
                     *qi += cj * ai;
                 }
             }
