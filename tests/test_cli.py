@@ -130,6 +130,18 @@ def test_bench_realtime_small(tmp_path):
     assert any(r["law"] == "corotational" for r in data["runs"])
 
 
+def test_bench_realtime_compares_warm_start_histories(tmp_path):
+    # The beam rows (the liver ones only where ../shared/data holds the liver).
+    out = run("bench", "realtime", "--levels", "3", "--beam-levels", "2", "--bases", "multigrid", "--laws", "linear", "corotational",
+              "--warm-start-history", "0", "2", "--steps", "6", "--calibration-steps", "3", "--repeats", "1", "--no-static",
+              "--json", tmp_path / "r.json", "--quiet")
+    assert "history 0" in out and "history 2" in out and "both history 2" in out
+    data = json.loads((tmp_path / "r.json").read_text())
+    assert sorted((r["law"], r["warm_start_history"]) for r in data["runs"] if r["scene"] == "beam") == [
+        ("corotational", 0), ("corotational", 2), ("linear", 0), ("linear", 2)]
+    assert all(r["one_percent"]["max_error"] <= 1e-2 for r in data["runs"])
+
+
 def test_bench_kernels_small(tmp_path):
     out = run("bench", "kernels", "--beam-levels", "3", "--liver-levels", "--repeats", "3", "--triad-mib", "8",
               "--json", tmp_path / "k.json", "--quiet")

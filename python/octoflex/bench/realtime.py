@@ -190,13 +190,16 @@ def setting_name(setting) -> str:
 
 
 def run_case(scene: str, level: int, basis: str, make, steps: int, calibration_steps: int, law: str = "linear",
-             tangent_preconditioner: str | None = None, first_coarse_cycles: int | None = None, repeats: int = 1) -> dict:
+             tangent_preconditioner: str | None = None, first_coarse_cycles: int | None = None, repeats: int = 1,
+             warm_start_history: int | None = None) -> dict:
     sim = make(level, basis)
     ref = make(level, "multigrid")
     sim.law = law
     ref.law = law
     if first_coarse_cycles is not None:
         sim.set_multigrid(first_coarse_cycles=first_coarse_cycles)
+    if warm_start_history is not None:
+        sim.warm_start_history = warm_start_history
     if tangent_preconditioner is not None and law != "linear":
         # The reference solves to 1e-11 whatever its preconditioner; both use the same one.
         sim.tangent_preconditioner = tangent_preconditioner
@@ -220,7 +223,7 @@ def run_case(scene: str, level: int, basis: str, make, steps: int, calibration_s
     return {
         "scene": scene, "level": level, "basis": basis, "law": law, "cells": int(body.cells(level).shape[0]), "dofs": sim.dofs,
         "steps": steps, "calibration_retries": retries, "tangent_preconditioner": sim.tangent_preconditioner if law != "linear" else None,
-        "first_coarse_cycles": first_coarse_cycles,
+        "first_coarse_cycles": first_coarse_cycles, "warm_start_history": warm_start_history,
         "setting_1pct": setting_name(setting), "tolerance_1pct": setting[0], "budget_1pct": setting[1],
         "one_percent": {**one, "max_error": max(one_errs), "mean_error": float(np.mean(one_errs))},
         "ten_iterations": {**ten, "max_error": max(ten_errs), "mean_error": float(np.mean(ten_errs))},
@@ -262,6 +265,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--first-coarse-cycles", type=int, nargs="+", default=None, choices=[1, 2],
                         help="multigrid: V-cycles on the first coarse level to compare (1 = V-cycle, 2 = W-cycle there; "
                              "default: the simulation's default, 2)")
+    parser.add_argument("--warm-start-history", type=int, nargs="+", default=None, choices=range(0, 9), metavar="K",
+                        help="earlier velocity changes the CG start combines, settings to compare (0 = the last one as is; "
+                             "default: the simulation's default, 2)")
 
 
 def fmt_case(r: dict) -> str:
@@ -269,6 +275,8 @@ def fmt_case(r: dict) -> str:
     law = r["law"] + (f" ({r['tangent_preconditioner']})" if r.get("tangent_preconditioner") else "")
     if r.get("first_coarse_cycles"):
         law += f", {'W' if r['first_coarse_cycles'] == 2 else 'V'}-cycle"
+    if r.get("warm_start_history") is not None:
+        law += f", history {r['warm_start_history']}"
     return (f"| {r['scene']} | {r['level']} | {r['cells']} | {r['dofs']} | {r['basis']} | {law} | {r['setting_1pct']} | "
             f"{o['mean_iterations']:.1f} | **{o['steps_per_second']:.1f}** | {o['max_error'] * 100:.2f} | "
             f"{t['steps_per_second']:.1f} | {t['max_error'] * 100:.3f} | {o['setup_seconds'] * 1e3:.0f} |")
@@ -289,16 +297,18 @@ def main(args) -> int:
     t0 = time.perf_counter()
     for scene, level, make in jobs:
         cycles = getattr(args, "first_coarse_cycles", None) or [None]
-        runs = [(b, "linear", None, c) for b in args.bases if "linear" in args.laws for c in (cycles if b == "multigrid" else [None])]
+        histories = getattr(args, "warm_start_history", None) or [None]
+        runs = [(b, "linear", None, c, h) for b in args.bases if "linear" in args.laws for c in (cycles if b == "multigrid" else [None])
+                for h in histories]
         modes = getattr(args, "tangent_preconditioners", None) or [None]
-        runs += [(args.bases[0], law, m, c) for law in args.laws if law != "linear" for m in modes
-                 for c in (cycles if args.bases[0] == "multigrid" else [None])]
-        for basis, law, mode, c in runs:
+        runs += [(args.bases[0], law, m, c, h) for law in args.laws if law != "linear" for m in modes
+                 for c in (cycles if args.bases[0] == "multigrid" else [None]) for h in histories]
+        for basis, law, mode, c, h in runs:
             if not quiet:
-                print(f"  {scene} Nmax {level} {basis} {law} {mode or ''} {'' if c is None else f'cycles {c}'} ({time.perf_counter() - t0:.0f} s)",
-                      file=sys.stderr, flush=True)
+                print(f"  {scene} Nmax {level} {basis} {law} {mode or ''} {'' if c is None else f'cycles {c}'} "
+                      f"{'' if h is None else f'history {h}'} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
             rows.append(run_case(scene, level, basis, make, args.steps, args.calibration_steps, law, mode, c,
-                                 getattr(args, "repeats", 1)))
+                                 getattr(args, "repeats", 1), h))
     print(f"Real-time benchmark: implicit Euler, dt = {DT * 1e3:.0f} ms, {args.steps} steps per run "
           f"(fastest of {max(1, getattr(args, 'repeats', 1))} timed runs), {os.cpu_count()} CPU threads")
     print()
@@ -320,10 +330,13 @@ def main(args) -> int:
         if r["law"] == "linear":
             continue
         lin = next((x for x in rows if x["scene"] == r["scene"] and x["level"] == r["level"] and x["basis"] == r["basis"] and x["law"] == "linear"
-                    and x.get("first_coarse_cycles") == r.get("first_coarse_cycles")), None)
+                    and x.get("first_coarse_cycles") == r.get("first_coarse_cycles")
+                    and x.get("warm_start_history") == r.get("warm_start_history")), None)
         if lin:
             ratio = lin["one_percent"]["steps_per_second"] / r["one_percent"]["steps_per_second"]
             cyc = "" if not r.get("first_coarse_cycles") else f", both {'W' if r['first_coarse_cycles'] == 2 else 'V'}-cycle"
+            if r.get("warm_start_history") is not None:
+                cyc += f", both history {r['warm_start_history']}"
             print(f"target {r['law']} cost per step at 1 %, {r['scene']} Nmax {r['level']} ({r['basis']}, {r['tangent_preconditioner']}{cyc}): {ratio:.2f}x linear "
                   f"(target <= 1.5x) -> {'met' if ratio <= 1.5 else 'NOT met'}")
     print("SOFA on this kind of machine (single thread, corotational, CG capped at 25): "
