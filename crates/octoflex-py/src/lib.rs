@@ -500,13 +500,14 @@ impl Simulation {
         guard(py, || Ok(self.inner.set_solver(p)?))
     }
     /// Dynamic steps: CG starts from the energy-optimal combination of the last this many
-    /// steps' velocity changes (0: from the last one as is; default 2, at most 8).
+    /// steps' velocity changes (0: from the last one as is; at most 8). Reads the value in
+    /// use; `None` restores the per-law default (2 for the nonlinear laws, 0 for linear).
     #[getter]
     fn warm_start_history(&self) -> usize {
-        self.inner.solver.warm_start_history
+        self.inner.warm_start_history_len()
     }
     #[setter]
-    fn set_warm_start_history(&mut self, py: Python<'_>, k: usize) -> PyResult<()> {
+    fn set_warm_start_history(&mut self, py: Python<'_>, k: Option<usize>) -> PyResult<()> {
         let mut p = self.inner.solver;
         p.warm_start_history = k;
         guard(py, || Ok(self.inner.set_solver(p)?))

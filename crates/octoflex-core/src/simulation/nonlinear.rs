@@ -1040,7 +1040,8 @@ mod profile {
     /// Environment: `LIVER_LEVEL` (5), `MODES` (comma-separated tangent preconditioners),
     /// `BUDGETS` (comma-separated: `3` a budget of 3 CG iterations, `t0.03` a relative
     /// residual tolerance), `STEPS` (30), `PRINT=1` (every step's error and iterations),
-    /// `COARSE_DOFS` (coarsest multigrid size), `SMOOTHER_DEGREE` (every level),
+    /// `COARSE_DOFS` (coarsest multigrid size), `SMOOTHER_DEGREE` (every level), `CYCLES`
+    /// (`MultigridParams::first_coarse_cycles`), `HISTORY` (`SolverParams::warm_start_history`),
     /// `EXTRAPOLATE=c` (warm start `dv + c (dv − dv_prev)`: measured to help linear, not
     /// corotational). Timings here are disturbed by the reference solves between steps;
     /// `octoflex bench realtime` times clean runs.
@@ -1076,6 +1077,12 @@ mod profile {
                         }
                         if let Ok(d) = std::env::var("SMOOTHER_DEGREE") {
                             s.multigrid.smoother_degree = d.parse().unwrap();
+                        }
+                        if let Ok(c) = std::env::var("CYCLES") {
+                            s.multigrid.first_coarse_cycles = c.parse().unwrap();
+                        }
+                        if let Ok(h) = std::env::var("HISTORY") {
+                            s.solver.warm_start_history = Some(h.parse().unwrap());
                         }
                     }
                     match b.strip_prefix('t') {
@@ -1283,8 +1290,9 @@ mod profile {
     /// round down), with the median. `CONFIGS`: comma-separated `law:cycles:iterations`,
     /// optionally `:history` (`SolverParams::warm_start_history`, else its default)
     /// (`cycles` = `MultigridParams::first_coarse_cycles`, 0 the default; default: both laws'
-    /// defaults at their 1 % budget on Nmax 5, 2 iterations, then each with the plain warm
-    /// start at its former 1 % setting: linear 2, corotational 3 V-cycle iterations). Environment also
+    /// defaults at their 1 % budget on Nmax 5, 2 iterations, then the linear law with the
+    /// history start and the corotational one at its former setting, 3 V-cycle iterations
+    /// from the plain warm start). Environment also
     /// `LIVER_LEVEL` (5), `ROUNDS` (20), `PER` (10).
     /// `cargo test --release -p octoflex-core --lib profile_step_ratio -- --ignored --nocapture`
     #[test]
@@ -1294,7 +1302,7 @@ mod profile {
         let level = env("LIVER_LEVEL", 5) as u32;
         let (rounds, per) = (env("ROUNDS", 20), env("PER", 10));
         let Some(body) = liver_body(level) else { return };
-        let configs = std::env::var("CONFIGS").unwrap_or("linear:0:2,corotational:0:2,linear:0:2:0,corotational:1:3:0".into());
+        let configs = std::env::var("CONFIGS").unwrap_or("linear:0:2,corotational:0:2,linear:0:2:2,corotational:1:3:0".into());
         let mut sims: Vec<(String, Simulation)> = configs
             .split(',')
             .map(|c| {
@@ -1304,7 +1312,7 @@ mod profile {
                 sim.multigrid.first_coarse_cycles = f[1].parse().unwrap();
                 sim.solver.max_iterations = f[2].parse().unwrap();
                 if let Some(h) = f.get(3) {
-                    sim.solver.warm_start_history = h.parse().unwrap();
+                    sim.solver.warm_start_history = Some(h.parse().unwrap());
                 }
                 for _ in 0..5 {
                     sim.step(0.01).unwrap();

@@ -55,7 +55,7 @@ pub enum SimulationError {
     SpringStiffness(f64),
     #[error("solver tolerance must be finite and >= 0 and max_iterations >= 1 (got tolerance={tolerance}, max_iterations={max_iterations})")]
     SolverParams { tolerance: f64, max_iterations: usize },
-    #[error("warm_start_history must be at most {max} (earlier velocity changes kept), got {got}; 2 is the default, 0 starts from the last one as is")]
+    #[error("warm_start_history must be at most {max} (earlier velocity changes kept), got {got}; 0 starts from the last one as is, the default is 0 for the linear law and 2 for the nonlinear ones")]
     WarmStartHistory { got: usize, max: usize },
     #[error("the step produced non-finite values (NaN/inf) after {iterations} CG iterations; the step was rejected and the state kept: reduce dt, add damping or fix the body")]
     Diverged { iterations: usize },
@@ -81,12 +81,14 @@ pub struct SolverParams {
     /// Dynamic steps: CG starts from the energy-optimal combination of the last this many
     /// steps' velocity changes ([`SolutionHistory`]: up to `k` applications of the step
     /// operator, one of which CG would make anyway; with an unchanged operator, the linear
-    /// law at a fixed time step, only one); 0 starts from the last one as is. Default 2:
-    /// on the realtime liver (Nmax 5) the max step error after 2 CG iterations falls from
-    /// 0.66 % to 0.37 % (linear) and, with the W-cycle, from 2.05 % to 0.88 %
-    /// (corotational); more than 2 gave nothing more there. At most
-    /// [`MAX_WARM_START_HISTORY`].
-    pub warm_start_history: usize,
+    /// law at a fixed time step, only one); `Some(0)` starts from the last one as is. At
+    /// most [`MAX_WARM_START_HISTORY`]. Default `None`, per law: 2 for the nonlinear laws,
+    /// 0 for the linear one. On the realtime liver (Nmax 5) the max step error after 2 CG
+    /// iterations falls from 2.05 % to 0.88 % (corotational, W-cycle: 1 % in 2 iterations
+    /// instead of 3) and from 0.66 % to 0.37 % (linear), but the linear step meets 1 % with
+    /// 2 iterations either way, and there the start costs about 6 % of the step (a pass
+    /// over the vectors; more than 2 vectors gave nothing more).
+    pub warm_start_history: Option<usize>,
 }
 
 /// Upper bound of [`SolverParams::warm_start_history`].
@@ -94,7 +96,7 @@ pub const MAX_WARM_START_HISTORY: usize = 8;
 
 impl Default for SolverParams {
     fn default() -> Self {
-        Self { basis: Basis::Hierarchical, tolerance: 1e-8, max_iterations: 1000, warm_start_history: 2 }
+        Self { basis: Basis::Hierarchical, tolerance: 1e-8, max_iterations: 1000, warm_start_history: None }
     }
 }
 
@@ -148,7 +150,7 @@ pub struct Simulation {
     pub(super) time: f64,
     pub(super) last_dv: Vec<f64>,
     /// Earlier steps' velocity changes (free parts), the latest first, at most
-    /// `solver.warm_start_history`.
+    /// [`warm_start_history_len`](Self::warm_start_history_len).
     pub(super) dv_history: SolutionHistory,
     pub(super) node_coef: Vec<u32>,
     /// Bumped whenever the system matrix changes (constraints, springs, material).
@@ -209,7 +211,8 @@ impl Simulation {
             v: vec![0.0; 3 * n],
             time: 0.0,
             last_dv: vec![0.0; 3 * n],
-            dv_history: SolutionHistory::new(SolverParams::default().warm_start_history),
+            // Sized by `sync_history_capacity` (it depends on the law).
+            dv_history: SolutionHistory::new(0),
             node_coef,
             system_version: 0,
             multilevel: None,
@@ -266,11 +269,11 @@ impl Simulation {
         if !(params.tolerance.is_finite() && params.tolerance >= 0.0) || params.max_iterations == 0 {
             return Err(SimulationError::SolverParams { tolerance: params.tolerance, max_iterations: params.max_iterations });
         }
-        if params.warm_start_history > MAX_WARM_START_HISTORY {
-            return Err(SimulationError::WarmStartHistory { got: params.warm_start_history, max: MAX_WARM_START_HISTORY });
+        if let Some(k) = params.warm_start_history.filter(|&k| k > MAX_WARM_START_HISTORY) {
+            return Err(SimulationError::WarmStartHistory { got: k, max: MAX_WARM_START_HISTORY });
         }
         self.solver = params;
-        self.dv_history.set_capacity(params.warm_start_history);
+        self.sync_history_capacity();
         Ok(())
     }
 
@@ -289,7 +292,7 @@ impl Simulation {
     }
 
     /// The initial guess of the next step's CG (the last step's velocity change; with
-    /// [`SolverParams::warm_start_history`] > 0 the first of
+    /// a history ([`SolverParams::warm_start_history`]) the first of
     /// [`warm_start_history`](Self::warm_start_history)). Part of the state with the
     /// history: restoring both makes a resumed run bit-for-bit identical.
     pub fn warm_start(&self) -> &[f64] {
@@ -302,15 +305,31 @@ impl Simulation {
         self.dv_history.solutions()
     }
 
+    /// How many earlier velocity changes the CG start combines: the setting
+    /// ([`SolverParams::warm_start_history`]) or its per-law default.
+    pub fn warm_start_history_len(&self) -> usize {
+        self.solver.warm_start_history.unwrap_or(if self.nonlinear() { 2 } else { 0 })
+    }
+
+    /// Sizes the history for the current setting and law (`solver` is a public field, so
+    /// this also runs at every step).
+    pub(super) fn sync_history_capacity(&mut self) {
+        let k = self.warm_start_history_len();
+        if k != self.dv_history.capacity() {
+            self.dv_history.set_capacity(k);
+        }
+    }
+
     /// Sets the next step's CG initial guess (`3 n` values; [`set_state`](Self::set_state)
-    /// zeroes it). With [`SolverParams::warm_start_history`] > 0 it becomes the whole
-    /// history: the step starts from its energy-optimal multiple.
+    /// zeroes it). With a history ([`SolverParams::warm_start_history`]) it becomes the
+    /// whole history: the step starts from its energy-optimal multiple.
     pub fn set_warm_start(&mut self, w: &[f64]) -> Result<(), SimulationError> {
         check_finite("warm start", w)?;
         if w.len() != self.last_dv.len() {
             return Err(SimulationError::StateLength { what: "warm start", expected: self.last_dv.len(), got: w.len() });
         }
         self.last_dv.copy_from_slice(w);
+        self.sync_history_capacity();
         self.dv_history.clear();
         self.dv_history.push(w, &self.constraints.fixed);
         Ok(())
@@ -957,8 +976,7 @@ impl Simulation {
         let cm = 1.0 + dt * beta;
         let ck = dt * alpha + dt * dt;
         let cs = dt * dt;
-        // (`solver` is a public field: follow its setting even where set directly.)
-        self.dv_history.set_capacity(self.solver.warm_start_history);
+        self.sync_history_capacity();
         let mut history = std::mem::take(&mut self.dv_history);
         let (cg, setup) = self.run_cg_from(cm, ck, cs, &rhs, &mut dv, None, Some(&mut history));
         self.dv_history = history;
