@@ -173,12 +173,8 @@ def test_warm_start_history_setting():
     with pytest.raises(of.InputError, match="warm_start_history"):
         scene.parse(base + '[solver]\nwarm_start_history = 9\n')
     sim = scene.parse(base).build()
-    assert sim.warm_start_history == 0, "the linear law's default"
-    sim.law = "corotational"
-    assert sim.warm_start_history == 2, "the nonlinear laws' default"
+    assert sim.warm_start_history == 2, "the default"
     with pytest.raises(of.InputError, match="warm_start_history"):
         sim.warm_start_history = 9
     sim.warm_start_history = 0
     assert sim.warm_start_history == 0
-    sim.warm_start_history = None
-    assert sim.warm_start_history == 2

@@ -114,14 +114,9 @@ class Simulation:
     basis: str
     tolerance: float
     max_iterations: int
-    @property
-    def warm_start_history(self) -> int:
-        """Dynamic steps: CG starts from the energy-optimal combination of the last this many
-        steps' velocity changes (0: the last one as is; at most 8). The value in use: by
-        default 2 for the nonlinear laws, 0 for the linear one."""
-    @warm_start_history.setter
-    def warm_start_history(self, k: int | None) -> None:
-        """An int sets it; None restores the per-law default."""
+    warm_start_history: int
+    """Dynamic steps: CG starts from the energy-optimal combination of the last this many
+    steps' velocity changes (0: the last one as is; default 2, at most 8)."""
     gravity: list[float]
     @property
     def dofs(self) -> int: ...

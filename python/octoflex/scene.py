@@ -41,8 +41,7 @@ Example::
     smoothing_range = 0.1       # multigrid: lower end of the smoothed spectrum (x lambda_max)
     coarse_max_dofs = 1000      # multigrid: coarsest level solved directly (faer)
     first_coarse_cycles = 0     # multigrid: V-cycles on the first coarse level (2 = W-cycle there; 0 = default, 2)
-    # warm_start_history = 2    # dynamic steps: CG starts from the best mix of the last k velocity changes
-                                # (0 = the last one; default 2 for nonlinear laws, 0 for linear)
+    warm_start_history = 2      # dynamic steps: CG starts from the best mix of the last k velocity changes (0 = the last one)
 
     # [adaptive]                # optional: adaptive mechanical leaves (N_FE), linear law
     # min_level = 4             # coarsest leaf level (default Nmax - 2)
@@ -310,7 +309,7 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
     if "warm_start_history" in solver:
         k = _number(solver["warm_start_history"], "solver.warm_start_history", integer=True, nonneg=True)
         if k > 8:
-            raise InputError(f"solver.warm_start_history must be 0 to 8 (earlier velocity changes CG starts from), got {k}; the default is 2 for nonlinear laws, 0 for linear")
+            raise InputError(f"solver.warm_start_history must be 0 to 8 (earlier velocity changes CG starts from), got {k}; 2 is the default")
     if "smoothing_range" in solver:
         r = _number(solver["smoothing_range"], "solver.smoothing_range", nonneg=True)
         if not 0 < r < 1:

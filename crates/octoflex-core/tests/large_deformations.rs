@@ -557,7 +557,7 @@ fn worst_step_error(law: Law, history: usize, steps: usize) -> f64 {
         sim
     };
     let mut sim = scene();
-    sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 2, warm_start_history: Some(history) }).unwrap();
+    sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 2, warm_start_history: history }).unwrap();
     let mut reference = scene();
     reference.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 1e-11, max_iterations: 500, ..Default::default() }).unwrap();
     let mut worst: f64 = 0.0;
@@ -581,7 +581,7 @@ fn worst_step_error(law: Law, history: usize, steps: usize) -> f64 {
 }
 
 /// Starting CG from the energy-optimal combination of the last two steps' velocity changes
-/// (the nonlinear laws' default) instead of the last one lowers the step error at a fixed
+/// (the default) instead of the last one lowers the step error at a fixed
 /// budget, for the linear and the corotational law.
 #[test]
 fn warm_start_history_lowers_the_step_error_at_a_fixed_budget() {
@@ -591,15 +591,8 @@ fn warm_start_history_lowers_the_step_error_at_a_fixed_budget() {
         println!("{}: worst step error after 2 CG iterations, last Δv as the start {:.3} %, best combination of the last 2 {:.3} %", law.name(), 100.0 * plain, 100.0 * combined);
         assert!(combined < 0.8 * plain, "{}: {combined} vs {plain}", law.name());
     }
-    // The per-law default: 0 for the linear law (its liver steps meet 1 % at the same
-    // budgets either way), 2 for the nonlinear ones.
+    assert_eq!(SolverParams::default().warm_start_history, 2);
     let mut sim = Simulation::new(sphere_body(3), Material::default()).unwrap();
-    assert_eq!(SolverParams::default().warm_start_history, None);
-    assert_eq!(sim.warm_start_history_len(), 0);
-    sim.set_law(Law::Corotational);
-    assert_eq!(sim.warm_start_history_len(), 2);
-    sim.set_solver(SolverParams { warm_start_history: Some(3), ..Default::default() }).unwrap();
-    assert_eq!(sim.warm_start_history_len(), 3);
-    let err = sim.set_solver(SolverParams { warm_start_history: Some(9), ..Default::default() }).unwrap_err();
+    let err = sim.set_solver(SolverParams { warm_start_history: 9, ..Default::default() }).unwrap_err();
     assert!(err.to_string().contains("at most 8"), "{err}");
 }

@@ -17,7 +17,7 @@ fn scene(basis: Basis) -> Simulation {
     let gone = sim.add_spring([0.5, 0.5, 0.5], [0.5, 0.5, 0.5], 1e3).unwrap();
     sim.remove_spring(gone).unwrap();
     sim.set_spring_target(s, [0.9, 0.6, 0.75]).unwrap();
-    sim.solver = SolverParams { basis, tolerance: 1e-3, max_iterations: 50, warm_start_history: Some(2) };
+    sim.solver = SolverParams { basis, tolerance: 1e-3, max_iterations: 50, ..Default::default() };
     sim
 }
 
@@ -32,7 +32,7 @@ fn restored_simulation_continues_bit_for_bit() {
         let mut b = Simulation::from_bytes(&bytes).unwrap();
         assert_eq!(b.to_bytes(), bytes, "{basis:?}: a restored state saves to the same bytes");
         assert_eq!(b.warm_start_history().len(), 2, "the CG start's history is part of the state");
-        assert_eq!(b.solver.warm_start_history, Some(2));
+        assert_eq!(b.solver.warm_start_history, 2);
         assert!(b.warm_start_history().iter().zip(a.warm_start_history()).all(|(x, y)| x == y));
         for k in 0..10 {
             let ia = a.step(0.01).unwrap();
@@ -76,13 +76,12 @@ fn damaged_state_files_are_refused_with_the_reason() {
 fn restored_corotational_run_continues_bit_for_bit() {
     let mut a = scene(Basis::Multigrid);
     a.set_law(Law::Corotational);
-    a.solver.warm_start_history = None;
     for _ in 0..5 {
         a.step(0.01).unwrap();
     }
     let mut b = Simulation::from_bytes(&a.to_bytes()).unwrap();
     assert_eq!(b.law(), Law::Corotational);
-    assert_eq!((b.solver.warm_start_history, b.warm_start_history().len()), (None, 2), "the per-law default, restored");
+    assert_eq!(b.warm_start_history().len(), 2, "the history, restored");
     for k in 0..5 {
         a.step(0.01).unwrap();
         b.step(0.01).unwrap();

@@ -500,14 +500,13 @@ impl Simulation {
         guard(py, || Ok(self.inner.set_solver(p)?))
     }
     /// Dynamic steps: CG starts from the energy-optimal combination of the last this many
-    /// steps' velocity changes (0: from the last one as is; at most 8). Reads the value in
-    /// use; `None` restores the per-law default (2 for the nonlinear laws, 0 for linear).
+    /// steps' velocity changes (0: from the last one as is; default 2, at most 8).
     #[getter]
     fn warm_start_history(&self) -> usize {
-        self.inner.warm_start_history_len()
+        self.inner.solver.warm_start_history
     }
     #[setter]
-    fn set_warm_start_history(&mut self, py: Python<'_>, k: Option<usize>) -> PyResult<()> {
+    fn set_warm_start_history(&mut self, py: Python<'_>, k: usize) -> PyResult<()> {
         let mut p = self.inner.solver;
         p.warm_start_history = k;
         guard(py, || Ok(self.inner.set_solver(p)?))

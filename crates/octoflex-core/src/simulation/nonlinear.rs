@@ -1082,7 +1082,7 @@ mod profile {
                             s.multigrid.first_coarse_cycles = c.parse().unwrap();
                         }
                         if let Ok(h) = std::env::var("HISTORY") {
-                            s.solver.warm_start_history = Some(h.parse().unwrap());
+                            s.solver.warm_start_history = h.parse().unwrap();
                         }
                     }
                     match b.strip_prefix('t') {
@@ -1102,7 +1102,8 @@ mod profile {
                     let extrapolate: f64 = std::env::var("EXTRAPOLATE").map(|s| s.parse().unwrap()).unwrap_or(0.0);
                     for _ in 0..steps {
                         let last = sim.last_dv.clone();
-                        if let Some(p) = &prev {
+                        // (Setting a warm start replaces the history of the CG start.)
+                        if let Some(p) = prev.as_ref().filter(|_| extrapolate != 0.0) {
                             let w: Vec<f64> = last.iter().zip(p).map(|(a, b)| a + extrapolate * (a - b)).collect();
                             sim.set_warm_start(&w).unwrap();
                         }
@@ -1290,9 +1291,9 @@ mod profile {
     /// round down), with the median. `CONFIGS`: comma-separated `law:cycles:iterations`,
     /// optionally `:history` (`SolverParams::warm_start_history`, else its default)
     /// (`cycles` = `MultigridParams::first_coarse_cycles`, 0 the default; default: both laws'
-    /// defaults at their 1 % budget on Nmax 5, 2 iterations, then the linear law with the
-    /// history start and the corotational one at its former setting, 3 V-cycle iterations
-    /// from the plain warm start). Environment also
+    /// defaults at their 1 % budget on Nmax 5, 2 iterations, then each from the plain warm
+    /// start at its 1 % setting: linear 2 iterations, corotational 3 V-cycle ones, its
+    /// former default). Environment also
     /// `LIVER_LEVEL` (5), `ROUNDS` (20), `PER` (10).
     /// `cargo test --release -p octoflex-core --lib profile_step_ratio -- --ignored --nocapture`
     #[test]
@@ -1302,7 +1303,7 @@ mod profile {
         let level = env("LIVER_LEVEL", 5) as u32;
         let (rounds, per) = (env("ROUNDS", 20), env("PER", 10));
         let Some(body) = liver_body(level) else { return };
-        let configs = std::env::var("CONFIGS").unwrap_or("linear:0:2,corotational:0:2,linear:0:2:2,corotational:1:3:0".into());
+        let configs = std::env::var("CONFIGS").unwrap_or("linear:0:2,corotational:0:2,linear:0:2:0,corotational:1:3:0".into());
         let mut sims: Vec<(String, Simulation)> = configs
             .split(',')
             .map(|c| {
@@ -1312,7 +1313,7 @@ mod profile {
                 sim.multigrid.first_coarse_cycles = f[1].parse().unwrap();
                 sim.solver.max_iterations = f[2].parse().unwrap();
                 if let Some(h) = f.get(3) {
-                    sim.solver.warm_start_history = Some(h.parse().unwrap());
+                    sim.solver.warm_start_history = h.parse().unwrap();
                 }
                 for _ in 0..5 {
                     sim.step(0.01).unwrap();

@@ -55,7 +55,7 @@ pub enum SimulationError {
     SpringStiffness(f64),
     #[error("solver tolerance must be finite and >= 0 and max_iterations >= 1 (got tolerance={tolerance}, max_iterations={max_iterations})")]
     SolverParams { tolerance: f64, max_iterations: usize },
-    #[error("warm_start_history must be at most {max} (earlier velocity changes kept), got {got}; 0 starts from the last one as is, the default is 0 for the linear law and 2 for the nonlinear ones")]
+    #[error("warm_start_history must be at most {max} (earlier velocity changes kept), got {got}; 2 is the default, 0 starts from the last one as is")]
     WarmStartHistory { got: usize, max: usize },
     #[error("the step produced non-finite values (NaN/inf) after {iterations} CG iterations; the step was rejected and the state kept: reduce dt, add damping or fix the body")]
     Diverged { iterations: usize },
@@ -81,14 +81,14 @@ pub struct SolverParams {
     /// Dynamic steps: CG starts from the energy-optimal combination of the last this many
     /// steps' velocity changes ([`SolutionHistory`]: up to `k` applications of the step
     /// operator, one of which CG would make anyway; with an unchanged operator, the linear
-    /// law at a fixed time step, only one); `Some(0)` starts from the last one as is. At
-    /// most [`MAX_WARM_START_HISTORY`]. Default `None`, per law: 2 for the nonlinear laws,
-    /// 0 for the linear one. On the realtime liver (Nmax 5) the max step error after 2 CG
-    /// iterations falls from 2.05 % to 0.88 % (corotational, W-cycle: 1 % in 2 iterations
-    /// instead of 3) and from 0.66 % to 0.37 % (linear), but the linear step meets 1 % with
-    /// 2 iterations either way, and there the start costs about 6 % of the step (a pass
-    /// over the vectors; more than 2 vectors gave nothing more).
-    pub warm_start_history: Option<usize>,
+    /// law at a fixed time step, only one); 0 starts from the last one as is. At most
+    /// [`MAX_WARM_START_HISTORY`]. Default 2. On the realtime liver (Nmax 5) the max step
+    /// error after 2 CG iterations falls from 2.05 % to 0.88 % (corotational, W-cycle: 1 %
+    /// in 2 iterations instead of 3) and from 0.66 % to 0.37 % (linear; it meets 1 % with 2
+    /// iterations either way, and there the start costs about 6 % of the step); to a
+    /// residual tolerance of 1e-2 the linear step needs 2.67 iterations instead of 4.13
+    /// (1e-4: 5.67 instead of 7.07). More than 2 vectors gave nothing more.
+    pub warm_start_history: usize,
 }
 
 /// Upper bound of [`SolverParams::warm_start_history`].
@@ -96,7 +96,7 @@ pub const MAX_WARM_START_HISTORY: usize = 8;
 
 impl Default for SolverParams {
     fn default() -> Self {
-        Self { basis: Basis::Hierarchical, tolerance: 1e-8, max_iterations: 1000, warm_start_history: None }
+        Self { basis: Basis::Hierarchical, tolerance: 1e-8, max_iterations: 1000, warm_start_history: 2 }
     }
 }
 
@@ -150,7 +150,7 @@ pub struct Simulation {
     pub(super) time: f64,
     pub(super) last_dv: Vec<f64>,
     /// Earlier steps' velocity changes (free parts), the latest first, at most
-    /// [`warm_start_history_len`](Self::warm_start_history_len).
+    /// `solver.warm_start_history`.
     pub(super) dv_history: SolutionHistory,
     pub(super) node_coef: Vec<u32>,
     /// Bumped whenever the system matrix changes (constraints, springs, material).
@@ -211,8 +211,7 @@ impl Simulation {
             v: vec![0.0; 3 * n],
             time: 0.0,
             last_dv: vec![0.0; 3 * n],
-            // Sized by `sync_history_capacity` (it depends on the law).
-            dv_history: SolutionHistory::new(0),
+            dv_history: SolutionHistory::new(SolverParams::default().warm_start_history),
             node_coef,
             system_version: 0,
             multilevel: None,
@@ -269,8 +268,8 @@ impl Simulation {
         if !(params.tolerance.is_finite() && params.tolerance >= 0.0) || params.max_iterations == 0 {
             return Err(SimulationError::SolverParams { tolerance: params.tolerance, max_iterations: params.max_iterations });
         }
-        if let Some(k) = params.warm_start_history.filter(|&k| k > MAX_WARM_START_HISTORY) {
-            return Err(SimulationError::WarmStartHistory { got: k, max: MAX_WARM_START_HISTORY });
+        if params.warm_start_history > MAX_WARM_START_HISTORY {
+            return Err(SimulationError::WarmStartHistory { got: params.warm_start_history, max: MAX_WARM_START_HISTORY });
         }
         self.solver = params;
         self.sync_history_capacity();
@@ -305,16 +304,10 @@ impl Simulation {
         self.dv_history.solutions()
     }
 
-    /// How many earlier velocity changes the CG start combines: the setting
-    /// ([`SolverParams::warm_start_history`]) or its per-law default.
-    pub fn warm_start_history_len(&self) -> usize {
-        self.solver.warm_start_history.unwrap_or(if self.nonlinear() { 2 } else { 0 })
-    }
-
-    /// Sizes the history for the current setting and law (`solver` is a public field, so
-    /// this also runs at every step).
+    /// Sizes the history for [`SolverParams::warm_start_history`] (`solver` is a public
+    /// field, so this also runs at every step).
     pub(super) fn sync_history_capacity(&mut self) {
-        let k = self.warm_start_history_len();
+        let k = self.solver.warm_start_history;
         if k != self.dv_history.capacity() {
             self.dv_history.set_capacity(k);
         }

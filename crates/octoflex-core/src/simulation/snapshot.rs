@@ -219,7 +219,7 @@ impl Simulation {
         w.u64(mg.power_iterations as u64);
         w.u8(mg.single_precision_coarse as u8);
         w.u64(mg.first_coarse_cycles as u64);
-        w.u64(self.solver.warm_start_history.map_or(u64::MAX, |k| k as u64));
+        w.u64(self.solver.warm_start_history as u64);
         // Constitutive law and its nonlinear solver settings.
         w.str(self.law().name());
         w.str(self.tangent_preconditioner().name());
@@ -346,8 +346,7 @@ impl Simulation {
             first_coarse_cycles: if version >= 2 { r.u64()? as usize } else { 1 },
         };
         // Older writers started CG from the last velocity change as is.
-        let history = if version >= 3 { r.u64()? } else { 0 };
-        let history = (history != u64::MAX).then_some(history as usize);
+        let history = if version >= 3 { r.u64()? as usize } else { 0 };
         sim.set_solver(SolverParams { warm_start_history: history, ..sim.solver })?;
         let law = r.string()?;
         sim.set_law(Law::parse(&law).ok_or_else(|| SnapshotError::Invalid(format!("unknown law {law:?}")))?);
@@ -370,8 +369,8 @@ impl Simulation {
         if version >= 3 {
             let k = r.u64()? as usize;
             sim.sync_history_capacity();
-            if k > sim.warm_start_history_len() {
-                return Err(SnapshotError::Invalid(format!("{k} history vectors for a history of {}", sim.warm_start_history_len())));
+            if k > sim.solver.warm_start_history {
+                return Err(SnapshotError::Invalid(format!("{k} history vectors for a history of {}", sim.solver.warm_start_history)));
             }
             let mut history = Vec::with_capacity(k);
             for _ in 0..k {
