@@ -50,9 +50,9 @@ pub struct MultigridParams {
     /// the matrix-free finest one) but the linear step reaches 1 % in 2 CG iterations
     /// instead of 3 (Nmax 5 and 6: 0.84–0.90× the time per step), and with the history
     /// start ([`SolverParams::warm_start_history`](crate::SolverParams)) the corotational
-    /// one too (Nmax 5: 0.88 % against 2.03 % with the V-cycle; 0.87× the time per step of
-    /// the 3 V-cycle iterations it needed before; Nmax 6: 0.75×). No effect where the first
-    /// coarse level is the coarsest.
+    /// one too (Nmax 5: 0.88 % against 2.03 % with the V-cycle; 0.91× the time per step of
+    /// the 3 V-cycle iterations it needed before; Nmax 6: 0.77× of 4). No effect where the
+    /// first coarse level is the coarsest.
     pub first_coarse_cycles: usize,
 }
 
