@@ -201,3 +201,44 @@ pub fn pcg_from(
     info.relative_residual = rel;
     info
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A small SPD system (1D Laplacian + mass) with the first and last DOFs prescribed.
+    fn apply(x: &[f64], y: &mut [f64]) {
+        let n = x.len();
+        for i in 0..n {
+            y[i] = 2.5 * x[i] - if i > 0 { x[i - 1] } else { 0.0 } - if i + 1 < n { x[i + 1] } else { 0.0 };
+        }
+    }
+
+    /// Handing `pcg_from` the product `A x` of the start skips one application and changes
+    /// nothing else: the same iterates, bit for bit.
+    #[test]
+    fn a_given_start_product_gives_the_bits_of_computing_it() {
+        let n = 40;
+        let mut fixed = vec![false; n];
+        fixed[0] = true;
+        fixed[n - 1] = true;
+        let b: Vec<f64> = (0..n).map(|i| (i as f64 * 0.3).sin()).collect();
+        let mut x0: Vec<f64> = (0..n).map(|i| 0.1 * (i as f64).cos()).collect();
+        x0[0] = 0.2;
+        x0[n - 1] = -0.1;
+        let params = CgParams { tolerance: 1e-12, max_iterations: 100 };
+        let mut calls = 0;
+        let mut x1 = x0.clone();
+        let info1 = pcg(&mut |p, q| { calls += 1; apply(p, q) }, &mut Identity, &b, &mut x1, &fixed, &params, None);
+        let mut ax = vec![0.0; n];
+        apply(&x0, &mut ax);
+        let mut calls2 = 0;
+        let mut x2 = x0.clone();
+        let info2 = pcg_from(&mut |p, q| { calls2 += 1; apply(p, q) }, &mut Identity, &b, &mut x2, &fixed, &params, None, Some(ax));
+        assert!(info1.converged && info2.converged);
+        assert_eq!(info1.iterations, info2.iterations);
+        assert!(x1.iter().zip(&x2).all(|(a, c)| a.to_bits() == c.to_bits()));
+        assert_eq!(calls2 + 1, calls, "one application saved");
+        assert_eq!((x2[0], x2[n - 1]), (0.2, -0.1), "prescribed values kept");
+    }
+}
