@@ -559,13 +559,16 @@ impl Simulation {
         })
     }
 
-    /// The next step's CG initial guess, float64 (n, 3) (the last velocity change).
+    /// The last velocity change, float64 (n, 3): the next step's CG initial guess (with
+    /// `warm_start_history` > 0, the latest vector its start combines).
     #[getter]
     fn warm_start<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
         flat_to_array2(py, self.inner.warm_start())
     }
 
-    /// Sets the next step's CG initial guess, float64 (n, 3) (``set_state`` zeroes it).
+    /// Sets the next step's CG initial guess, float64 (n, 3) (``set_state`` zeroes it; with
+    /// `warm_start_history` > 0 it replaces the history: the step starts from its
+    /// energy-optimal multiple).
     fn set_warm_start(&mut self, py: Python<'_>, values: PyReadonlyArray2<'_, f64>) -> PyResult<()> {
         guard(py, || {
             let w: Vec<f64> = rows3(&values, "values")?.into_iter().flatten().collect();
