@@ -46,7 +46,7 @@ pub use simulation::{
 };
 pub use solver::multigrid::MultigridParams;
 pub use solver::{
-    cg::{pcg, pcg_from, CgInfo, CgParams, Preconditioner},
+    cg::{pcg, pcg_from, CgInfo, CgParams, Preconditioner, StartProducts},
     direct::{DirectError, DirectSolver},
     warm_start::SolutionHistory,
 };

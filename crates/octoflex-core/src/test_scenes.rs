@@ -19,6 +19,15 @@ pub fn constrained_half_filled_box() -> (Arc<Body>, Simulation) {
     (body, sim)
 }
 
+/// `y = A x` for the SPD tridiagonal `A = tridiag(−1, d, −1)` (`d > 2`), a small system
+/// for the CG tests.
+pub fn tridiagonal(d: f64, x: &[f64], y: &mut [f64]) {
+    let n = x.len();
+    for i in 0..n {
+        y[i] = d * x[i] - if i > 0 { x[i - 1] } else { 0.0 } - if i + 1 < n { x[i + 1] } else { 0.0 };
+    }
+}
+
 /// Deterministic xorshift numbers in [-0.5, 0.5).
 pub fn xorshift(seed: u64) -> impl FnMut() -> f64 {
     let mut s = seed | 1;

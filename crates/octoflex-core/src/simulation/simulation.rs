@@ -13,7 +13,7 @@ use crate::assembly::{MatrixFreeOperator, Operators};
 use crate::fem::{Material, MaterialError};
 use crate::geometry::embedding::embed_point;
 use crate::geometry::octree::Body;
-use crate::solver::cg::{pcg_from, CgInfo, CgParams, Identity, Preconditioner};
+use crate::solver::cg::{pcg_from, CgInfo, CgParams, Identity, Preconditioner, StartProducts};
 use crate::solver::warm_start::SolutionHistory;
 use crate::solver::direct::{DirectError, DirectSolver};
 use crate::fem::corotational;
@@ -742,8 +742,8 @@ impl Simulation {
         let info = rayon::in_place_scope(|scope| {
             self.corotate_levels_in(scope, &mut cache);
             let this = &*self;
-            let ax = history.and_then(|h| h.start(&mut |p, q| this.apply_system(cm, ck, cs, p, q), b, x, &this.constraints.fixed, this.operator_key(cm, ck, cs)));
-            self.run_pcg(cm, ck, cs, b, x, monitor, &mut cache, ax)
+            let known = history.and_then(|h| h.start(&mut |p, q| this.apply_system(cm, ck, cs, p, q), b, x, &this.constraints.fixed, this.operator_key(cm, ck, cs)));
+            self.run_pcg(cm, ck, cs, b, x, monitor, &mut cache, known)
         });
         self.multilevel = cache;
         (info, setup)
@@ -751,13 +751,13 @@ impl Simulation {
 
     /// The PCG solve of [`run_cg`](Self::run_cg) with the prepared preconditioner `cache`.
     #[allow(clippy::too_many_arguments)]
-    fn run_pcg(&self, cm: f64, ck: f64, cs: f64, b: &[f64], x: &mut [f64], monitor: Option<&mut dyn FnMut(usize, &[f64])>, cache: &mut Option<MultilevelCache>, ax: Option<Vec<f64>>) -> CgInfo {
+    fn run_pcg(&self, cm: f64, ck: f64, cs: f64, b: &[f64], x: &mut [f64], monitor: Option<&mut dyn FnMut(usize, &[f64])>, cache: &mut Option<MultilevelCache>, known: Option<StartProducts>) -> CgInfo {
         let params = CgParams { tolerance: self.solver.tolerance, max_iterations: self.solver.max_iterations };
         let this = &*self;
         let fixed = &this.constraints.fixed;
         let mut apply = |p: &[f64], q: &mut [f64]| this.apply_system(cm, ck, cs, p, q);
         let info = match this.solver.basis {
-            Basis::Nodal => pcg_from(&mut apply, &mut Identity, b, x, fixed, &params, monitor, ax),
+            Basis::Nodal => pcg_from(&mut apply, &mut Identity, b, x, fixed, &params, monitor, known),
             Basis::Jacobi => {
                 let k = &this.ops.stiffness;
                 let kvals = this.stiffness_values();
@@ -778,12 +778,12 @@ impl Simulation {
                     }
                 }
                 let mut pre = BlockJacobi::new(&diag);
-                pcg_from(&mut apply, &mut pre, b, x, fixed, &params, monitor, ax)
+                pcg_from(&mut apply, &mut pre, b, x, fixed, &params, monitor, known)
             }
             Basis::Hierarchical => {
                 let dropped = this.dropped_coefficients();
                 let mut pre = HierarchicalPreconditioner::new(&this.body.hierarchy, &dropped);
-                pcg_from(&mut apply, &mut pre as &mut dyn Preconditioner, b, x, fixed, &params, monitor, ax)
+                pcg_from(&mut apply, &mut pre as &mut dyn Preconditioner, b, x, fixed, &params, monitor, known)
             }
             Basis::Bpx | Basis::Multigrid => {
                 let h = &this.body.hierarchy;
@@ -817,17 +817,17 @@ impl Simulation {
                         match this.rotated_nodes() {
                             Some(rot) => {
                                 let mut pre = nonlinear::RotatedPreconditioner { inner: mg.with_fine(h, &fine), rotations: rot, tmp: vec![0.0; b.len()], tmp2: vec![0.0; b.len()] };
-                                pcg_from(&mut apply, &mut pre, b, x, fixed, &params, monitor, ax)
+                                pcg_from(&mut apply, &mut pre, b, x, fixed, &params, monitor, known)
                             }
-                            None => pcg_from(&mut apply, &mut mg.with_fine(h, &fine), b, x, fixed, &params, monitor, ax),
+                            None => pcg_from(&mut apply, &mut mg.with_fine(h, &fine), b, x, fixed, &params, monitor, known),
                         }
                     }
                     Some(MultilevelPre::Bpx(bpx)) => match this.rotated_nodes() {
                         Some(rot) => {
                             let mut pre = nonlinear::RotatedPreconditioner { inner: bpx.with(h), rotations: rot, tmp: vec![0.0; b.len()], tmp2: vec![0.0; b.len()] };
-                            pcg_from(&mut apply, &mut pre, b, x, fixed, &params, monitor, ax)
+                            pcg_from(&mut apply, &mut pre, b, x, fixed, &params, monitor, known)
                         }
-                        None => pcg_from(&mut apply, &mut bpx.with(h), b, x, fixed, &params, monitor, ax),
+                        None => pcg_from(&mut apply, &mut bpx.with(h), b, x, fixed, &params, monitor, known),
                     },
                     None => unreachable!("prepared above"),
                 }

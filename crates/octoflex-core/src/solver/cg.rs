@@ -76,9 +76,20 @@ pub fn pcg(
     pcg_from(apply, pre, b, x, fixed, params, monitor, None)
 }
 
-/// [`pcg`], given `ax = A x` (its free rows) for the entering `x` when known (e.g. from
-/// [`SolutionHistory::start`](super::warm_start::SolutionHistory::start)): it then skips
-/// its first application of `A`.
+/// Products with `A` that a caller already has for the `x` entering [`pcg_from`] (e.g.
+/// [`SolutionHistory::start`](super::warm_start::SolutionHistory::start)); their free rows
+/// are used.
+#[derive(Debug, Clone)]
+pub struct StartProducts {
+    /// `A x`.
+    pub a_x: Vec<f64>,
+    /// `A x_D`, `x_D` the prescribed part of `x` alone; `None` when not computed (PCG then
+    /// applies `A` to it where it is not zero).
+    pub a_xd: Option<Vec<f64>>,
+}
+
+/// [`pcg`], given the start's products with `A` when known: it then skips those
+/// applications.
 #[allow(clippy::too_many_arguments)]
 pub fn pcg_from(
     apply: &mut dyn FnMut(&[f64], &mut [f64]),
@@ -88,7 +99,7 @@ pub fn pcg_from(
     fixed: &[bool],
     params: &CgParams,
     mut monitor: Option<&mut dyn FnMut(usize, &[f64])>,
-    ax: Option<Vec<f64>>,
+    known: Option<StartProducts>,
 ) -> CgInfo {
     use super::vector::{for_chunks, for_chunks2, true_indices};
     let n = b.len();
@@ -102,7 +113,10 @@ pub fn pcg_from(
             xd[i] = x[i];
         }
     }
-    if xd.iter().any(|&v| v != 0.0) {
+    let (a_x, a_xd) = known.map_or((None, None), |k| (Some(k.a_x), k.a_xd));
+    if let Some(a_xd) = a_xd {
+        q.copy_from_slice(&a_xd);
+    } else if xd.iter().any(|&v| v != 0.0) {
         apply(&xd, &mut q);
     } else {
         // x_D = 0 (no prescribed motion): A x_D = 0 without an application.
@@ -112,8 +126,8 @@ pub fn pcg_from(
         r[i] = if fixed[i] { 0.0 } else { b[i] - q[i] };
     }
     let ref_norm = dot(&r, &r).sqrt();
-    match ax {
-        Some(ax) => q.copy_from_slice(&ax),
+    match a_x {
+        Some(a_x) => q.copy_from_slice(&a_x),
         None => apply(x, &mut q),
     }
     for i in 0..n {
@@ -206,16 +220,13 @@ pub fn pcg_from(
 mod tests {
     use super::*;
 
-    /// A small SPD system (1D Laplacian + mass) with the first and last DOFs prescribed.
     fn apply(x: &[f64], y: &mut [f64]) {
-        let n = x.len();
-        for i in 0..n {
-            y[i] = 2.5 * x[i] - if i > 0 { x[i - 1] } else { 0.0 } - if i + 1 < n { x[i + 1] } else { 0.0 };
-        }
+        crate::test_scenes::tridiagonal(2.5, x, y)
     }
 
-    /// Handing `pcg_from` the product `A x` of the start skips one application and changes
-    /// nothing else: the same iterates, bit for bit.
+    /// Handing `pcg_from` the start's products `A x` and `A x_D` skips two applications
+    /// and changes nothing else: the same iterates, bit for bit (first and last DOFs
+    /// prescribed, non-zero).
     #[test]
     fn a_given_start_product_gives_the_bits_of_computing_it() {
         let n = 40;
@@ -230,15 +241,19 @@ mod tests {
         let mut calls = 0;
         let mut x1 = x0.clone();
         let info1 = pcg(&mut |p, q| { calls += 1; apply(p, q) }, &mut Identity, &b, &mut x1, &fixed, &params, None);
-        let mut ax = vec![0.0; n];
-        apply(&x0, &mut ax);
+        let mut a_x = vec![0.0; n];
+        apply(&x0, &mut a_x);
+        let xd: Vec<f64> = (0..n).map(|i| if fixed[i] { x0[i] } else { 0.0 }).collect();
+        let mut a_xd = vec![0.0; n];
+        apply(&xd, &mut a_xd);
         let mut calls2 = 0;
         let mut x2 = x0.clone();
-        let info2 = pcg_from(&mut |p, q| { calls2 += 1; apply(p, q) }, &mut Identity, &b, &mut x2, &fixed, &params, None, Some(ax));
+        let known = StartProducts { a_x, a_xd: Some(a_xd) };
+        let info2 = pcg_from(&mut |p, q| { calls2 += 1; apply(p, q) }, &mut Identity, &b, &mut x2, &fixed, &params, None, Some(known));
         assert!(info1.converged && info2.converged);
         assert_eq!(info1.iterations, info2.iterations);
         assert!(x1.iter().zip(&x2).all(|(a, c)| a.to_bits() == c.to_bits()));
-        assert_eq!(calls2 + 1, calls, "one application saved");
+        assert_eq!(calls2 + 2, calls, "two applications saved");
         assert_eq!((x2[0], x2[n - 1]), (0.2, -0.1), "prescribed values kept");
     }
 }

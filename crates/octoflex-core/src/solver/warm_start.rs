@@ -19,9 +19,10 @@
 //! Cost: one application of `A` per vector whose product is not known for the current
 //! operator (the caller keys the operator: with an unchanged one, e.g. the linear law at
 //! a fixed time step, only the newest vector is applied), `k(k+3)/2` dot products and
-//! one pass over the vectors; [`pcg_from`](super::cg::pcg_from) is handed `A x₀` and skips
-//! its own first application.
+//! one pass over the vectors; [`pcg_from`](super::cg::pcg_from) is handed `A x₀` (and
+//! `A x_D` with prescribed motion) and skips those applications.
 
+use super::cg::StartProducts;
 use super::vector::{dots, for_chunks2, true_indices};
 #[cfg(test)]
 use super::cg::dot;
@@ -84,11 +85,11 @@ impl SolutionHistory {
     }
 
     /// Sets `x` (entering with the prescribed values on fixed DOFs; the rest is ignored)
-    /// to the energy-optimal start over the kept solutions, and returns `A x` (its free
-    /// rows) for [`pcg_from`](super::cg::pcg_from); `None`, `x` untouched, when no solution
-    /// is kept. `key` identifies the operator `apply` applies: products computed for an
+    /// to the energy-optimal start over the kept solutions, and returns `A x` (and `A x_D`
+    /// where `x_D` is not zero) for [`pcg_from`](super::cg::pcg_from); `None`, `x`
+    /// untouched, when no solution is kept. `key` identifies the operator `apply` applies: products computed for an
     /// equal key are reused; `None` never reuses them.
-    pub fn start(&mut self, apply: &mut dyn FnMut(&[f64], &mut [f64]), b: &[f64], x: &mut [f64], fixed: &[bool], key: Option<[u64; 4]>) -> Option<Vec<f64>> {
+    pub fn start(&mut self, apply: &mut dyn FnMut(&[f64], &mut [f64]), b: &[f64], x: &mut [f64], fixed: &[bool], key: Option<[u64; 4]>) -> Option<StartProducts> {
         let k = self.w.len();
         if k == 0 {
             return None;
@@ -131,6 +132,7 @@ impl SolutionHistory {
             }
             apply(&xd, &mut ax);
         }
+        let a_xd = prescribed.then(|| ax.clone());
         // One pass for the Gram matrix Wᵀ A W (both triangles, symmetrised against
         // round-off) and Wᵀ Π (b − A x_D) = Wᵀ (b − A x_D) (the w vanish on fixed DOFs).
         let w = &self.w;
@@ -182,7 +184,7 @@ impl SolutionHistory {
                 }
             }
         });
-        Some(ax)
+        Some(StartProducts { a_x: ax, a_xd })
     }
 }
 
@@ -190,12 +192,8 @@ impl SolutionHistory {
 mod tests {
     use super::*;
 
-    /// A small SPD tridiagonal system with the first DOF fixed.
     fn apply(x: &[f64], y: &mut [f64]) {
-        let n = x.len();
-        for i in 0..n {
-            y[i] = 4.0 * x[i] - if i > 0 { x[i - 1] } else { 0.0 } - if i + 1 < n { x[i + 1] } else { 0.0 };
-        }
+        crate::test_scenes::tridiagonal(4.0, x, y)
     }
 
     fn energy_error(x: &[f64], exact: &[f64], fixed: &[bool]) -> f64 {
@@ -223,7 +221,8 @@ mod tests {
         assert_eq!(h.solutions().len(), 2);
         let mut x = vec![0.0; n];
         x[0] = 0.3;
-        let ax = h.start(&mut apply, &b, &mut x, &fixed, None).unwrap();
+        let known = h.start(&mut apply, &b, &mut x, &fixed, None).unwrap();
+        let ax = &known.a_x;
         assert_eq!(x[0], 0.3, "the prescribed value is kept");
         let err = energy_error(&x, &exact, &fixed);
         // Better than each earlier solution and than their plain sum.
@@ -239,6 +238,12 @@ mod tests {
         for i in 1..n {
             assert!((q[i] - ax[i]).abs() < 1e-12, "row {i}");
         }
+        // And A x_D, x_D = 0.3 on the fixed first DOF.
+        let mut xd = vec![0.0; n];
+        xd[0] = 0.3;
+        let mut qd = vec![0.0; n];
+        apply(&xd, &mut qd);
+        assert_eq!(known.a_xd.as_deref(), Some(&qd[..]));
         // Optimality: the residual is orthogonal to span W.
         let r: Vec<f64> = (0..n).map(|i| if fixed[i] { 0.0 } else { b[i] - q[i] }).collect();
         for w in h.solutions() {
