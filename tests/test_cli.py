@@ -128,6 +128,15 @@ def test_bench_realtime_small(tmp_path):
     assert mg and all(r["ten_iterations"]["max_error"] < 1e-3 for r in mg)
     # The corotational rows run next to the linear ones (issue 4's comparison).
     assert any(r["law"] == "corotational" for r in data["runs"])
+    # Where each step's time goes: every phase within the step's time; only the
+    # corotated multigrid refreshes its levels.
+    assert "Where a step's time goes" in out
+    for r in data["runs"]:
+        ph = r["one_percent"]["phases_ms"]
+        assert set(ph) == {"forces", "preconditioner_refresh", "start", "cg"}
+        assert all(v >= 0 for v in ph.values()) and ph["cg"] > 0
+        assert sum(ph.values()) <= 1e3 / r["one_percent"]["steps_per_second"]
+        assert (ph["preconditioner_refresh"] > 0) == (r["law"] == "corotational" and r["basis"] == "multigrid"), r
 
 
 def test_bench_realtime_compares_warm_start_histories(tmp_path):

@@ -42,7 +42,7 @@ pub use geometry::render_level::{Camera, CameraFrame, CameraSurface, RenderError
 pub use hierarchy::{algorithm1, Hierarchy, LevelVertices};
 pub use simulation::{
     Basis, Constraints, Law, NewtonParams, Simulation, SimulationError, SnapshotError, SolverParams, Spring, SpringId,
-    StaticInfo, StepInfo, TangentPreconditioner,
+    StaticInfo, StepInfo, StepPhases, TangentPreconditioner,
 };
 pub use solver::multigrid::MultigridParams;
 pub use solver::{

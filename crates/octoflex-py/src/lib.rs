@@ -741,8 +741,9 @@ impl Simulation {
     }
 
     /// One implicit Euler step of `dt` seconds. Returns a dict (iterations, residual,
-    /// converged, wall_time, time). With `tolerance = 0` every step uses exactly
-    /// `max_iterations` CG iterations (real-time budget mode).
+    /// converged, wall_time, time, preconditioner_setup, inverted_cells, phases: seconds of
+    /// forces, preconditioner_refresh, start, cg). With `tolerance = 0` every step uses
+    /// exactly `max_iterations` CG iterations (real-time budget mode).
     fn step<'py>(&mut self, py: Python<'py>, dt: f64) -> PyResult<Bound<'py, PyDict>> {
         let info = guard(py, || Ok(py.detach(|| self.inner.step(dt))?))?;
         let d = PyDict::new(py);
@@ -753,6 +754,12 @@ impl Simulation {
         d.set_item("time", info.time)?;
         d.set_item("preconditioner_setup", info.preconditioner_setup)?;
         d.set_item("inverted_cells", info.inverted_cells)?;
+        let p = PyDict::new(py);
+        p.set_item("forces", info.phases.forces)?;
+        p.set_item("preconditioner_refresh", info.phases.preconditioner_refresh)?;
+        p.set_item("start", info.phases.start)?;
+        p.set_item("cg", info.phases.cg)?;
+        d.set_item("phases", p)?;
         Ok(d)
     }
 

@@ -138,15 +138,23 @@ def _timed_once(sim: of.Simulation, steps: int, tolerance: float, max_iterations
     sim.tolerance = tolerance
     sim.max_iterations = max_iterations
     its, setup = [], 0.0
+    phases = dict.fromkeys(PHASES, 0.0)
     t0 = time.perf_counter()
     for _ in range(steps):
         s = sim.step(DT)
         its.append(s["iterations"])
         setup += s["preconditioner_setup"]
+        for k in PHASES:
+            phases[k] += s["phases"][k]
     wall = time.perf_counter() - t0
     # Steady-state rate: the one-time preconditioner set-up is reported on its own.
     return {"steps_per_second": steps / (wall - setup), "wall_seconds": wall, "setup_seconds": setup,
-            "mean_iterations": float(np.mean(its)), "max_iterations": int(max(its))}
+            "mean_iterations": float(np.mean(its)), "max_iterations": int(max(its)),
+            "phases_ms": {k: 1e3 * v / steps for k, v in phases.items()}}
+
+
+# The parts of a step `Simulation.step` reports (seconds each), in the order of a step.
+PHASES = ("forces", "preconditioner_refresh", "start", "cg")
 
 
 def step_errors(sim: of.Simulation, steps: int, tolerance: float, max_iterations: int, ref: of.Simulation) -> list[float]:
@@ -282,6 +290,25 @@ def fmt_case(r: dict) -> str:
             f"{t['steps_per_second']:.1f} | {t['max_error'] * 100:.3f} | {o['setup_seconds'] * 1e3:.0f} |")
 
 
+def fmt_phases(rows: list[dict]) -> str:
+    """Where a step's time goes at the 1 % setting (the fastest timed run): ms per step
+    of each phase `Simulation.step` reports, and the rest (state update, constraints,
+    the Python call)."""
+    lines = ["Where a step's time goes at the 1 % setting, ms per step (fastest run): forces (right-hand side, "
+             "a nonlinear law's evaluation), refresh (of the preconditioner for the step's operator), start (CG start), "
+             "CG, rest", "",
+             "| scene | Nmax | law | setting | step | forces | refresh | start | CG | rest |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        o = r["one_percent"]
+        step = 1e3 / o["steps_per_second"]
+        ph = o["phases_ms"]
+        rest = step - sum(ph.values())
+        lines.append(f"| {r['scene']} | {r['level']} | {r['law']} | {r['setting_1pct']} | {step:.2f} | "
+                     + " | ".join(f"{ph[k]:.2f}" for k in PHASES) + f" | {rest:.2f} |")
+    return "\n".join(lines)
+
+
 def main(args) -> int:
     quiet = getattr(args, "quiet", False)
     rows: list[dict] = []
@@ -317,6 +344,8 @@ def main(args) -> int:
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(fmt_case(r))
+    print()
+    print(fmt_phases(rows))
     print()
     for level, target in TARGETS.items():
         sel = [r for r in rows if r["scene"] == "liver" and r["level"] == level and r["law"] == "linear"]

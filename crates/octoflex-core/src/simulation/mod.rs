@@ -8,5 +8,5 @@ mod snapshot;
 pub use constraints::Constraints;
 pub use loads::{Spring, SpringId};
 pub use preconditioners::Basis;
-pub use simulation::{Law, NewtonParams, Simulation, SimulationError, SolverParams, StaticInfo, StepInfo, TangentPreconditioner};
+pub use simulation::{Law, NewtonParams, Simulation, SimulationError, SolverParams, StaticInfo, StepInfo, StepPhases, TangentPreconditioner};
 pub use snapshot::SnapshotError;

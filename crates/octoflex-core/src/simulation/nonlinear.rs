@@ -485,13 +485,21 @@ impl Simulation {
         self.law == Law::Corotational && self.solver.basis == Basis::Multigrid && self.tangent_preconditioner == TangentPreconditioner::Corotated
     }
 
-    /// The corotated levels' inputs of the current linearisation: per node `i`,
+    /// [`rotated_diagonal_change_at`](Self::rotated_diagonal_change_at) of every node.
+    #[cfg(test)]
+    pub(super) fn rotated_diagonal_change(&self, rotations: &[[f64; 9]]) -> Vec<[f64; 9]> {
+        let change = self.rotated_diagonal_change_at(rotations);
+        (0..self.body.node_count()).into_par_iter().with_min_len(256).map(change).collect()
+    }
+
+    /// The corotated levels' inputs of the current linearisation, as a function of the node
+    /// `i` (evaluated by the pass that uses it):
     /// `Σ_c w_c (R_c K1_aa R_cᵀ − K1_aa)` over its cells `c` (corner `a`), `w_c = fill_c h`.
     ///
     /// A corner block of the unit cube's stiffness is `K1_aa = α I + β s_a s_aᵀ` (`s_a` the
     /// corner's sign vector, by the cube's reflection symmetries), so its rotated change is
     /// `β ((R s_a)(R s_a)ᵀ − s_a s_aᵀ)`: nine multiply-adds per cell corner.
-    pub(super) fn rotated_diagonal_change(&self, rotations: &[[f64; 9]]) -> Vec<[f64; 9]> {
+    pub(super) fn rotated_diagonal_change_at<'a>(&'a self, rotations: &'a [[f64; 9]]) -> impl Fn(usize) -> [f64; 9] + Sync + 'a {
         let l = self.body.max_level();
         let h = self.body.cell_size(l);
         let fill = &self.body.octree.levels[l as usize].fill;
@@ -499,26 +507,22 @@ impl Simulation {
         let k1 = unit_stiffness(lambda, mu);
         let corner = corner_diagonal_forms(&k1);
         let (nc, ptr) = (&self.ops.node_cells, &self.ops.node_cells_ptr);
-        (0..self.body.node_count())
-            .into_par_iter()
-            .with_min_len(256)
-            .map(|i| {
-                let mut d = [0.0; 9];
-                for &e in &nc[ptr[i] as usize..ptr[i + 1] as usize] {
-                    let (c, a) = ((e / 8) as usize, (e % 8) as usize);
-                    let (beta, s) = corner[a];
-                    let r = &rotations[c];
-                    let v = corotational::rot(r, s);
-                    let w = beta * fill[c] * h;
-                    for p in 0..3 {
-                        for q in 0..3 {
-                            d[3 * p + q] += w * (v[p] * v[q] - s[p] * s[q]);
-                        }
+        move |i| {
+            let mut d = [0.0; 9];
+            for &e in &nc[ptr[i] as usize..ptr[i + 1] as usize] {
+                let (c, a) = ((e / 8) as usize, (e % 8) as usize);
+                let (beta, s) = corner[a];
+                let r = &rotations[c];
+                let v = corotational::rot(r, s);
+                let w = beta * fill[c] * h;
+                for p in 0..3 {
+                    for q in 0..3 {
+                        d[3 * p + q] += w * (v[p] * v[q] - s[p] * s[q]);
                     }
                 }
-                d
-            })
-            .collect()
+            }
+            d
+        }
     }
 
     /// Per-node rotations of the `Rotated` / `RotatedTangent` preconditioners, when in use.
@@ -869,6 +873,29 @@ mod tests {
         for (i, m) in sum.iter().enumerate() {
             let want = corotational::to_rows(&corotational::polar_rotation(&nalgebra::Matrix3::from_row_slice(m)));
             assert_eq!(nodes[i], want, "node {i}");
+        }
+    }
+
+    /// A step reports where its time went: the phases lie within the step's wall time,
+    /// and only the corotated multigrid refreshes a preconditioner at every step.
+    #[test]
+    fn step_phases_add_up_within_the_step() {
+        for (law, basis) in [(Law::Linear, Basis::Multigrid), (Law::Corotational, Basis::Multigrid), (Law::Corotational, Basis::Jacobi)] {
+            let (_, mut sim) = crate::test_scenes::constrained_half_filled_box();
+            sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
+            sim.set_law(law);
+            sim.set_solver(SolverParams { basis, tolerance: 0.0, max_iterations: 2, ..Default::default() }).unwrap();
+            for k in 0..3 {
+                let info = sim.step(0.01).unwrap();
+                let p = info.phases;
+                assert!([p.forces, p.preconditioner_refresh, p.start, p.cg].iter().all(|&t| t >= 0.0), "{p:?}");
+                assert!(p.forces > 0.0 && p.cg > 0.0, "{p:?}");
+                assert!(p.forces + p.preconditioner_refresh + p.start + p.cg <= info.wall_time, "{p:?} vs {}", info.wall_time);
+                let refreshes = law == Law::Corotational && basis == Basis::Multigrid;
+                assert_eq!(p.preconditioner_refresh > 0.0, refreshes, "{law:?} {basis:?}: {p:?}");
+                // The start combines earlier solutions from the second step on.
+                assert_eq!(p.start > 0.0, k > 0, "{law:?} {basis:?} step {k}: {p:?}");
+            }
         }
     }
 

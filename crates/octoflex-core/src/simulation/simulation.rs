@@ -130,6 +130,26 @@ pub struct StepInfo {
     pub preconditioner_setup: f64,
     /// Inverted cells at the start of the step (nonlinear laws; 0 for linear).
     pub inverted_cells: usize,
+    /// Where the step's wall time went.
+    pub phases: StepPhases,
+}
+
+/// The parts of a step's wall time, in seconds (what the rest of `wall_time` is: the
+/// constraints, the state update and the history).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepPhases {
+    /// The right-hand side: external, elastic and damping forces (a nonlinear law's
+    /// evaluation and linearisation included).
+    pub forces: f64,
+    /// Refreshing the preconditioner for the step's operator: the corotated coarse levels
+    /// on the calling thread (their coarsest factorisation overlaps the next phases; 0
+    /// where nothing is refreshed). A set-up from scratch is `preconditioner_setup`, not
+    /// counted here.
+    pub preconditioner_refresh: f64,
+    /// The CG start from the last solutions ([`SolverParams::warm_start_history`]).
+    pub start: f64,
+    /// The preconditioned CG iterations.
+    pub cg: f64,
 }
 
 /// A deformable body in a scene.
@@ -702,48 +722,65 @@ impl Simulation {
     #[cfg(test)]
     fn corotate_levels(&mut self) {
         let mut cache = self.multilevel.take();
-        rayon::in_place_scope(|scope| self.corotate_levels_in(scope, &mut cache));
+        rayon::in_place_scope(|scope| {
+            self.corotate_levels_in(scope, &mut cache);
+        });
         finish_coarsest_refresh(&mut cache);
         self.multilevel = cache;
     }
 
     /// As [`corotate_levels`](Self::corotate_levels), the coarsest level refactorised by a
     /// task of `scope` that the next V-cycle waits for at the coarsest level.
-    fn corotate_levels_in(&self, scope: &rayon::Scope<'_>, cache: &mut Option<MultilevelCache>) {
+    /// Returns whether there was anything to refresh.
+    fn corotate_levels_in(&self, scope: &rayon::Scope<'_>, cache: &mut Option<MultilevelCache>) -> bool {
         if !self.corotates_levels() {
-            return;
+            return false;
         }
-        let (Some(lin), Some(cache)) = (self.lin.as_ref(), cache.as_mut()) else { return };
+        let (Some(lin), Some(cache)) = (self.lin.as_ref(), cache.as_mut()) else { return false };
         if let (Some((levels, version)), MultilevelPre::Mg(mg)) = (cache.corotated.as_mut(), &mut cache.pre) {
             if *version != lin.version {
-                let change = self.rotated_diagonal_change(&lin.rotations);
+                let change = self.rotated_diagonal_change_at(&lin.rotations);
                 let polar = |ms: &mut [[f64; 9]]| corotational::polar_rotations(ms);
                 levels.corotate_in(scope, mg, &lin.rotations, &change, &polar);
                 *version = lin.version;
+                return true;
             }
         }
+        false
     }
 
     /// Runs projected PCG on `(c_m M + c_k K + c_s K_s) x = b` with the configured basis.
     /// Returns the CG info and the preconditioner set-up time.
     fn run_cg(&mut self, cm: f64, ck: f64, cs: f64, b: &[f64], x: &mut [f64], monitor: Option<&mut dyn FnMut(usize, &[f64])>) -> (CgInfo, f64) {
-        self.run_cg_from(cm, ck, cs, b, x, monitor, None)
+        self.run_cg_from(cm, ck, cs, b, x, monitor, None, None)
     }
 
     /// [`run_cg`](Self::run_cg) started by [`SolutionHistory::start`] when `history` holds
-    /// solutions (`x` then only gives the prescribed values of fixed DOFs).
+    /// solutions (`x` then only gives the prescribed values of fixed DOFs). `phases`
+    /// receives the times of the refresh, the start and the PCG iterations.
     #[allow(clippy::too_many_arguments)]
-    fn run_cg_from(&mut self, cm: f64, ck: f64, cs: f64, b: &[f64], x: &mut [f64], monitor: Option<&mut dyn FnMut(usize, &[f64])>, history: Option<&mut SolutionHistory>) -> (CgInfo, f64) {
+    fn run_cg_from(&mut self, cm: f64, ck: f64, cs: f64, b: &[f64], x: &mut [f64], monitor: Option<&mut dyn FnMut(usize, &[f64])>, history: Option<&mut SolutionHistory>, phases: Option<&mut StepPhases>) -> (CgInfo, f64) {
         let setup = self.prepare_multilevel(cm, ck, cs);
         let mut cache = self.multilevel.take();
         // The corotated coarsest level is refactorised by a task of this scope while the
         // other levels are refreshed, the start is computed and the first V-cycle descends
         // to it.
         let info = rayon::in_place_scope(|scope| {
-            self.corotate_levels_in(scope, &mut cache);
+            let t0 = Instant::now();
+            let refreshed = self.corotate_levels_in(scope, &mut cache);
+            let t1 = Instant::now();
             let this = &*self;
+            let started = history.as_ref().is_some_and(|h| !h.solutions().is_empty());
             let known = history.and_then(|h| h.start(&mut |p, q| this.apply_system(cm, ck, cs, p, q), b, x, &this.constraints.fixed, this.operator_key(cm, ck, cs)));
-            self.run_pcg(cm, ck, cs, b, x, monitor, &mut cache, known)
+            let t2 = Instant::now();
+            let info = self.run_pcg(cm, ck, cs, b, x, monitor, &mut cache, known);
+            if let Some(p) = phases {
+                // (0 exactly where the phase had nothing to do.)
+                p.preconditioner_refresh = if refreshed { (t1 - t0).as_secs_f64() } else { 0.0 };
+                p.start = if started { (t2 - t1).as_secs_f64() } else { 0.0 };
+                p.cg = t2.elapsed().as_secs_f64();
+            }
+            info
         });
         self.multilevel = cache;
         (info, setup)
@@ -958,6 +995,7 @@ impl Simulation {
             self.apply_system(beta, alpha, 0.0, &self.v, &mut dv_term);
         }
         let rhs: Vec<f64> = (0..n).map(|i| dt * (f[i] - ku[i] - dv_term[i])).collect();
+        let mut phases = StepPhases { forces: t0.elapsed().as_secs_f64(), ..Default::default() };
         // Fixed DOFs: reach the prescribed displacement at the end of the step.
         let mut dv = self.last_dv.clone();
         for i in 0..n {
@@ -971,7 +1009,7 @@ impl Simulation {
         let cs = dt * dt;
         self.sync_history_capacity();
         let mut history = std::mem::take(&mut self.dv_history);
-        let (cg, setup) = self.run_cg_from(cm, ck, cs, &rhs, &mut dv, None, Some(&mut history));
+        let (cg, setup) = self.run_cg_from(cm, ck, cs, &rhs, &mut dv, None, Some(&mut history), Some(&mut phases));
         self.dv_history = history;
         self.note_lagged_iterations(cg.iterations, setup > 0.0);
         if dv.iter().any(|x| !x.is_finite()) || !cg.relative_residual.is_finite() {
@@ -992,6 +1030,7 @@ impl Simulation {
             time: self.time,
             preconditioner_setup: setup,
             inverted_cells,
+            phases,
         })
     }
 

@@ -1,9 +1,9 @@
 //! Sparse direct Cholesky (faer) on the free DOFs: the reference solution.
 
-use faer::linalg::solvers::Solve;
-use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, LltRef, SymbolicCholesky};
 use faer::sparse::{Argsort, Pair, SparseColMat, SymbolicSparseColMat};
-use faer::Side;
+use faer::{Conj, Par, Side};
 use thiserror::Error;
 
 #[derive(Debug, Error, Clone, PartialEq)]
@@ -25,14 +25,19 @@ fn sequential() {
 /// A factorized system restricted to the free DOFs.
 pub struct DirectSolver {
     free: Vec<usize>,
-    llt: faer::sparse::linalg::solvers::Llt<usize, f64>,
-    /// What [`refactor`](Self::refactor) reuses: the symbolic factor, the matrix pattern,
-    /// the order of its values, and which input triplets it holds.
-    symbolic: SymbolicLlt<usize>,
+    /// The symbolic factor (ordering, elimination tree, supernodes) and the values of `L`.
+    symbolic: SymbolicCholesky<usize>,
+    l_values: Vec<f64>,
+    /// What [`refactor`](Self::refactor) reuses besides the symbolic factor: the matrix
+    /// pattern, the order of its values, which input triplets it holds, and the storage of
+    /// a factorisation (a second `L` and the workspace: refactoring allocates nothing, and
+    /// a failed one leaves the previous factor in place).
     pattern: SymbolicSparseColMat<usize>,
     order: Argsort<usize>,
     kept: Vec<u32>,
     n_triplets: usize,
+    spare: Vec<f64>,
+    workspace: MemBuffer,
 }
 
 impl DirectSolver {
@@ -58,15 +63,14 @@ impl DirectSolver {
         let idx: Vec<Pair<usize, usize>> = kept.iter().map(|&k| Pair::new(map[triplets[k as usize].0], map[triplets[k as usize].1])).collect();
         let nf = free.len();
         let (pattern, order) = SymbolicSparseColMat::try_new_from_indices(nf, nf, &idx).map_err(|e| DirectError::Build(format!("{e:?}")))?;
-        let symbolic = SymbolicLlt::try_new(pattern.as_ref(), Side::Lower).map_err(|e| DirectError::Build(format!("{e:?}")))?;
-        let values: Vec<f64> = kept.iter().map(|&k| triplets[k as usize].2).collect();
-        let llt = Self::numeric(&symbolic, &pattern, &order, &values)?;
-        Ok(Self { free, llt, symbolic, pattern, order, kept, n_triplets: triplets.len() })
-    }
-
-    fn numeric(symbolic: &SymbolicLlt<usize>, pattern: &SymbolicSparseColMat<usize>, order: &Argsort<usize>, values: &[f64]) -> Result<Llt<usize, f64>, DirectError> {
-        let a = SparseColMat::<usize, f64>::new_from_argsort(pattern.clone(), order, values).map_err(|e| DirectError::Build(format!("{e:?}")))?;
-        Llt::try_new_with_symbolic(symbolic.clone(), a.as_ref(), Side::Lower).map_err(|e| DirectError::NotPositiveDefinite(format!("{e:?}")))
+        // (The defaults of faer's `SymbolicLlt::try_new`: AMD ordering, automatic choice of
+        // the supernodal factorisation.)
+        let symbolic = factorize_symbolic_cholesky(pattern.as_ref(), Side::Lower, Default::default(), Default::default()).map_err(|e| DirectError::Build(format!("{e:?}")))?;
+        let workspace = MemBuffer::try_new(symbolic.factorize_numeric_llt_scratch::<f64>(Par::Seq, Default::default())).map_err(|e| DirectError::Build(format!("{e:?}")))?;
+        let len = symbolic.len_val();
+        let mut this = Self { free, symbolic, l_values: vec![0.0; len], pattern, order, kept, n_triplets: triplets.len(), spare: vec![0.0; len], workspace };
+        this.refactor_values(|k| triplets[k].2)?;
+        Ok(this)
     }
 
     /// Factorises new values in the pattern of the construction: `triplets` must list the
@@ -78,9 +82,21 @@ impl DirectSolver {
         if triplets.len() != self.n_triplets {
             return Err(DirectError::Build(format!("refactor needs the {} triplets of the construction, got {}", self.n_triplets, triplets.len())));
         }
+        self.refactor_values(|k| triplets[k].2)
+    }
+
+    /// [`refactor`](Self::refactor) with `value(k)` the new value of triplet `k` of the
+    /// construction, without building the triplets (the pattern is the construction's).
+    pub fn refactor_values(&mut self, value: impl Fn(usize) -> f64) -> Result<(), DirectError> {
         sequential();
-        let values: Vec<f64> = self.kept.iter().map(|&k| triplets[k as usize].2).collect();
-        self.llt = Self::numeric(&self.symbolic, &self.pattern, &self.order, &values)?;
+        let values: Vec<f64> = self.kept.iter().map(|&k| value(k as usize)).collect();
+        let a = SparseColMat::<usize, f64>::new_from_argsort(self.pattern.clone(), &self.order, &values).map_err(|e| DirectError::Build(format!("{e:?}")))?;
+        // faer's `Llt::try_new_with_symbolic` with its defaults (the same bits), into the
+        // spare storage.
+        self.symbolic
+            .factorize_numeric_llt::<f64>(&mut self.spare, a.as_ref(), Side::Lower, Default::default(), Par::Seq, MemStack::new(&mut self.workspace), Default::default())
+            .map_err(|e| DirectError::NotPositiveDefinite(format!("{e:?}")))?;
+        std::mem::swap(&mut self.l_values, &mut self.spare);
         Ok(())
     }
 
@@ -95,7 +111,8 @@ impl DirectSolver {
     fn solve_free(&self, rhs: impl Fn(usize) -> f64, x: &mut [f64]) {
         let mut m = faer::Mat::<f64>::from_fn(self.free.len(), 1, |i, _| rhs(self.free[i]));
         sequential();
-        self.llt.solve_in_place(m.as_mut());
+        let mut scratch = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(1, Par::Seq));
+        LltRef::<'_, usize, f64>::new(&self.symbolic, &self.l_values).solve_in_place_with_conj(Conj::No, m.as_mut(), Par::Seq, MemStack::new(&mut scratch));
         for (i, &f) in self.free.iter().enumerate() {
             x[f] = m[(i, 0)];
         }

@@ -35,7 +35,7 @@
 //! numeric Cholesky factorisation of the coarsest level.
 
 use super::smoother::invert3;
-use super::{coarsest_solver, coarsest_triplets, masked_block, CoarsestSlot, Multigrid};
+use super::{coarsest_solver, coarsest_triplet_value, masked_block, CoarsestSlot, Multigrid};
 use crate::geometry::lattice::{pack, unpack};
 use crate::geometry::octree::Octree;
 use crate::hierarchy::Hierarchy;
@@ -63,8 +63,9 @@ const UPPER: [(usize, usize); 36] = {
 
 /// One corotated coarse level.
 struct CoarseLevel {
-    /// Condensed unit stiffness of every cell, the blocks of [`UPPER`].
-    cells: Vec<[[f64; 9]; 36]>,
+    /// Condensed unit stiffness of every cell, the blocks of [`UPPER`] component-major
+    /// (see [`UpperBlocks`]).
+    cells: Vec<UpperBlocks>,
     /// Block index in the level matrix of every corner pair `8a + b`.
     blocks: Vec<[u32; 64]>,
     /// Corner vertices of every cell.
@@ -97,8 +98,8 @@ pub struct CorotatedLevels {
     ck: f64,
 }
 
-/// `R B Rᵀ` for row-major 3×3 `R`, `B`.
-#[inline(always)]
+/// `R B Rᵀ` for row-major 3×3 `R`, `B` (the reference of [`rotate_upper_portable`]).
+#[cfg(test)]
 fn rotate_block(r: &[f64; 9], b: &[f64; 9]) -> [f64; 9] {
     let mut t = [0.0; 9];
     for p in 0..3 {
@@ -119,6 +120,53 @@ fn rotate_block(r: &[f64; 9], b: &[f64; 9]) -> [f64; 9] {
 fn transpose(b: &[f64; 9]) -> [f64; 9] {
     [b[0], b[3], b[6], b[1], b[4], b[7], b[2], b[5], b[8]]
 }
+
+/// The 36 upper blocks of a cell matrix, component-major: `m[q][k]` is entry `q`
+/// (row-major) of block `k` of [`UPPER`]. In this layout one rotation acts on all 36 blocks
+/// with the same scalar coefficients, so the loops below run 4 (AVX2) blocks per
+/// instruction.
+pub(super) type UpperBlocks = [[f64; 36]; 9];
+
+/// The component-major form of 36 row-major blocks.
+fn to_upper_blocks(blocks: &[[f64; 9]; 36]) -> UpperBlocks {
+    std::array::from_fn(|q| std::array::from_fn(|k| blocks[k][q]))
+}
+
+/// The row-major blocks of an [`UpperBlocks`].
+fn from_upper_blocks(m: &UpperBlocks) -> [[f64; 9]; 36] {
+    std::array::from_fn(|k| std::array::from_fn(|q| m[q][k]))
+}
+
+/// `out_k = scale · R B_k Rᵀ` for the 36 blocks: the bits of [`rotate_block`] then the
+/// scaling, block by block (the same products and sums in the same order, no FMA), on
+/// any instruction set it is compiled for.
+#[inline(always)]
+fn rotate_upper_portable(r: &[f64; 9], b: &UpperBlocks, scale: f64, out: &mut UpperBlocks) {
+    // T_k = B_k Rᵀ: T[p][q] = Σ_j B[p][j] R[q][j].
+    let mut t = [[0.0; 36]; 9];
+    for p in 0..3 {
+        for q in 0..3 {
+            let (b0, b1, b2) = (&b[3 * p], &b[3 * p + 1], &b[3 * p + 2]);
+            let (r0, r1, r2) = (r[3 * q], r[3 * q + 1], r[3 * q + 2]);
+            let dst = &mut t[3 * p + q];
+            for k in 0..36 {
+                dst[k] = b0[k] * r0 + b1[k] * r1 + b2[k] * r2;
+            }
+        }
+    }
+    // O_k = R T_k: O[p][q] = Σ_j R[p][j] T[j][q].
+    for p in 0..3 {
+        for q in 0..3 {
+            let (r0, r1, r2) = (r[3 * p], r[3 * p + 1], r[3 * p + 2]);
+            let (t0, t1, t2) = (&t[q], &t[3 + q], &t[6 + q]);
+            let dst = &mut out[3 * p + q];
+            for k in 0..36 {
+                dst[k] = (r0 * t0[k] + r1 * t1[k] + r2 * t2[k]) * scale;
+            }
+        }
+    }
+}
+
 
 /// Trilinear weights of a child cell's corners in its parent's: `p[a][b]`, child corner `a`,
 /// parent corner `b`, for the child at offset `o ∈ {0,1}³` in its parent.
@@ -183,9 +231,59 @@ fn full(upper: &[[f64; 9]; 36]) -> CellBlocks {
     k
 }
 
+/// The precision a level's block values are kept in.
+trait BlockValue: Copy + Send + Sync {
+    /// `dst += src`, rounded to `Self`.
+    fn add_to(dst: &mut [Self; 9], src: &[f64; 9]);
+}
+
+impl BlockValue for f64 {
+    #[inline(always)]
+    fn add_to(dst: &mut [f64; 9], src: &[f64; 9]) {
+        for m in 0..9 {
+            dst[m] += src[m];
+        }
+    }
+}
+
+impl BlockValue for f32 {
+    #[inline(always)]
+    fn add_to(dst: &mut [f32; 9], src: &[f64; 9]) {
+        for m in 0..9 {
+            dst[m] += src[m] as f32;
+        }
+    }
+}
+
+/// Adds `scale · Π R K Rᵀ Π` of cell `c` of `lv` into the level's block values at `dst`.
+///
+/// # Safety
+/// `dst` points at the block values of `lv`'s level pattern, and no other thread accesses
+/// the blocks of this cell's vertices' rows meanwhile.
+#[inline(always)]
+unsafe fn add_cell<T: BlockValue>(lv: &CoarseLevel, c: usize, r: &[f64; 9], scale: f64, fixed: &[bool], dst: *mut [T; 9]) {
+    let (blocks, corners) = (&lv.blocks[c], &lv.corners[c]);
+    let masked = lv.has_fixed[c];
+    let mut rotated = [[0.0; 36]; 9];
+    rotate_upper_portable(r, &lv.cells[c], scale, &mut rotated);
+    for (k, &(a, b)) in UPPER.iter().enumerate() {
+        let mut blk: [f64; 9] = std::array::from_fn(|q| rotated[q][k]);
+        let mut blk_t = transpose(&blk);
+        if masked {
+            let (i, j) = (corners[a] as usize, corners[b] as usize);
+            blk = masked_block(blk, i, j, fixed);
+            blk_t = masked_block(blk_t, j, i, fixed);
+        }
+        T::add_to(&mut *dst.add(blocks[8 * a + b] as usize), &blk);
+        if a != b {
+            T::add_to(&mut *dst.add(blocks[8 * b + a] as usize), &blk_t);
+        }
+    }
+}
+
 /// Adds `scale · Π R K Rᵀ Π` of every cell of `lv` into `vals` (block values in the
 /// level's pattern), colour by colour, cells of a colour in parallel.
-fn add_rotated<T: Copy + Send + Sync>(lv: &CoarseLevel, rot: &[[f64; 9]], scale: f64, fixed: &[bool], vals: &mut [[T; 9]], add: fn(&mut [T; 9], &[f64; 9])) {
+fn add_rotated<T: BlockValue>(lv: &CoarseLevel, rot: &[[f64; 9]], scale: f64, fixed: &[bool], vals: &mut [[T; 9]]) {
     struct Shared<T>(*mut [T; 9]);
     unsafe impl<T> Sync for Shared<T> {}
     let dst = Shared(vals.as_mut_ptr());
@@ -193,24 +291,9 @@ fn add_rotated<T: Copy + Send + Sync>(lv: &CoarseLevel, rot: &[[f64; 9]], scale:
     for colour in &lv.colours {
         colour.par_iter().with_min_len(16).for_each(|&c| {
             let c = c as usize;
-            let (r, cell, blocks, corners) = (&rot[c], &lv.cells[c], &lv.blocks[c], &lv.corners[c]);
-            let masked = lv.has_fixed[c];
-            for (k, &(a, b)) in cell.iter().zip(&UPPER) {
-                let mut blk = rotate_block(r, k);
-                blk.iter_mut().for_each(|x| *x *= scale);
-                let mut blk_t = transpose(&blk);
-                if masked {
-                    let (i, j) = (corners[a] as usize, corners[b] as usize);
-                    blk = masked_block(blk, i, j, fixed);
-                    blk_t = masked_block(blk_t, j, i, fixed);
-                }
-                // SAFETY: the blocks of a cell's corner pairs belong to its vertices' rows,
-                // and no two cells of one colour share a vertex: no other thread touches them.
-                unsafe { add(&mut *dst.0.add(blocks[8 * a + b] as usize), &blk) };
-                if a != b {
-                    unsafe { add(&mut *dst.0.add(blocks[8 * b + a] as usize), &blk_t) };
-                }
-            }
+            // SAFETY: the blocks of a cell's corner pairs belong to its vertices' rows, and
+            // no two cells of one colour share a vertex: no other thread touches them.
+            unsafe { add_cell(lv, c, &rot[c], scale, fixed, dst.0) }
         });
     }
 }
@@ -261,20 +344,20 @@ impl CorotatedLevels {
             let child_fixed = &mg.ops.levels[child].fixed;
             let child_corners = &hierarchy.levels[child].cell_corners;
             let child_cells = levels[child].as_ref().map(|lv| &lv.cells);
-            let cells: Vec<[[f64; 9]; 36]> = (0..n_cells)
+            let cells: Vec<UpperBlocks> = (0..n_cells)
                 .into_par_iter()
                 .map(|cc| {
                     let mut out = [[0.0; 9]; 36];
                     for &k in &kids[ptr[cc]..ptr[cc + 1]] {
                         let k = k as usize;
                         let mut kc = match child_cells {
-                            Some(cells) => full(&cells[k]),
+                            Some(cells) => full(&from_upper_blocks(&cells[k])),
                             None => k1.map(|b| b.map(|x| x * cell_weight[k])),
                         };
                         mask_cell(&mut kc, &child_corners[k], child_fixed);
                         condense_into(&kc, &child_interpolation(offset[k]), &mut out);
                     }
-                    out
+                    to_upper_blocks(&out)
                 })
                 .collect();
             let level = &mg.ops.levels[l];
@@ -294,7 +377,7 @@ impl CorotatedLevels {
             // B_l = A_l^lin − c_k Σ_C Π K_C Π, in f64, then in the level's precision.
             let mut base = a.vals.clone();
             let identity: Vec<[f64; 9]> = vec![[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]; n_cells];
-            add_rotated(&lv, &identity, -ck, &level.fixed, &mut base, |d, s| d.iter_mut().zip(s).for_each(|(x, y)| *x += y));
+            add_rotated(&lv, &identity, -ck, &level.fixed, &mut base);
             lv.diag = (0..a.n).map(|i| a.block_index(i, i).expect("diagonal") as u32).collect();
             if l > mg.coarsest && level.a32.is_some() {
                 lv.base32 = base.iter().map(|b| b.map(|x| x as f32)).collect();
@@ -320,11 +403,11 @@ impl CorotatedLevels {
     }
 
     /// Refreshes `mg`'s coarse operators and smoother diagonals for the fine cell rotations
-    /// `fine_rot` (row-major). `fine_diag_delta[i]` is `Σ_c w_c (R_c K1_aa R_cᵀ − K1_aa)`
+    /// `fine_rot` (row-major). `fine_diag_delta(i)` is `Σ_c w_c (R_c K1_aa R_cᵀ − K1_aa)`
     /// over the cells at node `i` (unscaled, unmasked); `polar` replaces every (row-major)
     /// 3×3 matrix of a slice by its rotation.
     #[cfg(test)]
-    pub fn corotate(&self, mg: &mut Multigrid, fine_rot: &[[f64; 9]], fine_diag_delta: &[[f64; 9]], polar: &(dyn Fn(&mut [[f64; 9]]) + Sync)) {
+    pub fn corotate(&self, mg: &mut Multigrid, fine_rot: &[[f64; 9]], fine_diag_delta: &(dyn Fn(usize) -> [f64; 9] + Sync), polar: &(dyn Fn(&mut [[f64; 9]]) + Sync)) {
         rayon::in_place_scope(|scope| self.corotate_in(scope, mg, fine_rot, fine_diag_delta, polar));
         mg.finish_coarsest_refresh();
     }
@@ -334,7 +417,7 @@ impl CorotatedLevels {
     /// when it reaches the coarsest level, so the refactorisation overlaps this call's
     /// other levels and the V-cycle's finer levels (on two threads the refresh cost of a
     /// step was the coarsest factorisation with the other thread mostly idle).
-    pub fn corotate_in(&self, scope: &rayon::Scope<'_>, mg: &mut Multigrid, fine_rot: &[[f64; 9]], fine_diag_delta: &[[f64; 9]], polar: &(dyn Fn(&mut [[f64; 9]]) + Sync)) {
+    pub fn corotate_in(&self, scope: &rayon::Scope<'_>, mg: &mut Multigrid, fine_rot: &[[f64; 9]], fine_diag_delta: &(dyn Fn(usize) -> [f64; 9] + Sync), polar: &(dyn Fn(&mut [[f64; 9]]) + Sync)) {
         let nl = mg.ops.levels.len();
         let top = nl - 1;
         if top == mg.coarsest {
@@ -366,6 +449,7 @@ impl CorotatedLevels {
             sums[l].par_chunks_mut(64).for_each(|c| polar(c));
         }
         let mut rot = sums;
+
         // The coarsest level: a task on its own data (the level moved out of `mg`).
         let slot: CoarsestSlot = Default::default();
         let mut job = mg.begin_coarsest_refresh(slot.clone());
@@ -376,8 +460,8 @@ impl CorotatedLevels {
             let done = std::panic::catch_unwind(std::panic::AssertUnwindSafe(move || {
                 let a = &mut job.a;
                 a.vals.iter_mut().zip(&lv.base64).for_each(|(d, s)| *d = *s);
-                add_rotated(&lv, &rot_c, ck, &fixed, &mut a.vals, |d, s| d.iter_mut().zip(s).for_each(|(x, y)| *x += y));
-                if job.solver.refactor(&coarsest_triplets(a, job.shift)).is_err() {
+                add_rotated(&lv, &rot_c, ck, &fixed, &mut a.vals);
+                if job.solver.refactor_values(|k| coarsest_triplet_value(a, job.shift, k)).is_err() {
                     (job.solver, job.shift) = coarsest_solver(a);
                 }
                 job
@@ -393,12 +477,12 @@ impl CorotatedLevels {
                 let n = level.a.n;
                 let inv: Vec<[f64; 9]> = if let Some(a32) = level.a32.as_mut().filter(|_| !lv.base32.is_empty()) {
                     a32.vals.par_iter_mut().zip(&lv.base32).with_min_len(4096).for_each(|(d, s)| *d = *s);
-                    add_rotated(lv, &rot[l], ck, &level.fixed, &mut a32.vals, |d, s| d.iter_mut().zip(s).for_each(|(x, y)| *x += *y as f32));
+                    add_rotated(lv, &rot[l], ck, &level.fixed, &mut a32.vals);
                     let vals = &a32.vals;
                     (0..n).into_par_iter().with_min_len(256).map(|i| invert3(&vals[lv.diag[i] as usize].map(|x| x as f64))).collect()
                 } else {
                     level.a.vals.par_iter_mut().zip(&lv.base64).with_min_len(4096).for_each(|(d, s)| *d = *s);
-                    add_rotated(lv, &rot[l], ck, &level.fixed, &mut level.a.vals, |d, s| d.iter_mut().zip(s).for_each(|(x, y)| *x += y));
+                    add_rotated(lv, &rot[l], ck, &level.fixed, &mut level.a.vals);
                     let vals = &level.a.vals;
                     (0..n).into_par_iter().with_min_len(256).map(|i| invert3(&vals[lv.diag[i] as usize])).collect()
                 };
@@ -407,18 +491,15 @@ impl CorotatedLevels {
             let fine = &mut fine[0];
             let fixed = &fine.fixed;
             let lin = &self.fine_diag;
-            fine.smoother.inv_diag = (0..lin.len())
-                .into_par_iter()
-                .with_min_len(256)
-                .map(|i| {
-                    let d = masked_block(fine_diag_delta[i], i, i, fixed);
-                    let mut b = lin[i];
-                    for m in 0..9 {
-                        b[m] += ck * d[m];
-                    }
-                    invert3(&b)
-                })
-                .collect();
+            // (One pass: each node's rotated change is computed where it is used.)
+            fine.smoother.inv_diag.par_iter_mut().enumerate().with_min_len(256).for_each(|(i, inv)| {
+                let d = masked_block(fine_diag_delta(i), i, i, fixed);
+                let mut b = lin[i];
+                for m in 0..9 {
+                    b[m] += ck * d[m];
+                }
+                *inv = invert3(&b);
+            });
         }
     }
 }
@@ -470,7 +551,7 @@ mod tests {
             let (body, mut mg, co, a64, a32, inv) = setup(coarse);
             assert!(coarse > 100 || mg.coarsest < mg.ops.levels.len() - 2, "the test needs intermediate levels");
             let id = vec![[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]; body.octree.fine_cells()];
-            co.corotate(&mut mg, &id, &vec![[0.0; 9]; body.node_count()], &polar);
+            co.corotate(&mut mg, &id, &|_| [0.0; 9], &polar);
             for l in mg.coarsest..mg.ops.levels.len() - 1 {
                 let lv = &mg.ops.levels[l];
                 let scale = a64[l].iter().flatten().fold(0.0f64, |m, x| m.max(x.abs()));
@@ -497,6 +578,34 @@ mod tests {
             }
             // The child's corner at its parent's corner `o` copies that corner.
             assert_eq!(p[o as usize][o as usize], 1.0);
+        }
+    }
+
+    /// The batched rotation of a cell's 36 blocks gives the bits of rotating and scaling
+    /// them one by one.
+    #[test]
+    fn batched_block_rotation_gives_the_bits_of_one_block_at_a_time() {
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        for _ in 0..20 {
+            let r = crate::fem::corotational::to_rows(&nalgebra::Rotation3::from_euler_angles(6.0 * next(), 3.0 * next(), 6.0 * next()).into_inner());
+            let blocks: [[f64; 9]; 36] = std::array::from_fn(|_| std::array::from_fn(|_| next()));
+            let scale = 1.0 + next();
+            let want: Vec<[f64; 9]> = blocks.iter().map(|b| rotate_block(&r, b).map(|x| x * scale)).collect();
+            let b = to_upper_blocks(&blocks);
+            let mut portable = [[0.0; 36]; 9];
+            rotate_upper_portable(&r, &b, scale, &mut portable);
+            for (k, w) in want.iter().enumerate() {
+                for q in 0..9 {
+                    assert_eq!(portable[q][k].to_bits(), w[q].to_bits());
+                }
+            }
+            assert_eq!(from_upper_blocks(&b), blocks);
         }
     }
 

@@ -214,6 +214,16 @@ pub fn restrict(hierarchy: &Hierarchy, l: usize, fine: &[f64], fine_fixed: &[boo
 }
 
 /// Triplets of the coarsest level, with `shift` added to the diagonal.
+/// Value of triplet `k` of [`coarsest_triplets`]`(ca, shift)` (the same bits), without
+/// building them: the blocks' entries row by row, then the shifts.
+fn coarsest_triplet_value(ca: &BlockSparseMatrix, shift: f64, k: usize) -> f64 {
+    match ca.vals.get(k / 9) {
+        // (Summed as `triplets` sums its one term: the same bits, −0 included.)
+        Some(b) => [1.0 * b[k % 9]].into_iter().sum(),
+        None => shift,
+    }
+}
+
 fn coarsest_triplets(ca: &BlockSparseMatrix, shift: f64) -> Vec<(usize, usize, f64)> {
     let mut trip = ca.triplets(&[(1.0, &ca.vals)]);
     if shift != 0.0 {
