@@ -159,6 +159,8 @@ pub struct MatrixFreeOperator {
     kernel: MatrixFreeKernel,
     /// Body cell index of each cell in processing order (to look up per-cell rotations).
     cell_ids: Vec<u32>,
+    /// Side `h` of the fine cells (m).
+    cell_size: f64,
 }
 
 impl MatrixFreeOperator {
@@ -314,6 +316,7 @@ impl MatrixFreeOperator {
             sequential_below_cells: params.sequential_below_cells,
             kernel,
             cell_ids,
+            cell_size: h,
         }
     }
 
@@ -365,7 +368,7 @@ impl MatrixFreeOperator {
 
     /// `y = (a K + b M) x` (both of length `3 n`).
     pub fn apply_combined(&self, a: f64, b: f64, x: &[f64], y: &mut [f64]) {
-        self.apply_impl(a, b, None, x, y)
+        self.apply_impl(a, b, None, false, x, y)
     }
 
     /// Corotational `y = (a R K Rᵀ + b M) x = Σ_c R_c (w_c E (R_cᵀ x_c))` with one rotation
@@ -374,10 +377,30 @@ impl MatrixFreeOperator {
     /// serves: the cost is the linear one plus two 3×3 products per node of each cell.
     pub fn apply_rotated(&self, a: f64, b: f64, rotations: &[[f64; 9]], x: &[f64], y: &mut [f64]) {
         assert_eq!(rotations.len(), self.cells(), "one rotation per cell");
-        self.apply_impl(a, b, Some(rotations), x, y)
+        self.apply_impl(a, b, Some(rotations), false, x, y)
     }
 
-    fn apply_impl(&self, a: f64, b: f64, rotations: Option<&[[f64; 9]]>, x: &[f64], y: &mut [f64]) {
+    /// The corotational elastic force at the displacement `u` (length `3 n`) for the cell
+    /// rotations `rotations` (as in [`apply_rotated`](Self::apply_rotated)):
+    ///
+    /// ```text
+    /// f = Σ_c w_c R_c K1 (R_cᵀ (X_c + u_c) − X_c),    X_c the cell's rest corners,
+    /// ```
+    ///
+    /// the element force of [`crate::fem::corotational::element_with_rotation`]. `K1`
+    /// annihilates translations, so the rest corners are taken relative to the cell's first
+    /// corner (`h` times the corner's lattice offset): the cell-frame values are
+    /// `R_cᵀ u_c + (R_cᵀ − I) X_c`, formed in the gather, and the rest of the application is
+    /// [`apply_rotated`](Self::apply_rotated)'s (the same kernel, no per-cell force array).
+    /// Rounding: a rigid motion's force is zero to `ε |K| |u|` (`ε |K| h` for the element
+    /// path, which subtracts the first corner's displacement first).
+    pub fn corotational_force(&self, rotations: &[[f64; 9]], u: &[f64], f: &mut [f64]) {
+        assert_eq!(rotations.len(), self.cells(), "one rotation per cell");
+        self.apply_impl(1.0, 0.0, Some(rotations), true, u, f)
+    }
+
+    /// `rest`: add the rest-shape term of [`corotational_force`](Self::corotational_force).
+    fn apply_impl(&self, a: f64, b: f64, rotations: Option<&[[f64; 9]]>, rest: bool, x: &[f64], y: &mut [f64]) {
         assert_eq!(x.len(), 3 * self.n, "x must have 3 entries per node");
         assert_eq!(y.len(), 3 * self.n, "y must have 3 entries per node");
         let mut e: Box<Mat24> = Box::new([[0.0; 24]; 24]);
@@ -397,7 +420,8 @@ impl MatrixFreeOperator {
                 for &(a, b) in &self.zero_runs[slab.zero_runs.0 as usize..slab.zero_runs.1 as usize] {
                     std::ptr::write_bytes(out.0.add(a as usize), 0, (b - a) as usize);
                 }
-                let rot = rotations.map(|r| Rot { ids: &self.cell_ids[s..t], r });
+                let rest = rest.then_some(self.cell_size);
+                let rot = rotations.map(|r| Rot { ids: &self.cell_ids[s..t], r, rest });
                 run_tile(self.kernel, e, &self.dofs[s..t], &self.weights[s..t], rot, x, out);
             }
         };
@@ -441,19 +465,49 @@ unsafe fn run_tile(kernel: MatrixFreeKernel, e: &Mat24, dofs: &[[u32; 8]], w: &[
 }
 
 /// Per-cell rotations of a run of cells: `r[ids[k]]` belongs to the run's cell `k`.
+/// `rest`: the cell side `h` where the rest-shape term of
+/// [`MatrixFreeOperator::corotational_force`] is added.
 #[derive(Clone, Copy)]
 struct Rot<'a> {
     ids: &'a [u32],
     r: &'a [[f64; 9]],
+    rest: Option<f64>,
 }
 
-/// Gathers a cell's values (scaled by `w`), rotated to the cell frame (`Rᵀ x`) if given.
+/// Gathers a cell's values (scaled by `w`), rotated to the cell frame (`Rᵀ x`) if given,
+/// plus `w (Rᵀ − I) X` for the rest corners `X` if asked.
 #[inline(always)]
 unsafe fn gather_cell(d: &[u32; 8], w: f64, rot: Option<Rot<'_>>, k: usize, x: *const f64, out: &mut [f64; 24]) {
     match rot {
         // Gather and rotation fused, 8 nodes at once (SIMD, bit-identical to the scalar path).
-        Some(rot) => super::rotate_simd::gather_rotate_cell(d, w, &rot.r[rot.ids[k] as usize], x, out),
+        Some(rot) => {
+            let r = &rot.r[rot.ids[k] as usize];
+            super::rotate_simd::gather_rotate_cell(d, w, r, x, out);
+            if let Some(h) = rot.rest {
+                add_rest_term(r, w * h, out);
+            }
+        }
         None => gather(d, w, x, out),
+    }
+}
+
+/// `out_a += s ((Rᵀ − I) o_a)` for the corner offsets `o_a ∈ {0, 1}³` (bit `d` of `a` along
+/// axis `d`): `Rᵀ o_a` is the sum of the rows of `R` that `a`'s bits select.
+#[inline(always)]
+fn add_rest_term(r: &[f64; 9], s: f64, out: &mut [f64; 24]) {
+    for a in 1..8 {
+        let mut t = [0.0; 3];
+        for d in 0..3 {
+            if (a >> d) & 1 == 1 {
+                t[0] += r[3 * d];
+                t[1] += r[3 * d + 1];
+                t[2] += r[3 * d + 2];
+                t[d] -= 1.0;
+            }
+        }
+        for c in 0..3 {
+            out[3 * a + c] += s * t[c];
+        }
     }
 }
 

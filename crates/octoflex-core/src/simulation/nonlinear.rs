@@ -139,6 +139,7 @@ pub(super) struct Linearization {
     pub tangent: Option<Vec<[f64; 9]>>,
     /// Internal elastic force `f_int(u)`.
     pub force: Vec<f64>,
+    /// Elastic energy (NaN where not evaluated: see `Simulation::linearize_for_step`).
     pub energy: f64,
     pub inverted: usize,
     /// Bumped at every linearisation (keys rebuilt preconditioners).
@@ -317,6 +318,24 @@ pub(super) fn evaluate_with(body: &Body, material: &Material, ops: &Operators, l
     Linearization { rotations, tangent, force, energy, inverted, version: 0, matrix_tangent: law == Law::Corotational && !project && assemble, node_rotations: Vec::new() }
 }
 
+/// The corotational cell rotations at `u` and the number of inverted cells: the ones of
+/// [`evaluate`] (the same bits), without the forces.
+pub(super) fn cell_rotations_at(body: &Body, u: &[f64]) -> (Vec<[f64; 9]>, usize) {
+    let h = body.cell_size(body.max_level());
+    let cells = body.cell_nodes();
+    let mut rotations = vec![[0.0; 9]; cells.len()];
+    let mut inverted = vec![false; cells.len()];
+    rotations.par_chunks_mut(ROTATION_LANES).zip(inverted.par_chunks_mut(ROTATION_LANES)).enumerate().with_min_len(16).for_each(|(g, (rot, inv))| {
+        let (lo, m) = (g * ROTATION_LANES, rot.len());
+        let uc: [[f64; 24]; ROTATION_LANES] = std::array::from_fn(|l| cell_values(&cells[lo + l.min(m - 1)], u));
+        let rots = corotational::cell_rotations(&uc, h);
+        for l in 0..m {
+            (rot[l], inv[l]) = rots[l];
+        }
+    });
+    (rotations, inverted.iter().filter(|&&i| i).count())
+}
+
 /// `z = R̄ P(R̄ᵀ r)` with per-node rotations `R̄` (see [`TangentPreconditioner::Rotated`]).
 pub(super) struct RotatedPreconditioner<'a, P: Preconditioner> {
     pub inner: P,
@@ -428,6 +447,27 @@ impl Simulation {
     /// Linearises the law at `u` (stored; every operator then uses its tangent).
     pub(super) fn linearize(&mut self, u: &[f64]) {
         self.linearize_with(u, true)
+    }
+
+    /// The linearisation of a time step: [`linearize`](Self::linearize), except for the
+    /// corotational law with the matrix-free tangent, whose force comes from the rotated
+    /// matrix-free kernel ([`MatrixFreeOperator::corotational_force`]: no per-cell force
+    /// array to gather, the cells in the kernel's cache-friendly order) and whose energy is
+    /// not evaluated (NaN; a step does not need it).
+    pub(super) fn linearize_for_step(&mut self, u: &[f64]) {
+        if self.law != Law::Corotational || self.needs_assembled_tangent() {
+            return self.linearize(u);
+        }
+        let (rotations, inverted) = cell_rotations_at(&self.body, u);
+        let mut force = vec![0.0; u.len()];
+        self.matrix_free.corotational_force(&rotations, u, &mut force);
+        let mut lin = Linearization { rotations, tangent: None, force, energy: f64::NAN, inverted, version: 0, matrix_tangent: false, node_rotations: Vec::new() };
+        if self.rotates_nodes() {
+            lin.node_rotations = self.node_rotations(&lin.rotations);
+        }
+        self.lin_version += 1;
+        lin.version = self.lin_version;
+        self.lin = Some(lin);
     }
 
     /// As [`linearize`](Self::linearize); `project = false` keeps the exact Neo-Hookean
@@ -873,6 +913,51 @@ mod tests {
         for (i, m) in sum.iter().enumerate() {
             let want = corotational::to_rows(&corotational::polar_rotation(&nalgebra::Matrix3::from_row_slice(m)));
             assert_eq!(nodes[i], want, "node {i}");
+        }
+    }
+
+    /// The step's corotational force through the rotated matrix-free kernel equals the
+    /// element path of `evaluate` (rotations and inverted count bit for bit, forces to
+    /// round-off), with every kernel this CPU runs, on a twisted, partially filled body
+    /// that is also rotated rigidly by 150° and moved by a metre.
+    #[test]
+    fn kernel_corotational_force_equals_the_element_force() {
+        use crate::assembly::{MatrixFreeKernel, MatrixFreeOperator, MatrixFreeParams};
+        let p = BodyParams { max_level: 4, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
+        let body = Arc::new(Body::new(FillSource::Box { lo: [0.0, 0.03, 0.0], hi: [0.97, 0.6, 0.47] }, &p).unwrap());
+        let mut sim = Simulation::new(body.clone(), Material::default()).unwrap();
+        sim.set_law(Law::Corotational);
+        let q = nalgebra::Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(nalgebra::Vector3::new(0.3, -0.5, 0.8)), 150f64.to_radians());
+        for rigid in [false, true] {
+            let u: Vec<f64> = (0..body.node_count())
+                .flat_map(|i| {
+                    let x: [f64; 3] = body.node_position(i);
+                    // A twist about x plus a wobble, then (optionally) a rigid motion.
+                    let t: f64 = 0.8 * x[0];
+                    let (c, s) = (t.cos(), t.sin());
+                    let y = [x[0] + 0.02 * (7.0 * x[2]).sin(), c * (x[1] - 0.3) - s * (x[2] - 0.2) + 0.3, s * (x[1] - 0.3) + c * (x[2] - 0.2) + 0.2];
+                    let y = if rigid { (q * nalgebra::Vector3::from(y)).into() } else { y };
+                    let off = if rigid { 1.0 } else { 0.0 };
+                    [y[0] - x[0] + off, y[1] - x[1], y[2] - x[2] - off]
+                })
+                .collect();
+            let want = evaluate(&sim.body, &sim.material, &sim.ops, Law::Corotational, &u, false);
+            let (rot, inverted) = cell_rotations_at(&body, &u);
+            assert_eq!(rot, want.rotations);
+            assert_eq!(inverted, want.inverted);
+            let scale = want.force.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+            assert!(scale > 0.0);
+            for kernel in [MatrixFreeKernel::Portable, MatrixFreeKernel::Avx2, MatrixFreeKernel::Avx512].into_iter().filter(|k| k.is_supported()) {
+                let mf = MatrixFreeOperator::with_params(&body, &sim.material, &MatrixFreeParams { kernel: Some(kernel), ..Default::default() });
+                let mut f = vec![f64::NAN; u.len()];
+                mf.corotational_force(&rot, &u, &mut f);
+                let err = f.iter().zip(&want.force).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+                assert!(err <= 1e-12 * scale, "{kernel:?}, rigid {rigid}: {err:e} against {scale:e}");
+            }
+            sim.linearize_for_step(&u);
+            let lin = sim.lin.as_ref().unwrap();
+            assert_eq!(lin.rotations, want.rotations);
+            assert!(lin.force.iter().zip(&want.force).all(|(a, b)| (a - b).abs() <= 1e-12 * scale));
         }
     }
 

@@ -976,7 +976,7 @@ impl Simulation {
         let mut inverted_cells = 0;
         let ku = if self.nonlinear() {
             let u = std::mem::take(&mut self.u);
-            self.linearize(&u);
+            self.linearize_for_step(&u);
             self.u = u;
             let lin = self.lin.as_ref().expect("just linearised");
             inverted_cells = lin.inverted;
