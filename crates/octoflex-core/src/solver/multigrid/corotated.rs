@@ -89,8 +89,11 @@ pub struct CorotatedLevels {
     /// Coarse levels, index = lattice level (empty above the coarsest's range); shared
     /// with the task that refreshes the coarsest level.
     levels: Vec<Option<Arc<CoarseLevel>>>,
-    /// Parent (finest − 1) of every fine cell, and its weight in the rotation averages.
-    fine_parent: Vec<u32>,
+    /// The fine cells under each cell of level finest − 1 (`fine_kids[fine_kids_ptr[p]..
+    /// fine_kids_ptr[p + 1]]`, increasing), and each fine cell's weight in the rotation
+    /// averages.
+    fine_kids_ptr: Vec<u32>,
+    fine_kids: Vec<u32>,
     fine_weight: Vec<f64>,
     /// Diagonal blocks of the linear finest level (masked).
     fine_diag: Vec<[f64; 9]>,
@@ -391,7 +394,22 @@ impl CorotatedLevels {
             levels[l].as_mut().expect("built").parent = parent;
         }
         let levels = levels.into_iter().map(|lv| lv.map(Arc::new)).collect();
-        Self { levels, fine_parent, fine_weight: fill.to_vec(), fine_diag, ck }
+        // Children lists of the finest − 1 level (CSR, fine cells in increasing order).
+        let n_parents = if top > 0 { octree.levels[top - 1].keys.len() } else { 1 };
+        let mut fine_kids_ptr = vec![0u32; n_parents + 1];
+        for &p in &fine_parent {
+            fine_kids_ptr[p as usize + 1] += 1;
+        }
+        for p in 0..n_parents {
+            fine_kids_ptr[p + 1] += fine_kids_ptr[p];
+        }
+        let mut next = fine_kids_ptr.clone();
+        let mut fine_kids = vec![0u32; fine_parent.len()];
+        for (c, &p) in fine_parent.iter().enumerate() {
+            fine_kids[next[p as usize] as usize] = c as u32;
+            next[p as usize] += 1;
+        }
+        Self { levels, fine_kids_ptr, fine_kids, fine_weight: fill.to_vec(), fine_diag, ck }
     }
 
     /// Bytes held (condensed cells, block maps, base values, masks).
@@ -399,7 +417,7 @@ impl CorotatedLevels {
         let level = |lv: &CoarseLevel| {
             lv.cells.len() * (36 * 72 + 64 * 4 + 32 + 4 + 1) + lv.base32.len() * 36 + lv.base64.len() * 72 + lv.diag.len() * 4 + lv.parent.len() * 4
         };
-        self.levels.iter().flatten().map(|lv| level(lv)).sum::<usize>() + self.fine_parent.len() * 4 + self.fine_weight.len() * 8 + self.fine_diag.len() * 72
+        self.levels.iter().flatten().map(|lv| level(lv)).sum::<usize>() + (self.fine_kids_ptr.len() + self.fine_kids.len()) * 4 + self.fine_weight.len() * 8 + self.fine_diag.len() * 72
     }
 
     /// Refreshes `mg`'s coarse operators and smoother diagonals for the fine cell rotations
@@ -425,16 +443,24 @@ impl CorotatedLevels {
             return;
         }
         let ck = self.ck;
-        // Rotation sums, fine to coarse (serial: fixed order, the bits do not depend on
-        // the thread count).
-        let mut sums: Vec<Vec<[f64; 9]>> = (0..nl).map(|l| vec![[0.0; 9]; self.levels[l].as_ref().map_or(0, |lv| lv.cells.len())]).collect();
-        for (c, r) in fine_rot.iter().enumerate() {
-            let s = &mut sums[top - 1][self.fine_parent[c] as usize];
-            let w = self.fine_weight[c];
-            for m in 0..9 {
-                s[m] += w * r[m];
-            }
-        }
+        // Rotation sums, fine to coarse, each over the children in increasing order (the
+        // bits do not depend on the thread count); the finest one in parallel over the
+        // parents.
+        let mut sums: Vec<Vec<[f64; 9]>> = (0..nl).map(|l| if l + 1 == top { Vec::new() } else { vec![[0.0; 9]; self.levels[l].as_ref().map_or(0, |lv| lv.cells.len())] }).collect();
+        sums[top - 1] = (0..self.fine_kids_ptr.len() - 1)
+            .into_par_iter()
+            .with_min_len(64)
+            .map(|p| {
+                let mut s = [0.0; 9];
+                for &c in &self.fine_kids[self.fine_kids_ptr[p] as usize..self.fine_kids_ptr[p + 1] as usize] {
+                    let (r, w) = (&fine_rot[c as usize], self.fine_weight[c as usize]);
+                    for m in 0..9 {
+                        s[m] += w * r[m];
+                    }
+                }
+                s
+            })
+            .collect();
         for l in (mg.coarsest + 1..top).rev() {
             let (lo, hi) = sums.split_at_mut(l);
             for (c, s) in hi[0].iter().enumerate() {
