@@ -224,6 +224,25 @@ fn condense_into(k: &CellBlocks, p: &[[f64; 8]; 8], out: &mut [[f64; 9]; 36]) {
     }
 }
 
+/// The children of every parent cell as CSR (`kids[ptr[p]..ptr[p + 1]]`, in increasing
+/// child order) from the parent of every child.
+fn children(parent: &[u32], n_parents: usize) -> (Vec<u32>, Vec<u32>) {
+    let mut ptr = vec![0u32; n_parents + 1];
+    for &p in parent {
+        ptr[p as usize + 1] += 1;
+    }
+    for p in 0..n_parents {
+        ptr[p + 1] += ptr[p];
+    }
+    let mut next = ptr.clone();
+    let mut kids = vec![0u32; parent.len()];
+    for (c, &p) in parent.iter().enumerate() {
+        kids[next[p as usize] as usize] = c as u32;
+        next[p as usize] += 1;
+    }
+    (ptr, kids)
+}
+
 /// The full cell matrix from its upper blocks.
 fn full(upper: &[[f64; 9]; 36]) -> CellBlocks {
     let mut k = [[0.0; 9]; 64];
@@ -330,20 +349,7 @@ impl CorotatedLevels {
             let child = l + 1;
             let (parent, offset) = parent_of(child);
             let n_cells = octree.levels[l].keys.len();
-            // Children of every level-l cell (CSR), in increasing child order.
-            let mut ptr = vec![0usize; n_cells + 1];
-            for &p in &parent {
-                ptr[p as usize + 1] += 1;
-            }
-            for c in 0..n_cells {
-                ptr[c + 1] += ptr[c];
-            }
-            let mut next = ptr.clone();
-            let mut kids = vec![0u32; parent.len()];
-            for (c, &p) in parent.iter().enumerate() {
-                kids[next[p as usize]] = c as u32;
-                next[p as usize] += 1;
-            }
+            let (ptr, kids) = children(&parent, n_cells);
             let child_fixed = &mg.ops.levels[child].fixed;
             let child_corners = &hierarchy.levels[child].cell_corners;
             let child_cells = levels[child].as_ref().map(|lv| &lv.cells);
@@ -351,7 +357,7 @@ impl CorotatedLevels {
                 .into_par_iter()
                 .map(|cc| {
                     let mut out = [[0.0; 9]; 36];
-                    for &k in &kids[ptr[cc]..ptr[cc + 1]] {
+                    for &k in &kids[ptr[cc] as usize..ptr[cc + 1] as usize] {
                         let k = k as usize;
                         let mut kc = match child_cells {
                             Some(cells) => full(&from_upper_blocks(&cells[k])),
@@ -394,21 +400,8 @@ impl CorotatedLevels {
             levels[l].as_mut().expect("built").parent = parent;
         }
         let levels = levels.into_iter().map(|lv| lv.map(Arc::new)).collect();
-        // Children lists of the finest − 1 level (CSR, fine cells in increasing order).
         let n_parents = if top > 0 { octree.levels[top - 1].keys.len() } else { 1 };
-        let mut fine_kids_ptr = vec![0u32; n_parents + 1];
-        for &p in &fine_parent {
-            fine_kids_ptr[p as usize + 1] += 1;
-        }
-        for p in 0..n_parents {
-            fine_kids_ptr[p + 1] += fine_kids_ptr[p];
-        }
-        let mut next = fine_kids_ptr.clone();
-        let mut fine_kids = vec![0u32; fine_parent.len()];
-        for (c, &p) in fine_parent.iter().enumerate() {
-            fine_kids[next[p as usize] as usize] = c as u32;
-            next[p as usize] += 1;
-        }
+        let (fine_kids_ptr, fine_kids) = children(&fine_parent, n_parents);
         Self { levels, fine_kids_ptr, fine_kids, fine_weight: fill.to_vec(), fine_diag, ck }
     }
 
