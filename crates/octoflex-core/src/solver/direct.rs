@@ -30,8 +30,8 @@ pub struct DirectSolver {
     l_values: Vec<f64>,
     /// What [`refactor`](Self::refactor) reuses besides the symbolic factor: the matrix
     /// pattern, the order of its values, which input triplets it holds, and the storage of
-    /// a factorisation (a second `L` and the workspace: refactoring allocates nothing, and
-    /// a failed one leaves the previous factor in place).
+    /// a factorisation (a second `L` and the workspace: a refactorisation allocates only
+    /// its list of values, and a failed one leaves the previous factor in place).
     pattern: SymbolicSparseColMat<usize>,
     order: Argsort<usize>,
     kept: Vec<u32>,
@@ -134,3 +134,51 @@ impl DirectSolver {
     }
 }
 
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Triplets of `d I + tridiag(−1, ·, −1)` on `n` DOFs, plus a far coupling, scaled.
+    fn triplets(n: usize, d: f64, scale: f64) -> Vec<(usize, usize, f64)> {
+        let mut t = Vec::new();
+        for i in 0..n {
+            t.push((i, i, scale * d));
+            if i + 1 < n {
+                t.push((i, i + 1, -scale));
+                t.push((i + 1, i, -scale));
+            }
+        }
+        t.push((0, n - 1, -0.5 * scale));
+        t.push((n - 1, 0, -0.5 * scale));
+        t
+    }
+
+    fn solve(s: &DirectSolver, n: usize) -> Vec<f64> {
+        let b: Vec<f64> = (0..n).map(|i| ((i as f64) * 0.7).sin()).collect();
+        let mut x = vec![0.0; n];
+        s.solve_homogeneous(&b, &mut x);
+        x
+    }
+
+    /// New values refactorised in the reused storage give the bits of a factor built from
+    /// scratch; values that are not positive definite are refused and leave the previous
+    /// factor in place.
+    #[test]
+    fn refactor_values_gives_the_bits_of_a_new_factor_and_keeps_it_on_failure() {
+        let n = 40;
+        let fixed = vec![false; n];
+        let first = triplets(n, 3.0, 1.0);
+        let second = triplets(n, 2.5, 1.7);
+        let mut s = DirectSolver::new(n, &first, &fixed).unwrap();
+        let x1 = solve(&s, n);
+        s.refactor_values(|k| second[k].2).unwrap();
+        let fresh = DirectSolver::new(n, &second, &fixed).unwrap();
+        let (x2, want) = (solve(&s, n), solve(&fresh, n));
+        assert!(x2.iter().zip(&want).all(|(a, b)| a.to_bits() == b.to_bits()));
+        assert!(x2.iter().zip(&x1).any(|(a, b)| a != b));
+        let indefinite = triplets(n, -3.0, 1.0);
+        assert!(matches!(s.refactor_values(|k| indefinite[k].2), Err(DirectError::NotPositiveDefinite(_))));
+        let kept = solve(&s, n);
+        assert!(kept.iter().zip(&want).all(|(a, b)| a.to_bits() == b.to_bits()), "the previous factor stays");
+    }
+}

@@ -213,7 +213,6 @@ pub fn restrict(hierarchy: &Hierarchy, l: usize, fine: &[f64], fine_fixed: &[boo
     }
 }
 
-/// Triplets of the coarsest level, with `shift` added to the diagonal.
 /// Value of triplet `k` of [`coarsest_triplets`]`(ca, shift)` (the same bits), without
 /// building them: the blocks' entries row by row, then the shifts.
 fn coarsest_triplet_value(ca: &BlockSparseMatrix, shift: f64, k: usize) -> f64 {
@@ -224,6 +223,7 @@ fn coarsest_triplet_value(ca: &BlockSparseMatrix, shift: f64, k: usize) -> f64 {
     }
 }
 
+/// Triplets of the coarsest level, with `shift` added to the diagonal.
 fn coarsest_triplets(ca: &BlockSparseMatrix, shift: f64) -> Vec<(usize, usize, f64)> {
     let mut trip = ca.triplets(&[(1.0, &ca.vals)]);
     if shift != 0.0 {
