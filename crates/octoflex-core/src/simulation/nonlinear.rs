@@ -175,8 +175,11 @@ struct CellEval {
 /// Relative residual below which Newton uses the exact Neo-Hookean Hessian.
 const EXACT_TANGENT_BELOW: f64 = 1e-2;
 
-/// Cells whose rotations are computed together (see `corotational::cell_rotations`).
-const ROTATION_LANES: usize = 4;
+/// Cells whose rotations are computed together (see `corotational::cell_rotations`):
+/// on the realtime liver at Nmax 5, one thread, 103-110 ns per cell in lanes of 8 against
+/// 136-140 in lanes of 4 and 134-142 in lanes of 16 (a group iterates until its slowest
+/// lane has converged).
+const ROTATION_LANES: usize = 8;
 
 /// Cells evaluated in parallel per chunk, then scattered serially (bounded memory).
 const CHUNK: usize = 2048;

@@ -2,7 +2,7 @@
 
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, LltRef, SymbolicCholesky};
-use faer::sparse::{Argsort, Pair, SparseColMat, SymbolicSparseColMat};
+use faer::sparse::{Argsort, Pair, SparseColMat, SparseColMatRef, SymbolicSparseColMat};
 use faer::{Conj, Par, Side};
 use thiserror::Error;
 
@@ -30,14 +30,20 @@ pub struct DirectSolver {
     l_values: Vec<f64>,
     /// What [`refactor`](Self::refactor) reuses besides the symbolic factor: the matrix
     /// pattern, the order of its values, which input triplets it holds, and the storage of
-    /// a factorisation (a second `L` and the workspace: a refactorisation allocates only
-    /// its list of values, and a failed one leaves the previous factor in place).
+    /// a factorisation (a second `L` and the workspace, so a failed refactorisation leaves
+    /// the previous factor in place).
     pattern: SymbolicSparseColMat<usize>,
     order: Argsort<usize>,
     kept: Vec<u32>,
     n_triplets: usize,
     spare: Vec<f64>,
     workspace: MemBuffer,
+    /// Where no two triplets share an entry (no duplicates to sum): the triplet whose value
+    /// each stored entry of the pattern takes, in the pattern's (column-major) order, and
+    /// the storage those values are gathered into. A refactorisation then neither copies
+    /// the pattern nor allocates.
+    entry_triplet: Option<Vec<u32>>,
+    entry_values: Vec<f64>,
 }
 
 impl DirectSolver {
@@ -68,7 +74,15 @@ impl DirectSolver {
         let symbolic = factorize_symbolic_cholesky(pattern.as_ref(), Side::Lower, Default::default(), Default::default()).map_err(|e| DirectError::Build(format!("{e:?}")))?;
         let workspace = MemBuffer::try_new(symbolic.factorize_numeric_llt_scratch::<f64>(Par::Seq, Default::default())).map_err(|e| DirectError::Build(format!("{e:?}")))?;
         let len = symbolic.len_val();
-        let mut this = Self { free, symbolic, l_values: vec![0.0; len], pattern, order, kept, n_triplets: triplets.len(), spare: vec![0.0; len], workspace };
+        // Each entry's source triplet, read off a matrix whose values are the triplet
+        // numbers (exact integers: nothing is summed when the pattern has an entry per
+        // triplet).
+        let entry_triplet = (pattern.compute_nnz() == kept.len())
+            .then(|| SparseColMat::<usize, f64>::new_from_argsort(pattern.clone(), &order, &kept.iter().map(|&k| k as f64).collect::<Vec<_>>()))
+            .and_then(Result::ok)
+            .map(|m| m.val().iter().map(|&v| v as u32).collect::<Vec<u32>>());
+        let entry_values = vec![0.0; entry_triplet.as_ref().map_or(0, Vec::len)];
+        let mut this = Self { free, symbolic, l_values: vec![0.0; len], pattern, order, kept, n_triplets: triplets.len(), spare: vec![0.0; len], workspace, entry_triplet, entry_values };
         this.refactor_values(|k| triplets[k].2)?;
         Ok(this)
     }
@@ -89,12 +103,24 @@ impl DirectSolver {
     /// construction, without building the triplets (the pattern is the construction's).
     pub fn refactor_values(&mut self, value: impl Fn(usize) -> f64) -> Result<(), DirectError> {
         sequential();
-        let values: Vec<f64> = self.kept.iter().map(|&k| value(k as usize)).collect();
-        let a = SparseColMat::<usize, f64>::new_from_argsort(self.pattern.clone(), &self.order, &values).map_err(|e| DirectError::Build(format!("{e:?}")))?;
+        let owned;
+        let a = match &self.entry_triplet {
+            Some(source) => {
+                for (v, &k) in self.entry_values.iter_mut().zip(source) {
+                    *v = value(k as usize);
+                }
+                SparseColMatRef::new(self.pattern.as_ref(), &self.entry_values)
+            }
+            None => {
+                let values: Vec<f64> = self.kept.iter().map(|&k| value(k as usize)).collect();
+                owned = SparseColMat::<usize, f64>::new_from_argsort(self.pattern.clone(), &self.order, &values).map_err(|e| DirectError::Build(format!("{e:?}")))?;
+                owned.as_ref()
+            }
+        };
         // faer's `Llt::try_new_with_symbolic` with its defaults (the same bits), into the
         // spare storage.
         self.symbolic
-            .factorize_numeric_llt::<f64>(&mut self.spare, a.as_ref(), Side::Lower, Default::default(), Par::Seq, MemStack::new(&mut self.workspace), Default::default())
+            .factorize_numeric_llt::<f64>(&mut self.spare, a, Side::Lower, Default::default(), Par::Seq, MemStack::new(&mut self.workspace), Default::default())
             .map_err(|e| DirectError::NotPositiveDefinite(format!("{e:?}")))?;
         std::mem::swap(&mut self.l_values, &mut self.spare);
         Ok(())
@@ -180,5 +206,27 @@ mod tests {
         assert!(matches!(s.refactor_values(|k| indefinite[k].2), Err(DirectError::NotPositiveDefinite(_))));
         let kept = solve(&s, n);
         assert!(kept.iter().zip(&want).all(|(a, b)| a.to_bits() == b.to_bits()), "the previous factor stays");
+    }
+
+    /// Triplets that share entries (summed, e.g. a diagonal shift listed apart) take faer's
+    /// summing path; without duplicates the values are placed straight into the pattern.
+    /// Both refactorise to the bits of a new factor.
+    #[test]
+    fn refactor_with_and_without_duplicate_triplets_gives_the_bits_of_a_new_factor() {
+        let n = 30;
+        let fixed = vec![false; n];
+        let shifted = |d: f64, scale: f64| {
+            let mut t = triplets(n, d, scale);
+            t.extend((0..n).map(|i| (i, i, 0.25 * scale)));
+            t
+        };
+        for (first, second) in [(triplets(n, 3.0, 1.0), triplets(n, 2.5, 1.7)), (shifted(3.0, 1.0), shifted(2.5, 1.7))] {
+            let mut s = DirectSolver::new(n, &first, &fixed).unwrap();
+            assert_eq!(s.entry_triplet.is_some(), first.len() == triplets(n, 3.0, 1.0).len());
+            s.refactor(&second).unwrap();
+            let fresh = DirectSolver::new(n, &second, &fixed).unwrap();
+            let (got, want) = (solve(&s, n), solve(&fresh, n));
+            assert!(got.iter().zip(&want).all(|(a, b)| a.to_bits() == b.to_bits()));
+        }
     }
 }

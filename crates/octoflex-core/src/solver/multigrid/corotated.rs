@@ -425,9 +425,14 @@ impl CorotatedLevels {
 
     /// As [`corotate`](Self::corotate), the coarsest level's assembly and (serial)
     /// refactorisation left to a task of `scope`: the next V-cycle of `mg` waits for it
-    /// when it reaches the coarsest level, so the refactorisation overlaps this call's
-    /// other levels and the V-cycle's finer levels (on two threads the refresh cost of a
-    /// step was the coarsest factorisation with the other thread mostly idle).
+    /// when it reaches the coarsest level, so the refactorisation overlaps other work.
+    ///
+    /// Which work depends on what else the refresh has to do. Where the first coarse level
+    /// is the coarsest, the factorisation is most of the refresh, so the task starts first
+    /// and overlaps the finest diagonal, the CG start and the first V-cycle's descent.
+    /// Otherwise the other coarse levels and the finest diagonal are refreshed first on
+    /// every thread (they scale with threads, about 1.7x on two), and the task overlaps
+    /// the CG start and descent, which gain less from a second thread (about 1.2x).
     pub fn corotate_in(&self, scope: &rayon::Scope<'_>, mg: &mut Multigrid, fine_rot: &[[f64; 9]], fine_diag_delta: &(dyn Fn(usize) -> [f64; 9] + Sync), polar: &(dyn Fn(&mut [[f64; 9]]) + Sync)) {
         let nl = mg.ops.levels.len();
         let top = nl - 1;
@@ -468,18 +473,59 @@ impl CorotatedLevels {
             sums[l].par_chunks_mut(64).for_each(|c| polar(c));
         }
         let mut rot = sums;
+        let coarsest_first = coarsest + 1 == top;
+        if coarsest_first {
+            self.spawn_coarsest_refresh(scope, mg, std::mem::take(&mut rot[coarsest]));
+        }
+        let (mid, fine) = mg.ops.levels[coarsest + 1..].split_at_mut(nl - coarsest - 2);
+        for (k, level) in mid.iter_mut().enumerate() {
+            let l = coarsest + 1 + k;
+            let lv = self.levels[l].as_ref().expect("built");
+            let n = level.a.n;
+            let inv: Vec<[f64; 9]> = if let Some(a32) = level.a32.as_mut().filter(|_| !lv.base32.is_empty()) {
+                a32.vals.par_iter_mut().zip(&lv.base32).with_min_len(4096).for_each(|(d, s)| *d = *s);
+                add_rotated(lv, &rot[l], ck, &level.fixed, &mut a32.vals);
+                let vals = &a32.vals;
+                (0..n).into_par_iter().with_min_len(256).map(|i| invert3(&vals[lv.diag[i] as usize].map(|x| x as f64))).collect()
+            } else {
+                level.a.vals.par_iter_mut().zip(&lv.base64).with_min_len(4096).for_each(|(d, s)| *d = *s);
+                add_rotated(lv, &rot[l], ck, &level.fixed, &mut level.a.vals);
+                let vals = &level.a.vals;
+                (0..n).into_par_iter().with_min_len(256).map(|i| invert3(&vals[lv.diag[i] as usize])).collect()
+            };
+            level.smoother.inv_diag = inv;
+        }
+        let fine = &mut fine[0];
+        let fixed = &fine.fixed;
+        let lin = &self.fine_diag;
+        // (One pass: each node's rotated change is computed where it is used.)
+        fine.smoother.inv_diag.par_iter_mut().enumerate().with_min_len(256).for_each(|(i, inv)| {
+            let d = masked_block(fine_diag_delta(i), i, i, fixed);
+            let mut b = lin[i];
+            for m in 0..9 {
+                b[m] += ck * d[m];
+            }
+            *inv = invert3(&b);
+        });
+        if !coarsest_first {
+            self.spawn_coarsest_refresh(scope, mg, std::mem::take(&mut rot[coarsest]));
+        }
+    }
 
-        // The coarsest level: a task on its own data (the level moved out of `mg`).
+    /// Moves the coarsest level out of `mg` into a task of `scope` that rotates its cells
+    /// by `rot` and refactorises it (see [`Multigrid::begin_coarsest_refresh`]).
+    fn spawn_coarsest_refresh(&self, scope: &rayon::Scope<'_>, mg: &mut Multigrid, rot: Vec<[f64; 9]>) {
+        let ck = self.ck;
+        let coarsest = mg.coarsest;
         let slot: CoarsestSlot = Default::default();
         let mut job = mg.begin_coarsest_refresh(slot.clone());
         let lv = self.levels[coarsest].clone().expect("built");
-        let rot_c = std::mem::take(&mut rot[coarsest]);
         let fixed = mg.ops.levels[coarsest].fixed.clone();
         scope.spawn(move |_| {
             let done = std::panic::catch_unwind(std::panic::AssertUnwindSafe(move || {
                 let a = &mut job.a;
                 a.vals.iter_mut().zip(&lv.base64).for_each(|(d, s)| *d = *s);
-                add_rotated(&lv, &rot_c, ck, &fixed, &mut a.vals);
+                add_rotated(&lv, &rot, ck, &fixed, &mut a.vals);
                 if job.solver.refactor_values(|k| coarsest_triplet_value(a, job.shift, k)).is_err() {
                     (job.solver, job.shift) = coarsest_solver(a);
                 }
@@ -487,39 +533,6 @@ impl CorotatedLevels {
             }));
             *slot.lock().unwrap_or_else(|e| e.into_inner()) = Some(done);
         });
-        // The other levels and the finest smoother's diagonal, meanwhile.
-        let (mid, fine) = mg.ops.levels[coarsest + 1..].split_at_mut(nl - coarsest - 2);
-        {
-            for (k, level) in mid.iter_mut().enumerate() {
-                let l = coarsest + 1 + k;
-                let lv = self.levels[l].as_ref().expect("built");
-                let n = level.a.n;
-                let inv: Vec<[f64; 9]> = if let Some(a32) = level.a32.as_mut().filter(|_| !lv.base32.is_empty()) {
-                    a32.vals.par_iter_mut().zip(&lv.base32).with_min_len(4096).for_each(|(d, s)| *d = *s);
-                    add_rotated(lv, &rot[l], ck, &level.fixed, &mut a32.vals);
-                    let vals = &a32.vals;
-                    (0..n).into_par_iter().with_min_len(256).map(|i| invert3(&vals[lv.diag[i] as usize].map(|x| x as f64))).collect()
-                } else {
-                    level.a.vals.par_iter_mut().zip(&lv.base64).with_min_len(4096).for_each(|(d, s)| *d = *s);
-                    add_rotated(lv, &rot[l], ck, &level.fixed, &mut level.a.vals);
-                    let vals = &level.a.vals;
-                    (0..n).into_par_iter().with_min_len(256).map(|i| invert3(&vals[lv.diag[i] as usize])).collect()
-                };
-                level.smoother.inv_diag = inv;
-            }
-            let fine = &mut fine[0];
-            let fixed = &fine.fixed;
-            let lin = &self.fine_diag;
-            // (One pass: each node's rotated change is computed where it is used.)
-            fine.smoother.inv_diag.par_iter_mut().enumerate().with_min_len(256).for_each(|(i, inv)| {
-                let d = masked_block(fine_diag_delta(i), i, i, fixed);
-                let mut b = lin[i];
-                for m in 0..9 {
-                    b[m] += ck * d[m];
-                }
-                *inv = invert3(&b);
-            });
-        }
     }
 }
 
