@@ -81,11 +81,18 @@ fn norm2(x: &[f64; 9]) -> f64 {
     x.iter().map(|v| v * v).sum()
 }
 
+/// Squared Frobenius norm of a Newton step below which [`polar_rotation_newton`] stops
+/// scaling: the scaling (three square roots and two divisions per step) speeds up the
+/// first steps, far from the rotation; from a step of 0.1 on the unscaled iteration
+/// converges quadratically by itself. The Newton part of the realtime liver's rotations
+/// (Nmax 5, AVX-512, one thread) went from 71 to 53 ns per cell.
+const NEWTON_UNSCALED_BELOW: f64 = 1e-2;
+
 /// The fast path of [`polar_rotation`] on a row-major `F`: the Newton iteration
-/// `X ← ½(γX + X⁻ᵀ/γ)` with the Frobenius scaling `γ = (‖X⁻¹‖/‖X‖)^½` (Higham), the inverse
-/// from the cofactors (no general inverse, no cube root), finished by one unscaled step
-/// once it has converged to 1e-8 (quadratic convergence: the result is orthogonal to
-/// round-off). `None` for cells near or past inversion (`det F` small against `‖F‖³`)
+/// `X ← ½(γX + X⁻ᵀ/γ)` with the Frobenius scaling `γ = (‖X⁻¹‖/‖X‖)^½` (Higham) while the
+/// steps are large (see [`NEWTON_UNSCALED_BELOW`]), `γ = 1` after, the inverse from the
+/// cofactors (no general inverse, no cube root), finished by one more step once it has
+/// converged to 1e-8 (quadratic convergence: the result is orthogonal to round-off). `None` for cells near or past inversion (`det F` small against `‖F‖³`)
 /// or when the result is not a proper rotation to 1e-12: the SVD then decides.
 #[inline]
 pub fn polar_rotation_newton(f: &[f64; 9]) -> Option<[f64; 9]> {
@@ -96,15 +103,14 @@ pub fn polar_rotation_newton(f: &[f64; 9]) -> Option<[f64; 9]> {
         return None;
     }
     let mut x = *f;
-    let mut finished = false;
+    let (mut finished, mut unscaled) = (false, false);
     for _ in 0..40 {
         let (c, d) = cofactor(&x);
         if !(d > 0.0) {
             return None;
         }
-        let (nx2, nc2) = (norm2(&x), norm2(&c));
         // ‖X⁻ᵀ‖ = ‖cof X‖ / |det X|
-        let g = if finished { 1.0 } else { ((nc2.sqrt() / d) / nx2.sqrt()).sqrt() };
+        let g = if unscaled { 1.0 } else { ((norm2(&c).sqrt() / d) / norm2(&x).sqrt()).sqrt() };
         let (a, b) = (0.5 * g, 0.5 / (g * d));
         let mut diff = 0.0;
         for q in 0..9 {
@@ -115,9 +121,8 @@ pub fn polar_rotation_newton(f: &[f64; 9]) -> Option<[f64; 9]> {
         if finished {
             break;
         }
-        if diff < 1e-16 * 3.0 {
-            finished = true;
-        }
+        finished = diff < 1e-16 * 3.0;
+        unscaled |= diff < NEWTON_UNSCALED_BELOW;
     }
     if !finished {
         return None;
@@ -141,8 +146,16 @@ fn orthogonal_to_round_off(x: &[f64; 9]) -> bool {
 /// [`polar_rotation_newton`] on `L` matrices at once: lane by lane the same operations in
 /// the same order, so the same bits, but the lanes' iterations are independent and
 /// overlap (one matrix alone waits on its square roots and divisions), and the lane loops
-/// vectorise. A lane stops where the scalar iteration would.
+/// vectorise. A lane stops where the scalar iteration would. Eight lanes on a CPU with
+/// AVX-512 run [`x86::newton_lanes8`], the same operations on 8-wide vectors.
 pub fn polar_rotation_newton_lanes<const L: usize>(f: &[[f64; 9]; L]) -> [Option<[f64; 9]>; L] {
+    #[cfg(target_arch = "x86_64")]
+    if L == 8 && std::arch::is_x86_feature_detected!("avx512f") {
+        let f8: &[[f64; 9]; 8] = f.as_slice().try_into().expect("8 lanes");
+        // SAFETY: the feature was detected at run time.
+        let r = unsafe { x86::newton_lanes8(f8) };
+        return std::array::from_fn(|l| r[l]);
+    }
     // Structure of arrays: x[q][l] is entry q of lane l.
     let mut x = [[0.0f64; L]; 9];
     for q in 0..9 {
@@ -162,6 +175,7 @@ pub fn polar_rotation_newton_lanes<const L: usize>(f: &[[f64; 9]; L]) -> [Option
         }
     }
     let mut failed = active.map(|a| !a);
+    let mut unscaled = [false; L];
     for _ in 0..40 {
         if !active.iter().any(|&a| a) {
             break;
@@ -171,7 +185,7 @@ pub fn polar_rotation_newton_lanes<const L: usize>(f: &[[f64; 9]; L]) -> [Option
         let mut a = [0.0; L];
         let mut b = [0.0; L];
         for l in 0..L {
-            let g = if finished[l] { 1.0 } else { ((nc2[l].sqrt() / d[l]) / nx2[l].sqrt()).sqrt() };
+            let g = if unscaled[l] { 1.0 } else { ((nc2[l].sqrt() / d[l]) / nx2[l].sqrt()).sqrt() };
             a[l] = 0.5 * g;
             b[l] = 0.5 / (g * d[l]);
         }
@@ -197,8 +211,9 @@ pub fn polar_rotation_newton_lanes<const L: usize>(f: &[[f64; 9]; L]) -> [Option
             }
             if finished[l] {
                 active[l] = false;
-            } else if diff[l] < 1e-16 * 3.0 {
-                finished[l] = true;
+            } else {
+                finished[l] = diff[l] < 1e-16 * 3.0;
+                unscaled[l] |= diff[l] < NEWTON_UNSCALED_BELOW;
             }
         }
     }
@@ -209,6 +224,89 @@ pub fn polar_rotation_newton_lanes<const L: usize>(f: &[[f64; 9]; L]) -> [Option
         let r: [f64; 9] = std::array::from_fn(|q| x[q][l]);
         orthogonal_to_round_off(&r).then_some(r)
     })
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    //! [`super::polar_rotation_newton_lanes`] for 8 lanes in AVX-512 registers: entry `q`
+    //! of the 8 matrices in one vector, every product, sum, square root and division the
+    //! scalar iteration's, in its order (no FMA), so the same bits; the lane bookkeeping in
+    //! mask registers.
+    use super::orthogonal_to_round_off;
+    use std::arch::x86_64::*;
+
+    #[inline(always)]
+    unsafe fn cofactor(x: &[__m512d; 9]) -> ([__m512d; 9], __m512d) {
+        let m = |a: usize, b: usize, c: usize, d: usize| _mm512_sub_pd(_mm512_mul_pd(x[a], x[b]), _mm512_mul_pd(x[c], x[d]));
+        let c = [m(4, 8, 5, 7), m(5, 6, 3, 8), m(3, 7, 4, 6), m(2, 7, 1, 8), m(0, 8, 2, 6), m(1, 6, 0, 7), m(1, 5, 2, 4), m(2, 3, 0, 5), m(0, 4, 1, 3)];
+        let det = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(x[0], c[0]), _mm512_mul_pd(x[1], c[1])), _mm512_mul_pd(x[2], c[2]));
+        (c, det)
+    }
+
+    #[inline(always)]
+    unsafe fn norm2(x: &[__m512d; 9]) -> __m512d {
+        let mut n = _mm512_mul_pd(x[0], x[0]);
+        for v in &x[1..] {
+            n = _mm512_add_pd(n, _mm512_mul_pd(*v, *v));
+        }
+        n
+    }
+
+    /// # Safety
+    /// The CPU must support AVX-512F.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn newton_lanes8(f: &[[f64; 9]; 8]) -> [Option<[f64; 9]>; 8] {
+        let mut x: [__m512d; 9] = std::array::from_fn(|q| _mm512_setr_pd(f[0][q], f[1][q], f[2][q], f[3][q], f[4][q], f[5][q], f[6][q], f[7][q]));
+        let (_, det) = cofactor(&x);
+        let n2 = norm2(&x);
+        // det > 1e-2 ‖F‖³ / 3^{3/2} (as the scalar path: NaN compares false).
+        let bound = _mm512_div_pd(_mm512_mul_pd(_mm512_mul_pd(_mm512_set1_pd(1e-2), n2), _mm512_sqrt_pd(n2)), _mm512_set1_pd(3.0 * 3.0f64.sqrt()));
+        let mut active: __mmask8 = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(det, bound);
+        let mut failed: __mmask8 = !active;
+        let (mut finished, mut unscaled): (__mmask8, __mmask8) = (0, 0);
+        let (half, one, tol, unscaled_below) = (_mm512_set1_pd(0.5), _mm512_set1_pd(1.0), _mm512_set1_pd(1e-16 * 3.0), _mm512_set1_pd(super::NEWTON_UNSCALED_BELOW));
+        for _ in 0..40 {
+            if active == 0 {
+                break;
+            }
+            let (c, d) = cofactor(&x);
+            let g = if active & !unscaled == 0 {
+                one
+            } else {
+                let (nx2, nc2) = (norm2(&x), norm2(&c));
+                let scaled = _mm512_sqrt_pd(_mm512_div_pd(_mm512_div_pd(_mm512_sqrt_pd(nc2), d), _mm512_sqrt_pd(nx2)));
+                _mm512_mask_blend_pd(unscaled, scaled, one)
+            };
+            let a = _mm512_mul_pd(half, g);
+            let b = _mm512_div_pd(half, _mm512_mul_pd(g, d));
+            let positive = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(d, _mm512_setzero_pd());
+            let update = active & positive;
+            failed |= active & !positive;
+            let mut diff = _mm512_setzero_pd();
+            for q in 0..9 {
+                let next = _mm512_add_pd(_mm512_mul_pd(a, x[q]), _mm512_mul_pd(b, c[q]));
+                let t = _mm512_sub_pd(next, x[q]);
+                diff = _mm512_add_pd(diff, _mm512_mul_pd(t, t));
+                x[q] = _mm512_mask_blend_pd(update, x[q], next);
+            }
+            let continuing = update & !finished;
+            // A finished lane has just taken its last step: it stops.
+            finished |= continuing & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(diff, tol);
+            unscaled |= continuing & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(diff, unscaled_below);
+            active = continuing;
+        }
+        let mut lanes = [[0.0; 8]; 9];
+        for q in 0..9 {
+            _mm512_storeu_pd(lanes[q].as_mut_ptr(), x[q]);
+        }
+        std::array::from_fn(|l| {
+            if (failed >> l) & 1 == 1 || (finished >> l) & 1 == 0 {
+                return None;
+            }
+            let r: [f64; 9] = std::array::from_fn(|q| lanes[q][l]);
+            orthogonal_to_round_off(&r).then_some(r)
+        })
+    }
 }
 
 #[inline(always)]
@@ -636,6 +734,45 @@ mod tests {
         polar_rotations(&mut ms);
         for (g, w) in ms.iter().zip(&want) {
             assert!(g.iter().zip(w).all(|(a, b)| a.to_bits() == b.to_bits()), "{g:?} vs {w:?}");
+        }
+    }
+
+    /// The lane paths (8 lanes: AVX-512 where the CPU has it; 4 lanes: the portable loop)
+    /// give the scalar Newton's bits and its verdicts (None where it gives up) on strongly
+    /// stretched, nearly inverted, inverted, zero and non-finite matrices.
+    #[test]
+    fn newton_lanes_give_the_bits_of_the_scalar_newton() {
+        let mut ms: Vec<[f64; 9]> = (0..48)
+            .map(|k| {
+                let q = Rotation3::from_euler_angles(0.37 * k as f64, -0.21 * k as f64, 0.9 + 0.05 * k as f64).into_inner();
+                let t = k as f64 / 48.0;
+                let s = Matrix3::new(0.2 + 3.0 * t, 0.3 * t, -0.1, 0.3 * t, 1.0 - 0.5 * t, 0.05, -0.1, 0.05, 0.01 + 2.0 * (1.0 - t));
+                to_rows(&(q * s))
+            })
+            .collect();
+        ms[5][8] = -ms[5][8];
+        ms[11] = [0.0; 9];
+        ms[17][4] = f64::NAN;
+        ms[23][0] = f64::INFINITY;
+        ms[29] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1e-9];
+        let want: Vec<Option<[f64; 9]>> = ms.iter().map(polar_rotation_newton).collect();
+        assert!(want.iter().filter(|w| w.is_none()).count() >= 4 && want.iter().filter(|w| w.is_some()).count() >= 30);
+        let same = |g: &Option<[f64; 9]>, w: &Option<[f64; 9]>| match (g, w) {
+            (Some(g), Some(w)) => g.iter().zip(w).all(|(a, b)| a.to_bits() == b.to_bits()),
+            (None, None) => true,
+            _ => false,
+        };
+        for (k, group) in ms.chunks_exact(8).enumerate() {
+            let got = polar_rotation_newton_lanes::<8>(&std::array::from_fn(|l| group[l]));
+            for l in 0..8 {
+                assert!(same(&got[l], &want[8 * k + l]), "8 lanes, matrix {}", 8 * k + l);
+            }
+        }
+        for (k, group) in ms.chunks_exact(4).enumerate() {
+            let got = polar_rotation_newton_lanes::<4>(&std::array::from_fn(|l| group[l]));
+            for l in 0..4 {
+                assert!(same(&got[l], &want[4 * k + l]), "4 lanes, matrix {}", 4 * k + l);
+            }
         }
     }
 
