@@ -409,8 +409,16 @@ impl MatrixFreeOperator {
                 e[j][i] = a * self.k1[j][i] + b * self.m1[j][i];
             }
         }
+        let mut e_soa: Box<Mat24> = Box::new([[0.0; 24]; 24]);
+        if rotations.is_some() {
+            for j in 0..24 {
+                for i in 0..24 {
+                    e_soa[j][8 * (i % 3) + i / 3] = e[j][i];
+                }
+            }
+        }
         let out = SharedMut(y.as_mut_ptr());
-        let e: &Mat24 = &e;
+        let (e, e_soa): (&Mat24, &Mat24) = (&e, &e_soa);
         let run_slab = |slab: &Slab| {
             let (s, t) = (slab.cells.0 as usize, slab.cells.1 as usize);
             // SAFETY: the runs are in bounds (they partition 0..3n); the slabs of one phase
@@ -421,7 +429,7 @@ impl MatrixFreeOperator {
                     std::ptr::write_bytes(out.0.add(a as usize), 0, (b - a) as usize);
                 }
                 let rest = rest.then_some(self.cell_size);
-                let rot = rotations.map(|r| Rot { ids: &self.cell_ids[s..t], r, rest });
+                let rot = rotations.map(|r| Rot { ids: &self.cell_ids[s..t], r, rest, e_soa });
                 run_tile(self.kernel, e, &self.dofs[s..t], &self.weights[s..t], rot, x, out);
             }
         };
@@ -472,6 +480,9 @@ struct Rot<'a> {
     ids: &'a [u32],
     r: &'a [[f64; 9]],
     rest: Option<f64>,
+    /// `E` with its rows in component-major order (row `8c + a` = node-major row
+    /// `3a + c`), for the AVX-512 tile's component-major path.
+    e_soa: &'a Mat24,
 }
 
 /// Gathers a cell's values (scaled by `w`), rotated to the cell frame (`Rᵀ x`) if given,
@@ -492,9 +503,15 @@ unsafe fn gather_cell(d: &[u32; 8], w: f64, rot: Option<Rot<'_>>, k: usize, x: *
 }
 
 /// `out_a += s ((Rᵀ − I) o_a)` for the corner offsets `o_a ∈ {0, 1}³` (bit `d` of `a` along
-/// axis `d`): `Rᵀ o_a` is the sum of the rows of `R` that `a`'s bits select.
+/// axis `d`): `Rᵀ o_a` is the sum of the rows of `R` that `a`'s bits select. `out` is
+/// node-major (entry `3a + c`), or component-major (`8c + a`) with `SOA`.
 #[inline(always)]
 fn add_rest_term(r: &[f64; 9], s: f64, out: &mut [f64; 24]) {
+    add_rest_term_in::<false>(r, s, out)
+}
+
+#[inline(always)]
+fn add_rest_term_in<const SOA: bool>(r: &[f64; 9], s: f64, out: &mut [f64; 24]) {
     for a in 1..8 {
         let mut t = [0.0; 3];
         for d in 0..3 {
@@ -506,7 +523,7 @@ fn add_rest_term(r: &[f64; 9], s: f64, out: &mut [f64; 24]) {
             }
         }
         for c in 0..3 {
-            out[3 * a + c] += s * t[c];
+            out[if SOA { 8 * c + a } else { 3 * a + c }] += s * t[c];
         }
     }
 }
@@ -578,7 +595,11 @@ mod x86 {
     //! Hand-vectorised kernels: `Y = E X` for a batch of cells as broadcast-FMA column
     //! updates, the accumulators of the whole batch in registers, each column of `E`
     //! loaded once per batch. AVX-512: 3 zmm per cell, 8 cells (24 accumulators of 32
-    //! registers); AVX2: 6 ymm per cell, 2 cells (12 of 16).
+    //! registers); AVX2: 6 ymm per cell, 2 cells (12 of 16). The rotated AVX-512 tile keeps
+    //! a cell component-major from gather to scatter (`tile_avx512_rotated`): without the 18
+    //! permutes per cell (which share ports with the FMAs) the rotated application on the
+    //! realtime liver (Nmax 5, 2 threads, best of 200) went from 1.40x to 1.26x the plain one
+    //! (0.111 to 0.100 ms).
     use super::{gather_cell, scatter_cell, Mat24, Rot, SharedMut, PREFETCH_CELLS};
     use std::arch::x86_64::*;
 
@@ -593,8 +614,69 @@ mod x86 {
         }
     }
 
+    /// The rotated tile in component-major order: the gather's rotated values stay in
+    /// `[X, Y, Z]` form, the product runs over `E`'s columns in their node-major order
+    /// (the FMA order of the node-major tile) with the rows component-major, so the
+    /// accumulators are the 8 nodes' `X, Y, Z` and rotate back without permutes. The same
+    /// bits as [`tile_avx512`] (tested).
+    #[target_feature(enable = "avx512f,fma")]
+    unsafe fn tile_avx512_rotated(dofs: &[[u32; 8]], w: &[f64], rot: Rot<'_>, x: &[f64], y: SharedMut) {
+        use crate::assembly::rotate_simd::soa;
+        const B: usize = 8;
+        let e = rot.e_soa;
+        let xp = x.as_ptr();
+        let mut xl = [[0.0f64; 24]; B];
+        let mut yl = [0.0f64; 24];
+        let mut c = 0;
+        while c < dofs.len() {
+            let m = (dofs.len() - c).min(B);
+            prefetch_cells(dofs, c + PREFETCH_CELLS, B, xp, y);
+            for b in 0..B {
+                let (cc, ww) = if b < m { (c + b, w[c + b]) } else { (c, 0.0) };
+                let r = &rot.r[rot.ids[cc] as usize];
+                soa::gather_rotate(&dofs[cc], ww, r, xp, &mut xl[b]);
+                if let Some(h) = rot.rest {
+                    super::add_rest_term_in::<true>(r, ww * h, &mut xl[b]);
+                }
+            }
+            let mut acc = [_mm512_setzero_pd(); 3 * B];
+            for j in 0..24 {
+                let col = e[j].as_ptr();
+                let c0 = _mm512_loadu_pd(col);
+                let c1 = _mm512_loadu_pd(col.add(8));
+                let c2 = _mm512_loadu_pd(col.add(16));
+                let src = 8 * (j % 3) + j / 3;
+                for b in 0..B {
+                    let xb = _mm512_set1_pd(xl[b][src]);
+                    acc[3 * b] = _mm512_fmadd_pd(c0, xb, acc[3 * b]);
+                    acc[3 * b + 1] = _mm512_fmadd_pd(c1, xb, acc[3 * b + 1]);
+                    acc[3 * b + 2] = _mm512_fmadd_pd(c2, xb, acc[3 * b + 2]);
+                }
+            }
+            for b in 0..m {
+                let r = &rot.r[rot.ids[c + b] as usize];
+                let [xn, yn, zn] = soa::rotate(r, acc[3 * b], acc[3 * b + 1], acc[3 * b + 2]);
+                let p = yl.as_mut_ptr();
+                _mm512_storeu_pd(p, xn);
+                _mm512_storeu_pd(p.add(8), yn);
+                _mm512_storeu_pd(p.add(16), zn);
+                let d = &dofs[c + b];
+                for a in 0..8 {
+                    let q = y.0.add(d[a] as usize);
+                    *q += yl[a];
+                    *q.add(1) += yl[8 + a];
+                    *q.add(2) += yl[16 + a];
+                }
+            }
+            c += m;
+        }
+    }
+
     #[target_feature(enable = "avx512f,fma")]
     pub(super) unsafe fn tile_avx512(e: &Mat24, dofs: &[[u32; 8]], w: &[f64], rot: Option<Rot<'_>>, x: &[f64], y: SharedMut) {
+        if let Some(rot) = rot {
+            return tile_avx512_rotated(dofs, w, rot, x, y);
+        }
         const B: usize = 8;
         let xp = x.as_ptr();
         let mut xl = [[0.0f64; 24]; B];
@@ -890,6 +972,37 @@ mod tests {
         let p = BodyParams { max_level: 5, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
         let flat = Body::new(FillSource::Box { lo: [0.0; 3], hi: [0.4, 0.9, 0.1] }, &p).unwrap();
         assert_eq!(MatrixFreeOperator::new(&flat, &Material::default()).slab_axis(), 1);
+    }
+
+    /// The AVX-512 tile's component-major rotated path and the AVX2 tile (node-major, the
+    /// same FMA order per output entry, the same rotation arithmetic) give the same bits
+    /// for the rotated operator and the corotational force, on several slab layouts.
+    #[test]
+    fn rotated_avx512_tile_gives_the_bits_of_the_avx2_tile() {
+        let kernels = [MatrixFreeKernel::Avx512, MatrixFreeKernel::Avx2];
+        if !kernels.iter().all(|k| k.is_supported()) {
+            eprintln!("skipped: this CPU lacks AVX-512 or AVX2");
+            return;
+        }
+        let body = blob_body(4);
+        let mat = Material { young: 3e4, poisson: 0.42, density: 1070.0, ..Default::default() };
+        let x = test_vector(3 * body.node_count());
+        let rotations: Vec<[f64; 9]> = (0..body.octree.fine_cells())
+            .map(|c| {
+                let q = nalgebra::Rotation3::from_euler_angles(0.3 * c as f64, -0.7 + 0.01 * c as f64, 2.9).into_inner();
+                std::array::from_fn(|k| q[(k / 3, k % 3)])
+            })
+            .collect();
+        for slabs in [1, 7, DEFAULT_SLABS] {
+            let run = |kernel| {
+                let op = MatrixFreeOperator::with_params(&body, &mat, &MatrixFreeParams { slabs, kernel: Some(kernel), ..Default::default() });
+                let (mut y, mut f) = (vec![0.0; x.len()], vec![0.0; x.len()]);
+                op.apply_rotated(0.7, 2.5e3, &rotations, &x, &mut y);
+                op.corotational_force(&rotations, &x, &mut f);
+                y.iter().chain(&f).map(|v| v.to_bits()).collect::<Vec<u64>>()
+            };
+            assert!(run(kernels[0]) == run(kernels[1]), "{slabs} slabs: AVX-512 and AVX2 differ");
+        }
     }
 
     #[test]

@@ -187,6 +187,43 @@ fn coefficients(r: &[f64; 9], transpose: bool) -> [f64; 9] {
     }
 }
 
+/// The component-major forms of the AVX-512 paths, for a cell kernel that keeps a cell's
+/// values as `[X (8 nodes), Y, Z]` between its gather and its scatter (no permutes to and
+/// from node-major order): the same products and sums per node, so the same bits.
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod soa {
+    use super::coefficients;
+    use super::x86::row512;
+    use std::arch::x86_64::*;
+
+    /// `out = [X', Y', Z']` with `(X', Y', Z')_a = Rᵀ (w x[d_a..d_a+3])`.
+    ///
+    /// # Safety
+    /// As [`super::gather_rotate_cell`], and the CPU must support AVX-512F.
+    #[inline(always)]
+    pub(crate) unsafe fn gather_rotate(d: &[u32; 8], w: f64, r: &[f64; 9], x: *const f64, out: &mut [f64; 24]) {
+        let m = coefficients(r, true);
+        let ix = _mm256_loadu_si256(d.as_ptr() as *const __m256i);
+        let wv = _mm512_set1_pd(w);
+        let xg = _mm512_mul_pd(wv, _mm512_i32gather_pd::<8>(ix, x as *const _));
+        let yg = _mm512_mul_pd(wv, _mm512_i32gather_pd::<8>(ix, x.add(1) as *const _));
+        let zg = _mm512_mul_pd(wv, _mm512_i32gather_pd::<8>(ix, x.add(2) as *const _));
+        let p = out.as_mut_ptr();
+        _mm512_storeu_pd(p, row512(m[0], m[1], m[2], xg, yg, zg));
+        _mm512_storeu_pd(p.add(8), row512(m[3], m[4], m[5], xg, yg, zg));
+        _mm512_storeu_pd(p.add(16), row512(m[6], m[7], m[8], xg, yg, zg));
+    }
+
+    /// `(X', Y', Z')_a = R (X, Y, Z)_a` for the 8 nodes.
+    ///
+    /// # Safety
+    /// The CPU must support AVX-512F.
+    #[inline(always)]
+    pub(crate) unsafe fn rotate(r: &[f64; 9], x: __m512d, y: __m512d, z: __m512d) -> [__m512d; 3] {
+        [row512(r[0], r[1], r[2], x, y, z), row512(r[3], r[4], r[5], x, y, z), row512(r[6], r[7], r[8], x, y, z)]
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use super::coefficients;
@@ -215,7 +252,7 @@ mod x86 {
 
     /// `(m0 X + m1 Y) + m2 Z`, products and sums unfused (the scalar order).
     #[inline(always)]
-    unsafe fn row512(m0: f64, m1: f64, m2: f64, x: __m512d, y: __m512d, z: __m512d) -> __m512d {
+    pub(super) unsafe fn row512(m0: f64, m1: f64, m2: f64, x: __m512d, y: __m512d, z: __m512d) -> __m512d {
         let s = _mm512_add_pd(_mm512_mul_pd(_mm512_set1_pd(m0), x), _mm512_mul_pd(_mm512_set1_pd(m1), y));
         _mm512_add_pd(s, _mm512_mul_pd(_mm512_set1_pd(m2), z))
     }
