@@ -614,6 +614,28 @@ mod x86 {
         }
     }
 
+    /// `E X` for 8 cells: the columns of `E` in node-major order (`j = 3a + c`), each
+    /// broadcast-FMA'd into the 3 accumulators of every cell. `SOA`: the cells' values
+    /// `xl` and `E`'s rows are component-major (`8c + a`), so is the result.
+    #[inline(always)]
+    unsafe fn product8<const SOA: bool>(e: &Mat24, xl: &[[f64; 24]; 8]) -> [__m512d; 24] {
+        let mut acc = [_mm512_setzero_pd(); 24];
+        for j in 0..24 {
+            let col = e[j].as_ptr();
+            let c0 = _mm512_loadu_pd(col);
+            let c1 = _mm512_loadu_pd(col.add(8));
+            let c2 = _mm512_loadu_pd(col.add(16));
+            let src = if SOA { 8 * (j % 3) + j / 3 } else { j };
+            for b in 0..8 {
+                let xb = _mm512_set1_pd(xl[b][src]);
+                acc[3 * b] = _mm512_fmadd_pd(c0, xb, acc[3 * b]);
+                acc[3 * b + 1] = _mm512_fmadd_pd(c1, xb, acc[3 * b + 1]);
+                acc[3 * b + 2] = _mm512_fmadd_pd(c2, xb, acc[3 * b + 2]);
+            }
+        }
+        acc
+    }
+
     /// The rotated tile in component-major order: the gather's rotated values stay in
     /// `[X, Y, Z]` form, the product runs over `E`'s columns in their node-major order
     /// (the FMA order of the node-major tile) with the rows component-major, so the
@@ -639,20 +661,7 @@ mod x86 {
                     super::add_rest_term_in::<true>(r, ww * h, &mut xl[b]);
                 }
             }
-            let mut acc = [_mm512_setzero_pd(); 3 * B];
-            for j in 0..24 {
-                let col = e[j].as_ptr();
-                let c0 = _mm512_loadu_pd(col);
-                let c1 = _mm512_loadu_pd(col.add(8));
-                let c2 = _mm512_loadu_pd(col.add(16));
-                let src = 8 * (j % 3) + j / 3;
-                for b in 0..B {
-                    let xb = _mm512_set1_pd(xl[b][src]);
-                    acc[3 * b] = _mm512_fmadd_pd(c0, xb, acc[3 * b]);
-                    acc[3 * b + 1] = _mm512_fmadd_pd(c1, xb, acc[3 * b + 1]);
-                    acc[3 * b + 2] = _mm512_fmadd_pd(c2, xb, acc[3 * b + 2]);
-                }
-            }
+            let acc = product8::<true>(e, &xl);
             for b in 0..m {
                 let r = &rot.r[rot.ids[c + b] as usize];
                 let [xn, yn, zn] = soa::rotate(r, acc[3 * b], acc[3 * b + 1], acc[3 * b + 2]);
@@ -689,19 +698,7 @@ mod x86 {
                 let (cc, ww) = if b < m { (c + b, w[c + b]) } else { (c, 0.0) };
                 gather_cell(&dofs[cc], ww, rot, cc, xp, &mut xl[b]);
             }
-            let mut acc = [_mm512_setzero_pd(); 3 * B];
-            for j in 0..24 {
-                let col = e[j].as_ptr();
-                let c0 = _mm512_loadu_pd(col);
-                let c1 = _mm512_loadu_pd(col.add(8));
-                let c2 = _mm512_loadu_pd(col.add(16));
-                for b in 0..B {
-                    let xb = _mm512_set1_pd(xl[b][j]);
-                    acc[3 * b] = _mm512_fmadd_pd(c0, xb, acc[3 * b]);
-                    acc[3 * b + 1] = _mm512_fmadd_pd(c1, xb, acc[3 * b + 1]);
-                    acc[3 * b + 2] = _mm512_fmadd_pd(c2, xb, acc[3 * b + 2]);
-                }
-            }
+            let acc = product8::<false>(e, &xl);
             for b in 0..B {
                 let p = yl[b].as_mut_ptr();
                 _mm512_storeu_pd(p, acc[3 * b]);

@@ -192,8 +192,7 @@ fn coefficients(r: &[f64; 9], transpose: bool) -> [f64; 9] {
 /// from node-major order): the same products and sums per node, so the same bits.
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod soa {
-    use super::coefficients;
-    use super::x86::row512;
+    use super::x86::{gather_rotate_components, row512};
     use std::arch::x86_64::*;
 
     /// `out = [X', Y', Z']` with `(X', Y', Z')_a = Rᵀ (w x[d_a..d_a+3])`.
@@ -202,16 +201,11 @@ pub(crate) mod soa {
     /// As [`super::gather_rotate_cell`], and the CPU must support AVX-512F.
     #[inline(always)]
     pub(crate) unsafe fn gather_rotate(d: &[u32; 8], w: f64, r: &[f64; 9], x: *const f64, out: &mut [f64; 24]) {
-        let m = coefficients(r, true);
-        let ix = _mm256_loadu_si256(d.as_ptr() as *const __m256i);
-        let wv = _mm512_set1_pd(w);
-        let xg = _mm512_mul_pd(wv, _mm512_i32gather_pd::<8>(ix, x as *const _));
-        let yg = _mm512_mul_pd(wv, _mm512_i32gather_pd::<8>(ix, x.add(1) as *const _));
-        let zg = _mm512_mul_pd(wv, _mm512_i32gather_pd::<8>(ix, x.add(2) as *const _));
+        let [xn, yn, zn] = gather_rotate_components(d, w, r, x);
         let p = out.as_mut_ptr();
-        _mm512_storeu_pd(p, row512(m[0], m[1], m[2], xg, yg, zg));
-        _mm512_storeu_pd(p.add(8), row512(m[3], m[4], m[5], xg, yg, zg));
-        _mm512_storeu_pd(p.add(16), row512(m[6], m[7], m[8], xg, yg, zg));
+        _mm512_storeu_pd(p, xn);
+        _mm512_storeu_pd(p.add(8), yn);
+        _mm512_storeu_pd(p.add(16), zn);
     }
 
     /// `(X', Y', Z')_a = R (X, Y, Z)_a` for the 8 nodes.
@@ -257,17 +251,21 @@ mod x86 {
         _mm512_add_pd(s, _mm512_mul_pd(_mm512_set1_pd(m2), z))
     }
 
-    #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn gather_rotate_avx512(d: &[u32; 8], w: f64, r: &[f64; 9], x: *const f64, out: &mut [f64; 24]) {
+    /// The 8 nodes' `Rᵀ (w x[d_a..d_a+3])` as component vectors `X', Y', Z'`.
+    #[inline(always)]
+    pub(super) unsafe fn gather_rotate_components(d: &[u32; 8], w: f64, r: &[f64; 9], x: *const f64) -> [__m512d; 3] {
         let m = coefficients(r, true);
         let ix = _mm256_loadu_si256(d.as_ptr() as *const __m256i);
         let wv = _mm512_set1_pd(w);
         let xg = _mm512_mul_pd(wv, _mm512_i32gather_pd::<8>(ix, x as *const _));
         let yg = _mm512_mul_pd(wv, _mm512_i32gather_pd::<8>(ix, x.add(1) as *const _));
         let zg = _mm512_mul_pd(wv, _mm512_i32gather_pd::<8>(ix, x.add(2) as *const _));
-        let xn = row512(m[0], m[1], m[2], xg, yg, zg);
-        let yn = row512(m[3], m[4], m[5], xg, yg, zg);
-        let zn = row512(m[6], m[7], m[8], xg, yg, zg);
+        [row512(m[0], m[1], m[2], xg, yg, zg), row512(m[3], m[4], m[5], xg, yg, zg), row512(m[6], m[7], m[8], xg, yg, zg)]
+    }
+
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn gather_rotate_avx512(d: &[u32; 8], w: f64, r: &[f64; 9], x: *const f64, out: &mut [f64; 24]) {
+        let [xn, yn, zn] = gather_rotate_components(d, w, r, x);
         let p = out.as_mut_ptr();
         _mm512_storeu_pd(p, _mm512_permutex2var_pd(_mm512_permutex2var_pd(xn, idx(&A_XY), yn), idx(&A_TZ), zn));
         _mm512_storeu_pd(p.add(8), _mm512_permutex2var_pd(_mm512_permutex2var_pd(xn, idx(&B_XY), yn), idx(&B_TZ), zn));
