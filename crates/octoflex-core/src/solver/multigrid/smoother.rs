@@ -43,10 +43,40 @@ fn apply_blocks(inv: &[[f64; 9]], r: &[f64], z: &mut [f64]) {
     });
 }
 
+/// One Chebyshev update in one pass over the nodes (the residual, its block-Jacobi
+/// scaling and the update together, no vector in between): `z = D⁻¹ (b − ax)` (`b` where
+/// `ax` is `None`), then `d = c1 d + c2 z` (`d = c2 z` where `c1` is `None`) and `x += d`.
+/// The products and sums of the three separate passes it replaced, in their order: the
+/// same bits. On the realtime liver's finest level at Nmax 5 (21 375 DOFs: short enough to
+/// run on one thread) the separate passes read and wrote ten vectors per step, this one
+/// six: the corotational step 8.11-8.57 -> 7.87-8.04 ms (ten Chebyshev steps on that
+/// level), the linear one unchanged within the noise (six), in alternated runs.
+fn chebyshev_step(inv: &[[f64; 9]], b: &[f64], ax: Option<&[f64]>, x: &mut [f64], d: &mut [f64], c1: Option<f64>, c2: f64) {
+    for_chunks2(x, d, |o, xs, ds| {
+        for (k, (xb, db)) in xs.chunks_mut(3).zip(ds.chunks_mut(3)).enumerate() {
+            let i = o / 3 + k;
+            let j = 3 * i;
+            let res = match ax {
+                Some(ax) => [b[j] - ax[j], b[j + 1] - ax[j + 1], b[j + 2] - ax[j + 2]],
+                None => [b[j], b[j + 1], b[j + 2]],
+            };
+            let m = &inv[i];
+            let z = [m[0] * res[0] + m[1] * res[1] + m[2] * res[2], m[3] * res[0] + m[4] * res[1] + m[5] * res[2], m[6] * res[0] + m[7] * res[1] + m[8] * res[2]];
+            for c in 0..3 {
+                db[c] = match c1 {
+                    Some(c1) => c1 * db[c] + c2 * z[c],
+                    None => z[c] * c2,
+                };
+                xb[c] += db[c];
+            }
+        }
+    });
+}
+
 pub struct Chebyshev {
     pub inv_diag: Vec<[f64; 9]>,
-    /// Work vectors of `smooth` (direction, residual), kept between calls.
-    scratch: std::sync::Mutex<(Vec<f64>, Vec<f64>)>,
+    /// Work vector of `smooth` (the direction), kept between calls.
+    scratch: std::sync::Mutex<Vec<f64>>,
     pub lambda_max: f64,
     pub lower: f64,
     pub upper: f64,
@@ -94,54 +124,62 @@ impl Chebyshev {
         let delta = 0.5 * (self.upper - self.lower);
         let sigma = theta / delta;
         let mut rho_old = 1.0 / sigma;
-        let mut scratch = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
-        let (d, res) = &mut *scratch;
+        let mut d = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
         d.resize(n, 0.0);
-        res.resize(n, 0.0);
-        if x_is_zero {
-            res.copy_from_slice(b);
+        // First step: d = D⁻¹ (b − A x) / θ, x += d.
+        let ax = if x_is_zero {
+            None
         } else {
             apply(x, r);
-            let rr = &*r;
-            for_chunks(res, |o, rs| {
-                for k in 0..rs.len() {
-                    rs[k] = b[o + k] - rr[o + k];
-                }
-            });
-        }
-        apply_blocks(&self.inv_diag, res, d);
-        let inv_theta = 1.0 / theta;
-        for_chunks2(x, d, |_, xs, ds| {
-            for k in 0..xs.len() {
-                ds[k] *= inv_theta;
-                xs[k] += ds[k];
-            }
-        });
+            Some(&*r)
+        };
+        chebyshev_step(&self.inv_diag, b, ax, x, &mut d, None, 1.0 / theta);
         for _ in 1..degree {
             apply(x, r);
-            {
-                let rr = &*r;
-                for_chunks(res, |o, rs| {
-                    for k in 0..rs.len() {
-                        rs[k] = b[o + k] - rr[o + k];
-                    }
-                });
-            }
-            apply_blocks(&self.inv_diag, res, r);
             let rho = 1.0 / (2.0 * sigma - rho_old);
             let (c1, c2) = (rho * rho_old, 2.0 * rho / delta);
-            let rr = &*r;
-            for_chunks2(x, d, |o, xs, ds| {
-                for k in 0..xs.len() {
-                    ds[k] = c1 * ds[k] + c2 * rr[o + k];
-                    xs[k] += ds[k];
-                }
-            });
+            chebyshev_step(&self.inv_diag, b, Some(&*r), x, &mut d, Some(c1), c2);
             rho_old = rho;
         }
     }
 
     pub fn bytes(&self) -> usize {
         self.inv_diag.len() * 72
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The fused Chebyshev update gives the bits of the three separate passes it replaced
+    /// (residual, block-Jacobi scaling, update), with and without `A x`, on vectors long
+    /// enough to run in parallel chunks and short ones.
+    #[test]
+    fn fused_chebyshev_step_gives_the_bits_of_the_separate_passes() {
+        for nodes in [7, 20_000] {
+            let n = 3 * nodes;
+            let v = |s: usize| -> Vec<f64> { (0..n).map(|i| (((i * 7919 + s * 104729) % 2003) as f64 - 1000.0) * 1e-3).collect() };
+            let inv: Vec<[f64; 9]> = (0..nodes).map(|i| std::array::from_fn(|q| 1.0 + 0.1 * ((i + q) % 5) as f64 - if q % 4 == 0 { 0.0 } else { 0.95 })).collect();
+            let (b, ax, x0, d0) = (v(1), v(2), v(3), v(4));
+            for (with_ax, c1) in [(false, None), (true, None), (true, Some(0.7))] {
+                let c2 = 1.3;
+                // The separate passes.
+                let res: Vec<f64> = (0..n).map(|i| if with_ax { b[i] - ax[i] } else { b[i] }).collect();
+                let mut z = vec![0.0; n];
+                apply_blocks(&inv, &res, &mut z);
+                let (mut x_want, mut d_want) = (x0.clone(), d0.clone());
+                for i in 0..n {
+                    d_want[i] = match c1 {
+                        Some(c1) => c1 * d_want[i] + c2 * z[i],
+                        None => z[i] * c2,
+                    };
+                    x_want[i] += d_want[i];
+                }
+                let (mut x, mut d) = (x0.clone(), d0.clone());
+                chebyshev_step(&inv, &b, with_ax.then_some(&ax[..]), &mut x, &mut d, c1, c2);
+                assert!(x.iter().zip(&x_want).chain(d.iter().zip(&d_want)).all(|(a, w)| a.to_bits() == w.to_bits()), "{nodes} nodes, A x {with_ax}, c1 {c1:?}");
+            }
+        }
     }
 }
