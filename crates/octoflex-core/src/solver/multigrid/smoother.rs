@@ -49,8 +49,9 @@ fn apply_blocks(inv: &[[f64; 9]], r: &[f64], z: &mut [f64]) {
 /// The products and sums of the three separate passes it replaced, in their order: the
 /// same bits. On the realtime liver's finest level at Nmax 5 (21 375 DOFs: short enough to
 /// run on one thread) the separate passes read and wrote ten vectors per step, this one
-/// six: the corotational step 8.11-8.57 -> 7.87-8.04 ms (ten Chebyshev steps on that
-/// level), the linear one unchanged within the noise (six), in alternated runs.
+/// six: the corotational step 8.11-8.57 -> 7.87-8.04 ms (twelve Chebyshev steps per time
+/// step on that level), the linear one unchanged within the noise (eight), in alternated
+/// runs.
 fn chebyshev_step(inv: &[[f64; 9]], b: &[f64], ax: Option<&[f64]>, x: &mut [f64], d: &mut [f64], c1: Option<f64>, c2: f64) {
     for_chunks2(x, d, |o, xs, ds| {
         for (k, (xb, db)) in xs.chunks_mut(3).zip(ds.chunks_mut(3)).enumerate() {
