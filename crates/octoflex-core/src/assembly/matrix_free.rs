@@ -596,11 +596,11 @@ mod x86 {
     //! updates, the accumulators of the whole batch in registers, each column of `E`
     //! loaded once per batch. AVX-512: 3 zmm per cell, 8 cells (24 accumulators of 32
     //! registers); AVX2: 6 ymm per cell, 2 cells (12 of 16). The rotated AVX-512 tile keeps
-    //! a cell component-major from gather to scatter (`tile_avx512_rotated`): without the 18
+    //! a cell component-major from gather to scatter (`tile8::<true>`): without the 18
     //! permutes per cell (which share ports with the FMAs) the rotated application on the
     //! realtime liver (Nmax 5, 2 threads, best of 200) went from 1.40x to 1.26x the plain one
     //! (0.111 to 0.100 ms).
-    use super::{gather_cell, scatter_cell, Mat24, Rot, SharedMut, PREFETCH_CELLS};
+    use super::{gather, gather_cell, scatter_cell, Mat24, Rot, SharedMut, PREFETCH_CELLS};
     use std::arch::x86_64::*;
 
     #[inline(always)]
@@ -636,16 +636,16 @@ mod x86 {
         acc
     }
 
-    /// The rotated tile in component-major order: the gather's rotated values stay in
-    /// `[X, Y, Z]` form, the product runs over `E`'s columns in their node-major order
-    /// (the FMA order of the node-major tile) with the rows component-major, so the
-    /// accumulators are the 8 nodes' `X, Y, Z` and rotate back without permutes. The same
-    /// bits as [`tile_avx512`] (tested).
-    #[target_feature(enable = "avx512f,fma")]
-    unsafe fn tile_avx512_rotated(dofs: &[[u32; 8]], w: &[f64], rot: Rot<'_>, x: &[f64], y: SharedMut) {
+    /// The AVX-512 tile: 8 cells per batch. Rotated (`ROTATED`, `rot` given), a cell stays
+    /// component-major from gather to scatter: the gather's rotated values are `[X, Y, Z]`,
+    /// the product runs over `E`'s columns in their node-major order (the FMA order of the
+    /// node-major tile) with the rows component-major (`rot.e_soa`), so the accumulators are
+    /// the 8 nodes' `X, Y, Z` and rotate back without permutes. The same bits as the AVX2
+    /// tile (tested).
+    #[inline(always)]
+    unsafe fn tile8<const ROTATED: bool>(e: &Mat24, dofs: &[[u32; 8]], w: &[f64], rot: Option<Rot<'_>>, x: &[f64], y: SharedMut) {
         use crate::assembly::rotate_simd::soa;
         const B: usize = 8;
-        let e = rot.e_soa;
         let xp = x.as_ptr();
         let mut xl = [[0.0f64; 24]; B];
         let mut yl = [0.0f64; 24];
@@ -655,26 +655,38 @@ mod x86 {
             prefetch_cells(dofs, c + PREFETCH_CELLS, B, xp, y);
             for b in 0..B {
                 let (cc, ww) = if b < m { (c + b, w[c + b]) } else { (c, 0.0) };
-                let r = &rot.r[rot.ids[cc] as usize];
-                soa::gather_rotate(&dofs[cc], ww, r, xp, &mut xl[b]);
-                if let Some(h) = rot.rest {
-                    super::add_rest_term_in::<true>(r, ww * h, &mut xl[b]);
+                match rot.filter(|_| ROTATED) {
+                    Some(rot) => {
+                        let r = &rot.r[rot.ids[cc] as usize];
+                        soa::gather_rotate(&dofs[cc], ww, r, xp, &mut xl[b]);
+                        if let Some(h) = rot.rest {
+                            super::add_rest_term_in::<true>(r, ww * h, &mut xl[b]);
+                        }
+                    }
+                    None => gather(&dofs[cc], ww, xp, &mut xl[b]),
                 }
             }
-            let acc = product8::<true>(e, &xl);
+            let acc = match rot.filter(|_| ROTATED) {
+                Some(rot) => product8::<true>(rot.e_soa, &xl),
+                None => product8::<false>(e, &xl),
+            };
             for b in 0..m {
-                let r = &rot.r[rot.ids[c + b] as usize];
-                let [xn, yn, zn] = soa::rotate(r, acc[3 * b], acc[3 * b + 1], acc[3 * b + 2]);
-                let p = yl.as_mut_ptr();
-                _mm512_storeu_pd(p, xn);
-                _mm512_storeu_pd(p.add(8), yn);
-                _mm512_storeu_pd(p.add(16), zn);
                 let d = &dofs[c + b];
+                let v = match rot.filter(|_| ROTATED) {
+                    Some(rot) => soa::rotate(&rot.r[rot.ids[c + b] as usize], acc[3 * b], acc[3 * b + 1], acc[3 * b + 2]),
+                    None => [acc[3 * b], acc[3 * b + 1], acc[3 * b + 2]],
+                };
+                let p = yl.as_mut_ptr();
+                _mm512_storeu_pd(p, v[0]);
+                _mm512_storeu_pd(p.add(8), v[1]);
+                _mm512_storeu_pd(p.add(16), v[2]);
+                // Entry (node a, component k) of the cell's result: at 8k + a rotated
+                // (component-major), 3a + k otherwise.
                 for a in 0..8 {
                     let q = y.0.add(d[a] as usize);
-                    *q += yl[a];
-                    *q.add(1) += yl[8 + a];
-                    *q.add(2) += yl[16 + a];
+                    for k in 0..3 {
+                        *q.add(k) += yl[if ROTATED { 8 * k + a } else { 3 * a + k }];
+                    }
                 }
             }
             c += m;
@@ -683,32 +695,9 @@ mod x86 {
 
     #[target_feature(enable = "avx512f,fma")]
     pub(super) unsafe fn tile_avx512(e: &Mat24, dofs: &[[u32; 8]], w: &[f64], rot: Option<Rot<'_>>, x: &[f64], y: SharedMut) {
-        if let Some(rot) = rot {
-            return tile_avx512_rotated(dofs, w, rot, x, y);
-        }
-        const B: usize = 8;
-        let xp = x.as_ptr();
-        let mut xl = [[0.0f64; 24]; B];
-        let mut yl = [[0.0f64; 24]; B];
-        let mut c = 0;
-        while c < dofs.len() {
-            let m = (dofs.len() - c).min(B);
-            prefetch_cells(dofs, c + PREFETCH_CELLS, B, xp, y);
-            for b in 0..B {
-                let (cc, ww) = if b < m { (c + b, w[c + b]) } else { (c, 0.0) };
-                gather_cell(&dofs[cc], ww, rot, cc, xp, &mut xl[b]);
-            }
-            let acc = product8::<false>(e, &xl);
-            for b in 0..B {
-                let p = yl[b].as_mut_ptr();
-                _mm512_storeu_pd(p, acc[3 * b]);
-                _mm512_storeu_pd(p.add(8), acc[3 * b + 1]);
-                _mm512_storeu_pd(p.add(16), acc[3 * b + 2]);
-            }
-            for b in 0..m {
-                scatter_cell(&dofs[c + b], &mut yl[b], rot, c + b, y);
-            }
-            c += m;
+        match rot {
+            Some(_) => tile8::<true>(e, dofs, w, rot, x, y),
+            None => tile8::<false>(e, dofs, w, rot, x, y),
         }
     }
 
