@@ -29,7 +29,7 @@ mod solver;
 mod test_scenes;
 
 pub use assembly::{BlockSparseMatrix, Operators};
-pub use assembly::{MatrixFreeKernel, MatrixFreeOperator, MatrixFreeParams};
+pub use assembly::{CellSubset, MatrixFreeKernel, MatrixFreeOperator, MatrixFreeParams};
 pub use assembly::rotate_simd;
 pub use fem::{corotational, hex8, neo_hookean, Material, MaterialError};
 pub use geometry::{

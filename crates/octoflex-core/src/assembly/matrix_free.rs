@@ -399,10 +399,42 @@ impl MatrixFreeOperator {
         self.apply_impl(1.0, 0.0, Some(rotations), true, u, f)
     }
 
-    /// `rest`: add the rest-shape term of [`corotational_force`](Self::corotational_force).
-    fn apply_impl(&self, a: f64, b: f64, rotations: Option<&[[f64; 9]]>, rest: bool, x: &[f64], y: &mut [f64]) {
+    /// The cells `keep(c)` selects (`c` a body cell, indexed like [`Body::cell_nodes`]), in
+    /// processing order, for [`apply_rotated_subset`](Self::apply_rotated_subset).
+    pub fn subset(&self, keep: impl Fn(usize) -> bool) -> CellSubset {
+        let mut out = CellSubset::default();
+        for (k, &c) in self.cell_ids.iter().enumerate() {
+            if keep(c as usize) {
+                out.dofs.push(self.dofs[k]);
+                out.weights.push(self.weights[k]);
+                out.cell_ids.push(c);
+            }
+        }
+        out
+    }
+
+    /// [`apply_rotated`](Self::apply_rotated) summed over the cells of `cells` only, on one
+    /// thread: sets `y` on their nodes (exact on every node all of whose cells are in the
+    /// subset, a partial sum on the others) and leaves the rest of `y` as it was. The same
+    /// kernel, so the same products per cell.
+    pub fn apply_rotated_subset(&self, cells: &CellSubset, a: f64, b: f64, rotations: &[[f64; 9]], x: &[f64], y: &mut [f64]) {
         assert_eq!(x.len(), 3 * self.n, "x must have 3 entries per node");
         assert_eq!(y.len(), 3 * self.n, "y must have 3 entries per node");
+        assert_eq!(rotations.len(), self.cells(), "one rotation per cell");
+        let (e, e_soa) = self.cell_matrices(a, b, true);
+        for d in &cells.dofs {
+            for &o in d {
+                y[o as usize..o as usize + 3].fill(0.0);
+            }
+        }
+        let rot = Rot { ids: &cells.cell_ids, r: rotations, rest: None, e_soa: &e_soa };
+        // SAFETY: the subset's offsets are the operator's (each + 2 < 3 n = x.len() =
+        // y.len()), one thread writes `y`, and `run_tile` runs only supported kernels.
+        unsafe { run_tile(self.kernel, &e, &cells.dofs, &cells.weights, Some(rot), x, SharedMut(y.as_mut_ptr())) }
+    }
+
+    /// `E = a K1 + b ρh² M1` by columns, and (`rotated`) with its rows component-major.
+    fn cell_matrices(&self, a: f64, b: f64, rotated: bool) -> (Box<Mat24>, Box<Mat24>) {
         let mut e: Box<Mat24> = Box::new([[0.0; 24]; 24]);
         for j in 0..24 {
             for i in 0..24 {
@@ -410,13 +442,21 @@ impl MatrixFreeOperator {
             }
         }
         let mut e_soa: Box<Mat24> = Box::new([[0.0; 24]; 24]);
-        if rotations.is_some() {
+        if rotated {
             for j in 0..24 {
                 for i in 0..24 {
                     e_soa[j][8 * (i % 3) + i / 3] = e[j][i];
                 }
             }
         }
+        (e, e_soa)
+    }
+
+    /// `rest`: add the rest-shape term of [`corotational_force`](Self::corotational_force).
+    fn apply_impl(&self, a: f64, b: f64, rotations: Option<&[[f64; 9]]>, rest: bool, x: &[f64], y: &mut [f64]) {
+        assert_eq!(x.len(), 3 * self.n, "x must have 3 entries per node");
+        assert_eq!(y.len(), 3 * self.n, "y must have 3 entries per node");
+        let (e, e_soa) = self.cell_matrices(a, b, rotations.is_some());
         let out = SharedMut(y.as_mut_ptr());
         let (e, e_soa): (&Mat24, &Mat24) = (&e, &e_soa);
         let run_slab = |slab: &Slab| {
@@ -444,6 +484,22 @@ impl MatrixFreeOperator {
                 self.slabs[self.phase_ptr[phase]..self.phase_ptr[phase + 1]].par_iter().with_max_len(1).for_each(run_slab);
             }
         });
+    }
+}
+
+/// Some of a [`MatrixFreeOperator`]'s cells, in its processing order
+/// ([`MatrixFreeOperator::subset`]).
+#[derive(Debug, Clone, Default)]
+pub struct CellSubset {
+    dofs: Vec<[u32; 8]>,
+    weights: Vec<f64>,
+    cell_ids: Vec<u32>,
+}
+
+impl CellSubset {
+    /// Number of cells.
+    pub fn cells(&self) -> usize {
+        self.dofs.len()
     }
 }
 

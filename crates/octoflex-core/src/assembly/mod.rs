@@ -7,4 +7,4 @@ mod global;
 pub use bsr::{BlockSparseF32, BlockSparseMatrix};
 pub use global::{scatter, Operators};
 pub mod rotate_simd;
-mod matrix_free; pub use matrix_free::{MatrixFreeKernel, MatrixFreeOperator, MatrixFreeParams};
+mod matrix_free; pub use matrix_free::{CellSubset, MatrixFreeKernel, MatrixFreeOperator, MatrixFreeParams};

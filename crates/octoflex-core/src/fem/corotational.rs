@@ -359,9 +359,34 @@ pub fn polar_rotations(ms: &mut [[f64; 9]]) {
     }
 }
 
+/// A cell's frame at its centre: [`cell_rotations`]' result per cell.
+#[derive(Debug, Clone, Copy)]
+pub struct CellFrame {
+    /// The polar rotation of `F` (row-major).
+    pub rotation: [f64; 9],
+    /// `det F ≤ 0` (or not finite).
+    pub inverted: bool,
+    /// `‖Rᵀ F − I‖_F`, the size of the cell's stretch (the Biot strain `U − I`): 0 for a
+    /// rigid motion, 0.1 for 10 % stretch along one axis (infinite where `F` is not finite).
+    pub strain: f64,
+}
+
+/// `‖Rᵀ F − I‖_F` for row-major `R`, `F`.
+#[inline]
+pub fn stretch_norm(r: &[f64; 9], f: &[f64; 9]) -> f64 {
+    let mut s = 0.0;
+    for i in 0..3 {
+        for j in 0..3 {
+            let u = r[i] * f[j] + r[3 + i] * f[3 + j] + r[6 + i] * f[6 + j] - if i == j { 1.0 } else { 0.0 };
+            s += u * u;
+        }
+    }
+    s.sqrt()
+}
+
 /// [`cell_rotation`] of `L` cells at once (the same bits, see
-/// [`polar_rotation_newton_lanes`]).
-pub fn cell_rotations<const L: usize>(u: &[[f64; 24]; L], h: f64) -> [([f64; 9], bool); L] {
+/// [`polar_rotation_newton_lanes`]), with each cell's strain.
+pub fn cell_rotations<const L: usize>(u: &[[f64; 24]; L], h: f64) -> [CellFrame; L] {
     let f: [[f64; 9]; L] = std::array::from_fn(|l| centre_gradient_rows(&u[l], h));
     let fast = polar_rotation_newton_lanes(&f);
     std::array::from_fn(|l| {
@@ -374,7 +399,8 @@ pub fn cell_rotations<const L: usize>(u: &[[f64; 24]; L], h: f64) -> [([f64; 9],
                 None => to_rows(&polar_rotation_svd(&Matrix3::from_row_slice(&f[l]))),
             }
         };
-        (r, !(det > 0.0))
+        let strain = if f[l].iter().all(|v| v.is_finite()) { stretch_norm(&r, &f[l]) } else { f64::INFINITY };
+        CellFrame { rotation: r, inverted: !(det > 0.0), strain }
     })
 }
 
@@ -713,8 +739,8 @@ mod tests {
             let lanes = cell_rotations(&group, h);
             for l in 0..4 {
                 let (r, inv) = cell_rotation(&group[l], h);
-                assert_eq!(lanes[l].1, inv);
-                assert!(r.iter().zip(&lanes[l].0).all(|(a, b)| a.to_bits() == b.to_bits()), "{r:?} vs {:?}", lanes[l].0);
+                assert_eq!(lanes[l].inverted, inv);
+                assert!(r.iter().zip(&lanes[l].rotation).all(|(a, b)| a.to_bits() == b.to_bits()), "{r:?} vs {:?}", lanes[l].rotation);
             }
         }
     }

@@ -149,6 +149,10 @@ pub(super) struct Linearization {
     pub matrix_tangent: bool,
     /// Per-node rotations (corotational, `TangentPreconditioner::Rotated`; else empty).
     pub node_rotations: Vec<[f64; 9]>,
+    /// Per-cell strain `‖Rᵀ F − I‖_F` at the cell centre (corotational, where the cell
+    /// rotations were computed in lanes; else empty): selects the finest level's locally
+    /// smoothed nodes (see [`MultigridParams::local_smoothing_strain`]).
+    pub strain: Vec<f64>,
 }
 
 /// Gathers the 24 nodal values of a cell.
@@ -221,26 +225,29 @@ pub(super) fn evaluate_with(body: &Body, material: &Material, ops: &Operators, l
         let n_cells = cells.len();
         let k1 = &k1;
         let mut cell_rot = vec![[0.0; 9]; n_cells];
+        let mut cell_strain = vec![0.0; n_cells];
         let mut cell_force = vec![[0.0; 24]; n_cells];
         let mut cell_energy = vec![0.0; n_cells];
         let mut cell_inverted = vec![false; n_cells];
         cell_rot
             .par_chunks_mut(ROTATION_LANES)
+            .zip(cell_strain.par_chunks_mut(ROTATION_LANES))
             .zip(cell_force.par_chunks_mut(ROTATION_LANES))
             .zip(cell_energy.par_chunks_mut(ROTATION_LANES))
             .zip(cell_inverted.par_chunks_mut(ROTATION_LANES))
             .enumerate()
             .with_min_len(16)
-            .for_each(|(g, (((rot, frc), en), inv))| {
+            .for_each(|(g, ((((rot, st), frc), en), inv))| {
                 let (lo, m) = (g * ROTATION_LANES, rot.len());
                 let uc: [[f64; 24]; ROTATION_LANES] = std::array::from_fn(|l| cell_values(&cells[lo + l.min(m - 1)], u));
-                let rots = corotational::cell_rotations(&uc, h);
+                let frames = corotational::cell_rotations(&uc, h);
                 for l in 0..m {
-                    let (r, f, e) = corotational::element_with_rotation(k1, &uc[l], h, w_of(lo + l), &rots[l].0);
+                    let (r, f, e) = corotational::element_with_rotation(k1, &uc[l], h, w_of(lo + l), &frames[l].rotation);
                     rot[l] = r;
+                    st[l] = frames[l].strain;
                     frc[l] = f;
                     en[l] = e;
-                    inv[l] = rots[l].1;
+                    inv[l] = frames[l].inverted;
                 }
             });
         let (nc, ptr) = (&ops.node_cells, &ops.node_cells_ptr);
@@ -256,10 +263,11 @@ pub(super) fn evaluate_with(body: &Body, material: &Material, ops: &Operators, l
             energy += cell_energy[c];
             inverted += cell_inverted[c] as usize;
         }
+        let strain = if law == Law::Corotational { cell_strain } else { Vec::new() };
         if law == Law::Corotational {
             rotations = cell_rot;
         }
-        return Linearization { rotations, tangent, force, energy, inverted, version: 0, matrix_tangent: false, node_rotations: Vec::new() };
+        return Linearization { rotations, tangent, force, energy, inverted, version: 0, matrix_tangent: false, node_rotations: Vec::new(), strain };
     }
     let mut start = 0;
     while start < cells.len() {
@@ -318,25 +326,26 @@ pub(super) fn evaluate_with(body: &Body, material: &Material, ops: &Operators, l
         }
         start = end;
     }
-    Linearization { rotations, tangent, force, energy, inverted, version: 0, matrix_tangent: law == Law::Corotational && !project && assemble, node_rotations: Vec::new() }
+    Linearization { rotations, tangent, force, energy, inverted, version: 0, matrix_tangent: law == Law::Corotational && !project && assemble, node_rotations: Vec::new(), strain: Vec::new() }
 }
 
-/// The corotational cell rotations at `u` and the number of inverted cells: the ones of
-/// [`evaluate`] (the same bits), without the forces.
-pub(super) fn cell_rotations_at(body: &Body, u: &[f64]) -> (Vec<[f64; 9]>, usize) {
+/// The corotational cell rotations at `u`, their strains and the number of inverted cells:
+/// the ones of [`evaluate`] (the same bits), without the forces.
+pub(super) fn cell_rotations_at(body: &Body, u: &[f64]) -> (Vec<[f64; 9]>, Vec<f64>, usize) {
     let h = body.cell_size(body.max_level());
     let cells = body.cell_nodes();
     let mut rotations = vec![[0.0; 9]; cells.len()];
+    let mut strain = vec![0.0; cells.len()];
     let mut inverted = vec![false; cells.len()];
-    rotations.par_chunks_mut(ROTATION_LANES).zip(inverted.par_chunks_mut(ROTATION_LANES)).enumerate().with_min_len(16).for_each(|(g, (rot, inv))| {
+    rotations.par_chunks_mut(ROTATION_LANES).zip(strain.par_chunks_mut(ROTATION_LANES)).zip(inverted.par_chunks_mut(ROTATION_LANES)).enumerate().with_min_len(16).for_each(|(g, ((rot, st), inv))| {
         let (lo, m) = (g * ROTATION_LANES, rot.len());
         let uc: [[f64; 24]; ROTATION_LANES] = std::array::from_fn(|l| cell_values(&cells[lo + l.min(m - 1)], u));
-        let rots = corotational::cell_rotations(&uc, h);
+        let frames = corotational::cell_rotations(&uc, h);
         for l in 0..m {
-            (rot[l], inv[l]) = rots[l];
+            (rot[l], st[l], inv[l]) = (frames[l].rotation, frames[l].strain, frames[l].inverted);
         }
     });
-    (rotations, inverted.iter().filter(|&&i| i).count())
+    (rotations, strain, inverted.iter().filter(|&&i| i).count())
 }
 
 /// `z = R̄ P(R̄ᵀ r)` with per-node rotations `R̄` (see [`TangentPreconditioner::Rotated`]).
@@ -461,10 +470,10 @@ impl Simulation {
         if self.law != Law::Corotational || self.needs_assembled_tangent() {
             return self.linearize(u);
         }
-        let (rotations, inverted) = cell_rotations_at(&self.body, u);
+        let (rotations, strain, inverted) = cell_rotations_at(&self.body, u);
         let mut force = vec![0.0; u.len()];
         self.matrix_free.corotational_force(&rotations, u, &mut force);
-        let mut lin = Linearization { rotations, tangent: None, force, energy: f64::NAN, inverted, version: 0, matrix_tangent: false, node_rotations: Vec::new() };
+        let mut lin = Linearization { rotations, tangent: None, force, energy: f64::NAN, inverted, version: 0, matrix_tangent: false, node_rotations: Vec::new(), strain };
         if self.rotates_nodes() {
             lin.node_rotations = self.node_rotations(&lin.rotations);
         }
@@ -945,7 +954,7 @@ mod tests {
                 })
                 .collect();
             let want = evaluate(&sim.body, &sim.material, &sim.ops, Law::Corotational, &u, false);
-            let (rot, inverted) = cell_rotations_at(&body, &u);
+            let (rot, _, inverted) = cell_rotations_at(&body, &u);
             assert_eq!(rot, want.rotations);
             assert_eq!(inverted, want.inverted);
             let scale = want.force.iter().fold(0.0f64, |m, x| m.max(x.abs()));

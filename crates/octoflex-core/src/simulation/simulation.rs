@@ -9,7 +9,7 @@
 use super::constraints::Constraints;
 use super::loads::{resolve, PointLoad, Spring, SpringId};
 use super::preconditioners::{Basis, BlockJacobi, HierarchicalPreconditioner};
-use crate::assembly::{MatrixFreeOperator, Operators};
+use crate::assembly::{CellSubset, MatrixFreeOperator, Operators};
 use crate::fem::{Material, MaterialError};
 use crate::geometry::embedding::embed_point;
 use crate::geometry::octree::Body;
@@ -18,7 +18,7 @@ use crate::solver::warm_start::SolutionHistory;
 use crate::solver::direct::{DirectError, DirectSolver};
 use crate::fem::corotational;
 use crate::fem::hex8::unit_stiffness;
-use crate::solver::multigrid::{Bpx, CellBlocks, CorotatedLevels, LevelOperators, Multigrid, MultigridParams};
+use crate::solver::multigrid::{Bpx, CellBlocks, CorotatedLevels, LevelOperators, LocalSmoothing, Multigrid, MultigridParams};
 use crate::assembly::BlockSparseMatrix;
 use std::sync::Arc;
 use std::time::Instant;
@@ -195,6 +195,15 @@ pub(super) struct MultilevelCache {
     /// `TangentPreconditioner::Corotated`: the condensed coarse cells, and the
     /// linearisation the levels are rotated to (0: none yet, the linear hierarchy).
     corotated: Option<(CorotatedLevels, u64)>,
+    /// The finest level's locally smoothed nodes at that linearisation
+    /// ([`MultigridParams::local_smoothing_strain`]; `None`: the extra degree everywhere).
+    local: Option<LocalSet>,
+}
+
+/// Nodes of strained cells and the cells their rows of the operator need.
+pub(super) struct LocalSet {
+    nodes: Vec<u32>,
+    cells: CellSubset,
 }
 
 /// Waits for (and puts back) a corotated coarsest-level refresh still in flight.
@@ -698,14 +707,6 @@ impl Simulation {
                     let blocks: CellBlocks = std::array::from_fn(|e| std::array::from_fn(|m| k1[(3 * (e / 8) + m / 3, 3 * (e % 8) + m % 3)]));
                     let weights: Vec<f64> = fill.iter().map(|f| f * h).collect();
                     corotated = Some((CorotatedLevels::new(&mg, &self.body.hierarchy, &self.body.octree, &blocks, &weights, fill, ck), 0));
-                    // One more smoothing step on the finest level, where the cells' own
-                    // rotations and large strains differ from their neighbours' (the coarse
-                    // levels see them only averaged): 3 CG iterations then reach 1 % on the
-                    // realtime liver, which 2 steps do not (see `Corotated`). It stays with
-                    // the two-cycle first coarse level (asked for explicitly): without it a
-                    // fixed budget of 3 iterations let the energy of the 1000-step liver
-                    // run creep up (0.15 → 0.31 J), with it the run stays at 0.15–0.19 J.
-                    mg.set_fine_smoother_degree(self.multigrid.smoother_degree + 1);
                 }
                 // CG always applies the finest level matrix-free (`with_fine`).
                 mg.drop_finest_matrix();
@@ -713,7 +714,7 @@ impl Simulation {
             }
             _ => MultilevelPre::Bpx(Bpx::new(&ops, true)),
         };
-        self.multilevel = Some(MultilevelCache { key, pre, corotated });
+        self.multilevel = Some(MultilevelCache { key, pre, corotated, local: None });
         t0.elapsed().as_secs_f64()
     }
 
@@ -743,10 +744,47 @@ impl Simulation {
                 let polar = |ms: &mut [[f64; 9]]| corotational::polar_rotations(ms);
                 levels.corotate_in(scope, mg, &lin.rotations, &change, &polar);
                 *version = lin.version;
+                // (While the coarsest level is refactorised.)
+                cache.local = self.local_set(&lin.strain);
+                // Without the local step, one more Chebyshev degree on the whole finest
+                // level, where the cells' own rotations and large strains differ from their
+                // neighbours' (the coarse levels see them only averaged).
+                mg.set_fine_smoother_degree(self.multigrid.smoother_degree + cache.local.is_none() as usize);
                 return true;
             }
         }
         false
+    }
+
+    /// The nodes of the finest cells whose strain is not below
+    /// [`MultigridParams::local_smoothing_strain`] (`strain` per body cell), without the
+    /// nodes that have a fixed DOF, and the cells those nodes' rows need; `None` where the
+    /// threshold is infinite (or no strains were evaluated).
+    fn local_set(&self, strain: &[f64]) -> Option<LocalSet> {
+        let tau = self.multigrid.local_smoothing_strain;
+        let cell_nodes = self.body.cell_nodes();
+        if tau == f64::INFINITY || strain.len() != cell_nodes.len() {
+            return None;
+        }
+        let n = self.u.len() / 3;
+        let mut mark = vec![false; n];
+        for (nodes, &e) in cell_nodes.iter().zip(strain) {
+            if !(e < tau) {
+                for &v in nodes {
+                    mark[v as usize] = true;
+                }
+            }
+        }
+        let fixed = &self.constraints.fixed;
+        let nodes: Vec<u32> = (0..n).filter(|&i| mark[i] && !(fixed[3 * i] || fixed[3 * i + 1] || fixed[3 * i + 2])).map(|i| i as u32).collect();
+        for v in mark.iter_mut() {
+            *v = false;
+        }
+        for &i in &nodes {
+            mark[i as usize] = true;
+        }
+        let cells = if nodes.is_empty() { CellSubset::default() } else { self.matrix_free.subset(|c| cell_nodes[c].iter().any(|&v| mark[v as usize])) };
+        Some(LocalSet { nodes, cells })
     }
 
     /// Runs projected PCG on `(c_m M + c_k K + c_s K_s) x = b` with the configured basis.
@@ -824,7 +862,11 @@ impl Simulation {
             }
             Basis::Bpx | Basis::Multigrid => {
                 let h = &this.body.hierarchy;
-                match cache.as_mut().map(|c| &mut c.pre) {
+                let (pre, local_set) = match cache.as_mut() {
+                    Some(c) => (Some(&mut c.pre), c.local.as_ref()),
+                    None => (None, None),
+                };
+                match pre {
                     Some(MultilevelPre::Mg(mg)) => {
                         // The fine level of the V-cycle applies the operator the hierarchy
                         // was built from (the linear one when a nonlinear law reuses it).
@@ -851,12 +893,26 @@ impl Simulation {
                                 this.apply_system(cm, ck, cs, p, q)
                             }
                         };
+                        // The corotated levels' local smoothing step: the rotated kernel on
+                        // the cells of the strained nodes only.
+                        let lin = this.current_lin();
+                        let local_apply = |p: &[f64], q: &mut [f64]| {
+                            if let (Some(set), Some(lin)) = (local_set, lin) {
+                                this.matrix_free.apply_rotated_subset(&set.cells, ck, cm, &lin.rotations, p, q);
+                                if cs != 0.0 {
+                                    for s in this.springs.iter().flatten() {
+                                        s.apply_add(cs, p, q);
+                                    }
+                                }
+                            }
+                        };
+                        let local = local_set.filter(|set| !set.nodes.is_empty() && lin.is_some()).map(|set| LocalSmoothing { nodes: &set.nodes, apply: &local_apply });
                         match this.rotated_nodes() {
                             Some(rot) => {
                                 let mut pre = nonlinear::RotatedPreconditioner { inner: mg.with_fine(h, &fine), rotations: rot, tmp: vec![0.0; b.len()], tmp2: vec![0.0; b.len()] };
                                 pcg_from(&mut apply, &mut pre, b, x, fixed, &params, monitor, known)
                             }
-                            None => pcg_from(&mut apply, &mut mg.with_fine(h, &fine), b, x, fixed, &params, monitor, known),
+                            None => pcg_from(&mut apply, &mut mg.with_fine_local(h, &fine, local), b, x, fixed, &params, monitor, known),
                         }
                     }
                     Some(MultilevelPre::Bpx(bpx)) => match this.rotated_nodes() {

@@ -28,9 +28,11 @@ use thiserror::Error;
 
 const MAGIC: &[u8; 8] = b"OCTOFLEX";
 /// Version 2 added `MultigridParams::first_coarse_cycles`, version 3
-/// `SolverParams::warm_start_history` and the history itself; older files are still read
-/// (with the one cycle and the plain warm start their writers used).
-const VERSION: u32 = 3;
+/// `SolverParams::warm_start_history` and the history itself, version 4
+/// `MultigridParams::local_smoothing_strain`; older files are still read (with the one
+/// cycle, the plain warm start and the uniform extra fine smoothing degree their writers
+/// used).
+const VERSION: u32 = 4;
 
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum SnapshotError {
@@ -235,6 +237,7 @@ impl Simulation {
         let history = self.dv_history.solutions();
         w.u64(history.len() as u64);
         history.iter().for_each(|h| w.f64s(h));
+        w.f64(self.multigrid.local_smoothing_strain);
 
         let payload = w.0;
         let mut out = Vec::with_capacity(payload.len() + 28);
@@ -344,6 +347,8 @@ impl Simulation {
             single_precision_coarse: r.u8()? != 0,
             // Version 1 predates the setting: its writer used one V-cycle.
             first_coarse_cycles: if version >= 2 { r.u64()? as usize } else { 1 },
+            // (Read at the end of the payload.)
+            local_smoothing_strain: f64::INFINITY,
         };
         // Older writers started CG from the last velocity change as is.
         let history = if version >= 3 { r.u64()? as usize } else { 0 };
@@ -384,6 +389,9 @@ impl Simulation {
             for h in history.iter().rev() {
                 sim.dv_history.push(h, &sim.constraints.fixed);
             }
+        }
+        if version >= 4 {
+            sim.multigrid.local_smoothing_strain = r.f64()?;
         }
         if r.at != payload.len() {
             return Err(SnapshotError::Invalid(format!("{} unread bytes", payload.len() - r.at)));

@@ -54,11 +54,21 @@ pub struct MultigridParams {
     /// the 3 V-cycle iterations it needed before; Nmax 6: 0.77× of 4). No effect where the
     /// first coarse level is the coarsest.
     pub first_coarse_cycles: usize,
+    /// Corotational law, corotated levels ([`TangentPreconditioner::Corotated`](crate::TangentPreconditioner)):
+    /// the nodes of the finest cells whose strain `‖Rᵀ F − I‖_F` at the centre exceeds
+    /// this get one more smoothing step (block Jacobi on those nodes only) after the
+    /// finest level's pre-smoother and before its post-smoother; the smoother's degree is
+    /// `smoother_degree` there as on the coarse levels. Strongly strained cells near a load
+    /// turn unlike their neighbours, which only the finest smoother sees; elsewhere the
+    /// coarse levels follow the rotations. Default 0.5. `f64::INFINITY`: no local step, one
+    /// more Chebyshev degree on the whole finest level instead (the former default, 1.2×
+    /// the CG time per step on the realtime liver at Nmax 5). 0: every free node.
+    pub local_smoothing_strain: f64,
 }
 
 impl Default for MultigridParams {
     fn default() -> Self {
-        Self { smoother_degree: 2, smoothing_range: 0.1, coarse_max_dofs: 1000, power_iterations: 12, single_precision_coarse: true, first_coarse_cycles: 0 }
+        Self { smoother_degree: 2, smoothing_range: 0.1, coarse_max_dofs: 1000, power_iterations: 12, single_precision_coarse: true, first_coarse_cycles: 0, local_smoothing_strain: 0.5 }
     }
 }
 
@@ -109,6 +119,17 @@ impl Level {
 
 /// An operator `q = A p` given as a function, e.g. a matrix-free fine level.
 pub type OperatorFn<'a> = &'a (dyn Fn(&[f64], &mut [f64]) + 'a);
+
+/// One more smoothing step on some of the finest level's nodes, after its pre-smoother and
+/// before its post-smoother (see [`MultigridParams::local_smoothing_strain`]).
+#[derive(Clone, Copy)]
+pub struct LocalSmoothing<'a> {
+    /// The nodes, free (no fixed DOF), increasing.
+    pub nodes: &'a [u32],
+    /// `q = A p` on the rows of `nodes` (the finest operator; the rest of `q` is scratch),
+    /// for `p` zero on fixed DOFs.
+    pub apply: OperatorFn<'a>,
+}
 
 /// Level operators from the finest down to level 0 (index = lattice level).
 pub struct LevelOperators {
@@ -380,7 +401,7 @@ impl Multigrid {
     /// `x = V(b)` on level `l`, from a zero initial guess; `b` is in `work[l][0]`,
     /// the result is left in `work[l][1]`. On the finest level `fine` (the unmasked
     /// operator, e.g. matrix-free) replaces the assembled matrix when given.
-    fn vcycle(&mut self, hierarchy: &Hierarchy, l: usize, fine: Option<OperatorFn<'_>>) {
+    fn vcycle(&mut self, hierarchy: &Hierarchy, l: usize, fine: Option<OperatorFn<'_>>, local: Option<LocalSmoothing<'_>>) {
         if l == self.coarsest {
             self.finish_coarsest_refresh();
             let [b, x, _] = &mut self.work[l];
@@ -395,6 +416,9 @@ impl Multigrid {
             let mut apply = level_operator(level, if top { fine } else { None }, &mut self.masked);
             x.iter_mut().for_each(|v| *v = 0.0);
             level.smoother.smooth(&mut apply, b, x, r, degree, true);
+            if let Some(local) = local.filter(|_| top) {
+                level.smoother.local_step(local.nodes, local.apply, b, x, r);
+            }
             // r = b − A x
             apply(x, r);
             for i in 0..r.len() {
@@ -407,7 +431,7 @@ impl Multigrid {
             let coarse_fixed = &self.ops.levels[l - 1].fixed;
             restrict(hierarchy, l, &hi[0][2], fine_fixed, &mut lo[l - 1][0], coarse_fixed);
         }
-        self.vcycle(hierarchy, l - 1, None);
+        self.vcycle(hierarchy, l - 1, None, None);
         if top && !self.first_coarse_single_cycle() {
             // Second correction on the residual of the first: b ← b − A e₁, e ← e₁ + V(b),
             // i.e. (2V − VAV) r: symmetric, positive definite while λ(VA) < 2 (a V-cycle
@@ -426,7 +450,7 @@ impl Multigrid {
             let e1 = &mut self.first_coarse_correction;
             e1.clear();
             e1.extend_from_slice(x);
-            self.vcycle(hierarchy, c, None);
+            self.vcycle(hierarchy, c, None, None);
             let x = &mut self.work[c][1];
             for (xi, ei) in x.iter_mut().zip(self.first_coarse_correction.iter()) {
                 *xi += ei;
@@ -438,30 +462,41 @@ impl Multigrid {
         }
         let level = &self.ops.levels[l];
         let [b, x, r] = &mut self.work[l];
+        // (The local step first: the post-smoother is the pre-smoother's adjoint, which
+        // keeps the V-cycle symmetric.)
+        if let Some(local) = local.filter(|_| top) {
+            level.smoother.local_step(local.nodes, local.apply, b, x, r);
+        }
         let mut apply = level_operator(level, if top { fine } else { None }, &mut self.masked);
         level.smoother.smooth(&mut apply, b, x, r, degree, false);
     }
 
     /// Binds the hierarchy for use as a CG preconditioner.
     pub fn with<'a>(&'a mut self, hierarchy: &'a Hierarchy) -> WithHierarchy<'a, Self> {
-        WithHierarchy { inner: self, hierarchy, fine: None }
+        WithHierarchy { inner: self, hierarchy, fine: None, local: None }
     }
 
     /// As [`with`](Self::with), applying the finest level through `fine` (`q = A p` of the
     /// unmasked fine system, the one the multigrid was built from) instead of its assembled
     /// matrix: the matrix-free kernel is several times faster than the block-sparse one.
     pub fn with_fine<'a>(&'a mut self, hierarchy: &'a Hierarchy, fine: OperatorFn<'a>) -> WithHierarchy<'a, Self> {
-        WithHierarchy { inner: self, hierarchy, fine: Some(fine) }
+        WithHierarchy { inner: self, hierarchy, fine: Some(fine), local: None }
     }
 
-    fn apply_vcycle(&mut self, hierarchy: &Hierarchy, r: &[f64], z: &mut [f64], fine: Option<OperatorFn<'_>>) {
+    /// As [`with_fine`](Self::with_fine), with one more smoothing step on `local`'s nodes
+    /// of the finest level.
+    pub fn with_fine_local<'a>(&'a mut self, hierarchy: &'a Hierarchy, fine: OperatorFn<'a>, local: Option<LocalSmoothing<'a>>) -> WithHierarchy<'a, Self> {
+        WithHierarchy { inner: self, hierarchy, fine: Some(fine), local }
+    }
+
+    fn apply_vcycle(&mut self, hierarchy: &Hierarchy, r: &[f64], z: &mut [f64], fine: Option<OperatorFn<'_>>, local: Option<LocalSmoothing<'_>>) {
         assert!(fine.is_some() || !self.finest_dropped, "the finest matrix was dropped: apply through with_fine");
         let top = self.ops.levels.len() - 1;
         let fixed = &self.ops.levels[top].fixed;
         for (i, (w, &x)) in self.work[top][0].iter_mut().zip(r).enumerate() {
             *w = if fixed[i] { 0.0 } else { x };
         }
-        self.vcycle(hierarchy, top, fine);
+        self.vcycle(hierarchy, top, fine, local);
         z.copy_from_slice(&self.work[top][1]);
     }
 }
@@ -471,6 +506,7 @@ pub struct WithHierarchy<'a, T> {
     inner: &'a mut T,
     hierarchy: &'a Hierarchy,
     fine: Option<OperatorFn<'a>>,
+    local: Option<LocalSmoothing<'a>>,
 }
 
 /// `q = A_l p` of a level with its fixed DOFs decoupled: the assembled (already masked)
@@ -506,7 +542,7 @@ fn level_operator<'b>(level: &'b Level, fine: Option<OperatorFn<'b>>, scratch: &
 
 impl Preconditioner for WithHierarchy<'_, Multigrid> {
     fn apply(&mut self, r: &[f64], z: &mut [f64]) {
-        self.inner.apply_vcycle(self.hierarchy, r, z, self.fine)
+        self.inner.apply_vcycle(self.hierarchy, r, z, self.fine, self.local)
     }
 }
 
@@ -544,7 +580,7 @@ impl Bpx {
     }
 
     pub fn with<'a>(&'a mut self, hierarchy: &'a Hierarchy) -> WithHierarchy<'a, Self> {
-        WithHierarchy { inner: self, hierarchy, fine: None }
+        WithHierarchy { inner: self, hierarchy, fine: None, local: None }
     }
 
     pub fn bytes(&self) -> usize {

@@ -144,6 +144,27 @@ impl Chebyshev {
         }
     }
 
+    /// One step on `nodes` only: `x_i += D_i⁻¹ (b − A x)_i / θ` (the first step of the
+    /// Chebyshev recurrence), `apply(p, q)` giving `q = A p` at least on `nodes`, `r`
+    /// scratch. With the nodes' own block Jacobi `D_S` it is `I − P_S D_S⁻¹ P_Sᵀ A / θ` on the
+    /// error, self-adjoint in the `A` inner product and contracting: the interval's upper
+    /// end covers `λ_max(D_S⁻¹ A_SS)` ≤ `λ_max(D⁻¹ A)` (interlacing).
+    pub fn local_step(&self, nodes: &[u32], apply: &dyn Fn(&[f64], &mut [f64]), b: &[f64], x: &mut [f64], r: &mut [f64]) {
+        if nodes.is_empty() {
+            return;
+        }
+        apply(x, r);
+        let c = 2.0 / (self.upper + self.lower);
+        for &i in nodes {
+            let (i, j) = (i as usize, 3 * i as usize);
+            let res = [b[j] - r[j], b[j + 1] - r[j + 1], b[j + 2] - r[j + 2]];
+            let m = &self.inv_diag[i];
+            for p in 0..3 {
+                x[j + p] += c * (m[3 * p] * res[0] + m[3 * p + 1] * res[1] + m[3 * p + 2] * res[2]);
+            }
+        }
+    }
+
     pub fn bytes(&self) -> usize {
         self.inv_diag.len() * 72
     }
