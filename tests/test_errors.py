@@ -158,6 +158,33 @@ def test_first_coarse_cycles_setting():
     sim.set_multigrid(first_coarse_cycles=0)
 
 
+def test_local_smoothing_strain_setting():
+    """The corotated multigrid's local smoothing threshold: a scene key and a
+    `set_multigrid` argument, validated (>= 0, inf allowed), and wired: with a fixed CG
+    budget the steps differ between local steps on every node (0) and none (inf)."""
+    base = ('[body]\nbox = { lo = [0,0,0], hi = [1,0.25,0.25] }\nmax_level = 4\n[[fixed]]\nlo = [-1,-1,-1]\nhi = [0.05,2,2]\n'
+            '[material]\nyoung = 2e3\npoisson = 0.4\nrayleigh_mass = 0.1\nlaw = "corotational"\n'
+            '[solver]\nbasis = "multigrid"\ncoarse_max_dofs = 100\nmax_iterations = 2\ntolerance = 0\n')
+    for bad in ("-0.1", '"a"', "nan"):
+        with pytest.raises(of.InputError, match="local_smoothing_strain"):
+            scene.parse(base + f"local_smoothing_strain = {bad}\n")
+    v = {}
+    for t in ("0.0", "inf"):
+        sim = scene.parse(base + f"local_smoothing_strain = {t}\n").build()
+        sim.gravity = [0, 0, -9.81]
+        for _ in range(4):
+            info = sim.step(0.01)
+        assert np.all(np.isfinite(sim.v)) and info["iterations"] == 2
+        v[t] = np.array(sim.v)
+    assert not np.array_equal(v["0.0"], v["inf"])
+    sim = scene.parse(base).build()
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(of.InputError, match="local_smoothing_strain"):
+            sim.set_multigrid(local_smoothing_strain=bad)
+    sim.set_multigrid(local_smoothing_strain=float("inf"))
+    sim.set_multigrid(local_smoothing_strain=0.7)
+
+
 def test_warm_start_history_setting():
     """The CG start from the last steps' velocity changes: a scene key and a property,
     validated; a tighter start means fewer iterations to the same tolerance."""

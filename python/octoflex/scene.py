@@ -83,8 +83,8 @@ _FIXED = {"lo", "hi", "axes", "displacement"}
 _FORCE = {"point", "force"}
 _SPRING = {"point", "target", "stiffness"}
 _SOLVER = {"basis", "tolerance", "max_iterations", "tangent_preconditioner", "smoother_degree", "smoothing_range", "coarse_max_dofs", "first_coarse_cycles",
-           "warm_start_history"}
-_MULTIGRID = ("smoother_degree", "smoothing_range", "coarse_max_dofs", "first_coarse_cycles")
+           "warm_start_history", "local_smoothing_strain"}
+_MULTIGRID = ("smoother_degree", "smoothing_range", "coarse_max_dofs", "first_coarse_cycles", "local_smoothing_strain")
 _RUN = {"mode", "dt", "steps", "output_every"}
 _PROBE = {"name", "point"}
 
@@ -184,7 +184,7 @@ class Scene:
             sim.warm_start_history = int(solver["warm_start_history"])
         mg = {k: solver[k] for k in _MULTIGRID if k in solver}
         if mg:
-            sim.set_multigrid(**{k: (float(v) if k == "smoothing_range" else int(v)) for k, v in mg.items()})
+            sim.set_multigrid(**{k: (float(v) if k in ("smoothing_range", "local_smoothing_strain") else int(v)) for k, v in mg.items()})
         if "gravity" in d:
             sim.gravity = _vec3(d["gravity"], "gravity")
         for i, fx in enumerate(d.get("fixed", [])):
@@ -310,6 +310,10 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
         k = _number(solver["warm_start_history"], "solver.warm_start_history", integer=True, nonneg=True)
         if k > 8:
             raise InputError(f"solver.warm_start_history must be 0 to 8 (earlier velocity changes CG starts from), got {k}; 2 is the default")
+    if "local_smoothing_strain" in solver:
+        t = solver["local_smoothing_strain"]
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not t >= 0:
+            raise InputError(f"solver.local_smoothing_strain must be a number >= 0 (0.5 is the default; inf for none), got {t!r}")
     if "smoothing_range" in solver:
         r = _number(solver["smoothing_range"], "solver.smoothing_range", nonneg=True)
         if not 0 < r < 1:

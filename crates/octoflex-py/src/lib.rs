@@ -894,11 +894,13 @@ impl Simulation {
 
     /// Multilevel preconditioner parameters: Chebyshev degree of the pre/post smoother,
     /// lower end of the smoothing interval (fraction of λ_max), the largest DOF count
-    /// solved directly at the coarsest level, and the V-cycles that solve the first coarse
+    /// solved directly at the coarsest level, the V-cycles that solve the first coarse
     /// level's correction (1: a plain V-cycle; 2: a W-cycle at that level; 0, the default:
-    /// 2).
-    #[pyo3(signature = (smoother_degree=2, smoothing_range=0.1, coarse_max_dofs=1000, first_coarse_cycles=0))]
-    fn set_multigrid(&mut self, py: Python<'_>, smoother_degree: usize, smoothing_range: f64, coarse_max_dofs: usize, first_coarse_cycles: usize) -> PyResult<()> {
+    /// 2), and (corotational law, `corotated` tangent preconditioner) the strain
+    /// `‖Rᵀ F − I‖` above which a fine cell's nodes get one more local smoothing step
+    /// (default 0.5; `inf`: none, one more Chebyshev degree on the whole finest level).
+    #[pyo3(signature = (smoother_degree=2, smoothing_range=0.1, coarse_max_dofs=1000, first_coarse_cycles=0, local_smoothing_strain=0.5))]
+    fn set_multigrid(&mut self, py: Python<'_>, smoother_degree: usize, smoothing_range: f64, coarse_max_dofs: usize, first_coarse_cycles: usize, local_smoothing_strain: f64) -> PyResult<()> {
         guard(py, || {
             if smoother_degree == 0 || !(smoothing_range > 0.0 && smoothing_range < 1.0) {
                 return Err(CoreError::Input(format!("smoother_degree must be >= 1 and 0 < smoothing_range < 1 (got {smoother_degree}, {smoothing_range})")));
@@ -906,7 +908,10 @@ impl Simulation {
             if first_coarse_cycles > 2 {
                 return Err(CoreError::Input(format!("first_coarse_cycles must be 1 (V-cycle), 2 (W-cycle on the first coarse level) or 0 (the default, 2), got {first_coarse_cycles}")));
             }
-            self.inner.multigrid = core::MultigridParams { smoother_degree, smoothing_range, coarse_max_dofs, first_coarse_cycles, ..self.inner.multigrid };
+            if !(local_smoothing_strain >= 0.0) {
+                return Err(CoreError::Input(format!("local_smoothing_strain must be >= 0 (a strain such as 0.5, the default; inf for none), got {local_smoothing_strain}")));
+            }
+            self.inner.multigrid = core::MultigridParams { smoother_degree, smoothing_range, coarse_max_dofs, first_coarse_cycles, local_smoothing_strain, ..self.inner.multigrid };
             self.inner.invalidate_preconditioner();
             Ok(())
         })

@@ -1047,6 +1047,56 @@ mod tests {
         }
     }
 
+    /// The subset application equals the whole one on the nodes all of whose cells are in
+    /// the subset (to round-off: the same products per cell, the sums in another order),
+    /// with every kernel this CPU runs, and leaves the entries off the subset's nodes alone.
+    #[test]
+    fn rotated_subset_application_equals_the_whole_one_on_its_inner_nodes() {
+        let body = blob_body(4);
+        let mat = Material { young: 3e4, poisson: 0.42, density: 1070.0, ..Default::default() };
+        let n = body.node_count();
+        let x = test_vector(3 * n);
+        let cells = body.cell_nodes();
+        let rotations: Vec<[f64; 9]> = (0..cells.len())
+            .map(|c| {
+                let q = nalgebra::Rotation3::from_euler_angles(0.3 * c as f64, -0.7 + 0.01 * c as f64, 2.9).into_inner();
+                std::array::from_fn(|k| q[(k / 3, k % 3)])
+            })
+            .collect();
+        // Every third cell and a block of neighbours.
+        let keep = |c: usize| c % 3 == 0 || (cells.len() / 3..cells.len() / 2).contains(&c);
+        let mut all_in = vec![true; n];
+        let mut touched = vec![false; n];
+        for (c, nodes) in cells.iter().enumerate() {
+            for &v in nodes {
+                all_in[v as usize] &= keep(c);
+                touched[v as usize] |= keep(c);
+            }
+        }
+        let inner = (0..n).filter(|&i| all_in[i]).count();
+        assert!(inner > 10 && inner < n / 2, "{inner} of {n} inner nodes");
+        for kernel in [MatrixFreeKernel::Portable, MatrixFreeKernel::Avx2, MatrixFreeKernel::Avx512].into_iter().filter(|k| k.is_supported()) {
+            let op = MatrixFreeOperator::with_params(&body, &mat, &MatrixFreeParams { kernel: Some(kernel), ..Default::default() });
+            let sub = op.subset(keep);
+            assert_eq!(sub.cells(), (0..cells.len()).filter(|&c| keep(c)).count());
+            let mut whole = vec![0.0; 3 * n];
+            op.apply_rotated(0.7, 2.5e3, &rotations, &x, &mut whole);
+            let mut part = vec![7.0; 3 * n];
+            op.apply_rotated_subset(&sub, 0.7, 2.5e3, &rotations, &x, &mut part);
+            let scale = whole.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            for i in 0..n {
+                for d in 0..3 {
+                    let (w, p) = (whole[3 * i + d], part[3 * i + d]);
+                    if all_in[i] {
+                        assert!((w - p).abs() <= 1e-13 * scale, "{kernel:?}, node {i}: {p} vs {w}");
+                    } else if !touched[i] {
+                        assert_eq!(p, 7.0, "{kernel:?}, node {i} off the subset was written");
+                    }
+                }
+            }
+        }
+    }
+
     #[test]
     fn bit_identical_with_any_thread_count() {
         // Built and applied inside pools of 1, 2 and 3 threads, on the parallel path and the

@@ -745,6 +745,45 @@ mod tests {
         }
     }
 
+    /// A cell's strain `‖Rᵀ F − I‖` is zero for a rigid motion (any rotation, up to 180°,
+    /// and a translation), the stretch for a rotated uniaxial stretch, infinite where `F`
+    /// is not finite.
+    #[test]
+    fn cell_strain_is_zero_for_rigid_motions_and_the_stretch_otherwise() {
+        let h = 0.05;
+        let corner = |a: usize| [0, 1, 2].map(|d| h * ((a >> d) & 1) as f64);
+        let cell = |f: &Matrix3<f64>, t: [f64; 3]| -> [f64; 24] {
+            let mut u = [0.0; 24];
+            for a in 0..8 {
+                let x = nalgebra::Vector3::from(corner(a));
+                let y = f * x;
+                for d in 0..3 {
+                    u[3 * a + d] = y[d] - x[d] + t[d];
+                }
+            }
+            u
+        };
+        let q = |k: usize| Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(nalgebra::Vector3::new(0.3, -1.0 + 0.4 * k as f64, 0.8)), 0.4 * k as f64 + if k == 7 { 0.19 } else { 0.0 }).into_inner();
+        let mut group = [[0.0; 24]; 8];
+        for k in 0..8 {
+            group[k] = cell(&q(k), [0.1 * k as f64, -2.0, 0.5]);
+        }
+        for frame in cell_rotations(&group, h) {
+            assert!(frame.strain < 1e-12, "rigid: {}", frame.strain);
+            assert!(!frame.inverted);
+        }
+        for k in 0..8 {
+            let s = Matrix3::from_diagonal(&nalgebra::Vector3::new(1.0 + 0.02 * k as f64, 1.0, 1.0));
+            group[k] = cell(&(q(k) * s), [0.0; 3]);
+        }
+        group[7][4] = f64::NAN;
+        let frames = cell_rotations(&group, h);
+        for k in 0..7 {
+            assert!((frames[k].strain - 0.02 * k as f64).abs() < 1e-12, "stretch {}: {}", 0.02 * k as f64, frames[k].strain);
+        }
+        assert_eq!(frames[7].strain, f64::INFINITY);
+    }
+
     #[test]
     fn polar_rotations_of_a_slice_equal_polar_rotation_bitwise() {
         let mut ms: Vec<[f64; 9]> = (0..23)

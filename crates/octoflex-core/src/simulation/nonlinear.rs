@@ -884,6 +884,7 @@ impl Simulation {
 mod tests {
     use super::*;
     use crate::geometry::octree::{BodyParams, FillSource, RootCube};
+    use crate::solver::multigrid::LocalSmoothing;
 
     /// The parallel per-node gather of `evaluate` and of the node rotations gives the bits
     /// of the serial scatter over the cells in order (the former code, written out here).
@@ -999,18 +1000,22 @@ mod tests {
     /// The corotated V-cycle stays symmetric positive definite at a strongly and unevenly
     /// rotated state (a twisted, partially filled body, one-axis constraints included):
     /// `xᵀBy = yᵀBx`, `xᵀBx > 0`; with two levels and with four levels and the first coarse
-    /// level's two-cycle correction.
+    /// level's two-cycle correction; with the local smoothing step on some nodes, on every
+    /// free node, and without it (the extra degree everywhere).
     #[test]
     fn corotated_vcycle_is_symmetric_positive_definite_when_rotated() {
         for coarse in [1000, 100] {
-            corotated_vcycle_is_spd(coarse);
+            for strain in [0.5, 0.0, f64::INFINITY] {
+                corotated_vcycle_is_spd(coarse, strain);
+            }
         }
     }
 
-    fn corotated_vcycle_is_spd(coarse_max_dofs: usize) {
+    fn corotated_vcycle_is_spd(coarse_max_dofs: usize, local_smoothing_strain: f64) {
         let (body, mut sim) = crate::test_scenes::constrained_half_filled_box();
         sim.multigrid.coarse_max_dofs = coarse_max_dofs;
         sim.multigrid.first_coarse_cycles = 2;
+        sim.multigrid.local_smoothing_strain = local_smoothing_strain;
         sim.set_law(Law::Corotational);
         assert_eq!(sim.tangent_preconditioner(), TangentPreconditioner::Corotated);
         sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 1, ..Default::default() }).unwrap();
@@ -1033,7 +1038,23 @@ mod tests {
         assert_eq!(mg.first_coarse_single_cycle(), coarse_max_dofs == 1000, "coarse {coarse_max_dofs}");
         let mask = sim.constraints.fixed.clone();
         let fine = |p: &[f64], q: &mut [f64]| sim.apply_system(cm, ck, cs, p, q);
-        let mut pre = mg.with_fine(&body.hierarchy, &fine);
+        let free = (0..n).filter(|&i| (0..3).all(|d| !mask[3 * i + d])).count();
+        let set = cache.local.as_ref();
+        let selected = set.map(|s| s.nodes.len());
+        match local_smoothing_strain {
+            t if t == f64::INFINITY => assert!(selected.is_none()),
+            0.0 => assert_eq!(selected, Some(free)),
+            _ => assert!(selected.is_some_and(|k| k > 0 && k < free), "{selected:?} of {free} nodes"),
+        }
+        let rot = &sim.lin.as_ref().unwrap().rotations;
+        let local_apply = |p: &[f64], q: &mut [f64]| {
+            sim.matrix_free.apply_rotated_subset(&set.unwrap().cells, ck, cm, rot, p, q);
+            for s in sim.springs.iter().flatten() {
+                s.apply_add(cs, p, q);
+            }
+        };
+        let local = set.map(|s| LocalSmoothing { nodes: &s.nodes, apply: &local_apply });
+        let mut pre = mg.with_fine_local(&body.hierarchy, &fine, local);
         for trial in 0..4 {
             let mut x: Vec<f64> = (0..3 * n).map(|i| ((i * 7 + trial * 13) as f64 * 0.618).sin()).collect();
             let mut y: Vec<f64> = (0..3 * n).map(|i| ((i * 3 + trial * 29) as f64 * 1.414).cos()).collect();
@@ -1043,7 +1064,7 @@ mod tests {
                     y[i] = 0.0;
                 }
             }
-            crate::test_scenes::assert_symmetric_positive(&mut pre, &x, &y, 1e-9, &format!("corotated V-cycle, coarse {coarse_max_dofs}"));
+            crate::test_scenes::assert_symmetric_positive(&mut pre, &x, &y, 1e-9, &format!("corotated V-cycle, coarse {coarse_max_dofs}, local smoothing strain {local_smoothing_strain}"));
         }
     }
 
