@@ -174,8 +174,8 @@ def test_local_smoothing_strain_setting():
         sim.gravity = [0, 0, -9.81]
         for _ in range(4):
             info = sim.step(0.01)
-        assert np.all(np.isfinite(sim.v)) and info["iterations"] == 2
-        v[t] = np.array(sim.v)
+        assert np.all(np.isfinite(sim.velocity)) and info["iterations"] == 2
+        v[t] = np.array(sim.velocity)
     assert not np.array_equal(v["0.0"], v["inf"])
     sim = scene.parse(base).build()
     for bad in (-1.0, float("nan")):
