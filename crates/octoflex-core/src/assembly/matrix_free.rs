@@ -401,16 +401,13 @@ impl MatrixFreeOperator {
 
     /// The cells `keep(c)` selects (`c` a body cell, indexed like [`Body::cell_nodes`]), in
     /// processing order, for [`apply_rotated_subset`](Self::apply_rotated_subset).
-    pub fn subset(&self, keep: impl Fn(usize) -> bool) -> CellSubset {
-        let mut out = CellSubset::default();
-        for (k, &c) in self.cell_ids.iter().enumerate() {
-            if keep(c as usize) {
-                out.dofs.push(self.dofs[k]);
-                out.weights.push(self.weights[k]);
-                out.cell_ids.push(c);
-            }
+    pub fn subset(&self, keep: impl Fn(usize) -> bool + Sync) -> CellSubset {
+        let picked: Vec<u32> = (0..self.cell_ids.len() as u32).into_par_iter().with_min_len(1024).filter(|&k| keep(self.cell_ids[k as usize] as usize)).collect();
+        CellSubset {
+            dofs: picked.iter().map(|&k| self.dofs[k as usize]).collect(),
+            weights: picked.iter().map(|&k| self.weights[k as usize]).collect(),
+            cell_ids: picked.iter().map(|&k| self.cell_ids[k as usize]).collect(),
         }
-        out
     }
 
     /// [`apply_rotated`](Self::apply_rotated) summed over the cells of `cells` only, on one

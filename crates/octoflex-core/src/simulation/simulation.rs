@@ -20,6 +20,7 @@ use crate::fem::corotational;
 use crate::fem::hex8::unit_stiffness;
 use crate::solver::multigrid::{Bpx, CellBlocks, CorotatedLevels, LevelOperators, LocalSmoothing, Multigrid, MultigridParams};
 use crate::assembly::BlockSparseMatrix;
+use rayon::prelude::*;
 use std::sync::Arc;
 use std::time::Instant;
 use thiserror::Error;
@@ -767,22 +768,15 @@ impl Simulation {
             return None;
         }
         let n = self.u.len() / 3;
-        let mut mark = vec![false; n];
-        for (nodes, &e) in cell_nodes.iter().zip(strain) {
-            if !(e < tau) {
-                for &v in nodes {
-                    mark[v as usize] = true;
-                }
-            }
-        }
         let fixed = &self.constraints.fixed;
-        let nodes: Vec<u32> = (0..n).filter(|&i| mark[i] && !(fixed[3 * i] || fixed[3 * i + 1] || fixed[3 * i + 2])).map(|i| i as u32).collect();
-        for v in mark.iter_mut() {
-            *v = false;
-        }
-        for &i in &nodes {
-            mark[i as usize] = true;
-        }
+        let (incident, ptr) = (&self.ops.node_cells, &self.ops.node_cells_ptr);
+        // Per node over its cells (the node → cell incidence, `8 c + corner`), in parallel.
+        let mark: Vec<bool> = (0..n)
+            .into_par_iter()
+            .with_min_len(1024)
+            .map(|i| !(fixed[3 * i] || fixed[3 * i + 1] || fixed[3 * i + 2]) && incident[ptr[i] as usize..ptr[i + 1] as usize].iter().any(|&e| !(strain[(e / 8) as usize] < tau)))
+            .collect();
+        let nodes: Vec<u32> = (0..n as u32).into_par_iter().with_min_len(1024).filter(|&i| mark[i as usize]).collect();
         let cells = if nodes.is_empty() { CellSubset::default() } else { self.matrix_free.subset(|c| cell_nodes[c].iter().any(|&v| mark[v as usize])) };
         Some(LocalSet { nodes, cells })
     }
