@@ -401,13 +401,27 @@ impl MatrixFreeOperator {
 
     /// The cells `keep(c)` selects (`c` a body cell, indexed like [`Body::cell_nodes`]), in
     /// processing order, for [`apply_rotated_subset`](Self::apply_rotated_subset).
-    pub fn subset(&self, keep: impl Fn(usize) -> bool + Sync) -> CellSubset {
-        let picked: Vec<u32> = (0..self.cell_ids.len() as u32).into_par_iter().with_min_len(1024).filter(|&k| keep(self.cell_ids[k as usize] as usize)).collect();
-        CellSubset {
-            dofs: picked.iter().map(|&k| self.dofs[k as usize]).collect(),
-            weights: picked.iter().map(|&k| self.weights[k as usize]).collect(),
-            cell_ids: picked.iter().map(|&k| self.cell_ids[k as usize]).collect(),
+    pub fn subset(&self, keep: impl Fn(usize) -> bool) -> CellSubset {
+        self.subset_where(|k| keep(self.cell_ids[k] as usize))
+    }
+
+    /// The cells with a node `i` where `nodes[i]` (one flag per node), in processing order:
+    /// the cells [`apply_rotated_subset`](Self::apply_rotated_subset) needs for those nodes'
+    /// rows. (One pass over the processing order.)
+    pub fn subset_touching(&self, nodes: &[bool]) -> CellSubset {
+        assert_eq!(nodes.len(), self.n, "one flag per node");
+        self.subset_where(|k| self.dofs[k].iter().any(|&o| nodes[o as usize / 3]))
+    }
+
+    /// The cells at the processing positions `k` where `keep(k)`.
+    fn subset_where(&self, keep: impl Fn(usize) -> bool) -> CellSubset {
+        let mut out = CellSubset::default();
+        for k in (0..self.dofs.len()).filter(|&k| keep(k)) {
+            out.dofs.push(self.dofs[k]);
+            out.weights.push(self.weights[k]);
+            out.cell_ids.push(self.cell_ids[k]);
         }
+        out
     }
 
     /// [`apply_rotated`](Self::apply_rotated) summed over the cells of `cells` only, on one
@@ -1076,6 +1090,10 @@ mod tests {
             let op = MatrixFreeOperator::with_params(&body, &mat, &MatrixFreeParams { kernel: Some(kernel), ..Default::default() });
             let sub = op.subset(keep);
             assert_eq!(sub.cells(), (0..cells.len()).filter(|&c| keep(c)).count());
+            // The cells touching the inner nodes are the subset's cells that have one.
+            let touching = op.subset_touching(&all_in);
+            let want = (0..cells.len()).filter(|&c| cells[c].iter().any(|&v| all_in[v as usize])).count();
+            assert_eq!(touching.cells(), want);
             let mut whole = vec![0.0; 3 * n];
             op.apply_rotated(0.7, 2.5e3, &rotations, &x, &mut whole);
             let mut part = vec![7.0; 3 * n];

@@ -20,7 +20,6 @@ use crate::fem::corotational;
 use crate::fem::hex8::unit_stiffness;
 use crate::solver::multigrid::{Bpx, CellBlocks, CorotatedLevels, LevelOperators, LocalSmoothing, Multigrid, MultigridParams};
 use crate::assembly::BlockSparseMatrix;
-use rayon::prelude::*;
 use std::sync::Arc;
 use std::time::Instant;
 use thiserror::Error;
@@ -767,17 +766,23 @@ impl Simulation {
         if tau == f64::INFINITY || strain.len() != cell_nodes.len() {
             return None;
         }
+        // (Serial: it runs while the other thread refactorises the coarsest level; split
+        // into parallel passes it took 2.5x as long at Nmax 5 and 6.)
         let n = self.u.len() / 3;
+        let mut mark = vec![false; n];
+        for (nodes, &e) in cell_nodes.iter().zip(strain) {
+            if !(e < tau) {
+                for &v in nodes {
+                    mark[v as usize] = true;
+                }
+            }
+        }
         let fixed = &self.constraints.fixed;
-        let (incident, ptr) = (&self.ops.node_cells, &self.ops.node_cells_ptr);
-        // Per node over its cells (the node → cell incidence, `8 c + corner`), in parallel.
-        let mark: Vec<bool> = (0..n)
-            .into_par_iter()
-            .with_min_len(1024)
-            .map(|i| !(fixed[3 * i] || fixed[3 * i + 1] || fixed[3 * i + 2]) && incident[ptr[i] as usize..ptr[i + 1] as usize].iter().any(|&e| !(strain[(e / 8) as usize] < tau)))
-            .collect();
-        let nodes: Vec<u32> = (0..n as u32).into_par_iter().with_min_len(1024).filter(|&i| mark[i as usize]).collect();
-        let cells = if nodes.is_empty() { CellSubset::default() } else { self.matrix_free.subset(|c| cell_nodes[c].iter().any(|&v| mark[v as usize])) };
+        for (i, m) in mark.iter_mut().enumerate() {
+            *m &= !(fixed[3 * i] || fixed[3 * i + 1] || fixed[3 * i + 2]);
+        }
+        let nodes: Vec<u32> = (0..n as u32).filter(|&i| mark[i as usize]).collect();
+        let cells = if nodes.is_empty() { CellSubset::default() } else { self.matrix_free.subset_touching(&mark) };
         Some(LocalSet { nodes, cells })
     }
 
