@@ -413,21 +413,32 @@ impl MatrixFreeOperator {
         self.subset_where(|k| self.dofs[k].iter().any(|&o| nodes[o as usize / 3]))
     }
 
-    /// The cells at the processing positions `k` where `keep(k)`.
+    /// The cells at the processing positions `k` where `keep(k)`, in the operator's slabs.
     fn subset_where(&self, keep: impl Fn(usize) -> bool) -> CellSubset {
         let mut out = CellSubset::default();
-        for k in (0..self.dofs.len()).filter(|&k| keep(k)) {
-            out.dofs.push(self.dofs[k]);
-            out.weights.push(self.weights[k]);
-            out.cell_ids.push(self.cell_ids[k]);
+        for phase in 0..2 {
+            for slab in &self.slabs[self.phase_ptr[phase]..self.phase_ptr[phase + 1]] {
+                let start = out.dofs.len() as u32;
+                for k in (slab.cells.0 as usize..slab.cells.1 as usize).filter(|&k| keep(k)) {
+                    out.dofs.push(self.dofs[k]);
+                    out.weights.push(self.weights[k]);
+                    out.cell_ids.push(self.cell_ids[k]);
+                }
+                if out.dofs.len() as u32 > start {
+                    out.slabs.push((start, out.dofs.len() as u32));
+                }
+            }
+            out.phase_ptr[phase + 1] = out.slabs.len();
         }
         out
     }
 
-    /// [`apply_rotated`](Self::apply_rotated) summed over the cells of `cells` only, on one
-    /// thread: sets `y` on their nodes (exact on every node all of whose cells are in the
-    /// subset, a partial sum on the others) and leaves the rest of `y` as it was. The same
-    /// kernel, so the same products per cell.
+    /// [`apply_rotated`](Self::apply_rotated) summed over the cells of `cells` only: sets
+    /// `y` on their nodes (exact on every node all of whose cells are in the subset, a
+    /// partial sum on the others) and leaves the rest of `y` as it was. The same kernel, so
+    /// the same products per cell, and the operator's slabs (in parallel above
+    /// [`MatrixFreeParams::sequential_below_cells`] cells), so the same order of the sums
+    /// with any number of threads.
     pub fn apply_rotated_subset(&self, cells: &CellSubset, a: f64, b: f64, rotations: &[[f64; 9]], x: &[f64], y: &mut [f64]) {
         assert_eq!(x.len(), 3 * self.n, "x must have 3 entries per node");
         assert_eq!(y.len(), 3 * self.n, "y must have 3 entries per node");
@@ -438,10 +449,25 @@ impl MatrixFreeOperator {
                 y[o as usize..o as usize + 3].fill(0.0);
             }
         }
-        let rot = Rot { ids: &cells.cell_ids, r: rotations, rest: None, e_soa: &e_soa };
-        // SAFETY: the subset's offsets are the operator's (each + 2 < 3 n = x.len() =
-        // y.len()), one thread writes `y`, and `run_tile` runs only supported kernels.
-        unsafe { run_tile(self.kernel, &e, &cells.dofs, &cells.weights, Some(rot), x, SharedMut(y.as_mut_ptr())) }
+        let out = SharedMut(y.as_mut_ptr());
+        let (e, e_soa): (&Mat24, &Mat24) = (&e, &e_soa);
+        let run_slab = |&(s, t): &(u32, u32)| {
+            let (s, t) = (s as usize, t as usize);
+            let rot = Rot { ids: &cells.cell_ids[s..t], r: rotations, rest: None, e_soa };
+            // SAFETY: the subset's offsets are the operator's (each + 2 < 3 n = x.len() =
+            // y.len()); its slabs of one phase are parts of the operator's, which share no
+            // node; `y` outlives the loop; `run_tile` runs only supported kernels.
+            unsafe { run_tile(self.kernel, e, &cells.dofs[s..t], &cells.weights[s..t], Some(rot), x, out) }
+        };
+        if cells.cells() < self.sequential_below_cells || rayon::current_num_threads() == 1 {
+            cells.slabs.iter().for_each(run_slab);
+            return;
+        }
+        rayon::scope(|_| {
+            for phase in 0..2 {
+                cells.slabs[cells.phase_ptr[phase]..cells.phase_ptr[phase + 1]].par_iter().with_max_len(1).for_each(run_slab);
+            }
+        });
     }
 
     /// `E = a K1 + b ρh² M1` by columns, and (`rotated`) with its rows component-major.
@@ -505,6 +531,10 @@ pub struct CellSubset {
     dofs: Vec<[u32; 8]>,
     weights: Vec<f64>,
     cell_ids: Vec<u32>,
+    /// The subset's parts of the operator's slabs (ranges of the above), phase by phase:
+    /// `slabs[phase_ptr[p]..phase_ptr[p + 1]]` in phase `p`.
+    slabs: Vec<(u32, u32)>,
+    phase_ptr: [usize; 3],
 }
 
 impl CellSubset {
@@ -1086,8 +1116,9 @@ mod tests {
         }
         let inner = (0..n).filter(|&i| all_in[i]).count();
         assert!(inner > 10 && inner < n / 2, "{inner} of {n} inner nodes");
-        for kernel in [MatrixFreeKernel::Portable, MatrixFreeKernel::Avx2, MatrixFreeKernel::Avx512].into_iter().filter(|k| k.is_supported()) {
-            let op = MatrixFreeOperator::with_params(&body, &mat, &MatrixFreeParams { kernel: Some(kernel), ..Default::default() });
+        let kernels = [MatrixFreeKernel::Portable, MatrixFreeKernel::Avx2, MatrixFreeKernel::Avx512].into_iter().filter(|k| k.is_supported());
+        for (kernel, sequential_below_cells) in kernels.flat_map(|k| [(k, 0), (k, usize::MAX)]) {
+            let op = MatrixFreeOperator::with_params(&body, &mat, &MatrixFreeParams { kernel: Some(kernel), sequential_below_cells, ..Default::default() });
             let sub = op.subset(keep);
             assert_eq!(sub.cells(), (0..cells.len()).filter(|&c| keep(c)).count());
             // The cells touching the inner nodes are the subset's cells that have one.
