@@ -320,6 +320,12 @@ impl MatrixFreeOperator {
         }
     }
 
+    /// Entry `(row, col)` of the unit-cube stiffness `K1` of the material (the bits of
+    /// [`unit_stiffness`]), without integrating it again.
+    pub fn unit_stiffness_entry(&self, row: usize, col: usize) -> f64 {
+        self.k1[col][row]
+    }
+
     /// Number of nodes (`x` and `y` have `3 n` entries).
     pub fn nodes(&self) -> usize {
         self.n

@@ -379,10 +379,15 @@ pub(super) fn rotate_nodes(rot: &[[f64; 9]], x: &[f64], y: &mut [f64], transpose
 
 /// `(β, s_a)` of every corner block `K1_aa = α I + β s_a s_aᵀ` of the unit stiffness.
 pub(super) fn corner_diagonal_forms(k1: &ElementMatrix) -> [(f64, [f64; 3]); 8] {
+    corner_diagonal_forms_of(|i, j| k1[(i, j)])
+}
+
+/// [`corner_diagonal_forms`] from the entries `k1(row, col)`.
+fn corner_diagonal_forms_of(k1: impl Fn(usize, usize) -> f64) -> [(f64, [f64; 3]); 8] {
     std::array::from_fn(|a| {
         let s = [0, 1, 2].map(|d| if (a >> d) & 1 == 1 { 1.0 } else { -1.0 });
         // Off-diagonal (x, y) entry is β s_x s_y.
-        let beta = k1[(3 * a, 3 * a + 1)] * s[0] * s[1];
+        let beta = k1(3 * a, 3 * a + 1) * s[0] * s[1];
         (beta, s)
     })
 }
@@ -555,9 +560,8 @@ impl Simulation {
         let l = self.body.max_level();
         let h = self.body.cell_size(l);
         let fill = &self.body.octree.levels[l as usize].fill;
-        let (lambda, mu) = self.material.lame();
-        let k1 = unit_stiffness(lambda, mu);
-        let corner = corner_diagonal_forms(&k1);
+        // (The operator's `K1`, not integrated again: 6 µs per refresh.)
+        let corner = corner_diagonal_forms_of(|i, j| self.matrix_free.unit_stiffness_entry(i, j));
         let (nc, ptr) = (&self.ops.node_cells, &self.ops.node_cells_ptr);
         move |i| {
             let mut d = [0.0; 9];
