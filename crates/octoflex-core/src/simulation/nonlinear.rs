@@ -75,9 +75,11 @@ pub enum TangentPreconditioner {
     /// condensed linear stiffness of coarse cell `C`, `R_C` the polar factor of the
     /// fill-weighted sum of the fine rotations under it; see
     /// [`crate::solver::multigrid::CorotatedLevels`]), the finest level smoothing the
-    /// current tangent with its rotated block diagonal and one Chebyshev degree more than
-    /// the coarse levels (`smoother_degree + 1`: strongly strained cells near a load rotate
-    /// unlike their neighbours, which only the fine smoother sees). The first coarse
+    /// current tangent with its rotated block diagonal, plus one local smoothing step on the
+    /// nodes of cells strained beyond [`MultigridParams::local_smoothing_strain`] (strongly
+    /// strained cells near a load rotate unlike their neighbours, which only the fine
+    /// smoother sees; with an infinite threshold, one Chebyshev degree more on the whole
+    /// finest level instead, `smoother_degree + 1`). The first coarse
     /// level's correction is two V-cycles by default (`MultigridParams::first_coarse_cycles`).
     /// The coarse space stays
     /// the trilinear one (it holds the translations exactly), only its operators follow the

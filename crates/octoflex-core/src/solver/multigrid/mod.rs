@@ -60,9 +60,12 @@ pub struct MultigridParams {
     /// finest level's pre-smoother and before its post-smoother; the smoother's degree is
     /// `smoother_degree` there as on the coarse levels. Strongly strained cells near a load
     /// turn unlike their neighbours, which only the finest smoother sees; elsewhere the
-    /// coarse levels follow the rotations. Default 0.5. `f64::INFINITY`: no local step, one
-    /// more Chebyshev degree on the whole finest level instead (the former default, 1.2×
-    /// the CG time per step on the realtime liver at Nmax 5). 0: every free node.
+    /// coarse levels follow the rotations. Default 0.5 (50 % stretch; on the realtime liver
+    /// at Nmax 5 it selects 8-30 % of the nodes, and the step error at 2 CG iterations is
+    /// 0.89 % against 0.88 % with the extra degree everywhere and 1.01 % with neither).
+    /// `f64::INFINITY`: no local step, one more Chebyshev degree on the whole finest level
+    /// instead (the former default: 1.05-1.1× the corotational step's time there). 0: every
+    /// free node.
     pub local_smoothing_strain: f64,
 }
 
