@@ -465,13 +465,22 @@ impl MatrixFreeOperator {
             // node; `y` outlives the loop; `run_tile` runs only supported kernels.
             unsafe { run_tile(self.kernel, e, &cells.dofs[s..t], &cells.weights[s..t], Some(rot), x, out) }
         };
-        if cells.cells() < self.sequential_below_cells || rayon::current_num_threads() == 1 {
-            cells.slabs.iter().for_each(run_slab);
+        self.run_phases(cells.cells(), &cells.slabs, &cells.phase_ptr, run_slab);
+    }
+
+    /// Runs `run` on every slab, phase by phase (`slabs[phase_ptr[p]..phase_ptr[p + 1]]`
+    /// in phase `p`), the slabs of a phase in parallel, or all on the calling thread below
+    /// `sequential_below_cells` cells (`cells`) or in a one-thread pool.
+    fn run_phases<S: Sync>(&self, cells: usize, slabs: &[S], phase_ptr: &[usize; 3], run: impl Fn(&S) + Sync) {
+        if cells < self.sequential_below_cells || rayon::current_num_threads() == 1 {
+            slabs.iter().for_each(run);
             return;
         }
+        // One entry into the pool per application (a caller outside the pool, e.g. Python,
+        // would otherwise pay a cold injection per phase), then one fork/join per phase.
         rayon::scope(|_| {
             for phase in 0..2 {
-                cells.slabs[cells.phase_ptr[phase]..cells.phase_ptr[phase + 1]].par_iter().with_max_len(1).for_each(run_slab);
+                slabs[phase_ptr[phase]..phase_ptr[phase + 1]].par_iter().with_max_len(1).for_each(&run);
             }
         });
     }
@@ -516,17 +525,7 @@ impl MatrixFreeOperator {
                 run_tile(self.kernel, e, &self.dofs[s..t], &self.weights[s..t], rot, x, out);
             }
         };
-        if self.cells() < self.sequential_below_cells || rayon::current_num_threads() == 1 {
-            self.slabs.iter().for_each(run_slab);
-            return;
-        }
-        // One entry into the pool per application (a caller outside the pool, e.g. Python,
-        // would otherwise pay a cold injection per phase), then one fork/join per phase.
-        rayon::scope(|_| {
-            for phase in 0..2 {
-                self.slabs[self.phase_ptr[phase]..self.phase_ptr[phase + 1]].par_iter().with_max_len(1).for_each(run_slab);
-            }
-        });
+        self.run_phases(self.cells(), &self.slabs, &self.phase_ptr, run_slab);
     }
 }
 
