@@ -894,7 +894,9 @@ impl Simulation {
                         };
                         // The corotated levels' local smoothing step: the rotated kernel on
                         // the cells of the strained nodes only.
-                        let lin = this.current_lin();
+                        // (Only with the corotated levels of the current corotational
+                        // linearisation: the set was made for them.)
+                        let lin = this.current_lin().filter(|l| this.corotates_levels() && !l.matrix_tangent && l.rotations.len() == this.body.cell_nodes().len());
                         let local_apply = |p: &[f64], q: &mut [f64]| {
                             if let (Some(set), Some(lin)) = (local_set, lin) {
                                 this.matrix_free.apply_rotated_subset(&set.cells, ck, cm, &lin.rotations, p, q);
