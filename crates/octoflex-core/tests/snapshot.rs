@@ -23,14 +23,22 @@ fn scene(basis: Basis) -> Simulation {
 
 #[test]
 fn restored_simulation_continues_bit_for_bit() {
-    for basis in [Basis::Multigrid, Basis::Jacobi, Basis::Hierarchical] {
+    // (The corotational law on the corotated multigrid with a low local smoothing
+    // threshold, so that some nodes get the local step: the threshold is part of the state.)
+    for (basis, law, strain) in [(Basis::Multigrid, Law::Linear, None), (Basis::Jacobi, Law::Linear, None), (Basis::Hierarchical, Law::Linear, None), (Basis::Multigrid, Law::Corotational, Some(2e-4))] {
         let mut a = scene(basis);
+        a.set_law(law);
+        if let Some(t) = strain {
+            a.multigrid.local_smoothing_strain = t;
+        }
         for _ in 0..7 {
             a.step(0.01).unwrap();
         }
         let bytes = a.to_bytes();
         let mut b = Simulation::from_bytes(&bytes).unwrap();
         assert_eq!(b.to_bytes(), bytes, "{basis:?}: a restored state saves to the same bytes");
+        assert_eq!(b.law(), law);
+        assert_eq!(b.multigrid.local_smoothing_strain.to_bits(), a.multigrid.local_smoothing_strain.to_bits());
         assert_eq!(b.warm_start_history().len(), 2, "the CG start's history is part of the state");
         assert_eq!(b.solver.warm_start_history, 2);
         assert!(b.warm_start_history().iter().zip(a.warm_start_history()).all(|(x, y)| x == y));
