@@ -1011,7 +1011,7 @@ mod tests {
     #[test]
     fn corotated_vcycle_is_symmetric_positive_definite_when_rotated() {
         for coarse in [1000, 100] {
-            for strain in [0.5, 0.0, f64::INFINITY] {
+            for strain in [0.5, 0.0, f64::INFINITY, 1e9] {
                 corotated_vcycle_is_spd(coarse, strain);
             }
         }
@@ -1047,11 +1047,15 @@ mod tests {
         let free = (0..n).filter(|&i| (0..3).all(|d| !mask[3 * i + d])).count();
         let set = cache.local.as_ref();
         let selected = set.map(|s| s.nodes.len());
+        // (The extra degree everywhere exactly where no node gets the local step.)
         match local_smoothing_strain {
             t if t == f64::INFINITY => assert!(selected.is_none()),
+            1e9 => assert_eq!(selected, Some(0)),
             0.0 => assert_eq!(selected, Some(free)),
             _ => assert!(selected.is_some_and(|k| k > 0 && k < free), "{selected:?} of {free} nodes"),
         }
+        let degree = sim.multigrid.smoother_degree;
+        assert_eq!(mg.fine_smoother_degree(), if selected.unwrap_or(0) == 0 { degree + 1 } else { degree });
         let rot = &sim.lin.as_ref().unwrap().rotations;
         let local_apply = |p: &[f64], q: &mut [f64]| {
             sim.matrix_free.apply_rotated_subset(&set.unwrap().cells, ck, cm, rot, p, q);

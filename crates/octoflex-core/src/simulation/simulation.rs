@@ -746,10 +746,12 @@ impl Simulation {
                 *version = lin.version;
                 // (While the coarsest level is refactorised.)
                 cache.local = self.local_set(&lin.strain);
-                // Without the local step, one more Chebyshev degree on the whole finest
-                // level, where the cells' own rotations and large strains differ from their
-                // neighbours' (the coarse levels see them only averaged).
-                mg.set_fine_smoother_degree(self.multigrid.smoother_degree + cache.local.is_none() as usize);
+                // Without the local step (an infinite threshold, or no cell strained that
+                // much), one more Chebyshev degree on the whole finest level, where the
+                // cells' own rotations and strains differ from their neighbours' (the
+                // coarse levels see them only averaged): on mildly strained bodies it saves
+                // a CG iteration (the bench's beam: 1 instead of 2 for 1 %).
+                mg.set_fine_smoother_degree(self.multigrid.smoother_degree + cache.local.as_ref().is_none_or(|l| l.nodes.is_empty()) as usize);
                 return true;
             }
         }

@@ -63,9 +63,11 @@ pub struct MultigridParams {
     /// coarse levels follow the rotations. Default 0.5 (50 % stretch; on the realtime liver
     /// at Nmax 5 it selects 8-30 % of the nodes, and the step error at 2 CG iterations is
     /// 0.89 % against 0.88 % with the extra degree everywhere and 1.01 % with neither).
-    /// `f64::INFINITY`: no local step, one more Chebyshev degree on the whole finest level
-    /// instead (the former default: 1.05-1.1× the corotational step's time there). 0: every
-    /// free node.
+    /// Where no cell reaches it (a body at rest or mildly strained), the whole finest level
+    /// gets one more Chebyshev degree instead, as before: there that is what saves a CG
+    /// iteration (the realtime bench's beam: 1 instead of 2 for 1 %). `f64::INFINITY`: no
+    /// local step, always the extra degree everywhere (the former default: 1.05-1.1× the
+    /// corotational step's time on the liver). 0: every free node.
     pub local_smoothing_strain: f64,
 }
 
@@ -372,6 +374,11 @@ impl Multigrid {
     /// levels keep `MultigridParams::smoother_degree`).
     pub fn set_fine_smoother_degree(&mut self, degree: usize) {
         self.fine_degree = degree.max(1);
+    }
+
+    /// The Chebyshev degree of the finest level's smoother.
+    pub fn fine_smoother_degree(&self) -> usize {
+        self.fine_degree
     }
 
     /// Frees the finest level's assembled values (about 2 KB per fine cell) for callers
