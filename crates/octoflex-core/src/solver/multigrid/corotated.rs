@@ -70,14 +70,9 @@ struct CoarseLevel {
     blocks: Vec<[u32; 64]>,
     /// Corner vertices of every cell.
     corners: Vec<[u32; 8]>,
-    /// Cells in slabs of whole cell layers across the level's longest axis, the even slabs
-    /// in phase 0 and the odd ones in phase 1 (each slab's cells in increasing order): the
-    /// slabs of one phase share no vertex, so their blocks can be added in parallel, and
-    /// every block sums its cells in the same order with any number of threads. (Two
-    /// parallel passes per level; by the parity of the lattice coordinates it took eight,
-    /// and on two threads the first coarse level of the realtime liver at Nmax 5 took as
-    /// long as on one.)
-    slabs: [Vec<Vec<u32>>; 2],
+    /// Cells by colour (parity of the lattice coordinates): cells of one colour share no
+    /// vertex, so their blocks can be added in parallel with the bits of a serial loop.
+    colours: Vec<Vec<u32>>,
     /// Whether a corner of the cell has a fixed DOF (its blocks are masked).
     has_fixed: Vec<bool>,
     /// Parent cell in the next coarser level (unused on the coarsest).
@@ -309,51 +304,21 @@ unsafe fn add_cell<T: BlockValue>(lv: &CoarseLevel, c: usize, r: &[f64; 9], scal
 }
 
 /// Adds `scale · Π R K Rᵀ Π` of every cell of `lv` into `vals` (block values in the
-/// level's pattern), phase by phase, the slabs of a phase in parallel.
+/// level's pattern), colour by colour, cells of a colour in parallel.
 fn add_rotated<T: BlockValue>(lv: &CoarseLevel, rot: &[[f64; 9]], scale: f64, fixed: &[bool], vals: &mut [[T; 9]]) {
     struct Shared<T>(*mut [T; 9]);
     unsafe impl<T> Sync for Shared<T> {}
     let dst = Shared(vals.as_mut_ptr());
     let dst = &dst;
-    for phase in &lv.slabs {
-        phase.par_iter().with_max_len(1).for_each(|slab| {
-            for &c in slab {
-                let c = c as usize;
-                // SAFETY: the blocks of a cell's corner pairs belong to its vertices' rows,
-                // and no two slabs of one phase share a vertex: no other thread touches them.
-                unsafe { add_cell(lv, c, &rot[c], scale, fixed, dst.0) }
-            }
+    for colour in &lv.colours {
+        colour.par_iter().with_min_len(16).for_each(|&c| {
+            let c = c as usize;
+            // SAFETY: the blocks of a cell's corner pairs belong to its vertices' rows, and
+            // no two cells of one colour share a vertex: no other thread touches them.
+            unsafe { add_cell(lv, c, &rot[c], scale, fixed, dst.0) }
         });
     }
 }
-
-/// Slabs of at most [`SLABS_PER_PHASE`] per phase (see `CoarseLevel::slabs`) of the cells
-/// at lattice coordinates `coords`.
-fn slabs(coords: &[[u32; 3]]) -> [Vec<Vec<u32>>; 2] {
-    if coords.is_empty() {
-        return [Vec::new(), Vec::new()];
-    }
-    let lo = |d: usize| coords.iter().map(|x| x[d]).min().expect("cells");
-    let hi = |d: usize| coords.iter().map(|x| x[d]).max().expect("cells");
-    let axis = (0..3).max_by_key(|&d| (hi(d) - lo(d), d)).expect("three axes");
-    let layers = (hi(axis) - lo(axis) + 1) as usize;
-    let thick = layers.div_ceil(2 * SLABS_PER_PHASE).max(1);
-    let mut all = vec![Vec::new(); layers.div_ceil(thick)];
-    for (c, x) in coords.iter().enumerate() {
-        all[(x[axis] - lo(axis)) as usize / thick].push(c as u32);
-    }
-    let mut out = [Vec::new(), Vec::new()];
-    for (j, slab) in all.into_iter().enumerate() {
-        if !slab.is_empty() {
-            out[j % 2].push(slab);
-        }
-    }
-    out
-}
-
-/// Upper bound of slabs per phase of a coarse level's refresh (enough for load balance on a
-/// few threads).
-const SLABS_PER_PHASE: usize = 8;
 
 impl CorotatedLevels {
     /// Condensed cells of every coarse level of `mg` (built for the linear system with
@@ -411,10 +376,13 @@ impl CorotatedLevels {
                 .iter()
                 .map(|c| std::array::from_fn(|e| a.block_index(c[e / 8] as usize, c[e % 8] as usize).expect("cell pair in the level pattern")))
                 .collect();
-            let coords: Vec<[u32; 3]> = octree.levels[l].keys.iter().map(|&k| unpack(k)).collect();
-            let slabs = slabs(&coords);
+            let mut colours = vec![Vec::new(); 8];
+            for (c, &k) in octree.levels[l].keys.iter().enumerate() {
+                let x = unpack(k);
+                colours[((x[0] & 1) | ((x[1] & 1) << 1) | ((x[2] & 1) << 2)) as usize].push(c as u32);
+            }
             let has_fixed = corners.iter().map(|c| c.iter().any(|&v| (0..3).any(|d| level.fixed[3 * v as usize + d]))).collect();
-            let mut lv = CoarseLevel { cells, blocks, corners, slabs, has_fixed, parent: Vec::new(), base32: Vec::new(), base64: Vec::new(), diag: Vec::new() };
+            let mut lv = CoarseLevel { cells, blocks, corners, colours, has_fixed, parent: Vec::new(), base32: Vec::new(), base64: Vec::new(), diag: Vec::new() };
             // B_l = A_l^lin − c_k Σ_C Π K_C Π, in f64, then in the level's precision.
             let mut base = a.vals.clone();
             let identity: Vec<[f64; 9]> = vec![[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]; n_cells];
