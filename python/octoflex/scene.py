@@ -313,7 +313,7 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
     if "local_smoothing_strain" in solver:
         t = solver["local_smoothing_strain"]
         if isinstance(t, bool) or not isinstance(t, (int, float)) or not t >= 0:
-            raise InputError(f"solver.local_smoothing_strain must be a number >= 0 (0.5 is the default; inf for none), got {t!r}")
+            raise InputError(f"solver.local_smoothing_strain must be a number >= 0 (0.7 is the default; inf for none), got {t!r}")
     if "smoothing_range" in solver:
         r = _number(solver["smoothing_range"], "solver.smoothing_range", nonneg=True)
         if not 0 < r < 1:

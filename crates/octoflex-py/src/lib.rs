@@ -898,8 +898,8 @@ impl Simulation {
     /// level's correction (1: a plain V-cycle; 2: a W-cycle at that level; 0, the default:
     /// 2), and (corotational law, `corotated` tangent preconditioner) the strain
     /// `‖Rᵀ F − I‖` above which a fine cell's nodes get one more local smoothing step
-    /// (default 0.5; `inf`: none, one more Chebyshev degree on the whole finest level).
-    #[pyo3(signature = (smoother_degree=2, smoothing_range=0.1, coarse_max_dofs=1000, first_coarse_cycles=0, local_smoothing_strain=0.5))]
+    /// (default 0.7; `inf`: none, one more Chebyshev degree on the whole finest level).
+    #[pyo3(signature = (smoother_degree=2, smoothing_range=0.1, coarse_max_dofs=1000, first_coarse_cycles=0, local_smoothing_strain=0.7))]
     fn set_multigrid(&mut self, py: Python<'_>, smoother_degree: usize, smoothing_range: f64, coarse_max_dofs: usize, first_coarse_cycles: usize, local_smoothing_strain: f64) -> PyResult<()> {
         guard(py, || {
             if smoother_degree == 0 || !(smoothing_range > 0.0 && smoothing_range < 1.0) {
@@ -909,7 +909,7 @@ impl Simulation {
                 return Err(CoreError::Input(format!("first_coarse_cycles must be 1 (V-cycle), 2 (W-cycle on the first coarse level) or 0 (the default, 2), got {first_coarse_cycles}")));
             }
             if !(local_smoothing_strain >= 0.0) {
-                return Err(CoreError::Input(format!("local_smoothing_strain must be >= 0 (a strain such as 0.5, the default; inf for none), got {local_smoothing_strain}")));
+                return Err(CoreError::Input(format!("local_smoothing_strain must be >= 0 (a strain such as 0.7, the default; inf for none), got {local_smoothing_strain}")));
             }
             self.inner.multigrid = core::MultigridParams { smoother_degree, smoothing_range, coarse_max_dofs, first_coarse_cycles, local_smoothing_strain, ..self.inner.multigrid };
             self.inner.invalidate_preconditioner();

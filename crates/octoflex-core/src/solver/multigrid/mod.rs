@@ -60,9 +60,10 @@ pub struct MultigridParams {
     /// finest level's pre-smoother and before its post-smoother; the smoother's degree is
     /// `smoother_degree` there as on the coarse levels. Strongly strained cells near a load
     /// turn unlike their neighbours, which only the finest smoother sees; elsewhere the
-    /// coarse levels follow the rotations. Default 0.5 (50 % stretch; on the realtime liver
-    /// at Nmax 5 it selects 8-30 % of the nodes, and the step error at 2 CG iterations is
-    /// 0.89 % against 0.88 % with the extra degree everywhere and 1.01 % with neither).
+    /// coarse levels follow the rotations. Default 0.7 (70 % stretch; on the realtime liver
+    /// at Nmax 5 it selects 2-13 % of the nodes, and the step error at 2 CG iterations is
+    /// 0.88 % as with the extra degree everywhere, against 1.01 % with neither; 0.5 gave
+    /// 0.89 % on 8-30 % of the nodes, 1.5 % slower per step).
     /// Where no cell reaches it (a body at rest or mildly strained), the whole finest level
     /// gets one more Chebyshev degree instead, as before: there that is what saves a CG
     /// iteration (the realtime bench's beam: 1 instead of 2 for 1 %). `f64::INFINITY`: no
@@ -73,7 +74,7 @@ pub struct MultigridParams {
 
 impl Default for MultigridParams {
     fn default() -> Self {
-        Self { smoother_degree: 2, smoothing_range: 0.1, coarse_max_dofs: 1000, power_iterations: 12, single_precision_coarse: true, first_coarse_cycles: 0, local_smoothing_strain: 0.5 }
+        Self { smoother_degree: 2, smoothing_range: 0.1, coarse_max_dofs: 1000, power_iterations: 12, single_precision_coarse: true, first_coarse_cycles: 0, local_smoothing_strain: 0.7 }
     }
 }
 
