@@ -405,22 +405,12 @@ impl MatrixFreeOperator {
         self.apply_impl(1.0, 0.0, Some(rotations), true, u, f)
     }
 
-    /// The cells `keep(c)` selects (`c` a body cell, indexed like [`Body::cell_nodes`]), in
-    /// processing order, for [`apply_rotated_subset`](Self::apply_rotated_subset).
-    pub fn subset(&self, keep: impl Fn(usize) -> bool) -> CellSubset {
-        self.subset_where(|k| keep(self.cell_ids[k] as usize))
-    }
-
-    /// The cells with a node `i` where `nodes[i]` (one flag per node), in processing order:
-    /// the cells [`apply_rotated_subset`](Self::apply_rotated_subset) needs for those nodes'
-    /// rows. (One pass over the processing order.)
+    /// The cells with a node `i` where `nodes[i]` (one flag per node), in processing order
+    /// and in the operator's slabs: the cells
+    /// [`apply_rotated_subset`](Self::apply_rotated_subset) needs for those nodes' rows.
     pub fn subset_touching(&self, nodes: &[bool]) -> CellSubset {
         assert_eq!(nodes.len(), self.n, "one flag per node");
-        self.subset_where(|k| self.dofs[k].iter().any(|&o| nodes[o as usize / 3]))
-    }
-
-    /// The cells at the processing positions `k` where `keep(k)`, in the operator's slabs.
-    fn subset_where(&self, keep: impl Fn(usize) -> bool) -> CellSubset {
+        let keep = |k: usize| self.dofs[k].iter().any(|&o| nodes[o as usize / 3]);
         let mut out = CellSubset::default();
         for phase in 0..2 {
             for slab in &self.slabs[self.phase_ptr[phase]..self.phase_ptr[phase + 1]] {
@@ -530,7 +520,7 @@ impl MatrixFreeOperator {
 }
 
 /// Some of a [`MatrixFreeOperator`]'s cells, in its processing order
-/// ([`MatrixFreeOperator::subset`]).
+/// ([`MatrixFreeOperator::subset_touching`]).
 #[derive(Debug, Clone, Default)]
 pub struct CellSubset {
     dofs: Vec<[u32; 8]>,
@@ -1093,8 +1083,8 @@ mod tests {
         }
     }
 
-    /// The subset application equals the whole one on the nodes all of whose cells are in
-    /// the subset (to round-off: the same products per cell, the sums in another order),
+    /// The subset application equals the whole one on the nodes whose cells it was made
+    /// for (to round-off: the same products per cell, the sums in another order),
     /// with every kernel this CPU runs, and leaves the entries off the subset's nodes alone.
     #[test]
     fn rotated_subset_application_equals_the_whole_one_on_its_inner_nodes() {
@@ -1109,27 +1099,21 @@ mod tests {
                 std::array::from_fn(|k| q[(k / 3, k % 3)])
             })
             .collect();
-        // Every third cell and a block of neighbours.
-        let keep = |c: usize| c % 3 == 0 || (cells.len() / 3..cells.len() / 2).contains(&c);
-        let mut all_in = vec![true; n];
+        // A block of nodes and a few scattered ones: the subset holds every cell of these.
+        let inner: Vec<bool> = (0..n).map(|i| i % 97 == 0 || (n / 3..n / 2).contains(&i)).collect();
+        let keep = |c: usize| cells[c].iter().any(|&v| inner[v as usize]);
         let mut touched = vec![false; n];
         for (c, nodes) in cells.iter().enumerate() {
             for &v in nodes {
-                all_in[v as usize] &= keep(c);
                 touched[v as usize] |= keep(c);
             }
         }
-        let inner = (0..n).filter(|&i| all_in[i]).count();
-        assert!(inner > 10 && inner < n / 2, "{inner} of {n} inner nodes");
+        assert!(touched.iter().any(|t| !t), "some nodes off the subset");
         let kernels = [MatrixFreeKernel::Portable, MatrixFreeKernel::Avx2, MatrixFreeKernel::Avx512].into_iter().filter(|k| k.is_supported());
         for (kernel, sequential_below_cells) in kernels.flat_map(|k| [(k, 0), (k, usize::MAX)]) {
             let op = MatrixFreeOperator::with_params(&body, &mat, &MatrixFreeParams { kernel: Some(kernel), sequential_below_cells, ..Default::default() });
-            let sub = op.subset(keep);
+            let sub = op.subset_touching(&inner);
             assert_eq!(sub.cells(), (0..cells.len()).filter(|&c| keep(c)).count());
-            // The cells touching the inner nodes are the subset's cells that have one.
-            let touching = op.subset_touching(&all_in);
-            let want = (0..cells.len()).filter(|&c| cells[c].iter().any(|&v| all_in[v as usize])).count();
-            assert_eq!(touching.cells(), want);
             let mut whole = vec![0.0; 3 * n];
             op.apply_rotated(0.7, 2.5e3, &rotations, &x, &mut whole);
             let mut part = vec![7.0; 3 * n];
@@ -1138,7 +1122,7 @@ mod tests {
             for i in 0..n {
                 for d in 0..3 {
                     let (w, p) = (whole[3 * i + d], part[3 * i + d]);
-                    if all_in[i] {
+                    if inner[i] {
                         assert!((w - p).abs() <= 1e-13 * scale, "{kernel:?}, node {i}: {p} vs {w}");
                     } else if !touched[i] {
                         assert_eq!(p, 7.0, "{kernel:?}, node {i} off the subset was written");

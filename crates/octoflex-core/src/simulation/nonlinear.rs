@@ -379,13 +379,9 @@ pub(super) fn rotate_nodes(rot: &[[f64; 9]], x: &[f64], y: &mut [f64], transpose
     });
 }
 
-/// `(β, s_a)` of every corner block `K1_aa = α I + β s_a s_aᵀ` of the unit stiffness.
-pub(super) fn corner_diagonal_forms(k1: &ElementMatrix) -> [(f64, [f64; 3]); 8] {
-    corner_diagonal_forms_of(|i, j| k1[(i, j)])
-}
-
-/// [`corner_diagonal_forms`] from the entries `k1(row, col)`.
-fn corner_diagonal_forms_of(k1: impl Fn(usize, usize) -> f64) -> [(f64, [f64; 3]); 8] {
+/// `(β, s_a)` of every corner block `K1_aa = α I + β s_a s_aᵀ` of the unit stiffness,
+/// from its entries `k1(row, col)`.
+fn corner_diagonal_forms(k1: impl Fn(usize, usize) -> f64) -> [(f64, [f64; 3]); 8] {
     std::array::from_fn(|a| {
         let s = [0, 1, 2].map(|d| if (a >> d) & 1 == 1 { 1.0 } else { -1.0 });
         // Off-diagonal (x, y) entry is β s_x s_y.
@@ -563,7 +559,7 @@ impl Simulation {
         let h = self.body.cell_size(l);
         let fill = &self.body.octree.levels[l as usize].fill;
         // (The operator's `K1`, not integrated again: 6 µs per refresh.)
-        let corner = corner_diagonal_forms_of(|i, j| self.matrix_free.unit_stiffness_entry(i, j));
+        let corner = corner_diagonal_forms(|i, j| self.matrix_free.unit_stiffness_entry(i, j));
         let (nc, ptr) = (&self.ops.node_cells, &self.ops.node_cells_ptr);
         move |i| {
             let mut d = [0.0; 9];
@@ -1056,13 +1052,8 @@ mod tests {
         }
         let degree = sim.multigrid.smoother_degree;
         assert_eq!(mg.fine_smoother_degree(), if selected.unwrap_or(0) == 0 { degree + 1 } else { degree });
-        let rot = &sim.lin.as_ref().unwrap().rotations;
-        let local_apply = |p: &[f64], q: &mut [f64]| {
-            sim.matrix_free.apply_rotated_subset(&set.unwrap().cells, ck, cm, rot, p, q);
-            for s in sim.springs.iter().flatten() {
-                s.apply_add(cs, p, q);
-            }
-        };
+        let lin = sim.lin.as_ref().unwrap();
+        let local_apply = |p: &[f64], q: &mut [f64]| sim.apply_system_local(set.unwrap(), lin, cm, ck, cs, p, q);
         let local = set.map(|s| LocalSmoothing { nodes: &s.nodes, apply: &local_apply });
         let mut pre = mg.with_fine_local(&body.hierarchy, &fine, local);
         for trial in 0..4 {

@@ -788,6 +788,18 @@ impl Simulation {
         Some(LocalSet { nodes, cells })
     }
 
+    /// `q = (c_m M + c_k R K Rᵀ + c_s K_s) p` on the rows of `set`'s nodes (the rest of `q`
+    /// is scratch): the corotational system of `lin` over the cells of those nodes only.
+    #[allow(clippy::too_many_arguments)]
+    fn apply_system_local(&self, set: &LocalSet, lin: &Linearization, cm: f64, ck: f64, cs: f64, p: &[f64], q: &mut [f64]) {
+        self.matrix_free.apply_rotated_subset(&set.cells, ck, cm, &lin.rotations, p, q);
+        if cs != 0.0 {
+            for s in self.springs.iter().flatten() {
+                s.apply_add(cs, p, q);
+            }
+        }
+    }
+
     /// Runs projected PCG on `(c_m M + c_k K + c_s K_s) x = b` with the configured basis.
     /// Returns the CG info and the preconditioner set-up time.
     fn run_cg(&mut self, cm: f64, ck: f64, cs: f64, b: &[f64], x: &mut [f64], monitor: Option<&mut dyn FnMut(usize, &[f64])>) -> (CgInfo, f64) {
@@ -901,12 +913,7 @@ impl Simulation {
                         let lin = this.current_lin().filter(|l| this.corotates_levels() && !l.matrix_tangent && l.rotations.len() == this.body.cell_nodes().len());
                         let local_apply = |p: &[f64], q: &mut [f64]| {
                             if let (Some(set), Some(lin)) = (local_set, lin) {
-                                this.matrix_free.apply_rotated_subset(&set.cells, ck, cm, &lin.rotations, p, q);
-                                if cs != 0.0 {
-                                    for s in this.springs.iter().flatten() {
-                                        s.apply_add(cs, p, q);
-                                    }
-                                }
+                                this.apply_system_local(set, lin, cm, ck, cs, p, q);
                             }
                         };
                         let local = local_set.filter(|set| !set.nodes.is_empty() && lin.is_some()).map(|set| LocalSmoothing { nodes: &set.nodes, apply: &local_apply });
