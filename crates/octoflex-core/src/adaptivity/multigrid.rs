@@ -103,8 +103,8 @@ impl AdaptiveMultigrid {
             mats.push(masked_level_matrix(c, coarse_fixed));
         }
         mats.reverse();
-        let ca = &mats[0].0;
-        let (coarse, _) = coarsest_solver(ca);
+        let (ca, ca_fixed) = &mats[0];
+        let (coarse, _) = coarsest_solver(ca, ca_fixed);
         let levels = mats
             .into_iter()
             .map(|(a, fixed)| {

@@ -126,6 +126,17 @@ impl DirectSolver {
         Ok(())
     }
 
+    /// Number of free DOFs (the factor's order).
+    pub fn free_count(&self) -> usize {
+        self.free.len()
+    }
+
+    /// Whether a refactorisation gathers the new values straight into the pattern (no
+    /// duplicate triplets to sum): neither a copy of the pattern nor an allocation.
+    pub fn refactors_in_place(&self) -> bool {
+        self.entry_triplet.is_some()
+    }
+
     /// `x = A⁻¹ b` on the free DOFs (the others of `x` set to zero): [`solve`](Self::solve)
     /// with every prescribed value zero, without applying `A` to move them to the right side.
     pub fn solve_homogeneous(&self, b: &[f64], x: &mut [f64]) {

@@ -527,7 +527,7 @@ impl CorotatedLevels {
                 a.vals.iter_mut().zip(&lv.base64).for_each(|(d, s)| *d = *s);
                 add_rotated(&lv, &rot, ck, &fixed, &mut a.vals);
                 if job.solver.refactor_values(|k| coarsest_triplet_value(a, job.shift, k)).is_err() {
-                    (job.solver, job.shift) = coarsest_solver(a);
+                    (job.solver, job.shift) = coarsest_solver(a, &fixed);
                 }
                 job
             }));

@@ -259,18 +259,22 @@ fn coarsest_triplets(ca: &BlockSparseMatrix, shift: f64) -> Vec<(usize, usize, f
     trip
 }
 
-/// Cholesky factor of the coarsest level and the diagonal shift it needed: 0, or
-/// `1e-10 max diag` when the level is semi-definite (a free body) or a nearly empty
-/// vertex's pivot rounds to zero.
-pub(crate) fn coarsest_solver(ca: &BlockSparseMatrix) -> (DirectSolver, f64) {
+/// Cholesky factor of the coarsest level on its free DOFs (a fixed DOF's correction is
+/// zero) and the diagonal shift it needed: 0, or `1e-10 max diag` when the level is
+/// semi-definite (a free body) or a nearly empty vertex's pivot rounds to zero.
+///
+/// (Without the fixed DOFs the factor is smaller: on the realtime liver 684 of the 885
+/// DOFs are free. Kept with zero rows, they needed the shift, whose duplicate diagonal
+/// triplets made every refactorisation of the corotated level sum them again.)
+pub(crate) fn coarsest_solver(ca: &BlockSparseMatrix, fixed: &[bool]) -> (DirectSolver, f64) {
     let n = 3 * ca.n;
     let trip = coarsest_triplets(ca, 0.0);
-    match DirectSolver::new(n, &trip, &vec![false; n]) {
+    match DirectSolver::new(n, &trip, fixed) {
         Ok(s) => (s, 0.0),
         Err(_) => {
             let dmax = trip.iter().filter(|t| t.0 == t.1).map(|t| t.2).fold(0.0f64, f64::max);
             let shift = 1e-10 * dmax.max(1e-300);
-            let s = DirectSolver::new(n, &coarsest_triplets(ca, shift), &vec![false; n]).expect("regularized coarsest operator is positive definite");
+            let s = DirectSolver::new(n, &coarsest_triplets(ca, shift), fixed).expect("regularized coarsest operator is positive definite");
             (s, shift)
         }
     }
@@ -320,7 +324,7 @@ impl Multigrid {
                 coarsest = l;
             }
         }
-        let (coarse, coarse_shift) = coarsest_solver(&ops.levels[coarsest].a);
+        let (coarse, coarse_shift) = coarsest_solver(&ops.levels[coarsest].a, &ops.levels[coarsest].fixed);
         let work = ops.levels.iter().map(|l| [vec![0.0; 3 * l.a.n], vec![0.0; 3 * l.a.n], vec![0.0; 3 * l.a.n]]).collect();
         let masked = vec![0.0; 3 * ops.levels[nl - 1].a.n];
         let mut ops = ops;
@@ -645,6 +649,42 @@ mod tests {
 
     fn dot(a: &[f64], b: &[f64]) -> f64 {
         a.iter().zip(b).map(|(x, y)| x * y).sum()
+    }
+
+    /// The coarsest level is factorised on its free DOFs only, without a diagonal shift (so
+    /// the corotated level refactorises in place), and its solve is the free block's: zero
+    /// on fixed DOFs, the dense solution of the free rows elsewhere.
+    #[test]
+    fn coarsest_factor_is_the_free_block_without_shift() {
+        let (body, sim) = crate::test_scenes::constrained_half_filled_box();
+        let a = sim.system_matrix(1.0, 1e-3, 0.0);
+        let mask = sim.constraints().fixed.clone();
+        for coarse in [30, 1000] {
+            let params = MultigridParams { coarse_max_dofs: coarse, ..Default::default() };
+            let mg = Multigrid::new(LevelOperators::new(&body.hierarchy, a.clone(), &mask, &params), params);
+            let level = &mg.ops.levels[mg.coarsest];
+            let free: Vec<usize> = (0..level.fixed.len()).filter(|&i| !level.fixed[i]).collect();
+            assert!(free.len() < level.fixed.len(), "the coarsest level has fixed DOFs");
+            let solver = mg.coarse.as_ref().unwrap();
+            assert_eq!(solver.free_count(), free.len());
+            assert_eq!(mg.coarse_shift, 0.0);
+            assert!(solver.refactors_in_place());
+            let b = random(level.fixed.len(), 5);
+            let mut x = vec![1.0; b.len()];
+            solver.solve_homogeneous(&b, &mut x);
+            let dense = nalgebra::DMatrix::from_fn(level.fixed.len(), level.fixed.len(), |_, _| 0.0);
+            let mut dense = dense;
+            for (r, c, v) in level.a.triplets(&[(1.0, &level.a.vals)]) {
+                dense[(r, c)] += v;
+            }
+            let block = nalgebra::DMatrix::from_fn(free.len(), free.len(), |i, j| dense[(free[i], free[j])]);
+            let rhs = nalgebra::DVector::from_fn(free.len(), |i, _| b[free[i]]);
+            let want = block.cholesky().expect("free block SPD").solve(&rhs);
+            for (k, &i) in free.iter().enumerate() {
+                assert!((x[i] - want[k]).abs() <= 1e-9 * want.amax(), "DOF {i}: {} against {}", x[i], want[k]);
+            }
+            assert!((0..b.len()).filter(|&i| level.fixed[i]).all(|i| x[i] == 0.0));
+        }
     }
 
     /// The V-cycle and BPX are symmetric positive definite on the free DOFs: for random
