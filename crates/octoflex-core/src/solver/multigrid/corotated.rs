@@ -35,7 +35,7 @@
 //! numeric Cholesky factorisation of the coarsest level.
 
 use super::smoother::invert3;
-use super::{coarsest_solver, coarsest_triplet_value, masked_block, CoarsestSlot, Multigrid};
+use super::{coarsest_solver, coarsest_triplet_value, diagonal_blocks, masked_block, CoarsestSlot, Multigrid};
 use crate::geometry::lattice::{pack, unpack};
 use crate::geometry::octree::Octree;
 use crate::hierarchy::Hierarchy;
@@ -526,7 +526,8 @@ impl CorotatedLevels {
                 let a = &mut job.a;
                 a.vals.iter_mut().zip(&lv.base64).for_each(|(d, s)| *d = *s);
                 add_rotated(&lv, &rot, ck, &fixed, &mut a.vals);
-                if job.solver.refactor_values(|k| coarsest_triplet_value(a, job.shift, k)).is_err() {
+                let diagonal = if job.shift != 0.0 { diagonal_blocks(a) } else { Vec::new() };
+                if job.solver.refactor_values(|k| coarsest_triplet_value(a, job.shift, &diagonal, k)).is_err() {
                     (job.solver, job.shift) = coarsest_solver(a, &fixed);
                 }
                 job

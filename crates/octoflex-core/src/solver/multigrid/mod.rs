@@ -241,20 +241,35 @@ pub fn restrict(hierarchy: &Hierarchy, l: usize, fine: &[f64], fine_fixed: &[boo
 }
 
 /// Value of triplet `k` of [`coarsest_triplets`]`(ca, shift)` (the same bits), without
-/// building them: the blocks' entries row by row, then the shifts.
-fn coarsest_triplet_value(ca: &BlockSparseMatrix, shift: f64, k: usize) -> f64 {
-    match ca.vals.get(k / 9) {
-        // (Summed as `triplets` sums its one term: the same bits, −0 included.)
-        Some(b) => [1.0 * b[k % 9]].into_iter().sum(),
-        None => shift,
-    }
+/// building them: the blocks' entries row by row. `diagonal[e]`: block `e` is a diagonal
+/// one (read only where `shift` is not 0; see [`diagonal_blocks`]).
+fn coarsest_triplet_value(ca: &BlockSparseMatrix, shift: f64, diagonal: &[bool], k: usize) -> f64 {
+    // (Summed as `triplets` sums its one term: the same bits, −0 included.)
+    let v: f64 = [1.0 * ca.vals[k / 9][k % 9]].into_iter().sum();
+    if shift != 0.0 && (k % 9) % 4 == 0 && diagonal[k / 9] { v + shift } else { v }
 }
 
-/// Triplets of the coarsest level, with `shift` added to the diagonal.
+/// Which blocks of `a`'s pattern are on the diagonal.
+fn diagonal_blocks(a: &BlockSparseMatrix) -> Vec<bool> {
+    let mut d = vec![false; a.cols.len()];
+    for i in 0..a.n {
+        for e in a.row_ptr[i] as usize..a.row_ptr[i + 1] as usize {
+            d[e] = a.cols[e] as usize == i;
+        }
+    }
+    d
+}
+
+/// Triplets of the coarsest level, with `shift` added to the diagonal entries (one
+/// triplet per entry, so a refactorisation gathers the values in place).
 fn coarsest_triplets(ca: &BlockSparseMatrix, shift: f64) -> Vec<(usize, usize, f64)> {
     let mut trip = ca.triplets(&[(1.0, &ca.vals)]);
     if shift != 0.0 {
-        trip.extend((0..3 * ca.n).map(|i| (i, i, shift)));
+        for t in &mut trip {
+            if t.0 == t.1 {
+                t.2 += shift;
+            }
+        }
     }
     trip
 }
@@ -264,8 +279,7 @@ fn coarsest_triplets(ca: &BlockSparseMatrix, shift: f64) -> Vec<(usize, usize, f
 /// semi-definite (a free body) or a nearly empty vertex's pivot rounds to zero.
 ///
 /// (Without the fixed DOFs the factor is smaller: on the realtime liver 684 of the 885
-/// DOFs are free. Kept with zero rows, they needed the shift, whose duplicate diagonal
-/// triplets made every refactorisation of the corotated level sum them again.)
+/// DOFs are free, and the numeric factorisation takes about half the time.)
 pub(crate) fn coarsest_solver(ca: &BlockSparseMatrix, fixed: &[bool]) -> (DirectSolver, f64) {
     let n = 3 * ca.n;
     let trip = coarsest_triplets(ca, 0.0);
@@ -651,11 +665,11 @@ mod tests {
         a.iter().zip(b).map(|(x, y)| x * y).sum()
     }
 
-    /// The coarsest level is factorised on its free DOFs only, without a diagonal shift (so
-    /// the corotated level refactorises in place), and its solve is the free block's: zero
-    /// on fixed DOFs, the dense solution of the free rows elsewhere.
+    /// The coarsest level is factorised on its free DOFs only (no shift needed here) and
+    /// refactorises in place; its solve is the free block's: zero on fixed DOFs, the dense
+    /// solution of the free rows elsewhere.
     #[test]
-    fn coarsest_factor_is_the_free_block_without_shift() {
+    fn coarsest_factor_is_the_free_block_refactorised_in_place() {
         let (body, sim) = crate::test_scenes::constrained_half_filled_box();
         let a = sim.system_matrix(1.0, 1e-3, 0.0);
         let mask = sim.constraints().fixed.clone();
@@ -684,6 +698,15 @@ mod tests {
                 assert!((x[i] - want[k]).abs() <= 1e-9 * want.amax(), "DOF {i}: {} against {}", x[i], want[k]);
             }
             assert!((0..b.len()).filter(|&i| level.fixed[i]).all(|i| x[i] == 0.0));
+            // Where a shift is needed (the realtime liver's coarsest level), it is folded
+            // into the diagonal entries: the values a refactorisation gathers are the
+            // triplets' bits, one per entry.
+            let diagonal = diagonal_blocks(&level.a);
+            for shift in [0.0, 1e-3] {
+                let trip = coarsest_triplets(&level.a, shift);
+                assert!(trip.iter().enumerate().all(|(k, t)| coarsest_triplet_value(&level.a, shift, &diagonal, k).to_bits() == t.2.to_bits()));
+                assert!(DirectSolver::new(level.fixed.len(), &trip, &level.fixed).unwrap().refactors_in_place());
+            }
         }
     }
 
