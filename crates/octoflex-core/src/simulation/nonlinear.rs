@@ -334,20 +334,36 @@ pub(super) fn evaluate_with(body: &Body, material: &Material, ops: &Operators, l
 /// The corotational cell rotations at `u`, their strains and the number of inverted cells:
 /// the ones of [`evaluate`] (the same bits), without the forces.
 pub(super) fn cell_rotations_at(body: &Body, u: &[f64]) -> (Vec<[f64; 9]>, Vec<f64>, usize) {
+    let (mut rotations, mut strain) = (Vec::new(), Vec::new());
+    let inverted = cell_rotations_into(body, u, &mut rotations, &mut strain);
+    (rotations, strain, inverted)
+}
+
+/// [`cell_rotations_at`] into `rotations` and `strain` (resized; their storage reused:
+/// on the realtime liver at Nmax 6 fresh arrays cost their first-touch page faults, some
+/// 3 MB per step). Returns the number of inverted cells.
+pub(super) fn cell_rotations_into(body: &Body, u: &[f64], rotations: &mut Vec<[f64; 9]>, strain: &mut Vec<f64>) -> usize {
     let h = body.cell_size(body.max_level());
     let cells = body.cell_nodes();
-    let mut rotations = vec![[0.0; 9]; cells.len()];
-    let mut strain = vec![0.0; cells.len()];
-    let mut inverted = vec![false; cells.len()];
-    rotations.par_chunks_mut(ROTATION_LANES).zip(strain.par_chunks_mut(ROTATION_LANES)).zip(inverted.par_chunks_mut(ROTATION_LANES)).enumerate().with_min_len(16).for_each(|(g, ((rot, st), inv))| {
-        let (lo, m) = (g * ROTATION_LANES, rot.len());
-        let uc: [[f64; 24]; ROTATION_LANES] = std::array::from_fn(|l| cell_values(&cells[lo + l.min(m - 1)], u));
-        let frames = corotational::cell_rotations(&uc, h);
-        for l in 0..m {
-            (rot[l], st[l], inv[l]) = (frames[l].rotation, frames[l].strain, frames[l].inverted);
-        }
-    });
-    (rotations, strain, inverted.iter().filter(|&&i| i).count())
+    rotations.resize(cells.len(), [0.0; 9]);
+    strain.resize(cells.len(), 0.0);
+    rotations
+        .par_chunks_mut(ROTATION_LANES)
+        .zip(strain.par_chunks_mut(ROTATION_LANES))
+        .enumerate()
+        .with_min_len(16)
+        .map(|(g, (rot, st))| {
+            let (lo, m) = (g * ROTATION_LANES, rot.len());
+            let uc: [[f64; 24]; ROTATION_LANES] = std::array::from_fn(|l| cell_values(&cells[lo + l.min(m - 1)], u));
+            let frames = corotational::cell_rotations(&uc, h);
+            let mut inverted = 0;
+            for l in 0..m {
+                (rot[l], st[l]) = (frames[l].rotation, frames[l].strain);
+                inverted += frames[l].inverted as usize;
+            }
+            inverted
+        })
+        .sum()
 }
 
 /// `z = R̄ P(R̄ᵀ r)` with per-node rotations `R̄` (see [`TangentPreconditioner::Rotated`]).
@@ -473,8 +489,13 @@ impl Simulation {
         if self.law != Law::Corotational || self.needs_assembled_tangent() {
             return self.linearize(u);
         }
-        let (rotations, strain, inverted) = cell_rotations_at(&self.body, u);
-        let mut force = vec![0.0; u.len()];
+        // (The previous linearisation's arrays are reused: every entry is overwritten.)
+        let (mut rotations, mut strain, mut force) = match self.lin.take() {
+            Some(old) => (old.rotations, old.strain, old.force),
+            None => Default::default(),
+        };
+        let inverted = cell_rotations_into(&self.body, u, &mut rotations, &mut strain);
+        force.resize(u.len(), 0.0);
         self.matrix_free.corotational_force(&rotations, u, &mut force);
         let mut lin = Linearization { rotations, tangent: None, force, energy: f64::NAN, inverted, version: 0, matrix_tangent: false, node_rotations: Vec::new(), strain };
         if self.rotates_nodes() {
