@@ -481,19 +481,19 @@ impl CorotatedLevels {
         for (k, level) in mid.iter_mut().enumerate() {
             let l = coarsest + 1 + k;
             let lv = self.levels[l].as_ref().expect("built");
-            let n = level.a.n;
-            let inv: Vec<[f64; 9]> = if let Some(a32) = level.a32.as_mut().filter(|_| !lv.base32.is_empty()) {
+            // (The inverse diagonal in place: no fresh array per refresh.)
+            let inv = &mut level.smoother.inv_diag;
+            if let Some(a32) = level.a32.as_mut().filter(|_| !lv.base32.is_empty()) {
                 a32.vals.par_iter_mut().zip(&lv.base32).with_min_len(4096).for_each(|(d, s)| *d = *s);
                 add_rotated(lv, &rot[l], ck, &level.fixed, &mut a32.vals);
                 let vals = &a32.vals;
-                (0..n).into_par_iter().with_min_len(256).map(|i| invert3(&vals[lv.diag[i] as usize].map(|x| x as f64))).collect()
+                inv.par_iter_mut().enumerate().with_min_len(256).for_each(|(i, d)| *d = invert3(&vals[lv.diag[i] as usize].map(|x| x as f64)));
             } else {
                 level.a.vals.par_iter_mut().zip(&lv.base64).with_min_len(4096).for_each(|(d, s)| *d = *s);
                 add_rotated(lv, &rot[l], ck, &level.fixed, &mut level.a.vals);
                 let vals = &level.a.vals;
-                (0..n).into_par_iter().with_min_len(256).map(|i| invert3(&vals[lv.diag[i] as usize])).collect()
-            };
-            level.smoother.inv_diag = inv;
+                inv.par_iter_mut().enumerate().with_min_len(256).for_each(|(i, d)| *d = invert3(&vals[lv.diag[i] as usize]));
+            }
         }
         let fine = &mut fine[0];
         let fixed = &fine.fixed;
