@@ -500,7 +500,9 @@ impl CorotatedLevels {
         let lin = &self.fine_diag;
         // (One pass: each node's rotated change is computed where it is used.)
         fine.smoother.inv_diag.par_iter_mut().enumerate().with_min_len(256).for_each(|(i, inv)| {
-            let d = masked_block(fine_diag_delta(i), i, i, fixed);
+            let d = fine_diag_delta(i);
+            // (Masked only at nodes with a fixed DOF: the same bits.)
+            let d = if fixed[3 * i] || fixed[3 * i + 1] || fixed[3 * i + 2] { masked_block(d, i, i, fixed) } else { d };
             let mut b = lin[i];
             for m in 0..9 {
                 b[m] += ck * d[m];
