@@ -70,9 +70,16 @@ struct CoarseLevel {
     blocks: Vec<[u32; 64]>,
     /// Corner vertices of every cell.
     corners: Vec<[u32; 8]>,
-    /// Cells by colour (parity of the lattice coordinates): cells of one colour share no
-    /// vertex, so their blocks can be added in parallel with the bits of a serial loop.
-    colours: Vec<Vec<u32>>,
+    /// For every block of the level pattern, its contributions from the cells' rotated
+    /// upper blocks (`gather[gather_ptr[e]..gather_ptr[e + 1]]`): `(36 c + k) << 1`, plus 1
+    /// where block `k` of cell `c` enters transposed; cell by cell in the order of the
+    /// colours (parity of the lattice coordinates), in which they were once added.
+    gather_ptr: Vec<u32>,
+    gather: Vec<u32>,
+    /// The rotated upper blocks of every cell during a refresh (`36 c + k`), in the
+    /// precision of the level's values.
+    scratch32: std::sync::Mutex<Vec<[f32; 9]>>,
+    scratch64: std::sync::Mutex<Vec<[f64; 9]>>,
     /// Whether a corner of the cell has a fixed DOF (its blocks are masked).
     has_fixed: Vec<bool>,
     /// Parent cell in the next coarser level (unused on the coarsest).
@@ -254,70 +261,121 @@ fn full(upper: &[[f64; 9]; 36]) -> CellBlocks {
 }
 
 /// The precision a level's block values are kept in.
-trait BlockValue: Copy + Send + Sync {
-    /// `dst += src`, rounded to `Self`.
-    fn add_to(dst: &mut [Self; 9], src: &[f64; 9]);
+trait BlockValue: Copy + Send + Sync + std::ops::Add<Output = Self> + 'static {
+    /// `x` rounded to `Self`.
+    fn from_f64(x: f64) -> Self;
+    /// The level's scratch of rotated cell blocks in this precision.
+    fn scratch(lv: &CoarseLevel) -> &std::sync::Mutex<Vec<[Self; 9]>>;
 }
 
 impl BlockValue for f64 {
     #[inline(always)]
-    fn add_to(dst: &mut [f64; 9], src: &[f64; 9]) {
-        for m in 0..9 {
-            dst[m] += src[m];
-        }
+    fn from_f64(x: f64) -> Self {
+        x
+    }
+    fn scratch(lv: &CoarseLevel) -> &std::sync::Mutex<Vec<[f64; 9]>> {
+        &lv.scratch64
     }
 }
 
 impl BlockValue for f32 {
     #[inline(always)]
-    fn add_to(dst: &mut [f32; 9], src: &[f64; 9]) {
-        for m in 0..9 {
-            dst[m] += src[m] as f32;
-        }
+    fn from_f64(x: f64) -> Self {
+        x as f32
+    }
+    fn scratch(lv: &CoarseLevel) -> &std::sync::Mutex<Vec<[f32; 9]>> {
+        &lv.scratch32
     }
 }
 
-/// Adds `scale · Π R K Rᵀ Π` of cell `c` of `lv` into the level's block values at `dst`.
-///
-/// # Safety
-/// `dst` points at the block values of `lv`'s level pattern, and no other thread accesses
-/// the blocks of this cell's vertices' rows meanwhile.
+/// `out_k = Π scale · R K_k Rᵀ Π` for the upper blocks `k` of cell `c` of `lv`, rounded
+/// to `T` (`Π` masks the rows and columns of fixed DOFs).
 #[inline(always)]
-unsafe fn add_cell<T: BlockValue>(lv: &CoarseLevel, c: usize, r: &[f64; 9], scale: f64, fixed: &[bool], dst: *mut [T; 9]) {
-    let (blocks, corners) = (&lv.blocks[c], &lv.corners[c]);
+fn rotated_cell<T: BlockValue>(lv: &CoarseLevel, c: usize, r: &[f64; 9], scale: f64, fixed: &[bool], out: &mut [[T; 9]]) {
+    let corners = &lv.corners[c];
     let masked = lv.has_fixed[c];
     let mut rotated = [[0.0; 36]; 9];
     rotate_upper_portable(r, &lv.cells[c], scale, &mut rotated);
     for (k, &(a, b)) in UPPER.iter().enumerate() {
         let mut blk: [f64; 9] = std::array::from_fn(|q| rotated[q][k]);
-        let mut blk_t = transpose(&blk);
         if masked {
-            let (i, j) = (corners[a] as usize, corners[b] as usize);
-            blk = masked_block(blk, i, j, fixed);
-            blk_t = masked_block(blk_t, j, i, fixed);
+            // (The transposed block, masked at (b, a), is this one transposed.)
+            blk = masked_block(blk, corners[a] as usize, corners[b] as usize, fixed);
         }
-        T::add_to(&mut *dst.add(blocks[8 * a + b] as usize), &blk);
-        if a != b {
-            T::add_to(&mut *dst.add(blocks[8 * b + a] as usize), &blk_t);
-        }
+        out[k] = blk.map(T::from_f64);
     }
 }
 
-/// Adds `scale · Π R K Rᵀ Π` of every cell of `lv` into `vals` (block values in the
-/// level's pattern), colour by colour, cells of a colour in parallel.
-fn add_rotated<T: BlockValue>(lv: &CoarseLevel, rot: &[[f64; 9]], scale: f64, fixed: &[bool], vals: &mut [[T; 9]]) {
-    struct Shared<T>(*mut [T; 9]);
-    unsafe impl<T> Sync for Shared<T> {}
-    let dst = Shared(vals.as_mut_ptr());
-    let dst = &dst;
-    for colour in &lv.colours {
-        colour.par_iter().with_min_len(16).for_each(|&c| {
-            let c = c as usize;
-            // SAFETY: the blocks of a cell's corner pairs belong to its vertices' rows, and
-            // no two cells of one colour share a vertex: no other thread touches them.
-            unsafe { add_cell(lv, c, &rot[c], scale, fixed, dst.0) }
-        });
+/// `out = init + Σ_C Π scale · R_C K_C R_Cᵀ Π` over the cells of `lv` (block values in
+/// the level's pattern).
+///
+/// Two parallel passes instead of one per colour: every cell's rotated upper blocks into
+/// the level's scratch, then every block of the pattern summed from its contributions
+/// ([`CoarseLevel::gather`]) and written once. The contributions are summed in the order
+/// of the colours, each rounded to `T` first: the bits of adding the cells colour by
+/// colour into `init` (a block gets at most one contribution per colour: cells of one
+/// colour share no vertex).
+fn assemble_rotated<T: BlockValue>(lv: &CoarseLevel, rot: &[[f64; 9]], scale: f64, fixed: &[bool], init: &[[T; 9]], out: &mut [[T; 9]]) {
+    let mut scratch = T::scratch(lv).lock().unwrap_or_else(|e| e.into_inner());
+    scratch.resize(36 * lv.cells.len(), [T::from_f64(0.0); 9]);
+    scratch.par_chunks_mut(36).enumerate().with_min_len(8).for_each(|(c, blocks)| rotated_cell(lv, c, &rot[c], scale, fixed, blocks));
+    let scratch = &*scratch;
+    out.par_iter_mut().zip(init).enumerate().with_min_len(512).for_each(|(e, (o, i0))| {
+        let mut acc = *i0;
+        for &g in &lv.gather[lv.gather_ptr[e] as usize..lv.gather_ptr[e + 1] as usize] {
+            let b = &scratch[(g >> 1) as usize];
+            if g & 1 == 0 {
+                for m in 0..9 {
+                    acc[m] = acc[m] + b[m];
+                }
+            } else {
+                for p in 0..3 {
+                    for q in 0..3 {
+                        acc[3 * p + q] = acc[3 * p + q] + b[3 * q + p];
+                    }
+                }
+            }
+        }
+        *o = acc;
+    });
+}
+
+/// [`CoarseLevel::gather`] of cells with pattern blocks `blocks` taken colour by colour:
+/// `(pointers, contributions)`, `n_blocks` blocks.
+fn gather_lists(blocks: &[[u32; 64]], colours: &[Vec<u32>], n_blocks: usize) -> (Vec<u32>, Vec<u32>) {
+    let mut count = vec![0u32; n_blocks + 1];
+    for colour in colours {
+        for &c in colour {
+            for &(a, b) in &UPPER {
+                count[blocks[c as usize][8 * a + b] as usize + 1] += 1;
+                if a != b {
+                    count[blocks[c as usize][8 * b + a] as usize + 1] += 1;
+                }
+            }
+        }
     }
+    for e in 0..n_blocks {
+        count[e + 1] += count[e];
+    }
+    let ptr = count.clone();
+    let mut next = count;
+    let mut gather = vec![0u32; ptr[n_blocks] as usize];
+    for colour in colours {
+        for &c in colour {
+            for (k, &(a, b)) in UPPER.iter().enumerate() {
+                let src = (36 * c + k as u32) << 1;
+                let e = blocks[c as usize][8 * a + b] as usize;
+                gather[next[e] as usize] = src;
+                next[e] += 1;
+                if a != b {
+                    let e = blocks[c as usize][8 * b + a] as usize;
+                    gather[next[e] as usize] = src | 1;
+                    next[e] += 1;
+                }
+            }
+        }
+    }
+    (ptr, gather)
 }
 
 impl CorotatedLevels {
@@ -382,11 +440,13 @@ impl CorotatedLevels {
                 colours[((x[0] & 1) | ((x[1] & 1) << 1) | ((x[2] & 1) << 2)) as usize].push(c as u32);
             }
             let has_fixed = corners.iter().map(|c| c.iter().any(|&v| (0..3).any(|d| level.fixed[3 * v as usize + d]))).collect();
-            let mut lv = CoarseLevel { cells, blocks, corners, colours, has_fixed, parent: Vec::new(), base32: Vec::new(), base64: Vec::new(), diag: Vec::new() };
+            let (gather_ptr, gather) = gather_lists(&blocks, &colours, a.vals.len());
+            let mut lv = CoarseLevel { cells, blocks, corners, gather_ptr, gather, scratch32: Default::default(), scratch64: Default::default(), has_fixed, parent: Vec::new(), base32: Vec::new(), base64: Vec::new(), diag: Vec::new() };
             // B_l = A_l^lin − c_k Σ_C Π K_C Π, in f64, then in the level's precision.
             let mut base = a.vals.clone();
             let identity: Vec<[f64; 9]> = vec![[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]; n_cells];
-            add_rotated(&lv, &identity, -ck, &level.fixed, &mut base);
+            assemble_rotated(&lv, &identity, -ck, &level.fixed, &a.vals, &mut base);
+            lv.scratch64 = Default::default();
             lv.diag = (0..a.n).map(|i| a.block_index(i, i).expect("diagonal") as u32).collect();
             if l > mg.coarsest && level.a32.is_some() {
                 lv.base32 = base.iter().map(|b| b.map(|x| x as f32)).collect();
@@ -408,7 +468,8 @@ impl CorotatedLevels {
     /// Bytes held (condensed cells, block maps, base values, masks).
     pub fn bytes(&self) -> usize {
         let level = |lv: &CoarseLevel| {
-            lv.cells.len() * (36 * 72 + 64 * 4 + 32 + 4 + 1) + lv.base32.len() * 36 + lv.base64.len() * 72 + lv.diag.len() * 4 + lv.parent.len() * 4
+            let scratch = lv.scratch32.lock().map_or(0, |s| 36 * s.len()) + lv.scratch64.lock().map_or(0, |s| 72 * s.len());
+            lv.cells.len() * (36 * 72 + 64 * 4 + 32 + 1) + 4 * (lv.gather.len() + lv.gather_ptr.len()) + scratch + lv.base32.len() * 36 + lv.base64.len() * 72 + lv.diag.len() * 4 + lv.parent.len() * 4
         };
         self.levels.iter().flatten().map(|lv| level(lv)).sum::<usize>() + (self.fine_kids_ptr.len() + self.fine_kids.len()) * 4 + self.fine_weight.len() * 8 + self.fine_diag.len() * 72
     }
@@ -484,13 +545,11 @@ impl CorotatedLevels {
             // (The inverse diagonal in place: no fresh array per refresh.)
             let inv = &mut level.smoother.inv_diag;
             if let Some(a32) = level.a32.as_mut().filter(|_| !lv.base32.is_empty()) {
-                a32.vals.par_iter_mut().zip(&lv.base32).with_min_len(4096).for_each(|(d, s)| *d = *s);
-                add_rotated(lv, &rot[l], ck, &level.fixed, &mut a32.vals);
+                assemble_rotated(lv, &rot[l], ck, &level.fixed, &lv.base32, &mut a32.vals);
                 let vals = &a32.vals;
                 inv.par_iter_mut().enumerate().with_min_len(256).for_each(|(i, d)| *d = invert3(&vals[lv.diag[i] as usize].map(|x| x as f64)));
             } else {
-                level.a.vals.par_iter_mut().zip(&lv.base64).with_min_len(4096).for_each(|(d, s)| *d = *s);
-                add_rotated(lv, &rot[l], ck, &level.fixed, &mut level.a.vals);
+                assemble_rotated(lv, &rot[l], ck, &level.fixed, &lv.base64, &mut level.a.vals);
                 let vals = &level.a.vals;
                 inv.par_iter_mut().enumerate().with_min_len(256).for_each(|(i, d)| *d = invert3(&vals[lv.diag[i] as usize]));
             }
@@ -526,8 +585,7 @@ impl CorotatedLevels {
         scope.spawn(move |_| {
             let done = std::panic::catch_unwind(std::panic::AssertUnwindSafe(move || {
                 let a = &mut job.a;
-                a.vals.iter_mut().zip(&lv.base64).for_each(|(d, s)| *d = *s);
-                add_rotated(&lv, &rot, ck, &fixed, &mut a.vals);
+                assemble_rotated(&lv, &rot, ck, &fixed, &lv.base64, &mut a.vals);
                 let diagonal = if job.shift != 0.0 { diagonal_blocks(a) } else { Vec::new() };
                 if job.solver.refactor_values(|k| coarsest_triplet_value(a, job.shift, &diagonal, k)).is_err() {
                     (job.solver, job.shift) = coarsest_solver(a, &fixed);
@@ -576,6 +634,55 @@ mod tests {
         for m in ms {
             *m = to_rows(&polar_rotation(&nalgebra::Matrix3::from_row_slice(m)));
         }
+    }
+
+    /// The two-pass assembly gives the bits of adding the cells' rotated blocks colour by
+    /// colour (parity of the lattice coordinates) into the initial values, in f64 and in
+    /// f32, masked cells included.
+    #[test]
+    fn rotated_assembly_gives_the_bits_of_the_colour_by_colour_sum() {
+        fn check<T: BlockValue + PartialEq + std::fmt::Debug>(body: &Body, lv: &CoarseLevel, l: usize, fixed: &[bool], n_blocks: usize) {
+            let n = lv.cells.len();
+            let rot: Vec<[f64; 9]> = (0..n)
+                .map(|c| {
+                    let t = 0.1 + 0.7 * c as f64;
+                    let m = nalgebra::Matrix3::new(1.0 + t.sin(), 0.3 * t.cos(), 0.2, -0.4 * t.sin(), 1.0, 0.5 * (2.0 * t).cos(), 0.1, -0.3, 0.8 + 0.1 * t.cos());
+                    to_rows(&polar_rotation(&m))
+                })
+                .collect();
+            let init: Vec<[T; 9]> = (0..n_blocks).map(|e| std::array::from_fn(|m| T::from_f64(((e * 9 + m) as f64 * 0.37).sin()))).collect();
+            let mut got = vec![[T::from_f64(0.0); 9]; n_blocks];
+            assemble_rotated(lv, &rot, 0.7, fixed, &init, &mut got);
+            let mut colours = vec![Vec::new(); 8];
+            for (c, &k) in body.octree.levels[l].keys.iter().enumerate() {
+                let x = unpack(k);
+                colours[((x[0] & 1) | ((x[1] & 1) << 1) | ((x[2] & 1) << 2)) as usize].push(c);
+            }
+            let mut want = init.clone();
+            let mut out = [[T::from_f64(0.0); 9]; 36];
+            for &c in colours.iter().flatten() {
+                rotated_cell(lv, c, &rot[c], 0.7, fixed, &mut out);
+                for (k, &(a, b)) in UPPER.iter().enumerate() {
+                    let e = lv.blocks[c][8 * a + b] as usize;
+                    want[e] = std::array::from_fn(|m| want[e][m] + out[k][m]);
+                    if a != b {
+                        let e = lv.blocks[c][8 * b + a] as usize;
+                        want[e] = std::array::from_fn(|m| want[e][m] + out[k][3 * (m % 3) + m / 3]);
+                    }
+                }
+            }
+            assert_eq!(got, want);
+        }
+        let (body, mg, co, _, _, _) = setup(30);
+        let mut masked = 0;
+        for l in mg.coarsest..mg.ops.levels.len() - 1 {
+            let lv = co.levels[l].as_ref().expect("built");
+            let level = &mg.ops.levels[l];
+            masked += lv.has_fixed.iter().filter(|&&m| m).count();
+            check::<f64>(&body, lv, l, &level.fixed, level.a.vals.len());
+            check::<f32>(&body, lv, l, &level.fixed, level.a.vals.len());
+        }
+        assert!(masked > 0, "the test needs masked cells");
     }
 
     /// With every rotation the identity, the corotated levels are the linear Galerkin
