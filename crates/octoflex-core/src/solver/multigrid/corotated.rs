@@ -65,7 +65,12 @@ const UPPER: [(usize, usize); 36] = {
 struct CoarseLevel {
     /// Condensed unit stiffness of every cell, the blocks of [`UPPER`] component-major
     /// (see [`UpperBlocks`]).
+    /// (Each distinct one once, see [`Self::cell`]: cells under the same fill pattern, most
+    /// of a body's interior, condense to the same bits. On the realtime liver at Nmax 6
+    /// 1970 distinct matrices serve level 5's 5594 cells, so a refresh reads a third.)
     cells: Vec<UpperBlocks>,
+    /// Index in `cells` of each cell's condensed stiffness.
+    cell_matrix: Vec<u32>,
     /// Block index in the level matrix of every corner pair `8a + b`.
     blocks: Vec<[u32; 64]>,
     /// Corner vertices of every cell.
@@ -295,7 +300,7 @@ fn rotated_cell<T: BlockValue>(lv: &CoarseLevel, c: usize, r: &[f64; 9], scale: 
     let corners = &lv.corners[c];
     let masked = lv.has_fixed[c];
     let mut rotated = [[0.0; 36]; 9];
-    rotate_upper_portable(r, &lv.cells[c], scale, &mut rotated);
+    rotate_upper_portable(r, lv.cell(c), scale, &mut rotated);
     for (k, &(a, b)) in UPPER.iter().enumerate() {
         let mut blk: [f64; 9] = std::array::from_fn(|q| rotated[q][k]);
         if masked {
@@ -317,7 +322,7 @@ fn rotated_cell<T: BlockValue>(lv: &CoarseLevel, c: usize, r: &[f64; 9], scale: 
 /// colour share no vertex).
 fn assemble_rotated<T: BlockValue>(lv: &CoarseLevel, rot: &[[f64; 9]], scale: f64, fixed: &[bool], init: &[[T; 9]], out: &mut [[T; 9]], serial: bool) {
     let mut scratch = T::scratch(lv).lock().unwrap_or_else(|e| e.into_inner());
-    scratch.resize(36 * lv.cells.len(), [T::from_f64(0.0); 9]);
+    scratch.resize(36 * lv.cell_matrix.len(), [T::from_f64(0.0); 9]);
     // (`serial`: in a task beside other work, where a split-off piece could wait for a
     // thread busy elsewhere.)
     let min_len = |n: usize| if serial { usize::MAX } else { n };
@@ -381,6 +386,38 @@ fn gather_lists(blocks: &[[u32; 64]], colours: &[Vec<u32>], n_blocks: usize) -> 
     (ptr, gather)
 }
 
+impl CoarseLevel {
+    /// The condensed unit stiffness of cell `c`.
+    #[inline(always)]
+    fn cell(&self, c: usize) -> &UpperBlocks {
+        &self.cells[self.cell_matrix[c] as usize]
+    }
+}
+
+/// The distinct matrices of `cells` (equal bits), in order of first appearance, and the
+/// index of each cell's.
+fn distinct_cells(cells: Vec<UpperBlocks>) -> (Vec<UpperBlocks>, Vec<u32>) {
+    let bits = |m: &UpperBlocks| m.iter().flatten().fold(0xcbf2_9ce4_8422_2325u64, |h, x| (h ^ x.to_bits()).wrapping_mul(0x100_0000_01b3));
+    let same = |a: &UpperBlocks, b: &UpperBlocks| a.iter().flatten().zip(b.iter().flatten()).all(|(x, y)| x.to_bits() == y.to_bits());
+    let mut seen: std::collections::HashMap<u64, Vec<u32>> = std::collections::HashMap::new();
+    let mut distinct: Vec<UpperBlocks> = Vec::new();
+    let index = cells
+        .into_iter()
+        .map(|m| {
+            let candidates = seen.entry(bits(&m)).or_default();
+            match candidates.iter().find(|&&i| same(&distinct[i as usize], &m)) {
+                Some(&i) => i,
+                None => {
+                    candidates.push(distinct.len() as u32);
+                    distinct.push(m);
+                    distinct.len() as u32 - 1
+                }
+            }
+        })
+        .collect();
+    (distinct, index)
+}
+
 impl CorotatedLevels {
     /// Condensed cells of every coarse level of `mg` (built for the linear system with
     /// stiffness coefficient `ck`, its finest matrix not yet dropped). The fine cells'
@@ -413,15 +450,15 @@ impl CorotatedLevels {
             let (ptr, kids) = children(&parent, n_cells);
             let child_fixed = &mg.ops.levels[child].fixed;
             let child_corners = &hierarchy.levels[child].cell_corners;
-            let child_cells = levels[child].as_ref().map(|lv| &lv.cells);
+            let child_level = levels[child].as_ref();
             let cells: Vec<UpperBlocks> = (0..n_cells)
                 .into_par_iter()
                 .map(|cc| {
                     let mut out = [[0.0; 9]; 36];
                     for &k in &kids[ptr[cc] as usize..ptr[cc + 1] as usize] {
                         let k = k as usize;
-                        let mut kc = match child_cells {
-                            Some(cells) => full(&from_upper_blocks(&cells[k])),
+                        let mut kc = match child_level {
+                            Some(lv) => full(&from_upper_blocks(lv.cell(k))),
                             None => k1.map(|b| b.map(|x| x * cell_weight[k])),
                         };
                         mask_cell(&mut kc, &child_corners[k], child_fixed);
@@ -444,7 +481,8 @@ impl CorotatedLevels {
             }
             let has_fixed = corners.iter().map(|c| c.iter().any(|&v| (0..3).any(|d| level.fixed[3 * v as usize + d]))).collect();
             let (gather_ptr, gather) = gather_lists(&blocks, &colours, a.vals.len());
-            let mut lv = CoarseLevel { cells, blocks, corners, gather_ptr, gather, scratch32: Default::default(), scratch64: Default::default(), has_fixed, parent: Vec::new(), base32: Vec::new(), base64: Vec::new(), diag: Vec::new() };
+            let (cells, cell_matrix) = distinct_cells(cells);
+            let mut lv = CoarseLevel { cells, cell_matrix, blocks, corners, gather_ptr, gather, scratch32: Default::default(), scratch64: Default::default(), has_fixed, parent: Vec::new(), base32: Vec::new(), base64: Vec::new(), diag: Vec::new() };
             // B_l = A_l^lin − c_k Σ_C Π K_C Π, in f64, then in the level's precision.
             let mut base = a.vals.clone();
             let identity: Vec<[f64; 9]> = vec![[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]; n_cells];
@@ -472,7 +510,7 @@ impl CorotatedLevels {
     pub fn bytes(&self) -> usize {
         let level = |lv: &CoarseLevel| {
             let scratch = lv.scratch32.lock().map_or(0, |s| 36 * s.len()) + lv.scratch64.lock().map_or(0, |s| 72 * s.len());
-            lv.cells.len() * (36 * 72 + 64 * 4 + 32 + 1) + 4 * (lv.gather.len() + lv.gather_ptr.len()) + scratch + lv.base32.len() * 36 + lv.base64.len() * 72 + lv.diag.len() * 4 + lv.parent.len() * 4
+            lv.cells.len() * 36 * 72 + lv.cell_matrix.len() * (4 + 64 * 4 + 32 + 1) + 4 * (lv.gather.len() + lv.gather_ptr.len()) + scratch + lv.base32.len() * 36 + lv.base64.len() * 72 + lv.diag.len() * 4 + lv.parent.len() * 4
         };
         self.levels.iter().flatten().map(|lv| level(lv)).sum::<usize>() + (self.fine_kids_ptr.len() + self.fine_kids.len()) * 4 + self.fine_weight.len() * 8 + self.fine_diag.len() * 72
     }
@@ -508,7 +546,7 @@ impl CorotatedLevels {
         // Rotation sums, fine to coarse, each over the children in increasing order (the
         // bits do not depend on the thread count); the finest one in parallel over the
         // parents.
-        let mut sums: Vec<Vec<[f64; 9]>> = (0..nl).map(|l| if l + 1 == top { Vec::new() } else { vec![[0.0; 9]; self.levels[l].as_ref().map_or(0, |lv| lv.cells.len())] }).collect();
+        let mut sums: Vec<Vec<[f64; 9]>> = (0..nl).map(|l| if l + 1 == top { Vec::new() } else { vec![[0.0; 9]; self.levels[l].as_ref().map_or(0, |lv| lv.cell_matrix.len())] }).collect();
         sums[top - 1] = (0..self.fine_kids_ptr.len() - 1)
             .into_par_iter()
             .with_min_len(64)
@@ -639,13 +677,31 @@ mod tests {
         }
     }
 
+    /// Equal matrices (all bits, −0 apart from 0) are stored once, in order of first
+    /// appearance; each cell keeps its own.
+    #[test]
+    fn distinct_cells_keep_every_cells_bits() {
+        let m = |x: f64| -> UpperBlocks { std::array::from_fn(|q| std::array::from_fn(|k| x + (q * 36 + k) as f64)) };
+        let mut z = m(0.0);
+        z[3][7] = -0.0;
+        let mut near = m(1.0);
+        near[8][35] = f64::from_bits(near[8][35].to_bits() + 1);
+        let cells = vec![m(1.0), m(2.0), m(1.0), z, near, m(0.0), m(2.0)];
+        let (distinct, index) = distinct_cells(cells.clone());
+        assert_eq!(index, vec![0, 1, 0, 2, 3, 4, 1]);
+        assert_eq!(distinct.len(), 5);
+        for (c, &i) in cells.iter().zip(&index) {
+            assert!(c.iter().flatten().zip(distinct[i as usize].iter().flatten()).all(|(a, b)| a.to_bits() == b.to_bits()));
+        }
+    }
+
     /// The two-pass assembly gives the bits of adding the cells' rotated blocks colour by
     /// colour (parity of the lattice coordinates) into the initial values, in f64 and in
     /// f32, masked cells included.
     #[test]
     fn rotated_assembly_gives_the_bits_of_the_colour_by_colour_sum() {
         fn check<T: BlockValue + PartialEq + std::fmt::Debug>(body: &Body, lv: &CoarseLevel, l: usize, fixed: &[bool], n_blocks: usize) {
-            let n = lv.cells.len();
+            let n = lv.cell_matrix.len();
             let rot: Vec<[f64; 9]> = (0..n)
                 .map(|c| {
                     let t = 0.1 + 0.7 * c as f64;
