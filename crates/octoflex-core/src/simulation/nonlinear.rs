@@ -1485,6 +1485,44 @@ mod profile {
         println!("liver Nmax {level}, {law:?}, ms per step (fastest round of each phase): forces {:.3}, refresh {:.3}, start {:.3}, CG {:.3}, step {:.3}", best[0], best[1], best[2], best[3], best[4]);
     }
 
+    /// The phases of a step on the realtime bench's 8^3 beam (`BEAM`: its depth, 3; the
+    /// unit cube, E = 100 kPa, ν = 0.3, fixed at x = 0, gravity and 10 N at a corner),
+    /// corotational at 1 CG iteration (its 1 % setting), fastest of 20 rounds of 10 steps.
+    /// `cargo test --release -p octoflex-core --lib profile_beam_step_phases -- --ignored --nocapture`
+    #[test]
+    #[ignore]
+    fn profile_beam_step_phases() {
+        use crate::geometry::octree::{BodyParams, FillSource, RootCube};
+        let level: u32 = std::env::var("BEAM").map(|s| s.parse().unwrap()).unwrap_or(3);
+        let p = BodyParams { max_level: level, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
+        let body = Arc::new(Body::new(FillSource::Box { lo: [0.0; 3], hi: [1.0; 3] }, &p).unwrap());
+        let mut sim = Simulation::new(body, Material { young: 1e5, poisson: 0.3, density: 1000.0, rayleigh_stiffness: 0.01, rayleigh_mass: 0.1 }).unwrap();
+        let fixed = sim.nodes_in_box([-1.0; 3], [0.0, 2.0, 2.0]);
+        sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
+        sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
+        sim.add_force([1.0, 1.0, 1.0], [0.0, 0.0, -10.0]).unwrap();
+        sim.set_law(Law::Corotational);
+        sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 1, ..Default::default() }).unwrap();
+        for _ in 0..5 {
+            sim.step(0.01).unwrap();
+        }
+        let mut best = [f64::INFINITY; 5];
+        for _ in 0..20 {
+            let mut round = [0.0; 5];
+            for _ in 0..10 {
+                let info = sim.step(0.01).unwrap();
+                let p = info.phases;
+                for (r, v) in round.iter_mut().zip([p.forces, p.preconditioner_refresh, p.start, p.cg, info.wall_time]) {
+                    *r += 1e3 * v / 10.0;
+                }
+            }
+            for (b, r) in best.iter_mut().zip(round) {
+                *b = b.min(r);
+            }
+        }
+        println!("beam {level}, corotational, ms per step (fastest round of each phase): forces {:.3}, refresh {:.3}, start {:.3}, CG {:.3}, step {:.3}", best[0], best[1], best[2], best[3], best[4]);
+    }
+
     /// Time per step on the realtime liver scene of several configurations, each at a fixed
     /// CG budget (so every step does the same work), in interleaved rounds of `PER` steps:
     /// the fastest round of each is reported (other load on a shared machine only slows a

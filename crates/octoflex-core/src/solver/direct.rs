@@ -1,7 +1,8 @@
 //! Sparse direct Cholesky (faer) on the free DOFs: the reference solution.
 
 use faer::dyn_stack::{MemBuffer, MemStack};
-use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, LltRef, SymbolicCholesky};
+use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, CholeskySymbolicParams, LltRef, SymbolicCholesky};
+use faer::sparse::linalg::SupernodalThreshold;
 use faer::sparse::{Argsort, Pair, SparseColMat, SparseColMatRef, SymbolicSparseColMat};
 use faer::{Conj, Par, Side};
 use thiserror::Error;
@@ -69,9 +70,12 @@ impl DirectSolver {
         let idx: Vec<Pair<usize, usize>> = kept.iter().map(|&k| Pair::new(map[triplets[k as usize].0], map[triplets[k as usize].1])).collect();
         let nf = free.len();
         let (pattern, order) = SymbolicSparseColMat::try_new_from_indices(nf, nf, &idx).map_err(|e| DirectError::Build(format!("{e:?}")))?;
-        // (The defaults of faer's `SymbolicLlt::try_new`: AMD ordering, automatic choice of
-        // the supernodal factorisation.)
-        let symbolic = factorize_symbolic_cholesky(pattern.as_ref(), Side::Lower, Default::default(), Default::default()).map_err(|e| DirectError::Build(format!("{e:?}")))?;
+        // AMD ordering, and always the supernodal factorisation: faer's automatic choice
+        // (a flop-ratio heuristic) took the simplicial one for the free block of the 8^3
+        // beam's coarsest level (300 DOFs), 0.64 ms a refactorisation against 0.26 ms
+        // supernodal.
+        let params = CholeskySymbolicParams { supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL, ..Default::default() };
+        let symbolic = factorize_symbolic_cholesky(pattern.as_ref(), Side::Lower, Default::default(), params).map_err(|e| DirectError::Build(format!("{e:?}")))?;
         let workspace = MemBuffer::try_new(symbolic.factorize_numeric_llt_scratch::<f64>(Par::Seq, Default::default())).map_err(|e| DirectError::Build(format!("{e:?}")))?;
         let len = symbolic.len_val();
         // Each entry's source triplet, read off a matrix whose values are the triplet
@@ -124,6 +128,11 @@ impl DirectSolver {
             .map_err(|e| DirectError::NotPositiveDefinite(format!("{e:?}")))?;
         std::mem::swap(&mut self.l_values, &mut self.spare);
         Ok(())
+    }
+
+    /// Whether the factor is supernodal (always, see [`new`](Self::new)).
+    pub fn is_supernodal(&self) -> bool {
+        matches!(self.symbolic.raw(), faer::sparse::linalg::cholesky::SymbolicCholeskyRaw::Supernodal(_))
     }
 
     /// Number of free DOFs (the factor's order).

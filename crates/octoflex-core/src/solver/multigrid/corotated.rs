@@ -320,15 +320,12 @@ fn rotated_cell<T: BlockValue>(lv: &CoarseLevel, c: usize, r: &[f64; 9], scale: 
 /// of the colours, each rounded to `T` first: the bits of adding the cells colour by
 /// colour into `init` (a block gets at most one contribution per colour: cells of one
 /// colour share no vertex).
-fn assemble_rotated<T: BlockValue>(lv: &CoarseLevel, rot: &[[f64; 9]], scale: f64, fixed: &[bool], init: &[[T; 9]], out: &mut [[T; 9]], serial: bool) {
+fn assemble_rotated<T: BlockValue>(lv: &CoarseLevel, rot: &[[f64; 9]], scale: f64, fixed: &[bool], init: &[[T; 9]], out: &mut [[T; 9]]) {
     let mut scratch = T::scratch(lv).lock().unwrap_or_else(|e| e.into_inner());
     scratch.resize(36 * lv.cell_matrix.len(), [T::from_f64(0.0); 9]);
-    // (`serial`: in a task beside other work, where a split-off piece could wait for a
-    // thread busy elsewhere.)
-    let min_len = |n: usize| if serial { usize::MAX } else { n };
-    scratch.par_chunks_mut(36).enumerate().with_min_len(min_len(8)).for_each(|(c, blocks)| rotated_cell(lv, c, &rot[c], scale, fixed, blocks));
+    scratch.par_chunks_mut(36).enumerate().with_min_len(8).for_each(|(c, blocks)| rotated_cell(lv, c, &rot[c], scale, fixed, blocks));
     let scratch = &*scratch;
-    out.par_iter_mut().zip(init).enumerate().with_min_len(min_len(512)).for_each(|(e, (o, i0))| {
+    out.par_iter_mut().zip(init).enumerate().with_min_len(512).for_each(|(e, (o, i0))| {
         let mut acc = *i0;
         for &g in &lv.gather[lv.gather_ptr[e] as usize..lv.gather_ptr[e + 1] as usize] {
             let b = &scratch[(g >> 1) as usize];
@@ -486,7 +483,7 @@ impl CorotatedLevels {
             // B_l = A_l^lin − c_k Σ_C Π K_C Π, in f64, then in the level's precision.
             let mut base = a.vals.clone();
             let identity: Vec<[f64; 9]> = vec![[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]; n_cells];
-            assemble_rotated(&lv, &identity, -ck, &level.fixed, &a.vals, &mut base, false);
+            assemble_rotated(&lv, &identity, -ck, &level.fixed, &a.vals, &mut base);
             lv.scratch64 = Default::default();
             lv.diag = (0..a.n).map(|i| a.block_index(i, i).expect("diagonal") as u32).collect();
             if l > mg.coarsest && level.a32.is_some() {
@@ -586,11 +583,11 @@ impl CorotatedLevels {
             // (The inverse diagonal in place: no fresh array per refresh.)
             let inv = &mut level.smoother.inv_diag;
             if let Some(a32) = level.a32.as_mut().filter(|_| !lv.base32.is_empty()) {
-                assemble_rotated(lv, &rot[l], ck, &level.fixed, &lv.base32, &mut a32.vals, false);
+                assemble_rotated(lv, &rot[l], ck, &level.fixed, &lv.base32, &mut a32.vals);
                 let vals = &a32.vals;
                 inv.par_iter_mut().enumerate().with_min_len(256).for_each(|(i, d)| *d = invert3(&vals[lv.diag[i] as usize].map(|x| x as f64)));
             } else {
-                assemble_rotated(lv, &rot[l], ck, &level.fixed, &lv.base64, &mut level.a.vals, false);
+                assemble_rotated(lv, &rot[l], ck, &level.fixed, &lv.base64, &mut level.a.vals);
                 let vals = &level.a.vals;
                 inv.par_iter_mut().enumerate().with_min_len(256).for_each(|(i, d)| *d = invert3(&vals[lv.diag[i] as usize]));
             }
@@ -626,7 +623,7 @@ impl CorotatedLevels {
         scope.spawn(move |_| {
             let done = std::panic::catch_unwind(std::panic::AssertUnwindSafe(move || {
                 let a = &mut job.a;
-                assemble_rotated(&lv, &rot, ck, &fixed, &lv.base64, &mut a.vals, true);
+                assemble_rotated(&lv, &rot, ck, &fixed, &lv.base64, &mut a.vals);
                 let diagonal = if job.shift != 0.0 { diagonal_blocks(a) } else { Vec::new() };
                 if job.solver.refactor_values(|k| coarsest_triplet_value(a, job.shift, &diagonal, k)).is_err() {
                     (job.solver, job.shift) = coarsest_solver(a, &fixed);
@@ -711,7 +708,7 @@ mod tests {
                 .collect();
             let init: Vec<[T; 9]> = (0..n_blocks).map(|e| std::array::from_fn(|m| T::from_f64(((e * 9 + m) as f64 * 0.37).sin()))).collect();
             let mut got = vec![[T::from_f64(0.0); 9]; n_blocks];
-            assemble_rotated(lv, &rot, 0.7, fixed, &init, &mut got, false);
+            assemble_rotated(lv, &rot, 0.7, fixed, &init, &mut got);
             let mut colours = vec![Vec::new(); 8];
             for (c, &k) in body.octree.levels[l].keys.iter().enumerate() {
                 let x = unpack(k);

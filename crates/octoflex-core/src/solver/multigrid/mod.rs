@@ -683,6 +683,8 @@ mod tests {
             assert_eq!(solver.free_count(), free.len());
             assert_eq!(mg.coarse_shift, 0.0);
             assert!(solver.refactors_in_place());
+            // (faer's automatic choice would take the simplicial factor for these sizes.)
+            assert!(solver.is_supernodal());
             let b = random(level.fixed.len(), 5);
             let mut x = vec![1.0; b.len()];
             solver.solve_homogeneous(&b, &mut x);
