@@ -1452,19 +1452,10 @@ mod profile {
         });
     }
 
-    /// The phases of a step (`StepInfo::phases`) on the realtime liver scene at a fixed
-    /// budget of 2 CG iterations, fastest of 20 rounds of 10 steps each (other load on a
-    /// shared machine only slows a round down). Environment: `LIVER_LEVEL` (5), `LAW`
-    /// (`corotational`).
-    /// `cargo test --release -p octoflex-core --lib profile_step_phases -- --ignored --nocapture`
-    #[test]
-    #[ignore]
-    fn profile_step_phases() {
-        let level: u32 = std::env::var("LIVER_LEVEL").map(|s| s.parse().unwrap()).unwrap_or(5);
-        let law = Law::parse(&std::env::var("LAW").unwrap_or("corotational".into())).expect("law");
-        let Some(body) = liver_body(level) else { return };
-        let mut sim = bench_liver(body.clone(), law);
-        sim.solver.max_iterations = 2;
+    /// ms per step of each phase (forces, refresh, start, CG) and of the whole step, each
+    /// the fastest of 20 rounds of 10 steps after 5 warm-up steps (other load on a shared
+    /// machine only slows a round down).
+    fn fastest_phases(sim: &mut Simulation) -> [f64; 5] {
         for _ in 0..5 {
             sim.step(0.01).unwrap();
         }
@@ -1482,6 +1473,23 @@ mod profile {
                 *b = b.min(r);
             }
         }
+        best
+    }
+
+    /// The phases of a step (`StepInfo::phases`) on the realtime liver scene at a fixed
+    /// budget of 2 CG iterations, fastest of 20 rounds of 10 steps each (other load on a
+    /// shared machine only slows a round down). Environment: `LIVER_LEVEL` (5), `LAW`
+    /// (`corotational`).
+    /// `cargo test --release -p octoflex-core --lib profile_step_phases -- --ignored --nocapture`
+    #[test]
+    #[ignore]
+    fn profile_step_phases() {
+        let level: u32 = std::env::var("LIVER_LEVEL").map(|s| s.parse().unwrap()).unwrap_or(5);
+        let law = Law::parse(&std::env::var("LAW").unwrap_or("corotational".into())).expect("law");
+        let Some(body) = liver_body(level) else { return };
+        let mut sim = bench_liver(body.clone(), law);
+        sim.solver.max_iterations = 2;
+        let best = fastest_phases(&mut sim);
         println!("liver Nmax {level}, {law:?}, ms per step (fastest round of each phase): forces {:.3}, refresh {:.3}, start {:.3}, CG {:.3}, step {:.3}", best[0], best[1], best[2], best[3], best[4]);
     }
 
@@ -1503,23 +1511,7 @@ mod profile {
         sim.add_force([1.0, 1.0, 1.0], [0.0, 0.0, -10.0]).unwrap();
         sim.set_law(Law::Corotational);
         sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 1, ..Default::default() }).unwrap();
-        for _ in 0..5 {
-            sim.step(0.01).unwrap();
-        }
-        let mut best = [f64::INFINITY; 5];
-        for _ in 0..20 {
-            let mut round = [0.0; 5];
-            for _ in 0..10 {
-                let info = sim.step(0.01).unwrap();
-                let p = info.phases;
-                for (r, v) in round.iter_mut().zip([p.forces, p.preconditioner_refresh, p.start, p.cg, info.wall_time]) {
-                    *r += 1e3 * v / 10.0;
-                }
-            }
-            for (b, r) in best.iter_mut().zip(round) {
-                *b = b.min(r);
-            }
-        }
+        let best = fastest_phases(&mut sim);
         println!("beam {level}, corotational, ms per step (fastest round of each phase): forces {:.3}, refresh {:.3}, start {:.3}, CG {:.3}, step {:.3}", best[0], best[1], best[2], best[3], best[4]);
     }
 
