@@ -333,6 +333,7 @@ pub(super) fn evaluate_with(body: &Body, material: &Material, ops: &Operators, l
 
 /// The corotational cell rotations at `u`, their strains and the number of inverted cells:
 /// the ones of [`evaluate`] (the same bits), without the forces.
+#[cfg(test)]
 pub(super) fn cell_rotations_at(body: &Body, u: &[f64]) -> (Vec<[f64; 9]>, Vec<f64>, usize) {
     let (mut rotations, mut strain) = (Vec::new(), Vec::new());
     let inverted = cell_rotations_into(body, u, &mut rotations, &mut strain);

@@ -71,8 +71,6 @@ struct CoarseLevel {
     cells: Vec<UpperBlocks>,
     /// Index in `cells` of each cell's condensed stiffness.
     cell_matrix: Vec<u32>,
-    /// Block index in the level matrix of every corner pair `8a + b`.
-    blocks: Vec<[u32; 64]>,
     /// Corner vertices of every cell.
     corners: Vec<[u32; 8]>,
     /// For every block of the level pattern, its contributions from the cells' rotated
@@ -479,7 +477,7 @@ impl CorotatedLevels {
             let has_fixed = corners.iter().map(|c| c.iter().any(|&v| (0..3).any(|d| level.fixed[3 * v as usize + d]))).collect();
             let (gather_ptr, gather) = gather_lists(&blocks, &colours, a.vals.len());
             let (cells, cell_matrix) = distinct_cells(cells);
-            let mut lv = CoarseLevel { cells, cell_matrix, blocks, corners, gather_ptr, gather, scratch32: Default::default(), scratch64: Default::default(), has_fixed, parent: Vec::new(), base32: Vec::new(), base64: Vec::new(), diag: Vec::new() };
+            let mut lv = CoarseLevel { cells, cell_matrix, corners, gather_ptr, gather, scratch32: Default::default(), scratch64: Default::default(), has_fixed, parent: Vec::new(), base32: Vec::new(), base64: Vec::new(), diag: Vec::new() };
             // B_l = A_l^lin − c_k Σ_C Π K_C Π, in f64, then in the level's precision.
             let mut base = a.vals.clone();
             let identity: Vec<[f64; 9]> = vec![[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]; n_cells];
@@ -507,7 +505,7 @@ impl CorotatedLevels {
     pub fn bytes(&self) -> usize {
         let level = |lv: &CoarseLevel| {
             let scratch = lv.scratch32.lock().map_or(0, |s| 36 * s.len()) + lv.scratch64.lock().map_or(0, |s| 72 * s.len());
-            lv.cells.len() * 36 * 72 + lv.cell_matrix.len() * (4 + 64 * 4 + 32 + 1) + 4 * (lv.gather.len() + lv.gather_ptr.len()) + scratch + lv.base32.len() * 36 + lv.base64.len() * 72 + lv.diag.len() * 4 + lv.parent.len() * 4
+            lv.cells.len() * 36 * 72 + lv.cell_matrix.len() * (4 + 32 + 1) + 4 * (lv.gather.len() + lv.gather_ptr.len()) + scratch + lv.base32.len() * 36 + lv.base64.len() * 72 + lv.diag.len() * 4 + lv.parent.len() * 4
         };
         self.levels.iter().flatten().map(|lv| level(lv)).sum::<usize>() + (self.fine_kids_ptr.len() + self.fine_kids.len()) * 4 + self.fine_weight.len() * 8 + self.fine_diag.len() * 72
     }
@@ -697,8 +695,9 @@ mod tests {
     /// f32, masked cells included.
     #[test]
     fn rotated_assembly_gives_the_bits_of_the_colour_by_colour_sum() {
-        fn check<T: BlockValue + PartialEq + std::fmt::Debug>(body: &Body, lv: &CoarseLevel, l: usize, fixed: &[bool], n_blocks: usize) {
-            let n = lv.cell_matrix.len();
+        fn check<T: BlockValue + PartialEq + std::fmt::Debug>(body: &Body, lv: &CoarseLevel, l: usize, fixed: &[bool], a: &crate::assembly::BlockSparseMatrix) {
+            let (n, n_blocks) = (lv.cell_matrix.len(), a.vals.len());
+            let block = |c: usize, p: usize, q: usize| a.block_index(lv.corners[c][p] as usize, lv.corners[c][q] as usize).expect("cell pair in the level pattern") as usize;
             let rot: Vec<[f64; 9]> = (0..n)
                 .map(|c| {
                     let t = 0.1 + 0.7 * c as f64;
@@ -719,10 +718,10 @@ mod tests {
             for &c in colours.iter().flatten() {
                 rotated_cell(lv, c, &rot[c], 0.7, fixed, &mut out);
                 for (k, &(a, b)) in UPPER.iter().enumerate() {
-                    let e = lv.blocks[c][8 * a + b] as usize;
+                    let e = block(c, a, b);
                     want[e] = std::array::from_fn(|m| want[e][m] + out[k][m]);
                     if a != b {
-                        let e = lv.blocks[c][8 * b + a] as usize;
+                        let e = block(c, b, a);
                         want[e] = std::array::from_fn(|m| want[e][m] + out[k][3 * (m % 3) + m / 3]);
                     }
                 }
@@ -735,8 +734,8 @@ mod tests {
             let lv = co.levels[l].as_ref().expect("built");
             let level = &mg.ops.levels[l];
             masked += lv.has_fixed.iter().filter(|&&m| m).count();
-            check::<f64>(&body, lv, l, &level.fixed, level.a.vals.len());
-            check::<f32>(&body, lv, l, &level.fixed, level.a.vals.len());
+            check::<f64>(&body, lv, l, &level.fixed, &level.a);
+            check::<f32>(&body, lv, l, &level.fixed, &level.a);
         }
         assert!(masked > 0, "the test needs masked cells");
     }
