@@ -1478,9 +1478,9 @@ mod profile {
     }
 
     /// The phases of a step (`StepInfo::phases`) on the realtime liver scene at a fixed
-    /// budget of 2 CG iterations, fastest of 20 rounds of 10 steps each (other load on a
+    /// budget of CG iterations, fastest of 20 rounds of 10 steps each (other load on a
     /// shared machine only slows a round down). Environment: `LIVER_LEVEL` (5), `LAW`
-    /// (`corotational`).
+    /// (`corotational`), `ITS` (the budget, 2).
     /// `cargo test --release -p octoflex-core --lib profile_step_phases -- --ignored --nocapture`
     #[test]
     #[ignore]
@@ -1489,14 +1489,15 @@ mod profile {
         let law = Law::parse(&std::env::var("LAW").unwrap_or("corotational".into())).expect("law");
         let Some(body) = liver_body(level) else { return };
         let mut sim = bench_liver(body.clone(), law);
-        sim.solver.max_iterations = 2;
+        sim.solver.max_iterations = std::env::var("ITS").map(|s| s.parse().unwrap()).unwrap_or(2);
         let best = fastest_phases(&mut sim);
         println!("liver Nmax {level}, {law:?}, ms per step (fastest round of each phase): forces {:.3}, refresh {:.3}, start {:.3}, CG {:.3}, step {:.3}", best[0], best[1], best[2], best[3], best[4]);
     }
 
     /// The phases of a step on the realtime bench's 8^3 beam (`BEAM`: its depth, 3; the
     /// unit cube, E = 100 kPa, ν = 0.3, fixed at x = 0, gravity and 10 N at a corner),
-    /// corotational at 1 CG iteration (its 1 % setting), fastest of 20 rounds of 10 steps.
+    /// fastest of 20 rounds of 10 steps. `LAW` (`corotational`) and `ITS` (1, the
+    /// corotational law's 1 % setting).
     /// `cargo test --release -p octoflex-core --lib profile_beam_step_phases -- --ignored --nocapture`
     #[test]
     #[ignore]
@@ -1510,10 +1511,12 @@ mod profile {
         sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
         sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
         sim.add_force([1.0, 1.0, 1.0], [0.0, 0.0, -10.0]).unwrap();
-        sim.set_law(Law::Corotational);
-        sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 1, ..Default::default() }).unwrap();
+        let law = Law::parse(&std::env::var("LAW").unwrap_or("corotational".into())).expect("law");
+        sim.set_law(law);
+        let its = std::env::var("ITS").map(|s| s.parse().unwrap()).unwrap_or(1);
+        sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: its, ..Default::default() }).unwrap();
         let best = fastest_phases(&mut sim);
-        println!("beam {level}, corotational, ms per step (fastest round of each phase): forces {:.3}, refresh {:.3}, start {:.3}, CG {:.3}, step {:.3}", best[0], best[1], best[2], best[3], best[4]);
+        println!("beam {level}, {law:?} at {its} its, ms per step (fastest round of each phase): forces {:.3}, refresh {:.3}, start {:.3}, CG {:.3}, step {:.3}", best[0], best[1], best[2], best[3], best[4]);
     }
 
     /// Time per step on the realtime liver scene of several configurations, each at a fixed
