@@ -116,7 +116,7 @@ def test_readme_gives_the_two_setup_commands_first():
 
 def test_bench_realtime_small(tmp_path):
     out = run("bench", "realtime", "--levels", "3", "--beam-levels", "2", "--bases", "multigrid", "jacobi",
-              "--steps", "6", "--calibration-steps", "3", "--json", tmp_path / "r.json", "--quiet")
+              "--steps", "6", "--calibration-steps", "3", "--alternated-rounds", "3", "--json", tmp_path / "r.json", "--quiet")
     assert "steps/s at 1 %" in out
     data = json.loads((tmp_path / "r.json").read_text())
     for r in data["runs"]:
@@ -126,8 +126,16 @@ def test_bench_realtime_small(tmp_path):
         assert r["ten_iterations"]["max_iterations"] <= 10
     mg = [r for r in data["runs"] if r["basis"] == "multigrid" and r["law"] == "linear"]
     assert mg and all(r["ten_iterations"]["max_error"] < 1e-3 for r in mg)
-    # The corotational rows run next to the linear ones (issue 4's comparison).
-    assert any(r["law"] == "corotational" for r in data["runs"])
+    # The corotational rows run next to the linear ones (issue 4's comparison), and their
+    # cost ratio comes from alternated timed runs of the two settings.
+    cor = [r for r in data["runs"] if r["law"] == "corotational"]
+    assert cor
+    for r in cor:
+        alt = r["alternated"]
+        assert alt["rounds"] == 3 and len(alt["steps_per_second"]) == len(alt["linear_steps_per_second"]) == 3
+        assert alt["ratio"] == max(alt["linear_steps_per_second"]) / max(alt["steps_per_second"])
+        assert f"{alt['ratio']:.2f}x linear (fastest of 3 alternated runs each" in out
+    assert not any("alternated" in r for r in data["runs"] if r["law"] == "linear")
     # Where each step's time goes: every phase within the step's time; only the
     # corotated multigrid refreshes its levels.
     assert "Where a step's time goes" in out

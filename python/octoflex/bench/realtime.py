@@ -39,6 +39,12 @@ same (deterministic) trajectory. Steps per second = steps / (wall time of the ti
 the one-time preconditioner set-up, printed in its own column: the system matrix of a
 linear material does not change between steps, so it is built once per run).
 
+The cost of a nonlinear law per step against the linear one (issue 4's target, at most
+1.5x) comes from timed runs of the two rows' settings alternated once both rows are done
+(``--alternated-rounds``, 5 of each by default, the order flipped every round): the
+fastest of each. The rows themselves are timed minutes apart, with the calibrations in
+between, so one slow stretch of a shared machine during either moves their ratio.
+
 A second table gives the static liver solve from zero: CG iterations to 1 % and 0.1 %
 error against the direct solution, nu = 0.3 and 0.45, Nmax 4-6 (issue target: flat).
 """
@@ -197,9 +203,26 @@ def setting_name(setting) -> str:
     return f"{its} its" if tol == 0.0 else f"tol {tol:.0e}"
 
 
+def alternated_ratio(linear: tuple, other: tuple, steps: int, rounds: int) -> dict:
+    """Cost per step of `other` against `linear`, each a ``(simulation, setting)`` pair timed
+    at its 1 % setting: `rounds` timed runs of each, alternated (ABBA: the order flips every
+    round, so a slow stretch of the machine falls on both). The ratio is the fastest run of
+    one over the fastest of the other; each round's own ratio is kept too."""
+    runs: dict[int, list[float]] = {0: [], 1: []}
+    for k in range(max(1, rounds)):
+        for which in ((0, 1) if k % 2 == 0 else (1, 0)):
+            sim, setting = (linear, other)[which]
+            runs[which].append(_timed_once(sim, steps, *setting)["steps_per_second"])
+    per_round = sorted(a / b for a, b in zip(runs[0], runs[1]))
+    return {"ratio": max(runs[0]) / max(runs[1]), "median_round_ratio": float(np.median(per_round)),
+            "rounds": len(per_round), "linear_steps_per_second": runs[0], "steps_per_second": runs[1]}
+
+
 def run_case(scene: str, level: int, basis: str, make, steps: int, calibration_steps: int, law: str = "linear",
              tangent_preconditioner: str | None = None, first_coarse_cycles: int | None = None, repeats: int = 1,
-             warm_start_history: int | None = None) -> dict:
+             warm_start_history: int | None = None, keep: list | None = None) -> dict:
+    """One row of the table; `keep` receives the row's ``(simulation, setting)`` (for
+    `alternated_ratio`)."""
     sim = make(level, basis)
     ref = make(level, "multigrid")
     sim.law = law
@@ -227,6 +250,8 @@ def run_case(scene: str, level: int, basis: str, make, steps: int, calibration_s
     one = timed_run(sim, steps, *setting, repeats=repeats)
     ten = timed_run(sim, steps, 0.0, 10, repeats=repeats)
     ten_errs = step_errors(sim, steps, 0.0, 10, ref)
+    if keep is not None:
+        keep.append((sim, setting))
     body = sim.body
     return {
         "scene": scene, "level": level, "basis": basis, "law": law, "cells": int(body.cells(level).shape[0]), "dofs": sim.dofs,
@@ -270,6 +295,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no-static", action="store_true", help="skip the static iteration-count table")
     parser.add_argument("--repeats", type=int, default=3,
                         help="timed runs of each trajectory, the fastest kept (default 3; the machine's other load only slows runs down)")
+    parser.add_argument("--alternated-rounds", type=int, default=5,
+                        help="cost ratio of each nonlinear law against the linear one from this many timed runs of each, "
+                             "alternated (default 5; 0: from the rows' own fastest runs, timed minutes apart)")
     parser.add_argument("--first-coarse-cycles", type=int, nargs="+", default=None, choices=[1, 2],
                         help="multigrid: V-cycles on the first coarse level to compare (1 = V-cycle, 2 = W-cycle there; "
                              "default: the simulation's default, 2)")
@@ -309,9 +337,17 @@ def fmt_phases(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def linear_row(rows: list[dict], r: dict) -> dict | None:
+    """The linear row `r` compares with: same scene, depth, basis, cycles and history."""
+    return next((x for x in rows if x["scene"] == r["scene"] and x["level"] == r["level"] and x["basis"] == r["basis"] and x["law"] == "linear"
+                 and x.get("first_coarse_cycles") == r.get("first_coarse_cycles")
+                 and x.get("warm_start_history") == r.get("warm_start_history")), None)
+
+
 def main(args) -> int:
     quiet = getattr(args, "quiet", False)
     rows: list[dict] = []
+    kept: list[tuple] = []
     surface = liver_surface()
     jobs = []
     if surface is None:
@@ -335,7 +371,19 @@ def main(args) -> int:
                 print(f"  {scene} Nmax {level} {basis} {law} {mode or ''} {'' if c is None else f'cycles {c}'} "
                       f"{'' if h is None else f'history {h}'} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
             rows.append(run_case(scene, level, basis, make, args.steps, args.calibration_steps, law, mode, c,
-                                 getattr(args, "repeats", 1), h))
+                                 getattr(args, "repeats", 1), h, kept))
+        # The cost ratios: each nonlinear row against its linear row, timed alternately now
+        # (the rows themselves were timed minutes apart, and one slow stretch of a shared
+        # machine during either moves their ratio).
+        first = len(rows) - len(runs)
+        for i in range(first, len(rows)):
+            lin = linear_row(rows, rows[i])
+            if rows[i]["law"] != "linear" and lin is not None and getattr(args, "alternated_rounds", 0) > 0:
+                if not quiet:
+                    print(f"  {scene} Nmax {level} {rows[i]['law']} / linear, alternated runs ({time.perf_counter() - t0:.0f} s)",
+                          file=sys.stderr, flush=True)
+                rows[i]["alternated"] = alternated_ratio(kept[next(j for j, x in enumerate(rows) if x is lin)], kept[i], args.steps, args.alternated_rounds)
+        kept[first:] = [None] * (len(kept) - first)  # (the simulations are not needed any more)
     print(f"Real-time benchmark: implicit Euler, dt = {DT * 1e3:.0f} ms, {args.steps} steps per run "
           f"(fastest of {max(1, getattr(args, 'repeats', 1))} timed runs), {os.cpu_count()} CPU threads")
     print()
@@ -358,16 +406,21 @@ def main(args) -> int:
     for r in rows:
         if r["law"] == "linear":
             continue
-        lin = next((x for x in rows if x["scene"] == r["scene"] and x["level"] == r["level"] and x["basis"] == r["basis"] and x["law"] == "linear"
-                    and x.get("first_coarse_cycles") == r.get("first_coarse_cycles")
-                    and x.get("warm_start_history") == r.get("warm_start_history")), None)
+        lin = linear_row(rows, r)
         if lin:
-            ratio = lin["one_percent"]["steps_per_second"] / r["one_percent"]["steps_per_second"]
+            rows_ratio = lin["one_percent"]["steps_per_second"] / r["one_percent"]["steps_per_second"]
             cyc = "" if not r.get("first_coarse_cycles") else f", both {'W' if r['first_coarse_cycles'] == 2 else 'V'}-cycle"
             if r.get("warm_start_history") is not None:
                 cyc += f", both history {r['warm_start_history']}"
+            alt = r.get("alternated")
+            if alt:
+                ratio = alt["ratio"]
+                how = (f"fastest of {alt['rounds']} alternated runs each; median round {alt['median_round_ratio']:.2f}x, "
+                       f"the rows' own runs {rows_ratio:.2f}x")
+            else:
+                ratio, how = rows_ratio, "the rows' own fastest runs"
             print(f"target {r['law']} cost per step at 1 %, {r['scene']} Nmax {r['level']} ({r['basis']}, {r['tangent_preconditioner']}{cyc}): {ratio:.2f}x linear "
-                  f"(target <= 1.5x) -> {'met' if ratio <= 1.5 else 'NOT met'}")
+                  f"({how}) (target <= 1.5x) -> {'met' if ratio <= 1.5 else 'NOT met'}")
     print("SOFA on this kind of machine (single thread, corotational, CG capped at 25): "
           + ", ".join(f"{k}: {v} steps/s" for k, v in SOFA.items()))
     static = []
