@@ -1480,7 +1480,8 @@ mod profile {
     /// The phases of a step (`StepInfo::phases`) on the realtime liver scene at a fixed
     /// budget of CG iterations, fastest of 20 rounds of 10 steps each (other load on a
     /// shared machine only slows a round down). Environment: `LIVER_LEVEL` (5), `LAW`
-    /// (`corotational`), `ITS` (the budget, 2).
+    /// (`corotational`), `ITS` (the budget, 2), `COARSE_DOFS` (`MultigridParams::coarse_max_dofs`), `CYCLES`
+    /// (`MultigridParams::first_coarse_cycles`).
     /// `cargo test --release -p octoflex-core --lib profile_step_phases -- --ignored --nocapture`
     #[test]
     #[ignore]
@@ -1490,6 +1491,12 @@ mod profile {
         let Some(body) = liver_body(level) else { return };
         let mut sim = bench_liver(body.clone(), law);
         sim.solver.max_iterations = std::env::var("ITS").map(|s| s.parse().unwrap()).unwrap_or(2);
+        if let Ok(c) = std::env::var("COARSE_DOFS") {
+            sim.multigrid.coarse_max_dofs = c.parse().unwrap();
+        }
+        if let Ok(c) = std::env::var("CYCLES") {
+            sim.multigrid.first_coarse_cycles = c.parse().unwrap();
+        }
         let best = fastest_phases(&mut sim);
         println!("liver Nmax {level}, {law:?}, ms per step (fastest round of each phase): forces {:.3}, refresh {:.3}, start {:.3}, CG {:.3}, step {:.3}", best[0], best[1], best[2], best[3], best[4]);
     }
