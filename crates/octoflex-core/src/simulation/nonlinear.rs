@@ -1209,7 +1209,8 @@ mod profile {
     /// `BUDGETS` (comma-separated: `3` a budget of 3 CG iterations, `t0.03` a relative
     /// residual tolerance), `STEPS` (30), `PRINT=1` (every step's error and iterations),
     /// `COARSE_DOFS` (coarsest multigrid size), `SMOOTHER_DEGREE` (every level), `CYCLES`
-    /// (`MultigridParams::first_coarse_cycles`), `HISTORY` (`SolverParams::warm_start_history`),
+    /// (`MultigridParams::first_coarse_cycles`), `SMOOTHING_RANGE`, `LOCAL_STRAIN`
+/// (`MultigridParams::smoothing_range`, `local_smoothing_strain`), `HISTORY` (`SolverParams::warm_start_history`),
     /// `EXTRAPOLATE=c` (warm start `dv + c (dv − dv_prev)`: measured to help linear, not
     /// corotational). Timings here are disturbed by the reference solves between steps;
     /// `octoflex bench realtime` times clean runs.
@@ -1245,6 +1246,12 @@ mod profile {
                         }
                         if let Ok(d) = std::env::var("SMOOTHER_DEGREE") {
                             s.multigrid.smoother_degree = d.parse().unwrap();
+                        }
+                        if let Ok(d) = std::env::var("SMOOTHING_RANGE") {
+                            s.multigrid.smoothing_range = d.parse().unwrap();
+                        }
+                        if let Ok(d) = std::env::var("LOCAL_STRAIN") {
+                            s.multigrid.local_smoothing_strain = d.parse().unwrap();
                         }
                         if let Ok(c) = std::env::var("CYCLES") {
                             s.multigrid.first_coarse_cycles = c.parse().unwrap();
@@ -1481,7 +1488,8 @@ mod profile {
     /// budget of CG iterations, fastest of 20 rounds of 10 steps each (other load on a
     /// shared machine only slows a round down). Environment: `LIVER_LEVEL` (5), `LAW`
     /// (`corotational`), `ITS` (the budget, 2), `COARSE_DOFS` (`MultigridParams::coarse_max_dofs`), `CYCLES`
-    /// (`MultigridParams::first_coarse_cycles`).
+    /// (`MultigridParams::first_coarse_cycles`), `SMOOTHER_DEGREE` (`MultigridParams::smoother_degree`),
+    /// `LOCAL_STRAIN` (`MultigridParams::local_smoothing_strain`).
     /// `cargo test --release -p octoflex-core --lib profile_step_phases -- --ignored --nocapture`
     #[test]
     #[ignore]
@@ -1496,6 +1504,12 @@ mod profile {
         }
         if let Ok(c) = std::env::var("CYCLES") {
             sim.multigrid.first_coarse_cycles = c.parse().unwrap();
+        }
+        if let Ok(d) = std::env::var("SMOOTHER_DEGREE") {
+            sim.multigrid.smoother_degree = d.parse().unwrap();
+        }
+        if let Ok(d) = std::env::var("LOCAL_STRAIN") {
+            sim.multigrid.local_smoothing_strain = d.parse().unwrap();
         }
         let best = fastest_phases(&mut sim);
         println!("liver Nmax {level}, {law:?}, ms per step (fastest round of each phase): forces {:.3}, refresh {:.3}, start {:.3}, CG {:.3}, step {:.3}", best[0], best[1], best[2], best[3], best[4]);
