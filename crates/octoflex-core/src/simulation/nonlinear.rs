@@ -1194,6 +1194,29 @@ mod profile {
         sim
     }
 
+    /// The profiles' multigrid settings from the environment, where set: `COARSE_DOFS`
+    /// (`coarse_max_dofs`), `CYCLES` (`first_coarse_cycles`), `SMOOTHER_DEGREE` (every
+    /// level's `smoother_degree`), `SMOOTHING_RANGE`, `LOCAL_STRAIN`
+    /// (`local_smoothing_strain`).
+    fn multigrid_from_env(m: &mut crate::solver::multigrid::MultigridParams) {
+        let get = |k: &str| std::env::var(k).ok();
+        if let Some(v) = get("COARSE_DOFS") {
+            m.coarse_max_dofs = v.parse().unwrap();
+        }
+        if let Some(v) = get("CYCLES") {
+            m.first_coarse_cycles = v.parse().unwrap();
+        }
+        if let Some(v) = get("SMOOTHER_DEGREE") {
+            m.smoother_degree = v.parse().unwrap();
+        }
+        if let Some(v) = get("SMOOTHING_RANGE") {
+            m.smoothing_range = v.parse().unwrap();
+        }
+        if let Some(v) = get("LOCAL_STRAIN") {
+            m.local_smoothing_strain = v.parse().unwrap();
+        }
+    }
+
     fn time_ms(reps: usize, mut f: impl FnMut()) -> f64 {
         f();
         let t0 = Instant::now();
@@ -1208,9 +1231,8 @@ mod profile {
     /// Environment: `LIVER_LEVEL` (5), `MODES` (comma-separated tangent preconditioners),
     /// `BUDGETS` (comma-separated: `3` a budget of 3 CG iterations, `t0.03` a relative
     /// residual tolerance), `STEPS` (30), `PRINT=1` (every step's error and iterations),
-    /// `COARSE_DOFS` (coarsest multigrid size), `SMOOTHER_DEGREE` (every level), `CYCLES`
-    /// (`MultigridParams::first_coarse_cycles`), `SMOOTHING_RANGE`, `LOCAL_STRAIN`
-/// (`MultigridParams::smoothing_range`, `local_smoothing_strain`), `HISTORY` (`SolverParams::warm_start_history`),
+    /// the multigrid settings of `multigrid_from_env` (`COARSE_DOFS`, `SMOOTHER_DEGREE`,
+    /// `CYCLES`, `SMOOTHING_RANGE`, `LOCAL_STRAIN`), `HISTORY` (`SolverParams::warm_start_history`),
     /// `EXTRAPOLATE=c` (warm start `dv + c (dv − dv_prev)`: measured to help linear, not
     /// corotational). Timings here are disturbed by the reference solves between steps;
     /// `octoflex bench realtime` times clean runs.
@@ -1241,21 +1263,7 @@ mod profile {
                         if let Some(m) = TangentPreconditioner::parse(mode) {
                             s.set_tangent_preconditioner(m);
                         }
-                        if let Some(c) = coarse {
-                            s.multigrid.coarse_max_dofs = c;
-                        }
-                        if let Ok(d) = std::env::var("SMOOTHER_DEGREE") {
-                            s.multigrid.smoother_degree = d.parse().unwrap();
-                        }
-                        if let Ok(d) = std::env::var("SMOOTHING_RANGE") {
-                            s.multigrid.smoothing_range = d.parse().unwrap();
-                        }
-                        if let Ok(d) = std::env::var("LOCAL_STRAIN") {
-                            s.multigrid.local_smoothing_strain = d.parse().unwrap();
-                        }
-                        if let Ok(c) = std::env::var("CYCLES") {
-                            s.multigrid.first_coarse_cycles = c.parse().unwrap();
-                        }
+                        multigrid_from_env(&mut s.multigrid);
                         if let Ok(h) = std::env::var("HISTORY") {
                             s.solver.warm_start_history = h.parse().unwrap();
                         }
@@ -1487,9 +1495,8 @@ mod profile {
     /// The phases of a step (`StepInfo::phases`) on the realtime liver scene at a fixed
     /// budget of CG iterations, fastest of 20 rounds of 10 steps each (other load on a
     /// shared machine only slows a round down). Environment: `LIVER_LEVEL` (5), `LAW`
-    /// (`corotational`), `ITS` (the budget, 2), `COARSE_DOFS` (`MultigridParams::coarse_max_dofs`), `CYCLES`
-    /// (`MultigridParams::first_coarse_cycles`), `SMOOTHER_DEGREE` (`MultigridParams::smoother_degree`),
-    /// `LOCAL_STRAIN` (`MultigridParams::local_smoothing_strain`).
+    /// (`corotational`), `ITS` (the budget, 2), and the multigrid settings of
+    /// `multigrid_from_env`.
     /// `cargo test --release -p octoflex-core --lib profile_step_phases -- --ignored --nocapture`
     #[test]
     #[ignore]
@@ -1499,18 +1506,7 @@ mod profile {
         let Some(body) = liver_body(level) else { return };
         let mut sim = bench_liver(body.clone(), law);
         sim.solver.max_iterations = std::env::var("ITS").map(|s| s.parse().unwrap()).unwrap_or(2);
-        if let Ok(c) = std::env::var("COARSE_DOFS") {
-            sim.multigrid.coarse_max_dofs = c.parse().unwrap();
-        }
-        if let Ok(c) = std::env::var("CYCLES") {
-            sim.multigrid.first_coarse_cycles = c.parse().unwrap();
-        }
-        if let Ok(d) = std::env::var("SMOOTHER_DEGREE") {
-            sim.multigrid.smoother_degree = d.parse().unwrap();
-        }
-        if let Ok(d) = std::env::var("LOCAL_STRAIN") {
-            sim.multigrid.local_smoothing_strain = d.parse().unwrap();
-        }
+        multigrid_from_env(&mut sim.multigrid);
         let best = fastest_phases(&mut sim);
         println!("liver Nmax {level}, {law:?}, ms per step (fastest round of each phase): forces {:.3}, refresh {:.3}, start {:.3}, CG {:.3}, step {:.3}", best[0], best[1], best[2], best[3], best[4]);
     }
