@@ -151,11 +151,21 @@ def test_bench_realtime_compares_warm_start_histories(tmp_path):
     # The beam rows (the liver ones only where ../shared/data holds the liver).
     out = run("bench", "realtime", "--levels", "3", "--beam-levels", "2", "--bases", "multigrid", "--laws", "linear", "corotational",
               "--warm-start-history", "0", "2", "--steps", "6", "--calibration-steps", "3", "--repeats", "1", "--no-static",
+              "--alternated-rounds", "2",
               "--json", tmp_path / "r.json", "--quiet")
     assert "history 0" in out and "history 2" in out and "both history 2" in out
     data = json.loads((tmp_path / "r.json").read_text())
     assert sorted((r["law"], r["warm_start_history"]) for r in data["runs"] if r["scene"] == "beam") == [
         ("corotational", 0), ("corotational", 2), ("linear", 0), ("linear", 2)]
+    # Each law at its cheapest setting, against the linear law at its own: the settings of
+    # the fastest rows, alternated.
+    pair = next(c for c in data["cheapest_pairs"] if c["scene"] == "beam")
+    fastest = {law: max((r for r in data["runs"] if r["scene"] == "beam" and r["law"] == law), key=lambda r: r["one_percent"]["steps_per_second"])
+               for law in ("linear", "corotational")}
+    assert pair["linear"].startswith(f"history {fastest['linear']['warm_start_history']}")
+    assert pair["other"].startswith(f"history {fastest['corotational']['warm_start_history']}")
+    assert pair["alternated"]["rounds"] == 2
+    assert "each law at its cheapest setting here" in out
     assert all(r["one_percent"]["max_error"] <= 1e-2 for r in data["runs"])
 
 

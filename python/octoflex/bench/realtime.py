@@ -43,7 +43,10 @@ The cost of a nonlinear law per step against the linear one (issue 4's target, a
 1.5x) comes from timed runs of the two rows' settings alternated once both rows are done
 (``--alternated-rounds``, 5 of each by default, the order flipped every round): the
 fastest of each. The rows themselves are timed minutes apart, with the calibrations in
-between, so one slow stretch of a shared machine during either moves their ratio.
+between, so one slow stretch of a shared machine during either moves their ratio. With
+several cycle or history settings, each pair of the same setting is compared, and also
+each law at its cheapest setting (by its row's steps per second) against the linear law
+at its own.
 
 A second table gives the static liver solve from zero: CG iterations to 1 % and 0.1 %
 error against the direct solution, nu = 0.3 and 0.45, Nmax 4-6 (issue target: flat).
@@ -337,6 +340,16 @@ def fmt_phases(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def setting_label(r: dict) -> str:
+    """A row's solver setting: cycles, history and its 1 % setting."""
+    parts = []
+    if r.get("first_coarse_cycles"):
+        parts.append(f"{'W' if r['first_coarse_cycles'] == 2 else 'V'}-cycle")
+    if r.get("warm_start_history") is not None:
+        parts.append(f"history {r['warm_start_history']}")
+    return ", ".join(parts + [r["setting_1pct"]])
+
+
 def linear_row(rows: list[dict], r: dict) -> dict | None:
     """The linear row `r` compares with: same scene, depth, basis, cycles and history."""
     return next((x for x in rows if x["scene"] == r["scene"] and x["level"] == r["level"] and x["basis"] == r["basis"] and x["law"] == "linear"
@@ -348,6 +361,7 @@ def main(args) -> int:
     quiet = getattr(args, "quiet", False)
     rows: list[dict] = []
     kept: list[tuple] = []
+    cheapest_pairs: list[dict] = []
     surface = liver_surface()
     jobs = []
     if surface is None:
@@ -383,6 +397,22 @@ def main(args) -> int:
                     print(f"  {scene} Nmax {level} {rows[i]['law']} / linear, alternated runs ({time.perf_counter() - t0:.0f} s)",
                           file=sys.stderr, flush=True)
                 rows[i]["alternated"] = alternated_ratio(kept[next(j for j, x in enumerate(rows) if x is lin)], kept[i], args.steps, args.alternated_rounds)
+        # With several cycle or history settings: each law at its cheapest setting against
+        # the linear law at its own (the rows' steps per second choose them), alternated too.
+        if len(runs) > len(args.laws) and getattr(args, "alternated_rounds", 0) > 0:
+            scene_rows = [(i, r) for i, r in enumerate(rows[first:], first) if r["basis"] == args.bases[0]]
+            cheapest = {}
+            for i, r in scene_rows:
+                if r["law"] not in cheapest or r["one_percent"]["steps_per_second"] > rows[cheapest[r["law"]]]["one_percent"]["steps_per_second"]:
+                    cheapest[r["law"]] = i
+            if "linear" in cheapest:
+                lin = cheapest.pop("linear")
+                for law, i in cheapest.items():
+                    if not quiet:
+                        print(f"  {scene} Nmax {level} {law} / linear, each at its cheapest setting, alternated runs "
+                              f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
+                    cheapest_pairs.append({"scene": scene, "level": level, "law": law, "linear": setting_label(rows[lin]),
+                                           "other": setting_label(rows[i]), "alternated": alternated_ratio(kept[lin], kept[i], args.steps, args.alternated_rounds)})
         kept[first:] = [None] * (len(kept) - first)  # (the simulations are not needed any more)
     print(f"Real-time benchmark: implicit Euler, dt = {DT * 1e3:.0f} ms, {args.steps} steps per run "
           f"(fastest of {max(1, getattr(args, 'repeats', 1))} timed runs), {os.cpu_count()} CPU threads")
@@ -421,6 +451,11 @@ def main(args) -> int:
                 ratio, how = rows_ratio, "the rows' own fastest runs"
             print(f"target {r['law']} cost per step at 1 %, {r['scene']} Nmax {r['level']} ({r['basis']}, {r['tangent_preconditioner']}{cyc}): {ratio:.2f}x linear "
                   f"({how}) (target <= 1.5x) -> {'met' if ratio <= 1.5 else 'NOT met'}")
+    for c in cheapest_pairs:
+        alt = c["alternated"]
+        print(f"target {c['law']} cost per step at 1 %, {c['scene']} Nmax {c['level']}, each law at its cheapest setting here "
+              f"(linear: {c['linear']}; {c['law']}: {c['other']}): {alt['ratio']:.2f}x linear (fastest of {alt['rounds']} alternated "
+              f"runs each; median round {alt['median_round_ratio']:.2f}x) (target <= 1.5x) -> {'met' if alt['ratio'] <= 1.5 else 'NOT met'}")
     print("SOFA on this kind of machine (single thread, corotational, CG capped at 25): "
           + ", ".join(f"{k}: {v} steps/s" for k, v in SOFA.items()))
     static = []
@@ -446,6 +481,7 @@ def main(args) -> int:
                   f"max iterations to 1 % = {worst1} (<= 10), to 0.1 % = {worst01} (<= 15) -> {'met' if ok else 'NOT met'}")
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump({"dt": DT, "steps": args.steps, "threads": os.cpu_count(), "runs": rows, "static": static}, fh, indent=1)
+            json.dump({"dt": DT, "steps": args.steps, "threads": os.cpu_count(), "runs": rows, "cheapest_pairs": cheapest_pairs,
+                       "static": static}, fh, indent=1)
         print(f"\nwrote {args.json}")
     return 0
