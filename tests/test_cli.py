@@ -136,6 +136,8 @@ def test_bench_realtime_small(tmp_path):
         assert alt["ratio"] == max(alt["linear_steps_per_second"]) / max(alt["steps_per_second"])
         assert f"{alt['ratio']:.2f}x linear (fastest of 3 alternated runs each" in out
     assert not any("alternated" in r for r in data["runs"] if r["law"] == "linear")
+    # (One setting each: no comparison of cheapest settings, even with two bases.)
+    assert data["cheapest_pairs"] == [] and "cheapest setting" not in out
     # Where each step's time goes: every phase within the step's time; only the
     # corotated multigrid refreshes its levels.
     assert "Where a step's time goes" in out

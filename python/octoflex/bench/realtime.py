@@ -399,7 +399,7 @@ def main(args) -> int:
                 rows[i]["alternated"] = alternated_ratio(kept[next(j for j, x in enumerate(rows) if x is lin)], kept[i], args.steps, args.alternated_rounds)
         # With several cycle or history settings: each law at its cheapest setting against
         # the linear law at its own (the rows' steps per second choose them), alternated too.
-        if len(runs) > len(args.laws) and getattr(args, "alternated_rounds", 0) > 0:
+        if (len(cycles) > 1 or len(histories) > 1) and getattr(args, "alternated_rounds", 0) > 0:
             scene_rows = [(i, r) for i, r in enumerate(rows[first:], first) if r["basis"] == args.bases[0]]
             cheapest = {}
             for i, r in scene_rows:
