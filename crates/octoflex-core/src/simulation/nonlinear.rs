@@ -1245,14 +1245,8 @@ mod profile {
         let modes = std::env::var("MODES").unwrap_or("rotated_tangent,corotated".into());
         // "3" a budget of 3 iterations, "t0.03" a relative residual tolerance of 0.03.
         let budgets: Vec<String> = std::env::var("BUDGETS").unwrap_or("3,4".into()).split(',').map(String::from).collect();
-        let coarse: Option<usize> = std::env::var("COARSE_DOFS").ok().map(|s| s.parse().unwrap());
         let steps = std::env::var("STEPS").map(|s| s.parse().unwrap()).unwrap_or(30);
         rayon::scope(|_| {
-            let mut lin = bench_liver(body.clone(), Law::Linear);
-            if let Some(c) = coarse {
-                lin.multigrid.coarse_max_dofs = c;
-            }
-            drop(lin);
             println!("liver Nmax {level}");
             for mode in std::iter::once("linear").chain(modes.split(',')) {
                 for b in &budgets {

@@ -688,8 +688,7 @@ mod tests {
             let b = random(level.fixed.len(), 5);
             let mut x = vec![1.0; b.len()];
             solver.solve_homogeneous(&b, &mut x);
-            let dense = nalgebra::DMatrix::from_fn(level.fixed.len(), level.fixed.len(), |_, _| 0.0);
-            let mut dense = dense;
+            let mut dense = nalgebra::DMatrix::<f64>::zeros(level.fixed.len(), level.fixed.len());
             for (r, c, v) in level.a.triplets(&[(1.0, &level.a.vals)]) {
                 dense[(r, c)] += v;
             }
