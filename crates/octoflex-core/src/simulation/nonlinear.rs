@@ -1226,6 +1226,20 @@ mod profile {
         1e3 * t0.elapsed().as_secs_f64() / reps as f64
     }
 
+    /// `min_c ‖W c − x‖ / ‖x‖` over the kept solutions `W` (Euclidean least squares, 1
+    /// with none): no CG start from them, the energy-optimal one included, is closer.
+    fn best_start_error(w: &[Vec<f64>], x: &[f64]) -> f64 {
+        let xx: f64 = x.iter().map(|v| v * v).sum();
+        if w.is_empty() || xx == 0.0 {
+            return 1.0;
+        }
+        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(p, q)| p * q).sum::<f64>();
+        let g = nalgebra::DMatrix::from_fn(w.len(), w.len(), |i, j| dot(&w[i], &w[j]));
+        let r = nalgebra::DVector::from_fn(w.len(), |i, _| dot(&w[i], x));
+        let c = g.pseudo_inverse(1e-12).expect("symmetric Gram matrix") * &r;
+        (1.0 - r.dot(&c) / xx).max(0.0).sqrt()
+    }
+
     /// Step time and per-step error (against the step solved to 1e-11 from the same state)
     /// of the linear law and of tangent preconditioners on the realtime liver scene.
     /// Environment: `LIVER_LEVEL` (5), `MODES` (comma-separated tangent preconditioners),
@@ -1234,7 +1248,8 @@ mod profile {
     /// the multigrid settings of `multigrid_from_env` (`COARSE_DOFS`, `SMOOTHER_DEGREE`,
     /// `CYCLES`, `SMOOTHING_RANGE`, `LOCAL_STRAIN`), `HISTORY` (`SolverParams::warm_start_history`),
     /// `EXTRAPOLATE=c` (warm start `dv + c (dv − dv_prev)`: measured to help linear, not
-    /// corotational). Timings here are disturbed by the reference solves between steps;
+    /// corotational), `START=1` (before each step's error, `s` and the error in % of the best
+    /// start the kept solutions allow, [`best_start_error`]). Timings here are disturbed by the reference solves between steps;
     /// `octoflex bench realtime` times clean runs.
     /// `cargo test --release -p octoflex-core --lib profile_tangent_preconditioners -- --ignored --nocapture`
     #[test]
@@ -1276,6 +1291,7 @@ mod profile {
                     let mut time = 0.0;
                     let mut setup = 0.0;
                     let mut prev: Option<Vec<f64>> = None;
+                    let show_start = std::env::var("START").is_ok();
                     let extrapolate: f64 = std::env::var("EXTRAPOLATE").map(|s| s.parse().unwrap()).unwrap_or(0.0);
                     for _ in 0..steps {
                         let last = sim.last_dv.clone();
@@ -1288,6 +1304,9 @@ mod profile {
                         reference.set_state(&sim.u, &sim.v, sim.time).unwrap();
                         reference.set_warm_start(&sim.last_dv).unwrap();
                         reference.step(0.01).unwrap();
+                        if show_start {
+                            print!("s{:.1} ", 100.0 * best_start_error(sim.warm_start_history(), &reference.last_dv));
+                        }
                         let v0 = sim.v.clone();
                         let info = sim.step(0.01).unwrap();
                         time += info.wall_time;
