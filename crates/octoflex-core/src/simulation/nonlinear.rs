@@ -1248,8 +1248,10 @@ mod profile {
     /// the multigrid settings of `multigrid_from_env` (`COARSE_DOFS`, `SMOOTHER_DEGREE`,
     /// `CYCLES`, `SMOOTHING_RANGE`, `LOCAL_STRAIN`), `HISTORY` (`SolverParams::warm_start_history`),
     /// `EXTRAPOLATE=c` (warm start `dv + c (dv − dv_prev)`: measured to help linear, not
-    /// corotational), `START=1` (before each step's error, `s` and the error in % of the best
-    /// start the kept solutions allow, [`best_start_error`]). Timings here are disturbed by the reference solves between steps;
+    /// corotational), `START=1` (before each step's error: the number of cells strained by 10 % and
+    /// by 30 % or more, the mean and largest angle their rotations turned in the last step,
+    /// then `s` and the error in % of the best start the kept solutions allow,
+    /// [`best_start_error`]). Timings here are disturbed by the reference solves between steps;
     /// `octoflex bench realtime` times clean runs.
     /// `cargo test --release -p octoflex-core --lib profile_tangent_preconditioners -- --ignored --nocapture`
     #[test]
@@ -1292,6 +1294,7 @@ mod profile {
                     let mut setup = 0.0;
                     let mut prev: Option<Vec<f64>> = None;
                     let show_start = std::env::var("START").is_ok();
+                    let mut prev_rotations: Option<Vec<[f64; 9]>> = None;
                     let extrapolate: f64 = std::env::var("EXTRAPOLATE").map(|s| s.parse().unwrap()).unwrap_or(0.0);
                     for _ in 0..steps {
                         let last = sim.last_dv.clone();
@@ -1305,7 +1308,16 @@ mod profile {
                         reference.set_warm_start(&sim.last_dv).unwrap();
                         reference.step(0.01).unwrap();
                         if show_start {
-                            print!("s{:.1} ", 100.0 * best_start_error(sim.warm_start_history(), &reference.last_dv));
+                            // The cells' strains and how far their rotations turned in the last step.
+                            let (rot, strain, _) = cell_rotations_at(&body, &sim.u);
+                            let turned: Vec<f64> = match &prev_rotations {
+                                Some(p) => rot.iter().zip(p).map(|(a, b): (&[f64; 9], &[f64; 9])| (0.5 * ((0..9).map(|k| a[k] * b[k]).sum::<f64>() - 1.0)).clamp(-1.0, 1.0).acos().to_degrees()).collect(),
+                                None => vec![0.0],
+                            };
+                            let above = |t: f64| strain.iter().filter(|&&e| e >= t).count();
+                            let mean = turned.iter().sum::<f64>() / turned.len() as f64;
+                            print!("[{}|{} {:.1}° {:.1}°] s{:.1} ", above(0.1), above(0.3), mean, turned.iter().cloned().fold(0.0, f64::max), 100.0 * best_start_error(sim.warm_start_history(), &reference.last_dv));
+                            prev_rotations = Some(rot);
                         }
                         let v0 = sim.v.clone();
                         let info = sim.step(0.01).unwrap();
