@@ -1240,6 +1240,20 @@ mod profile {
         (1.0 - r.dot(&c) / xx).max(0.0).sqrt()
     }
 
+    #[test]
+    fn best_start_error_is_zero_in_the_span_one_orthogonal_to_it_and_the_sine_between() {
+        let w = vec![vec![1.0, 0.0, 0.0], vec![1.0, 1.0, 0.0]];
+        assert!(best_start_error(&w, &[3.0, -2.0, 0.0]) < 1e-12);
+        assert_eq!(best_start_error(&w, &[0.0, 0.0, 5.0]), 1.0);
+        assert_eq!(best_start_error(&[], &[1.0, 2.0, 3.0]), 1.0);
+        // One kept solution at 60° from x: the best multiple misses by sin 60°.
+        let e = best_start_error(&[vec![1.0, 0.0, 0.0]], &[0.5, 0.75_f64.sqrt(), 0.0]);
+        assert!((e - 0.75_f64.sqrt()).abs() < 1e-12, "{e}");
+        // Dependent solutions do not break the least squares.
+        let e = best_start_error(&[vec![1.0, 0.0, 0.0], vec![2.0, 0.0, 0.0]], &[1.0, 1.0, 0.0]);
+        assert!((e - 0.5_f64.sqrt()).abs() < 1e-12, "{e}");
+    }
+
     /// Step time and per-step error (against the step solved to 1e-11 from the same state)
     /// of the linear law and of tangent preconditioners on the realtime liver scene.
     /// Environment: `LIVER_LEVEL` (5), `MODES` (comma-separated tangent preconditioners),
