@@ -1229,11 +1229,11 @@ mod profile {
     /// `min_c ‖W c − x‖ / ‖x‖` over the kept solutions `W` (Euclidean least squares, 1
     /// with none): no CG start from them, the energy-optimal one included, is closer.
     fn best_start_error(w: &[Vec<f64>], x: &[f64]) -> f64 {
-        let xx: f64 = x.iter().map(|v| v * v).sum();
+        use crate::solver::vector::dot;
+        let xx = dot(x, x);
         if w.is_empty() || xx == 0.0 {
             return 1.0;
         }
-        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(p, q)| p * q).sum::<f64>();
         let g = nalgebra::DMatrix::from_fn(w.len(), w.len(), |i, j| dot(&w[i], &w[j]));
         let r = nalgebra::DVector::from_fn(w.len(), |i, _| dot(&w[i], x));
         let c = g.pseudo_inverse(1e-12).expect("symmetric Gram matrix") * &r;
