@@ -18,7 +18,9 @@ def shared_mesh(name: str) -> Path:
 
 
 def unit_beam(level: int, **kw) -> of.Simulation:
+    """The paper's cube beam with the linear law (the reference values are linear)."""
     body = of.Body.box_([0, 0, 0], [1, 1, 1], max_level=level, root=([0, 0, 0], 1.0))
+    kw.setdefault("law", "linear")
     sim = of.Simulation(body, of.Material(young=1e5, poisson=0.3, density=1000.0), **kw)
     sim.fix_box([-1, -1, -1], [0, 2, 2])
     return sim

@@ -130,7 +130,7 @@ def test_scene_errors(tmp_path):
 
 def test_scene_multigrid_keys():
     base = '[body]\nbox = { lo = [0,0,0], hi = [1,1,1] }\nmax_level = 2\n[[fixed]]\nlo = [-1,-1,-1]\nhi = [0,2,2]\n'
-    sim = scene.parse(base + '[solver]\nbasis = "multigrid"\ncoarse_max_dofs = 30\nsmoother_degree = 3\n').build()
+    sim = scene.parse(base + '[material]\nlaw = "linear"\n[solver]\nbasis = "multigrid"\ncoarse_max_dofs = 30\nsmoother_degree = 3\n').build()
     assert sim.basis == "multigrid"
     sim.gravity = [0, 0, -9.81]
     assert sim.solve_static()["iterations"] <= 10
@@ -189,7 +189,7 @@ def test_warm_start_history_setting():
     """The CG start from the last steps' velocity changes: a scene key and a property,
     validated; a tighter start means fewer iterations to the same tolerance."""
     base = ('[body]\nbox = { lo = [0,0,0], hi = [1,0.4,0.4] }\nmax_level = 4\n[[fixed]]\nlo = [-1,-1,-1]\nhi = [0.1,2,2]\n'
-            '[material]\nyoung = 1e4\npoisson = 0.4\nrayleigh_mass = 0.1\n')
+            '[material]\nlaw = "linear"\nyoung = 1e4\npoisson = 0.4\nrayleigh_mass = 0.1\n')
     iterations = {}
     for k in (0, 2):
         sim = scene.parse(base + f'[solver]\nbasis = "multigrid"\ntolerance = 1e-6\nwarm_start_history = {k}\n').build()

@@ -23,7 +23,7 @@ def test_laws_are_listed_and_selectable():
     sim.law = "neo_hookean"
     assert sim.law == "neo_hookean"
     assert sim.tangent_preconditioner == "corotated"
-    for mode in ("reuse", "rebuild", "hybrid", "lagged", "rotated", "rotated_tangent", "corotated"):
+    for mode in ("rebuild", "corotated"):
         sim.tangent_preconditioner = mode
         assert sim.tangent_preconditioner == mode
 
@@ -35,8 +35,9 @@ def test_bad_law_and_newton_settings_are_clear_errors():
     sim = of.Simulation(body, of.Material())
     with pytest.raises(of.InputError, match="unknown law"):
         sim.law = "Linear"
-    with pytest.raises(of.InputError, match="tangent_preconditioner"):
-        sim.tangent_preconditioner = "sometimes"
+    for gone in ("sometimes", "reuse", "lagged", "rotated_tangent"):
+        with pytest.raises(of.InputError, match="tangent_preconditioner.*corotated"):
+            sim.tangent_preconditioner = gone
     with pytest.raises(of.InputError, match="newton tolerance"):
         sim.set_newton(tolerance=-1.0)
 

@@ -109,7 +109,7 @@ def test_random_loads_and_constraints(mesh, slab, nloads, seed):
     v, f, A, t = mesh
     v = v @ A.T + t
     body = of.Body.from_mesh(v, f, max_level=3)
-    sim = of.Simulation(body, of.Material(young=1e4, poisson=0.3), basis="hierarchical", tolerance=1e-8, max_iterations=20000)
+    sim = of.Simulation(body, of.Material(young=1e4, poisson=0.3), basis="hierarchical", tolerance=1e-8, max_iterations=20000, law="linear")
     lo, hi = v.min(0), v.max(0)
     axis = seed % 3
     top = lo.copy() - 1

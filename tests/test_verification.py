@@ -12,7 +12,7 @@ from conftest import unit_beam
 
 def test_patch_test_linear_field_exact_and_constant_stress():
     body = of.Body.box_([0, 0, 0], [1, 1, 1], max_level=2, root=([0, 0, 0], 1.0))
-    sim = of.Simulation(body, of.Material(), basis="hierarchical", tolerance=1e-13, max_iterations=2000)
+    sim = of.Simulation(body, of.Material(), basis="hierarchical", tolerance=1e-13, max_iterations=2000, law="linear")
     G = np.array([[1e-3, 2e-4, -3e-4], [5e-4, -1e-3, 7e-4], [-2e-4, 3e-4, 8e-4]])
     c = np.array([1e-4, -2e-4, 3e-4])
     X = body.node_positions()
@@ -117,7 +117,7 @@ def test_undamped_period_matches_lowest_eigenvalue():
 def test_ten_thousand_damped_steps_stay_finite_and_lose_energy():
     body = of.Body.box_([0, 0, 0], [1, 1, 1], max_level=2, root=([0, 0, 0], 1.0))
     sim = of.Simulation(body, of.Material(rayleigh_stiffness=0.01, rayleigh_mass=0.5), basis="jacobi",
-                        tolerance=1e-8, gravity=[0, 0, -9.81])
+                        tolerance=1e-8, gravity=[0, 0, -9.81], law="linear")
     sim.fix_box([-1, -1, -1], [0, 2, 2])
     sim.add_surface_spring(int(np.argmax(body.surface_vertices.sum(1))), [1.2, 1.0, 1.3], 2e3)
     totals = []

@@ -90,11 +90,11 @@ class Simulation:
         self,
         body: Body,
         material: Material,
-        basis: str = "hierarchical",
+        basis: str = "multigrid",
         tolerance: float = 1e-8,
         max_iterations: int = 1000,
         gravity: Vec3 | None = None,
-        law: str = "linear",
+        law: str = "corotational",
     ) -> None: ...
     @property
     def body(self) -> Body: ...
@@ -102,11 +102,9 @@ class Simulation:
     law: str
     """Constitutive law: "linear", "corotational" or "neo_hookean"."""
     tangent_preconditioner: str
-    """BPX / multigrid with a nonlinear law: "corotated" (default: the linear hierarchy's
-    coarse operators re-rotated cell by cell at every step, the finest level smoothing the
-    current tangent), "rotated_tangent" (the linear hierarchy conjugated by per-node
-    rotations, its finest level smoothing the current tangent), "rotated" (the same with the linear fine level), "lagged" (rebuilt when CG slows down), "reuse"
-    (linear hierarchy), "rebuild" (every step), "hybrid"."""
+    """BPX / multigrid with a nonlinear law: "corotated" (default: the linear hierarchy
+    follows the rotations, its coarse operators re-rotated cell by cell at every step) or
+    "rebuild" (the reference: rebuilt from the assembled tangent at every linearisation)."""
     def set_newton(self, tolerance: float = 1e-6, max_iterations: int = 100, line_search: bool = True) -> None: ...
     def elastic_force(self) -> FloatArray:
         """Elastic nodal forces of the current law, (n, 3)."""

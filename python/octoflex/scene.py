@@ -16,7 +16,7 @@ Example::
     density = 1000              # kg/m^3
     rayleigh_stiffness = 0.0    # s
     rayleigh_mass = 0.0         # 1/s
-    law = "linear"              # linear | corotational | neo_hookean (large deformations)
+    law = "corotational"        # corotational (default) | linear | neo_hookean
 
     [[fixed]]                   # every node inside the closed box
     lo = [-1, -1, -1]
@@ -33,8 +33,8 @@ Example::
     stiffness = 1000            # N/m
 
     [solver]
-    basis = "hierarchical"      # nodal | jacobi | hierarchical | bpx | multigrid (fastest)
-    # tangent_preconditioner = "corotated" # bpx/multigrid, nonlinear law: corotated | rotated_tangent | rotated | lagged | reuse | rebuild | hybrid
+    basis = "multigrid"         # multigrid (default, fastest) | bpx | hierarchical | jacobi | nodal
+    # tangent_preconditioner = "corotated" # bpx/multigrid, nonlinear law: corotated | rebuild
     tolerance = 1e-8            # relative residual; 0 = always use max_iterations
     max_iterations = 1000
     smoother_degree = 2         # multigrid: Chebyshev degree of the pre/post smoother
@@ -170,12 +170,12 @@ class Scene:
         d = self.data
         body = body or self.build_body()
         material = dict(d.get("material", {}))
-        law = material.pop("law", "linear")
+        law = material.pop("law", "corotational")
         mat = Material(**material)
         solver = d.get("solver", {})
         if "adaptive" in d:
             return self._build_adaptive(body, mat)
-        sim = Simulation(body, mat, basis=solver.get("basis", "hierarchical"),
+        sim = Simulation(body, mat, basis=solver.get("basis", "multigrid"),
                          tolerance=float(solver.get("tolerance", 1e-8)),
                          max_iterations=int(solver.get("max_iterations", 1000)), law=law)
         if "tangent_preconditioner" in solver:
@@ -291,7 +291,7 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
 
     if "basis" in solver and solver["basis"] not in BASES:
         raise InputError(f"solver.basis must be one of {list(BASES)}, got {solver['basis']!r}")
-    modes = ("corotated", "rotated", "rotated_tangent", "lagged", "reuse", "rebuild", "hybrid")
+    modes = ("corotated", "rebuild")
     if "tangent_preconditioner" in solver and solver["tangent_preconditioner"] not in modes:
         raise InputError(f"solver.tangent_preconditioner must be one of {list(modes)}, got {solver['tangent_preconditioner']!r}")
     if "tolerance" in solver:
@@ -334,7 +334,7 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
             else:
                 _number(v, f"adaptive.{k}", nonneg=True)
         if d.get("material", {}).get("law", "linear") != "linear":
-            raise InputError("[adaptive] works with material.law = 'linear' only; remove [adaptive] for corotational or neo_hookean")
+            raise InputError("[adaptive] works with material.law = 'linear' only for now; set law = 'linear' or remove [adaptive]")
         if d.get("solver", {}).get("basis") not in (None, "multigrid"):
             raise InputError("[adaptive] solves with its own multigrid: drop solver.basis (or set it to 'multigrid')")
         for i, t in enumerate(d.get("fixed", [])):

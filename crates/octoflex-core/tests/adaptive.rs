@@ -6,6 +6,12 @@ use octoflex_core::adaptivity::{AdaptParams, AdaptiveSimulation, CoarseMaterial}
 use octoflex_core::*;
 use std::sync::Arc;
 
+/// The linear law: these checks are linear-elasticity oracles (the default law is corotational).
+fn linear(mut sim: Simulation) -> Simulation {
+    sim.set_law(Law::Linear);
+    sim
+}
+
 fn sphere_body(level: u32) -> Arc<Body> {
     let (v, f) = uv_sphere(0.4, 48, 24, [0.51, 0.49, 0.5]);
     let (m, r) = TriMesh::new(v, &f).unwrap();
@@ -25,7 +31,7 @@ fn max_norm(a: &[[f64; 3]]) -> f64 {
 fn uniform_leaves_reproduce_the_uniform_solver() {
     let body = sphere_body(4);
     let material = Material::default();
-    let mut uni = Simulation::new(body.clone(), material).unwrap();
+    let mut uni = linear(Simulation::new(body.clone(), material).unwrap());
     let held = uni.nodes_in_box([-1.0; 3], [1.0, 1.0, 0.3]);
     uni.fix_nodes(&held, [true; 3], [0.0; 3]).unwrap();
     uni.set_gravity([0.0, 0.0, -9.81]).unwrap();

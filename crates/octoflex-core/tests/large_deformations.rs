@@ -4,6 +4,12 @@
 use octoflex_core::*;
 use std::sync::Arc;
 
+/// The linear law: these checks are linear-elasticity oracles (the default law is corotational).
+fn linear(mut sim: Simulation) -> Simulation {
+    sim.set_law(Law::Linear);
+    sim
+}
+
 fn boxed(lo: [f64; 3], hi: [f64; 3], root: f64, level: u32) -> Arc<Body> {
     let p = BodyParams { max_level: level, root: Some(RootCube { origin: [0.0; 3], size: root }), ..Default::default() };
     Arc::new(Body::new(FillSource::Box { lo, hi }, &p).unwrap())
@@ -176,7 +182,7 @@ fn soft_cantilever_past_45_degrees_keeps_length_and_volume_with_corotational() {
     let (len, a, level) = (0.4, 0.1, 5);
     let body = boxed([0.0; 3], [len, a, a], len, level);
     let h = body.cell_size(level);
-    let mut sim = Simulation::new(body.clone(), Material { young: 1e5, poisson: 0.3, density: 1000.0, ..Default::default() }).unwrap();
+    let mut sim = linear(Simulation::new(body.clone(), Material { young: 1e5, poisson: 0.3, density: 1000.0, ..Default::default() }).unwrap());
     let fixed = sim.nodes_in_box([0.0; 3], [0.0, a, a]);
     sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
     sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 1e-8, max_iterations: 500, ..Default::default() }).unwrap();
@@ -276,7 +282,7 @@ fn every_basis_solves_the_corotational_step() {
     let body = boxed([0.0; 3], [0.4, 0.1, 0.1], 0.4, 4);
     let mut results = vec![];
     for basis in [Basis::Nodal, Basis::Jacobi, Basis::Hierarchical, Basis::Bpx, Basis::Multigrid] {
-        for mode in [TangentPreconditioner::Reuse, TangentPreconditioner::Rebuild, TangentPreconditioner::Lagged, TangentPreconditioner::Hybrid, TangentPreconditioner::Rotated, TangentPreconditioner::RotatedTangent, TangentPreconditioner::Corotated] {
+        for mode in [TangentPreconditioner::Rebuild, TangentPreconditioner::Corotated] {
             let mut sim = Simulation::new(body.clone(), Material { young: 1e5, rayleigh_mass: 1.0, ..Default::default() }).unwrap();
             let fixed = sim.nodes_in_box([0.0; 3], [0.0, 0.1, 0.1]);
             sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
@@ -331,10 +337,9 @@ fn liver_scene(body: Arc<Body>, law: Law, basis: Basis) -> Simulation {
 /// 10 000 corotational steps, each to a relative residual of 1e-3, Nmax 4 (`LIVER_10K_LEVEL`
 /// for another level). Ignored by default: it takes 4–5 minutes on 2 shared cores; run it
 /// with `cargo test --release -p octoflex-core --test large_deformations -- --ignored liver_10000`.
-/// Measured (Nmax 4, 907 cells, `rotated` preconditioner, 170 s): finite; total energy
-/// 0.5 J at rest (the spring) → 0.14 J, kinetic 1.4e-2 J peak → 8.7e-6 J; the total
-/// fluctuates by ±3 % between the 1000-step samples (4 cells inverted under the spring
-/// anchor), so only the overall decay is asserted, not monotonicity.
+/// The total energy fluctuates by a few percent between the 1000-step samples (cells
+/// inverted under the spring anchor), so only the overall decay is asserted, not
+/// monotonicity.
 #[test]
 #[ignore]
 fn liver_10000_corotational_steps_stay_finite_and_energy_decays() {
@@ -393,13 +398,8 @@ fn liver_10000_corotational_steps_stay_finite_and_energy_decays() {
 /// iterations, the default `corotated` preconditioner), for `LIVER_CI_STEPS`
 /// (default 1 000) corotational steps: every energy stays finite, the kinetic energy decays
 /// to below 5 % of its peak and damping dissipates more than half the initial energy.
-/// The full 10 000 steps (`LIVER_CI_STEPS=10000`) take about 4 minutes on the shared
-/// 2-core machine; the ignored variant above with `LIVER_10K_LEVEL=5` ran them in 268 s
-/// (37 steps/s, 5.6 CG iterations per step). Measured with `corotated`: 1000 steps in 23 s
-/// at 3.9 iterations per step (41 s at 9.8 with `rotated_tangent`); a fixed budget of 3
-/// iterations per step (`LIVER_CI_ITERATIONS=3 LIVER_CI_TOL=0`) stays finite and decays
-/// (68 steps/s, kinetic 1.1e-2 J peak -> 2.1e-5 J), where `rotated` and `rotated_tangent`
-/// diverged after 650-810 steps.
+/// The full 10 000 steps: `LIVER_CI_STEPS=10000`; a fixed budget of 3 iterations per step:
+/// `LIVER_CI_ITERATIONS=3 LIVER_CI_TOL=0`.
 #[test]
 fn liver_nmax5_real_time_steps_stay_finite_and_energy_decays() {
     let Some(body) = liver(5) else { return };
@@ -457,7 +457,7 @@ fn liver_step_timing() {
     let tol: f64 = std::env::var("LIVER_TOL").map(|s| s.parse().unwrap()).unwrap_or(1e-3);
     let Some(body) = liver(level) else { return };
     let mut base = 0.0;
-    for (law, mode) in [(Law::Linear, TangentPreconditioner::Reuse), (Law::Corotational, TangentPreconditioner::Reuse), (Law::Corotational, TangentPreconditioner::Hybrid), (Law::Corotational, TangentPreconditioner::Rebuild), (Law::Corotational, TangentPreconditioner::Lagged), (Law::Corotational, TangentPreconditioner::Rotated), (Law::Corotational, TangentPreconditioner::RotatedTangent), (Law::Corotational, TangentPreconditioner::Corotated)] {
+    for (law, mode) in [(Law::Linear, TangentPreconditioner::Corotated), (Law::Corotational, TangentPreconditioner::Rebuild), (Law::Corotational, TangentPreconditioner::Corotated)] {
         let mut sim = liver_scene(body.clone(), law, Basis::Multigrid);
         sim.set_tangent_preconditioner(mode);
         sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: tol, max_iterations: 500, ..Default::default() }).unwrap();
@@ -479,8 +479,7 @@ fn liver_step_timing() {
 
 /// `corotated` (the default tangent preconditioner) on a cantilever bent into a quarter
 /// circle (cell rotations from 0 to 90° along it): one implicit step to 1e-8 needs about
-/// the iterations of the hierarchy rebuilt from the rotated tangent, and far fewer than the
-/// linear hierarchy (`reuse`) or the node-frame conjugation (`rotated_tangent`).
+/// the iterations of the hierarchy rebuilt from the rotated tangent.
 #[test]
 fn corotated_levels_precondition_a_bent_beam_like_the_rebuilt_hierarchy() {
     let (len, a, level) = (0.4, 0.1, 5);
@@ -495,7 +494,7 @@ fn corotated_levels_precondition_a_bent_beam_like_the_rebuilt_hierarchy() {
         u[3 * i + 2] = 0.5 * a - rho + r * phi.cos() - p[2];
     }
     let mut iterations = vec![];
-    for mode in [TangentPreconditioner::Rebuild, TangentPreconditioner::Corotated, TangentPreconditioner::RotatedTangent, TangentPreconditioner::Reuse] {
+    for mode in [TangentPreconditioner::Rebuild, TangentPreconditioner::Corotated] {
         let mut sim = Simulation::new(body.clone(), Material { young: 1e5, poisson: 0.3, density: 1000.0, ..Default::default() }).unwrap();
         let fixed = sim.nodes_in_box([0.0; 3], [0.0, a, a]);
         sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
@@ -508,10 +507,9 @@ fn corotated_levels_precondition_a_bent_beam_like_the_rebuilt_hierarchy() {
         assert!(info.converged, "{mode:?}");
         iterations.push(info.iterations);
     }
-    println!("bent beam, CG iterations to 1e-8: rebuild {}, corotated {}, rotated_tangent {}, reuse {}", iterations[0], iterations[1], iterations[2], iterations[3]);
-    let (rebuild, corotated, rotated_tangent, reuse) = (iterations[0], iterations[1], iterations[2], iterations[3]);
+    println!("bent beam, CG iterations to 1e-8: rebuild {}, corotated {}", iterations[0], iterations[1]);
+    let (rebuild, corotated) = (iterations[0], iterations[1]);
     assert!(corotated <= rebuild + rebuild / 4 + 1, "corotated {corotated} vs rebuild {rebuild}");
-    assert!(corotated < rotated_tangent && 2 * corotated < reuse, "corotated {corotated}, rotated_tangent {rotated_tangent}, reuse {reuse}");
 }
 
 /// The corotated coarsest level is refactorised by a task that the first V-cycle waits

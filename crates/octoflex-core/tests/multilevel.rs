@@ -4,6 +4,12 @@
 use octoflex_core::*;
 use std::sync::Arc;
 
+/// The linear law: these checks are linear-elasticity oracles (the default law is corotational).
+fn linear(mut sim: Simulation) -> Simulation {
+    sim.set_law(Law::Linear);
+    sim
+}
+
 
 fn sphere_body(level: u32) -> Arc<Body> {
     let (v, f) = uv_sphere(0.4, 64, 32, [0.51, 0.49, 0.5]);
@@ -15,7 +21,7 @@ fn sphere_body(level: u32) -> Arc<Body> {
 /// fixed on one or two axes with non-zero prescribed values, a spring, gravity, a force.
 fn scene(level: u32, poisson: f64) -> Simulation {
     let body = sphere_body(level);
-    let mut sim = Simulation::new(body.clone(), Material { poisson, ..Default::default() }).unwrap();
+    let mut sim = linear(Simulation::new(body.clone(), Material { poisson, ..Default::default() }).unwrap());
     let bottom = sim.nodes_in_box([-1.0; 3], [1.0, 1.0, 0.25]);
     sim.fix_nodes(&bottom, [true; 3], [0.0; 3]).unwrap();
     let n = body.node_count();

@@ -3,6 +3,12 @@
 use octoflex_core::*;
 use std::sync::Arc;
 
+/// The linear law: these checks are linear-elasticity oracles (the default law is corotational).
+fn linear(mut sim: Simulation) -> Simulation {
+    sim.set_law(Law::Linear);
+    sim
+}
+
 
 fn mesh_body(level: u32) -> Body {
     let (v, f) = uv_sphere(0.4, 96, 48, [0.51, 0.49, 0.5]);
@@ -31,7 +37,7 @@ fn sphere_fill_volume_matches_mesh_volume() {
 fn algorithm1_equals_st_k_s() {
     let body = Arc::new(mesh_body(2));
     let mat = Material { young: 3.0e4, poisson: 0.35, density: 900.0, ..Default::default() };
-    let sim = Simulation::new(body.clone(), mat).unwrap();
+    let sim = linear(Simulation::new(body.clone(), mat).unwrap());
     let (kh, mh) = algorithm1::hierarchical_matrices(&body, &mat, 5000).unwrap();
     let h = &body.hierarchy;
     let nc = 3 * h.n_coefficients;
@@ -84,7 +90,7 @@ fn s_transpose_is_the_adjoint_of_s() {
 #[test]
 fn patch_test_linear_field_is_exact() {
     let body = unit_beam(2);
-    let mut sim = Simulation::new(body.clone(), Material::default()).unwrap();
+    let mut sim = linear(Simulation::new(body.clone(), Material::default()).unwrap());
     let grad = [[1e-3, 2e-4, -3e-4], [5e-4, -1e-3, 7e-4], [-2e-4, 3e-4, 8e-4]];
     let field = |p: [f64; 3]| {
         let mut u = [1e-4, -2e-4, 3e-4];
@@ -118,7 +124,7 @@ fn patch_test_linear_field_is_exact() {
 #[test]
 fn hierarchical_equals_nodal_and_direct() {
     let body = Arc::new(mesh_body(4));
-    let mut sim = Simulation::new(body.clone(), Material { poisson: 0.4, ..Default::default() }).unwrap();
+    let mut sim = linear(Simulation::new(body.clone(), Material { poisson: 0.4, ..Default::default() }).unwrap());
     let nodes = sim.nodes_in_box([-1.0; 3], [1.0, 1.0, 0.3]);
     assert!(!nodes.is_empty());
     sim.fix_nodes(&nodes, [true; 3], [0.0; 3]).unwrap();
@@ -145,7 +151,7 @@ fn hierarchical_equals_nodal_and_direct() {
 fn mass_gravity_and_reactions_balance() {
     let body = Arc::new(mesh_body(4));
     let mat = Material::default();
-    let mut sim = Simulation::new(body.clone(), mat).unwrap();
+    let mut sim = linear(Simulation::new(body.clone(), mat).unwrap());
     let m = sim.total_mass();
     assert!((m / (mat.density * body.fill_volume(4)) - 1.0).abs() < 1e-12);
     sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
@@ -168,7 +174,7 @@ fn mass_gravity_and_reactions_balance() {
 fn unit_beam_tip_matches_reference_values() {
     // DESIGN.md §9: unit cube fixed at x = 0, E = 1e5, nu = 0.3, rho = 1000, g = 9.81.
     let body = unit_beam(3);
-    let mut sim = Simulation::new(body.clone(), Material::default()).unwrap();
+    let mut sim = linear(Simulation::new(body.clone(), Material::default()).unwrap());
     let fixed = sim.nodes_in_box([-1.0; 3], [0.0, 1.0, 1.0]);
     sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
     sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
@@ -186,7 +192,7 @@ fn unit_beam_tip_matches_reference_values() {
 fn springs_pull_toward_target_and_dynamics_stay_finite() {
     let body = unit_beam(2);
     let mat = Material { rayleigh_stiffness: 0.01, rayleigh_mass: 1.0, ..Default::default() };
-    let mut sim = Simulation::new(body.clone(), mat).unwrap();
+    let mut sim = linear(Simulation::new(body.clone(), mat).unwrap());
     let fixed = sim.nodes_in_box([-1.0; 3], [0.0, 1.0, 1.0]);
     sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
     let id = sim.add_spring([1.0, 0.5, 0.5], [1.0, 0.5, 0.8], 1e4).unwrap();

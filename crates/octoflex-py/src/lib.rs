@@ -365,7 +365,7 @@ fn static_dict<'py>(py: Python<'py>, info: &core::StaticInfo) -> PyResult<Bound<
 #[pymethods]
 impl Simulation {
     #[new]
-    #[pyo3(signature = (body, material, basis="hierarchical", tolerance=1e-8, max_iterations=1000, gravity=None, law="linear"))]
+    #[pyo3(signature = (body, material, basis="multigrid", tolerance=1e-8, max_iterations=1000, gravity=None, law="corotational"))]
     #[allow(clippy::too_many_arguments)]
     fn new(py: Python<'_>, body: &Body, material: &Material, basis: &str, tolerance: f64, max_iterations: usize, gravity: Option<Vec<f64>>, law: &str) -> PyResult<Self> {
         let b = body.inner.clone();
@@ -429,13 +429,9 @@ impl Simulation {
     }
 
     /// How BPX / multigrid follow a nonlinear law's tangent: "corotated" (default: the
-    /// linear hierarchy's coarse operators re-rotated cell by cell at every step, the finest
-    /// level smoothing the current tangent), "rotated_tangent" (the linear hierarchy
-    /// conjugated by per-node rotations, its finest level smoothing the current tangent),
-    /// "rotated" (the same with the linear fine level), "lagged" (rebuilt from the
-    /// tangent when CG needs twice the iterations of the last rebuild), "reuse"
-    /// (the linear hierarchy), "rebuild" (every linearisation), "hybrid" (linear hierarchy,
-    /// current fine operator).
+    /// linear hierarchy follows the rotations, its coarse operators re-rotated cell by cell
+    /// at every step) or "rebuild" (the reference: rebuilt from the assembled tangent at
+    /// every linearisation).
     #[getter]
     fn tangent_preconditioner(&self) -> &'static str {
         self.inner.tangent_preconditioner().name()

@@ -52,7 +52,7 @@ def liver_scene(surface, level: int):
 
 def liver_row(surface, level: int, steps: int, tolerance: float, quiet: bool) -> dict:
     body, mat, box, point, target = liver_scene(surface, level)
-    uni = of.Simulation(body, mat, basis="multigrid")
+    uni = of.Simulation(body, mat, basis="multigrid", law="linear")
     uni.fix_box(*box)
     uni.add_spring(point, target, 20.0)
     uni.tolerance = tolerance

@@ -61,7 +61,7 @@ def main(args) -> int:
         r["name"] = name
         # The multilevel preconditioners' data (built for a static solve fixed on x = min).
         for basis in ("multigrid", "bpx"):
-            sim = of.Simulation(body, material, basis=basis, tolerance=0.0, max_iterations=1)
+            sim = of.Simulation(body, material, basis=basis, tolerance=0.0, max_iterations=1, law="linear")
             pos = body.node_positions()
             lo, hi = pos.min(0), pos.max(0)
             sim.fix_box(lo - 1.0, [lo[0] + 0.1 * (hi[0] - lo[0]), 1e9, 1e9])

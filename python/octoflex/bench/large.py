@@ -11,9 +11,8 @@ Liver (the shared ``liver-smooth.obj``, centimetres scaled to metres): the 15 % 
 length at the low-x end fixed, gravity, a 200 N/m spring pulling the high-x tip 5 cm up
 and out; E = 3e4 Pa, nu = 0.45, rho = 1070, Rayleigh 0.01 s / 1 /s, dt = 10 ms. Both laws
 solve every step to the same relative CG residual (equal accuracy), multigrid basis; for
-corotational both ways of following the changing tangent are timed ("reuse" the linear
-hierarchy, "rebuild" it from the rotated tangent every step, "lagged" rebuild it only when
-CG needs more than twice the iterations of the first step after the last rebuild).
+corotational both ways of following the changing tangent are timed ("corotated", the
+default, and "rebuild", the hierarchy rebuilt from the rotated tangent every step).
 """
 
 from __future__ import annotations
@@ -140,7 +139,7 @@ def cantilever(plot: str | None, quiet: bool) -> dict:
 # ---------------------------------------------------------------- liver
 
 
-def liver_simulation(body: of.Body, law: str, tolerance: float, mode: str = "reuse") -> of.Simulation:
+def liver_simulation(body: of.Body, law: str, tolerance: float, mode: str = "corotated") -> of.Simulation:
     mat = of.Material(young=3e4, poisson=0.45, density=1070.0, rayleigh_stiffness=0.01, rayleigh_mass=1.0)
     sim = of.Simulation(body, mat, basis="multigrid", tolerance=tolerance, max_iterations=500, law=law)
     sim.tangent_preconditioner = mode
@@ -165,7 +164,7 @@ def liver(levels, steps: int, tolerance: float, path: str, quiet: bool) -> list[
     for level in levels:
         body = of.Body.from_mesh(verts, tris, max_level=level)
         base = None
-        for law, mode in (("linear", "reuse"), ("corotational", "reuse"), ("corotational", "rebuild"), ("corotational", "lagged"), ("corotational", "rotated")):
+        for law, mode in (("linear", "corotated"), ("corotational", "corotated"), ("corotational", "rebuild")):
             sim = liver_simulation(body, law, tolerance, mode)
             sim.step(0.01)  # warm-up (builds the preconditioner)
             its, setup = [], 0.0

@@ -41,7 +41,7 @@ def loaded_simulation(vertices: np.ndarray, triangles: np.ndarray, level: int, y
     (E = 200 kPa: the liver's tip sags by about 8 mm, 12 % of its length)."""
     body = of.Body.from_mesh(vertices, triangles, max_level=level)
     sim = of.Simulation(body, of.Material(young=young, poisson=0.45, density=1000.0), basis="multigrid", tolerance=1e-8,
-                        gravity=[0.0, 0.0, -9.81])
+                        gravity=[0.0, 0.0, -9.81], law="linear")
     lo, hi = vertices.min(0), vertices.max(0)
     sim.fix_box(lo - 1.0, [lo[0] + 0.15 * (hi[0] - lo[0]), hi[1] + 1.0, hi[2] + 1.0])
     sim.add_surface_force(int(np.argmax(vertices[:, 0])), [0.0, 0.0, -0.5])

@@ -64,7 +64,7 @@ def first_below(values, threshold):
 
 def beam_simulation(level: int, load: str, basis: str) -> of.Simulation:
     body = of.Body.box_([0, 0, 0], [1, 1, 1], max_level=level, root=([0, 0, 0], 1.0))
-    sim = of.Simulation(body, of.Material(young=1e5, poisson=0.3, density=1000.0), basis=basis)
+    sim = of.Simulation(body, of.Material(young=1e5, poisson=0.3, density=1000.0), basis=basis, law="linear")
     if basis == "multigrid":
         # A coarsest level of at most 30 DOFs (level 1): the iteration counts then show the
         # V-cycle itself, not a direct solve of a fine level small enough to factorize.

@@ -101,7 +101,7 @@ def octoflex_sim(Lx: int, n: int, nu: float, basis: str):
     if 2**L != Lx * n:
         raise ValueError(f"n * Lx = {n * Lx} must be a power of two")
     body = of.Body.box_([0, 0, 0], [Lx, 1, 1], max_level=L, root=([0, 0, 0], float(Lx)))
-    sim = of.Simulation(body, of.Material(young=E, poisson=nu, density=RHO), basis=basis)
+    sim = of.Simulation(body, of.Material(young=E, poisson=nu, density=RHO), basis=basis, law="linear")
     fixed = sim.fix_box([-1, -1, -1], [0, 2, 2])
     if fixed != (n + 1) ** 2:
         raise RuntimeError(f"fix_box fixed {fixed} nodes, expected {(n + 1) ** 2}")

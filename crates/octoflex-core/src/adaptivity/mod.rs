@@ -5,7 +5,7 @@
 //! leaves   (the mechanical leaves: one octree cell per region, any level ≥ min_level)
 //!   -> coarse_material (each leaf's K, M and gravity: fill ratio or condensation)
 //!   -> mesh      (leaf corners, hanging nodes tied to coarser neighbours, free DOFs, assembly)
-//!   -> multigrid (V-cycle over successively clamped leaf sets, Galerkin coarse operators)
+//!   -> multigrid (the level spaces of successively clamped leaf sets, for the V-cycle)
 //!   -> criterion (strain and strain-rate indicator, refine / merge with hysteresis)
 //!   -> simulation(implicit Euler and static solves on the adaptive set, state transfer)
 //! ```
@@ -28,5 +28,5 @@ pub use coarse_material::{condensed_cell, CoarseMaterial, LeafMatrices};
 pub use criterion::{leaf_indicators, AdaptParams};
 pub use leaves::{Leaf, LeafSet};
 pub use mesh::AdaptiveMesh;
-pub use multigrid::AdaptiveMultigrid;
+pub use multigrid::AdaptiveLevels;
 pub use simulation::{AdaptInfo, AdaptiveError, AdaptiveSimulation, AdaptiveStepInfo, ForcedLevel};

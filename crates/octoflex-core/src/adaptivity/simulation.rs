@@ -5,7 +5,7 @@ use super::coarse_material::{leaf_matrices, CondensationCache, LeafMatrices};
 use super::criterion::{leaf_indicators, AdaptParams};
 use super::leaves::{active_children, parent_key, Leaf, LeafSet};
 use super::mesh::{AdaptiveMesh, Expansion};
-use super::multigrid::AdaptiveMultigrid;
+use super::multigrid::AdaptiveLevels;
 use crate::assembly::BlockSparseMatrix;
 use crate::fem::hex8::ReferenceElement;
 use crate::fem::{Material, MaterialError};
@@ -13,7 +13,7 @@ use crate::geometry::embedding::embed_point;
 use crate::geometry::lattice::{corner_offset, unpack};
 use crate::geometry::octree::Body;
 use crate::solver::cg::{pcg, CgParams};
-use crate::solver::multigrid::MultigridParams;
+use crate::solver::multigrid::{LevelOperators, Multigrid, MultigridParams};
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
 use std::time::Instant;
@@ -99,7 +99,8 @@ struct AdaptiveSpring {
 struct System {
     dt: f64,
     a: BlockSparseMatrix,
-    mg: AdaptiveMultigrid,
+    levels: AdaptiveLevels,
+    mg: Multigrid,
 }
 
 /// A body simulated on adaptive mechanical leaves.
@@ -587,14 +588,15 @@ impl AdaptiveSimulation {
         meshes.push(&self.mesh);
         let mut tt = Instant::now();
         trace("coarse meshes", &mut tt);
-        let mg = AdaptiveMultigrid::new(&meshes, a.clone(), &self.fixed, &self.multigrid);
+        let levels = AdaptiveLevels::new(&meshes);
+        let mg = Multigrid::new(LevelOperators::new(&levels, a.clone(), &self.fixed, &self.multigrid), self.multigrid);
         trace("multigrid", &mut tt);
-        self.system = Some(System { dt: key, a, mg });
+        self.system = Some(System { dt: key, a, levels, mg });
     }
 
     /// Multigrid DOFs per level, coarse first (after a solve).
     pub fn multigrid_levels(&self) -> Vec<usize> {
-        self.system.as_ref().map(|s| s.mg.level_dofs()).unwrap_or_default()
+        self.system.as_ref().map(|s| s.mg.operators().levels.iter().map(|l| 3 * l.a.n).collect()).unwrap_or_default()
     }
 
     fn solve(&mut self, key: f64, cm: f64, ck: f64, cs: f64, b: &[f64], x: &mut [f64]) -> crate::solver::cg::CgInfo {
@@ -602,7 +604,7 @@ impl AdaptiveSimulation {
         let sys = self.system.as_mut().expect("built");
         let a = &sys.a;
         let mut apply = |p: &[f64], q: &mut [f64]| a.apply(p, q);
-        pcg(&mut apply, &mut sys.mg, b, x, &self.fixed, &self.cg, None)
+        pcg(&mut apply, &mut sys.mg.with(&sys.levels), b, x, &self.fixed, &self.cg, None)
     }
 
     // ---------------------------------------------------------------- solves
@@ -701,7 +703,8 @@ impl AdaptiveSimulation {
         use crate::solver::cg::Preconditioner;
         self.build_system(-1.0, 0.0, 1.0, 1.0);
         let mut z = vec![0.0; r.len()];
-        self.system.as_mut().expect("built").mg.apply(r, &mut z);
+        let sys = self.system.as_mut().expect("built");
+        sys.mg.with(&sys.levels).apply(r, &mut z);
         z
     }
 

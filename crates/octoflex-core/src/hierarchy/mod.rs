@@ -14,6 +14,9 @@
 //! new vertices.
 
 pub mod algorithm1;
+mod levels;
+
+pub use levels::{Levels, Prolongation};
 
 use crate::geometry::lattice::{corner_offset, pack, unpack, vertex_level};
 use crate::geometry::octree::Octree;

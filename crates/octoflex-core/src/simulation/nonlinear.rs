@@ -24,11 +24,10 @@
 //!   quadratically near the solution).
 //!
 //! Multilevel preconditioners with a tangent that changes every linearisation
-//! ([`TangentPreconditioner`]): `Rebuild` assembles `K_T` and rebuilds the Galerkin
-//! hierarchy from it each time; `Reuse` keeps the hierarchy of the *linear* system (built
-//! once, keyed as for the linear law) as a fixed SPD preconditioner of the CG on the
-//! current tangent — the rotated operator has the spectrum of the unrotated one cell by
-//! cell, so the preconditioner stays effective for moderate rotations.
+//! ([`TangentPreconditioner`]): the default `Corotated` keeps the hierarchy of the *linear*
+//! system (built once, keyed as for the linear law) and follows the rotations (corotated
+//! coarse operators, or a conjugation by per-node rotations); `Rebuild` assembles `K_T`
+//! and rebuilds the Galerkin hierarchy from it each time.
 
 use super::*;
 use crate::assembly::scatter as scatter_element;
@@ -43,77 +42,52 @@ use std::borrow::Cow;
 /// linearisation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum TangentPreconditioner {
-    /// Rebuild the hierarchy from the assembled current tangent at every linearisation.
-    Rebuild,
-    /// Keep the hierarchy of the linear (unrotated) system as the preconditioner.
-    Reuse,
-    /// Multigrid: the linear hierarchy for the coarse levels and its smoother, but the
-    /// fine level of the V-cycle applies the current tangent (matrix-free, rotated).
-    Hybrid,
-    /// Rebuild from the current tangent only when a step's CG needs more than twice the
-    /// iterations (+2) of the first step after the last rebuild; in between the (slightly
-    /// old) hierarchy preconditions the current, matrix-free tangent.
-    Lagged,
-    /// The linear hierarchy conjugated by per-node rotations `R̄` (the polar factor of the
-    /// sum of the adjacent cells' rotations; identity on nodes with a fixed axis):
-    /// `z = R̄ P_lin(R̄ᵀ r)`. Where a region has rotated rigidly by `Q`, its tangent is
-    /// `Q K Qᵀ` and `Q P_lin Qᵀ` preconditions it as well as `P_lin` does `K`. Symmetric
-    /// positive definite (an orthogonal congruence of `P_lin`), no rebuild, two 3×3
-    /// products per node per application.
-    Rotated,
-    /// `Rotated`, but the finest level of the V-cycle (its smoother and residual) applies
-    /// the current tangent seen in the node frames, `R̄ᵀ K_T R̄` (matrix-free, rotated),
-    /// instead of the linear `K`: `z = R̄ V(R̄ᵀ K_T R̄; R̄ᵀ r)`. The smoother then removes
-    /// the local mismatch between each cell's rotation and its nodes' (strongly bent or
-    /// nearly inverted cells), the coarse levels stay those of the linear hierarchy.
-    /// Symmetric as long as the linear smoothing interval covers the rotated operator.
-    /// Fewer CG iterations than `Rotated` where rotations vary from cell to cell, at the
-    /// cost of the rotated kernel in the smoother. Multigrid only (BPX: as `Rotated`).
-    RotatedTangent,
-    /// Multigrid, corotational law: the linear hierarchy's coarse operators re-rotated at
-    /// every linearisation, cell by cell (`A_l = B_l + c_k Σ_C R_C K_C R_Cᵀ`, `K_C` the
-    /// condensed linear stiffness of coarse cell `C`, `R_C` the polar factor of the
-    /// fill-weighted sum of the fine rotations under it; see
-    /// [`crate::solver::multigrid::CorotatedLevels`]), the finest level smoothing the
-    /// current tangent with its rotated block diagonal, plus one local smoothing step on the
-    /// nodes of cells strained beyond [`MultigridParams::local_smoothing_strain`] (strongly
-    /// strained cells near a load rotate unlike their neighbours, which only the fine
-    /// smoother sees; with an infinite threshold, one Chebyshev degree more on the whole
-    /// finest level instead, `smoother_degree + 1`). The first coarse
-    /// level's correction is two V-cycles by default (`MultigridParams::first_coarse_cycles`).
-    /// The coarse space stays
-    /// the trilinear one (it holds the translations exactly), only its operators follow the
-    /// rotations: the rebuilt Galerkin hierarchy's iterations at a fraction of its cost,
-    /// and no state beyond the current rotations (a restored run continues bit for bit).
-    /// BPX: as `Rotated`; other laws: as `Hybrid`.
+    /// The default: the preconditioner follows the rotations without a rebuild.
+    ///
+    /// * Multigrid, corotational law, time steps: the linear hierarchy's coarse operators
+    ///   re-rotated at every linearisation, cell by cell (`A_l = B_l + c_k Σ_C R_C K_C R_Cᵀ`,
+    ///   `K_C` the condensed linear stiffness of coarse cell `C`, `R_C` the polar factor of
+    ///   the fill-weighted sum of the fine rotations under it; see
+    ///   [`crate::solver::multigrid::CorotatedLevels`]), the finest level smoothing the
+    ///   current tangent with its rotated block diagonal, plus one local smoothing step on
+    ///   the nodes of cells strained beyond [`MultigridParams::local_smoothing_strain`]
+    ///   (strongly strained cells near a load rotate unlike their neighbours, which only the
+    ///   fine smoother sees; with an infinite threshold, one Chebyshev degree more on the
+    ///   whole finest level instead). The first coarse level's correction is two V-cycles by
+    ///   default (`MultigridParams::first_coarse_cycles`). The coarse space stays the
+    ///   trilinear one (it holds the translations exactly), only its operators follow the
+    ///   rotations, and no state is kept beyond the current rotations (a restored run
+    ///   continues bit for bit).
+    /// * BPX with the corotational law, and the Newton iterations of a corotational static
+    ///   solve: the linear hierarchy conjugated by per-node rotations `R̄` (the polar factor
+    ///   of the sum of the adjacent cells' rotations; identity on nodes with a fixed axis),
+    ///   `z = R̄ P_lin(R̄ᵀ r)`: where a region has rotated rigidly by `Q`, its tangent is
+    ///   `Q K Qᵀ` and `Q P_lin Qᵀ` preconditions it as `P_lin` does `K`. Symmetric positive
+    ///   definite whatever the tangent (Newton's exact tangent may be indefinite cell by cell).
+    /// * Neo-Hookean: the linear hierarchy; a time step's V-cycle applies the current
+    ///   tangent on its finest level, a Newton iteration the linear one.
     Corotated,
+    /// The reference: the Galerkin hierarchy rebuilt from the assembled current tangent at
+    /// every linearisation (the exact coarse operators, at the cost of an assembly, the
+    /// Galerkin products and a coarse factorisation per linearisation).
+    Rebuild,
 }
 
 impl TangentPreconditioner {
     pub fn parse(s: &str) -> Option<Self> {
         match s {
-            "rebuild" => Some(Self::Rebuild),
-            "reuse" => Some(Self::Reuse),
-            "hybrid" => Some(Self::Hybrid),
-            "lagged" => Some(Self::Lagged),
-            "rotated" => Some(Self::Rotated),
-            "rotated_tangent" => Some(Self::RotatedTangent),
             "corotated" => Some(Self::Corotated),
+            "rebuild" => Some(Self::Rebuild),
             _ => None,
         }
     }
     pub fn name(&self) -> &'static str {
         match self {
-            Self::Rebuild => "rebuild",
-            Self::Reuse => "reuse",
-            Self::Hybrid => "hybrid",
-            Self::Lagged => "lagged",
-            Self::Rotated => "rotated",
-            Self::RotatedTangent => "rotated_tangent",
             Self::Corotated => "corotated",
+            Self::Rebuild => "rebuild",
         }
     }
-    pub const NAMES: &'static [&'static str] = &["rebuild", "reuse", "hybrid", "lagged", "rotated", "rotated_tangent", "corotated"];
+    pub const NAMES: &'static [&'static str] = &["corotated", "rebuild"];
 }
 
 /// Newton settings of the nonlinear static solve.
@@ -149,7 +123,8 @@ pub(super) struct Linearization {
     /// Corotational with the consistent tangent: `tangent` (assembled) is the operator,
     /// not the rotations.
     pub matrix_tangent: bool,
-    /// Per-node rotations (corotational, `TangentPreconditioner::Rotated`; else empty).
+    /// Per-node rotations (corotational, where the linear hierarchy is conjugated by them:
+    /// BPX and Newton iterations, see [`TangentPreconditioner::Corotated`]; else empty).
     pub node_rotations: Vec<[f64; 9]>,
     /// Per-cell strain `‖Rᵀ F − I‖_F` at the cell centre (corotational, where the cell
     /// rotations were computed in lanes; else empty): selects the finest level's locally
@@ -367,7 +342,7 @@ pub(super) fn cell_rotations_into(body: &Body, u: &[f64], rotations: &mut Vec<[f
         .sum()
 }
 
-/// `z = R̄ P(R̄ᵀ r)` with per-node rotations `R̄` (see [`TangentPreconditioner::Rotated`]).
+/// `z = R̄ P(R̄ᵀ r)` with per-node rotations `R̄` (see [`TangentPreconditioner::Corotated`]).
 pub(super) struct RotatedPreconditioner<'a, P: Preconditioner> {
     pub inner: P,
     pub rotations: &'a [[f64; 9]],
@@ -386,14 +361,6 @@ impl<P: Preconditioner> Preconditioner for RotatedPreconditioner<'_, P> {
             o.copy_from_slice(&corotational::rot(&rot[i], [x[0], x[1], x[2]]));
         });
     }
-}
-
-/// `y_i = R̄_i x_i` (`transpose`: `R̄_iᵀ x_i`) for every node `i`.
-pub(super) fn rotate_nodes(rot: &[[f64; 9]], x: &[f64], y: &mut [f64], transpose: bool) {
-    y.par_chunks_mut(3).zip(x.par_chunks(3)).enumerate().with_min_len(1024).for_each(|(i, (o, v))| {
-        let v = [v[0], v[1], v[2]];
-        o.copy_from_slice(&if transpose { corotational::rot_t(&rot[i], v) } else { corotational::rot(&rot[i], v) });
-    });
 }
 
 /// `(β, s_a)` of every corner block `K1_aa = α I + β s_a s_aᵀ` of the unit stiffness,
@@ -433,7 +400,6 @@ impl Simulation {
     pub fn set_tangent_preconditioner(&mut self, mode: TangentPreconditioner) {
         self.tangent_preconditioner = mode;
         self.multilevel = None;
-        self.lag = None;
     }
 
     /// Newton settings of the nonlinear static solve.
@@ -449,18 +415,6 @@ impl Simulation {
         Ok(())
     }
 
-    /// `Lagged` bookkeeping after a step's CG: marks the hierarchy stale when the
-    /// iterations exceed twice (+2) those of the first solve after its build.
-    pub(super) fn note_lagged_iterations(&mut self, iterations: usize, rebuilt: bool) {
-        if !(self.nonlinear() && self.tangent_preconditioner == TangentPreconditioner::Lagged) {
-            return;
-        }
-        match (&mut self.lag, rebuilt) {
-            (Some(l), false) => l.1 = iterations > 2 * l.0 + 2,
-            _ => self.lag = Some((iterations, false)),
-        }
-    }
-
     pub(super) fn nonlinear(&self) -> bool {
         self.law != Law::Linear
     }
@@ -471,7 +425,6 @@ impl Simulation {
             || match self.solver.basis {
                 Basis::Jacobi => true,
                 Basis::Bpx | Basis::Multigrid => self.tangent_preconditioner == TangentPreconditioner::Rebuild,
-                // (`Lagged` assembles the tangent on demand, only when it rebuilds.)
                 _ => false,
             }
     }
@@ -548,18 +501,23 @@ impl Simulation {
             .collect()
     }
 
-    /// Whether the tangent preconditioner conjugates by per-node rotations.
+    /// Whether the tangent preconditioner conjugates the linear hierarchy by per-node
+    /// rotations (the default with BPX, and in Newton iterations).
     fn rotates_nodes(&self) -> bool {
-        match self.tangent_preconditioner {
-            TangentPreconditioner::Rotated | TangentPreconditioner::RotatedTangent => true,
-            TangentPreconditioner::Corotated => self.solver.basis == Basis::Bpx,
-            _ => false,
-        }
+        self.tangent_preconditioner == TangentPreconditioner::Corotated && (self.solver.basis == Basis::Bpx || self.in_newton)
     }
 
-    /// Whether the multigrid re-rotates its coarse levels at every linearisation.
+    /// Whether the multigrid re-rotates its coarse levels at every linearisation (the
+    /// default for corotational time steps).
     pub(super) fn corotates_levels(&self) -> bool {
-        self.law == Law::Corotational && self.solver.basis == Basis::Multigrid && self.tangent_preconditioner == TangentPreconditioner::Corotated
+        self.law == Law::Corotational && self.solver.basis == Basis::Multigrid && self.tangent_preconditioner == TangentPreconditioner::Corotated && !self.in_newton
+    }
+
+    /// Whether the V-cycle's finest level applies the linear operator the hierarchy was
+    /// built from instead of the current tangent: in Newton iterations, whose exact tangent
+    /// may be indefinite cell by cell (a smoother on it would not be SPD).
+    pub(super) fn linear_fine_level(&self) -> bool {
+        self.nonlinear() && self.tangent_preconditioner == TangentPreconditioner::Corotated && self.in_newton
     }
 
     /// [`rotated_diagonal_change_at`](Self::rotated_diagonal_change_at) of every node.
@@ -601,7 +559,7 @@ impl Simulation {
         }
     }
 
-    /// Per-node rotations of the `Rotated` / `RotatedTangent` preconditioners, when in use.
+    /// Per-node rotations of the conjugated linear hierarchy, when in use.
     pub(super) fn rotated_nodes(&self) -> Option<&[[f64; 9]]> {
         match self.current_lin() {
             Some(l) if self.rotates_nodes() && !l.node_rotations.is_empty() => Some(&l.node_rotations),
@@ -763,20 +721,11 @@ impl Simulation {
     /// Newton's method for the static equilibrium of a nonlinear law (see the module
     /// docs). `direct` solves each Newton system by sparse Cholesky instead of CG.
     pub(super) fn solve_static_newton(&mut self, monitor: Option<&mut dyn FnMut(usize, &[f64])>, direct: bool) -> Result<StaticInfo, SimulationError> {
-        // `Lagged` is a time-stepping policy (it watches the CG iterations of steps); a
-        // static solve, which wants the exact (possibly indefinite element-wise) tangent,
-        // uses the linear hierarchy instead.
-        let mode = self.tangent_preconditioner;
-        if mode == TangentPreconditioner::Lagged {
-            self.tangent_preconditioner = TangentPreconditioner::Reuse;
-        }
-        // `RotatedTangent` would smooth with the exact (possibly indefinite) tangent:
-        // Newton uses the plain rotated hierarchy.
-        if matches!(mode, TangentPreconditioner::RotatedTangent | TangentPreconditioner::Corotated) {
-            self.tangent_preconditioner = TangentPreconditioner::Rotated;
-        }
+        // The corotated levels would smooth with the exact (possibly indefinite) tangent:
+        // Newton uses the linear hierarchy conjugated by the node rotations.
+        self.in_newton = true;
         let r = self.solve_static_newton_inner(monitor, direct);
-        self.tangent_preconditioner = mode;
+        self.in_newton = false;
         r
     }
 
@@ -802,7 +751,7 @@ impl Simulation {
         // step is not a descent direction. Not with a multilevel hierarchy rebuilt from the
         // tangent (its coarse Cholesky needs a definite matrix).
         let exact_allowed = !(matches!(self.solver.basis, Basis::Bpx | Basis::Multigrid)
-            && matches!(self.tangent_preconditioner, TangentPreconditioner::Rebuild | TangentPreconditioner::Lagged));
+            && self.tangent_preconditioner == TangentPreconditioner::Rebuild);
         let mut exact = false;
         let mut exact_failed = false;
         for it in 0..=params.max_iterations {
@@ -814,6 +763,10 @@ impl Simulation {
             let r = self.residual_from(&f, &lin.force, &x);
             let energy = lin.energy;
             rn = norm(&r);
+            // (A norm that overflows, e.g. of a 1e300 N load, cannot be made small.)
+            if !(rn.is_finite() && fnorm.is_finite()) {
+                return Err(SimulationError::Diverged { iterations: cg_total.iterations });
+            }
             if it == 0 {
                 reference = fnorm.max(rn).max(f64::MIN_POSITIVE);
             }
@@ -1145,487 +1098,3 @@ mod tests {
         assert!(err < 1e-12, "{err}");
     }
 }
-
-#[cfg(test)]
-mod profile {
-    use super::*;
-    use crate::geometry::mesh::TriMesh;
-    use crate::geometry::octree::{BodyParams, FillSource};
-
-    mod support_liver {
-        include!(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/support/liver.rs"));
-    }
-
-    fn liver_body(level: u32) -> Option<Arc<Body>> {
-        let (v, f) = support_liver::liver_surface()?;
-        let (m, rep) = TriMesh::new(v, &f).unwrap();
-        Some(Arc::new(Body::new(FillSource::Mesh(m, rep), &BodyParams { max_level: level, ..Default::default() }).unwrap()))
-    }
-
-    /// The realtime bench's liver scene (python/octoflex/bench/realtime.py).
-    fn bench_liver(body: Arc<Body>, law: Law) -> Simulation {
-        let mut sim = Simulation::new(body.clone(), Material { young: 1e4, poisson: 0.45, density: 1000.0, rayleigh_stiffness: 0.01, rayleigh_mass: 0.1 }).unwrap();
-        let (lo, hi) = body.surface.bounding_box();
-        let xcut = lo[0] + 0.15 * (hi[0] - lo[0]);
-        let fixed = sim.nodes_in_box([lo[0] - 1.0, lo[1] - 1.0, lo[2] - 1.0], [xcut, hi[1] + 1.0, hi[2] + 1.0]);
-        sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
-        sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
-        // 0.5 N over the surface vertices within 6 mm of the tip, area-weighted (as the bench).
-        let verts = &body.surface.vertices;
-        let far = (0..verts.len()).max_by(|&i, &j| verts[i][0].partial_cmp(&verts[j][0]).unwrap()).unwrap();
-        let mut area = vec![0.0; verts.len()];
-        for t in &body.surface.triangles {
-            let [p, q, r] = t.map(|i| verts[i as usize]);
-            let (e1, e2) = ([q[0] - p[0], q[1] - p[1], q[2] - p[2]], [r[0] - p[0], r[1] - p[1], r[2] - p[2]]);
-            let c = [e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]];
-            let a = 0.5 * (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
-            for &i in t {
-                area[i as usize] += a / 3.0;
-            }
-        }
-        let dist = |i: usize| (0..3).map(|d| (verts[i][d] - verts[far][d]).powi(2)).sum::<f64>().sqrt();
-        let near: Vec<usize> = (0..verts.len()).filter(|&i| dist(i) <= 0.006).collect();
-        let total: f64 = near.iter().map(|&i| area[i]).sum();
-        for &i in &near {
-            sim.add_surface_force(i, [0.0, 0.0, -0.5 * area[i] / total]).unwrap();
-        }
-        sim.set_law(law);
-        sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 3, ..Default::default() }).unwrap();
-        sim
-    }
-
-    /// The profiles' multigrid settings from the environment, where set: `COARSE_DOFS`
-    /// (`coarse_max_dofs`), `CYCLES` (`first_coarse_cycles`), `SMOOTHER_DEGREE` (every
-    /// level's `smoother_degree`), `SMOOTHING_RANGE`, `LOCAL_STRAIN`
-    /// (`local_smoothing_strain`).
-    fn multigrid_from_env(m: &mut crate::solver::multigrid::MultigridParams) {
-        let get = |k: &str| std::env::var(k).ok();
-        if let Some(v) = get("COARSE_DOFS") {
-            m.coarse_max_dofs = v.parse().unwrap();
-        }
-        if let Some(v) = get("CYCLES") {
-            m.first_coarse_cycles = v.parse().unwrap();
-        }
-        if let Some(v) = get("SMOOTHER_DEGREE") {
-            m.smoother_degree = v.parse().unwrap();
-        }
-        if let Some(v) = get("SMOOTHING_RANGE") {
-            m.smoothing_range = v.parse().unwrap();
-        }
-        if let Some(v) = get("LOCAL_STRAIN") {
-            m.local_smoothing_strain = v.parse().unwrap();
-        }
-    }
-
-    fn time_ms(reps: usize, mut f: impl FnMut()) -> f64 {
-        f();
-        let t0 = Instant::now();
-        for _ in 0..reps {
-            f();
-        }
-        1e3 * t0.elapsed().as_secs_f64() / reps as f64
-    }
-
-    /// `min_c ‖W c − x‖ / ‖x‖` over the kept solutions `W` (Euclidean least squares, 1
-    /// with none): no CG start from them, the energy-optimal one included, is closer.
-    fn best_start_error(w: &[Vec<f64>], x: &[f64]) -> f64 {
-        use crate::solver::vector::dot;
-        let xx = dot(x, x);
-        if w.is_empty() || xx == 0.0 {
-            return 1.0;
-        }
-        let g = nalgebra::DMatrix::from_fn(w.len(), w.len(), |i, j| dot(&w[i], &w[j]));
-        let r = nalgebra::DVector::from_fn(w.len(), |i, _| dot(&w[i], x));
-        let c = g.pseudo_inverse(1e-12).expect("symmetric Gram matrix") * &r;
-        (1.0 - r.dot(&c) / xx).max(0.0).sqrt()
-    }
-
-    #[test]
-    fn best_start_error_is_zero_in_the_span_one_orthogonal_to_it_and_the_sine_between() {
-        let w = vec![vec![1.0, 0.0, 0.0], vec![1.0, 1.0, 0.0]];
-        assert!(best_start_error(&w, &[3.0, -2.0, 0.0]) < 1e-12);
-        assert_eq!(best_start_error(&w, &[0.0, 0.0, 5.0]), 1.0);
-        assert_eq!(best_start_error(&[], &[1.0, 2.0, 3.0]), 1.0);
-        // One kept solution at 60° from x: the best multiple misses by sin 60°.
-        let e = best_start_error(&[vec![1.0, 0.0, 0.0]], &[0.5, 0.75_f64.sqrt(), 0.0]);
-        assert!((e - 0.75_f64.sqrt()).abs() < 1e-12, "{e}");
-        // Dependent solutions do not break the least squares.
-        let e = best_start_error(&[vec![1.0, 0.0, 0.0], vec![2.0, 0.0, 0.0]], &[1.0, 1.0, 0.0]);
-        assert!((e - 0.5_f64.sqrt()).abs() < 1e-12, "{e}");
-    }
-
-    /// Step time and per-step error (against the step solved to 1e-11 from the same state)
-    /// of the linear law and of tangent preconditioners on the realtime liver scene.
-    /// Environment: `LIVER_LEVEL` (5), `MODES` (comma-separated tangent preconditioners),
-    /// `BUDGETS` (comma-separated: `3` a budget of 3 CG iterations, `t0.03` a relative
-    /// residual tolerance), `STEPS` (30), `PRINT=1` (every step's error and iterations),
-    /// the multigrid settings of `multigrid_from_env` (`COARSE_DOFS`, `SMOOTHER_DEGREE`,
-    /// `CYCLES`, `SMOOTHING_RANGE`, `LOCAL_STRAIN`), `HISTORY` (`SolverParams::warm_start_history`),
-    /// `EXTRAPOLATE=c` (warm start `dv + c (dv − dv_prev)`: measured to help linear, not
-    /// corotational), `START=1` (before each step's error: the number of cells strained by 10 % and
-    /// by 30 % or more, the mean and largest angle their rotations turned in the last step,
-    /// then `s` and the error in % of the best start the kept solutions allow,
-    /// [`best_start_error`]). Timings here are disturbed by the reference solves between steps;
-    /// `octoflex bench realtime` times clean runs.
-    /// `cargo test --release -p octoflex-core --lib profile_tangent_preconditioners -- --ignored --nocapture`
-    #[test]
-    #[ignore]
-    fn profile_tangent_preconditioners() {
-        let level: u32 = std::env::var("LIVER_LEVEL").map(|s| s.parse().unwrap()).unwrap_or(5);
-        let Some(body) = liver_body(level) else { return };
-        let modes = std::env::var("MODES").unwrap_or("rotated_tangent,corotated".into());
-        // "3" a budget of 3 iterations, "t0.03" a relative residual tolerance of 0.03.
-        let budgets: Vec<String> = std::env::var("BUDGETS").unwrap_or("3,4".into()).split(',').map(String::from).collect();
-        let steps = std::env::var("STEPS").map(|s| s.parse().unwrap()).unwrap_or(30);
-        rayon::scope(|_| {
-            println!("liver Nmax {level}");
-            for mode in std::iter::once("linear").chain(modes.split(',')) {
-                for b in &budgets {
-                    let law = if mode == "linear" { Law::Linear } else { Law::Corotational };
-                    let mut sim = bench_liver(body.clone(), law);
-                    let mut reference = bench_liver(body.clone(), law);
-                    for s in [&mut sim, &mut reference] {
-                        if let Some(m) = TangentPreconditioner::parse(mode) {
-                            s.set_tangent_preconditioner(m);
-                        }
-                        multigrid_from_env(&mut s.multigrid);
-                        if let Ok(h) = std::env::var("HISTORY") {
-                            s.solver.warm_start_history = h.parse().unwrap();
-                        }
-                    }
-                    match b.strip_prefix('t') {
-                        Some(t) => {
-                            sim.solver.tolerance = t.parse().unwrap();
-                            sim.solver.max_iterations = 500;
-                        }
-                        None => sim.solver.max_iterations = b.parse().unwrap(),
-                    }
-                    let mut its = 0;
-                    reference.solver.tolerance = 1e-11;
-                    reference.solver.max_iterations = 500;
-                    let mut worst: f64 = 0.0;
-                    let mut time = 0.0;
-                    let mut setup = 0.0;
-                    let mut prev: Option<Vec<f64>> = None;
-                    let show_start = std::env::var("START").is_ok();
-                    let mut prev_rotations: Option<Vec<[f64; 9]>> = None;
-                    let extrapolate: f64 = std::env::var("EXTRAPOLATE").map(|s| s.parse().unwrap()).unwrap_or(0.0);
-                    for _ in 0..steps {
-                        let last = sim.last_dv.clone();
-                        // (Setting a warm start replaces the history of the CG start.)
-                        if let Some(p) = prev.as_ref().filter(|_| extrapolate != 0.0) {
-                            let w: Vec<f64> = last.iter().zip(p).map(|(a, b)| a + extrapolate * (a - b)).collect();
-                            sim.set_warm_start(&w).unwrap();
-                        }
-                        prev = Some(last);
-                        reference.set_state(&sim.u, &sim.v, sim.time).unwrap();
-                        reference.set_warm_start(&sim.last_dv).unwrap();
-                        reference.step(0.01).unwrap();
-                        if show_start {
-                            // The cells' strains and how far their rotations turned in the last step.
-                            let (rot, strain, _) = cell_rotations_at(&body, &sim.u);
-                            let turned: Vec<f64> = match &prev_rotations {
-                                Some(p) => rot.iter().zip(p).map(|(a, b): (&[f64; 9], &[f64; 9])| (0.5 * ((0..9).map(|k| a[k] * b[k]).sum::<f64>() - 1.0)).clamp(-1.0, 1.0).acos().to_degrees()).collect(),
-                                None => vec![0.0],
-                            };
-                            let above = |t: f64| strain.iter().filter(|&&e| e >= t).count();
-                            let mean = turned.iter().sum::<f64>() / turned.len() as f64;
-                            print!("[{}|{} {:.1}° {:.1}°] s{:.1} ", above(0.1), above(0.3), mean, turned.iter().cloned().fold(0.0, f64::max), 100.0 * best_start_error(sim.warm_start_history(), &reference.last_dv));
-                            prev_rotations = Some(rot);
-                        }
-                        let v0 = sim.v.clone();
-                        let info = sim.step(0.01).unwrap();
-                        time += info.wall_time;
-                        setup += info.preconditioner_setup;
-                        its += info.iterations;
-                        let (mut num, mut den) = (0.0, 0.0);
-                        for i in 0..v0.len() {
-                            let (d, dr) = (sim.v[i] - v0[i], reference.v[i] - v0[i]);
-                            num += (d - dr) * (d - dr);
-                            den += dr * dr;
-                        }
-                        worst = worst.max((num / den.max(1e-300)).sqrt());
-                        if std::env::var("PRINT").is_ok() {
-                            print!("{:.2}/{} ", 100.0 * (num / den.max(1e-300)).sqrt(), info.iterations);
-                        }
-                    }
-                    println!("  {mode:>16} {b}: {:.2} its, {:.2} ms/step (set-up {:.0} ms excluded), max step error {:.3} %", its as f64 / steps as f64, 1e3 * (time - setup) / steps as f64, 1e3 * setup, 100.0 * worst);
-                }
-            }
-        });
-    }
-
-    /// Cost of the parts of a corotational step against a linear one (run with
-    /// `cargo test --release -p octoflex-core profile_corotational_step -- --ignored --nocapture`).
-    #[test]
-    #[ignore]
-    fn profile_corotational_step() {
-        let level: u32 = std::env::var("LIVER_LEVEL").map(|s| s.parse().unwrap()).unwrap_or(5);
-        let Some(body) = liver_body(level) else { return };
-        let reps = 30;
-        let mut lin = bench_liver(body.clone(), Law::Linear);
-        let mut cor = bench_liver(body.clone(), Law::Corotational);
-        if let Ok(m) = std::env::var("TANGENT") {
-            cor.set_tangent_preconditioner(TangentPreconditioner::parse(&m).unwrap());
-        }
-        for _ in 0..10 {
-            lin.step(0.01).unwrap();
-            cor.step(0.01).unwrap();
-        }
-        let n = cor.dofs();
-        let cells = body.octree.fine_cells();
-        let (cm, ck) = (1.0 + 0.01 * 0.1, 0.01 * 0.01 + 0.01 * 0.01);
-        let x: Vec<f64> = (0..n).map(|i| ((i as f64) * 0.37).sin()).collect();
-        let mut y = vec![0.0; n];
-        let u = cor.u.clone();
-        rayon::scope(|_| {
-            let t_eval = time_ms(reps, || {
-                std::hint::black_box(evaluate(&cor.body, &cor.material, &cor.ops, Law::Corotational, &u, false));
-            });
-            cor.linearize(&u);
-            let rots = cor.lin.as_ref().unwrap().rotations.clone();
-            let t_noderot = time_ms(reps, || {
-                std::hint::black_box(cor.node_rotations(&rots));
-            });
-            let t_plain = time_ms(reps, || cor.matrix_free.apply_combined(ck, cm, &x, &mut y));
-            let t_rot = time_ms(reps, || cor.matrix_free.apply_rotated(ck, cm, &rots, &x, &mut y));
-            let mut t = vec![0.0; n];
-            let mut nrot = cor.lin.as_ref().unwrap().node_rotations.clone();
-            if nrot.is_empty() {
-                nrot = cor.node_rotations(&rots);
-            }
-            let t_conj = time_ms(reps, || rotate_nodes(&nrot, &x, &mut t, false));
-            // Parts of `evaluate`, one thread: the polar rotations alone, the element alone.
-            {
-                let l = body.max_level();
-                let h = body.cell_size(l);
-                let fill = &body.octree.levels[l as usize].fill;
-                let (lambda, mu) = cor.material.lame();
-                let k1 = unit_stiffness(lambda, mu);
-                let cn = body.cell_nodes();
-                let uc: Vec<[f64; 24]> = cn.iter().map(|nodes| cell_values(nodes, &u)).collect();
-                let t_polar = (0..40).map(|_| {
-                    let t0 = Instant::now();
-                    for v in uc.iter() {
-                        std::hint::black_box(corotational::cell_rotation(std::hint::black_box(v), h));
-                    }
-                    t0.elapsed().as_secs_f64() * 1e3
-                }).fold(f64::INFINITY, f64::min);
-                let t_elem = time_ms(reps, || {
-                    for (c, nodes) in cn.iter().enumerate() {
-                        std::hint::black_box(corotational::element_with_rotation(&k1, &cell_values(nodes, &u), h, fill[c] * h, &rots[c]));
-                    }
-                });
-                let t_lanes = (0..40).map(|_| {
-                    let t0 = Instant::now();
-                    for g in uc.chunks_exact(ROTATION_LANES) {
-                        let group: [[f64; 24]; ROTATION_LANES] = std::array::from_fn(|l| g[l]);
-                        std::hint::black_box(corotational::cell_rotations(std::hint::black_box(&group), h));
-                    }
-                    t0.elapsed().as_secs_f64() * 1e3
-                }).fold(f64::INFINITY, f64::min);
-                println!("  one thread: cell_rotation (best of 40) {:.0} ns/cell, in lanes of {ROTATION_LANES} {:.0} ns/cell; element_with_rotation {:.0} ns/cell", 1e6 * t_polar / cells as f64, 1e6 * t_lanes / cells as f64, 1e6 * t_elem / cells as f64);
-            }
-            // The per-cell node rotations of the rotated operator alone (both directions).
-            let cell_nodes = body.cell_nodes();
-            let mut t_cellrot = Vec::new();
-            for k in crate::assembly::rotate_simd::RotateKernel::available() {
-                let mut buf = [0.0; 24];
-                let ms = time_ms(reps, || {
-                    for (c, nodes) in cell_nodes.iter().enumerate() {
-                        for a in 0..8 {
-                            buf[3 * a..3 * a + 3].copy_from_slice(&x[3 * nodes[a] as usize..3 * nodes[a] as usize + 3]);
-                        }
-                        crate::assembly::rotate_simd::rotate_cell_with(k, &rots[c], &mut buf, true);
-                        crate::assembly::rotate_simd::rotate_cell_with(k, &rots[c], &mut buf, false);
-                        std::hint::black_box(&buf);
-                    }
-                });
-                t_cellrot.push(format!("{k:?} {ms:.3} ms"));
-            }
-            let t_step_lin = time_ms(reps, || {
-                let s = lin.u.clone();
-                let v = lin.v.clone();
-                let w = lin.last_dv.clone();
-                lin.step(0.01).unwrap();
-                lin.u = s;
-                lin.v = v;
-                lin.last_dv = w;
-            });
-            let mut its = 0;
-            let t_step_cor = time_ms(reps, || {
-                let s = cor.u.clone();
-                let v = cor.v.clone();
-                let w = cor.last_dv.clone();
-                its = cor.step(0.01).unwrap().iterations;
-                cor.u = s;
-                cor.v = v;
-                cor.last_dv = w;
-            });
-            println!("liver Nmax {level}: {cells} cells, {n} DOFs, {} threads", rayon::current_num_threads());
-            println!("  linear step (3 its): {t_step_lin:.3} ms; corotational step (3 its): {t_step_cor:.3} ms ({:.2}x), its {its}", t_step_cor / t_step_lin);
-            println!("  evaluate (polar + force + energy + inverted): {t_eval:.3} ms ({:.0} ns/cell)", 1e6 * t_eval / cells as f64);
-            // The step's parts: the corotated levels' refresh, and CG alone (3 its) on the
-            // step system of each law, from the same start.
-            if cor.corotates_levels() {
-                let t_refresh = time_ms(reps, || {
-                    if let Some(l) = cor.lin.as_mut() {
-                        l.version += 1_000_000;
-                    }
-                    cor.corotate_levels();
-                });
-                println!("  corotated levels refresh: {t_refresh:.3} ms");
-            }
-            let b: Vec<f64> = (0..n).map(|i| 1e-3 * ((i as f64) * 0.37).sin()).collect();
-            for (name, sim) in [("linear", &mut lin), ("corotational", &mut cor)] {
-                let mut xs = vec![0.0; n];
-                let _ = sim.run_cg(cm, ck, 0.01 * 0.01, &b, &mut xs, None);
-                let t = time_ms(reps, || {
-                    let mut x = vec![0.0; n];
-                    std::hint::black_box(sim.run_cg(cm, ck, 0.01 * 0.01, &b, &mut x, None));
-                });
-                println!("  CG, 3 its, {name}: {t:.3} ms");
-            }
-            println!("  node rotations: {t_noderot:.3} ms; per-node conjugation pass: {t_conj:.3} ms");
-            println!("  operator apply: plain {t_plain:.3} ms, rotated {t_rot:.3} ms ({:.2}x)", t_rot / t_plain);
-            println!("  cell rotations Rᵀ then R, all cells, one thread: {}", t_cellrot.join(", "));
-            // Rotated operator with each rotation path: best of 200 applies (noise-robust),
-            // and bit-identical results.
-            let mut y_ref = vec![0.0; n];
-            cor.matrix_free.apply_rotated(ck, cm, &rots, &x, &mut y_ref);
-            let best = |f: &mut dyn FnMut()| (0..200).map(|_| { let t0 = Instant::now(); f(); t0.elapsed().as_secs_f64() * 1e3 }).fold(f64::INFINITY, f64::min);
-            let b_plain = best(&mut || cor.matrix_free.apply_combined(ck, cm, &x, &mut y));
-            let mut parts = vec![format!("plain {b_plain:.3} ms")];
-            for k in crate::assembly::rotate_simd::RotateKernel::available() {
-                crate::assembly::rotate_simd::force_kernel(k);
-                let b = best(&mut || cor.matrix_free.apply_rotated(ck, cm, &rots, &x, &mut y));
-                assert!(y.iter().zip(&y_ref).all(|(a, b)| a.to_bits() == b.to_bits()), "{k:?} differs");
-                parts.push(format!("rotated/{k:?} {b:.3} ms ({:.2}x)", b / b_plain));
-            }
-            crate::assembly::rotate_simd::force_kernel(crate::assembly::rotate_simd::RotateKernel::Auto);
-            println!("  operator apply, best of 200: {}", parts.join(", "));
-        });
-    }
-
-    /// ms per step of each phase (forces, refresh, start, CG) and of the whole step, each
-    /// the fastest of 20 rounds of 10 steps after 5 warm-up steps (other load on a shared
-    /// machine only slows a round down).
-    fn fastest_phases(sim: &mut Simulation) -> [f64; 5] {
-        for _ in 0..5 {
-            sim.step(0.01).unwrap();
-        }
-        let mut best = [f64::INFINITY; 5];
-        for _ in 0..20 {
-            let mut round = [0.0; 5];
-            for _ in 0..10 {
-                let info = sim.step(0.01).unwrap();
-                let p = info.phases;
-                for (r, v) in round.iter_mut().zip([p.forces, p.preconditioner_refresh, p.start, p.cg, info.wall_time]) {
-                    *r += 1e3 * v / 10.0;
-                }
-            }
-            for (b, r) in best.iter_mut().zip(round) {
-                *b = b.min(r);
-            }
-        }
-        best
-    }
-
-    /// The phases of a step (`StepInfo::phases`) on the realtime liver scene at a fixed
-    /// budget of CG iterations, fastest of 20 rounds of 10 steps each (other load on a
-    /// shared machine only slows a round down). Environment: `LIVER_LEVEL` (5), `LAW`
-    /// (`corotational`), `ITS` (the budget, 2), and the multigrid settings of
-    /// `multigrid_from_env`.
-    /// `cargo test --release -p octoflex-core --lib profile_step_phases -- --ignored --nocapture`
-    #[test]
-    #[ignore]
-    fn profile_step_phases() {
-        let level: u32 = std::env::var("LIVER_LEVEL").map(|s| s.parse().unwrap()).unwrap_or(5);
-        let law = Law::parse(&std::env::var("LAW").unwrap_or("corotational".into())).expect("law");
-        let Some(body) = liver_body(level) else { return };
-        let mut sim = bench_liver(body.clone(), law);
-        sim.solver.max_iterations = std::env::var("ITS").map(|s| s.parse().unwrap()).unwrap_or(2);
-        multigrid_from_env(&mut sim.multigrid);
-        let best = fastest_phases(&mut sim);
-        println!("liver Nmax {level}, {law:?}, ms per step (fastest round of each phase): forces {:.3}, refresh {:.3}, start {:.3}, CG {:.3}, step {:.3}", best[0], best[1], best[2], best[3], best[4]);
-    }
-
-    /// The phases of a step on the realtime bench's 8^3 beam (`BEAM`: its depth, 3; the
-    /// unit cube, E = 100 kPa, ν = 0.3, fixed at x = 0, gravity and 10 N at a corner),
-    /// fastest of 20 rounds of 10 steps. `LAW` (`corotational`) and `ITS` (1, the
-    /// corotational law's 1 % setting).
-    /// `cargo test --release -p octoflex-core --lib profile_beam_step_phases -- --ignored --nocapture`
-    #[test]
-    #[ignore]
-    fn profile_beam_step_phases() {
-        use crate::geometry::octree::{BodyParams, FillSource, RootCube};
-        let level: u32 = std::env::var("BEAM").map(|s| s.parse().unwrap()).unwrap_or(3);
-        let p = BodyParams { max_level: level, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
-        let body = Arc::new(Body::new(FillSource::Box { lo: [0.0; 3], hi: [1.0; 3] }, &p).unwrap());
-        let mut sim = Simulation::new(body, Material { young: 1e5, poisson: 0.3, density: 1000.0, rayleigh_stiffness: 0.01, rayleigh_mass: 0.1 }).unwrap();
-        let fixed = sim.nodes_in_box([-1.0; 3], [0.0, 2.0, 2.0]);
-        sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
-        sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
-        sim.add_force([1.0, 1.0, 1.0], [0.0, 0.0, -10.0]).unwrap();
-        let law = Law::parse(&std::env::var("LAW").unwrap_or("corotational".into())).expect("law");
-        sim.set_law(law);
-        let its = std::env::var("ITS").map(|s| s.parse().unwrap()).unwrap_or(1);
-        sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: its, ..Default::default() }).unwrap();
-        let best = fastest_phases(&mut sim);
-        println!("beam {level}, {law:?} at {its} its, ms per step (fastest round of each phase): forces {:.3}, refresh {:.3}, start {:.3}, CG {:.3}, step {:.3}", best[0], best[1], best[2], best[3], best[4]);
-    }
-
-    /// Time per step on the realtime liver scene of several configurations, each at a fixed
-    /// CG budget (so every step does the same work), in interleaved rounds of `PER` steps:
-    /// the fastest round of each is reported (other load on a shared machine only slows a
-    /// round down), with the median. `CONFIGS`: comma-separated `law:cycles:iterations`,
-    /// optionally `:history` (`SolverParams::warm_start_history`, else its default)
-    /// (`cycles` = `MultigridParams::first_coarse_cycles`, 0 the default; default: both laws'
-    /// defaults at their 1 % budget on Nmax 5, 2 iterations, then each from the plain warm
-    /// start at its 1 % setting: linear 2 iterations, corotational 3 V-cycle ones, its
-    /// former default). Environment also
-    /// `LIVER_LEVEL` (5), `ROUNDS` (20), `PER` (10).
-    /// `cargo test --release -p octoflex-core --lib profile_step_ratio -- --ignored --nocapture`
-    #[test]
-    #[ignore]
-    fn profile_step_ratio() {
-        let env = |k: &str, d: usize| std::env::var(k).map(|s| s.parse().unwrap()).unwrap_or(d);
-        let level = env("LIVER_LEVEL", 5) as u32;
-        let (rounds, per) = (env("ROUNDS", 20), env("PER", 10));
-        let Some(body) = liver_body(level) else { return };
-        let configs = std::env::var("CONFIGS").unwrap_or("linear:0:2,corotational:0:2,linear:0:2:0,corotational:1:3:0".into());
-        let mut sims: Vec<(String, Simulation)> = configs
-            .split(',')
-            .map(|c| {
-                let f: Vec<&str> = c.split(':').collect();
-                let law = Law::parse(f[0]).expect("law");
-                let mut sim = bench_liver(body.clone(), law);
-                sim.multigrid.first_coarse_cycles = f[1].parse().unwrap();
-                sim.solver.max_iterations = f[2].parse().unwrap();
-                if let Some(h) = f.get(3) {
-                    sim.solver.warm_start_history = h.parse().unwrap();
-                }
-                for _ in 0..5 {
-                    sim.step(0.01).unwrap();
-                }
-                (c.to_string(), sim)
-            })
-            .collect();
-        let mut times = vec![Vec::new(); sims.len()];
-        for _ in 0..rounds {
-            for (k, (_, sim)) in sims.iter_mut().enumerate() {
-                let t0 = Instant::now();
-                for _ in 0..per {
-                    sim.step(0.01).unwrap();
-                }
-                times[k].push(1e3 * t0.elapsed().as_secs_f64() / per as f64);
-            }
-        }
-        println!("liver Nmax {level}, {rounds} rounds of {per} steps, ms per step (fastest round, median):");
-        for ((name, _), t) in sims.iter().zip(&mut times) {
-            t.sort_by(|a, b| a.partial_cmp(b).unwrap());
-            println!("  {name:>20}: {:.2}  {:.2}", t[0], t[t.len() / 2]);
-        }
-    }
-}
-

@@ -72,7 +72,7 @@ pub enum SimulationError {
 /// Solver settings.
 #[derive(Debug, Clone, Copy)]
 pub struct SolverParams {
-    /// Basis / preconditioner. Default hierarchical.
+    /// Basis / preconditioner. Default multigrid.
     pub basis: Basis,
     /// Relative residual target; 0 means "always use the whole budget". Default 1e-8.
     pub tolerance: f64,
@@ -96,7 +96,7 @@ pub const MAX_WARM_START_HISTORY: usize = 8;
 
 impl Default for SolverParams {
     fn default() -> Self {
-        Self { basis: Basis::Hierarchical, tolerance: 1e-8, max_iterations: 1000, warm_start_history: 2 }
+        Self { basis: Basis::Multigrid, tolerance: 1e-8, max_iterations: 1000, warm_start_history: 2 }
     }
 }
 
@@ -184,8 +184,8 @@ pub struct Simulation {
     lin_version: u64,
     tangent_preconditioner: TangentPreconditioner,
     newton: NewtonParams,
-    /// `Lagged`: (CG iterations of the first solve after the last rebuild, stale).
-    lag: Option<(usize, bool)>,
+    /// Inside a Newton solve (see [`TangentPreconditioner::Corotated`]).
+    in_newton: bool,
 }
 
 /// A multilevel preconditioner built for one system matrix.
@@ -245,13 +245,13 @@ impl Simulation {
             system_version: 0,
             multilevel: None,
             multigrid: MultigridParams::default(),
-            law: Law::Linear,
+            law: Law::Corotational,
             lin: None,
             lin_version: 0,
             // The fastest at equal accuracy on the liver (see README "Large deformations").
             tangent_preconditioner: TangentPreconditioner::Corotated,
             newton: NewtonParams::default(),
-            lag: None,
+            in_newton: false,
             body,
         })
     }
@@ -666,15 +666,11 @@ impl Simulation {
         // A nonlinear law's tangent changes at every linearisation: rebuild (keyed on the
         // linearisation) or reuse the hierarchy of the linear system.
         let mode = self.tangent_preconditioner;
-        let rebuild = self.nonlinear() && matches!(mode, TangentPreconditioner::Rebuild | TangentPreconditioner::Lagged);
+        let rebuild = self.nonlinear() && mode == TangentPreconditioner::Rebuild;
         let version = if rebuild { self.lin.as_ref().map_or(0, |l| l.version) } else { 0 };
         let key = (cm.to_bits(), ck.to_bits(), cs.to_bits(), self.system_version ^ (version << 32), basis);
-        if let Some(c) = self.multilevel.as_ref() {
-            let same_system = (c.key.0, c.key.1, c.key.2, c.key.4) == (key.0, key.1, key.2, key.4) && (c.key.3 & 0xffff_ffff) == (key.3 & 0xffff_ffff);
-            let lag_ok = self.nonlinear() && mode == TangentPreconditioner::Lagged && same_system && !self.lag.is_some_and(|l| l.1);
-            if c.key == key || lag_ok {
-                return 0.0;
-            }
+        if self.multilevel.as_ref().is_some_and(|c| c.key == key) {
+            return 0.0;
         }
         let t0 = Instant::now();
         let a = if rebuild { self.system_matrix(cm, ck, cs) } else { self.system_matrix_of(&self.ops.stiffness.vals, cm, ck, cs) };
@@ -881,21 +877,11 @@ impl Simulation {
                 };
                 match pre {
                     Some(MultilevelPre::Mg(mg)) => {
-                        // The fine level of the V-cycle applies the operator the hierarchy
-                        // was built from (the linear one when a nonlinear law reuses it).
-                        let linear_fine = this.nonlinear() && matches!(this.tangent_preconditioner, TangentPreconditioner::Reuse | TangentPreconditioner::Rotated);
-                        // `RotatedTangent`: the current tangent in the node frames, R̄ᵀ K_T R̄.
-                        let conj = if this.tangent_preconditioner == TangentPreconditioner::RotatedTangent { this.rotated_nodes() } else { None };
-                        let tmp_in = std::cell::RefCell::new(vec![0.0; if conj.is_some() { b.len() } else { 0 }]);
-                        // (`Hybrid`: the linear hierarchy with the current fine operator.)
+                        // The fine level of the V-cycle applies the current operator, or
+                        // the linear one the hierarchy was built from (Newton iterations).
+                        let linear_fine = this.linear_fine_level();
                         let fine = |p: &[f64], q: &mut [f64]| {
-                            if let Some(rot) = conj {
-                                let mut t = tmp_in.borrow_mut();
-                                nonlinear::rotate_nodes(rot, p, &mut t, false);
-                                this.apply_system(cm, ck, cs, &t, q);
-                                t.copy_from_slice(q);
-                                nonlinear::rotate_nodes(rot, &t, q, true);
-                            } else if linear_fine {
+                            if linear_fine {
                                 this.matrix_free.apply_combined(ck, cm, p, q);
                                 if cs != 0.0 {
                                     for s in this.springs.iter().flatten() {
@@ -1077,7 +1063,6 @@ impl Simulation {
         let mut history = std::mem::take(&mut self.dv_history);
         let (cg, setup) = self.run_cg_from(cm, ck, cs, &rhs, &mut dv, None, Some(&mut history), Some(&mut phases));
         self.dv_history = history;
-        self.note_lagged_iterations(cg.iterations, setup > 0.0);
         if dv.iter().any(|x| !x.is_finite()) || !cg.relative_residual.is_finite() {
             return Err(SimulationError::Diverged { iterations: cg.iterations });
         }

@@ -4,9 +4,7 @@
 //! active fine cells with their fill ratios, the surface), the material, constraints,
 //! gravity, point loads, springs (with their ids), solver and multigrid parameters, the
 //! constitutive law with its Newton settings, and the state `u`, `v`, time and the CG warm
-//! start with its history of earlier velocity changes. (With `tangent_preconditioner = "lagged"` the preconditioner is rebuilt at the
-//! restore rather than when the original would have: the trajectory stays within the
-//! solver tolerance of the original but is not bit-for-bit; every other mode is.) Derived data (hierarchy, operators,
+//! start with its history of earlier velocity changes. Derived data (hierarchy, operators,
 //! preconditioners) is rebuilt deterministically, so a restored simulation continues
 //! bit for bit like the original.
 //!

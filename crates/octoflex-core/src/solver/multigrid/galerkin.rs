@@ -2,7 +2,7 @@
 //! coarse level's cells, and the masking of constrained DOFs.
 
 use crate::assembly::BlockSparseMatrix;
-use crate::hierarchy::Hierarchy;
+use crate::hierarchy::Levels;
 
 /// Decouples fixed DOFs: zero their rows and columns, keep the diagonal entry (or 1 if it
 /// vanishes) so smoothers and direct solves stay well-defined. Also marks DOFs with a zero
@@ -64,61 +64,111 @@ pub fn masked_block(mut blk: [f64; 9], i: usize, j: usize, fixed: &[bool]) -> [f
 ///
 /// Row by coarse row, in parallel: `C_pq = Σ_{i child of p} w_pi Σ_j A_ij Σ_{q parent of j} w_qj`.
 /// Every coarse row is summed by one thread in a fixed order, so the result does not
-/// depend on the number of threads.
-pub fn galerkin_product(hierarchy: &Hierarchy, l: usize, a: &BlockSparseMatrix, fine_fixed: &[bool], coarse_fixed: Vec<bool>) -> (BlockSparseMatrix, Vec<bool>) {
+/// depend on the number of threads. The coarse pattern is the coarse cells' where the
+/// level has cells, else the product's own.
+pub fn galerkin_product(levels: &dyn Levels, l: usize, a: &BlockSparseMatrix, fine_fixed: &[bool], coarse_fixed: Vec<bool>) -> (BlockSparseMatrix, Vec<bool>) {
     use rayon::prelude::*;
-    let fine = &hierarchy.levels[l];
-    let coarse_lv = &hierarchy.levels[l - 1];
-    let nc = coarse_lv.keys.len();
-    let (mut c, _) = BlockSparseMatrix::from_cells(nc, &coarse_lv.cell_corners);
+    let fine = levels.prolongation(l);
+    let nc = levels.nodes(l - 1);
     // Children of every coarse vertex (the transpose of the prolongation), CSR.
     let mut child_ptr = vec![0u32; nc + 1];
-    for &p in &fine.parent_idx {
+    for &p in fine.idx {
         child_ptr[p as usize + 1] += 1;
     }
     for p in 0..nc {
         child_ptr[p + 1] += child_ptr[p];
     }
     let mut fill = child_ptr.clone();
-    let mut children = vec![(0u32, 0.0f64); fine.parent_idx.len()];
+    let mut children = vec![(0u32, 0.0f64); fine.idx.len()];
     for i in 0..a.n {
-        for e in fine.parent_ptr[i] as usize..fine.parent_ptr[i + 1] as usize {
-            let p = fine.parent_idx[e] as usize;
-            children[fill[p] as usize] = (i as u32, fine.parent_w[e]);
-            fill[p] += 1;
+        for (p, w) in fine.row(i) {
+            children[fill[p as usize] as usize] = (i as u32, w);
+            fill[p as usize] += 1;
         }
     }
-    let rows: Vec<Vec<[f64; 9]>> = (0..nc)
-        .into_par_iter()
-        .with_min_len(64)
-        .map(|p| {
-            let cols = &c.cols[c.row_ptr[p] as usize..c.row_ptr[p + 1] as usize];
-            let mut acc = vec![[0.0f64; 9]; cols.len()];
-            for &(i, wp) in &children[child_ptr[p] as usize..child_ptr[p + 1] as usize] {
-                let i = i as usize;
-                for e in a.row_ptr[i] as usize..a.row_ptr[i + 1] as usize {
-                    let j = a.cols[e] as usize;
-                    // P̃ masks fixed fine DOFs (rows of P̃).
-                    let blk = masked_block(a.vals[e], i, j, fine_fixed);
-                    if blk.iter().all(|&x| x == 0.0) {
-                        continue;
-                    }
-                    for t in fine.parent_ptr[j] as usize..fine.parent_ptr[j + 1] as usize {
-                        let q = fine.parent_idx[t];
-                        let w = wp * fine.parent_w[t];
-                        let k = cols.binary_search(&q).expect("Galerkin pattern within coarse cell pattern");
-                        let dst = &mut acc[k];
-                        for m in 0..9 {
-                            dst[m] += w * blk[m];
-                        }
-                    }
+    // The contributions of coarse row `p` in summation order: (coarse column, block).
+    let contributions = |p: usize, mut add: Box<dyn FnMut(u32, [f64; 9]) + '_>| {
+        for &(i, wp) in &children[child_ptr[p] as usize..child_ptr[p + 1] as usize] {
+            let i = i as usize;
+            for e in a.row_ptr[i] as usize..a.row_ptr[i + 1] as usize {
+                let j = a.cols[e] as usize;
+                // P̃ masks fixed fine DOFs (rows of P̃).
+                let blk = masked_block(a.vals[e], i, j, fine_fixed);
+                if blk.iter().all(|&x| x == 0.0) {
+                    continue;
+                }
+                for (q, wq) in fine.row(j) {
+                    let w = wp * wq;
+                    add(q, std::array::from_fn(|m| w * blk[m]));
                 }
             }
-            acc
-        })
-        .collect();
-    for (p, row) in rows.into_iter().enumerate() {
-        c.vals[c.row_ptr[p] as usize..c.row_ptr[p + 1] as usize].copy_from_slice(&row);
-    }
+        }
+    };
+    let c = match levels.cells(l - 1) {
+        Some(cells) => {
+            let (mut c, _) = BlockSparseMatrix::from_cells(nc, cells);
+            let rows: Vec<Vec<[f64; 9]>> = (0..nc)
+                .into_par_iter()
+                .with_min_len(64)
+                .map(|p| {
+                    let cols = &c.cols[c.row_ptr[p] as usize..c.row_ptr[p + 1] as usize];
+                    let mut acc = vec![[0.0f64; 9]; cols.len()];
+                    contributions(
+                        p,
+                        Box::new(|q, b| {
+                            let k = cols.binary_search(&q).expect("Galerkin pattern within coarse cell pattern");
+                            for m in 0..9 {
+                                acc[k][m] += b[m];
+                            }
+                        }),
+                    );
+                    acc
+                })
+                .collect();
+            for (p, row) in rows.into_iter().enumerate() {
+                c.vals[c.row_ptr[p] as usize..c.row_ptr[p + 1] as usize].copy_from_slice(&row);
+            }
+            c
+        }
+        None => {
+            let rows: Vec<(Vec<u32>, Vec<[f64; 9]>)> = (0..nc)
+                .into_par_iter()
+                .with_min_len(64)
+                .map(|p| {
+                    let mut acc: Vec<(u32, [f64; 9])> = Vec::new();
+                    contributions(p, Box::new(|q, b| acc.push((q, b))));
+                    // (A stable sort: each column's blocks are summed in contribution order.)
+                    acc.sort_by_key(|x| x.0);
+                    let mut cols: Vec<u32> = Vec::new();
+                    let mut vals: Vec<[f64; 9]> = Vec::new();
+                    for (q, b) in acc {
+                        if cols.last() == Some(&q) {
+                            let v = vals.last_mut().expect("same column");
+                            for t in 0..9 {
+                                v[t] += b[t];
+                            }
+                        } else {
+                            cols.push(q);
+                            vals.push(b);
+                        }
+                    }
+                    // Keep an (empty) diagonal so masking finds it.
+                    if let Err(pos) = cols.binary_search(&(p as u32)) {
+                        cols.insert(pos, p as u32);
+                        vals.insert(pos, [0.0; 9]);
+                    }
+                    (cols, vals)
+                })
+                .collect();
+            let mut row_ptr = vec![0u32; nc + 1];
+            let (mut cols, mut vals) = (Vec::new(), Vec::new());
+            for (p, (c, v)) in rows.into_iter().enumerate() {
+                cols.extend(c);
+                vals.extend(v);
+                row_ptr[p + 1] = cols.len() as u32;
+            }
+            BlockSparseMatrix { n: nc, row_ptr, cols, vals }
+        }
+    };
     masked_level_matrix(c, coarse_fixed)
 }

@@ -1,7 +1,9 @@
-//! Geometric multigrid on the octree hierarchy, and the BPX preconditioner.
+//! Geometric multigrid on nested level spaces, and the BPX preconditioner.
 //!
-//! Levels are the lattice levels of [`Hierarchy`]: level `l` has one 3-vector per vertex
-//! of an active level-`l` cell, and `P_l` is the trilinear prolongation from level `l−1`.
+//! Levels are any [`Levels`]: the lattice levels of the octree [`Hierarchy`] (level `l`
+//! has one 3-vector per vertex of an active level-`l` cell, `P_l` the trilinear
+//! prolongation from level `l−1`), or the clamped leaf sets of an adaptive
+//! discretization (the same V-cycle; only the transfers differ).
 //! Coarse operators are Galerkin products `A_{l−1} = P̃_lᵀ A_l P̃_l` of the *assembled*
 //! fine system (stiffness, mass, springs: whatever CG solves), where `P̃ = Π_l P_l Π_{l−1}`
 //! masks constrained DOFs, so partially filled and fill-weighted coarse cells are exact
@@ -21,7 +23,7 @@ mod galerkin;
 mod smoother;
 
 use crate::assembly::{BlockSparseF32, BlockSparseMatrix};
-use crate::hierarchy::Hierarchy;
+use crate::hierarchy::Levels;
 use crate::solver::cg::Preconditioner;
 use crate::solver::direct::DirectSolver;
 pub use corotated::{CellBlocks, CorotatedLevels};
@@ -145,14 +147,14 @@ pub struct LevelOperators {
 impl LevelOperators {
     /// Builds every level from the fine system `fine` (pattern + values) and the fine
     /// fixed mask.
-    pub fn new(hierarchy: &Hierarchy, fine: BlockSparseMatrix, fine_fixed: &[bool], params: &MultigridParams) -> Self {
-        Self::new_with(hierarchy, fine, fine_fixed, params, None)
+    pub fn new(levels: &dyn Levels, fine: BlockSparseMatrix, fine_fixed: &[bool], params: &MultigridParams) -> Self {
+        Self::new_with(levels, fine, fine_fixed, params, None)
     }
 
     /// As [`new`](Self::new); `fine_apply` (`q = A p` of the unmasked `fine`, e.g.
     /// matrix-free) runs the finest level's power iteration, the costliest set-up step.
-    pub fn new_with(hierarchy: &Hierarchy, fine: BlockSparseMatrix, fine_fixed: &[bool], params: &MultigridParams, fine_apply: Option<OperatorFn<'_>>) -> Self {
-        let nl = hierarchy.levels.len();
+    pub fn new_with(hierarchy: &dyn Levels, fine: BlockSparseMatrix, fine_fixed: &[bool], params: &MultigridParams, fine_apply: Option<OperatorFn<'_>>) -> Self {
+        let nl = hierarchy.count();
         let mut levels: Vec<Option<Level>> = (0..nl).map(|_| None).collect();
         let (a, fixed) = masked_level_matrix(fine, fine_fixed.to_vec());
         levels[nl - 1] = Some(Level::new(a, fixed, params, fine_apply));
@@ -176,15 +178,15 @@ impl LevelOperators {
     }
 }
 
-/// A coarse DOF is fixed when its copy on the finer level is fixed.
-fn coarse_mask(hierarchy: &Hierarchy, l: usize, fine_fixed: &[bool]) -> Vec<bool> {
-    let fine = &hierarchy.levels[l];
-    let coarse = &hierarchy.levels[l - 1];
-    let mut mask = vec![false; 3 * coarse.keys.len()];
-    for v in 0..fine.keys.len() {
-        let (a, b) = (fine.parent_ptr[v] as usize, fine.parent_ptr[v + 1] as usize);
-        if b - a == 1 {
-            let p = fine.parent_idx[a] as usize;
+/// A coarse DOF is fixed when its copy on the finer level (a single parent of weight 1) is
+/// fixed.
+fn coarse_mask(levels: &dyn Levels, l: usize, fine_fixed: &[bool]) -> Vec<bool> {
+    let fine = levels.prolongation(l);
+    let mut mask = vec![false; 3 * levels.nodes(l - 1)];
+    for v in 0..fine.rows() {
+        let (a, b) = (fine.ptr[v] as usize, fine.ptr[v + 1] as usize);
+        if b - a == 1 && fine.w[a] == 1.0 {
+            let p = fine.idx[a] as usize;
             for c in 0..3 {
                 mask[3 * p + c] = fine_fixed[3 * v + c];
             }
@@ -194,15 +196,15 @@ fn coarse_mask(hierarchy: &Hierarchy, l: usize, fine_fixed: &[bool]) -> Vec<bool
 }
 
 /// `y_l += P̃ x_{l−1}` (prolongation, masked on fixed fine DOFs).
-pub fn prolongate_add(hierarchy: &Hierarchy, l: usize, coarse: &[f64], fine: &mut [f64], fine_fixed: &[bool]) {
+pub fn prolongate_add(levels: &dyn Levels, l: usize, coarse: &[f64], fine: &mut [f64], fine_fixed: &[bool]) {
     use rayon::prelude::*;
-    let lv = &hierarchy.levels[l];
+    let lv = levels.prolongation(l);
     fine.par_chunks_mut(3).enumerate().with_min_len(1024).for_each(|(v, y)| {
-        let (a, b) = (lv.parent_ptr[v] as usize, lv.parent_ptr[v + 1] as usize);
+        let (a, b) = (lv.ptr[v] as usize, lv.ptr[v + 1] as usize);
         let mut s = [0.0; 3];
         for e in a..b {
-            let p = 3 * lv.parent_idx[e] as usize;
-            let w = lv.parent_w[e];
+            let p = 3 * lv.idx[e] as usize;
+            let w = lv.w[e];
             s[0] += w * coarse[p];
             s[1] += w * coarse[p + 1];
             s[2] += w * coarse[p + 2];
@@ -216,18 +218,18 @@ pub fn prolongate_add(hierarchy: &Hierarchy, l: usize, coarse: &[f64], fine: &mu
 }
 
 /// `x_{l−1} = P̃ᵀ r_l` (restriction), masked on fixed DOFs of both levels.
-pub fn restrict(hierarchy: &Hierarchy, l: usize, fine: &[f64], fine_fixed: &[bool], coarse: &mut [f64], coarse_fixed: &[bool]) {
-    let lv = &hierarchy.levels[l];
+pub fn restrict(levels: &dyn Levels, l: usize, fine: &[f64], fine_fixed: &[bool], coarse: &mut [f64], coarse_fixed: &[bool]) {
+    let lv = levels.prolongation(l);
     coarse.iter_mut().for_each(|x| *x = 0.0);
-    for v in 0..lv.keys.len() {
+    for v in 0..lv.rows() {
         let r = [
             if fine_fixed[3 * v] { 0.0 } else { fine[3 * v] },
             if fine_fixed[3 * v + 1] { 0.0 } else { fine[3 * v + 1] },
             if fine_fixed[3 * v + 2] { 0.0 } else { fine[3 * v + 2] },
         ];
-        for e in lv.parent_ptr[v] as usize..lv.parent_ptr[v + 1] as usize {
-            let p = 3 * lv.parent_idx[e] as usize;
-            let w = lv.parent_w[e];
+        for e in lv.ptr[v] as usize..lv.ptr[v + 1] as usize {
+            let p = 3 * lv.idx[e] as usize;
+            let w = lv.w[e];
             coarse[p] += w * r[0];
             coarse[p + 1] += w * r[1];
             coarse[p + 2] += w * r[2];
@@ -430,7 +432,7 @@ impl Multigrid {
     /// `x = V(b)` on level `l`, from a zero initial guess; `b` is in `work[l][0]`,
     /// the result is left in `work[l][1]`. On the finest level `fine` (the unmasked
     /// operator, e.g. matrix-free) replaces the assembled matrix when given.
-    fn vcycle(&mut self, hierarchy: &Hierarchy, l: usize, fine: Option<OperatorFn<'_>>, local: Option<LocalSmoothing<'_>>) {
+    fn vcycle(&mut self, hierarchy: &dyn Levels, l: usize, fine: Option<OperatorFn<'_>>, local: Option<LocalSmoothing<'_>>) {
         if l == self.coarsest {
             self.finish_coarsest_refresh();
             let [b, x, _] = &mut self.work[l];
@@ -501,24 +503,24 @@ impl Multigrid {
     }
 
     /// Binds the hierarchy for use as a CG preconditioner.
-    pub fn with<'a>(&'a mut self, hierarchy: &'a Hierarchy) -> WithHierarchy<'a, Self> {
+    pub fn with<'a>(&'a mut self, hierarchy: &'a dyn Levels) -> WithHierarchy<'a, Self> {
         WithHierarchy { inner: self, hierarchy, fine: None, local: None }
     }
 
     /// As [`with`](Self::with), applying the finest level through `fine` (`q = A p` of the
     /// unmasked fine system, the one the multigrid was built from) instead of its assembled
     /// matrix: the matrix-free kernel is several times faster than the block-sparse one.
-    pub fn with_fine<'a>(&'a mut self, hierarchy: &'a Hierarchy, fine: OperatorFn<'a>) -> WithHierarchy<'a, Self> {
+    pub fn with_fine<'a>(&'a mut self, hierarchy: &'a dyn Levels, fine: OperatorFn<'a>) -> WithHierarchy<'a, Self> {
         WithHierarchy { inner: self, hierarchy, fine: Some(fine), local: None }
     }
 
     /// As [`with_fine`](Self::with_fine), with one more smoothing step on `local`'s nodes
     /// of the finest level.
-    pub fn with_fine_local<'a>(&'a mut self, hierarchy: &'a Hierarchy, fine: OperatorFn<'a>, local: Option<LocalSmoothing<'a>>) -> WithHierarchy<'a, Self> {
+    pub fn with_fine_local<'a>(&'a mut self, hierarchy: &'a dyn Levels, fine: OperatorFn<'a>, local: Option<LocalSmoothing<'a>>) -> WithHierarchy<'a, Self> {
         WithHierarchy { inner: self, hierarchy, fine: Some(fine), local }
     }
 
-    fn apply_vcycle(&mut self, hierarchy: &Hierarchy, r: &[f64], z: &mut [f64], fine: Option<OperatorFn<'_>>, local: Option<LocalSmoothing<'_>>) {
+    fn apply_vcycle(&mut self, hierarchy: &dyn Levels, r: &[f64], z: &mut [f64], fine: Option<OperatorFn<'_>>, local: Option<LocalSmoothing<'_>>) {
         assert!(fine.is_some() || !self.finest_dropped, "the finest matrix was dropped: apply through with_fine");
         let top = self.ops.levels.len() - 1;
         let fixed = &self.ops.levels[top].fixed;
@@ -533,7 +535,7 @@ impl Multigrid {
 /// A multilevel preconditioner bound to its hierarchy.
 pub struct WithHierarchy<'a, T> {
     inner: &'a mut T,
-    hierarchy: &'a Hierarchy,
+    hierarchy: &'a dyn Levels,
     fine: Option<OperatorFn<'a>>,
     local: Option<LocalSmoothing<'a>>,
 }
@@ -608,7 +610,7 @@ impl Bpx {
         Self { inv_diag, fixed, r, z }
     }
 
-    pub fn with<'a>(&'a mut self, hierarchy: &'a Hierarchy) -> WithHierarchy<'a, Self> {
+    pub fn with<'a>(&'a mut self, hierarchy: &'a dyn Levels) -> WithHierarchy<'a, Self> {
         WithHierarchy { inner: self, hierarchy, fine: None, local: None }
     }
 
@@ -616,7 +618,7 @@ impl Bpx {
         self.inv_diag.iter().map(|d| 72 * d.len()).sum::<usize>() + self.r.iter().chain(&self.z).map(|v| 8 * v.len()).sum::<usize>()
     }
 
-    fn apply_bpx(&mut self, hierarchy: &Hierarchy, r: &[f64], z: &mut [f64]) {
+    fn apply_bpx(&mut self, hierarchy: &dyn Levels, r: &[f64], z: &mut [f64]) {
         let nl = self.r.len();
         self.r[nl - 1].copy_from_slice(r);
         for l in (1..nl).rev() {
