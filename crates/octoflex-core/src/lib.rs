@@ -19,6 +19,7 @@
 
 pub mod adaptivity;
 mod assembly;
+pub mod discretization;
 mod fem;
 mod geometry;
 mod hierarchy;

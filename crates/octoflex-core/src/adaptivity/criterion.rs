@@ -9,8 +9,8 @@
 //! node by more than `coarsen_tolerance`. The thresholds are absolute strains, so a body at
 //! rest coarsens everywhere and a calm one does not refine.
 
-use super::mesh::AdaptiveMesh;
-use super::coarse_material::CoarseMaterial;
+use crate::assembly::coarse_material::CoarseMaterial;
+use crate::discretization::AdaptiveMesh;
 use crate::geometry::lattice::corner_offset;
 use rayon::prelude::*;
 

@@ -17,16 +17,10 @@
 //! hierarchical details start at zero) and merging drops only the details of the merged
 //! region.
 
-mod coarse_material;
 mod criterion;
-mod leaves;
-mod mesh;
-mod multigrid;
 mod simulation;
 
-pub use coarse_material::{condensed_cell, CoarseMaterial, LeafMatrices};
+pub use crate::assembly::coarse_material::{condensed_cell, CoarseMaterial, LeafMatrices};
+pub use crate::discretization::{AdaptiveLevels, AdaptiveMesh, Leaf, LeafSet};
 pub use criterion::{leaf_indicators, AdaptParams};
-pub use leaves::{Leaf, LeafSet};
-pub use mesh::AdaptiveMesh;
-pub use multigrid::AdaptiveLevels;
 pub use simulation::{AdaptInfo, AdaptiveError, AdaptiveSimulation, AdaptiveStepInfo, ForcedLevel};

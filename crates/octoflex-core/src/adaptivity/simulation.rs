@@ -1,11 +1,9 @@
 //! Implicit dynamics and static solves on an adaptive leaf set, with the state carried
 //! across level changes.
 
-use super::coarse_material::{leaf_matrices, CondensationCache, LeafMatrices};
+use crate::assembly::coarse_material::{leaf_matrices, CondensationCache, LeafMatrices};
 use super::criterion::{leaf_indicators, AdaptParams};
-use super::leaves::{active_children, parent_key, Leaf, LeafSet};
-use super::mesh::{AdaptiveMesh, Expansion};
-use super::multigrid::AdaptiveLevels;
+use crate::discretization::{active_children, parent_key, AdaptiveLevels, AdaptiveMesh, Expansion, Leaf, LeafSet};
 use crate::assembly::BlockSparseMatrix;
 use crate::fem::hex8::ReferenceElement;
 use crate::fem::{Material, MaterialError};
@@ -208,7 +206,7 @@ impl AdaptiveSimulation {
             .collect();
         let mut tt = Instant::now();
         trace("leaf matrices", &mut tt);
-        let (k, m, node_mass) = mesh.assemble(&matrices, &self.re);
+        let (k, m, node_mass) = crate::assembly::assemble_leaves(&mesh, &matrices, &self.re);
         trace("assembly", &mut tt);
         let n = 3 * mesh.free_count();
         let (u, v, dv) = match old {

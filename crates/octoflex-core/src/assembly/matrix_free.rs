@@ -126,6 +126,30 @@ impl Default for MatrixFreeParams {
     }
 }
 
+/// Cubic cells of one size for [`MatrixFreeOperator::for_cells`]: the cells of one level
+/// of a discretization.
+#[derive(Debug, Clone, Copy)]
+pub struct CellGroup<'a> {
+    /// Octree level of the cells.
+    pub level: u32,
+    /// Level-local lattice keys of the cells (their planes cut the slabs).
+    pub keys: &'a [u64],
+    /// Corner node indices of each cell.
+    pub corners: &'a [[u32; 8]],
+    /// Index of each cell among all cells of the discretization (per-cell rotations are
+    /// looked up by it); `None`: `0..`.
+    pub ids: Option<&'a [u32]>,
+    /// Weight `w_c = fill_c h` of each cell (`K_c = w_c K1`, `M_c = w_c ρ h² M1`).
+    pub weights: &'a [f64],
+    /// Fine-lattice keys of every corner node (the vectors' nodes), sorted.
+    pub node_keys: &'a [u64],
+    /// Side `h` of the cells (m).
+    pub cell_size: f64,
+    /// Whether these cells touch every node, so that the application clears `y` itself
+    /// (fused into the slabs); otherwise it adds into `y`.
+    pub covers_all_nodes: bool,
+}
+
 /// One slab: its cells (a range of the processing order) and the runs of `y` it clears.
 #[derive(Debug, Clone, Copy)]
 struct Slab {
@@ -175,6 +199,25 @@ impl MatrixFreeOperator {
     pub fn with_params(body: &Body, material: &Material, params: &MatrixFreeParams) -> Self {
         let l = body.max_level();
         let h = body.cell_size(l);
+        let cells = &body.octree.levels[l as usize];
+        let weights: Vec<f64> = cells.fill.iter().map(|f| f * h).collect();
+        let group = CellGroup {
+            level: l,
+            keys: &cells.keys,
+            corners: body.cell_nodes(),
+            ids: None,
+            weights: &weights,
+            node_keys: &body.hierarchy.fine().keys,
+            cell_size: h,
+            covers_all_nodes: true,
+        };
+        Self::for_cells(&group, material, params)
+    }
+
+    /// The operator of a group of cells of one size (see [`CellGroup`]).
+    pub fn for_cells(group: &CellGroup<'_>, material: &Material, params: &MatrixFreeParams) -> Self {
+        let l = group.level;
+        let h = group.cell_size;
         let (lambda, mu) = material.lame();
         let k = unit_stiffness(lambda, mu);
         let m = unit_mass();
@@ -187,10 +230,9 @@ impl MatrixFreeOperator {
                 m1[j][i] = ms * m[(i, j)];
             }
         }
-        let cells = &body.octree.levels[l as usize];
-        let nodes = body.cell_nodes();
-        let n = body.node_count();
-        let coords: Vec<[u32; 3]> = cells.keys.iter().map(|&key| unpack(key)).collect();
+        let nodes = group.corners;
+        let n = group.node_keys.len();
+        let coords: Vec<[u32; 3]> = group.keys.iter().map(|&key| unpack(key)).collect();
         // Slab axis: z, whose slabs own contiguous node ranges (nodes are numbered z-major),
         // unless the body is too flat along z; then the axis with the most cell planes.
         let mut lo = [u32::MAX; 3];
@@ -226,7 +268,7 @@ impl MatrixFreeOperator {
         let t = params.column_tile_log2.min(l);
         let mut order: Vec<(u32, u32, u64, u64, u32)> = coords
             .iter()
-            .zip(&cells.keys)
+            .zip(group.keys)
             .enumerate()
             .map(|(c, (x, &key))| {
                 let s = slab_of_plane[(x[axis] - lo[axis]) as usize];
@@ -253,8 +295,8 @@ impl MatrixFreeOperator {
             }
             r.cells.1 = pos as u32 + 1;
             dofs.push(nodes[c as usize].map(|v| 3 * v));
-            weights.push(cells.fill[c as usize] * h);
-            cell_ids.push(c);
+            weights.push(group.weights[c as usize]);
+            cell_ids.push(group.ids.map_or(c, |ids| ids[c as usize]));
         }
         // Owner of each node plane q (cell planes p touch node planes p and p + 1): the even
         // slab whose node planes hold q, else the odd one.
@@ -270,7 +312,7 @@ impl MatrixFreeOperator {
         }
         // Runs of consecutive node indices with one owner, gathered per slab.
         let mut runs_of: Vec<Vec<(u32, u32)>> = vec![Vec::new(); slab_count];
-        let node_keys = &body.hierarchy.fine().keys;
+        let node_keys = group.node_keys;
         let mut current: Option<(u32, u32, u32)> = None; // (owner, first node, end node)
         let flush = |run: Option<(u32, u32, u32)>, runs_of: &mut Vec<Vec<(u32, u32)>>| {
             if let Some((o, a, b)) = run {
@@ -292,13 +334,18 @@ impl MatrixFreeOperator {
         if slab_count > 0 {
             flush(current, &mut runs_of);
         }
+        if !group.covers_all_nodes {
+            // (The caller clears `y`: other cells add into it too.)
+            runs_of.iter_mut().for_each(|r| r.clear());
+        }
         let mut zero_runs = Vec::new();
         for (r, &s) in slab_order.iter().enumerate() {
             let first = zero_runs.len() as u32;
             zero_runs.extend_from_slice(&runs_of[s as usize]);
             slabs[r].zero_runs = (first, zero_runs.len() as u32);
         }
-        assert_eq!(zero_runs.iter().map(|r| (r.1 - r.0) as usize).sum::<usize>(), if slab_count == 0 { 0 } else { 3 * n });
+        let cleared = if slab_count == 0 || !group.covers_all_nodes { 0 } else { 3 * n };
+        assert_eq!(zero_runs.iter().map(|r| (r.1 - r.0) as usize).sum::<usize>(), cleared);
         let even = slab_count.div_ceil(2);
         let phase_ptr = [0, even, slab_count];
         let kernel = params.kernel.filter(|k| k.is_supported()).unwrap_or_else(MatrixFreeKernel::detect);
@@ -382,7 +429,7 @@ impl MatrixFreeOperator {
     /// `M` commutes with the block rotation (it is `m ⊗ I₃`), so the same `E = a K1 + b ρh² M1`
     /// serves: the cost is the linear one plus two 3×3 products per node of each cell.
     pub fn apply_rotated(&self, a: f64, b: f64, rotations: &[[f64; 9]], x: &[f64], y: &mut [f64]) {
-        assert_eq!(rotations.len(), self.cells(), "one rotation per cell");
+        assert!(rotations.len() >= self.cells(), "one rotation per cell of the discretization");
         self.apply_impl(a, b, Some(rotations), false, x, y)
     }
 
@@ -401,7 +448,7 @@ impl MatrixFreeOperator {
     /// Rounding: a rigid motion's force is zero to `ε |K| |u|` (`ε |K| h` for the element
     /// path, which subtracts the first corner's displacement first).
     pub fn corotational_force(&self, rotations: &[[f64; 9]], u: &[f64], f: &mut [f64]) {
-        assert_eq!(rotations.len(), self.cells(), "one rotation per cell");
+        assert!(rotations.len() >= self.cells(), "one rotation per cell of the discretization");
         self.apply_impl(1.0, 0.0, Some(rotations), true, u, f)
     }
 
@@ -438,7 +485,7 @@ impl MatrixFreeOperator {
     pub fn apply_rotated_subset(&self, cells: &CellSubset, a: f64, b: f64, rotations: &[[f64; 9]], x: &[f64], y: &mut [f64]) {
         assert_eq!(x.len(), 3 * self.n, "x must have 3 entries per node");
         assert_eq!(y.len(), 3 * self.n, "y must have 3 entries per node");
-        assert_eq!(rotations.len(), self.cells(), "one rotation per cell");
+        assert!(rotations.len() >= self.cells(), "one rotation per cell of the discretization");
         let (e, e_soa) = self.cell_matrices(a, b, true);
         for d in &cells.dofs {
             for &o in d {

@@ -2,9 +2,15 @@
 //! element matrices through a precomputed scatter map, so that per-cell operators
 //! (fill, material, rotation) can change every step and be re-assembled in O(cells).
 mod bsr;
+pub mod coarse_material;
 mod global;
+mod leaf_assembly;
+mod leaf_operator;
 
 pub use bsr::{BlockSparseF32, BlockSparseMatrix};
 pub use global::{scatter, Operators};
+pub use leaf_assembly::{assemble_leaves, leaf_pattern};
+pub use leaf_operator::LeafOperator;
 pub mod rotate_simd;
-mod matrix_free; pub use matrix_free::{CellSubset, MatrixFreeKernel, MatrixFreeOperator, MatrixFreeParams};
+mod matrix_free;
+pub use matrix_free::{CellGroup, CellSubset, MatrixFreeKernel, MatrixFreeOperator, MatrixFreeParams};

@@ -47,6 +47,30 @@ pub struct AdaptiveLevels {
 }
 
 impl AdaptiveLevels {
+    /// The levels of `mesh`: coarse levels clamp its leaves to successively coarser caps
+    /// until a level has at most `coarse_max_dofs` DOFs (or the cap reaches level 1).
+    /// Clamping only the finest leaves of an adaptive set removes few DOFs, so a cap is
+    /// skipped while a level keeps more than 40 % of the DOFs above it (each level costs
+    /// smoothing).
+    pub fn build(mesh: &AdaptiveMesh, coarse_max_dofs: usize) -> Self {
+        let mut coarse: Vec<AdaptiveMesh> = Vec::new();
+        let mut cap = mesh.leaves.finest_level();
+        while cap > 1 && 3 * coarse.last().unwrap_or(mesh).free_count() > coarse_max_dofs {
+            let above = coarse.last().unwrap_or(mesh).free_count();
+            let mut next = AdaptiveMesh::new(mesh.leaves.clamped(cap - 1));
+            cap -= 1;
+            while cap > 1 && next.free_count() as f64 > 0.4 * above as f64 && 3 * next.free_count() > coarse_max_dofs {
+                cap -= 1;
+                next = AdaptiveMesh::new(mesh.leaves.clamped(cap));
+            }
+            coarse.push(next);
+        }
+        coarse.reverse();
+        let mut meshes: Vec<&AdaptiveMesh> = coarse.iter().collect();
+        meshes.push(mesh);
+        Self::new(&meshes)
+    }
+
     /// `meshes` run coarse to fine; the last is the leaf set solved on.
     pub fn new(meshes: &[&AdaptiveMesh]) -> Self {
         let mut rows = vec![Rows::default()];

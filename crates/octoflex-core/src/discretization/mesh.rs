@@ -1,4 +1,4 @@
-//! The finite-element mesh of a leaf set: nodes, hanging nodes, free DOFs, assembly.
+//! The mesh of a leaf set: corner nodes, hanging nodes and the free DOFs.
 //!
 //! Nodes are the corners of the leaves (fine-lattice keys). A node `v` is *hanging* when
 //! it lies in the closure of a coarser leaf `C` without being one of `C`'s corners (on an
@@ -7,13 +7,10 @@
 //! A parent `A` can itself hang, on a leaf coarser than `C`; processing hanging nodes by
 //! the level of their constraining leaf, coarse first, resolves chains of any length,
 //! so no 2:1 balance is needed. Each node then has an *expansion* `u(v) = Σ_i w_vi x_i`
-//! over the free DOFs `x`, and a leaf's element matrix `E` assembles as
-//! `A_ij += Σ_ab w_ai E_ab w_bj`.
+//! over the free DOFs `x` (a leaf's element matrix `E` then assembles as
+//! `A_ij += Σ_ab w_ai E_ab w_bj`, see [`crate::assembly`]).
 
-use super::coarse_material::LeafMatrices;
 use super::leaves::{Leaf, LeafSet};
-use crate::assembly::BlockSparseMatrix;
-use crate::fem::hex8::{ReferenceElement, ElementMatrix};
 use crate::geometry::lattice::{pack, unpack};
 use rayon::prelude::*;
 
@@ -108,6 +105,11 @@ impl AdaptiveMesh {
     /// Number of free nodes (DOFs / 3).
     pub fn free_count(&self) -> usize {
         self.free_nodes.len()
+    }
+
+    /// Bytes held (keys, corners, maps and expansions; the leaf lookup not counted).
+    pub fn bytes(&self) -> usize {
+        8 * self.node_keys.len() + 32 * self.leaf_corners.len() + 4 * (self.node_free.len() + self.free_nodes.len() + self.exp_ptr.len() + self.exp_idx.len()) + 8 * self.exp_w.len()
     }
 
     /// Number of hanging nodes.
@@ -213,86 +215,6 @@ impl AdaptiveMesh {
             }
             y.copy_from_slice(&s);
         });
-    }
-
-    /// Block pattern on the free nodes: every pair of free nodes in one leaf's expansion.
-    fn pattern(&self) -> (BlockSparseMatrix, Vec<Vec<u32>>) {
-        let n = self.free_count();
-        let leaf_dofs: Vec<Vec<u32>> = self
-            .leaf_corners
-            .par_iter()
-            .map(|corners| {
-                let mut d: Vec<u32> = corners.iter().flat_map(|&v| self.expansion(v as usize).map(|e| e.0)).collect();
-                d.sort_unstable();
-                d.dedup();
-                d
-            })
-            .collect();
-        let pairs: Vec<u64> = leaf_dofs.par_iter().flat_map_iter(|d| d.iter().flat_map(move |&a| d.iter().map(move |&b| ((a as u64) << 32) | b as u64))).collect();
-        (BlockSparseMatrix::from_pairs(n, pairs), leaf_dofs)
-    }
-
-    /// Assembles stiffness and mass on the free DOFs (one pattern, two value arrays) and
-    /// the mass carried by each free node (`∫ N_i ρ dV`, which weighs gravity).
-    pub fn assemble(&self, matrices: &[LeafMatrices], re: &ReferenceElement) -> (BlockSparseMatrix, Vec<[f64; 9]>, Vec<f64>) {
-        let (mut k, leaf_dofs) = self.pattern();
-        let mut m = vec![[0.0; 9]; k.vals.len()];
-        let mut node_mass = vec![0.0; self.free_count()];
-        // Rows are independent: gather, per free row, the contributions of its leaves in
-        // a fixed order (leaf index), so the sums do not depend on the thread count.
-        let nfree = self.free_count();
-        let mut row_leaves: Vec<Vec<u32>> = vec![Vec::new(); nfree];
-        for (l, d) in leaf_dofs.iter().enumerate() {
-            for &i in d {
-                row_leaves[i as usize].push(l as u32);
-            }
-        }
-        let row_ptr = k.row_ptr.clone();
-        let cols = k.cols.clone();
-        let corner_exp: Vec<[Expansion; 8]> = self.leaf_corners.par_iter().map(|c| std::array::from_fn(|a| self.expansion(c[a] as usize).collect())).collect();
-        let rows: Vec<(Vec<[f64; 9]>, Vec<[f64; 9]>, f64)> = (0..nfree)
-            .into_par_iter()
-            .map(|i| {
-                let (ra, rb) = (row_ptr[i] as usize, row_ptr[i + 1] as usize);
-                let rc = &cols[ra..rb];
-                let mut kr = vec![[0.0; 9]; rb - ra];
-                let mut mr = vec![[0.0; 9]; rb - ra];
-                let mut mass = 0.0;
-                for &l in &row_leaves[i] {
-                    let l = l as usize;
-                    let ce = &corner_exp[l];
-                    let (ke, me, ks, ms): (&ElementMatrix, &ElementMatrix, f64, f64) = match &matrices[l] {
-                        LeafMatrices::Scaled { k_scale, m_scale } => (&re.k1, &re.m1, *k_scale, *m_scale),
-                        LeafMatrices::Own(c) => (&c.k, &c.m, 1.0, 1.0),
-                    };
-                    let cm = matrices[l].corner_mass();
-                    for a in 0..8 {
-                        let Some(wi) = ce[a].iter().find(|e| e.0 == i as u32).map(|e| e.1) else { continue };
-                        mass += wi * cm[a];
-                        for b in 0..8 {
-                            for &(j, wj) in &ce[b] {
-                                let pos = rc.binary_search(&j).expect("pattern has the pair");
-                                let w = wi * wj;
-                                for p in 0..3 {
-                                    for q in 0..3 {
-                                        kr[pos][3 * p + q] += w * ks * ke[(3 * a + p, 3 * b + q)];
-                                        mr[pos][3 * p + q] += w * ms * me[(3 * a + p, 3 * b + q)];
-                                    }
-                                }
-                            }
-                        }
-                    }
-                }
-                (kr, mr, mass)
-            })
-            .collect();
-        for (i, (kr, mr, mass)) in rows.into_iter().enumerate() {
-            let ra = row_ptr[i] as usize;
-            k.vals[ra..ra + kr.len()].copy_from_slice(&kr);
-            m[ra..ra + mr.len()].copy_from_slice(&mr);
-            node_mass[i] = mass;
-        }
-        (k, m, node_mass)
     }
 
     /// Fine-lattice coordinates of free node `i`.

@@ -1,0 +1,331 @@
+//! Matrix-free `y = (a K + b M) x` on the DOF nodes of a [`Discretization`].
+//!
+//! The cells of one level are cubes of one side `h_l`, so they share the reference
+//! matrices `K1` and `ρ h_l² M1` ([`MatrixFreeOperator`], one per level present): a
+//! scaled leaf's `K_c = w_c K1`, `M_c = w_c ρ h_l² M1` with `w_c = fill_c h_l`. A leaf with
+//! its own condensed matrices (a coarse leaf cut by the surface, see
+//! [`coarse_material`](super::coarse_material)) is applied as a dense 24×24 product. The
+//! kernels act on the corner nodes; with hanging corners the DOF vector is expanded first
+//! (`x_c = E x`) and the result restricted (`y = Eᵀ y_c`), so the operator is
+//! `Eᵀ (Σ_c K_c) E`, the assembled one's. The uniform level is one group that covers every
+//! node and no hanging node: the fine kernel as it is.
+//!
+//! The corotational variants rotate every cell's block by its rotation, `R_c K_c R_cᵀ`,
+//! `M` commuting with it (see [`MatrixFreeOperator::apply_rotated`]).
+
+use super::coarse_material::{CondensedCell, LeafMatrices};
+use super::matrix_free::{CellGroup, CellSubset, MatrixFreeKernel, MatrixFreeOperator, MatrixFreeParams};
+use crate::discretization::Discretization;
+use crate::fem::corotational::{rot, rot_t};
+use crate::fem::Material;
+use crate::geometry::lattice::corner_offset;
+use std::sync::{Arc, Mutex};
+
+/// A cell with its own (condensed) matrices.
+#[derive(Debug, Clone)]
+struct OwnCell {
+    id: u32,
+    corners: [u32; 8],
+    matrices: Arc<CondensedCell>,
+    cell_size: f64,
+}
+
+/// Matrix-free `a K + b M` (and its rotated forms) of a discretization's cells.
+#[derive(Debug)]
+pub struct LeafOperator {
+    disc: Discretization,
+    groups: Vec<MatrixFreeOperator>,
+    own: Vec<OwnCell>,
+    /// Whether the one group covers every node and no node hangs (the fine level).
+    direct: bool,
+    cells: usize,
+    /// Corner-node work vectors (input, output).
+    scratch: Mutex<(Vec<f64>, Vec<f64>)>,
+}
+
+impl Clone for LeafOperator {
+    fn clone(&self) -> Self {
+        Self { disc: self.disc.clone(), groups: self.groups.clone(), own: self.own.clone(), direct: self.direct, cells: self.cells, scratch: Mutex::new((Vec::new(), Vec::new())) }
+    }
+}
+
+impl LeafOperator {
+    /// The operator of `disc` with one matrix pair per cell (`matrices[c]`, in the order of
+    /// [`Discretization::cells`]; ignored on the uniform level, whose cells are the fine
+    /// ones with their fill ratios).
+    pub fn new(disc: &Discretization, material: &Material, matrices: &[LeafMatrices], params: &MatrixFreeParams) -> Self {
+        let body = disc.body();
+        let cells = disc.cells();
+        let direct = disc.is_uniform();
+        if direct {
+            let op = MatrixFreeOperator::with_params(body, material, params);
+            return Self { disc: disc.clone(), groups: vec![op], own: Vec::new(), direct, cells: cells.len(), scratch: Mutex::new((Vec::new(), Vec::new())) };
+        }
+        assert_eq!(matrices.len(), cells.len(), "one matrix pair per cell");
+        let groups_of = disc.groups();
+        let mut groups = Vec::new();
+        let mut own = Vec::new();
+        for (level, range) in groups_of {
+            let h = body.cell_size(level);
+            let (mut keys, mut corners, mut ids, mut weights) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+            for c in range {
+                match &matrices[c] {
+                    LeafMatrices::Scaled { k_scale, .. } => {
+                        keys.push(disc.cell(c).key);
+                        corners.push(cells[c]);
+                        ids.push(c as u32);
+                        weights.push(*k_scale);
+                    }
+                    LeafMatrices::Own(m) => own.push(OwnCell { id: c as u32, corners: cells[c], matrices: m.clone(), cell_size: h }),
+                }
+            }
+            if keys.is_empty() {
+                continue;
+            }
+            let group = CellGroup { level, keys: &keys, corners: &corners, ids: Some(&ids), weights: &weights, node_keys: disc.corner_keys(), cell_size: h, covers_all_nodes: false };
+            groups.push(MatrixFreeOperator::for_cells(&group, material, params));
+        }
+        Self { disc: disc.clone(), groups, own, direct, cells: cells.len(), scratch: Mutex::new((Vec::new(), Vec::new())) }
+    }
+
+    /// The fine kernel (uniform discretizations only: the local smoothing step uses it).
+    pub fn fine(&self) -> Option<&MatrixFreeOperator> {
+        self.direct.then(|| &self.groups[0])
+    }
+
+    /// Entry `(row, col)` of the material's unit-cube stiffness `K1`.
+    pub fn unit_stiffness_entry(&self, row: usize, col: usize) -> f64 {
+        self.groups.first().map_or(0.0, |g| g.unit_stiffness_entry(row, col))
+    }
+
+    /// Number of cells.
+    pub fn cells(&self) -> usize {
+        self.cells
+    }
+
+    /// The kernel the groups run.
+    pub fn kernel(&self) -> MatrixFreeKernel {
+        self.groups.first().map_or(MatrixFreeKernel::Portable, |g| g.kernel())
+    }
+
+    /// Bytes held (the kernels' layouts; condensed matrices are shared with their cache).
+    pub fn bytes(&self) -> usize {
+        self.groups.iter().map(|g| g.bytes()).sum::<usize>() + self.own.len() * 48
+    }
+
+    /// Floating-point operations of one application (the kernels' model; dense cells
+    /// `2·24·24` each).
+    pub fn flops_per_apply(&self) -> f64 {
+        self.groups.iter().map(|g| g.flops_per_apply()).sum::<f64>() + self.own.len() as f64 * 2.0 * 24.0 * 24.0
+    }
+
+    /// `y = (a K + b M) x` (DOF vectors).
+    pub fn apply_combined(&self, a: f64, b: f64, x: &[f64], y: &mut [f64]) {
+        self.apply(a, b, None, false, x, y)
+    }
+
+    /// `y = (a R K Rᵀ + b M) x` with one rotation per cell (row-major, indexed like
+    /// [`Discretization::cells`]).
+    pub fn apply_rotated(&self, a: f64, b: f64, rotations: &[[f64; 9]], x: &[f64], y: &mut [f64]) {
+        self.apply(a, b, Some(rotations), false, x, y)
+    }
+
+    /// The corotational elastic force `Σ_c R_c K_c (R_cᵀ (X_c + u_c) − X_c)` at the DOF
+    /// displacement `u` (see [`MatrixFreeOperator::corotational_force`]).
+    pub fn corotational_force(&self, rotations: &[[f64; 9]], u: &[f64], f: &mut [f64]) {
+        self.apply(1.0, 0.0, Some(rotations), true, u, f)
+    }
+
+    /// The cells touching flagged nodes (uniform discretizations only).
+    pub fn subset_touching(&self, nodes: &[bool]) -> CellSubset {
+        self.fine().expect("local smoothing runs on the uniform level").subset_touching(nodes)
+    }
+
+    /// [`MatrixFreeOperator::apply_rotated_subset`] (uniform discretizations only).
+    pub fn apply_rotated_subset(&self, cells: &CellSubset, a: f64, b: f64, rotations: &[[f64; 9]], x: &[f64], y: &mut [f64]) {
+        self.fine().expect("local smoothing runs on the uniform level").apply_rotated_subset(cells, a, b, rotations, x, y)
+    }
+
+    fn apply(&self, a: f64, b: f64, rotations: Option<&[[f64; 9]]>, rest: bool, x: &[f64], y: &mut [f64]) {
+        if let Some(r) = rotations {
+            assert_eq!(r.len(), self.cells, "one rotation per cell");
+        }
+        if self.direct {
+            let g = &self.groups[0];
+            return match (rotations, rest) {
+                (None, _) => g.apply_combined(a, b, x, y),
+                (Some(r), false) => g.apply_rotated(a, b, r, x, y),
+                (Some(r), true) => g.corotational_force(r, x, y),
+            };
+        }
+        let nc = 3 * self.disc.corner_nodes();
+        let mut guard = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
+        let (xc, yc) = &mut *guard;
+        xc.resize(nc, 0.0);
+        yc.resize(nc, 0.0);
+        self.disc.expand(x, xc);
+        yc.iter_mut().for_each(|v| *v = 0.0);
+        for g in &self.groups {
+            match (rotations, rest) {
+                (None, _) => g.apply_combined(a, b, xc, yc),
+                (Some(r), false) => g.apply_rotated(a, b, r, xc, yc),
+                (Some(r), true) => g.corotational_force(r, xc, yc),
+            }
+        }
+        for cell in &self.own {
+            apply_own(cell, a, b, rotations.map(|r| &r[cell.id as usize]), rest, xc, yc);
+        }
+        self.disc.restrict(yc, y);
+    }
+}
+
+/// `y_c += R (a K + b M) (Rᵀ x_c [+ (Rᵀ − I) X])` for one dense cell.
+fn apply_own(cell: &OwnCell, a: f64, b: f64, rotation: Option<&[f64; 9]>, rest: bool, x: &[f64], y: &mut [f64]) {
+    let mut xl = [0.0; 24];
+    for k in 0..8 {
+        let n = 3 * cell.corners[k] as usize;
+        let mut v = [x[n], x[n + 1], x[n + 2]];
+        if let Some(r) = rotation {
+            v = rot_t(r, v);
+            if rest {
+                let o = corner_offset(k);
+                let xk = [o[0] as f64 * cell.cell_size, o[1] as f64 * cell.cell_size, o[2] as f64 * cell.cell_size];
+                let rx = rot_t(r, xk);
+                for c in 0..3 {
+                    v[c] += rx[c] - xk[c];
+                }
+            }
+        }
+        xl[3 * k..3 * k + 3].copy_from_slice(&v);
+    }
+    let (km, mm) = (&cell.matrices.k, &cell.matrices.m);
+    for k in 0..8 {
+        let mut v = [0.0; 3];
+        for c in 0..3 {
+            let i = 3 * k + c;
+            let mut s = 0.0;
+            for j in 0..24 {
+                let e = if b != 0.0 { a * km[(i, j)] + b * mm[(i, j)] } else { a * km[(i, j)] };
+                s += e * xl[j];
+            }
+            v[c] = s;
+        }
+        if let Some(r) = rotation {
+            v = rot(r, v);
+        }
+        let n = 3 * cell.corners[k] as usize;
+        for c in 0..3 {
+            y[n + c] += v[c];
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::assembly::coarse_material::{leaf_matrices, CoarseMaterial, CondensationCache};
+    use crate::assembly::assemble_leaves;
+    use crate::discretization::{Leaf, LeafSet};
+    use crate::fem::hex8::ReferenceElement;
+    use crate::geometry::lattice::unpack;
+    use crate::geometry::octree::{Body, BodyParams, FillSource, RootCube};
+
+    /// A partially filled box at Nmax 4 with leaves at levels 2, 3 and 4 (hanging nodes
+    /// across two-level jumps, coarse leaves cut by the surface).
+    fn mixed() -> Discretization {
+        let p = BodyParams { max_level: 4, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
+        let body = Arc::new(Body::new(FillSource::Box { lo: [0.0, 0.03, 0.0], hi: [0.97, 0.6, 0.47] }, &p).unwrap());
+        let mut leaves = Vec::new();
+        for &key in &body.octree.levels[2].keys {
+            let c = unpack(key);
+            if c[0] >= 2 {
+                leaves.push(Leaf { level: 2, key });
+            } else if c[0] == 1 {
+                for &k3 in &body.octree.levels[3].keys {
+                    let d = unpack(k3);
+                    if [d[0] / 2, d[1] / 2, d[2] / 2] == c {
+                        leaves.push(Leaf { level: 3, key: k3 });
+                    }
+                }
+            } else {
+                for &k4 in &body.octree.levels[4].keys {
+                    let d = unpack(k4);
+                    if [d[0] / 4, d[1] / 4, d[2] / 4] == c {
+                        leaves.push(Leaf { level: 4, key: k4 });
+                    }
+                }
+            }
+        }
+        Discretization::adaptive(body, LeafSet::new(4, leaves))
+    }
+
+    fn matrices(disc: &Discretization, material: &Material, mode: CoarseMaterial) -> Vec<LeafMatrices> {
+        let body = disc.body();
+        let (lambda, mu) = material.lame();
+        let re = ReferenceElement::new(lambda, mu);
+        let cache = CondensationCache::default();
+        (0..disc.cells().len())
+            .map(|c| {
+                let l = disc.cell(c);
+                leaf_matrices(&body.octree, &re, material.density, body.root.size, l.level, l.key, mode, &cache)
+            })
+            .collect()
+    }
+
+    /// The matrix-free operator on mixed leaves equals the assembled `Eᵀ (Σ K_c) E` and
+    /// `Eᵀ (Σ M_c) E`, with scaled and condensed coarse leaves, with every kernel.
+    #[test]
+    fn equals_the_assembled_leaf_operator() {
+        let disc = mixed();
+        assert!(disc.has_hanging_nodes());
+        assert!(disc.groups().len() == 3);
+        let material = Material { poisson: 0.41, density: 1100.0, ..Default::default() };
+        let (lambda, mu) = material.lame();
+        let re = ReferenceElement::new(lambda, mu);
+        for mode in [CoarseMaterial::FillRatio, CoarseMaterial::Condensation] {
+            let m = matrices(&disc, &material, mode);
+            let own = m.iter().filter(|x| matches!(x, LeafMatrices::Own(_))).count();
+            assert_eq!(own > 0, mode == CoarseMaterial::Condensation);
+            let (k, mm, _) = assemble_leaves(disc.mesh().unwrap(), &m, &re);
+            let n = 3 * disc.dof_nodes();
+            let x: Vec<f64> = (0..n).map(|i| ((i as f64) * 0.37).sin()).collect();
+            let (a, b) = (0.7, 3.0);
+            let mut want = vec![0.0; n];
+            k.apply_combined(&[(a, &k.vals), (b, &mm)], &x, &mut want);
+            for kernel in [MatrixFreeKernel::Portable, MatrixFreeKernel::Avx2, MatrixFreeKernel::Avx512].into_iter().filter(|k| k.is_supported()) {
+                let op = LeafOperator::new(&disc, &material, &m, &MatrixFreeParams { kernel: Some(kernel), sequential_below_cells: 8, ..Default::default() });
+                let mut y = vec![f64::NAN; n];
+                op.apply_combined(a, b, &x, &mut y);
+                let scale = want.iter().fold(0.0f64, |s, v| s.max(v.abs()));
+                let err = y.iter().zip(&want).fold(0.0f64, |s, (p, q)| s.max((p - q).abs()));
+                assert!(err <= 1e-12 * scale, "{mode:?} {kernel:?}: {err:e} of {scale:e}");
+                // Identity rotations give the unrotated operator; a rigid rotation of the
+                // whole field rotates the force (`R K Rᵀ (R x) = R K x`).
+                let eye = vec![[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]; disc.cells().len()];
+                let mut yr = vec![f64::NAN; n];
+                op.apply_rotated(a, b, &eye, &x, &mut yr);
+                let err = yr.iter().zip(&want).fold(0.0f64, |s, (p, q)| s.max((p - q).abs()));
+                assert!(err <= 1e-12 * scale, "{mode:?} {kernel:?} rotated: {err:e}");
+                let q = crate::fem::corotational::to_rows(&nalgebra::Rotation3::from_euler_angles(0.3, -0.7, 1.1).into_inner());
+                let qs = vec![q; disc.cells().len()];
+                let xq: Vec<f64> = x.chunks(3).flat_map(|v| rot(&q, [v[0], v[1], v[2]])).collect();
+                op.apply_rotated(a, b, &qs, &xq, &mut yr);
+                let wq: Vec<f64> = want.chunks(3).flat_map(|v| rot(&q, [v[0], v[1], v[2]])).collect();
+                let err = yr.iter().zip(&wq).fold(0.0f64, |s, (p, q)| s.max((p - q).abs()));
+                assert!(err <= 1e-12 * scale, "{mode:?} {kernel:?} rigidly rotated: {err:e}");
+                // The corotational force of a rigid rotation of the rest shape is zero.
+                let u: Vec<f64> = (0..disc.dof_nodes())
+                    .flat_map(|i| {
+                        let p = disc.dof_position(i);
+                        let r = rot(&q, p);
+                        [r[0] - p[0], r[1] - p[1], r[2] - p[2]]
+                    })
+                    .collect();
+                let mut f = vec![f64::NAN; n];
+                op.corotational_force(&qs, &u, &mut f);
+                let fmax = f.iter().fold(0.0f64, |s, v| s.max(v.abs()));
+                assert!(fmax <= 1e-9 * scale, "{mode:?} {kernel:?}: rigid rotation force {fmax:e}");
+            }
+        }
+    }
+}
