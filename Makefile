@@ -45,7 +45,7 @@ browser:
 	  echo "note: could not install chromium (needs root and apt-get); the browser test of the viewer will be skipped"
 
 bench: build
-	$(VENV)/bin/octoflex bench paper --json docs/bench-paper.json --plot docs/bench-paper.png
+	$(VENV)/bin/octoflex bench paper --json docs/bench/bench-paper.json --plot docs/bench/bench-paper.png
 
 clean:
 	rm -rf $(VENV) target demo-out

@@ -1,4 +1,4 @@
-"""A short soak (the 100 000-step figures are in docs/soak.md)."""
+"""A short soak (the 100 000-step figures are in docs/bench/soak.md)."""
 
 import numpy as np
 
