@@ -47,6 +47,32 @@ def _wait(cond, timeout, what):
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
+def _wait_sim(viewer, cond, sim_seconds, what, since=None, wall_limit=300):
+    """Waits for ``cond(status)`` to hold within ``sim_seconds`` of simulated time from
+    ``since`` (default: now), the physics criterion, the same on a loaded machine where
+    the viewer steps slower than real time; ``wall_limit`` only bounds a viewer that
+    stopped stepping."""
+    t_start = viewer.status()["time"] if since is None else since
+    t0 = time.time()
+    while True:
+        s = viewer.status()
+        v = cond(s)
+        if v is not None and v is not False:
+            return v
+        if s["time"] - t_start > sim_seconds:
+            raise AssertionError(f"{what}: not within {sim_seconds} s of simulated time; last status {s}")
+        if time.time() - t0 > wall_limit:
+            raise AssertionError(f"{what}: the viewer stepped {s['time'] - t_start:.2f} s of simulated time in "
+                                 f"{wall_limit} s of wall time; last status {s}")
+        time.sleep(0.05)
+
+
+def _paused_passes(viewer, n, what):
+    """Waits until the simulation loop has gone round ``n`` more times paused."""
+    p0 = viewer.paused_passes
+    _wait(lambda: viewer.paused_passes >= p0 + n, 60, what)
+
+
 def _body_pixels(png: bytes, width: int) -> np.ndarray:
     """(y, x) of the pixels with the body's reddish colour, left of the GUI panel."""
     from PIL import Image
@@ -75,7 +101,7 @@ def _drag_start(page, viewer, width, attempts=3):
             page.mouse.move(x, y - 8 * k)
             time.sleep(0.05)
         try:
-            return _wait(lambda: viewer.status()["grab"], 10, "the drag to grab a surface vertex")
+            return _wait(lambda: viewer.status()["grab"], 30, "the drag to grab a surface vertex")
         except AssertionError:
             page.mouse.up()
             if attempt == attempts - 1:
@@ -109,26 +135,30 @@ def test_browser_drag_moves_the_grabbed_point_and_release_lets_go():
                 _wait(lambda: (lambda q: q if len(q) > 2000 else None)(_body_pixels(page.screenshot(), width)),
                       60, "the surface to be drawn (a non-blank screenshot)")
                 assert viewer.status()["grab"] is None
-                grab = _drag_start(page, viewer, width)
-                time.sleep(2.0)                              # hold: the body follows the spring
-                grab = viewer.status()["grab"]
-                assert grab is not None, "the grab ended while the button was held"
-                start, target, pos = (np.array(grab[k]) for k in ("start", "target", "position"))
-                pull = target - start
-                moved = pos - start
-                assert np.linalg.norm(pull) > 0.005, f"the drag target did not move: {pull}"
+                _drag_start(page, viewer, width)
+
+                def following(s):
+                    # Hold: the body follows the spring, 30 % of the pull within 2 s of
+                    # simulated time (however slowly the machine steps).
+                    grab = s["grab"]
+                    assert grab is not None, "the grab ended while the button was held"
+                    start, target, pos = (np.array(grab[k]) for k in ("start", "target", "position"))
+                    pull = target - start
+                    along = (pos - start) @ pull / max(np.linalg.norm(pull), 1e-300)
+                    return pull if np.linalg.norm(pull) > 0.005 and along > 0.3 * np.linalg.norm(pull) else None
+
+                pull = _wait_sim(viewer, following, 2.0, "the grabbed point to follow 30 % of the drag")
                 assert pull[2] > 0.5 * np.linalg.norm(pull), f"dragging up the screen should pull up (+z): {pull}"
-                along = moved @ pull / np.linalg.norm(pull)
-                assert along > 0.3 * np.linalg.norm(pull), f"grabbed point moved {moved} for a pull of {pull}"
                 page.mouse.up()
-                _wait(lambda: viewer.status()["last_grab"] if viewer.status()["grab"] is None else None, 20, "the release")
+                released = _wait(lambda: viewer.status()["last_grab"] if viewer.status()["grab"] is None else None, 120, "the release")
 
-                def returned():
-                    last = viewer.status()["last_grab"]
+                def returned(s):
+                    last = s["last_grab"]
                     back = np.linalg.norm(np.array(last["position"]) - np.array(last["start"]))
-                    return True if back < 0.2 * last["peak_displacement"] else None
+                    return back < 0.2 * last["peak_displacement"]
 
-                _wait(returned, 30, "the released point to return towards its rest position")
+                _wait_sim(viewer, returned, 2.0, "the released point to return within 20 % of its peak displacement",
+                          since=released["released_at"])
             finally:
                 ctx.close()
         s = viewer.status()
@@ -144,18 +174,22 @@ def test_viewer_controls_take_effect_without_restart():
 
     viewer = Viewer(demo_viewer_simulation(max_level=3), port=_free_port()).start()
     try:
-        _wait(lambda: True if viewer.status()["steps"] > 5 else None, 20, "steps")
+        _wait(lambda: True if viewer.status()["steps"] > 5 else None, 60, "steps")
         viewer.submit(lambda: setattr(viewer.sim, "basis", "jacobi"))
-        _wait(lambda: True if viewer.status()["basis"] == "jacobi" else None, 10, "the basis change")
+        _wait(lambda: True if viewer.status()["basis"] == "jacobi" else None, 60, "the basis change")
+        p0 = viewer.paused_passes
         viewer.paused = True
-        time.sleep(0.2)
+        # Once the loop has seen the pause, a step in flight has finished and been counted.
+        _wait(lambda: viewer.paused_passes > p0, 60, "the simulation loop to see the pause")
         n = viewer.status()["steps"]
-        time.sleep(0.3)
+        _paused_passes(viewer, 30, "30 passes of the paused loop")
         assert viewer.status()["steps"] == n, "paused but still stepping"
         viewer._single_steps += 1
-        _wait(lambda: True if viewer.status()["steps"] == n + 1 else None, 10, "one step")
+        _wait(lambda: True if viewer.status()["steps"] >= n + 1 else None, 60, "one step")
+        _paused_passes(viewer, 30, "30 passes of the paused loop after the single step")
+        assert viewer.status()["steps"] == n + 1, "a single step while paused ran more than one step"
         viewer.set_octree("all levels", color_by="fill ratio")
-        _wait(lambda: viewer.octree, 10, "the octree overlay")
+        _wait(lambda: viewer.octree, 60, "the octree overlay")
         assert viewer.status()["error"] == ""
     finally:
         viewer.close()

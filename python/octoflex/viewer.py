@@ -138,6 +138,9 @@ class Viewer:
         self._cell_nodes = self.body.cell_nodes()
         self._node_pos = self.body.node_positions()
         self._single_steps = 0
+        # Passes of the simulation loop that saw `paused` and did not step: a test waits on
+        # this count (the loop went round N times paused) instead of sleeping a wall time.
+        self.paused_passes = 0
         self.slow = False            # True while steps cannot keep up with wall time
         self.camera: dict | None = None
         # N_Rend: the surface shown is evaluated for the (last reporting) browser camera.
@@ -319,6 +322,7 @@ class Viewer:
                 time.sleep(0.01)
                 anchor_wall, anchor_sim = time.perf_counter(), self.sim.time
                 self.slow = False
+                self.paused_passes += 1
                 continue
             now = time.perf_counter()
             ahead = (self.sim.time - anchor_sim) - (now - anchor_wall)
