@@ -1,11 +1,13 @@
-"""The catalogue of bad inputs (README, "Robustness"): every case is answered by an
+"""The catalogue of bad inputs (docs/robustness.md): every case is answered by an
 octoflex exception whose message names the problem and says how to fix it, or by a
-documented repair whose result is checked. One test id per case."""
+documented repair whose result is checked. One test id per case, and the catalogue lists
+exactly these ids (test_catalogue_lists_every_case_and_only_those)."""
 
 from __future__ import annotations
 
 import re
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -103,8 +105,8 @@ ERRORS = [
     ("open-mesh", from_mesh(cube()[0], cube()[1][:-1]), of.MeshError, r"not closed: 3 edges belong to a single triangle", r"close the holes"),
     ("non-manifold-edge", from_mesh(*non_manifold()), of.MeshError, r"not manifold: 1 edges are shared by more than two", r"split it into separate closed surfaces"),
     ("inconsistent-orientation", from_mesh(*inconsistent()), of.MeshError, r"orientation is inconsistent", r"orient all triangles consistently"),
-    ("self-intersecting", from_mesh(*overlapping(), max_level=4), of.MeshError, r"intersects itself or has overlapping .*enclosed twice .*% of the volume", r"remove the self-intersections"),
-    ("nested-shells", from_mesh(*nested(), max_level=4), of.MeshError, r"overlapping \(or nested, same-orientation\) shells", r"invert the inner shell of a cavity"),
+    ("self-intersecting", from_mesh(*overlapping(), max_level=4), of.MeshError, r"intersects itself or has overlapping shells: .*enclosed twice .*\(6\.2\d*% of the volume", r"remove the self-intersections .*merge overlapping parts into one closed surface"),
+    ("nested-shells", from_mesh(*nested(), max_level=4), of.MeshError, r"2 closed shells, and the smaller ones \(1\.25e-1 m\^3 together\) lie inside the largest with the same orientation", r"reverse its triangles' vertex order so its normals point into the cavity; if it is a separate part, remove it"),
     ("nan-coordinate", from_mesh(*with_nan(np.nan)), of.MeshError, r"vertex 2 has a non-finite coordinate \(NaN\)", r"remove NaN/inf values"),
     ("inf-coordinate", from_mesh(*with_nan(np.inf)), of.MeshError, r"vertex 2 has a non-finite coordinate \(inf\)", r"remove NaN/inf values"),
     ("huge-extent-1e12", from_mesh(*cube(1e12)), of.MeshError, r"span 1e12, outside the supported range", r"rescale the mesh"),
@@ -142,27 +144,41 @@ ERRORS = [
     ("static-no-fixed-point", lambda: sim(fixed=False, gravity=[0, 0, -9.81]).solve_static(), of.SingularSystemError, r"no fixed point and no spring is singular", r"fix part of it"),
     ("static-direct-no-fixed-point", lambda: sim(fixed=False).solve_static_direct(), of.SingularSystemError, r"no fixed point and no spring is singular", r"attach springs"),
     ("fixed-box-selects-nothing", lambda: sim().fix_box([5, 5, 5], [6, 6, 6]), of.InputError, r"fixed box .* contains no node of the body", r"enlarge it \(node spacing"),
-    ("fixed-box-bad-axes", lambda: sim().fix_box([0, 0, 0], [1, 1, 1], axes="w"), of.InputError, r"axes must be letters among 'xyz', got \"w\"", r"'xyz'"),
+    ("fixed-box-bad-axes", lambda: sim().fix_box([0, 0, 0], [1, 1, 1], axes="w"), of.InputError, r"axes must be letters among 'xyz', got \"w\"", r"pass the axes to hold as one string, such as \"xyz\" \(all three, the default\), \"z\" or \"xy\""),
+    ("fixed-box-no-axes", lambda: sim().fix_box([0, 0, 0], [1, 1, 1], axes=""), of.InputError, r"axes must name at least one of 'x', 'y', 'z', got an empty string", r"pass \"xyz\" to hold all three"),
+    ("node-index-out-of-range", lambda: sim().fix_nodes(np.array([10**6])), of.InputError, r"node index 1000000 is out of range: the body has 125 nodes", r"use an index below 125 \(a row of body\.node_positions\(\)\)"),
+    ("node-index-negative", lambda: sim().fix_nodes(np.array([-1])), of.InputError, r"node index -1 is negative", r"0-based rows of body\.node_positions\(\)"),
+    ("surface-vertex-negative", lambda: sim().fix_surface_vertices(np.array([-1])), of.InputError, r"surface vertex indices must be >= 0", r"0-based rows of body\.surface_vertices"),
     ("force-outside-body", lambda: sim().add_force([10, 10, 10], [1, 0, 0]), of.InputError, r"from the nearest active cell", r"put forces and springs on or inside the body"),
     ("spring-outside-body", lambda: sim().add_spring([10, 10, 10], [0, 0, 0], 10.0), of.InputError, r"from the nearest active cell", r"on or inside the body"),
-    ("force-nan", lambda: sim().add_force([0.5, 0.5, 0.5], [np.nan, 0, 0]), of.InputError, r"force must be finite, got \[NaN", r"must be finite"),
-    ("spring-stiffness-zero", lambda: sim().add_spring([0.5, 0.5, 0.5], [0.5, 0.5, 0.6], 0.0), of.InputError, r"spring stiffness must be finite and > 0", r"> 0 \(N/m\)"),
-    ("surface-vertex-out-of-range", lambda: sim().add_surface_force(10**6, [0, 0, 1]), of.InputError, r"surface vertex 1000000 is out of range: the surface has 8", r"has 8 vertices"),
+    ("force-nan", lambda: sim().add_force([0.5, 0.5, 0.5], [np.nan, 0, 0]), of.InputError, r"force must be finite, got \[NaN", r"replace the NaN/inf components with finite numbers"),
+    ("spring-target-nan", lambda: sim().add_spring([0.5, 0.5, 0.5], [0.5, np.inf, 0.6], 10.0), of.InputError, r"spring target must be finite, got \[0\.5, inf", r"replace the NaN/inf components with finite numbers"),
+    ("spring-stiffness-zero", lambda: sim().add_spring([0.5, 0.5, 0.5], [0.5, 0.5, 0.6], 0.0), of.InputError, r"spring stiffness must be finite and > 0 \(N/m\), got 0", r"about 0\.05 x young's modulus x the body's size .* let go with remove_spring, not with stiffness 0"),
+    ("spring-id-unknown", lambda: sim().remove_spring(12345), of.InputError, r"no spring with id 12345", r"use an id returned by add_spring or add_surface_spring that has not been removed yet"),
+    ("surface-vertex-out-of-range", lambda: sim().add_surface_force(10**6, [0, 0, 1]), of.InputError, r"surface vertex 1000000 is out of range: the surface has 8 vertices", r"use an index below 8 \(a row of body\.surface_vertices\)"),
+    ("state-wrong-shape", lambda: sim().set_state(np.zeros((3, 3)), np.zeros((3, 3))), of.InputError, r"displacement and velocity must have shape \(125, 3\), one row per node", r"pass arrays shaped like sim\.displacement"),
+    ("state-nan", lambda: sim().set_state(np.full((125, 3), np.nan), np.zeros((125, 3))), of.InputError, r"displacement must be finite, got \[NaN", r"replace the NaN/inf components with finite numbers"),
+    ("solver-tolerance-negative", lambda: setattr(sim(), "tolerance", -1.0), of.InputError, r"solver tolerance must be finite and >= 0 .*got tolerance=-1", r"the defaults are tolerance=1e-8 and max_iterations=1000"),
+    ("newton-tolerance-zero", lambda: sim().set_newton(tolerance=0.0), of.InputError, r"newton tolerance must be finite and > 0 .*got tolerance=0", r"the defaults are tolerance=1e-6 and max_iterations=100"),
     ("unknown-basis", lambda: sim(basis="magic"), of.InputError, r"unknown basis \"magic\"", r"use one of"),
 ]
 
 SCENE_ERRORS = [
     ("scene-mistyped-key", scene_case(BOX + "[material]\nyoungs = 3\n"), of.InputError, r"unknown key material\.youngs", r"did you mean 'young'"),
     ("scene-unknown-table", scene_case(BOX + "[materal]\nyoung = 3\n"), of.InputError, r"unknown key scene\.materal", r"did you mean 'material'"),
-    ("scene-value-wrong-type", scene_case(BOX + '[material]\nyoung = "soft"\n'), of.InputError, r"material\.young must be a number, got 'soft'", r"must be a number"),
-    ("scene-missing-key", scene_case(BOX + "[[fixed]]\nlo = [0,0,0]\n"), of.InputError, r"fixed\[0\] is missing the required key 'hi'", r"required key 'hi'"),
-    ("scene-not-toml", scene_case("[body\n"), of.InputError, r"not valid TOML", r"line 1"),
+    ("scene-value-wrong-type", scene_case(BOX + '[material]\nyoung = "soft"\n'), of.InputError, r"material\.young must be a number, got 'soft'", r"write a bare TOML number without quotes"),
+    ("scene-integer-expected", scene_case(BOX.replace("max_level = 2", "max_level = 2.5")), of.InputError, r"body\.max_level must be an integer, got 2\.5", r"write a whole number without a decimal point"),
+    ("scene-value-not-positive", scene_build(BOX + "[[spring]]\npoint = [0.5,0.5,0.5]\ntarget = [0.5,0.5,0.6]\nstiffness = -1\n"), of.InputError, r"spring\[0\]\.stiffness must be > 0, got -1", r"write a positive value"),
+    ("scene-vector-wrong-length", scene_build(BOX + "[[force]]\npoint = [0.5,0.5]\nforce = [0,0,1]\n"), of.InputError, r"force\[0\]\.point must be a list of 3 finite numbers, got \[0\.5, 0\.5\]", r"write exactly three finite numbers \[x, y, z\]"),
+    ("scene-table-not-table", scene_case("material = 3\n" + BOX), of.InputError, r"material must be a table, got int", r"write it as a \[material\] section of key = value lines"),
+    ("scene-missing-key", scene_case(BOX + "[[fixed]]\nlo = [0,0,0]\n"), of.InputError, r"fixed\[0\] is missing the required key 'hi'", r"add `hi = \.\.\.` to that entry \(it needs lo, hi\)"),
+    ("scene-not-toml", scene_case("[body\n"), of.InputError, r"not valid TOML: .*line 1, column", r"correct the TOML syntax at that line"),
     ("scene-fixed-selects-nothing", scene_build(BOX + "[[fixed]]\nlo = [5,5,5]\nhi = [6,6,6]\n"), of.InputError, r"fixed\[0\]: the fixed box .* contains no node", r"enlarge it"),
     ("scene-force-outside", scene_build(BOX + "[[force]]\npoint = [9,9,9]\nforce = [0,0,1]\n"), of.InputError, r"force\[0\]: the point .* from the nearest active cell", r"on or inside the body"),
     ("scene-file-missing", lambda tmp: scene.load(tmp / "missing.toml"), of.InputError, r"scene file .*missing\.toml' does not exist", r"check the path"),
     ("mesh-file-missing", lambda tmp: read_surface(tmp / "nowhere.obj"), of.InputError, r"mesh file .*nowhere\.obj' does not exist", r"check the path"),
     ("file-not-a-mesh", lambda tmp: read_surface(write(tmp, "bad.stl", "garbage")), of.InputError, r"could not read .*bad\.stl' as a mesh", r"use a surface format meshio reads"),
-    ("file-without-triangles", lambda tmp: read_surface(write(tmp, "text.obj", "this is not a mesh\n")), of.MeshError, r"contains no triangles or quads", r"needs a closed surface mesh"),
+    ("file-without-triangles", lambda tmp: read_surface(write(tmp, "text.obj", "this is not a mesh\n")), of.MeshError, r"contains no triangles or quads", r"export the surface with its faces \(triangles or quads\)"),
     ("file-unknown-format", lambda tmp: read_surface(write(tmp, "points.xyz", "1 2 3\n")), of.InputError, r"could not read .*points\.xyz' as a mesh", r"\.obj, \.stl, \.ply, \.off"),
 ]
 
@@ -204,6 +220,19 @@ def test_memory_estimate_comes_before_allocation():
 
 # ---------------------------------------------------------------- documented repairs
 
+REPAIRS: dict[str, str] = {}  # catalogue id -> the test that checks the repair or guard
+
+
+def repair(case_id):
+    """Registers the decorated test as the check of catalogue case ``case_id``."""
+    def register(fn):
+        assert case_id not in REPAIRS, case_id
+        REPAIRS[case_id] = fn.__name__
+        return fn
+    return register
+
+
+@repair("inverted-orientation")
 def test_repair_inverted_orientation_is_flipped():
     v, f = cube()
     b = of.Body.from_mesh(v, f[:, [0, 2, 1]], max_level=2)
@@ -212,6 +241,7 @@ def test_repair_inverted_orientation_is_flipped():
     assert b.fill_volume(2) == pytest.approx(1.0, rel=5e-3)
 
 
+@repair("duplicate-vertices")
 def test_repair_duplicate_vertices_are_welded():
     # A triangle soup (as in STL): 36 vertices, 3 per triangle.
     v, f = cube()
@@ -224,6 +254,7 @@ def test_repair_duplicate_vertices_are_welded():
     assert b.fill_volume(3) == pytest.approx(1.0, rel=5e-3)
 
 
+@repair("unreferenced-vertices")
 def test_repair_unreferenced_vertices_are_ignored():
     v, f = cube()
     v2 = np.concatenate([v, [[7.0, 7.0, 7.0], [-3.0, 0.0, 0.0]]])
@@ -234,6 +265,7 @@ def test_repair_unreferenced_vertices_are_ignored():
     assert np.array_equal(b.fill(3), ref.fill(3))
 
 
+@repair("degenerate-triangles")
 def test_repair_triangles_repeating_a_vertex_are_dropped():
     v, f = cube()
     f2 = np.concatenate([f, [[0, 0, 5], [3, 3, 3]]])
@@ -242,6 +274,7 @@ def test_repair_triangles_repeating_a_vertex_are_dropped():
     assert b.fill_volume(3) == pytest.approx(1.0, rel=5e-3)
 
 
+@repair("zero-area-triangle")
 def test_zero_area_collinear_triangle_is_accepted_and_adds_no_volume():
     # Edge 0-1 of the cube split at its midpoint m = 8 on the face y = 0, and the sliver
     # (m, 0, 1) of zero area closes the surface against the unsplit face z = 0.
@@ -254,6 +287,7 @@ def test_zero_area_collinear_triangle_is_accepted_and_adds_no_volume():
     assert np.array_equal(b.fill(3), ref.fill(3))
 
 
+@repair("other-dtypes")
 def test_lists_and_other_dtypes_are_converted():
     v, f = cube()
     a = of.Body.from_mesh(v.tolist(), f.tolist(), max_level=2)
@@ -264,6 +298,7 @@ def test_lists_and_other_dtypes_are_converted():
         assert np.array_equal(x.fill(2), ref.fill(2))
 
 
+@repair("mesh-inside-one-cell")
 def test_mesh_inside_one_cell_gets_an_accurate_fill():
     # A 1 cm cube inside one 12.5 cm cell: the rays are refined so the fill stays exact.
     v, f = cube(0.01, 0.3)
@@ -276,6 +311,7 @@ def test_mesh_inside_one_cell_gets_an_accurate_fill():
     assert np.isfinite(s.displacement).all()
 
 
+@repair("vertices-on-root-faces")
 def test_vertices_on_the_root_cube_faces():
     v, f = cube()
     b = of.Body.from_mesh(v, f, max_level=3, root=([0, 0, 0], 1.0))
@@ -289,6 +325,7 @@ def test_vertices_on_the_root_cube_faces():
     assert np.allclose(s.deformed_surface(), v + v @ G.T, atol=1e-12)
 
 
+@repair("vertices-on-cell-boundaries")
 def test_vertices_on_cell_boundaries():
     v, f = cube(0.5, 0.25)
     b = of.Body.from_mesh(v, f, max_level=3, root=([0, 0, 0], 1.0))
@@ -296,6 +333,7 @@ def test_vertices_on_cell_boundaries():
     assert b.fill_volume(3) == pytest.approx(0.125, rel=1e-12)
 
 
+@repair("small-fold")
 def test_small_fold_is_filled_as_the_union():
     # A pleat below 0.1 % of the volume (as in real scanned meshes) is accepted: the fill
     # volume stays within the fill's accuracy of the enclosed volume.
@@ -312,6 +350,7 @@ def test_small_fold_is_filled_as_the_union():
 
 # ---------------------------------------------------------------- numerical guards
 
+@repair("divergent-step")
 def test_divergent_step_is_rejected_and_state_kept():
     s = sim()
     s.add_force([0.9, 0.5, 0.5], [1.0, 0, 0])
@@ -330,6 +369,7 @@ def test_divergent_step_is_rejected_and_state_kept():
     assert np.isfinite(s.displacement).all() and s.time == pytest.approx(t + 0.01)
 
 
+@repair("divergent-static-solve")
 def test_divergent_static_solve_keeps_state():
     s = sim()
     u = s.displacement
@@ -340,6 +380,7 @@ def test_divergent_static_solve_keeps_state():
     assert np.array_equal(s.displacement, u)
 
 
+@repair("rust-panic")
 def test_panic_in_rust_becomes_a_python_exception():
     with pytest.raises(of.InternalError, match="deliberate panic") as e:
         of._core._provoke_internal_error()
@@ -374,11 +415,31 @@ def test_regression_organ_surface_does_not_fold():
         assert set(winding.tolist()) <= {0, 1}, (px, py, winding)
 
 
-def test_readme_lists_every_case():
-    from pathlib import Path
+CATALOGUE = Path(__file__).resolve().parent.parent / "docs" / "robustness.md"
 
-    text = (Path(__file__).resolve().parent.parent / "README.md").read_text()
-    section = text[text.index("## Robustness"):]
-    missing = [c[0] for c in ERRORS + SCENE_ERRORS if f"(`{c[0]}`)" not in section]
-    assert not missing, f"README's Robustness section lacks {missing}"
-    assert len(ERRORS + SCENE_ERRORS) >= 25
+
+def test_catalogue_lists_every_case_and_only_those():
+    """docs/robustness.md lists each case once with its id in brackets, (`id`), says how
+    many there are, and lists exactly the cases tested here: a case added to either side
+    alone fails."""
+    text = CATALOGUE.read_text()
+    listed = re.findall(r"^- .*\(`([a-z0-9][a-z0-9.-]*)`\)", text, flags=re.M)
+    dup = sorted({c for c in listed if listed.count(c) > 1})
+    assert not dup, f"{CATALOGUE} lists these cases more than once: {dup}"
+    tested = [c[0] for c in ERRORS + SCENE_ERRORS] + list(REPAIRS)
+    assert len(tested) == len(set(tested))
+    missing, untested = sorted(set(tested) - set(listed)), sorted(set(listed) - set(tested))
+    assert not missing, f"{CATALOGUE} lacks the tested cases {missing}"
+    assert not untested, f"{CATALOGUE} lists cases that no test checks: {untested}"
+    claimed = [int(n) for n in re.findall(r"\b(\d+) cases\b", text)]
+    assert claimed == [len(tested)], f"{CATALOGUE} claims {claimed} cases, the tests check {len(tested)}"
+
+
+def test_nested_and_overlapping_shells_get_different_answers():
+    msgs = {}
+    for name, mesh in (("nested", nested()), ("overlapping", overlapping())):
+        with pytest.raises(of.MeshError) as e:
+            of.Body.from_mesh(*mesh, max_level=4)
+        msgs[name] = str(e.value)
+    assert "inside the largest" in msgs["nested"] and "intersects itself" not in msgs["nested"]
+    assert "intersects itself" in msgs["overlapping"] and "inside the largest" not in msgs["overlapping"]

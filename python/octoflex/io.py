@@ -104,7 +104,8 @@ def read_surface(path: str | os.PathLike):
         data = data.astype(np.int64)
         tris.append(data if k == 3 else np.concatenate([data[:, [0, 1, 2]], data[:, [0, 2, 3]]]))
     if not tris:
-        raise MeshError(f"{str(p)!r} contains no triangles or quads: octoflex needs a closed surface mesh")
+        raise MeshError(f"{str(p)!r} contains no triangles or quads: octoflex needs a closed surface mesh; "
+                        "export the surface with its faces (triangles or quads), not only its points or lines")
     pts = np.asarray(m.points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] not in (2, 3):
         raise MeshError(f"{str(p)!r} has points of shape {pts.shape}, expected (n, 3)")

@@ -91,7 +91,8 @@ _PROBE = {"name", "point"}
 
 def _check_keys(table: dict, allowed: set[str], where: str) -> None:
     if not isinstance(table, dict):
-        raise InputError(f"{where} must be a table, got {type(table).__name__}")
+        raise InputError(f"{where} must be a table, got {type(table).__name__}: write it as a [{where}] section of key = value lines "
+                         "(or an inline table { key = value, ... })")
     for k in table:
         if k not in allowed:
             import difflib
@@ -105,20 +106,20 @@ def _vec3(v, where: str) -> list[float]:
     try:
         a = [float(x) for x in v]
     except (TypeError, ValueError):
-        raise InputError(f"{where} must be a list of 3 numbers, got {v!r}") from None
+        raise InputError(f"{where} must be a list of 3 numbers, got {v!r}: write it as [x, y, z], e.g. [0.0, 0.0, 1.0]") from None
     if len(a) != 3 or not all(np.isfinite(a)):
-        raise InputError(f"{where} must be a list of 3 finite numbers, got {v!r}")
+        raise InputError(f"{where} must be a list of 3 finite numbers, got {v!r}: write exactly three finite numbers [x, y, z] (no nan or inf)")
     return a
 
 
 def _number(v, where: str, *, positive=False, integer=False, nonneg=False):
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise InputError(f"{where} must be a number, got {v!r}")
+        raise InputError(f"{where} must be a number, got {v!r}: write a bare TOML number without quotes, such as 1000 or 2.5e4")
     if integer and not isinstance(v, int):
-        raise InputError(f"{where} must be an integer, got {v!r}")
+        raise InputError(f"{where} must be an integer, got {v!r}: write a whole number without a decimal point, such as 5")
     if not np.isfinite(v) or (positive and v <= 0) or (nonneg and v < 0):
-        cond = "> 0" if positive else ">= 0" if nonneg else "finite"
-        raise InputError(f"{where} must be {cond}, got {v!r}")
+        cond, use = ("> 0", "a positive value") if positive else (">= 0", "0 or a positive value") if nonneg else ("finite", "a finite number")
+        raise InputError(f"{where} must be {cond}, got {v!r}: write {use} (SI units)")
     return v
 
 
@@ -239,7 +240,7 @@ def _array_of_tables(d: dict, key: str) -> list:
 def _require(table: dict, keys: list[str], where: str) -> None:
     for k in keys:
         if k not in table:
-            raise InputError(f"{where} is missing the required key {k!r}")
+            raise InputError(f"{where} is missing the required key {k!r}: add `{k} = ...` to that entry (it needs {', '.join(keys)})")
 
 
 def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
@@ -247,7 +248,8 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
     try:
         d = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise InputError(f"the scene is not valid TOML: {e}") from None
+        raise InputError(f"the scene is not valid TOML: {e}; correct the TOML syntax at that line (a table is [name] or [[name]] "
+                         "on its own line, an entry is key = value, a string is in quotes)") from None
     _check_keys(d, _TOP, "scene")
     if "body" not in d:
         raise InputError("the scene needs a [body] table with 'mesh' (a file) or 'box' (lo, hi)")

@@ -64,11 +64,11 @@ fn parse_axes(axes: &str) -> Result<[bool; 3], CoreError> {
             'x' | 'X' => out[0] = true,
             'y' | 'Y' => out[1] = true,
             'z' | 'Z' => out[2] = true,
-            _ => return Err(CoreError::Input(format!("axes must be letters among 'xyz', got {axes:?}"))),
+            _ => return Err(CoreError::Input(format!("axes must be letters among 'xyz', got {axes:?}: pass the axes to hold as one string, such as \"xyz\" (all three, the default), \"z\" or \"xy\""))),
         }
     }
     if out == [false; 3] {
-        return Err(CoreError::Input("axes must name at least one of 'x', 'y', 'z'".into()));
+        return Err(CoreError::Input("axes must name at least one of 'x', 'y', 'z', got an empty string: pass \"xyz\" to hold all three (the default)".into()));
     }
     Ok(out)
 }
@@ -553,7 +553,7 @@ impl Simulation {
             let u: Vec<f64> = rows3(&displacement, "displacement")?.into_iter().flatten().collect();
             let v: Vec<f64> = rows3(&velocity, "velocity")?.into_iter().flatten().collect();
             if u.len() != self.inner.dofs() || v.len() != self.inner.dofs() {
-                return Err(CoreError::Input(format!("displacement and velocity must have shape ({}, 3)", self.inner.dofs() / 3)));
+                return Err(CoreError::Input(format!("displacement and velocity must have shape ({}, 3), one row per node: pass arrays shaped like sim.displacement", self.inner.dofs() / 3)));
             }
             Ok(self.inner.set_state(&u, &v, time)?)
         })
@@ -609,7 +609,7 @@ impl Simulation {
             let mut v = Vec::with_capacity(idx.len());
             for i in idx {
                 if i < 0 {
-                    return Err(CoreError::Input(format!("node index {i} is negative")));
+                    return Err(CoreError::Input(format!("node index {i} is negative: node indices are 0-based rows of body.node_positions()")));
                 }
                 v.push(i as usize);
             }
@@ -629,7 +629,7 @@ impl Simulation {
         guard(py, || {
             let v: Vec<usize> = idx.iter().map(|&i| i.max(0) as usize).collect();
             if idx.iter().any(|&i| i < 0) {
-                return Err(CoreError::Input("surface vertex indices must be >= 0".into()));
+                return Err(CoreError::Input("surface vertex indices must be >= 0: they are 0-based rows of body.surface_vertices".into()));
             }
             let nodes = self.inner.nodes_of_surface_vertices(&v)?;
             self.inner.fix_nodes(&nodes, parse_axes(axes)?, [0.0; 3])?;

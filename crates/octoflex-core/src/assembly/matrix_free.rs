@@ -1052,14 +1052,59 @@ mod tests {
         assert_eq!(MatrixFreeOperator::new(&flat, &Material::default()).slab_axis(), 1);
     }
 
+    /// A line on the terminal even when the test passes: libtest captures `eprintln!` of a
+    /// passing test (the line would never show), not a write to the stderr handle itself.
+    fn note(line: &str) {
+        use std::io::Write;
+        let _ = writeln!(std::io::stderr().lock(), "{line}");
+    }
+
+    /// The CPU's flags as the kernel reports them (Linux), or None where that is unknown.
+    fn cpu_flags() -> Option<Vec<String>> {
+        let info = std::fs::read_to_string("/proc/cpuinfo").ok()?;
+        let line = info.lines().find(|l| l.starts_with("flags"))?;
+        Some(line.split(':').nth(1)?.split_whitespace().map(str::to_owned).collect())
+    }
+
+    /// Stable Rust has no run-time skip, so the tests of the AVX-512 paths return early on
+    /// a CPU without it; this test makes that honest: the detection that decides the skip
+    /// agrees with the CPU's own flags (a detection that failed everywhere would skip those
+    /// tests everywhere), and where AVX-512 is absent it says on the terminal which checks
+    /// did not run (OCTOFLEX_REQUIRE_AVX512=1 turns that into a failure, for a machine known
+    /// to have AVX-512).
+    #[test]
+    fn kernel_detection_agrees_with_the_cpu_flags_and_reports_what_did_not_run() {
+        let avx512 = MatrixFreeKernel::Avx512.is_supported();
+        let avx2 = MatrixFreeKernel::Avx2.is_supported();
+        match cpu_flags() {
+            Some(flags) => {
+                let has = |f: &str| flags.iter().any(|x| x == f);
+                assert_eq!(avx512, cfg!(target_arch = "x86_64") && has("avx512f") && has("fma"), "AVX-512 detection disagrees with /proc/cpuinfo");
+                assert_eq!(avx2, cfg!(target_arch = "x86_64") && has("avx2") && has("fma"), "AVX2 detection disagrees with /proc/cpuinfo");
+            }
+            None => note("note: no /proc/cpuinfo; the SIMD kernel detection is not cross-checked"),
+        }
+        let best = if avx512 { MatrixFreeKernel::Avx512 } else if avx2 { MatrixFreeKernel::Avx2 } else { MatrixFreeKernel::Portable };
+        assert_eq!(MatrixFreeKernel::detect(), best);
+        #[cfg(target_arch = "x86_64")]
+        assert_eq!(crate::assembly::rotate_simd::RotateKernel::available().contains(&crate::assembly::rotate_simd::RotateKernel::Avx512), std::arch::is_x86_feature_detected!("avx512f"));
+        if !avx512 {
+            assert!(std::env::var_os("OCTOFLEX_REQUIRE_AVX512").is_none(), "OCTOFLEX_REQUIRE_AVX512 is set, but this CPU lacks AVX-512F");
+            note("NOT RUN on this CPU (no AVX-512F): rotated_avx512_tile_gives_the_bits_of_the_avx2_tile, and the AVX-512 \
+                  kernels in the kernel-equality tests of matrix_free, rotate_simd and nonlinear (they test the kernels this CPU has)");
+        }
+    }
+
     /// The AVX-512 tile's component-major rotated path and the AVX2 tile (node-major, the
     /// same FMA order per output entry, the same rotation arithmetic) give the same bits
-    /// for the rotated operator and the corotational force, on several slab layouts.
+    /// for the rotated operator and the corotational force, on several slab layouts. On a
+    /// CPU without AVX-512 it returns at once; the detection test above says so.
     #[test]
     fn rotated_avx512_tile_gives_the_bits_of_the_avx2_tile() {
         let kernels = [MatrixFreeKernel::Avx512, MatrixFreeKernel::Avx2];
         if !kernels.iter().all(|k| k.is_supported()) {
-            eprintln!("skipped: this CPU lacks AVX-512 or AVX2");
+            assert!(std::env::var_os("OCTOFLEX_REQUIRE_AVX512").is_none(), "OCTOFLEX_REQUIRE_AVX512 is set, but this CPU lacks AVX-512F or AVX2");
+            note("NOT RUN: rotated_avx512_tile_gives_the_bits_of_the_avx2_tile (this CPU lacks AVX-512F or AVX2)");
             return;
         }
         let body = blob_body(4);

@@ -30,8 +30,10 @@ pub enum MeshError {
     BadScale { extent: f64 },
     #[error("the mesh lies {distance:e} from the origin, more than 1e10 (or over 1e8 times its own size {extent:e}), where float64 coordinates lose the precision of its cells: translate the mesh near the origin")]
     FarFromOrigin { distance: f64, extent: f64 },
-    #[error("the surface intersects itself or has overlapping (or nested, same-orientation) shells: {rays} sampling rays pass through a region enclosed twice or with negative winding ({:.3}% of the volume, more than the 0.1% filled as the union), e.g. near {point:?}; remove the self-intersections (e.g. with a mesh-repair or boolean-union tool) or invert the inner shell of a cavity", 100.0 * .fraction)]
+    #[error("the surface intersects itself or has overlapping shells: {rays} sampling rays pass through a region enclosed twice or with negative winding ({:.3}% of the volume, more than the 0.1% filled as the union), e.g. near {point:?}; remove the self-intersections (e.g. with a mesh-repair or boolean-union tool, or merge overlapping parts into one closed surface)", 100.0 * .fraction)]
     SelfIntersecting { rays: usize, fraction: f64, point: [f64; 3] },
+    #[error("the surface has {shells} closed shells, and the smaller ones ({inner_volume:e} m^3 together) lie inside the largest with the same orientation (normals outward), so their volume is enclosed twice ({:.3}% of the volume), e.g. near {point:?}; if an inner shell bounds a cavity, reverse its triangles' vertex order so its normals point into the cavity; if it is a separate part, remove it", 100.0 * .fraction)]
+    NestedShells { shells: usize, inner_volume: f64, fraction: f64, point: [f64; 3] },
 }
 
 /// What validation found and repaired.
@@ -208,6 +210,41 @@ impl TriMesh {
             v += a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0]) + a[2] * (b[0] * c[1] - b[1] * c[0]);
         }
         v / 6.0
+    }
+
+    /// Signed volume of each closed shell (connected component of triangles sharing
+    /// vertices), largest first.
+    pub fn shell_volumes(&self) -> Vec<f64> {
+        let mut parent: Vec<u32> = (0..self.vertices.len() as u32).collect();
+        fn root(parent: &mut [u32], mut i: u32) -> u32 {
+            while parent[i as usize] != i {
+                parent[i as usize] = parent[parent[i as usize] as usize];
+                i = parent[i as usize];
+            }
+            i
+        }
+        for t in &self.triangles {
+            let r0 = root(&mut parent, t[0]);
+            for &i in &t[1..] {
+                let r = root(&mut parent, i);
+                parent[r as usize] = r0;
+            }
+        }
+        let (lo, hi) = self.bounding_box();
+        let o = [(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, (lo[2] + hi[2]) / 2.0];
+        let mut by_root: HashMap<u32, f64> = HashMap::new();
+        for t in &self.triangles {
+            let p = |i: u32| {
+                let q = self.vertices[i as usize];
+                [q[0] - o[0], q[1] - o[1], q[2] - o[2]]
+            };
+            let (a, b, c) = (p(t[0]), p(t[1]), p(t[2]));
+            let v = a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0]) + a[2] * (b[0] * c[1] - b[1] * c[0]);
+            *by_root.entry(root(&mut parent, t[0])).or_insert(0.0) += v / 6.0;
+        }
+        let mut out: Vec<f64> = by_root.into_values().collect();
+        out.sort_by(|a, b| b.total_cmp(a));
+        out
     }
 
     /// Total surface area.

@@ -214,10 +214,15 @@ impl Body {
                 // smaller ones (a pleat of a few triangles) are filled as the union, which moves
                 // the volume by less than the fill's own accuracy.
                 if check.bad_rays > 0 && check.bad_volume > SELF_OVERLAP_TOLERANCE * volume {
-                    return Err(BodyError::Mesh(MeshError::SelfIntersecting {
-                        rays: check.bad_rays,
-                        fraction: check.bad_volume / volume,
-                        point: check.example,
+                    // Shells nested inside the largest enclose exactly their own volume twice
+                    // (to the rays' resolution); overlapping or folded ones a part of it.
+                    let shells = m.shell_volumes();
+                    let inner: f64 = shells.iter().skip(1).sum();
+                    let fraction = check.bad_volume / volume;
+                    return Err(BodyError::Mesh(if shells.len() >= 2 && (check.bad_volume - inner).abs() <= 0.05 * inner {
+                        MeshError::NestedShells { shells: shells.len(), inner_volume: inner, fraction, point: check.example }
+                    } else {
+                        MeshError::SelfIntersecting { rays: check.bad_rays, fraction, point: check.example }
                     }));
                 }
                 fine
@@ -434,6 +439,19 @@ mod tests {
                 assert!((fraction - 0.0625).abs() < 0.005, "{fraction}");
             }
             other => panic!("expected SelfIntersecting, got {:?}", other.map(|_| ())),
+        }
+    }
+
+    #[test]
+    fn nested_shells_are_told_apart_from_overlapping_ones() {
+        let p = BodyParams { max_level: 4, ..Default::default() };
+        let (mut v, mut f) = cube(1.0, 0.0);
+        let (v2, f2) = cube(0.5, 0.25);
+        f.extend(f2.iter().map(|t| t.map(|i| i + 8)));
+        v.extend(v2);
+        match mesh_body(v, &f, &p) {
+            Err(BodyError::Mesh(MeshError::NestedShells { shells: 2, inner_volume, .. })) => assert!((inner_volume - 0.125).abs() < 1e-12),
+            other => panic!("expected NestedShells, got {:?}", other.map(|_| ())),
         }
     }
 

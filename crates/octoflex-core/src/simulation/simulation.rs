@@ -41,19 +41,19 @@ pub enum SimulationError {
     NoConvergence { residual: f64, iterations: usize, tolerance: f64 },
     #[error("time step must be a finite number > 0 (s), got {0}; 0.01 is a good start")]
     TimeStep(f64),
-    #[error("{what} must have {expected} values (3 per node), got {got}")]
+    #[error("{what} must have {expected} values (3 per node), got {got}: pass an (n, 3) array with one row per node, shaped like sim.displacement")]
     StateLength { what: &'static str, expected: usize, got: usize },
-    #[error("{what} must be finite, got {value:?}")]
+    #[error("{what} must be finite, got {value:?}: replace the NaN/inf components with finite numbers (SI units; a NaN usually comes from an earlier division by zero or overflow)")]
     NonFinite { what: &'static str, value: Vec<f64> },
-    #[error("node index {index} is out of range: the body has {nodes} nodes")]
+    #[error("node index {index} is out of range: the body has {nodes} nodes; use an index below {nodes} (a row of body.node_positions())")]
     NodeIndex { index: usize, nodes: usize },
-    #[error("surface vertex {index} is out of range: the surface has {count} vertices")]
+    #[error("surface vertex {index} is out of range: the surface has {count} vertices; use an index below {count} (a row of body.surface_vertices)")]
     SurfaceIndex { index: usize, count: usize },
-    #[error("no spring with id {0}")]
+    #[error("no spring with id {0}: use an id returned by add_spring or add_surface_spring that has not been removed yet")]
     NoSpring(SpringId),
-    #[error("spring stiffness must be finite and > 0 (N/m), got {0}")]
+    #[error("spring stiffness must be finite and > 0 (N/m), got {0}; a spring that holds a point firmly is about 0.05 x young's modulus x the body's size (the viewer's drag spring), and a spring is let go with remove_spring, not with stiffness 0")]
     SpringStiffness(f64),
-    #[error("solver tolerance must be finite and >= 0 and max_iterations >= 1 (got tolerance={tolerance}, max_iterations={max_iterations})")]
+    #[error("solver tolerance must be finite and >= 0 and max_iterations >= 1 (got tolerance={tolerance}, max_iterations={max_iterations}); the defaults are tolerance=1e-8 and max_iterations=1000")]
     SolverParams { tolerance: f64, max_iterations: usize },
     #[error("warm_start_history must be at most {max} (earlier velocity changes kept), got {got}; 2 is the default, 0 starts from the last one as is")]
     WarmStartHistory { got: usize, max: usize },
@@ -65,7 +65,7 @@ pub enum SimulationError {
     Unconstrained,
     #[error("Newton ({law}) did not converge: relative residual {residual:.3e} after {iterations} iterations (target {tolerance:e}), {inverted} inverted cells; apply the load in smaller increments, raise newton max_iterations, or stiffen/fix the body")]
     NewtonNoConvergence { law: &'static str, residual: f64, iterations: usize, tolerance: f64, inverted: usize },
-    #[error("newton tolerance must be finite and > 0 and max_iterations >= 1 (got tolerance={tolerance}, max_iterations={max_iterations})")]
+    #[error("newton tolerance must be finite and > 0 and max_iterations >= 1 (got tolerance={tolerance}, max_iterations={max_iterations}); the defaults are tolerance=1e-6 and max_iterations=100")]
     NewtonParams { tolerance: f64, max_iterations: usize },
 }
 
