@@ -9,6 +9,37 @@ import octoflex as of
 ROOT = Path(__file__).resolve().parent.parent
 SHARED_DATA = ROOT.parent / "shared" / "data"
 
+# Per-test timeout (pytest-timeout, a test tool `make test` installs): a hang fails the run
+# at that test instead of stalling it. The "thread" method, because a hang inside Rust holds
+# the main thread, where a SIGALRM handler (the "signal" method) would never run: the
+# watchdog thread prints every thread's stack and ends the run. The slowest test takes
+# about 35 s on 2 idle cores; a test that needs longer says so with its own marker.
+# `pytest --timeout N` overrides this default.
+TEST_TIMEOUT_S = 300
+
+
+def _timeout_plugin(config) -> bool:
+    return config.pluginmanager.hasplugin("timeout")
+
+
+def pytest_configure(config):
+    if not _timeout_plugin(config):
+        config.addinivalue_line("markers", "timeout(seconds, method): per-test timeout (pytest-timeout; not installed here)")
+
+
+def pytest_collection_modifyitems(config, items):
+    if not _timeout_plugin(config) or config.getoption("timeout", None) is not None:
+        return
+    for item in items:
+        if item.get_closest_marker("timeout") is None:
+            item.add_marker(pytest.mark.timeout(TEST_TIMEOUT_S, method="thread"))
+
+
+def pytest_report_header(config):
+    if _timeout_plugin(config):
+        return f"per-test timeout: {TEST_TIMEOUT_S} s unless marked (pytest-timeout, thread method)"
+    return "per-test timeout: none (pytest-timeout is not installed; `make test` installs it)"
+
 
 def shared_mesh(name: str) -> Path:
     p = SHARED_DATA / name

@@ -1,6 +1,13 @@
 """Property-based tests (hypothesis) over random closed meshes, random transforms, random
-loads and constraints: volume within tolerance, symmetric positive operators, rigid-motion
-invariance, linearity, no NaN."""
+loads and constraints: volume within tolerance, symmetric operators whose kernel is exactly
+the rigid motions, the exact energy of a constant strain (the patch test), the mass and its
+first moment, loads distributed as the transpose of the displacement interpolation
+(reciprocity), the scaling of displacements with the body's size, no NaN.
+
+The examples are drawn afresh on every run (not derandomised): a failure prints the example
+and a `@reproduce_failure` blob to replay it. OCTOFLEX_PROPERTY_EXAMPLES=200 draws more."""
+
+import os
 
 import numpy as np
 import pytest
@@ -11,7 +18,9 @@ from hypothesis import strategies as st
 import octoflex as of
 from octoflex.shapes import icosphere
 
-SETTINGS = settings(max_examples=12, deadline=None, database=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+EXAMPLES = int(os.environ.get("OCTOFLEX_PROPERTY_EXAMPLES", "12"))
+SETTINGS = settings(max_examples=EXAMPLES, deadline=None, database=None, derandomize=False, print_blob=True,
+                    suppress_health_check=[HealthCheck.too_slow])
 
 
 def rotation(q):
@@ -78,68 +87,123 @@ def system(sim, mass=0.0, stiffness=1.0, springs=0.0):
     return sp.csr_matrix((x, (r, c)), shape=(n, n))
 
 
+def lame(young, nu):
+    return young * nu / ((1 + nu) * (1 - 2 * nu)), young / (2 * (1 + nu))
+
+
 @SETTINGS
-@given(closed_meshes(), st.floats(1e3, 1e6), st.floats(-0.9, 0.49), st.integers(0, 2**31))
-def test_operators_symmetric_positive_and_rigid_invariant(mesh, young, nu, seed):
+@given(closed_meshes(), st.floats(1e3, 1e6), st.floats(-0.9, 0.49),
+       st.lists(st.floats(-1, 1), min_size=9, max_size=9).map(lambda g: np.reshape(g, (3, 3))))
+def test_operators_rigid_kernel_patch_test_and_mass(mesh, young, nu, G):
     v, f, A, t = mesh
     body = of.Body.from_mesh(v @ A.T + t, f, max_level=3)
-    sim = of.Simulation(body, of.Material(young=young, poisson=nu))
+    sim = of.Simulation(body, of.Material(young=young, poisson=nu), law="linear")
     K, M = system(sim), system(sim, mass=1.0, stiffness=0.0)
     for S in (K, M):
         assert abs(S - S.T).max() <= 1e-12 * abs(S).max()
-    rng = np.random.default_rng(seed)
-    x = rng.normal(size=sim.dofs)
-    assert x @ (M @ x) > 0
-    assert x @ (K @ x) >= -1e-12 * abs(K).max() * (x @ x)
-    # Rigid motions are in the kernel of K: translations and infinitesimal rotations.
+    # The kernel of K is the 6 rigid motions and nothing else (no hourglass or other
+    # zero-energy mode); the smallest non-rigid stiffness scales with the smallest fill.
+    # (The spectrum of the same mesh at level 2: the same elements, a cheaper dense solve.)
+    coarse = of.Body.from_mesh(v @ A.T + t, f, max_level=2)
+    small = of.Simulation(coarse, of.Material(young=young, poisson=nu), law="linear")
+    ev = np.linalg.eigvalsh(system(small).toarray())
+    assert abs(ev[:6]).max() <= 1e-12 * ev[-1], ev[:8] / ev[-1]
+    assert ev[6] >= 1e-3 * np.min(coarse.fill(2)) * ev[-1], (ev[6] / ev[-1], np.min(coarse.fill(2)))
+    np.linalg.cholesky(system(small, mass=1.0, stiffness=0.0).toarray())  # M is positive definite (else LinAlgError)
+    fill = np.asarray(body.fill(3))
     X = body.node_positions()
     c = X.mean(0)
     scale = abs(K).max() * np.abs(X - c).max()
     for d in np.eye(3):
         assert np.abs(K @ np.tile(d, len(X))).max() <= 1e-9 * scale
-        w = np.cross(d, X - c).ravel()
-        assert np.abs(K @ w).max() <= 1e-9 * scale
-    # Total mass: the fill-weighted volume times the density.
-    assert M.sum() / 3 == pytest.approx(1000.0 * body.fill_volume(3), rel=1e-9)
+        assert np.abs(K @ np.cross(d, X - c).ravel()).max() <= 1e-9 * scale
+    # Patch test: a linear field u = G x has the constant strain e = sym(G), which trilinear
+    # cells and 2x2x2 Gauss points represent exactly: its energy is the fill volume times
+    # lam tr(e)^2 + 2 mu e:e, and it leaves no force on the nodes all of whose 8 cells are
+    # full (a wrong element, quadrature, h-scaling or fill weighting fails one of these).
+    u = ((X - c) @ G.T).ravel()
+    e = 0.5 * (G + G.T)
+    lam, mu = lame(young, nu)
+    V = body.fill_volume(3)
+    assert u @ (K @ u) == pytest.approx(V * (lam * np.trace(e) ** 2 + 2 * mu * np.sum(e * e)), rel=1e-9)
+    cells = np.asarray(body.cell_nodes())
+    full = np.zeros(len(X), int)
+    np.add.at(full, cells[fill == 1.0].ravel(), 1)
+    inner = full == 8
+    Ku = (K @ u).reshape(-1, 3)
+    assert np.abs(Ku[inner]).max(initial=0) <= 1e-9 * scale * np.abs(G).max()
+    # Mass: the density times the fill volume, and its first moment the density times
+    # Σ fill h³ (cell centre), for every direction of motion.
+    h = body.cell_size(3)
+    centres = np.asarray(body.root[0]) + (np.asarray(body.cells(3)) + 0.5) * h
+    moment = 1000.0 * (fill[:, None] * h ** 3 * centres).sum(0)
+    for d in range(3):
+        ones, along = np.zeros((len(X), 3)), np.zeros((len(X), 3))
+        ones[:, d], along[:, d] = 1, X[:, d]
+        assert ones.ravel() @ (M @ ones.ravel()) == pytest.approx(1000.0 * V, rel=1e-9)
+        assert ones.ravel() @ (M @ along.ravel()) == pytest.approx(moment[d], rel=1e-9, abs=1e-9 * 1000.0 * V * np.abs(X).max())
 
 
-@settings(max_examples=8, deadline=None, database=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+def _surface_displacement(sim, body):
+    return sim.deformed_surface() - np.asarray(body.surface_vertices)
+
+
+def _static(body, fix_lo, fix_hi, loads, young=1e4):
+    sim = of.Simulation(body, of.Material(young=young, poisson=0.3), basis="hierarchical", law="linear",
+                        tolerance=1e-8, max_iterations=20000)
+    sim.fix_box(fix_lo, fix_hi)
+    for i, fo in loads:
+        sim.add_surface_force(int(i), list(fo))
+    sim.solve_static_direct()
+    return sim
+
+
+@settings(max_examples=max(1, (2 * EXAMPLES) // 3), deadline=None, database=None, derandomize=False, print_blob=True,
+          suppress_health_check=[HealthCheck.too_slow])
 @given(closed_meshes(), st.floats(0.05, 0.5), st.integers(1, 4), st.integers(0, 2**31))
 def test_random_loads_and_constraints(mesh, slab, nloads, seed):
     v, f, A, t = mesh
     v = v @ A.T + t
     body = of.Body.from_mesh(v, f, max_level=3)
-    sim = of.Simulation(body, of.Material(young=1e4, poisson=0.3), basis="hierarchical", tolerance=1e-8, max_iterations=20000)
     lo, hi = v.min(0), v.max(0)
     axis = seed % 3
     top = lo.copy() - 1
     top[axis] = lo[axis] + slab * (hi[axis] - lo[axis])
-    sim.fix_box((lo - (hi - lo)).tolist(), [top[c] if c == axis else hi[c] + 1 for c in range(3)])
+    fix_lo, fix_hi = (lo - (hi - lo)).tolist(), [top[c] if c == axis else hi[c] + 1 for c in range(3)]
     rng = np.random.default_rng(seed)
-    sv = body.surface_vertices
-    ids = rng.choice(len(sv), size=nloads, replace=False)
-    forces = rng.normal(size=(nloads, 3))
-    for i, fo in zip(ids, forces):
-        sim.add_surface_force(int(i), fo.tolist())
-    sim.solve_static_direct()
+    ids = rng.choice(len(body.surface_vertices), size=2 * nloads, replace=False)
+    forces = rng.normal(size=(2 * nloads, 3))
+    set_a, set_b = list(zip(ids[:nloads], forces[:nloads])), list(zip(ids[nloads:], forces[nloads:]))
+    sim = _static(body, fix_lo, fix_hi, set_a)
     u1 = sim.displacement
     assert np.isfinite(u1).all()
     fixed = sim.fixed_mask()
     assert np.all(u1[fixed] == 0)
+    # A force on a surface point goes to the nodes with the weights that interpolate the
+    # point's displacement from them: the nodal work u·f equals the work at the points.
     fext = sim.external_force()
-    assert u1.ravel() @ fext.ravel() >= 0  # the loads do positive work
-    # Linearity: twice the loads, twice the displacement; CG agrees with the direct solve.
-    sim.clear_forces()
-    for i, fo in zip(ids, forces):
-        sim.add_surface_force(int(i), (2 * fo).tolist())
-    sim.solve_static_direct()
-    assert np.allclose(sim.displacement, 2 * u1, rtol=1e-8, atol=1e-12 * np.abs(u1).max())
+    w_nodes = u1.ravel() @ fext.ravel()
+    ua = _surface_displacement(sim, body)
+    w_points = sum(fo @ ua[i] for i, fo in set_a)
+    assert w_nodes == pytest.approx(w_points, rel=1e-9)
+    # Reciprocity (Maxwell-Betti): the work of loads B on the displacement of loads A equals
+    # the work of A on the displacement of B (a symmetric K and consistent load weights).
+    ub = _surface_displacement(_static(body, fix_lo, fix_hi, set_b), body)
+    w_ab = sum(fo @ ua[i] for i, fo in set_b)
+    w_ba = sum(fo @ ub[i] for i, fo in set_a)
+    assert w_ab == pytest.approx(w_ba, rel=1e-7, abs=1e-9 * (np.abs(ua).max() + np.abs(ub).max()) * np.abs(forces).sum())
+    # Size: the same body twice as large (an exact scaling in binary: the same octree and
+    # fills) under the same point forces moves half as much (K_e ∝ E h).
+    big = of.Body.from_mesh(2 * v, f, max_level=3)
+    assert np.array_equal(big.fill(3), body.fill(3))
+    u2 = _surface_displacement(_static(big, [2 * x for x in fix_lo], [2 * x for x in fix_hi], set_a), big)
+    assert np.abs(u2 - ua / 2).max() <= 1e-6 * np.abs(ua).max()
     # CG reaches its residual target (the error can be larger: cells with tiny fill ratios
     # make these random bodies ill-conditioned).
     sim.set_state(np.zeros_like(u1), np.zeros_like(u1))
     info = sim.solve_static()
     res = sim.residual_forces()[~fixed]
-    assert info["converged"] and np.linalg.norm(res) <= 1e-6 * np.linalg.norm(2 * fext)
+    assert info["converged"] and np.linalg.norm(res) <= 1e-6 * np.linalg.norm(fext)
     # Dynamic steps from rest under the same loads stay finite.
     sim.set_state(np.zeros_like(u1), np.zeros_like(u1))
     for _ in range(3):

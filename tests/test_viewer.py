@@ -110,6 +110,7 @@ def _drag_start(page, viewer, width, attempts=3):
             time.sleep(2.0)
 
 
+@pytest.mark.timeout(900, method="thread")  # browser start, drawing and drag waits add up on a loaded machine
 def test_browser_drag_moves_the_grabbed_point_and_release_lets_go():
     exe = _chromium()
     sync_playwright = pytest.importorskip("playwright.sync_api", reason="playwright is not installed").sync_playwright
