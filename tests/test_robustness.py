@@ -6,7 +6,6 @@ exactly these ids (test_catalogue_lists_every_case_and_only_those)."""
 from __future__ import annotations
 
 import re
-import time
 from pathlib import Path
 
 import numpy as np
@@ -210,12 +209,33 @@ def test_catalogue_ids_are_unique_and_all_exceptions_are_octoflex_errors():
 
 
 def test_memory_estimate_comes_before_allocation():
-    # Level 12 of a cube is ~7e10 cells; the refusal must be immediate, not after an attempt.
-    v, f = cube()
-    t0 = time.perf_counter()
-    with pytest.raises(of.MemoryLimitError, match=r"~\d+\.\d GiB"):
-        of.Body.from_mesh(v, f, max_level=12)
-    assert time.perf_counter() - t0 < 2.0
+    # Level 12 of a cube is ~7e10 cells; the refusal must come before any of it is built:
+    # in a fresh interpreter the peak resident set (VmHWM) does not grow (not a wall-time
+    # bound, which a loaded machine can break).
+    import subprocess
+    import sys
+
+    if not Path("/proc/self/status").exists():
+        pytest.skip("needs /proc/self/status (Linux) to read the peak resident set")
+    child = """
+import numpy as np, octoflex as of
+def hwm():
+    return next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM:"))
+v = np.array([[(a & 1), (a >> 1) & 1, (a >> 2) & 1] for a in range(8)], float)
+f = np.array([[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4],
+              [2, 6, 3], [3, 6, 7], [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5]])
+of.Body.from_mesh(v, f, max_level=2)
+before = hwm()
+try:
+    of.Body.from_mesh(v, f, max_level=12)
+except of.MemoryLimitError as e:
+    print("REFUSED", hwm() - before, str(e))
+"""
+    r = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True, timeout=120)
+    assert r.stdout.startswith("REFUSED "), r.stdout + r.stderr
+    _, grew_kib, msg = r.stdout.split(" ", 2)
+    assert re.search(r"~\d+\.\d GiB", msg), msg
+    assert int(grew_kib) < 16 * 1024, f"the peak resident set grew by {grew_kib} KiB before the refusal"
 
 
 # ---------------------------------------------------------------- documented repairs
