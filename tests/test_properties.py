@@ -145,7 +145,9 @@ def test_operators_rigid_kernel_patch_test_and_mass(mesh, young, nu, G):
 
 
 def _surface_displacement(sim, body):
-    return sim.deformed_surface() - np.asarray(body.surface_vertices)
+    # Probed, not deformed_surface() - rest: on a body 150 m from the origin that difference
+    # keeps only ~1e-7 of a 1e-7 m displacement.
+    return sim.probe(np.asarray(body.surface_vertices))
 
 
 def _static(body, fix_lo, fix_hi, loads, young=1e4):
@@ -191,13 +193,13 @@ def test_random_loads_and_constraints(mesh, slab, nloads, seed):
     ub = _surface_displacement(_static(body, fix_lo, fix_hi, set_b), body)
     w_ab = sum(fo @ ua[i] for i, fo in set_b)
     w_ba = sum(fo @ ub[i] for i, fo in set_a)
-    assert w_ab == pytest.approx(w_ba, rel=1e-7, abs=1e-9 * (np.abs(ua).max() + np.abs(ub).max()) * np.abs(forces).sum())
+    assert w_ab == pytest.approx(w_ba, rel=1e-9, abs=1e-12 * (np.abs(ua).max() + np.abs(ub).max()) * np.abs(forces).sum())
     # Size: the same body twice as large (an exact scaling in binary: the same octree and
     # fills) under the same point forces moves half as much (K_e ∝ E h).
     big = of.Body.from_mesh(2 * v, f, max_level=3)
     assert np.array_equal(big.fill(3), body.fill(3))
     u2 = _surface_displacement(_static(big, [2 * x for x in fix_lo], [2 * x for x in fix_hi], set_a), big)
-    assert np.abs(u2 - ua / 2).max() <= 1e-6 * np.abs(ua).max()
+    assert np.abs(u2 - ua / 2).max() <= 1e-9 * np.abs(ua).max()
     # CG reaches its residual target (the error can be larger: cells with tiny fill ratios
     # make these random bodies ill-conditioned).
     sim.set_state(np.zeros_like(u1), np.zeros_like(u1))
