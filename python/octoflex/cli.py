@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import Body, Material, Simulation
-from .errors import OctoflexError
+from . import Body, Material, Simulation, cli_support
+from .errors import InputError, OctoflexError
 
 
 def _progress(i: int, n: int, label: str, t0: float) -> None:
@@ -42,11 +42,12 @@ def demo_simulation(max_level: int = 5) -> tuple[Simulation, int, np.ndarray]:
 
 
 def cmd_demo(args) -> int:
-    from .io import SeriesWriter
+    from .io import SeriesWriter, write_json_atomic
     from .plots import rest_and_deformed_png
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = cli_support.output_dir(args.out, "--out")
+    if args.steps < 1:
+        raise InputError(f"--steps must be at least 1, got {args.steps}")
     sim, spring, anchor = demo_simulation(args.max_level)
     body = sim.body
     print(f"demo body: built-in organ, {body.node_count} nodes, {len(body.fill(body.max_level))} fine cells at level {body.max_level}, "
@@ -80,7 +81,7 @@ def cmd_demo(args) -> int:
         "max_surface_displacement": float(peak[0]),
         "files": {"series": str(out / "organ.pvd"), "picture": str(png)},
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    write_json_atomic(out / "summary.json", summary)
     print(f"{steps} implicit Euler steps (dt = {dt} s) in {wall:.2f} s = {steps / wall:.0f} steps/s, "
           f"{summary['mean_cg_iterations']:.1f} CG iterations per step, max displacement {peak[0] * 1000:.1f} mm")
     print(f"wrote {out / 'organ.pvd'} (ParaView series, {len(writer.entries)} frames), {png}, {out / 'summary.json'}")
@@ -132,14 +133,34 @@ def cmd_info(args) -> int:
 
 # ---------------------------------------------------------------- simulate
 
+def _simulate_outputs(args, name: str) -> dict:
+    """Checks every output of ``simulate`` before the scene is built (a bad path is refused
+    at once, not after the run)."""
+    paths = {}
+    if args.out:
+        paths["out"] = cli_support.output_dir(args.out, "--out")
+    if args.json:
+        paths["json"] = cli_support.output_file(args.json, "--json")
+    if args.render:
+        from .render import SUFFIXES
+
+        paths["render"] = cli_support.output_file(args.render, "--render", SUFFIXES)
+        cli_support.check_module("imageio", "--render", "imageio imageio-ffmpeg")
+        if paths["render"].suffix.lower() == ".mp4":
+            cli_support.check_module("imageio_ffmpeg", "--render FILE.mp4", "imageio-ffmpeg")
+    return paths
+
+
 def cmd_simulate(args) -> int:
     from . import scene as scene_mod
-    from .io import SeriesWriter
+    from .errors import ConvergenceError, DivergenceError
+    from .io import SeriesWriter, write_json_atomic
 
     sc = scene_mod.load(args.scene)
+    paths = _simulate_outputs(args, sc.name)
     sim = sc.build()
     run = sc.run
-    out = Path(args.out) if args.out else None
+    out = paths.get("out")
     writer = SeriesWriter(out, sc.name) if out else None
     recorder = None
     if args.render:
@@ -157,51 +178,92 @@ def cmd_simulate(args) -> int:
 
     if writer:
         writer.write(sim)
-    if run["mode"] == "static":
-        info = sim.solve_static()
-        summary["steps"].append({"iterations": info["iterations"], "residual": info["residual"], "wall_time": info["wall_time"], "converged": info["converged"]})
-        summary["probes"] = probe_values()
-        print(f"static solve: {info['iterations']} CG iterations ({sim.basis}), relative residual {info['residual']:.2e}, {info['wall_time']:.3f} s")
-        if writer:
-            writer.write(sim)
-        if recorder:
-            recorder.add(sim)
-    else:
-        dt, steps, every = run["dt"], run["steps"], run["output_every"]
-        summary["probes"] = {name: [] for name, _ in sc.probes}
-        t0 = time.perf_counter()
-        for k in range(1, steps + 1):
-            info = sim.step(dt)
-            summary["steps"].append({"time": info["time"], "iterations": info["iterations"], "residual": info["residual"],
-                                     "wall_time": info["wall_time"], "converged": info["converged"]})
-            for name, v in probe_values().items():
-                summary["probes"][name].append(v)
-            if writer and k % every == 0:
-                writer.write(sim)
-            if recorder:
-                recorder.add(sim)
-            _progress(k, steps, "simulating", t0)
-        wall = time.perf_counter() - t0
+    failure, static_message = None, None
+    requested = 1 if run["mode"] == "static" else run["steps"]
+    t0 = time.perf_counter()
+    with cli_support.StopOnInterrupt("the current step" if run["mode"] == "dynamic" else "the static solve") as stop:
+        try:
+            if run["mode"] == "static":
+                try:
+                    info = sim.solve_static()
+                    row = {"iterations": info["iterations"], "residual": info["residual"], "wall_time": info["wall_time"],
+                           "converged": info["converged"]}
+                except ConvergenceError as e:
+                    if getattr(sim, "strict", False):
+                        raise
+                    # Not strict: the solve keeps the state it reached; report it, warn, write it.
+                    row = cli_support.static_failure(sim, e)
+                    row["wall_time"] = time.perf_counter() - t0
+                    static_message = str(e)
+                summary["steps"].append(row)
+                summary["probes"] = probe_values()
+                res = f"{row['residual']:.2e}" if row["residual"] is not None else "unknown"
+                its = "did not converge" if static_message else f"{row['iterations']} CG iterations"
+                print(f"static solve: {its} ({sim.basis}), relative residual {res}, {row['wall_time']:.3f} s")
+                if writer:
+                    writer.write(sim)
+                if recorder:
+                    recorder.add(sim)
+            else:
+                dt, steps, every = run["dt"], run["steps"], run["output_every"]
+                summary["probes"] = {name: [] for name, _ in sc.probes}
+                for k in range(1, steps + 1):
+                    if stop.requested:
+                        break
+                    info = sim.step(dt)
+                    summary["steps"].append({"time": info["time"], "iterations": info["iterations"], "residual": info["residual"],
+                                             "wall_time": info["wall_time"], "converged": info["converged"]})
+                    for name, v in probe_values().items():
+                        summary["probes"][name].append(v)
+                    if writer and (k % every == 0 or stop.requested):
+                        writer.write(sim)
+                    if recorder:
+                        recorder.add(sim)
+                    _progress(k, steps, "simulating", t0)
+        except (ConvergenceError, DivergenceError) as e:
+            done = len(summary["steps"])
+            where = f"step {done + 1} (t = {sim.time:.6g} s)" if run["mode"] == "dynamic" else "the static solve"
+            failure = f"{where} failed: {e}"
+    wall = time.perf_counter() - t0
+    done = len(summary["steps"])
+    summary["convergence"] = cli_support.convergence_summary(summary["steps"])
+    summary["run"] = {"requested": requested, "done": done, "interrupted": stop.requested, "failed": failure,
+                      "wall_seconds": wall}
+    if run["mode"] == "dynamic" and done:
         it = [s["iterations"] for s in summary["steps"]]
-        print(f"{steps} steps of {dt} s in {wall:.2f} s ({steps / wall:.1f} steps/s), CG iterations per step: mean {np.mean(it):.1f}, max {max(it)}")
-    for name, v in (summary["probes"] or {}).items():
-        last = v if run["mode"] == "static" else v[-1]
-        print(f"probe {name}: displacement {np.array2string(np.asarray(last), precision=6)}")
-    if args.json:
-        Path(args.json).write_text(json.dumps(summary, indent=1))
-        print(f"wrote {args.json}")
+        print(f"{done} steps of {run['dt']} s in {wall:.2f} s ({done / wall:.1f} steps/s), CG iterations per step: mean {np.mean(it):.1f}, max {max(it)}")
+    for name, v in (summary.get("probes") or {}).items():
+        last = v if run["mode"] == "static" else (v[-1] if v else None)
+        if last is not None:
+            print(f"probe {name}: displacement {np.array2string(np.asarray(last), precision=6)}")
+    warning = cli_support.convergence_warning(summary["convergence"], sim, static_message)
+    if warning:
+        print(warning, file=sys.stderr)
+    if "json" in paths:
+        write_json_atomic(paths["json"], summary)
+        print(f"wrote {paths['json']}")
     if writer:
-        print(f"wrote {out / (sc.name + '.pvd')}")
+        print(f"wrote {out / (sc.name + '.pvd')} ({len(writer.entries)} frames)")
     if recorder:
         print(f"wrote {recorder.write()} (offscreen render)")
+    if failure:
+        print(f"octoflex: error: {failure}; the outputs hold the {done} steps done", file=sys.stderr)
+        return cli_support.EXIT_FAILED
+    if stop.requested:
+        print(f"octoflex: interrupted after {done} of {requested} {'steps' if run['mode'] == 'dynamic' else 'solves'}; "
+              "the outputs hold the steps done", file=sys.stderr)
+        return cli_support.EXIT_INTERRUPTED
     return 0
 
 
 # ---------------------------------------------------------------- view
 
 def cmd_view(args) -> int:
+    from .serve import check_address
     from .viewer import default_simulation, demo_viewer_simulation, view
 
+    cli_support.check_module("viser", "octoflex view", "'viser>=1.1,<2'")
+    check_address(args.host, args.port)
     target = args.target
     dt = args.dt
     if target is None:
@@ -255,7 +317,7 @@ def cmd_show_levels(args) -> int:
 
         v, f = read_surface(target)
         sim, name = loaded_simulation(np.asarray(v, float) * args.scale, f, args.max_level or 5), Path(target).name
-    paths = write_level_pictures(sim, args.out, name=f"{name}, Nmax {sim.body.max_level}")
+    paths = write_level_pictures(sim, cli_support.output_dir(args.out, "--out"), name=f"{name}, Nmax {sim.body.max_level}")
     for p in paths:
         print(f"wrote {p}")
     return 0
@@ -273,6 +335,7 @@ BENCHMARKS = {
     "adaptive": "adaptive N_FE on the liver against uniform Nmax; coarse material (fill vs condensation)",
     "large": "large deformations: the 45° cantilever (linear vs corotational) and liver steps/s, corotational vs linear",
     "nrend": "N_Rend: the surface for a camera against the full-level surface (pixel error, work saved, time)",
+    "viewers": "one viewer with 1 and with 20 browser clients: step rates, memory over time, abrupt disconnects (--soak: hours)",
 }
 
 
@@ -283,11 +346,16 @@ def _bench_module(name: str):
 
 
 def cmd_bench(args) -> int:
+    # Every bench writes --json (and --plot) at its end: check them before it runs.
+    if getattr(args, "json", None):
+        cli_support.output_file(args.json, "--json")
+    if getattr(args, "plot", None):
+        cli_support.output_file(args.plot, "--plot", (".png",))
     return _bench_module(args.which).main(args)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="octoflex", description="Real-time soft bodies with octree hierarchical hexahedral FEM.")
+    p = cli_support.Parser(prog="octoflex", description="Real-time soft bodies with octree hierarchical hexahedral FEM.")
     sub = p.add_subparsers(dest="command", required=True)
 
     d = sub.add_parser("demo", help="simulate the built-in organ; write a ParaView series and a PNG")
@@ -314,19 +382,20 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("view", help="interactive browser viewer: watch the body move, drag it with the mouse")
     v.add_argument("target", nargs="?", help="SCENE.toml, or a closed surface mesh (default: the built-in demo organ)")
     v.add_argument("--max-level", type=int, help="octree depth Nmax (default 5, or the scene's)")
-    v.add_argument("--scale", type=float, default=1.0, help="mesh units to metres, e.g. 0.01 for centimetres (default 1)")
-    v.add_argument("--dt", type=float, help="time step in seconds (default 0.01, or the scene's run.dt)")
+    v.add_argument("--scale", type=cli_support.positive, default=1.0, help="mesh units to metres, e.g. 0.01 for centimetres (default 1)")
+    v.add_argument("--dt", type=cli_support.positive, help="time step in seconds (default 0.01, or the scene's run.dt)")
     v.add_argument("--octree", default="off", choices=["off", "leaves", "all"],
                    help="initial octree overlay: the mechanical leaves (live) or every level (default off)")
-    v.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1, loopback only)")
-    v.add_argument("--port", type=int, default=8080, help="port (default 8080; the next free one if taken)")
+    v.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1, loopback only; another address "
+                   "lets anyone who reaches the port control the simulation)")
+    v.add_argument("--port", type=cli_support.port, default=8080, help="port (default 8080; the next free one if taken)")
     v.set_defaults(func=cmd_view)
 
     sl = sub.add_parser("show-levels", help="PNGs of the octree, mechanical and geometric (N_Rend) leaves and the leaf density (paper Figs. 1, 4)")
     sl.add_argument("target", nargs="?", help="SCENE.toml or a closed surface mesh (default: the built-in demo organ)")
     sl.add_argument("--out", default="levels-out", help="output directory (default levels-out)")
     sl.add_argument("--max-level", type=int, help="octree depth Nmax (default 5, or the scene's)")
-    sl.add_argument("--scale", type=float, default=1.0, help="mesh units to metres, e.g. 0.01 for centimetres (default 1)")
+    sl.add_argument("--scale", type=cli_support.positive, default=1.0, help="mesh units to metres, e.g. 0.01 for centimetres (default 1)")
     sl.set_defaults(func=cmd_show_levels)
 
     b = sub.add_parser("bench", help="benchmarks that print tables (and write --json / --plot)")
@@ -346,12 +415,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    """The command line. Exit status: 0, 2 for a bad input (one ``octoflex: error: ...``
+    line), 1 for a run that failed, 130 when interrupted (Ctrl-C)."""
     try:
-        return args.func(args)
-    except OctoflexError as e:
-        print(f"octoflex: error: {e}", file=sys.stderr)
-        return 2
+        args = build_parser().parse_args(argv)
+    except KeyboardInterrupt:
+        return cli_support.EXIT_INTERRUPTED
+    return cli_support.run_command(args.func, args)
 
 
 if __name__ == "__main__":

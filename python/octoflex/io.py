@@ -114,29 +114,61 @@ def read_surface(path: str | os.PathLike):
     return np.ascontiguousarray(pts), np.ascontiguousarray(np.concatenate(tris))
 
 
+def atomic_write(path, write) -> Path:
+    """Writes ``path`` through a temporary file beside it, renamed over ``path`` when
+    ``write(temporary_path)`` has returned: a reader (ParaView, a script) or a run killed
+    in the middle sees the old file or the new one, never half of one. The temporary
+    ``.NAME.tmp`` is removed when ``write`` raises. (Atomic against a killed process; a
+    power loss may still lose the last files, which are not fsynced.)"""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_text_atomic(path, text: str) -> Path:
+    """``Path(path).write_text(text)``, atomically (see :func:`atomic_write`)."""
+    return atomic_write(path, lambda tmp: Path(tmp).write_text(text))
+
+
+def write_json_atomic(path, data, **kw) -> Path:
+    """``data`` as JSON (``indent=1`` unless told), atomically (see :func:`atomic_write`)."""
+    import json
+
+    kw.setdefault("indent", 1)
+    return write_text_atomic(path, json.dumps(data, **kw))
+
+
 def write_surface_vtu(path, vertices, triangles, point_data: dict | None = None) -> None:
-    """Writes a triangle surface as a VTK XML unstructured grid (.vtu)."""
+    """Writes a triangle surface as a VTK XML unstructured grid (.vtu), atomically."""
     import meshio
 
     mesh = meshio.Mesh(np.asarray(vertices, float), [("triangle", np.asarray(triangles, np.int64))],
                        point_data={k: np.asarray(v, float) for k, v in (point_data or {}).items()})
-    meshio.write(str(path), mesh, file_format="vtu")
+    atomic_write(path, lambda tmp: meshio.write(str(tmp), mesh, file_format="vtu"))
 
 
 def write_pvd(path, entries) -> None:
-    """Writes a ParaView collection: ``entries`` is a list of ``(time, relative_file)``."""
+    """Writes a ParaView collection, atomically: ``entries`` is a list of ``(time, relative_file)``."""
     lines = ['<?xml version="1.0"?>',
              '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">',
              "  <Collection>"]
     for t, f in entries:
         lines.append(f'    <DataSet timestep="{t:.9g}" group="" part="0" file={quoteattr(str(f))}/>')
     lines += ["  </Collection>", "</VTKFile>", ""]
-    Path(path).write_text("\n".join(lines))
+    write_text_atomic(path, "\n".join(lines))
 
 
 class SeriesWriter:
     """Writes the deformed surface of a simulation over time: ``DIR/NAME_0000.vtu`` ...
-    and ``DIR/NAME.pvd`` (rewritten after every frame, so a run cut short is readable)."""
+    and ``DIR/NAME.pvd`` (rewritten after every frame, so a run cut short is readable).
+    Each file is written atomically and the collection after its frame, so the ``.pvd``
+    names only complete frames, whenever the run stops."""
 
     def __init__(self, directory, name: str = "surface"):
         self.dir = Path(directory)

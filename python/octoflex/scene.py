@@ -366,4 +366,11 @@ def load(path: str | Path) -> Scene:
     p = Path(path)
     if not p.exists():
         raise InputError(f"scene file {str(p)!r} does not exist: check the path (relative paths are from the current directory)")
-    return parse(p.read_text(), base_dir=p.parent, name=p.stem)
+    if p.is_dir():
+        raise InputError(f"scene file {str(p)!r} is a directory: pass a scene file (TOML), such as examples/beam.toml")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise InputError(f"scene file {str(p)!r} is not text (byte {e.start} is not UTF-8): pass a scene file (TOML, UTF-8), "
+                         "such as examples/beam.toml") from None
+    return parse(text, base_dir=p.parent, name=p.stem)

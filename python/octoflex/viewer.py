@@ -138,6 +138,7 @@ class Viewer:
         self._cell_nodes = self.body.cell_nodes()
         self._node_pos = self.body.node_positions()
         self._single_steps = 0
+        self.grabs = 0                   # drags started (a browser's, or grab())
         # Passes of the simulation loop that saw `paused` and did not step: a test waits on
         # this count (the loop went round N times paused) instead of sleeping a wall time.
         self.paused_passes = 0
@@ -346,6 +347,7 @@ class Viewer:
         spring = self.sim.add_surface_spring(v, target.tolist(), self.drag_stiffness)
         self._grab = _Grab(vertex=v, spring=spring, start=surf[v].copy(), target=target.copy())
         self._drag_target = target.copy()
+        self.grabs += 1
 
     def _grab_end(self) -> None:
         g = self._grab
@@ -396,7 +398,7 @@ class Viewer:
             "dofs": self._cache["dofs"], "basis": self._cache["basis"], "grab": grab, "last_grab": last,
             "clients": len(self.server.get_clients()) if self.server else 0, "camera": self.camera,
             "error": self._stats.error, "max_displacement": float(np.linalg.norm(surf - self._rest, axis=1).max()),
-            "nrend": self.render_statistics(),
+            "nrend": self.render_statistics(), "grabs": self.grabs,
         }
 
     def _stats_markdown(self) -> str:
@@ -490,13 +492,18 @@ class Viewer:
         self.wire = sc.add_mesh_simple("/wireframe", self._surface.astype(f32), self._tri.astype(np.uint32),
                                        color=(30, 30, 30), wireframe=True, visible=False,
                                        cast_shadow=False, receive_shadow=False)
-        h = self.body.cell_size(self.body.max_level)
+        h = self._h = self.body.cell_size(self.body.max_level)
         fv = self._fixed_vertices
-        self._fixed_tri = self._tri[fv[self._tri].all(axis=1)]
-        self._fixed_normals = _vertex_normals(self._rest, self._tri) * (0.15 * h)
+        # The fixed patch holds only its own vertices (they hardly move): it is sent again
+        # only when they moved by a visible amount, not with every frame to every browser.
+        fixed_tri = self._tri[fv[self._tri].all(axis=1)]
+        self._fixed_idx, inverse = np.unique(fixed_tri, return_inverse=True)
+        self._fixed_tri = inverse.reshape(fixed_tri.shape)
+        self._fixed_normals = (_vertex_normals(self._rest, self._tri) * (0.15 * h))[self._fixed_idx]
+        self._fixed_sent = self._surface[self._fixed_idx]
         self.fixed_patch = None
         if len(self._fixed_tri):
-            self.fixed_patch = sc.add_mesh_simple("/fixed/surface", (self._surface + self._fixed_normals).astype(f32),
+            self.fixed_patch = sc.add_mesh_simple("/fixed/surface", (self._fixed_sent + self._fixed_normals).astype(f32),
                                                   self._fixed_tri.astype(np.uint32), color=_FIXED_COLOR, side="double",
                                                   cast_shadow=False, receive_shadow=False)
         npos = self.body.node_positions()[self._fixed_nodes]
@@ -696,7 +703,10 @@ class Viewer:
                         if self.wire.visible:
                             self.wire.vertices = s32
                         if self.fixed_patch is not None and self.fixed_patch.visible:
-                            self.fixed_patch.vertices = (surf + self._fixed_normals).astype(np.float32)
+                            fixed = surf[self._fixed_idx]
+                            if np.abs(fixed - self._fixed_sent).max() > 1e-3 * self._h:
+                                self.fixed_patch.vertices = (fixed + self._fixed_normals).astype(np.float32)
+                                self._fixed_sent = fixed
                         g = self._grab
                         if g is not None:
                             self.spring_line.points = np.array([[surf[g.vertex], g.target]], np.float32)
@@ -744,8 +754,16 @@ class Viewer:
 
 def view(sim: Simulation, *, dt: float = 0.01, host: str = "127.0.0.1", port: int = 8080, title: str = "octoflex",
          octree: str = "off") -> None:
-    """Starts the viewer, prints its address and serves until Ctrl-C."""
+    """Starts the viewer, prints its address and serves until Ctrl-C. Serving beyond
+    loopback prints that anyone who reaches the port controls the simulation."""
+    import sys
+
+    from .serve import exposure_warning
+
     v = Viewer(sim, dt=dt, host=host, port=port, title=title).start()
+    warning = exposure_warning(host, v.server.get_port() if v.server else port)
+    if warning:
+        print(warning, file=sys.stderr, flush=True)
     if octree != "off":
         v.set_octree(octree)
     c = v._cache

@@ -189,6 +189,8 @@ def liver(levels, steps: int, tolerance: float, path: str, quiet: bool) -> list[
 
 
 def main(args) -> int:
+    if not args.skip_liver and args.liver != str(LIVER) and not Path(args.liver).is_file():
+        raise of.InputError(f"--liver {args.liver!r} does not exist: check the path, or leave --liver out for the shared liver")
     result = {}
     if not args.skip_cantilever:
         result["cantilever"] = cantilever(args.plot, args.quiet)

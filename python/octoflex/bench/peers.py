@@ -575,6 +575,9 @@ def environment() -> dict:
 
 
 def main(args) -> int:
+    bad = [n for n in args.sizes if n < 1 or n & (n - 1)]
+    if bad:
+        raise of.InputError(f"--sizes are elements per unit length, powers of two such as 8 16 32; got {bad}")
     env = environment()
     cases = []
     t0 = time.perf_counter()
