@@ -182,6 +182,63 @@ SCENE_ERRORS = [
 ]
 
 
+# The command line: (id, argv with {tmp} = a scratch directory holding the file `afile` and
+# the non-text `binary.toml`, {example} = examples/beam.toml, problem regex, fix regex).
+# Each answers with one `octoflex: error: ...` line and exit status 2, before any work.
+CLI_ERRORS = [
+    ("cli-output-dir-blocked", ["simulate", "{example}", "--out", "{tmp}/afile/x"], r"--out '.*afile/x': '.*afile' is a file, not a directory", r"remove it or choose another --out directory"),
+    ("cli-output-dir-not-creatable", ["demo", "--out", "/proc/octoflex-out"], r"cannot create the directory '/proc/octoflex-out'", r"choose another --out directory in a place you can write"),
+    ("cli-json-is-a-directory", ["simulate", "{example}", "--json", "{tmp}"], r"--json '.*' is a directory", r"give a file name, such as '.*out\.json'"),
+    ("cli-render-wrong-suffix", ["simulate", "{example}", "--render", "{tmp}/run.txt"], r"--render writes \.gif or \.mp4 files, got '.*run\.txt'", r"end the name with \.gif"),
+    ("cli-bench-output-blocked", ["bench", "paper", "--json", "{tmp}/afile/p.json"], r"--json '.*p\.json': '.*afile' is a file, not a directory", r"choose another --json path"),
+    ("cli-negative-count", ["demo", "--steps", "-1"], r"demo: argument --steps: expected a whole number >= 0, got '-1'", r"see 'octoflex demo --help'"),
+    ("cli-level-out-of-range", ["bench", "paper", "--max-level", "40"], r"bench paper: argument --max-level: an octree level is 0\.\.12, got '40'", r"see 'octoflex bench paper --help'"),
+    ("cli-not-finite", ["view", "--dt", "nan"], r"view: argument --dt: expected a finite number, got 'nan'", r"see 'octoflex view --help'"),
+    ("cli-unknown-command", ["simulat"], r"invalid choice: 'simulat'", r"see 'octoflex --help'"),
+    ("cli-scene-is-a-directory", ["simulate", "{tmp}"], r"scene file '.*' is a directory", r"pass a scene file \(TOML\)"),
+    ("cli-scene-not-text", ["simulate", "{tmp}/binary.toml"], r"scene file '.*binary\.toml' is not text \(byte 0 is not UTF-8\)", r"pass a scene file \(TOML, UTF-8\)"),
+    ("viewer-host-not-local", ["view", "--host", "10.255.255.1"], r"--host '10\.255\.255\.1': cannot serve on it", r"give an address of this machine, 127\.0\.0\.1 \(this machine only\) or 0\.0\.0\.0"),
+    ("viewer-host-unknown", ["view", "--host", "nonexistent.invalid"], r"--host 'nonexistent\.invalid' is not an address of this machine", r"use 127\.0\.0\.1 \(this machine only\) or 0\.0\.0\.0"),
+    ("viewer-port-out-of-range", ["view", "--port", "70000"], r"view: argument --port: a port is 0\.\.65535, got '70000'", r"see 'octoflex view --help'"),
+    ("bench-liver-missing", ["bench", "large", "--liver", "{tmp}/liver.obj"], r"--liver '.*liver\.obj' does not exist", r"check the path"),
+    ("bench-sizes-not-powers-of-two", ["bench", "peers", "--sizes", "12"], r"--sizes are elements per unit length, powers of two", r"such as 8 16 32; got \[12\]"),
+]
+
+# Cases checked by tests in other files (the catalogue test checks that they exist there):
+# catalogue id -> (file in tests/, test function).
+ELSEWHERE = {
+    "cli-steps-at-their-cap": ("test_cli_runs.py", "test_steps_at_their_cap_are_warned_about_and_counted"),
+    "cli-static-solve-at-its-cap": ("test_cli_runs.py", "test_a_static_solve_at_its_cap_is_warned_about_and_its_state_written"),
+    "cli-ctrl-c": ("test_cli_runs.py", "test_ctrl_c_stops_after_the_step_and_leaves_valid_outputs"),
+    "cli-run-failed": ("test_cli_runs.py", "test_a_failed_run_exits_1_with_the_steps_done"),
+    "cli-killed-mid-write": ("test_cli_runs.py", "test_a_kill_mid_write_leaves_only_whole_files"),
+    "cli-read-during-write": ("test_cli_runs.py", "test_a_reader_during_the_writes_sees_only_whole_files"),
+    "cli-every-command-walked": ("test_cli_errors.py", "test_bad_input_is_one_error_line_and_status_2"),
+    "viewer-beyond-loopback": ("test_viewer_clients.py", "test_view_on_all_interfaces_prints_the_warning"),
+    "viewer-twenty-clients": ("test_viewer_clients.py", "test_twenty_clients_keep_the_rate_and_cost_little_to_serve"),
+    "viewer-clients-killed-or-stalled": ("test_viewer_clients.py", "test_clients_killed_or_stalled_mid_drag_leave_nothing_behind"),
+}
+
+
+@pytest.mark.parametrize("argv,problem,fix", [c[1:] for c in CLI_ERRORS], ids=[c[0] for c in CLI_ERRORS])
+def test_bad_command_line_is_one_error_line_with_a_fix(tmp_path, capsys, argv, problem, fix):
+    from octoflex.cli import main
+
+    (tmp_path / "afile").write_text("a file where a directory is expected\n")
+    (tmp_path / "binary.toml").write_bytes(b"\xff\x00")
+    example = Path(__file__).resolve().parent.parent / "examples" / "beam.toml"
+    argv = [a.format(tmp=tmp_path, example=example) for a in argv]
+    try:
+        status = main(argv)
+    except SystemExit as e:
+        status = e.code
+    out, err = capsys.readouterr()
+    assert status == 2 and out == "", f"exit status {status}: {out}{err}"
+    assert len(err.strip().splitlines()) == 1 and err.startswith("octoflex: error: "), err
+    assert re.search(problem, err), f"the message does not name the problem ({problem!r}): {err}"
+    assert re.search(fix, err), f"the message does not say how to fix it ({fix!r}): {err}"
+
+
 def _check(exc_info, problem, fix):
     msg = str(exc_info.value)
     assert re.search(problem, msg), f"the message does not name the problem ({problem!r}): {msg}"
@@ -202,8 +259,14 @@ def test_bad_scene_or_file_is_refused_with_a_fix(tmp_path, fn, exc, problem, fix
     _check(e, problem, fix)
 
 
+def test_cases_checked_elsewhere_are_tests_there():
+    here = Path(__file__).resolve().parent
+    for case, (file, test) in ELSEWHERE.items():
+        assert re.search(rf"^def {test}\(", (here / file).read_text(), flags=re.M), f"{case}: no test {test} in {file}"
+
+
 def test_catalogue_ids_are_unique_and_all_exceptions_are_octoflex_errors():
-    ids = [c[0] for c in ERRORS + SCENE_ERRORS]
+    ids = [c[0] for c in ERRORS + SCENE_ERRORS + CLI_ERRORS]
     assert len(ids) == len(set(ids))
     assert all(issubclass(c[2], of.OctoflexError) for c in ERRORS + SCENE_ERRORS)
 
@@ -446,7 +509,7 @@ def test_catalogue_lists_every_case_and_only_those():
     listed = re.findall(r"^- .*\(`([a-z0-9][a-z0-9.-]*)`\)", text, flags=re.M)
     dup = sorted({c for c in listed if listed.count(c) > 1})
     assert not dup, f"{CATALOGUE} lists these cases more than once: {dup}"
-    tested = [c[0] for c in ERRORS + SCENE_ERRORS] + list(REPAIRS)
+    tested = [c[0] for c in ERRORS + SCENE_ERRORS + CLI_ERRORS] + list(REPAIRS) + list(ELSEWHERE)
     assert len(tested) == len(set(tested))
     missing, untested = sorted(set(tested) - set(listed)), sorted(set(listed) - set(tested))
     assert not missing, f"{CATALOGUE} lacks the tested cases {missing}"

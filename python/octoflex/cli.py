@@ -207,6 +207,7 @@ def cmd_simulate(args) -> int:
             else:
                 dt, steps, every = run["dt"], run["steps"], run["output_every"]
                 summary["probes"] = {name: [] for name, _ in sc.probes}
+                written = 0
                 for k in range(1, steps + 1):
                     if stop.requested:
                         break
@@ -215,11 +216,14 @@ def cmd_simulate(args) -> int:
                                              "wall_time": info["wall_time"], "converged": info["converged"]})
                     for name, v in probe_values().items():
                         summary["probes"][name].append(v)
-                    if writer and (k % every == 0 or stop.requested):
+                    if writer and k % every == 0:
                         writer.write(sim)
+                        written = k
                     if recorder:
                         recorder.add(sim)
                     _progress(k, steps, "simulating", t0)
+                if writer and stop.requested and summary["steps"] and written != len(summary["steps"]):
+                    writer.write(sim)           # the last step done, when interrupted between two outputs
         except (ConvergenceError, DivergenceError) as e:
             done = len(summary["steps"])
             where = f"step {done + 1} (t = {sim.time:.6g} s)" if run["mode"] == "dynamic" else "the static solve"

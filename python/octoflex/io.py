@@ -114,14 +114,15 @@ def read_surface(path: str | os.PathLike):
     return np.ascontiguousarray(pts), np.ascontiguousarray(np.concatenate(tris))
 
 
-def atomic_write(path, write) -> Path:
+def atomic_write(path, write, keep_suffix: bool = False) -> Path:
     """Writes ``path`` through a temporary file beside it, renamed over ``path`` when
     ``write(temporary_path)`` has returned: a reader (ParaView, a script) or a run killed
     in the middle sees the old file or the new one, never half of one. The temporary
-    ``.NAME.tmp`` is removed when ``write`` raises. (Atomic against a killed process; a
-    power loss may still lose the last files, which are not fsynced.)"""
+    ``.NAME.tmp`` is removed when ``write`` raises (``keep_suffix``: ``.STEM.tmp.SUFFIX``,
+    for writers that choose the format by the file's suffix). Atomic against a killed
+    process; a power loss may still lose the last files, which are not fsynced."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}" if keep_suffix else f".{path.name}.tmp")
     try:
         write(tmp)
         os.replace(tmp, path)

@@ -92,11 +92,15 @@ class Recorder:
             fig.canvas.draw()
             images.append(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy())
         plt.close(fig)
+        from .io import atomic_write
+
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.path.suffix.lower() == ".gif":
-            iio.imwrite(self.path, np.stack(images), extension=".gif", duration=int(round(1000 / fps)), loop=0)
+            atomic_write(self.path, lambda tmp: iio.imwrite(tmp, np.stack(images), extension=".gif", duration=int(round(1000 / fps)), loop=0),
+                         keep_suffix=True)
         else:
             import imageio.v2 as iio2
 
-            iio2.mimwrite(self.path, images, format="FFMPEG", fps=fps, codec="libx264", quality=7, macro_block_size=16)
+            atomic_write(self.path, lambda tmp: iio2.mimwrite(tmp, images, format="FFMPEG", fps=fps, codec="libx264", quality=7,
+                                                              macro_block_size=16), keep_suffix=True)
         return self.path
