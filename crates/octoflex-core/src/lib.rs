@@ -37,6 +37,8 @@ pub use geometry::{
     lattice::{pack as pack_key, unpack as unpack_key, vertex_level},
     mesh::{uv_sphere, MeshError, MeshReport, TriMesh},
     octree::{Body, BodyError, BodyParams, FillSource, Octree, RootCube},
+    voxels::{label_fill, LabelFills, VoxelError, VoxelGrid},
+    winding::{soup, WindingReport, WindingTree},
 };
 pub use geometry::render_level::{Camera, CameraFrame, CameraSurface, RenderError, RenderParams, RenderStats, SurfaceLevels};
 pub use hierarchy::{algorithm1, Hierarchy, LevelVertices};

@@ -166,7 +166,7 @@ pub fn mesh_fill_checked(mesh: &TriMesh, origin: [f64; 3], size: f64, max_level:
 }
 
 /// Adds the length of `[z0, z1]` inside each cell of the column.
-fn deposit(depth: &mut [f64], z0: f64, z1: f64, oz: f64, h: f64) {
+pub(super) fn deposit(depth: &mut [f64], z0: f64, z1: f64, oz: f64, h: f64) {
     if z1 <= z0 {
         return;
     }
@@ -201,7 +201,7 @@ fn owns_edge(a: [f64; 3], b: [f64; 3]) -> bool {
 /// Crossing of the vertical line through `(px, py)` with a triangle: `(z, winding change)`;
 /// entering the body (outward normal pointing down) is `+1`.
 #[inline]
-fn ray_hit(mesh: &TriMesh, t: [u32; 3], px: f64, py: f64) -> Option<(f64, i32)> {
+pub(super) fn ray_hit(mesh: &TriMesh, t: [u32; 3], px: f64, py: f64) -> Option<(f64, i32)> {
     let mut idx = t;
     let mut p = [mesh.vertices[t[0] as usize], mesh.vertices[t[1] as usize], mesh.vertices[t[2] as usize]];
     let area = (p[1][0] - p[0][0]) * (p[2][1] - p[0][1]) - (p[1][1] - p[0][1]) * (p[2][0] - p[0][0]);

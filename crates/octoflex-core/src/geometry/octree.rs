@@ -5,6 +5,8 @@ use super::embedding::Embedding;
 use super::fill::{box_fill, default_samples, mesh_fill_checked};
 use super::lattice::{pack, unpack, MAX_SUPPORTED_LEVEL};
 use super::mesh::{MeshError, MeshReport, TriMesh};
+use super::voxels::{voxel_fill, LabelFills, VoxelError, VoxelGrid};
+use super::winding::{winding_fill, WindingReport};
 use crate::hierarchy::Hierarchy;
 use thiserror::Error;
 
@@ -28,6 +30,8 @@ pub enum BodyError {
     OutsideRoot { lo: [f64; 3], hi: [f64; 3], root_lo: [f64; 3], root_hi: [f64; 3] },
     #[error("margin must be finite and >= 0 (a relative enlargement of the root cube), got {0}; 0.05 is the default")]
     BadMargin(f64),
+    #[error(transparent)]
+    Voxels(#[from] VoxelError),
 }
 
 /// The root cell: an axis-aligned cube.
@@ -59,6 +63,11 @@ pub enum FillSource {
     Mesh(TriMesh, MeshReport),
     /// An axis-aligned box `[lo, hi]` (exact fill).
     Box { lo: [f64; 3], hi: [f64; 3] },
+    /// Labelled voxels (exact fill per label, see [`super::voxels`]) and the surface shown and
+    /// pushed (e.g. marching cubes of the labels).
+    Voxels(VoxelGrid, TriMesh),
+    /// Any triangle surface, filled by the generalized winding number (see [`super::winding`]).
+    Winding(TriMesh, WindingReport),
 }
 
 /// Parameters of body construction.
@@ -154,6 +163,10 @@ pub struct Body {
     /// Volume enclosed by the source (mesh volume by divergence, or box volume).
     pub source_volume: f64,
     pub embedding: Embedding,
+    /// Per-label fill fractions of the fine cells (bodies from label images).
+    pub labels: Option<LabelFills>,
+    /// What the winding-number fill found (bodies from meshes filled that way).
+    pub winding: Option<WindingReport>,
 }
 
 impl Body {
@@ -176,6 +189,16 @@ impl Body {
                 }
                 let e: Vec<f64> = (0..3).map(|c| hi[c] - lo[c]).collect();
                 (*lo, *hi, e[0] * e[1] * e[2], 2.0 * (e[0] * e[1] + e[1] * e[2] + e[0] * e[2]))
+            }
+            FillSource::Voxels(g, _) => {
+                let (lo, hi) = g.bounds();
+                (lo, hi, g.volume(), g.boundary_area())
+            }
+            FillSource::Winding(m, r) => {
+                // An open mesh's divergence volume is only indicative: bound it by its box.
+                let (lo, hi) = m.bounding_box();
+                let bbox: f64 = (0..3).map(|c| hi[c] - lo[c]).product();
+                (lo, hi, r.divergence_volume.clamp(0.1 * bbox, bbox), r.area)
             }
         };
         if !(params.margin.is_finite() && params.margin >= 0.0) {
@@ -206,6 +229,7 @@ impl Body {
                 limit_gib: params.memory_limit as f64 / (1u64 << 30) as f64,
             });
         }
+        let (mut labels, mut winding) = (None, None);
         let fine = match &source {
             FillSource::Mesh(m, _) => {
                 let k = params.samples_per_cell.unwrap_or_else(|| small_body_samples(default_samples(params.max_level), lo, hi, h));
@@ -223,6 +247,21 @@ impl Body {
                 fine
             }
             FillSource::Box { lo, hi } => box_fill(*lo, *hi, root.origin, root.size, params.max_level),
+            FillSource::Voxels(g, _) => {
+                let (fine, fills) = voxel_fill(g, root.origin, root.size, params.max_level, params.fill_threshold);
+                labels = Some(fills);
+                fine
+            }
+            FillSource::Winding(m, r) => {
+                let (fine, stats) = winding_fill(m, root.origin, root.size, params.max_level, params.samples_per_cell);
+                let mut r = r.clone();
+                r.fill_volume = fine.iter().map(|e| e.1).sum::<f64>() * h.powi(3);
+                r.overlap_volume = stats.overlap_volume;
+                r.negative_volume = stats.negative_volume;
+                r.hole_rays = stats.hole_rays;
+                winding = Some(r);
+                fine
+            }
         };
         let fine: Vec<(u64, f64)> = fine.into_iter().filter(|e| e.1 > params.fill_threshold).collect();
         if fine.is_empty() {
@@ -234,11 +273,20 @@ impl Body {
         }
         let octree = Octree::from_fine(params.max_level, fine);
         let hierarchy = Hierarchy::new(&octree);
+        let mut volume = volume;
         let (surface, report) = match source {
             FillSource::Mesh(m, r) => (m, Some(r)),
             FillSource::Box { lo, hi } => (box_surface(lo, hi, h), None),
+            FillSource::Voxels(_, s) => (s, None),
+            FillSource::Winding(m, _) => {
+                // A closed mesh encloses its divergence volume; an open one what the fill found.
+                let w = winding.as_ref().expect("set by the fill");
+                volume = if w.closed() { w.divergence_volume } else { w.fill_volume };
+                (m, Some(w.mesh_report(volume)))
+            }
         };
-        let mut body = Body { root, octree, hierarchy, surface, mesh_report: report, source_volume: volume, embedding: Embedding::default() };
+        let mut body =
+            Body { root, octree, hierarchy, surface, mesh_report: report, source_volume: volume, embedding: Embedding::default(), labels, winding };
         body.embedding = Embedding::new(&body, &body.surface.vertices);
         Ok(body)
     }
@@ -266,7 +314,8 @@ impl Body {
         }
         let octree = Octree::from_fine(max_level, fine);
         let hierarchy = Hierarchy::new(&octree);
-        let mut body = Body { root, octree, hierarchy, surface, mesh_report, source_volume, embedding: Embedding::default() };
+        let mut body =
+            Body { root, octree, hierarchy, surface, mesh_report, source_volume, embedding: Embedding::default(), labels: None, winding: None };
         body.embedding = Embedding::new(&body, &body.surface.vertices);
         Ok(body)
     }
