@@ -47,11 +47,12 @@ def test_mesh_file_regression(tmp_path, name):
 
 def test_meshio_sys_exit_does_not_end_the_program(tmp_path):
     # meshio calls sys.exit(1) when no reader of an extension succeeds (found by fuzzing).
-    p = tmp_path / "cube.off"
-    p.write_text("NOFF\n8 12 0\n")  # meshio's OFF reader raises ReadError, then meshio exits
+    # (Surface formats now go to trimesh; meshio still reads the volume formats such as VTK.)
+    p = tmp_path / "cube.vtk"
+    p.write_text("garbage\n")  # meshio's VTK reader raises ReadError, then meshio exits
     with pytest.raises(of.InputError, match="could not read .* as a mesh") as e:
         read_surface(p)
-    assert "Expected the first line to be `OFF`" in str(e.value)
+    assert "Illegal VTK header" in str(e.value)
 
 
 BOX = "[body]\nbox = { lo = [0,0,0], hi = [1,1,1] }\n"

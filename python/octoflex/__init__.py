@@ -11,8 +11,8 @@ Four nouns:
 * :class:`AdaptiveSimulation` -- the same on adaptive mechanical leaves (N_FE): fine where
   the strain varies and where the body is held or pulled, coarse elsewhere.
 
-See ``octoflex.io`` for reading meshes (any format meshio reads) and writing ParaView
-series, ``octoflex.shapes`` for built-in bodies and ``octoflex.scene`` for scene files.
+See ``octoflex.io`` for reading meshes (trimesh for OBJ/STL/PLY/OFF, meshio for the rest)
+and writing ParaView series, ``octoflex.images`` for label images (NIfTI, NRRD), ``octoflex.shapes`` for built-in bodies and ``octoflex.scene`` for scene files.
 """
 
 from ._core import (
@@ -36,6 +36,7 @@ from .errors import (
     MemoryLimitError,
     MeshError,
     OctoflexError,
+    OctoflexWarning,
     SingularSystemError,
     StateFileError,
 )
@@ -64,6 +65,7 @@ __all__ = [
     "MemoryLimitError",
     "MeshError",
     "OctoflexError",
+    "OctoflexWarning",
     "SingularSystemError",
     "StateFileError",
     "load_body",
@@ -72,9 +74,18 @@ __all__ = [
 ]
 
 
-def load_body(path, max_level: int = 5, **kwargs) -> Body:
-    """Reads a closed surface from any file meshio reads (OBJ, STL, PLY, OFF, ...) and
-    builds a :class:`Body`. Extra keyword arguments go to :meth:`Body.from_mesh`."""
+def load_body(path, max_level: int = 5, labels=None, **kwargs) -> Body:
+    """Builds a :class:`Body` from a file: a label image (NIfTI ``.nii``/``.nii.gz``, NRRD
+    ``.nrrd``/``.nhdr``; ``labels`` the labels forming the body, default every non-zero one;
+    extra keyword arguments go to :meth:`Body.from_labels`) or a surface mesh (OBJ, STL, PLY,
+    OFF through trimesh, other formats through meshio; extra keyword arguments go to
+    :meth:`Body.from_mesh`, e.g. ``repair``)."""
+    from .images import is_image, load_labels
+
+    if is_image(path):
+        return load_labels(path, labels=labels, max_level=max_level, **kwargs)
+    if labels is not None:
+        raise InputError(f"labels=... selects labels of a label image (.nii, .nii.gz, .nrrd, .nhdr), but {str(path)!r} is a mesh: leave labels out")
     from .io import read_surface
 
     vertices, triangles = read_surface(path)

@@ -39,3 +39,8 @@ class StateFileError(OctoflexError, ValueError):
 
 class InternalError(OctoflexError, RuntimeError):
     """A bug in octoflex (a Rust panic caught at the boundary). Please report it."""
+
+
+class OctoflexWarning(UserWarning):
+    """Something was repaired or cut and the result may differ from what was meant: a mesh
+    filled by the winding number, labels that reach the image border."""

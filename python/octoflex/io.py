@@ -1,9 +1,16 @@
-"""Mesh input (any format meshio reads) and ParaView output (.vtu series + .pvd)."""
+"""Mesh input and ParaView output (.vtu series + .pvd).
+
+Surface formats (OBJ, STL, PLY, OFF) are read by trimesh, the graphics community's reader:
+it takes OBJ files as exporters write them (normals and texture coordinates whose counts
+differ from the vertex count, groups and objects, polygons, missing material libraries),
+ASCII and binary STL, and every PLY encoding. meshio stays for the volume and simulation
+formats (VTK, VTU, Gmsh, ...), whose boundary triangles and quads are taken."""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
+import re
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
@@ -46,35 +53,94 @@ def mesh_arrays(vertices, triangles):
     return np.ascontiguousarray(v, dtype=np.float64), np.ascontiguousarray(t, dtype=np.int64)
 
 
+#: Suffixes read by trimesh; every other one goes to meshio.
+SURFACE_FORMATS = (".obj", ".stl", ".ply", ".off")
+
+
 def read_surface(path: str | os.PathLike):
     """Reads a triangle surface: returns ``(vertices float64 (n, 3), triangles int64 (m, 3))``.
 
-    Quads are split into triangles; other cell types are ignored. Raises ``InputError``
-    when the file does not exist or is not a mesh, ``MeshError`` when it has no triangles.
-    """
-    import meshio
-
+    OBJ, STL, PLY and OFF through trimesh (polygons split into triangles), other formats
+    through meshio (triangles and quads). Raises ``InputError`` when the file does not exist
+    or cannot be read, ``MeshError`` when it has no triangles."""
     p = Path(path)
     if not p.exists():
         raise InputError(f"mesh file {str(p)!r} does not exist: check the path (relative paths are from the current directory or the scene file)")
+    if p.suffix.lower() in SURFACE_FORMATS:
+        return _read_trimesh(p)
+    return _read_meshio(p)
+
+
+_NEGATIVE_INDEX = re.compile(rb"^\s*f\s.*-\d", re.MULTILINE)
+
+
+def _absolute_obj_indices(data: bytes) -> bytes:
+    """OBJ's negative indices count back from the last vertex defined *so far*; trimesh counts
+    them from the end of the file. Rewrites them as absolute indices (only when present)."""
+    counts = {b"v": 0, b"vt": 0, b"vn": 0}
+    out = []
+    for line in data.splitlines():
+        s = line.split()
+        if s and s[0] in counts:
+            counts[s[0]] += 1
+        elif s and s[0] == b"f" and b"-" in line:
+            refs = []
+            for ref in s[1:]:
+                parts = ref.split(b"/")
+                for k, key in enumerate((b"v", b"vt", b"vn")):
+                    if k < len(parts) and parts[k].startswith(b"-") and parts[k][1:].isdigit():
+                        parts[k] = str(counts[key] + 1 + int(parts[k])).encode()
+                refs.append(b"/".join(parts))
+            line = b"f " + b" ".join(refs)
+        out.append(line)
+    return b"\n".join(out) + b"\n"
+
+
+def _read_trimesh(p: Path):
     import contextlib
     import io as _io
     import logging
 
-    # meshio's PLY and OFF readers skip blank and comment lines in a loop that never ends
-    # at the end of the file: refuse such truncated headers before calling them.
-    suffix = p.suffix.lower()
-    if suffix in (".ply", ".off"):
-        with open(p, "rb") as fh:
-            head = fh.read(1 << 20).splitlines()
-        if suffix == ".ply":
-            ok = any(line.strip() == b"end_header" for line in head)
-            why = "a PLY header without an 'end_header' line in its first MiB"
-        else:
-            ok = any(line.strip() and not line.strip().startswith(b"#") for line in head[1:])
-            why = "an OFF file with nothing after its first line but blank lines and comments"
-        if not ok:
-            raise InputError(f"could not read {str(p)!r} as a mesh ({why}: a truncated or broken file); re-export it, or use a surface format meshio reads (.obj, .stl, .ply, .off, .vtk, ...)")
+    import trimesh
+
+    suffix = p.suffix.lower()[1:]
+    said = _io.StringIO()
+    try:
+        data = p.read_bytes()
+        if suffix == "obj" and _NEGATIVE_INDEX.search(data):
+            data = _absolute_obj_indices(data)
+        # trimesh logs what it skips (materials, unknown keywords); keep that inside this call.
+        with contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
+            logging.disable(logging.ERROR)
+            try:
+                kw = {"skip_materials": True} if suffix == "obj" else {}
+                m = trimesh.load(_io.BytesIO(data), file_type=suffix, force="mesh", process=False, **kw)
+            finally:
+                logging.disable(logging.NOTSET)
+    except Exception as e:  # trimesh's readers raise many types for broken files
+        raise InputError(f"could not read {str(p)!r} as a mesh ({type(e).__name__}: {e}); re-export it as .obj, .stl, .ply or .off "
+                         f"(or use a volume format meshio reads: .vtk, .vtu, .msh, ...)") from None
+    faces = np.asarray(getattr(m, "faces", np.zeros((0, 3))))
+    pts = np.asarray(getattr(m, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    if faces.size == 0 and suffix != "obj":
+        # STL, PLY and OFF have mandatory headers: trimesh returns nothing for what is not one.
+        raise InputError(f"could not read {str(p)!r} as a mesh (no {suffix.upper()} header or faces found: a truncated or broken file); "
+                         f"re-export it as .obj, .stl, .ply or .off (or use a volume format meshio reads: .vtk, .vtu, .msh, ...)")
+    if faces.size == 0:
+        raise MeshError(f"{str(p)!r} contains no triangles or quads: octoflex needs a closed surface mesh")
+    if faces.ndim != 2 or faces.shape[1] != 3 or faces.dtype.kind not in "iu":
+        raise MeshError(f"{str(p)!r} has malformed faces (array of shape {list(faces.shape)}, dtype {faces.dtype}): re-export the mesh")
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise MeshError(f"{str(p)!r} has points of shape {list(pts.shape)}, expected (n, 3): octoflex needs a closed 3-D surface")
+    return np.ascontiguousarray(pts), np.ascontiguousarray(faces, dtype=np.int64)
+
+
+def _read_meshio(p: Path):
+    import contextlib
+    import io as _io
+    import logging
+
+    import meshio
 
     said = _io.StringIO()
     try:
@@ -89,7 +155,8 @@ def read_surface(path: str | os.PathLike):
     except (Exception, SystemExit) as e:  # meshio raises many types (and exits)
         why = said.getvalue().strip().splitlines()
         detail = f"{type(e).__name__}: {e}" if not isinstance(e, SystemExit) else (why[0] if why else "no reader accepted it")
-        raise InputError(f"could not read {str(p)!r} as a mesh ({detail}); use a surface format meshio reads (.obj, .stl, .ply, .off, .vtk, ...)") from None
+        raise InputError(f"could not read {str(p)!r} as a mesh ({detail}); use a surface format (.obj, .stl, .ply, .off) "
+                         f"or a volume format meshio reads (.vtk, .vtu, .msh, ...)") from None
     tris = []
     for block in m.cells:
         if block.type not in ("triangle", "quad"):

@@ -13,6 +13,7 @@ use std::sync::Arc;
 
 mod adaptive;
 mod errors;
+mod images;
 mod kernels;
 use errors::{internal_error, py_err, CoreError};
 
@@ -81,9 +82,13 @@ struct Body {
 
 #[pymethods]
 impl Body {
-    /// Builds a body from a closed triangle surface.
+    /// Builds a body from a triangle surface. `repair`: "auto" (default) fills a clean closed
+    /// mesh exactly and any other (open, non-manifold, inconsistently oriented,
+    /// self-intersecting, several shells) by the generalized winding number, with an
+    /// `OctoflexWarning` and the findings in `mesh_report()["repair"]`; "winding" always uses
+    /// the winding number; "none" refuses meshes that are not clean and closed (`MeshError`).
     #[staticmethod]
-    #[pyo3(signature = (vertices, triangles, max_level=5, root=None, margin=0.05, fill_threshold=0.0, samples_per_cell=None, memory_limit_gib=8.0))]
+    #[pyo3(signature = (vertices, triangles, max_level=5, root=None, margin=0.05, fill_threshold=0.0, samples_per_cell=None, memory_limit_gib=8.0, repair="auto"))]
     #[allow(clippy::too_many_arguments)]
     fn from_mesh(
         py: Python<'_>,
@@ -95,6 +100,7 @@ impl Body {
         fill_threshold: f64,
         samples_per_cell: Option<u32>,
         memory_limit_gib: f64,
+        repair: &str,
     ) -> PyResult<Self> {
         // Any array-like (lists, other dtypes) through one checked conversion with clear errors.
         let (vertices, triangles): (PyReadonlyArray2<'_, f64>, PyReadonlyArray2<'_, i64>) =
@@ -106,14 +112,62 @@ impl Body {
         }
         let tris: Vec<[i64; 3]> = tv.rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect();
         let params = guard(py, || body_params(max_level, root, margin, fill_threshold, samples_per_cell, memory_limit_gib))?;
-        let body = py.detach(|| {
-            catch_unwind(AssertUnwindSafe(|| -> Result<core::Body, CoreError> {
-                let (mesh, report) = core::TriMesh::new(verts, &tris).map_err(|e| CoreError::Body(e.into()))?;
-                Ok(core::Body::new(core::FillSource::Mesh(mesh, report), &params)?)
-            }))
-        });
-        let body = guard(py, || body.map_err(|_| CoreError::Internal("panic while building the body".into()))?)?;
-        Ok(Self { inner: Arc::new(body) })
+        let repair = guard(py, || images::parse_repair(repair))?;
+        images::mesh_body(py, verts, tris, params, repair)
+    }
+
+    /// Builds a body from a label image: `labels` an integer array of shape (nx, ny, nz),
+    /// `affine` float64 (4, 4) mapping voxel indices to metres (`x = A [i, j, k, 1]`; axis
+    /// flips and permutations allowed, an oblique affine is refused), `select` the labels
+    /// forming the body (default: every non-zero label). Each fine cell's fill is the exact
+    /// overlap of the voxels with it, so every label's fill volume equals its voxel count
+    /// times the voxel volume at every level. The surface is marching cubes of the selected
+    /// labels ("union", one surface) or of each ("labels"), Taubin-smoothed `smoothing` times
+    /// and rescaled to keep each volume. A float image is refused unless `threshold` is
+    /// given (voxels >= threshold form label 1). See `octoflex.load_body` for files.
+    #[staticmethod]
+    #[pyo3(signature = (labels, affine, select=None, max_level=5, root=None, margin=0.05, fill_threshold=0.0, memory_limit_gib=8.0, surface="union", smoothing=10, threshold=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn from_labels(
+        py: Python<'_>,
+        labels: &Bound<'_, PyAny>,
+        affine: &Bound<'_, PyAny>,
+        select: Option<&Bound<'_, PyAny>>,
+        max_level: u32,
+        root: Option<(Vec<f64>, f64)>,
+        margin: f64,
+        fill_threshold: f64,
+        memory_limit_gib: f64,
+        surface: &str,
+        smoothing: usize,
+        threshold: Option<f64>,
+    ) -> PyResult<Self> {
+        images::from_labels(py, labels, affine, select, max_level, root, margin, fill_threshold, memory_limit_gib, surface, smoothing, threshold)
+    }
+
+    /// Label values of a body from a label image (None for other bodies).
+    #[getter]
+    fn labels(&self) -> Option<Vec<i64>> {
+        self.inner.labels.as_ref().map(|l| l.labels.clone())
+    }
+
+    /// Per label of a body from a label image: `{"5": {"voxels", "volume", "fill_volume"}}`
+    /// (m³, fill volume at the finest level); None for other bodies.
+    fn label_stats<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        images::label_stats(py, &self.inner)
+    }
+
+    /// Fill fraction of `label` in each active cell of `level`, float64 (n,), aligned with
+    /// `fill(level)` (the labels' fractions add up to it).
+    fn label_fill<'py>(&self, py: Python<'py>, label: i64, level: u32) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        images::label_fill(py, &self.inner, label, level)
+    }
+
+    /// Sides of the image ("x-", "x+", ..., world axes) the labels reach: the body is cut
+    /// there. None for bodies not from images.
+    #[getter]
+    fn touches_border(&self) -> Option<Vec<String>> {
+        images::touches_border(&self.inner)
     }
 
     /// Builds a body filling the axis-aligned box `[lo, hi]` (exact fill ratios).
@@ -239,6 +293,9 @@ impl Body {
         d.set_item("flipped", r.flipped)?;
         d.set_item("enclosed_volume", r.enclosed_volume)?;
         d.set_item("area", r.area)?;
+        if let Some(w) = &self.inner.winding {
+            d.set_item("repair", images::repair_dict(py, w)?)?;
+        }
         Ok(Some(d))
     }
 

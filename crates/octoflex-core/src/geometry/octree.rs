@@ -63,9 +63,9 @@ pub enum FillSource {
     Mesh(TriMesh, MeshReport),
     /// An axis-aligned box `[lo, hi]` (exact fill).
     Box { lo: [f64; 3], hi: [f64; 3] },
-    /// Labelled voxels (exact fill per label, see [`super::voxels`]) and the surface shown and
-    /// pushed (e.g. marching cubes of the labels).
-    Voxels(VoxelGrid, TriMesh),
+    /// Labelled voxels (exact fill per label, see [`super::voxels`]). The body starts without a
+    /// surface: give it one (e.g. marching cubes of the labels) with [`Body::set_surface`].
+    Voxels(VoxelGrid),
     /// Any triangle surface, filled by the generalized winding number (see [`super::winding`]).
     Winding(TriMesh, WindingReport),
 }
@@ -190,7 +190,7 @@ impl Body {
                 let e: Vec<f64> = (0..3).map(|c| hi[c] - lo[c]).collect();
                 (*lo, *hi, e[0] * e[1] * e[2], 2.0 * (e[0] * e[1] + e[1] * e[2] + e[0] * e[2]))
             }
-            FillSource::Voxels(g, _) => {
+            FillSource::Voxels(g) => {
                 let (lo, hi) = g.bounds();
                 (lo, hi, g.volume(), g.boundary_area())
             }
@@ -247,7 +247,7 @@ impl Body {
                 fine
             }
             FillSource::Box { lo, hi } => box_fill(*lo, *hi, root.origin, root.size, params.max_level),
-            FillSource::Voxels(g, _) => {
+            FillSource::Voxels(g) => {
                 let (fine, fills) = voxel_fill(g, root.origin, root.size, params.max_level, params.fill_threshold);
                 labels = Some(fills);
                 fine
@@ -277,7 +277,7 @@ impl Body {
         let (surface, report) = match source {
             FillSource::Mesh(m, r) => (m, Some(r)),
             FillSource::Box { lo, hi } => (box_surface(lo, hi, h), None),
-            FillSource::Voxels(_, s) => (s, None),
+            FillSource::Voxels(_) => (TriMesh { vertices: Vec::new(), triangles: Vec::new() }, None),
             FillSource::Winding(m, _) => {
                 // A closed mesh encloses its divergence volume; an open one what the fill found.
                 let w = winding.as_ref().expect("set by the fill");

@@ -16,7 +16,9 @@
 //! The per-label fractions are kept ([`LabelFills`]) for a later material per label: a cell that
 //! holds one label stores only that label's index; cells holding several store their parts.
 
+use super::embedding::Embedding;
 use super::lattice::{pack, unpack};
+use super::mesh::TriMesh;
 use super::octree::Body;
 use rayon::prelude::*;
 use thiserror::Error;
@@ -136,6 +138,12 @@ impl VoxelGrid {
         self.boundary_faces[0] as f64 * s[1] * s[2] + self.boundary_faces[1] as f64 * s[0] * s[2] + self.boundary_faces[2] as f64 * s[0] * s[1]
     }
 
+    /// Whether the selected voxels reach each side of the image, `[x−, x+, y−, y+, z−, z+]`:
+    /// the body is cut there (the image shows nothing beyond).
+    pub fn touches_border(&self) -> [bool; 6] {
+        std::array::from_fn(|s| if s % 2 == 0 { self.extent[s / 2][0] == 0 } else { self.extent[s / 2][1] == self.dims[s / 2] })
+    }
+
     /// Bounding box of the selected voxels' boxes (m).
     pub fn bounds(&self) -> ([f64; 3], [f64; 3]) {
         let lo = std::array::from_fn(|c| self.origin[c] + (self.extent[c][0] as f64 - 0.5) * self.spacing[c]);
@@ -153,6 +161,8 @@ pub struct LabelFills {
     pub voxels: Vec<u64>,
     /// Volume of one voxel (m³).
     pub voxel_volume: f64,
+    /// Sides of the image the selected voxels reach, `[x−, x+, y−, y+, z−, z+]`.
+    pub touches_border: [bool; 6],
     /// Per active fine cell (octree order): the index of its only label, or [`LabelFills::MIXED`].
     pub cell_label: Vec<u16>,
     /// The cells holding several labels, ascending fine-cell indices; their parts are
@@ -270,6 +280,7 @@ pub fn voxel_fill(grid: &VoxelGrid, origin: [f64; 3], size: f64, max_level: u32,
         labels: grid.labels.clone(),
         voxels: grid.counts.clone(),
         voxel_volume: grid.voxel_volume(),
+        touches_border: grid.touches_border(),
         cell_label: Vec::new(),
         mixed_cells: Vec::new(),
         mixed_ptr: vec![0],
@@ -287,6 +298,15 @@ pub fn voxel_fill(grid: &VoxelGrid, origin: [f64; 3], size: f64, max_level: u32,
     }
     debug_assert!(fine.windows(2).all(|w| w[0].0 < w[1].0), "slabs come in key order");
     (fine, fills)
+}
+
+impl Body {
+    /// Replaces the surface shown and pushed (and embeds its vertices in the fine cells): for
+    /// bodies from voxels, whose surface (e.g. marching cubes of the labels) is made outside.
+    pub fn set_surface(&mut self, surface: TriMesh) {
+        self.embedding = Embedding::new(self, &surface.vertices);
+        self.surface = surface;
+    }
 }
 
 /// Fill fraction of label index `label` in every active cell of `level` (aligned with
@@ -319,7 +339,6 @@ pub fn label_fill(body: &Body, label: usize, level: u32) -> Option<Vec<f64>> {
 mod tests {
     use super::*;
     use crate::geometry::octree::{BodyParams, FillSource, RootCube};
-    use crate::geometry::mesh::TriMesh;
 
     /// A deterministic blob of two labels in a 13 × 11 × 7 image.
     fn blob() -> VoxelGrid {
@@ -339,10 +358,6 @@ mod tests {
         VoxelGrid::new(index, dims, [0.01, -0.02, 0.3], [0.003, 0.002, 0.005], vec![5, 4]).unwrap()
     }
 
-    fn tetra() -> TriMesh {
-        TriMesh::new(vec![[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], &[[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]).unwrap().0
-    }
-
     #[test]
     fn every_label_volume_is_exact_at_every_level_and_alignment() {
         let g = blob();
@@ -354,7 +369,7 @@ mod tests {
             root.origin = root.origin.map(|x| x - shift);
             root.size += 2.0 * shift;
             let p = BodyParams { max_level: level, root: Some(root), ..Default::default() };
-            let b = Body::new(FillSource::Voxels(g.clone(), tetra()), &p).unwrap();
+            let b = Body::new(FillSource::Voxels(g.clone()), &p).unwrap();
             for l in 0..=level {
                 let h3 = b.cell_size(l).powi(3);
                 let total: f64 = (0..2).map(|li| label_fill(&b, li, l).unwrap().iter().sum::<f64>() * h3).sum();
@@ -377,10 +392,15 @@ mod tests {
         let index = vec![1u16; 64];
         let g = VoxelGrid::new(index, [4, 4, 4], [0.125; 3], [0.25; 3], vec![1]).unwrap();
         let p = BodyParams { max_level: 2, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
-        let b = Body::new(FillSource::Voxels(g, tetra()), &p).unwrap();
+        let b = Body::new(FillSource::Voxels(g), &p).unwrap();
         assert_eq!(b.octree.fine_cells(), 64);
         assert!(b.octree.levels[2].fill.iter().all(|&f| f == 1.0));
         assert!(b.labels.as_ref().unwrap().mixed_cells.is_empty());
+        let mut b = b;
+        assert!(b.surface.vertices.is_empty());
+        let s = TriMesh::new(vec![[0.1; 3], [0.9, 0.1, 0.1], [0.1, 0.9, 0.1], [0.1, 0.1, 0.9]], &[[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]).unwrap().0;
+        b.set_surface(s);
+        assert_eq!(b.embedding.points.len(), 4);
     }
 
     #[test]
@@ -401,5 +421,7 @@ mod tests {
         // A 2 x 4 x 6 box: area 2 (8 + 12 + 24).
         assert_eq!(g.boundary_area(), 88.0);
         assert_eq!(g.bounds(), ([-0.5, -1.0, -1.5], [1.5, 3.0, 4.5]));
+        assert_eq!(g.touches_border(), [true; 6]);
+        assert_eq!(blob().touches_border(), [false, false, false, false, false, false]);
     }
 }

@@ -23,7 +23,9 @@
 //! Where neighbouring midpoints disagree with the crossings between them (a hole, a flipped
 //! patch) or a midpoint is far from an integer, the interval's ends are sampled too and the
 //! `w = ½` crossing is found by bisection. On a clean closed mesh this reproduces the exact
-//! fill's intervals.
+//! fill's intervals. The rays of one fine column that cross the surface in the same sequence
+//! of directions take the first such ray's verdict on their clean intervals: a hole changes
+//! the sequence of the rays through it, which are then evaluated themselves.
 
 use super::fill::{default_samples, deposit, ray_hit};
 use super::lattice::pack;
@@ -444,7 +446,10 @@ pub fn winding_fill(mesh: &TriMesh, origin: [f64; 3], size: f64, max_level: u32,
             let mut depth = vec![0.0f64; n];
             let mut hits: Vec<(f64, i32)> = Vec::new();
             let mut bounds: Vec<f64> = Vec::new();
-            let mut wmid: Vec<f64> = Vec::new();
+            // Rays of a column that cross the surface in the same sequence of directions share
+            // the representative's verdict on each interval; only suspect intervals (and rays
+            // with a new sequence, e.g. through a hole) are evaluated again.
+            let mut seen: Vec<(Vec<i32>, Vec<(f64, bool)>)> = Vec::new();
             for sy in 0..k {
                 for sx in 0..k {
                     let px = origin[0] + (cx as f64 + (sx as f64 + 0.5) / k as f64) * h;
@@ -457,49 +462,20 @@ pub fn winding_fill(mesh: &TriMesh, origin: [f64; 3], size: f64, max_level: u32,
                     bounds.extend(hits.iter().map(|h| h.0.clamp(oz, top)));
                     bounds.push(top);
                     let w = |z: f64| tree.winding([px, py, z]);
-                    wmid.clear();
-                    wmid.extend(bounds.windows(2).map(|b| if b[1] - b[0] > eps { w(0.5 * (b[0] + b[1])) } else { f64::NAN }));
-                    // An interval is suspect when its midpoint is far from an integer, or when
-                    // the crossings between it and the previous evaluated point (the ray's ends
-                    // included) do not explain the change of w (the smooth change across a hole).
-                    let mut suspect = vec![false; wmid.len()];
-                    let mut prev: (Option<usize>, f64) = (None, w(oz));
-                    let mut jumps = 0i32;
-                    for j in 0..wmid.len() {
-                        if j > 0 {
-                            jumps += hits[j - 1].1;
-                        }
-                        let wj = wmid[j];
-                        if wj.is_nan() {
-                            continue;
-                        }
-                        if (wj - wj.round()).abs() > 0.25 {
-                            suspect[j] = true;
-                        }
-                        if (wj - prev.1 - jumps as f64).abs() > 0.25 {
-                            suspect[j] = true;
-                            if let Some(pj) = prev.0 {
-                                suspect[pj] = true;
-                            }
-                        }
-                        prev = (Some(j), wj);
-                        jumps = 0;
+                    let sig: Vec<i32> = hits.iter().map(|h| h.1).collect();
+                    let fresh = !seen.iter().any(|e| e.0 == sig);
+                    if fresh {
+                        seen.push((sig.clone(), classify(&bounds, &hits, eps, w)));
                     }
-                    if let Some(pj) = prev.0 {
-                        for hit in &hits[pj..] {
-                            jumps += hit.1;
-                        }
-                        if (w(top) - prev.1 - jumps as f64).abs() > 0.25 {
-                            suspect[pj] = true;
-                        }
-                    }
+                    let verdict = &seen.iter().find(|e| e.0 == sig).expect("just added").1;
                     let mut crossed = false;
-                    for j in 0..wmid.len() {
-                        let (a, b, wm) = (bounds[j], bounds[j + 1], wmid[j]);
-                        if wm.is_nan() {
+                    for j in 0..verdict.len() {
+                        let (a, b) = (bounds[j], bounds[j + 1]);
+                        if b - a <= eps {
                             continue;
                         }
-                        if !suspect[j] {
+                        let (wm, suspect) = verdict[j];
+                        if !suspect && !wm.is_nan() {
                             if wm >= 0.5 {
                                 deposit(&mut depth, a, b, oz, h);
                             }
@@ -510,35 +486,8 @@ pub fn winding_fill(mesh: &TriMesh, origin: [f64; 3], size: f64, max_level: u32,
                             }
                             continue;
                         }
-                        let d = (1e-3 * h).min(1e-3 * (b - a));
-                        let zs = [a + d, 0.5 * (a + b), b - d];
-                        let ws = [w(zs[0]), wm, w(zs[2])];
-                        // Inside pieces between consecutive samples, the sign change located by bisection.
-                        let mut start = if ws[0] >= 0.5 { Some(a) } else { None };
-                        for s in 0..2 {
-                            if (ws[s] >= 0.5) == (ws[s + 1] >= 0.5) {
-                                continue;
-                            }
-                            let (mut lo, mut hi) = (zs[s], zs[s + 1]);
-                            let inside_lo = ws[s] >= 0.5;
-                            while hi - lo > 1e-4 * h {
-                                let m = 0.5 * (lo + hi);
-                                if (w(m) >= 0.5) == inside_lo {
-                                    lo = m;
-                                } else {
-                                    hi = m;
-                                }
-                            }
-                            let zc = 0.5 * (lo + hi);
-                            crossed = true;
-                            match start.take() {
-                                Some(z0) => deposit(&mut depth, z0, zc, oz, h),
-                                None => start = Some(zc),
-                            }
-                        }
-                        if let Some(z0) = start {
-                            deposit(&mut depth, z0, b, oz, h);
-                        }
+                        let wm = if fresh && !wm.is_nan() { wm } else { w(0.5 * (a + b)) };
+                        crossed |= fill_suspect(&mut depth, a, b, wm, oz, h, w);
                     }
                     stats.hole_rays += crossed as usize;
                 }
@@ -561,6 +510,80 @@ pub fn winding_fill(mesh: &TriMesh, origin: [f64; 3], size: f64, max_level: u32,
     let mut out: Vec<(u64, f64)> = columns.into_iter().flat_map(|e| e.0).collect();
     out.sort_unstable_by_key(|e| e.0);
     (out, stats)
+}
+
+/// `w` at the midpoint of every interval between crossings (NaN for empty intervals) and
+/// whether the interval is suspect: its midpoint is far from an integer, or the crossings
+/// between it and the previous evaluated point (the ray's ends included) do not explain the
+/// change of `w` (the smooth change across a hole).
+fn classify(bounds: &[f64], hits: &[(f64, i32)], eps: f64, w: impl Fn(f64) -> f64) -> Vec<(f64, bool)> {
+    let n = bounds.len() - 1;
+    let mut out: Vec<(f64, bool)> = bounds.windows(2).map(|b| (if b[1] - b[0] > eps { w(0.5 * (b[0] + b[1])) } else { f64::NAN }, false)).collect();
+    let mut prev: (Option<usize>, f64) = (None, w(bounds[0]));
+    let mut jumps = 0i32;
+    for j in 0..n {
+        if j > 0 {
+            jumps += hits[j - 1].1;
+        }
+        let wj = out[j].0;
+        if wj.is_nan() {
+            continue;
+        }
+        if (wj - wj.round()).abs() > 0.25 {
+            out[j].1 = true;
+        }
+        if (wj - prev.1 - jumps as f64).abs() > 0.25 {
+            out[j].1 = true;
+            if let Some(pj) = prev.0 {
+                out[pj].1 = true;
+            }
+        }
+        prev = (Some(j), wj);
+        jumps = 0;
+    }
+    if let Some(pj) = prev.0 {
+        let jumps: i32 = hits[pj..].iter().map(|h| h.1).sum();
+        if (w(bounds[n]) - prev.1 - jumps as f64).abs() > 0.25 {
+            out[pj].1 = true;
+        }
+    }
+    out
+}
+
+/// Fills the inside parts of a suspect interval `[a, b]` (midpoint value `wm`): `w` sampled
+/// near both ends and at the middle, each change of side located by bisection to `1e-4 h`.
+/// Returns whether `w` crossed ½ inside the interval.
+fn fill_suspect(depth: &mut [f64], a: f64, b: f64, wm: f64, oz: f64, h: f64, w: impl Fn(f64) -> f64) -> bool {
+    let d = (1e-3 * h).min(1e-3 * (b - a));
+    let zs = [a + d, 0.5 * (a + b), b - d];
+    let ws = [w(zs[0]), wm, w(zs[2])];
+    let mut crossed = false;
+    let mut start = if ws[0] >= 0.5 { Some(a) } else { None };
+    for s in 0..2 {
+        if (ws[s] >= 0.5) == (ws[s + 1] >= 0.5) {
+            continue;
+        }
+        let (mut lo, mut hi) = (zs[s], zs[s + 1]);
+        let inside_lo = ws[s] >= 0.5;
+        while hi - lo > 1e-4 * h {
+            let m = 0.5 * (lo + hi);
+            if (w(m) >= 0.5) == inside_lo {
+                lo = m;
+            } else {
+                hi = m;
+            }
+        }
+        let zc = 0.5 * (lo + hi);
+        crossed = true;
+        match start.take() {
+            Some(z0) => deposit(depth, z0, zc, oz, h),
+            None => start = Some(zc),
+        }
+    }
+    if let Some(z0) = start {
+        deposit(depth, z0, b, oz, h);
+    }
+    crossed
 }
 
 /// Triangles by the fine columns their xy bounding box overlaps: CSR `(offsets, indices)`.
