@@ -7,7 +7,8 @@ import pytest
 import octoflex as of
 
 ROOT = Path(__file__).resolve().parent.parent
-SHARED_DATA = ROOT.parent / "shared" / "data"
+# The shared data folder beside the checkout (OCTOFLEX_SHARED_DATA overrides it, e.g. for a worktree).
+SHARED_DATA = Path(os.environ.get("OCTOFLEX_SHARED_DATA", ROOT.parent / "shared" / "data"))
 
 
 def shared_mesh(name: str) -> Path:
@@ -15,6 +16,13 @@ def shared_mesh(name: str) -> Path:
     if not p.exists():
         pytest.skip(f"{p} not present (shared data is optional)")
     return p
+
+
+def example_seg() -> Path:
+    """The example CT segmentation (41 labels; liver 5, gallbladder 4): the repository's copy
+    in data/, else the shared data folder's."""
+    p = ROOT / "data" / "example_seg.nii.gz"
+    return p if p.exists() else shared_mesh("example_seg.nii.gz")
 
 
 def unit_beam(level: int, **kw) -> of.Simulation:

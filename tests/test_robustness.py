@@ -70,6 +70,49 @@ def inconsistent():
     return v, f
 
 
+def labels(data, affine=None, **kw):
+    return lambda: of.Body.from_labels(data, np.diag([0.001, 0.001, 0.001, 1.0]) if affine is None else affine, **kw)
+
+
+def blob():
+    a = np.zeros((8, 8, 8), np.uint8)
+    a[2:6, 2:6, 2:6] = 7
+    a[2:4, 2:6, 2:6] = 3
+    return a
+
+
+def rotated(degrees):
+    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+    a = np.eye(4)
+    a[:2, :2] = 0.001 * np.array([[c, -s], [s, c]])
+    return a
+
+
+def nifti_file(tmp):
+    import nibabel as nib
+
+    p = tmp / "seg.nii.gz"
+    nib.save(nib.Nifti1Image(np.tile(blob(), (4, 4, 4)), np.diag([1.0, 1.0, 1.0, 1.0])), str(p))
+    return p
+
+
+def nrrd_file(tmp, header=None):
+    import nrrd
+
+    p = tmp / "seg.nrrd"
+    nrrd.write(str(p), np.tile(blob(), (4, 4, 4)), header or {"encoding": "raw"})
+    return p
+
+
+def truncated(p):
+    data = p.read_bytes()
+    p.write_bytes(data[: len(data) * 2 // 3])
+    return p
+
+
+CUBE_OBJ = "".join(f"v {a & 1} {(a >> 1) & 1} {(a >> 2) & 1}\n" for a in range(8)) + "f 1 3 2\nf 2 3 4\n"
+
+
 def write(tmp_path, name, text):
     p = tmp_path / name
     p.write_text(text)
@@ -100,11 +143,11 @@ ERRORS = [
     # ---- meshes
     ("empty-mesh", from_mesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64)), of.MeshError, r"mesh is empty \(0 vertices", r"pass a closed triangle surface"),
     ("single-triangle", from_mesh(np.eye(3), [[0, 1, 2]]), of.MeshError, r"too few elements .*1 non-degenerate triangles", r"at least 4 .*pass a closed triangle surface"),
-    ("open-mesh", from_mesh(cube()[0], cube()[1][:-1]), of.MeshError, r"not closed: 3 edges belong to a single triangle", r"close the holes"),
-    ("non-manifold-edge", from_mesh(*non_manifold()), of.MeshError, r"not manifold: 1 edges are shared by more than two", r"split it into separate closed surfaces"),
-    ("inconsistent-orientation", from_mesh(*inconsistent()), of.MeshError, r"orientation is inconsistent", r"orient all triangles consistently"),
-    ("self-intersecting", from_mesh(*overlapping(), max_level=4), of.MeshError, r"intersects itself or has overlapping .*enclosed twice .*% of the volume", r"remove the self-intersections"),
-    ("nested-shells", from_mesh(*nested(), max_level=4), of.MeshError, r"overlapping \(or nested, same-orientation\) shells", r"invert the inner shell of a cavity"),
+    ("open-mesh", from_mesh(cube()[0], cube()[1][:-1], repair="none"), of.MeshError, r"not closed: 3 edges belong to a single triangle", r"close the holes"),
+    ("non-manifold-edge", from_mesh(*non_manifold(), repair="none"), of.MeshError, r"not manifold: 1 edges are shared by more than two", r"split it into separate closed surfaces"),
+    ("inconsistent-orientation", from_mesh(*inconsistent(), repair="none"), of.MeshError, r"orientation is inconsistent", r"orient all triangles consistently"),
+    ("self-intersecting", from_mesh(*overlapping(), max_level=4, repair="none"), of.MeshError, r"intersects itself or has overlapping .*enclosed twice .*% of the volume", r"remove the self-intersections"),
+    ("nested-shells", from_mesh(*nested(), max_level=4, repair="none"), of.MeshError, r"overlapping \(or nested, same-orientation\) shells", r"invert the inner shell of a cavity"),
     ("nan-coordinate", from_mesh(*with_nan(np.nan)), of.MeshError, r"vertex 2 has a non-finite coordinate \(NaN\)", r"remove NaN/inf values"),
     ("inf-coordinate", from_mesh(*with_nan(np.inf)), of.MeshError, r"vertex 2 has a non-finite coordinate \(inf\)", r"remove NaN/inf values"),
     ("huge-extent-1e12", from_mesh(*cube(1e12)), of.MeshError, r"span 1e12, outside the supported range", r"rescale the mesh"),
@@ -117,6 +160,17 @@ ERRORS = [
     ("vertices-wrong-shape", from_mesh(cube()[0][:, :2], cube()[1]), of.InputError, r"vertices must have shape \(n, 3\), got \[8, 2\]", r"one row of x, y, z"),
     ("quads-as-triangles", from_mesh(cube()[0], np.zeros((6, 4), np.int64)), of.InputError, r"triangles must have shape \(m, 3\), got \[6, 4\]", r"split quads"),
     ("string-vertices", from_mesh([["a", "b", "c"]] * 4, cube()[1]), of.InputError, r"vertices must be numbers, got dtype <U1", r"pass a float array"),
+    ("repair-unknown", from_mesh(*cube(), repair="magic"), of.InputError, r'repair must be "auto" .*got "magic"', r'"none" \(refuse meshes'),
+    # ---- label images (Body.from_labels; files below)
+    ("image-2d", labels(np.ones((4, 4), np.uint8)), of.InputError, r"the label image is 2-D \(one slice\), shape \[4, 4\]", r"stack the slices into a volume"),
+    ("image-4d", labels(np.ones((4, 4, 4, 2), np.uint8)), of.InputError, r"the label image is 4-D, shape \[4, 4, 4, 2\]", r"pick one volume"),
+    ("image-float", labels(np.full((4, 4, 4), 0.37)), of.InputError, r"non-integer values \(e\.g\. 0\.37\).*intensity image", r"pass threshold=\.\.\. to segment it"),
+    ("image-label-absent", labels(blob(), select=[7, 42]), of.InputError, r"label 42 is not in the image: it holds the labels 3, 7 \(2 non-zero\)", r"select labels that are present"),
+    ("image-no-label", labels(np.zeros((4, 4, 4), np.uint8)), of.InputError, r"no non-zero label", r"pass an image with labelled voxels"),
+    ("image-spacing-zero", labels(blob(), affine=np.diag([0.001, 0.0, 0.001, 1.0])), of.InputError, r"spacing along image axis 1 is zero", r"fix the image header"),
+    ("image-spacing-nan", labels(blob(), affine=np.diag([0.001, np.nan, 0.001, 1.0])), of.InputError, r"non-finite entries \(NaN or inf spacing or origin\)", r"fix the image header"),
+    ("image-oblique", labels(blob(), affine=rotated(10.0)), of.InputError, r"the image is oblique: its axes are turned 10\.00 degrees", r"resample it onto an axis-aligned grid"),
+    ("image-over-memory", labels(blob(), max_level=12, memory_limit_gib=0.01), of.MemoryLimitError, r"max_level 12 would need about \d+ fine cells", r"lower max_level"),
     # ---- body parameters and the root cube
     ("mesh-outside-root", from_mesh(*cube(1.0, 5.0), max_level=3, root=([0, 0, 0], 1.0)), of.InputError, r"no cell of the octree contains material", r"check the root cube"),
     ("mesh-partly-outside-root", from_mesh(*cube(1.0, 0.5), max_level=3, root=([0, 0, 0], 1.0)), of.InputError, r"sticks out of the given root cube", r"enlarge the root cube or leave it out"),
@@ -161,9 +215,17 @@ SCENE_ERRORS = [
     ("scene-force-outside", scene_build(BOX + "[[force]]\npoint = [9,9,9]\nforce = [0,0,1]\n"), of.InputError, r"force\[0\]: the point .* from the nearest active cell", r"on or inside the body"),
     ("scene-file-missing", lambda tmp: scene.load(tmp / "missing.toml"), of.InputError, r"scene file .*missing\.toml' does not exist", r"check the path"),
     ("mesh-file-missing", lambda tmp: read_surface(tmp / "nowhere.obj"), of.InputError, r"mesh file .*nowhere\.obj' does not exist", r"check the path"),
-    ("file-not-a-mesh", lambda tmp: read_surface(write(tmp, "bad.stl", "garbage")), of.InputError, r"could not read .*bad\.stl' as a mesh", r"use a surface format meshio reads"),
+    ("file-not-a-mesh", lambda tmp: read_surface(write(tmp, "bad.stl", "garbage")), of.InputError, r"could not read .*bad\.stl' as a mesh", r"re-export it as \.obj, \.stl, \.ply or \.off"),
     ("file-without-triangles", lambda tmp: read_surface(write(tmp, "text.obj", "this is not a mesh\n")), of.MeshError, r"contains no triangles or quads", r"needs a closed surface mesh"),
     ("file-unknown-format", lambda tmp: read_surface(write(tmp, "points.xyz", "1 2 3\n")), of.InputError, r"could not read .*points\.xyz' as a mesh", r"\.obj, \.stl, \.ply, \.off"),
+    ("image-file-missing", lambda tmp: of.load_body(tmp / "none.nii.gz"), of.InputError, r"image file .*none\.nii\.gz' does not exist", r"check the path"),
+    ("image-unreadable", lambda tmp: of.load_body(write(tmp, "seg.nii.gz", "garbage")), of.InputError, r"could not read .*seg\.nii\.gz' as a NIfTI image", r"re-export it"),
+    ("image-truncated", lambda tmp: of.load_body(truncated(nifti_file(tmp))), of.InputError, r"could not read .*seg\.nii\.gz' as a NIfTI image .*truncated", r"re-export it"),
+    ("image-nrrd-truncated", lambda tmp: of.load_body(truncated(nrrd_file(tmp))), of.InputError, r"could not read .*seg\.nrrd' as a NRRD image", r"re-export it"),
+    ("image-spacing-negative", lambda tmp: of.load_body(nrrd_file(tmp, {"spacings": [1.0, -1.0, 1.0]})), of.InputError, r"spacings \[1\.0, -1\.0, 1\.0\]: every spacing must be finite and > 0", r"fix the header"),
+    ("image-labels-on-a-mesh", lambda tmp: of.load_body(write(tmp, "cube.obj", CUBE_OBJ), labels=[5]), of.InputError, r"labels=\.\.\. selects labels of a label image", r"leave labels out"),
+    ("scene-image-and-mesh", scene_case('[body]\nmesh = "a.obj"\nimage = "seg.nii.gz"\n'), of.InputError, r"body needs exactly one of 'mesh'.*'image'", r"\.nii, \.nii\.gz, \.nrrd, \.nhdr"),
+    ("scene-labels-without-image", scene_case('[body]\nmesh = "a.obj"\nlabels = [5]\n'), of.InputError, r"body\.labels selects labels of a label image", r"give body\.image"),
 ]
 
 

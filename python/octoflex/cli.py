@@ -89,14 +89,62 @@ def cmd_demo(args) -> int:
 
 # ---------------------------------------------------------------- info
 
-def cmd_info(args) -> int:
-    from . import load_body
+def _label_list(text: str) -> list[int]:
+    """``--labels 5,4`` -> [5, 4]."""
+    try:
+        out = [int(x) for x in text.replace(" ", "").split(",") if x]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"labels must be integers separated by commas, e.g. 5,4; got {text!r}") from None
+    if not out:
+        raise argparse.ArgumentTypeError("name at least one label, e.g. --labels 5")
+    return out
 
+
+class _Notes:
+    """Prints octoflex's warnings (a mesh repaired, labels cut by the image border) as one
+    line each on stderr instead of Python's warning format."""
+
+    def __enter__(self):
+        import warnings
+
+        self._catch = warnings.catch_warnings(record=True)
+        self._caught = self._catch.__enter__()
+        warnings.simplefilter("always")
+        return self
+
+    def __exit__(self, *exc):
+        from .errors import OctoflexWarning
+
+        self._catch.__exit__(*exc)
+        for w in self._caught:
+            if issubclass(w.category, OctoflexWarning):
+                print(f"octoflex: warning: {w.message}", file=sys.stderr)
+        return False
+
+
+def _load_for_cli(path, args, **kw):
+    """A body from a label image or a mesh, with the image / mesh options of info and view."""
+    from . import load_body
+    from .errors import InputError
+    from .images import is_image
+
+    level = kw.pop("max_level")
+    with _Notes():
+        if is_image(path):
+            if getattr(args, "repair", None) not in (None, "auto"):
+                raise InputError("--repair applies to meshes; a label image is filled exactly from its voxels")
+            return load_body(path, max_level=level, labels=args.labels, **kw)
+        if args.labels is not None:
+            raise InputError(f"--labels selects labels of a label image (.nii, .nii.gz, .nrrd, .nhdr), but {str(path)!r} is a mesh: leave it out")
+        return load_body(path, max_level=level, repair=args.repair or "auto", **kw)
+
+
+def cmd_info(args) -> int:
     kw = {}
     if args.root:
         kw["root"] = (args.root[:3], args.root[3])
     t0 = time.perf_counter()
-    body = load_body(args.mesh, max_level=args.max_level, margin=args.margin, **kw)
+    body = _load_for_cli(args.mesh, args, max_level=args.max_level, margin=args.margin, **kw)
     build = time.perf_counter() - t0
     levels = body.level_stats()
     nmax = body.max_level
@@ -115,6 +163,11 @@ def cmd_info(args) -> int:
         "memory_bytes": body.memory_bytes(),
         "build_seconds": build,
     }
+    labels = body.label_stats()
+    if labels is not None:
+        # An image: mesh_volume is the selected voxels' volume; per label the same three numbers.
+        info["labels"] = labels
+        info["touches_border"] = body.touches_border
     if args.json:
         print(json.dumps(info, indent=1))
         return 0
@@ -123,9 +176,17 @@ def cmd_info(args) -> int:
     for s in levels:
         print(f"{s['level']:5d} {s['cell_size']:10.4g} {s['active_cells']:9d} {s['full_cells']:9d} {s['vertices']:9d} {s['new_vertices']:11d} {s['fill_volume']:12.6g}")
     print(f"nodal basis: {body.node_count} nodes, {3 * body.node_count} DOFs; hierarchical basis: {body.coefficient_count} coefficients, {3 * body.coefficient_count} DOFs")
-    print(f"mesh volume {body.source_volume:.6g}, fill-weighted volume {info['fill_volume']:.6g} (error {100 * info['volume_error']:+.4f} %)")
+    what = "voxel volume" if labels is not None else "mesh volume"
+    print(f"{what} {body.source_volume:.6g}, fill-weighted volume {info['fill_volume']:.6g} (error {100 * info['volume_error']:+.4f} %)")
+    if labels is not None:
+        for name, d in labels.items():
+            print(f"label {name}: {d['voxels']} voxels, volume {d['volume']:.6g} m^3, fill volume {d['fill_volume']:.6g} m^3")
+        if body.touches_border:
+            print(f"the labels reach the image border at {', '.join(body.touches_border)}: the body is cut there")
     if report:
         print("mesh repairs: " + ", ".join(f"{k}={v}" for k, v in report.items() if k in ("welded_vertices", "dropped_degenerate", "unreferenced_vertices", "flipped")))
+        if "repair" in report:
+            print(report["repair"]["summary"])
     print(f"memory (octree, hierarchy, embedding): {body.memory_bytes() / 2**20:.2f} MiB; built in {build:.2f} s")
     return 0
 
@@ -137,7 +198,8 @@ def cmd_simulate(args) -> int:
     from .io import SeriesWriter
 
     sc = scene_mod.load(args.scene)
-    sim = sc.build()
+    with _Notes():
+        sim = sc.build()
     run = sc.run
     out = Path(args.out) if args.out else None
     writer = SeriesWriter(out, sc.name) if out else None
@@ -215,10 +277,24 @@ def cmd_view(args) -> int:
         sim, title = sc.build(), f"octoflex: {sc.name}"
         dt = dt or sc.run["dt"]
     else:
-        from .io import read_surface
+        from .images import is_image
 
-        v, f = read_surface(target)
-        body = Body.from_mesh(np.asarray(v, float) * args.scale, f, max_level=args.max_level or 5)
+        if is_image(target) and args.scale != 1.0:
+            from .errors import InputError
+
+            raise InputError("--scale applies to meshes; a label image's lengths come from its header")
+        if is_image(target):
+            body = _load_for_cli(target, args, max_level=args.max_level or 5)
+        else:
+            from .io import read_surface
+
+            if args.labels is not None:
+                from .errors import InputError
+
+                raise InputError(f"--labels selects labels of a label image (.nii, .nii.gz, .nrrd, .nhdr), but {target!r} is a mesh: leave it out")
+            v, f = read_surface(target)
+            with _Notes():
+                body = Body.from_mesh(np.asarray(v, float) * args.scale, f, max_level=args.max_level or 5, repair=args.repair or "auto")
         sim, title = default_simulation(body), f"octoflex: {Path(target).name}"
     octree = {"off": "off", "leaves": "mechanical leaves", "all": "all levels"}[args.octree]
     view(sim, dt=dt or 0.01, host=args.host, port=args.port, title=title, octree=octree)
@@ -296,8 +372,11 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--max-level", type=int, default=5, help="octree depth Nmax (default 5)")
     d.set_defaults(func=cmd_demo)
 
-    i = sub.add_parser("info", help="octree statistics of a surface mesh")
-    i.add_argument("mesh", help="closed surface: any format meshio reads (obj, stl, ply, off, ...)")
+    i = sub.add_parser("info", help="octree statistics of a surface mesh or a label image")
+    i.add_argument("mesh", help="a surface mesh (obj, stl, ply, off; other formats meshio reads) or a label image (nii, nii.gz, nrrd, nhdr)")
+    i.add_argument("--labels", type=_label_list, help="label image: the labels forming the body, e.g. 5,4 (default: every non-zero label)")
+    i.add_argument("--repair", choices=["auto", "winding", "none"], help="mesh: fill a mesh that is not clean and closed by the winding number "
+                   "(auto, the default), always (winding), or refuse it (none)")
     i.add_argument("--max-level", type=int, default=5)
     i.add_argument("--margin", type=float, default=0.05, help="root cube enlargement (default 0.05)")
     i.add_argument("--root", type=float, nargs=4, metavar=("X", "Y", "Z", "SIZE"), help="exact root cube")
@@ -312,7 +391,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_simulate)
 
     v = sub.add_parser("view", help="interactive browser viewer: watch the body move, drag it with the mouse")
-    v.add_argument("target", nargs="?", help="SCENE.toml, or a closed surface mesh (default: the built-in demo organ)")
+    v.add_argument("target", nargs="?", help="SCENE.toml, a surface mesh or a label image (.nii, .nii.gz, .nrrd, .nhdr) (default: the built-in demo organ)")
+    v.add_argument("--labels", type=_label_list, help="label image: the labels forming the body, e.g. 5,4 (default: every non-zero label)")
+    v.add_argument("--repair", choices=["auto", "winding", "none"], help="mesh: winding-number fill of meshes that are not clean and closed (auto, the default), always, or never")
     v.add_argument("--max-level", type=int, help="octree depth Nmax (default 5, or the scene's)")
     v.add_argument("--scale", type=float, default=1.0, help="mesh units to metres, e.g. 0.01 for centimetres (default 1)")
     v.add_argument("--dt", type=float, help="time step in seconds (default 0.01, or the scene's run.dt)")

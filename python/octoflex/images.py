@@ -192,7 +192,7 @@ def prepare_labels(labels, affine, select=None, threshold=None):
     if select is None:
         values = nonzero
         if not values:
-            raise InputError("the label image has no non-zero label: nothing to build a body from")
+            raise InputError("the label image has no non-zero label (every voxel is background): pass an image with labelled voxels")
     else:
         try:
             values = [int(v) for v in np.atleast_1d(np.asarray(select))]
@@ -233,6 +233,14 @@ def _signed_volume(v: np.ndarray, f: np.ndarray) -> float:
     return float(np.einsum("ij,ij->i", a, np.cross(b, d)).sum() / 6.0)
 
 
+def volume_centroid(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Centroid of the solid a closed surface encloses (tetrahedra from its vertex mean)."""
+    c = v.mean(axis=0)
+    a, b, d = v[f[:, 0]] - c, v[f[:, 1]] - c, v[f[:, 2]] - c
+    w = np.einsum("ij,ij->i", a, np.cross(b, d))
+    return c + ((a + b + d) / 4.0 * w[:, None]).sum(axis=0) / w.sum()
+
+
 def taubin(vertices: np.ndarray, triangles: np.ndarray, iterations: int = 10, lamb: float = 0.5, mu: float = -0.52) -> np.ndarray:
     """Taubin's smoothing (a shrinking step ``λ`` and an inflating step ``μ`` of the umbrella
     Laplacian, ``iterations`` pairs): removes the voxel staircase with little shrinkage.
@@ -270,7 +278,7 @@ def _shell(mask: np.ndarray, origin, spacing, smoothing: int):
     target = float(mask.sum()) * float(np.prod(spacing))
     vol = _signed_volume(v, f)
     if vol > 0:
-        c = v.mean(axis=0)
+        c = volume_centroid(v, f)
         v = c + (v - c) * (target / vol) ** (1.0 / 3.0)
     return v, f
 

@@ -5,7 +5,9 @@ Example::
     gravity = [0, 0, -9.81]
 
     [body]
-    mesh = "liver.obj"          # or: box = { lo = [0,0,0], hi = [1,1,1] }
+    mesh = "liver.obj"          # or: box = { lo = [0,0,0], hi = [1,1,1] }, or: image = "seg.nii.gz"
+    # repair = "auto"           # mesh: auto | winding | none (winding-number fill of meshes that are not clean)
+    # labels = [5, 4]           # image: the labels forming the body (default: every non-zero label)
     max_level = 5
     # root = { origin = [0, 0, 0], size = 1.0 }   # exact root cube (optional)
     # margin = 0.05                                # automatic root enlargement
@@ -77,7 +79,7 @@ from .errors import InputError
 _TOP = {"body", "material", "fixed", "force", "spring", "solver", "run", "probe", "gravity", "name", "adaptive"}
 _ADAPTIVE = {"min_level", "max_level", "refine_strain", "coarsen_strain", "rate_time", "coarsen_tolerance", "max_changes",
              "min_change_fraction", "interval", "coarse_material", "fixed_level"}
-_BODY = {"mesh", "box", "max_level", "root", "margin", "fill_threshold", "samples_per_cell"}
+_BODY = {"mesh", "box", "image", "labels", "repair", "max_level", "root", "margin", "fill_threshold", "samples_per_cell"}
 _MATERIAL = {"young", "poisson", "density", "rayleigh_stiffness", "rayleigh_mass", "law"}
 _FIXED = {"lo", "hi", "axes", "displacement"}
 _FORCE = {"point", "force"}
@@ -154,17 +156,21 @@ class Scene:
                              margin=float(b.get("margin", 0.0)), **kw)
         from .io import read_surface
 
-        path = Path(b["mesh"])
+        path = Path(b["image"] if "image" in b else b["mesh"])
         if not path.is_absolute():
             cand = self.base_dir / path
             path = cand if cand.exists() or not path.exists() else path
-        v, f = read_surface(path)
         for k in ("margin", "fill_threshold"):
             if k in b:
                 kw[k] = float(_number(b[k], f"body.{k}", nonneg=True))
+        if "image" in b:
+            from .images import load_labels
+
+            return load_labels(path, labels=b.get("labels"), max_level=level, **kw)
+        v, f = read_surface(path)
         if "samples_per_cell" in b:
             kw["samples_per_cell"] = int(_number(b["samples_per_cell"], "body.samples_per_cell", integer=True, positive=True))
-        return Body.from_mesh(v, f, max_level=level, **kw)
+        return Body.from_mesh(v, f, max_level=level, repair=b.get("repair", "auto"), **kw)
 
     def build(self, body: Body | None = None) -> Simulation:
         d = self.data
@@ -250,12 +256,27 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
         raise InputError(f"the scene is not valid TOML: {e}") from None
     _check_keys(d, _TOP, "scene")
     if "body" not in d:
-        raise InputError("the scene needs a [body] table with 'mesh' (a file) or 'box' (lo, hi)")
+        raise InputError("the scene needs a [body] table with 'mesh' (a file), 'image' (a label image) or 'box' (lo, hi)")
     _check_keys(d["body"], _BODY, "body")
-    if ("mesh" in d["body"]) == ("box" in d["body"]):
-        raise InputError("body needs exactly one of 'mesh' (a file path) or 'box' ({ lo = [...], hi = [...] })")
-    if "mesh" in d["body"] and not isinstance(d["body"]["mesh"], str):
-        raise InputError(f"body.mesh must be a file path (a string), got {d['body']['mesh']!r}")
+    if sum(k in d["body"] for k in ("mesh", "box", "image")) != 1:
+        raise InputError("body needs exactly one of 'mesh' (a file path), 'image' (a label image: .nii, .nii.gz, .nrrd, .nhdr) "
+                         "or 'box' ({ lo = [...], hi = [...] })")
+    for k in ("mesh", "image"):
+        if k in d["body"] and not isinstance(d["body"][k], str):
+            raise InputError(f"body.{k} must be a file path (a string), got {d['body'][k]!r}")
+    if "labels" in d["body"]:
+        lab = d["body"]["labels"]
+        if "image" not in d["body"]:
+            raise InputError("body.labels selects labels of a label image: give body.image, or leave labels out")
+        if not isinstance(lab, list) or not lab or not all(isinstance(x, int) and not isinstance(x, bool) for x in lab):
+            raise InputError(f"body.labels must be a non-empty list of integer labels, e.g. [5, 4], got {lab!r}")
+    if "repair" in d["body"]:
+        if "mesh" not in d["body"]:
+            raise InputError("body.repair applies to meshes: give body.mesh, or leave repair out")
+        if d["body"]["repair"] not in ("auto", "winding", "none"):
+            raise InputError(f"body.repair must be 'auto', 'winding' or 'none', got {d['body']['repair']!r}")
+    if "samples_per_cell" in d["body"] and "image" in d["body"]:
+        raise InputError("body.samples_per_cell applies to meshes: an image is filled exactly from its voxels")
     if "max_level" in d["body"]:
         _number(d["body"]["max_level"], "body.max_level", integer=True, nonneg=True)
         if d["body"]["max_level"] > 12:

@@ -15,7 +15,7 @@ use std::sync::Arc;
 /// Issues an `octoflex.errors.OctoflexWarning`.
 fn warn(py: Python<'_>, message: &str) -> PyResult<()> {
     let category = py.import("octoflex.errors")?.getattr("OctoflexWarning")?;
-    py.import("warnings")?.getattr("warn")?.call1((message, category, 3))?;
+    py.import("warnings")?.getattr("warn")?.call1((message, category, 1))?;
     Ok(())
 }
 

@@ -427,7 +427,9 @@ pub fn winding_fill(mesh: &TriMesh, origin: [f64; 3], size: f64, max_level: u32,
     let tree = WindingTree::new(mesh);
     let n = 1usize << max_level;
     let h = size / n as f64;
-    let k = samples.unwrap_or_else(|| default_samples(max_level)).max(1) as usize;
+    // At most 16 x 16 rays per cell by default: each ray through a hole costs a few dozen
+    // winding-number evaluations, and 16 already resolves a coarse cell's fill to about 0.1 %.
+    let k = samples.unwrap_or_else(|| default_samples(max_level).min(16)).max(1) as usize;
     let (counts, bucket) = column_buckets(mesh, origin, h, n);
     let oz = origin[2];
     let top = oz + size;
@@ -551,7 +553,7 @@ fn classify(bounds: &[f64], hits: &[(f64, i32)], eps: f64, w: impl Fn(f64) -> f6
 }
 
 /// Fills the inside parts of a suspect interval `[a, b]` (midpoint value `wm`): `w` sampled
-/// near both ends and at the middle, each change of side located by bisection to `1e-4 h`.
+/// near both ends and at the middle, each change of side located by bisection to `1e-3 h`.
 /// Returns whether `w` crossed ½ inside the interval.
 fn fill_suspect(depth: &mut [f64], a: f64, b: f64, wm: f64, oz: f64, h: f64, w: impl Fn(f64) -> f64) -> bool {
     let d = (1e-3 * h).min(1e-3 * (b - a));
@@ -565,7 +567,7 @@ fn fill_suspect(depth: &mut [f64], a: f64, b: f64, wm: f64, oz: f64, h: f64, w: 
         }
         let (mut lo, mut hi) = (zs[s], zs[s + 1]);
         let inside_lo = ws[s] >= 0.5;
-        while hi - lo > 1e-4 * h {
+        while hi - lo > 1e-3 * h {
             let m = 0.5 * (lo + hi);
             if (w(m) >= 0.5) == inside_lo {
                 lo = m;
