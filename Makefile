@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	@command -v cargo >/dev/null || { echo "cargo not found: install Rust (https://rustup.rs) or run .ci/install-rust"; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet "maturin>=1.5,<2" numpy meshio matplotlib pytest scipy scikit-fem pyamg "viser>=1.1,<2" playwright imageio imageio-ffmpeg hypothesis atheris
+	$(PY) -m pip install --quiet "maturin>=1.5,<2" numpy meshio trimesh nibabel pynrrd scikit-image matplotlib pytest scipy scikit-fem pyamg "viser>=1.1,<2" playwright imageio imageio-ffmpeg hypothesis atheris
 	touch $@
 
 $(BUILT): $(STAMP) $(RUST_SOURCES) $(shell find python -name '*.py' -o -name '*.pyi')

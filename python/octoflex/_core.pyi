@@ -26,8 +26,27 @@ class Body:
         fill_threshold: float = 0.0,
         samples_per_cell: int | None = None,
         memory_limit_gib: float = 8.0,
+        repair: str = "auto",
     ) -> Body:
-        """vertices float64 (n, 3), triangles int64 (m, 3) of a closed surface."""
+        """vertices float64 (n, 3), triangles int64 (m, 3). repair: "auto" (exact fill of a
+        clean closed surface, generalized winding number otherwise, with a warning),
+        "winding" (always), "none" (refuse meshes that are not clean and closed)."""
+    @staticmethod
+    def from_labels(
+        labels: npt.ArrayLike,
+        affine: npt.ArrayLike,
+        select: Sequence[int] | None = None,
+        max_level: int = 5,
+        root: tuple[Vec3, float] | None = None,
+        margin: float = 0.05,
+        fill_threshold: float = 0.0,
+        memory_limit_gib: float = 8.0,
+        surface: str = "union",
+        smoothing: int = 10,
+        threshold: float | None = None,
+    ) -> Body:
+        """labels integer (nx, ny, nz), affine float64 (4, 4) voxel indices to metres; exact
+        fill per label; marching-cubes surface ("union" or "labels")."""
     @staticmethod
     def box_(
         lo: Vec3,
@@ -64,6 +83,14 @@ class Body:
     def level_stats(self) -> list[dict[str, Any]]: ...
     def mesh_report(self) -> dict[str, Any] | None: ...
     def memory_bytes(self) -> int: ...
+    @property
+    def labels(self) -> list[int] | None: ...
+    def label_stats(self) -> dict[str, dict[str, float]] | None:
+        """Per label: voxels, volume and fill volume (m^3) at the finest level."""
+    def label_fill(self, label: int, level: int) -> FloatArray:
+        """Fill fraction of one label per active cell of a level, (n,)."""
+    @property
+    def touches_border(self) -> list[str] | None: ...
 
 class Material:
     def __init__(
