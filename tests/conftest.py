@@ -10,6 +10,37 @@ ROOT = Path(__file__).resolve().parent.parent
 # The shared data folder beside the checkout (OCTOFLEX_SHARED_DATA overrides it, e.g. for a worktree).
 SHARED_DATA = Path(os.environ.get("OCTOFLEX_SHARED_DATA", ROOT.parent / "shared" / "data"))
 
+# Per-test timeout (pytest-timeout, a test tool `make test` installs): a hang fails the run
+# at that test instead of stalling it. The "thread" method, because a hang inside Rust holds
+# the main thread, where a SIGALRM handler (the "signal" method) would never run: the
+# watchdog thread prints every thread's stack and ends the run. The slowest test takes
+# about 35 s on 2 idle cores; a test that needs longer says so with its own marker.
+# `pytest --timeout N` overrides this default.
+TEST_TIMEOUT_S = 300
+
+
+def _timeout_plugin(config) -> bool:
+    return config.pluginmanager.hasplugin("timeout")
+
+
+def pytest_configure(config):
+    if not _timeout_plugin(config):
+        config.addinivalue_line("markers", "timeout(seconds, method): per-test timeout (pytest-timeout; not installed here)")
+
+
+def pytest_collection_modifyitems(config, items):
+    if not _timeout_plugin(config) or config.getoption("timeout", None) is not None:
+        return
+    for item in items:
+        if item.get_closest_marker("timeout") is None:
+            item.add_marker(pytest.mark.timeout(TEST_TIMEOUT_S, method="thread"))
+
+
+def pytest_report_header(config):
+    if _timeout_plugin(config):
+        return f"per-test timeout: {TEST_TIMEOUT_S} s unless marked (pytest-timeout, thread method)"
+    return "per-test timeout: none (pytest-timeout is not installed; `make test` installs it)"
+
 
 def shared_mesh(name: str) -> Path:
     p = SHARED_DATA / name
@@ -26,7 +57,9 @@ def example_seg() -> Path:
 
 
 def unit_beam(level: int, **kw) -> of.Simulation:
+    """The paper's cube beam with the linear law (the reference values are linear)."""
     body = of.Body.box_([0, 0, 0], [1, 1, 1], max_level=level, root=([0, 0, 0], 1.0))
+    kw.setdefault("law", "linear")
     sim = of.Simulation(body, of.Material(young=1e5, poisson=0.3, density=1000.0), **kw)
     sim.fix_box([-1, -1, -1], [0, 2, 2])
     return sim

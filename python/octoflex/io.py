@@ -127,7 +127,8 @@ def _read_trimesh(p: Path):
         raise InputError(f"could not read {str(p)!r} as a mesh (no {suffix.upper()} header or faces found: a truncated or broken file); "
                          f"re-export it as .obj, .stl, .ply or .off (or use a volume format meshio reads: .vtk, .vtu, .msh, ...)")
     if faces.size == 0:
-        raise MeshError(f"{str(p)!r} contains no triangles or quads: octoflex needs a closed surface mesh")
+        raise MeshError(f"{str(p)!r} contains no triangles or quads: octoflex needs a closed surface mesh; "
+                        "export the surface with its faces (triangles or quads), not only its points or lines")
     if faces.ndim != 2 or faces.shape[1] != 3 or faces.dtype.kind not in "iu":
         raise MeshError(f"{str(p)!r} has malformed faces (array of shape {list(faces.shape)}, dtype {faces.dtype}): re-export the mesh")
     if pts.ndim != 2 or pts.shape[1] != 3:
@@ -171,7 +172,8 @@ def _read_meshio(p: Path):
         data = data.astype(np.int64)
         tris.append(data if k == 3 else np.concatenate([data[:, [0, 1, 2]], data[:, [0, 2, 3]]]))
     if not tris:
-        raise MeshError(f"{str(p)!r} contains no triangles or quads: octoflex needs a closed surface mesh")
+        raise MeshError(f"{str(p)!r} contains no triangles or quads: octoflex needs a closed surface mesh; "
+                        "export the surface with its faces (triangles or quads), not only its points or lines")
     pts = np.asarray(m.points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] not in (2, 3):
         raise MeshError(f"{str(p)!r} has points of shape {pts.shape}, expected (n, 3)")

@@ -18,7 +18,7 @@ Example::
     density = 1000              # kg/m^3
     rayleigh_stiffness = 0.0    # s
     rayleigh_mass = 0.0         # 1/s
-    law = "linear"              # linear | corotational | neo_hookean (large deformations)
+    law = "corotational"        # corotational (default) | linear | neo_hookean
 
     [[fixed]]                   # every node inside the closed box
     lo = [-1, -1, -1]
@@ -35,8 +35,8 @@ Example::
     stiffness = 1000            # N/m
 
     [solver]
-    basis = "hierarchical"      # nodal | jacobi | hierarchical | bpx | multigrid (fastest)
-    # tangent_preconditioner = "corotated" # bpx/multigrid, nonlinear law: corotated | rotated_tangent | rotated | lagged | reuse | rebuild | hybrid
+    basis = "multigrid"         # multigrid (default, fastest) | bpx | hierarchical | jacobi | nodal
+    # tangent_preconditioner = "corotated" # bpx/multigrid, nonlinear law: corotated | rebuild
     tolerance = 1e-8            # relative residual; 0 = always use max_iterations
     max_iterations = 1000
     smoother_degree = 2         # multigrid: Chebyshev degree of the pre/post smoother
@@ -93,7 +93,8 @@ _PROBE = {"name", "point"}
 
 def _check_keys(table: dict, allowed: set[str], where: str) -> None:
     if not isinstance(table, dict):
-        raise InputError(f"{where} must be a table, got {type(table).__name__}")
+        raise InputError(f"{where} must be a table, got {type(table).__name__}: write it as a [{where}] section of key = value lines "
+                         "(or an inline table { key = value, ... })")
     for k in table:
         if k not in allowed:
             import difflib
@@ -107,20 +108,20 @@ def _vec3(v, where: str) -> list[float]:
     try:
         a = [float(x) for x in v]
     except (TypeError, ValueError):
-        raise InputError(f"{where} must be a list of 3 numbers, got {v!r}") from None
+        raise InputError(f"{where} must be a list of 3 numbers, got {v!r}: write it as [x, y, z], e.g. [0.0, 0.0, 1.0]") from None
     if len(a) != 3 or not all(np.isfinite(a)):
-        raise InputError(f"{where} must be a list of 3 finite numbers, got {v!r}")
+        raise InputError(f"{where} must be a list of 3 finite numbers, got {v!r}: write exactly three finite numbers [x, y, z] (no nan or inf)")
     return a
 
 
 def _number(v, where: str, *, positive=False, integer=False, nonneg=False):
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise InputError(f"{where} must be a number, got {v!r}")
+        raise InputError(f"{where} must be a number, got {v!r}: write a bare TOML number without quotes, such as 1000 or 2.5e4")
     if integer and not isinstance(v, int):
-        raise InputError(f"{where} must be an integer, got {v!r}")
+        raise InputError(f"{where} must be an integer, got {v!r}: write a whole number without a decimal point, such as 5")
     if not np.isfinite(v) or (positive and v <= 0) or (nonneg and v < 0):
-        cond = "> 0" if positive else ">= 0" if nonneg else "finite"
-        raise InputError(f"{where} must be {cond}, got {v!r}")
+        cond, use = ("> 0", "a positive value") if positive else (">= 0", "0 or a positive value") if nonneg else ("finite", "a finite number")
+        raise InputError(f"{where} must be {cond}, got {v!r}: write {use} (SI units)")
     return v
 
 
@@ -176,12 +177,12 @@ class Scene:
         d = self.data
         body = body or self.build_body()
         material = dict(d.get("material", {}))
-        law = material.pop("law", "linear")
+        law = material.pop("law", "corotational")
         mat = Material(**material)
         solver = d.get("solver", {})
         if "adaptive" in d:
             return self._build_adaptive(body, mat)
-        sim = Simulation(body, mat, basis=solver.get("basis", "hierarchical"),
+        sim = Simulation(body, mat, basis=solver.get("basis", "multigrid"),
                          tolerance=float(solver.get("tolerance", 1e-8)),
                          max_iterations=int(solver.get("max_iterations", 1000)), law=law)
         if "tangent_preconditioner" in solver:
@@ -245,7 +246,7 @@ def _array_of_tables(d: dict, key: str) -> list:
 def _require(table: dict, keys: list[str], where: str) -> None:
     for k in keys:
         if k not in table:
-            raise InputError(f"{where} is missing the required key {k!r}")
+            raise InputError(f"{where} is missing the required key {k!r}: add `{k} = ...` to that entry (it needs {', '.join(keys)})")
 
 
 def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
@@ -253,7 +254,8 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
     try:
         d = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise InputError(f"the scene is not valid TOML: {e}") from None
+        raise InputError(f"the scene is not valid TOML: {e}; correct the TOML syntax at that line (a table is [name] or [[name]] "
+                         "on its own line, an entry is key = value, a string is in quotes)") from None
     _check_keys(d, _TOP, "scene")
     if "body" not in d:
         raise InputError("the scene needs a [body] table with 'mesh' (a file), 'image' (a label image) or 'box' (lo, hi)")
@@ -312,7 +314,7 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
 
     if "basis" in solver and solver["basis"] not in BASES:
         raise InputError(f"solver.basis must be one of {list(BASES)}, got {solver['basis']!r}")
-    modes = ("corotated", "rotated", "rotated_tangent", "lagged", "reuse", "rebuild", "hybrid")
+    modes = ("corotated", "rebuild")
     if "tangent_preconditioner" in solver and solver["tangent_preconditioner"] not in modes:
         raise InputError(f"solver.tangent_preconditioner must be one of {list(modes)}, got {solver['tangent_preconditioner']!r}")
     if "tolerance" in solver:
@@ -355,7 +357,7 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
             else:
                 _number(v, f"adaptive.{k}", nonneg=True)
         if d.get("material", {}).get("law", "linear") != "linear":
-            raise InputError("[adaptive] works with material.law = 'linear' only; remove [adaptive] for corotational or neo_hookean")
+            raise InputError("[adaptive] works with material.law = 'linear' only for now; set law = 'linear' or remove [adaptive]")
         if d.get("solver", {}).get("basis") not in (None, "multigrid"):
             raise InputError("[adaptive] solves with its own multigrid: drop solver.basis (or set it to 'multigrid')")
         for i, t in enumerate(d.get("fixed", [])):

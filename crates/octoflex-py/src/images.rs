@@ -122,7 +122,7 @@ pub(super) fn mesh_body(py: Python<'_>, verts: Vec<[f64; 3]>, tris: Vec<[i64; 3]
         let copy = if fallback { verts.clone() } else { Vec::new() };
         match core::TriMesh::new(verts, &tris) {
             Ok((mesh, report)) => match core::Body::new(core::FillSource::Mesh(mesh, report), &params) {
-                Err(core::BodyError::Mesh(core::MeshError::SelfIntersecting { .. })) if fallback => winding(copy),
+                Err(core::BodyError::Mesh(core::MeshError::SelfIntersecting { .. } | core::MeshError::NestedShells { .. })) if fallback => winding(copy),
                 other => Ok(other?),
             },
             Err(core::MeshError::NotClosed { .. } | core::MeshError::NonManifold { .. } | core::MeshError::InconsistentOrientation { .. }) if fallback => winding(copy),

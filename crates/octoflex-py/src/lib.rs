@@ -65,11 +65,11 @@ fn parse_axes(axes: &str) -> Result<[bool; 3], CoreError> {
             'x' | 'X' => out[0] = true,
             'y' | 'Y' => out[1] = true,
             'z' | 'Z' => out[2] = true,
-            _ => return Err(CoreError::Input(format!("axes must be letters among 'xyz', got {axes:?}"))),
+            _ => return Err(CoreError::Input(format!("axes must be letters among 'xyz', got {axes:?}: pass the axes to hold as one string, such as \"xyz\" (all three, the default), \"z\" or \"xy\""))),
         }
     }
     if out == [false; 3] {
-        return Err(CoreError::Input("axes must name at least one of 'x', 'y', 'z'".into()));
+        return Err(CoreError::Input("axes must name at least one of 'x', 'y', 'z', got an empty string: pass \"xyz\" to hold all three (the default)".into()));
     }
     Ok(out)
 }
@@ -422,7 +422,7 @@ fn static_dict<'py>(py: Python<'py>, info: &core::StaticInfo) -> PyResult<Bound<
 #[pymethods]
 impl Simulation {
     #[new]
-    #[pyo3(signature = (body, material, basis="hierarchical", tolerance=1e-8, max_iterations=1000, gravity=None, law="linear"))]
+    #[pyo3(signature = (body, material, basis="multigrid", tolerance=1e-8, max_iterations=1000, gravity=None, law="corotational"))]
     #[allow(clippy::too_many_arguments)]
     fn new(py: Python<'_>, body: &Body, material: &Material, basis: &str, tolerance: f64, max_iterations: usize, gravity: Option<Vec<f64>>, law: &str) -> PyResult<Self> {
         let b = body.inner.clone();
@@ -486,13 +486,9 @@ impl Simulation {
     }
 
     /// How BPX / multigrid follow a nonlinear law's tangent: "corotated" (default: the
-    /// linear hierarchy's coarse operators re-rotated cell by cell at every step, the finest
-    /// level smoothing the current tangent), "rotated_tangent" (the linear hierarchy
-    /// conjugated by per-node rotations, its finest level smoothing the current tangent),
-    /// "rotated" (the same with the linear fine level), "lagged" (rebuilt from the
-    /// tangent when CG needs twice the iterations of the last rebuild), "reuse"
-    /// (the linear hierarchy), "rebuild" (every linearisation), "hybrid" (linear hierarchy,
-    /// current fine operator).
+    /// linear hierarchy follows the rotations, its coarse operators re-rotated cell by cell
+    /// at every step) or "rebuild" (the reference: rebuilt from the assembled tangent at
+    /// every linearisation).
     #[getter]
     fn tangent_preconditioner(&self) -> &'static str {
         self.inner.tangent_preconditioner().name()
@@ -610,7 +606,7 @@ impl Simulation {
             let u: Vec<f64> = rows3(&displacement, "displacement")?.into_iter().flatten().collect();
             let v: Vec<f64> = rows3(&velocity, "velocity")?.into_iter().flatten().collect();
             if u.len() != self.inner.dofs() || v.len() != self.inner.dofs() {
-                return Err(CoreError::Input(format!("displacement and velocity must have shape ({}, 3)", self.inner.dofs() / 3)));
+                return Err(CoreError::Input(format!("displacement and velocity must have shape ({}, 3), one row per node: pass arrays shaped like sim.displacement", self.inner.dofs() / 3)));
             }
             Ok(self.inner.set_state(&u, &v, time)?)
         })
@@ -666,7 +662,7 @@ impl Simulation {
             let mut v = Vec::with_capacity(idx.len());
             for i in idx {
                 if i < 0 {
-                    return Err(CoreError::Input(format!("node index {i} is negative")));
+                    return Err(CoreError::Input(format!("node index {i} is negative: node indices are 0-based rows of body.node_positions()")));
                 }
                 v.push(i as usize);
             }
@@ -686,7 +682,7 @@ impl Simulation {
         guard(py, || {
             let v: Vec<usize> = idx.iter().map(|&i| i.max(0) as usize).collect();
             if idx.iter().any(|&i| i < 0) {
-                return Err(CoreError::Input("surface vertex indices must be >= 0".into()));
+                return Err(CoreError::Input("surface vertex indices must be >= 0: they are 0-based rows of body.surface_vertices".into()));
             }
             let nodes = self.inner.nodes_of_surface_vertices(&v)?;
             self.inner.fix_nodes(&nodes, parse_axes(axes)?, [0.0; 3])?;

@@ -1,11 +1,9 @@
 //! Implicit dynamics and static solves on an adaptive leaf set, with the state carried
 //! across level changes.
 
-use super::coarse_material::{leaf_matrices, CondensationCache, LeafMatrices};
+use crate::assembly::coarse_material::{leaf_matrices, CondensationCache, LeafMatrices};
 use super::criterion::{leaf_indicators, AdaptParams};
-use super::leaves::{active_children, parent_key, Leaf, LeafSet};
-use super::mesh::{AdaptiveMesh, Expansion};
-use super::multigrid::AdaptiveMultigrid;
+use crate::discretization::{active_children, parent_key, AdaptiveLevels, AdaptiveMesh, Expansion, Leaf, LeafSet};
 use crate::assembly::BlockSparseMatrix;
 use crate::fem::hex8::ReferenceElement;
 use crate::fem::{Material, MaterialError};
@@ -13,7 +11,7 @@ use crate::geometry::embedding::embed_point;
 use crate::geometry::lattice::{corner_offset, unpack};
 use crate::geometry::octree::Body;
 use crate::solver::cg::{pcg, CgParams};
-use crate::solver::multigrid::MultigridParams;
+use crate::solver::multigrid::{LevelOperators, Multigrid, MultigridParams};
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
 use std::time::Instant;
@@ -99,7 +97,8 @@ struct AdaptiveSpring {
 struct System {
     dt: f64,
     a: BlockSparseMatrix,
-    mg: AdaptiveMultigrid,
+    levels: AdaptiveLevels,
+    mg: Multigrid,
 }
 
 /// A body simulated on adaptive mechanical leaves.
@@ -207,7 +206,7 @@ impl AdaptiveSimulation {
             .collect();
         let mut tt = Instant::now();
         trace("leaf matrices", &mut tt);
-        let (k, m, node_mass) = mesh.assemble(&matrices, &self.re);
+        let (k, m, node_mass) = crate::assembly::assemble_leaves(&mesh, &matrices, &self.re);
         trace("assembly", &mut tt);
         let n = 3 * mesh.free_count();
         let (u, v, dv) = match old {
@@ -587,14 +586,15 @@ impl AdaptiveSimulation {
         meshes.push(&self.mesh);
         let mut tt = Instant::now();
         trace("coarse meshes", &mut tt);
-        let mg = AdaptiveMultigrid::new(&meshes, a.clone(), &self.fixed, &self.multigrid);
+        let levels = AdaptiveLevels::new(&meshes);
+        let mg = Multigrid::new(LevelOperators::new(&levels, a.clone(), &self.fixed, &self.multigrid), self.multigrid);
         trace("multigrid", &mut tt);
-        self.system = Some(System { dt: key, a, mg });
+        self.system = Some(System { dt: key, a, levels, mg });
     }
 
     /// Multigrid DOFs per level, coarse first (after a solve).
     pub fn multigrid_levels(&self) -> Vec<usize> {
-        self.system.as_ref().map(|s| s.mg.level_dofs()).unwrap_or_default()
+        self.system.as_ref().map(|s| s.mg.operators().levels.iter().map(|l| 3 * l.a.n).collect()).unwrap_or_default()
     }
 
     fn solve(&mut self, key: f64, cm: f64, ck: f64, cs: f64, b: &[f64], x: &mut [f64]) -> crate::solver::cg::CgInfo {
@@ -602,7 +602,7 @@ impl AdaptiveSimulation {
         let sys = self.system.as_mut().expect("built");
         let a = &sys.a;
         let mut apply = |p: &[f64], q: &mut [f64]| a.apply(p, q);
-        pcg(&mut apply, &mut sys.mg, b, x, &self.fixed, &self.cg, None)
+        pcg(&mut apply, &mut sys.mg.with(&sys.levels), b, x, &self.fixed, &self.cg, None)
     }
 
     // ---------------------------------------------------------------- solves
@@ -701,7 +701,8 @@ impl AdaptiveSimulation {
         use crate::solver::cg::Preconditioner;
         self.build_system(-1.0, 0.0, 1.0, 1.0);
         let mut z = vec![0.0; r.len()];
-        self.system.as_mut().expect("built").mg.apply(r, &mut z);
+        let sys = self.system.as_mut().expect("built");
+        sys.mg.with(&sys.levels).apply(r, &mut z);
         z
     }
 

@@ -41,19 +41,19 @@ pub enum SimulationError {
     NoConvergence { residual: f64, iterations: usize, tolerance: f64 },
     #[error("time step must be a finite number > 0 (s), got {0}; 0.01 is a good start")]
     TimeStep(f64),
-    #[error("{what} must have {expected} values (3 per node), got {got}")]
+    #[error("{what} must have {expected} values (3 per node), got {got}: pass an (n, 3) array with one row per node, shaped like sim.displacement")]
     StateLength { what: &'static str, expected: usize, got: usize },
-    #[error("{what} must be finite, got {value:?}")]
+    #[error("{what} must be finite, got {value:?}: replace the NaN/inf components with finite numbers (SI units; a NaN usually comes from an earlier division by zero or overflow)")]
     NonFinite { what: &'static str, value: Vec<f64> },
-    #[error("node index {index} is out of range: the body has {nodes} nodes")]
+    #[error("node index {index} is out of range: the body has {nodes} nodes; use an index below {nodes} (a row of body.node_positions())")]
     NodeIndex { index: usize, nodes: usize },
-    #[error("surface vertex {index} is out of range: the surface has {count} vertices")]
+    #[error("surface vertex {index} is out of range: the surface has {count} vertices; use an index below {count} (a row of body.surface_vertices)")]
     SurfaceIndex { index: usize, count: usize },
-    #[error("no spring with id {0}")]
+    #[error("no spring with id {0}: use an id returned by add_spring or add_surface_spring that has not been removed yet")]
     NoSpring(SpringId),
-    #[error("spring stiffness must be finite and > 0 (N/m), got {0}")]
+    #[error("spring stiffness must be finite and > 0 (N/m), got {0}; a spring that holds a point firmly is about 0.05 x young's modulus x the body's size (the viewer's drag spring), and a spring is let go with remove_spring, not with stiffness 0")]
     SpringStiffness(f64),
-    #[error("solver tolerance must be finite and >= 0 and max_iterations >= 1 (got tolerance={tolerance}, max_iterations={max_iterations})")]
+    #[error("solver tolerance must be finite and >= 0 and max_iterations >= 1 (got tolerance={tolerance}, max_iterations={max_iterations}); the defaults are tolerance=1e-8 and max_iterations=1000")]
     SolverParams { tolerance: f64, max_iterations: usize },
     #[error("warm_start_history must be at most {max} (earlier velocity changes kept), got {got}; 2 is the default, 0 starts from the last one as is")]
     WarmStartHistory { got: usize, max: usize },
@@ -65,14 +65,14 @@ pub enum SimulationError {
     Unconstrained,
     #[error("Newton ({law}) did not converge: relative residual {residual:.3e} after {iterations} iterations (target {tolerance:e}), {inverted} inverted cells; apply the load in smaller increments, raise newton max_iterations, or stiffen/fix the body")]
     NewtonNoConvergence { law: &'static str, residual: f64, iterations: usize, tolerance: f64, inverted: usize },
-    #[error("newton tolerance must be finite and > 0 and max_iterations >= 1 (got tolerance={tolerance}, max_iterations={max_iterations})")]
+    #[error("newton tolerance must be finite and > 0 and max_iterations >= 1 (got tolerance={tolerance}, max_iterations={max_iterations}); the defaults are tolerance=1e-6 and max_iterations=100")]
     NewtonParams { tolerance: f64, max_iterations: usize },
 }
 
 /// Solver settings.
 #[derive(Debug, Clone, Copy)]
 pub struct SolverParams {
-    /// Basis / preconditioner. Default hierarchical.
+    /// Basis / preconditioner. Default multigrid.
     pub basis: Basis,
     /// Relative residual target; 0 means "always use the whole budget". Default 1e-8.
     pub tolerance: f64,
@@ -96,7 +96,7 @@ pub const MAX_WARM_START_HISTORY: usize = 8;
 
 impl Default for SolverParams {
     fn default() -> Self {
-        Self { basis: Basis::Hierarchical, tolerance: 1e-8, max_iterations: 1000, warm_start_history: 2 }
+        Self { basis: Basis::Multigrid, tolerance: 1e-8, max_iterations: 1000, warm_start_history: 2 }
     }
 }
 
@@ -184,8 +184,8 @@ pub struct Simulation {
     lin_version: u64,
     tangent_preconditioner: TangentPreconditioner,
     newton: NewtonParams,
-    /// `Lagged`: (CG iterations of the first solve after the last rebuild, stale).
-    lag: Option<(usize, bool)>,
+    /// Inside a Newton solve (see [`TangentPreconditioner::Corotated`]).
+    in_newton: bool,
 }
 
 /// A multilevel preconditioner built for one system matrix.
@@ -245,13 +245,13 @@ impl Simulation {
             system_version: 0,
             multilevel: None,
             multigrid: MultigridParams::default(),
-            law: Law::Linear,
+            law: Law::Corotational,
             lin: None,
             lin_version: 0,
             // The fastest at equal accuracy on the liver (see README "Large deformations").
             tangent_preconditioner: TangentPreconditioner::Corotated,
             newton: NewtonParams::default(),
-            lag: None,
+            in_newton: false,
             body,
         })
     }
@@ -666,15 +666,11 @@ impl Simulation {
         // A nonlinear law's tangent changes at every linearisation: rebuild (keyed on the
         // linearisation) or reuse the hierarchy of the linear system.
         let mode = self.tangent_preconditioner;
-        let rebuild = self.nonlinear() && matches!(mode, TangentPreconditioner::Rebuild | TangentPreconditioner::Lagged);
+        let rebuild = self.nonlinear() && mode == TangentPreconditioner::Rebuild;
         let version = if rebuild { self.lin.as_ref().map_or(0, |l| l.version) } else { 0 };
         let key = (cm.to_bits(), ck.to_bits(), cs.to_bits(), self.system_version ^ (version << 32), basis);
-        if let Some(c) = self.multilevel.as_ref() {
-            let same_system = (c.key.0, c.key.1, c.key.2, c.key.4) == (key.0, key.1, key.2, key.4) && (c.key.3 & 0xffff_ffff) == (key.3 & 0xffff_ffff);
-            let lag_ok = self.nonlinear() && mode == TangentPreconditioner::Lagged && same_system && !self.lag.is_some_and(|l| l.1);
-            if c.key == key || lag_ok {
-                return 0.0;
-            }
+        if self.multilevel.as_ref().is_some_and(|c| c.key == key) {
+            return 0.0;
         }
         let t0 = Instant::now();
         let a = if rebuild { self.system_matrix(cm, ck, cs) } else { self.system_matrix_of(&self.ops.stiffness.vals, cm, ck, cs) };
@@ -881,21 +877,11 @@ impl Simulation {
                 };
                 match pre {
                     Some(MultilevelPre::Mg(mg)) => {
-                        // The fine level of the V-cycle applies the operator the hierarchy
-                        // was built from (the linear one when a nonlinear law reuses it).
-                        let linear_fine = this.nonlinear() && matches!(this.tangent_preconditioner, TangentPreconditioner::Reuse | TangentPreconditioner::Rotated);
-                        // `RotatedTangent`: the current tangent in the node frames, R̄ᵀ K_T R̄.
-                        let conj = if this.tangent_preconditioner == TangentPreconditioner::RotatedTangent { this.rotated_nodes() } else { None };
-                        let tmp_in = std::cell::RefCell::new(vec![0.0; if conj.is_some() { b.len() } else { 0 }]);
-                        // (`Hybrid`: the linear hierarchy with the current fine operator.)
+                        // The fine level of the V-cycle applies the current operator, or
+                        // the linear one the hierarchy was built from (Newton iterations).
+                        let linear_fine = this.linear_fine_level();
                         let fine = |p: &[f64], q: &mut [f64]| {
-                            if let Some(rot) = conj {
-                                let mut t = tmp_in.borrow_mut();
-                                nonlinear::rotate_nodes(rot, p, &mut t, false);
-                                this.apply_system(cm, ck, cs, &t, q);
-                                t.copy_from_slice(q);
-                                nonlinear::rotate_nodes(rot, &t, q, true);
-                            } else if linear_fine {
+                            if linear_fine {
                                 this.matrix_free.apply_combined(ck, cm, p, q);
                                 if cs != 0.0 {
                                     for s in this.springs.iter().flatten() {
@@ -1077,7 +1063,6 @@ impl Simulation {
         let mut history = std::mem::take(&mut self.dv_history);
         let (cg, setup) = self.run_cg_from(cm, ck, cs, &rhs, &mut dv, None, Some(&mut history), Some(&mut phases));
         self.dv_history = history;
-        self.note_lagged_iterations(cg.iterations, setup > 0.0);
         if dv.iter().any(|x| !x.is_finite()) || !cg.relative_residual.is_finite() {
             return Err(SimulationError::Diverged { iterations: cg.iterations });
         }
