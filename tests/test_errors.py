@@ -24,6 +24,9 @@ def test_empty_mesh():
 def test_open_mesh(cube):
     v, f = cube
     with pytest.raises(of.MeshError, match="not closed.*close the holes"):
+        of.Body.from_mesh(v, f[:-1], repair="none")
+    # By default such a mesh is filled by the winding number, and says so.
+    with pytest.warns(of.OctoflexWarning, match="3 boundary edges in 1 holes"):
         of.Body.from_mesh(v, f[:-1])
 
 
@@ -39,7 +42,7 @@ def test_inconsistent_orientation(cube):
     f = f.copy()
     f[0] = f[0][[0, 2, 1]]
     with pytest.raises(of.MeshError, match="orient"):
-        of.Body.from_mesh(v, f)
+        of.Body.from_mesh(v, f, repair="none")
 
 
 def test_inverted_mesh_is_flipped(cube):

@@ -151,6 +151,7 @@ def prepare_labels(labels, affine, select=None, threshold=None):
     spacing, values)`` with ``index`` uint16 (nx, ny, nz) along the world axes (0 = not
     selected, ``i`` = ``values[i - 1]``), ``origin`` the centre of voxel (0, 0, 0) and
     ``spacing`` the voxel size (m). Raises ``InputError`` naming the problem."""
+    _need("skimage.measure", "scikit-image")  # for the surface: fail before anything is built
     try:
         a = np.asanyarray(labels)
     except Exception as e:
