@@ -1,6 +1,6 @@
 """Makes docs/viewer-liver.png and measures the step rate while the liver is dragged.
 
-    .venv/bin/python docs/viewer_screenshot.py [../shared/data/liver-smooth.obj] [--seconds 8]
+    .venv/bin/python docs/viewer_screenshot.py [data/liver-smooth.obj] [--seconds 8]
 
 The liver (centimetres, scaled to metres) at Nmax 5 in the viewer with its defaults
 (multigrid, relative residual 1e-2, at most 10 CG iterations, dt = 10 ms), the
@@ -63,7 +63,7 @@ def renice_tree(marker: str, nice: int) -> None:
 
 def main() -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("mesh", nargs="?", default=str(HERE.parent.parent / "shared" / "data" / "liver-smooth.obj"))
+    ap.add_argument("mesh", nargs="?", default=str(HERE.parent / "data" / "liver-smooth.obj"))
     ap.add_argument("--scale", type=float, default=0.01)
     ap.add_argument("--max-level", type=int, default=5)
     ap.add_argument("--seconds", type=float, default=8.0, help="how long the drag is held")

@@ -7,13 +7,15 @@ import pytest
 import octoflex as of
 
 ROOT = Path(__file__).resolve().parent.parent
-SHARED_DATA = ROOT.parent / "shared" / "data"
+# The repository's data files (data/PROVENANCE.md): present in every checkout, so a test
+# that needs one fails when it is missing instead of skipping.
+DATA = ROOT / "data"
 
 
-def shared_mesh(name: str) -> Path:
-    p = SHARED_DATA / name
-    if not p.exists():
-        pytest.skip(f"{p} not present (shared data is optional)")
+def data_file(name: str) -> Path:
+    p = DATA / name
+    if not p.is_file():
+        pytest.fail(f"{p} is missing: it is part of the repository (data/PROVENANCE.md); restore it with git checkout -- data")
     return p
 
 

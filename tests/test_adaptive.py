@@ -145,13 +145,11 @@ def test_bench_adaptive_prints_targets(tmp_path, capsys):
     assert "Coarse material" in text and "condensation < 10 %" in text
     data = json.loads(out.read_text())
     assert len(data["coarse_material"]) == 3
-    if data["liver"] is not None:
-        r = data["liver"]
-        assert ">= 3x" in text and ">= 2x" in text and "< 5 %" in text and "N_Rend within one pixel" in text
-        assert r["nrend"]["max_visible_error_px"] <= 1.0
-        assert r["uniform_dofs"] > r["adaptive_dofs_mean"] > 0 and r["max_jump_m"] <= r["coarsen_tolerance_m"] * (1 + 1e-9)
-    else:
-        assert "skipped" in text
+    # The liver table always runs: data/liver-smooth.obj is in the repository.
+    r = data["liver"]
+    assert ">= 3x" in text and ">= 2x" in text and "< 5 %" in text and "N_Rend within one pixel" in text
+    assert r["nrend"]["max_visible_error_px"] <= 1.0
+    assert r["uniform_dofs"] > r["adaptive_dofs_mean"] > 0 and r["max_jump_m"] <= r["coarsen_tolerance_m"] * (1 + 1e-9)
 
 
 def test_readme_adaptive_example_is_examples_adaptive_and_runs():

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import ROOT, shared_mesh
+from conftest import ROOT, data_file
 
 OCTOFLEX = [sys.executable, "-m", "octoflex.cli"]
 
@@ -53,7 +53,7 @@ def test_info_json_on_generated_mesh(tmp_path):
 
 
 def test_info_on_liver():
-    info = json.loads(run("info", shared_mesh("liver-smooth.obj"), "--max-level", 6, "--json"))
+    info = json.loads(run("info", data_file("liver-smooth.obj"), "--max-level", 6, "--json"))
     assert abs(info["volume_error"]) < 5e-3
     assert info["levels"][6]["active_cells"] > 10_000
 
@@ -150,15 +150,16 @@ def test_bench_realtime_small(tmp_path):
 
 
 def test_bench_realtime_compares_warm_start_histories(tmp_path):
-    # The beam rows (the liver ones only where ../shared/data holds the liver).
+    # The beam rows and the liver rows (data/liver-smooth.obj, at Nmax 3).
     out = run("bench", "realtime", "--levels", "3", "--beam-levels", "2", "--bases", "multigrid", "--laws", "linear", "corotational",
               "--warm-start-history", "0", "2", "--steps", "6", "--calibration-steps", "3", "--repeats", "1", "--no-static",
               "--alternated-rounds", "2",
               "--json", tmp_path / "r.json", "--quiet")
     assert "history 0" in out and "history 2" in out and "both history 2" in out
     data = json.loads((tmp_path / "r.json").read_text())
-    assert sorted((r["law"], r["warm_start_history"]) for r in data["runs"] if r["scene"] == "beam") == [
-        ("corotational", 0), ("corotational", 2), ("linear", 0), ("linear", 2)]
+    for scene in ("beam", "liver"):
+        assert sorted((r["law"], r["warm_start_history"]) for r in data["runs"] if r["scene"] == scene) == [
+            ("corotational", 0), ("corotational", 2), ("linear", 0), ("linear", 2)], scene
     # Each law at its cheapest setting, against the linear law at its own: the settings of
     # the fastest rows, alternated.
     pair = next(c for c in data["cheapest_pairs"] if c["scene"] == "beam")

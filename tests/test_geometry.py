@@ -6,12 +6,12 @@ import pytest
 import octoflex as of
 from octoflex.io import read_surface
 from octoflex.shapes import icosphere, organ
-from conftest import shared_mesh
+from conftest import data_file
 
 
 @pytest.mark.parametrize("level", [5, 6, 7])
 def test_liver_fill_volume_within_half_percent(level):
-    v, f = read_surface(shared_mesh("liver-smooth.obj"))
+    v, f = read_surface(data_file("liver-smooth.obj"))
     body = of.Body.from_mesh(v, f, max_level=level)
     mesh_volume = body.mesh_report()["enclosed_volume"]
     for l in range(level + 1):

@@ -25,10 +25,7 @@ def test_shares_are_area_weighted_and_sum_to_one():
 
 
 def test_liver_load_is_spread_over_the_tip_patch():
-    surface = rt.liver_surface()
-    if surface is None:
-        pytest.skip("liver-smooth.obj not found")
-    v, t = surface
+    v, t = rt.liver_surface()
     shares = rt.liver_load_shares(v, t)
     tip = v[int(np.argmax(v[:, 0]))]
     assert len(shares) > 20

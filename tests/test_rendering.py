@@ -8,7 +8,7 @@ from octoflex.bench.nrend import check, far_camera, loaded_simulation, side_came
 from octoflex.rendering import Camera, project, visible_vertices
 from octoflex.shapes import organ
 
-from conftest import shared_mesh
+from conftest import data_file
 
 
 @pytest.fixture(scope="module")
@@ -120,7 +120,7 @@ def test_coarser_probe_is_still_exact_on_visible_vertices(organ_sim):
 def test_liver_one_side_within_one_pixel():
     from octoflex.io import read_surface
 
-    v, t = read_surface(shared_mesh("liver-smooth.obj"))
+    v, t = read_surface(data_file("liver-smooth.obj"))
     v = v * 0.01
     sim = loaded_simulation(v, t, 5)
     assert np.linalg.norm(sim.deformed_surface() - v, axis=1).max() > 0.005  # clearly deformed (> 5 mm of 6.4 cm)

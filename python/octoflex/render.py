@@ -32,6 +32,12 @@ class Recorder:
 
     def __init__(self, sim, path: str | Path, dt: float | None = None, max_fps: float = 30.0, title: str = ""):
         self.path = check_path(path)
+        # Before the run, not after it: the encoders are the 'render' extra.
+        from ._optional import require
+
+        require("imageio", "render", f"--render {self.path.name}")
+        if self.path.suffix.lower() == ".mp4":
+            require("imageio_ffmpeg", "render", f"--render {self.path.name} (MP4 through ffmpeg)", package="imageio-ffmpeg")
         body = sim.body
         self.rest = np.asarray(body.surface_vertices, float)
         self.triangles = np.asarray(body.surface_triangles, np.int64)

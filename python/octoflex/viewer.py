@@ -447,7 +447,9 @@ class Viewer:
         return f"http://{host}:{self.server.get_port() if self.server else self.port}"
 
     def start(self) -> "Viewer":
-        import viser
+        from ._optional import require
+
+        viser = require("viser", "viewer", "the browser viewer (octoflex view)")
 
         self.server = server = viser.ViserServer(host=self.host, port=self.port, label=self.title, verbose=self.verbose)
         server.scene.set_up_direction("+z")

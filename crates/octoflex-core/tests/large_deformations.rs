@@ -300,14 +300,12 @@ fn every_basis_solves_the_corotational_step() {
 #[path = "support/liver.rs"]
 mod support_liver;
 
-fn liver(level: u32) -> Option<Arc<Body>> {
-    let path = support_liver::liver_path();
-    let Some((v, f)) = support_liver::read_obj(&path, 0.01) else {
-        eprintln!("SKIPPED: liver mesh {path} not found (set OCTOFLEX_LIVER)");
-        return None;
-    };
+/// The liver body at `level` (panics when `data/liver-smooth.obj` is missing: the checks
+/// below need it and must not pass without it).
+fn liver(level: u32) -> Arc<Body> {
+    let (v, f) = support_liver::liver_surface();
     let (m, rep) = TriMesh::new(v, &f).unwrap();
-    Some(Arc::new(Body::new(FillSource::Mesh(m, rep), &BodyParams { max_level: level, ..Default::default() }).unwrap()))
+    Arc::new(Body::new(FillSource::Mesh(m, rep), &BodyParams { max_level: level, ..Default::default() }).unwrap())
 }
 
 /// A liver scene: left end fixed, gravity, a stiff spring pulling a right-hand surface
@@ -339,7 +337,7 @@ fn liver_scene(body: Arc<Body>, law: Law, basis: Basis) -> Simulation {
 #[ignore]
 fn liver_10000_corotational_steps_stay_finite_and_energy_decays() {
     let level: u32 = std::env::var("LIVER_10K_LEVEL").map(|s| s.parse().unwrap()).unwrap_or(4);
-    let Some(body) = liver(level) else { return };
+    let body = liver(level);
     let mut sim = liver_scene(body, Law::Corotational, Basis::Multigrid);
     let total = |sim: &Simulation| sim.energies().iter().sum::<f64>();
     let e_start = total(&sim);
@@ -402,7 +400,7 @@ fn liver_10000_corotational_steps_stay_finite_and_energy_decays() {
 /// diverged after 650-810 steps.
 #[test]
 fn liver_nmax5_real_time_steps_stay_finite_and_energy_decays() {
-    let Some(body) = liver(5) else { return };
+    let body = liver(5);
     let mut sim = liver_scene(body, Law::Corotational, Basis::Multigrid);
     let budget: usize = std::env::var("LIVER_CI_ITERATIONS").map(|s| s.parse().unwrap()).unwrap_or(10);
     let tolerance: f64 = std::env::var("LIVER_CI_TOL").map(|s| s.parse().unwrap()).unwrap_or(1e-2);
@@ -455,7 +453,7 @@ fn liver_step_timing() {
     let level: u32 = std::env::var("LIVER_LEVEL").map(|s| s.parse().unwrap()).unwrap_or(5);
     let steps: usize = std::env::var("LIVER_STEPS").map(|s| s.parse().unwrap()).unwrap_or(60);
     let tol: f64 = std::env::var("LIVER_TOL").map(|s| s.parse().unwrap()).unwrap_or(1e-3);
-    let Some(body) = liver(level) else { return };
+    let body = liver(level);
     let mut base = 0.0;
     for (law, mode) in [(Law::Linear, TangentPreconditioner::Reuse), (Law::Corotational, TangentPreconditioner::Reuse), (Law::Corotational, TangentPreconditioner::Hybrid), (Law::Corotational, TangentPreconditioner::Rebuild), (Law::Corotational, TangentPreconditioner::Lagged), (Law::Corotational, TangentPreconditioner::Rotated), (Law::Corotational, TangentPreconditioner::RotatedTangent), (Law::Corotational, TangentPreconditioner::Corotated)] {
         let mut sim = liver_scene(body.clone(), law, Basis::Multigrid);

@@ -2,7 +2,7 @@
 
 Three tables:
 
-* **liver** (``liver-smooth.obj`` from the shared data folder, metres; E = 10 kPa,
+* **liver** (``data/liver-smooth.obj``, metres; E = 10 kPa,
   nu = 0.45, rho = 1000 kg/m^3, alpha = 0.01 s, beta = 0.1 /s; the first 15 % of its x
   extent fixed; a spring of 20 N/m from the surface vertex of largest x to a target 3 cm
   below it; no gravity): ``--steps`` implicit Euler steps of dt = 10 ms at Nmax
@@ -136,27 +136,24 @@ def add_arguments(parser) -> None:
 def main(args) -> int:
     out: dict = {"liver": None, "coarse_material": []}
     surface = liver_surface()
-    if surface is None:
-        print("liver: ../shared/data/liver-smooth.obj not found (set OCTOFLEX_LIVER): liver table skipped")
-    else:
-        r = liver_row(surface, args.level, args.steps, args.tolerance, args.quiet)
-        out["liver"] = r
-        print(f"\nLiver, Nmax {r['level']}, {r['steps']} steps of 10 ms, spring pull, CG to {r['tolerance']:g} (uniform vs adaptive)")
-        print(f"{'':28}{'uniform':>12}{'adaptive':>12}{'ratio':>9}   target")
-        print(f"{'DOFs (mean over the run)':28}{r['uniform_dofs']:>12}{r['adaptive_dofs_mean']:>12.0f}{r['dof_ratio']:>8.2f}x   >= 3x: {'met' if r['dof_ratio'] >= 3 else 'NOT met'}")
-        print(f"{'time per step (ms)':28}{r['uniform_ms_per_step']:>12.1f}{r['adaptive_ms_per_step']:>12.1f}{r['speedup']:>8.2f}x   >= 2x: {'met' if r['speedup'] >= 2 else 'NOT met'}")
-        print(f"{'CG iterations per step':28}{r['uniform_iterations_mean']:>12.1f}{r['adaptive_iterations_mean']:>12.1f}")
-        print(f"max surface difference / max displacement: {100 * r['relative_difference']:.2f} % "
-              f"({1e3 * r['max_difference_m']:.3f} mm of {1e3 * r['max_displacement_m']:.2f} mm)   < 5 %: {'met' if r['relative_difference'] < 0.05 else 'NOT met'}")
-        print(f"switching: {r['refined']} leaves refined, {r['merged']} groups merged; largest jump {r['max_jump_m']:.2e} m "
-              f"(coarsening tolerance {r['coarsen_tolerance_m']:.2e} m): {'within' if r['max_jump_m'] <= r['coarsen_tolerance_m'] * (1 + 1e-9) else 'ABOVE'}")
-        print(f"adaptive leaves per level at the end: {r['leaves_per_level']}")
-        from octoflex.bench.nrend import line
+    r = liver_row(surface, args.level, args.steps, args.tolerance, args.quiet)
+    out["liver"] = r
+    print(f"\nLiver, Nmax {r['level']}, {r['steps']} steps of 10 ms, spring pull, CG to {r['tolerance']:g} (uniform vs adaptive)")
+    print(f"{'':28}{'uniform':>12}{'adaptive':>12}{'ratio':>9}   target")
+    print(f"{'DOFs (mean over the run)':28}{r['uniform_dofs']:>12}{r['adaptive_dofs_mean']:>12.0f}{r['dof_ratio']:>8.2f}x   >= 3x: {'met' if r['dof_ratio'] >= 3 else 'NOT met'}")
+    print(f"{'time per step (ms)':28}{r['uniform_ms_per_step']:>12.1f}{r['adaptive_ms_per_step']:>12.1f}{r['speedup']:>8.2f}x   >= 2x: {'met' if r['speedup'] >= 2 else 'NOT met'}")
+    print(f"{'CG iterations per step':28}{r['uniform_iterations_mean']:>12.1f}{r['adaptive_iterations_mean']:>12.1f}")
+    print(f"max surface difference / max displacement: {100 * r['relative_difference']:.2f} % "
+          f"({1e3 * r['max_difference_m']:.3f} mm of {1e3 * r['max_displacement_m']:.2f} mm)   < 5 %: {'met' if r['relative_difference'] < 0.05 else 'NOT met'}")
+    print(f"switching: {r['refined']} leaves refined, {r['merged']} groups merged; largest jump {r['max_jump_m']:.2e} m "
+          f"(coarsening tolerance {r['coarsen_tolerance_m']:.2e} m): {'within' if r['max_jump_m'] <= r['coarsen_tolerance_m'] * (1 + 1e-9) else 'ABOVE'}")
+    print(f"adaptive leaves per level at the end: {r['leaves_per_level']}")
+    from octoflex.bench.nrend import line
 
-        n = r["nrend"]
-        print(line("side camera, the pulled liver at the end of the run", n))
-        print(f"N_Rend within one pixel where visible: {'met' if n['max_visible_error_px'] <= 1.0 and n['missed_visible'] == 0 else 'NOT met'} "
-              f"({n['truly_visible']} visible vertices, {n['at_full_level']} evaluated at Nmax)")
+    n = r["nrend"]
+    print(line("side camera, the pulled liver at the end of the run", n))
+    print(f"N_Rend within one pixel where visible: {'met' if n['max_visible_error_px'] <= 1.0 and n['missed_visible'] == 0 else 'NOT met'} "
+          f"({n['truly_visible']} visible vertices, {n['at_full_level']} evaluated at Nmax)")
     rows = coarse_material_rows(args.c_level)
     out["coarse_material"] = rows
     print(f"\nCoarse material: C-shaped prism under gravity, tip deflection against every leaf at level {args.c_level}")

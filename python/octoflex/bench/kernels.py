@@ -9,7 +9,7 @@ The byte and flop models are those of ``octoflex._core.kernel_benchmark`` (every
 read once, vectors read and written once, ideal caches).
 
 Bodies: the cube beam at 16^3, 32^3 and 64^3 cells and the liver at Nmax 5 and 6 (when
-``../shared/data/liver-smooth.obj`` is present). A second table lists the bytes per
+``data/liver-smooth.obj``; ``--liver-levels`` with no value leaves them out). A second table lists the bytes per
 active fine cell of every data structure (the multigrid and BPX rows: their level
 operators, single-precision copies, smoothers and work vectors, without the coarsest
 level's Cholesky factor).
@@ -32,11 +32,7 @@ def bodies(beam_levels, liver_levels):
         yield f"cube {2**level}^3", of.Body.box_([0, 0, 0], [1, 1, 1], max_level=level, root=([0, 0, 0], 1.0))
     from .realtime import liver_surface
 
-    surface = liver_surface()
-    if surface is None:
-        if liver_levels:
-            print("liver: ../shared/data/liver-smooth.obj not found: liver rows skipped")
-        return
+    surface = liver_surface() if liver_levels else None
     for level in liver_levels:
         yield f"liver Nmax {level}", of.Body.from_mesh(*surface, max_level=level)
 

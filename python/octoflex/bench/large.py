@@ -7,7 +7,7 @@ static solve. Corotational: Newton, the gravity applied in 8 increments. Reporte
 angle (of the last centre-line segment, below the horizontal), change of the centre-line
 length and of the volume (sum over cells of fill * integral of det F, 2x2x2 Gauss).
 
-Liver (the shared ``liver-smooth.obj``, centimetres scaled to metres): the 15 % of its
+Liver (``data/liver-smooth.obj``, centimetres scaled to metres): the 15 % of its
 length at the low-x end fixed, gravity, a 200 N/m spring pulling the high-x tip 5 cm up
 and out; E = 3e4 Pa, nu = 0.45, rho = 1070, Rayleigh 0.01 s / 1 /s, dt = 10 ms. Both laws
 solve every step to the same relative CG residual (equal accuracy), multigrid basis; for
@@ -26,7 +26,6 @@ import numpy as np
 
 import octoflex as of
 
-LIVER = Path(__file__).resolve().parents[3].parent / "shared" / "data" / "liver-smooth.obj"
 
 
 def add_arguments(p) -> None:
@@ -34,7 +33,7 @@ def add_arguments(p) -> None:
     p.add_argument("--levels", type=int, nargs="+", default=[5], help="liver Nmax values (default 5)")
     p.add_argument("--steps", type=int, default=60, help="liver steps per run (default 60)")
     p.add_argument("--tolerance", type=float, default=1e-3, help="per-step relative CG residual (default 1e-3)")
-    p.add_argument("--liver", default=str(LIVER), help="liver surface (default: the shared data)")
+    p.add_argument("--liver", help="liver surface (default: OCTOFLEX_LIVER, else the checkout's data/liver-smooth.obj)")
     p.add_argument("--skip-cantilever", action="store_true")
     p.add_argument("--skip-liver", action="store_true")
 
@@ -153,13 +152,14 @@ def liver_simulation(body: of.Body, law: str, tolerance: float, mode: str = "reu
     return sim
 
 
-def liver(levels, steps: int, tolerance: float, path: str, quiet: bool) -> list[dict]:
+def liver(levels, steps: int, tolerance: float, path: str | None, quiet: bool) -> list[dict]:
     from octoflex.io import read_surface
 
-    if not Path(path).exists():
-        print(f"liver: {path} not found, skipped")
-        return []
-    verts, tris = read_surface(path)
+    from . import liver_path
+
+    if path is not None and not Path(path).is_file():
+        raise of.InputError(f"--liver {path}: no such file")
+    verts, tris = read_surface(path if path is not None else liver_path())
     verts = np.asarray(verts) * 0.01
     rows = []
     for level in levels:

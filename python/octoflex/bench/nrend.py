@@ -1,6 +1,6 @@
 """N_Rend: the surface evaluated for a camera against the full-level surface.
 
-The body (the shared liver ``liver-smooth.obj`` scaled from centimetres to metres, or the
+The body (the liver ``data/liver-smooth.obj`` scaled from centimetres to metres, or the
 built-in demo organ) is fixed over the first 15 % of its x extent, loaded by gravity and a
 0.5 N downward force on its far tip, and solved statically (E = 200 kPa: the liver's tip
 sags by about 8 mm, 12 % of its length). A camera looks at one side of it (from -y and above, aimed at the free half,
@@ -121,14 +121,12 @@ def line(name: str, r: dict) -> str:
 def main(args) -> int:
     from .realtime import liver_surface
 
-    surf = None if args.demo_body else liver_surface()
-    name = "liver"
-    if surf is None:
+    if args.demo_body:
         from octoflex.shapes import organ
 
-        if not args.demo_body:
-            print("liver: ../shared/data/liver-smooth.obj not found: using the built-in organ")
         surf, name = organ(), "organ"
+    else:
+        surf, name = liver_surface(), "liver"
     v, t = surf
     rows = []
     hdr = f"{'body, camera':<12}{'Nmax':>5}{'verts':>7}{'visible':>8}{'miss':>5}{'err px':>8}{'at Nmax':>8}{'saved reads':>12}{'saved vals':>11}{'camera ms':>10}{'full ms':>9}{'pyr ms':>8}{'vis ms':>8}"

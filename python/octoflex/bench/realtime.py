@@ -2,7 +2,7 @@
 
 Scenes (dt = 10 ms, implicit Euler, Rayleigh damping):
 
-* **liver**: ``liver-smooth.obj`` from the shared data folder (centimetres, scaled to
+* **liver**: ``data/liver-smooth.obj`` (centimetres, scaled to
   metres: about 6.4 x 4.9 x 4.4 cm), E = 10 kPa, nu = 0.45, rho = 1000 kg/m^3,
   alpha = 0.01 s, beta = 0.1 /s; every vertex with x in the first 15 % of the extent
   fixed; gravity and a total of 0.5 N along -z spread over the surface vertices within
@@ -63,7 +63,6 @@ import numpy as np
 
 import octoflex as of
 
-LIVER = os.path.join(os.path.dirname(__file__), "..", "..", "..", "..", "shared", "data", "liver-smooth.obj")
 BUDGETS = (1, 2, 3, 4, 6, 8)
 TOLERANCES = (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 1e-6)
 DT = 0.01
@@ -76,20 +75,14 @@ TARGETS = {5: 100.0, 6: 15.0}
 SOFA = {"liver 5801 hexahedra": 19.7, "liver 18641 hexahedra": 2.7, "cube 16^3": 79.0}
 
 
-def liver_path() -> str | None:
-    for p in (os.environ.get("OCTOFLEX_LIVER"), LIVER, "../shared/data/liver-smooth.obj"):
-        if p and os.path.exists(p):
-            return os.path.abspath(p)
-    return None
-
-
 def liver_surface():
+    """The liver surface in metres, (vertices (n, 3) float64, triangles (m, 3) int64); an
+    ``InputError`` when the file is missing (``octoflex.bench.liver_path``)."""
     from octoflex.io import read_surface
 
-    path = liver_path()
-    if path is None:
-        return None
-    v, t = read_surface(path)
+    from . import liver_path
+
+    v, t = read_surface(liver_path())
     return v * 0.01, t
 
 
@@ -286,7 +279,7 @@ def static_flatness(surface, levels, bases, poissons) -> list[dict]:
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--levels", type=int, nargs="+", default=[4, 5, 6], help="liver octree depths (default 4 5 6)")
+    parser.add_argument("--levels", type=int, nargs="*", default=[4, 5, 6], help="liver octree depths (default 4 5 6; none: no liver rows)")
     parser.add_argument("--beam-levels", type=int, nargs="*", default=[3, 4, 5], help="beam depths (default 3 4 5: 8^3..32^3 cells)")
     parser.add_argument("--bases", nargs="+", default=["multigrid", "bpx", "hierarchical", "jacobi"], help="bases / preconditioners to compare")
     parser.add_argument("--laws", nargs="+", default=["linear", "corotational"],
@@ -362,13 +355,11 @@ def main(args) -> int:
     rows: list[dict] = []
     kept: list[tuple] = []
     cheapest_pairs: list[dict] = []
-    surface = liver_surface()
+    # `--levels` with no value: the beam rows alone.
+    surface = liver_surface() if args.levels else None
     jobs = []
-    if surface is None:
-        print("liver: ../shared/data/liver-smooth.obj not found (set OCTOFLEX_LIVER): liver rows skipped")
-    else:
-        for level in args.levels:
-            jobs.append(("liver", level, lambda l, b: liver_simulation(surface, l, b)))
+    for level in args.levels:
+        jobs.append(("liver", level, lambda l, b: liver_simulation(surface, l, b)))
     for level in args.beam_levels:
         jobs.append(("beam", level, beam_simulation))
     t0 = time.perf_counter()

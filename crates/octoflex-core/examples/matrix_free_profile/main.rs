@@ -28,12 +28,10 @@ fn main() {
         let p = BodyParams { max_level: level, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
         bodies.push((format!("cube {}^3", 1 << level), Body::new(FillSource::Box { lo: [0.0; 3], hi: [1.0; 3] }, &p).unwrap()));
     }
-    let path = support_liver::liver_path();
-    if let Some((v, f)) = support_liver::read_obj(&path, 0.01) {
-        for level in [4u32, 5, 6] {
-            let (m, rep) = TriMesh::new(v.clone(), &f).unwrap();
-            bodies.push((format!("liver {level}"), Body::new(FillSource::Mesh(m, rep), &BodyParams { max_level: level, ..Default::default() }).unwrap()));
-        }
+    let (v, f) = support_liver::liver_surface();
+    for level in [4u32, 5, 6] {
+        let (m, rep) = TriMesh::new(v.clone(), &f).unwrap();
+        bodies.push((format!("liver {level}"), Body::new(FillSource::Mesh(m, rep), &BodyParams { max_level: level, ..Default::default() }).unwrap()));
     }
     let only: Option<String> = std::env::var("ONLY").ok();
     let mat = Material { young: 1e5, poisson: 0.3, density: 1000.0, ..Default::default() };

@@ -1157,7 +1157,7 @@ mod profile {
     }
 
     fn liver_body(level: u32) -> Option<Arc<Body>> {
-        let (v, f) = support_liver::liver_surface()?;
+        let (v, f) = support_liver::liver_surface();
         let (m, rep) = TriMesh::new(v, &f).unwrap();
         Some(Arc::new(Body::new(FillSource::Mesh(m, rep), &BodyParams { max_level: level, ..Default::default() }).unwrap()))
     }

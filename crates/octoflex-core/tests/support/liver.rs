@@ -1,10 +1,15 @@
-// The shared liver surface for tests, profiles and examples (the core itself has no IO):
-// `../shared/data/liver-smooth.obj` beside the checkout (centimetres, scaled to metres), or
-// the file named by `OCTOFLEX_LIVER`. Included with `#[path]` or `include!` where needed.
+// The liver surface for tests, profiles and examples (the core itself has no IO): the
+// repository's `data/liver-smooth.obj` (SOFA's, LGPL-2.1: `data/PROVENANCE.md`; centimetres,
+// scaled to metres), or the file named by `OCTOFLEX_LIVER`. A missing file panics with its
+// path, so a check that needs the liver fails rather than passing without it. Included with
+// `#[path]` or `include!` where needed.
 
-/// Minimal OBJ reader (v / f lines, polygon fans), vertices scaled by `scale`.
-pub fn read_obj(path: &str, scale: f64) -> Option<(Vec<[f64; 3]>, Vec<[i64; 3]>)> {
-    let text = std::fs::read_to_string(path).ok()?;
+/// Minimal OBJ reader (v / f lines, polygon fans), vertices scaled by `scale`; panics when
+/// the file cannot be read.
+pub fn read_obj(path: &str, scale: f64) -> (Vec<[f64; 3]>, Vec<[i64; 3]>) {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| {
+        panic!("cannot read the liver surface {path}: {e} (it is data/liver-smooth.obj of the repository; restore it with `git checkout -- data`, or set OCTOFLEX_LIVER to a copy)")
+    });
     let (mut v, mut f) = (Vec::new(), Vec::new());
     for line in text.lines() {
         let mut it = line.split_whitespace();
@@ -22,16 +27,16 @@ pub fn read_obj(path: &str, scale: f64) -> Option<(Vec<[f64; 3]>, Vec<[i64; 3]>)
             _ => {}
         }
     }
-    Some((v, f))
+    (v, f)
 }
 
-/// Path of the liver surface: `OCTOFLEX_LIVER`, else the shared data folder.
+/// Path of the liver surface: `OCTOFLEX_LIVER`, else the repository's `data/` folder.
 pub fn liver_path() -> String {
-    std::env::var("OCTOFLEX_LIVER").unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data/liver-smooth.obj").to_string())
+    std::env::var("OCTOFLEX_LIVER").unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/../../data/liver-smooth.obj").to_string())
 }
 
-/// The liver surface in metres, or `None` when the file is absent.
+/// The liver surface in metres; panics when the file is missing.
 #[allow(dead_code)]
-pub fn liver_surface() -> Option<(Vec<[f64; 3]>, Vec<[i64; 3]>)> {
+pub fn liver_surface() -> (Vec<[f64; 3]>, Vec<[i64; 3]>) {
     read_obj(&liver_path(), 0.01)
 }
