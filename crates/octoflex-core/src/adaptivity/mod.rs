@@ -5,7 +5,7 @@
 //! leaves   (the mechanical leaves: one octree cell per region, any level ≥ min_level)
 //!   -> coarse_material (each leaf's K, M and gravity: fill ratio or condensation)
 //!   -> mesh      (leaf corners, hanging nodes tied to coarser neighbours, free DOFs, assembly)
-//!   -> multigrid (V-cycle over successively clamped leaf sets, Galerkin coarse operators)
+//!   -> multigrid (the level spaces of successively clamped leaf sets, for the V-cycle)
 //!   -> criterion (strain and strain-rate indicator, refine / merge with hysteresis)
 //!   -> simulation(implicit Euler and static solves on the adaptive set, state transfer)
 //! ```
@@ -17,16 +17,10 @@
 //! hierarchical details start at zero) and merging drops only the details of the merged
 //! region.
 
-mod coarse_material;
 mod criterion;
-mod leaves;
-mod mesh;
-mod multigrid;
 mod simulation;
 
-pub use coarse_material::{condensed_cell, CoarseMaterial, LeafMatrices};
+pub use crate::assembly::coarse_material::{condensed_cell, CoarseMaterial, LeafMatrices};
+pub use crate::discretization::{AdaptiveLevels, AdaptiveMesh, Leaf, LeafSet};
 pub use criterion::{leaf_indicators, AdaptParams};
-pub use leaves::{Leaf, LeafSet};
-pub use mesh::AdaptiveMesh;
-pub use multigrid::AdaptiveMultigrid;
 pub use simulation::{AdaptInfo, AdaptiveError, AdaptiveSimulation, AdaptiveStepInfo, ForcedLevel};
