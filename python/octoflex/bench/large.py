@@ -26,7 +26,6 @@ import numpy as np
 import octoflex as of
 
 
-
 def add_arguments(p) -> None:
     p.add_argument("--plot", help="write the cantilever picture (PNG) here")
     p.add_argument("--levels", type=int, nargs="+", default=[5], help="liver Nmax values (default 5)")
