@@ -68,7 +68,7 @@ browser:
 	  echo "note: could not install chromium (needs root and apt-get); the browser test of the viewer will be skipped"
 
 bench: build
-	$(VENV)/bin/octoflex bench paper --json docs/bench-paper.json --plot docs/bench-paper.png
+	$(VENV)/bin/octoflex bench paper --json docs/bench/bench-paper.json --plot docs/bench/bench-paper.png
 
 clean:
 	rm -rf $(VENV) target demo-out
@@ -76,12 +76,14 @@ clean:
 ## Re-resolves requirements/lock.txt: the newest versions (from PyPI) that pyproject.toml's
 ## build requirements, runtime dependencies and every extra allow, resolved together, plus pip.
 ## Commit the result; `make demo` and `make test` then install exactly those versions.
+## `make lock LOCK_UPGRADE=` keeps the present pins and only adds what pyproject.toml added.
 LOCK_VENV := target/lock-venv
+LOCK_UPGRADE ?= --upgrade
 lock:
 	rm -rf $(LOCK_VENV) && $(PYTHON) -m venv $(LOCK_VENV)
 	$(LOCK_VENV)/bin/pip install --quiet pip-tools
 	($(PYTHON) $(REQS) build runtime all-extras; echo pip) > target/lock.in
-	CUSTOM_COMPILE_COMMAND="make lock" $(LOCK_VENV)/bin/pip-compile --quiet --upgrade --allow-unsafe --strip-extras \
+	CUSTOM_COMPILE_COMMAND="make lock" $(LOCK_VENV)/bin/pip-compile --quiet $(LOCK_UPGRADE) --allow-unsafe --strip-extras \
 	  --no-emit-find-links --no-emit-index-url --no-emit-trusted-host -o $(LOCK) target/lock.in
 
 ## `pip install .` from this checkout into a scratch venv outside the source tree (the
