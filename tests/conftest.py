@@ -7,8 +7,9 @@ import pytest
 import octoflex as of
 
 ROOT = Path(__file__).resolve().parent.parent
-# The shared data folder beside the checkout (OCTOFLEX_SHARED_DATA overrides it, e.g. for a worktree).
-SHARED_DATA = Path(os.environ.get("OCTOFLEX_SHARED_DATA", ROOT.parent / "shared" / "data"))
+# The repository's data files (data/PROVENANCE.md): present in every checkout, so a test
+# that needs one fails when it is missing instead of skipping.
+DATA = ROOT / "data"
 
 # Per-test timeout (pytest-timeout, a test tool `make test` installs): a hang fails the run
 # at that test instead of stalling it. The "thread" method, because a hang inside Rust holds
@@ -42,18 +43,11 @@ def pytest_report_header(config):
     return "per-test timeout: none (pytest-timeout is not installed; `make test` installs it)"
 
 
-def shared_mesh(name: str) -> Path:
-    p = SHARED_DATA / name
-    if not p.exists():
-        pytest.skip(f"{p} not present (shared data is optional)")
+def data_file(name: str) -> Path:
+    p = DATA / name
+    if not p.is_file():
+        pytest.fail(f"{p} is missing: it is part of the repository (data/PROVENANCE.md); restore it with git checkout -- data")
     return p
-
-
-def example_seg() -> Path:
-    """The example CT segmentation (41 labels; liver 5, gallbladder 4): the repository's copy
-    in data/, else the shared data folder's."""
-    p = ROOT / "data" / "example_seg.nii.gz"
-    return p if p.exists() else shared_mesh("example_seg.nii.gz")
 
 
 def unit_beam(level: int, **kw) -> of.Simulation:

@@ -12,7 +12,7 @@ import pytest
 import octoflex as of
 from octoflex.images import _signed_volume, prepare_labels, read_labels, volume_centroid
 
-from conftest import example_seg
+from conftest import data_file
 
 nib = pytest.importorskip("nibabel")
 nrrd = pytest.importorskip("nrrd")
@@ -48,7 +48,7 @@ def label_volumes_exact(body, labels, counts, voxel_volume, tol=1e-9):
 
 
 def test_example_ct_liver_and_gallbladder_exact_and_fast():
-    path = example_seg()
+    path = data_file("example_seg.nii.gz")
     data, affine = read_labels(path)
     assert data.shape == (122, 101, 30) and np.allclose(np.abs(np.diag(affine)[:3]), 0.003)
     counts = {5: int((data == 5).sum()), 4: int((data == 4).sum())}
@@ -78,7 +78,7 @@ def test_example_ct_liver_and_gallbladder_exact_and_fast():
 
 def test_border_warning_says_it_is_cut():
     with pytest.warns(of.OctoflexWarning, match=r"reach the image border \(z-, z\+\): the body is cut flat there"):
-        of.load_body(example_seg(), labels=[5], max_level=3)
+        of.load_body(data_file("example_seg.nii.gz"), labels=[5], max_level=3)
     a = blob()
     with warnings.catch_warnings():
         warnings.simplefilter("error", of.OctoflexWarning)  # none inside the image
@@ -231,7 +231,7 @@ def octoflex(*args):
 def test_info_reports_each_label():
     import json
 
-    r = octoflex("info", example_seg(), "--max-level", 5, "--labels", "5,4", "--json")
+    r = octoflex("info", data_file("example_seg.nii.gz"), "--max-level", 5, "--labels", "5,4", "--json")
     info = json.loads(r.stdout)
     vv = 0.003**3
     assert set(info["labels"]) == {"5", "4"}
@@ -242,10 +242,10 @@ def test_info_reports_each_label():
     assert info["levels"][-1]["fill_volume"] == pytest.approx(info["fill_volume"], rel=1e-12)
     assert info["touches_border"] == ["z-", "z+"] and "cut flat there" in r.stderr
     # Without --labels: every non-zero label.
-    every = json.loads(octoflex("info", example_seg(), "--max-level", 3, "--json").stdout)
-    data, _ = read_labels(example_seg())
+    every = json.loads(octoflex("info", data_file("example_seg.nii.gz"), "--max-level", 3, "--json").stdout)
+    data, _ = read_labels(data_file("example_seg.nii.gz"))
     assert len(every["labels"]) == 41 and every["fill_volume"] == pytest.approx((data > 0).sum() * vv, rel=1e-9)
-    table = octoflex("info", example_seg(), "--max-level", 3, "--labels", "4").stdout
+    table = octoflex("info", data_file("example_seg.nii.gz"), "--max-level", 3, "--labels", "4").stdout
     assert "label 4: 1333 voxels" in table and "voxel volume" in table
 
 
@@ -256,7 +256,7 @@ def test_simulate_an_image_scene(tmp_path):
     scene.write_text(f"""
 gravity = [0, 0, -9.81]
 [body]
-image = "{example_seg()}"
+image = "{data_file('example_seg.nii.gz')}"
 labels = [5, 4]
 max_level = 4
 [material]
@@ -290,7 +290,7 @@ def test_view_serves_an_image(tmp_path):
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]
-    proc = subprocess.Popen([sys.executable, "-m", "octoflex.cli", "view", str(example_seg()), "--labels", "5,4", "--max-level", "3", "--port", str(port)],
+    proc = subprocess.Popen([sys.executable, "-m", "octoflex.cli", "view", str(data_file("example_seg.nii.gz")), "--labels", "5,4", "--max-level", "3", "--port", str(port)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         lines = []

@@ -15,7 +15,7 @@ import octoflex as of
 from octoflex.io import read_surface
 from octoflex.shapes import icosphere
 
-from conftest import shared_mesh
+from conftest import data_file
 
 FIXTURES = Path(__file__).resolve().parent / "data" / "meshes"
 
@@ -107,7 +107,7 @@ def test_overlapping_and_nested_shells_are_united():
 
 
 def liver():
-    v, f = read_surface(shared_mesh("liver-smooth.obj"))
+    v, f = read_surface(data_file("liver-smooth.obj"))
     return v * 0.01, f  # the file's centimetres
 
 
