@@ -8,6 +8,9 @@ Four nouns:
   (``"linear"``, ``"corotational"``, ``"neo_hookean"``) is chosen on the simulation.
 * :class:`Simulation` -- a body and a material with constraints, loads and springs;
   static solves and implicit Euler steps; numpy in and out (float64 arrays of shape (n, 3)).
+  Safe to share between threads: steps and changes take turns (the GIL released while
+  they run), and reads of the state (surface, displacement, probes, energies, time) return
+  the last completed step without waiting for the one in flight.
 * :class:`AdaptiveSimulation` -- the same on adaptive mechanical leaves (N_FE): fine where
   the strain varies and where the body is held or pulled, coarse elsewhere.
 
@@ -28,6 +31,7 @@ from ._core import (
     nodal_to_hierarchical,
 )
 from .errors import (
+    BusyError,
     ConvergenceError,
     DivergenceError,
     InputError,
@@ -56,6 +60,7 @@ __all__ = [
     "algorithm1_matrices",
     "hierarchical_to_nodal",
     "nodal_to_hierarchical",
+    "BusyError",
     "ConvergenceError",
     "DivergenceError",
     "InputError",

@@ -37,5 +37,10 @@ class StateFileError(OctoflexError, ValueError):
     """A saved state file is truncated, corrupted, of another version, or not a state file."""
 
 
+class BusyError(OctoflexError, RuntimeError):
+    """Another thread is stepping, solving or changing the simulation, and the call was
+    made with ``blocking=False`` (leave the default ``blocking=True`` to wait its turn)."""
+
+
 class InternalError(OctoflexError, RuntimeError):
     """A bug in octoflex (a Rust panic caught at the boundary). Please report it."""

@@ -11,41 +11,6 @@ import numpy as np
 from .errors import InputError, MeshError
 
 
-def mesh_arrays(vertices, triangles):
-    """Checks and converts mesh arrays for :meth:`Body.from_mesh`: any array-like (lists,
-    other float or integer dtypes) becomes ``(float64 (n, 3), int64 (m, 3))``, C-ordered.
-    Raises ``InputError`` naming the problem for anything else (strings, ragged lists,
-    wrong shapes, non-integer indices)."""
-    try:
-        v = np.asarray(vertices)
-    except (ValueError, TypeError) as e:
-        raise InputError(f"vertices must be an (n, 3) array of numbers ({e}): pass a float array of shape (n, 3)") from None
-    if v.size == 0:
-        v = v.reshape(0, 3) if v.ndim < 2 else v
-    if v.dtype.kind not in "fiub":
-        raise InputError(f"vertices must be numbers, got dtype {v.dtype}: pass a float array of shape (n, 3)")
-    if v.ndim != 2 or v.shape[1] != 3:
-        raise InputError(f"vertices must have shape (n, 3), got {list(v.shape)}: pass one row of x, y, z per vertex")
-    try:
-        t = np.asarray(triangles)
-    except (ValueError, TypeError) as e:
-        raise InputError(f"triangles must be an (m, 3) array of vertex indices ({e}): pass an integer array of shape (m, 3)") from None
-    if t.size == 0:
-        t = t.reshape(0, 3) if t.ndim < 2 else t
-        t = t.astype(np.int64)
-    if t.dtype.kind == "f":
-        if not np.all(np.isfinite(t)) or not np.all(t == np.round(t)):
-            raise InputError("triangles must be integer vertex indices, got non-integer values: pass an integer array of shape (m, 3)")
-        t = t.astype(np.int64)
-    elif t.dtype.kind == "u" and t.size and t.max() > np.iinfo(np.int64).max:
-        raise InputError("triangle indices do not fit in int64: indices are 0-based into the vertex array")
-    elif t.dtype.kind not in "iub":
-        raise InputError(f"triangles must be integer vertex indices, got dtype {t.dtype}: pass an integer array of shape (m, 3)")
-    if t.ndim != 2 or t.shape[1] != 3:
-        raise InputError(f"triangles must have shape (m, 3), got {list(t.shape)}: pass three vertex indices per triangle (split quads and polygons)")
-    return np.ascontiguousarray(v, dtype=np.float64), np.ascontiguousarray(t, dtype=np.int64)
-
-
 def read_surface(path: str | os.PathLike):
     """Reads a triangle surface: returns ``(vertices float64 (n, 3), triangles int64 (m, 3))``.
 

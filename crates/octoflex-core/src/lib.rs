@@ -36,13 +36,13 @@ pub use geometry::{
     embedding::{embed_point, Embedding, EmbeddedPoint},
     lattice::{pack as pack_key, unpack as unpack_key, vertex_level},
     mesh::{uv_sphere, MeshError, MeshReport, TriMesh},
-    octree::{Body, BodyError, BodyParams, FillSource, Octree, RootCube},
+    octree::{Body, BodyError, BodyParams, FillSource, LevelStats, Octree, RootCube},
 };
 pub use geometry::render_level::{Camera, CameraFrame, CameraSurface, RenderError, RenderParams, RenderStats, SurfaceLevels};
 pub use hierarchy::{algorithm1, Hierarchy, LevelVertices};
 pub use simulation::{
     Basis, Constraints, Law, NewtonParams, Simulation, SimulationError, SnapshotError, SolverParams, Spring, SpringId,
-    StaticInfo, StepInfo, StepPhases, TangentPreconditioner,
+    StateView, StaticInfo, StaticTrace, StepInfo, StepPhases, TangentPreconditioner,
 };
 pub use solver::multigrid::MultigridParams;
 pub use solver::{

@@ -557,7 +557,7 @@ fn worst_step_error(law: Law, history: usize, steps: usize) -> f64 {
         sim
     };
     let mut sim = scene();
-    sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 2, warm_start_history: history }).unwrap();
+    sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 2, warm_start_history: history, ..Default::default() }).unwrap();
     let mut reference = scene();
     reference.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 1e-11, max_iterations: 500, ..Default::default() }).unwrap();
     let mut worst: f64 = 0.0;

@@ -1,32 +1,59 @@
-//! The one mapping from core errors to Python exceptions (defined in `octoflex.errors`).
+//! The one mapping from core errors to Python exceptions (the classes of `octoflex.errors`).
+//!
+//! Entry points return `Result<T, Error>` from the core (through the `From` conversions
+//! below) and `?` turns an [`Error`] into the `PyErr` of its class. A Rust panic becomes
+//! `octoflex.InternalError` in [`guard`] instead of aborting or leaking a
+//! `PanicException`.
 
 use octoflex_core as core;
-use pyo3::prelude::*;
-use pyo3::types::PyType;
+use octoflex_core::adaptivity::AdaptiveError;
+use pyo3::PyErr;
+use std::panic::{catch_unwind, AssertUnwindSafe};
 
-/// Every error the binding can raise.
+pyo3::import_exception!(octoflex.errors, InputError);
+pyo3::import_exception!(octoflex.errors, MeshError);
+pyo3::import_exception!(octoflex.errors, MaterialError);
+pyo3::import_exception!(octoflex.errors, MemoryLimitError);
+pyo3::import_exception!(octoflex.errors, ConvergenceError);
+pyo3::import_exception!(octoflex.errors, DivergenceError);
+pyo3::import_exception!(octoflex.errors, SingularSystemError);
+pyo3::import_exception!(octoflex.errors, StateFileError);
+pyo3::import_exception!(octoflex.errors, BusyError);
+pyo3::import_exception!(octoflex.errors, InternalError);
+
+/// Every error the binding raises.
 #[derive(Debug)]
-pub enum CoreError {
+pub enum Error {
     Body(core::BodyError),
     Material(core::MaterialError),
     Simulation(core::SimulationError),
     Snapshot(core::SnapshotError),
-    Adaptive(core::adaptivity::AdaptiveError),
+    Adaptive(AdaptiveError),
+    Render(core::RenderError),
+    /// An argument the binding could not convert (shape, type, unknown name).
     Input(String),
+    /// Another thread holds the simulation and the caller asked not to wait.
+    Busy,
+    /// A panic or a broken invariant: a bug.
     Internal(String),
 }
 
-impl From<core::BodyError> for CoreError {
+impl From<core::BodyError> for Error {
     fn from(e: core::BodyError) -> Self {
         Self::Body(e)
     }
 }
-impl From<core::MaterialError> for CoreError {
+impl From<core::MeshError> for Error {
+    fn from(e: core::MeshError) -> Self {
+        Self::Body(e.into())
+    }
+}
+impl From<core::MaterialError> for Error {
     fn from(e: core::MaterialError) -> Self {
         Self::Material(e)
     }
 }
-impl From<core::SimulationError> for CoreError {
+impl From<core::SimulationError> for Error {
     fn from(e: core::SimulationError) -> Self {
         match e {
             core::SimulationError::Material(m) => Self::Material(m),
@@ -34,43 +61,60 @@ impl From<core::SimulationError> for CoreError {
         }
     }
 }
-
-impl From<core::SnapshotError> for CoreError {
+impl From<core::SnapshotError> for Error {
     fn from(e: core::SnapshotError) -> Self {
         Self::Snapshot(e)
     }
 }
-
-fn exception<'py>(py: Python<'py>, name: &str) -> Bound<'py, PyType> {
-    py.import("octoflex.errors")
-        .and_then(|m| m.getattr(name))
-        .and_then(|t| t.cast_into::<PyType>().map_err(Into::into))
-        .unwrap_or_else(|_| py.get_type::<pyo3::exceptions::PyRuntimeError>())
+impl From<AdaptiveError> for Error {
+    fn from(e: AdaptiveError) -> Self {
+        match e {
+            AdaptiveError::Material(m) => Self::Material(m),
+            other => Self::Adaptive(other),
+        }
+    }
+}
+impl From<core::RenderError> for Error {
+    fn from(e: core::RenderError) -> Self {
+        Self::Render(e)
+    }
 }
 
-pub fn py_err(py: Python<'_>, e: CoreError) -> PyErr {
-    let (name, msg) = match &e {
-        CoreError::Body(core::BodyError::Mesh(m)) => ("MeshError", m.to_string()),
-        CoreError::Body(b @ core::BodyError::TooLarge { .. }) => ("MemoryLimitError", b.to_string()),
-        CoreError::Body(b) => ("InputError", b.to_string()),
-        CoreError::Material(m) => ("MaterialError", m.to_string()),
-        CoreError::Simulation(s @ core::SimulationError::NoConvergence { .. }) => ("ConvergenceError", s.to_string()),
-        CoreError::Simulation(s @ core::SimulationError::NewtonNoConvergence { .. }) => ("ConvergenceError", s.to_string()),
-        CoreError::Simulation(s @ core::SimulationError::Diverged { .. }) => ("DivergenceError", s.to_string()),
-        CoreError::Simulation(s @ core::SimulationError::Direct(_)) => ("SingularSystemError", s.to_string()),
-        CoreError::Simulation(s @ core::SimulationError::Unconstrained) => ("SingularSystemError", s.to_string()),
-        CoreError::Simulation(s) => ("InputError", s.to_string()),
-        CoreError::Snapshot(s) => ("StateFileError", s.to_string()),
-        CoreError::Adaptive(core::adaptivity::AdaptiveError::Material(m)) => ("MaterialError", m.to_string()),
-        CoreError::Adaptive(a @ core::adaptivity::AdaptiveError::Diverged { .. }) => ("DivergenceError", a.to_string()),
-        CoreError::Adaptive(a @ core::adaptivity::AdaptiveError::Unconstrained) => ("SingularSystemError", a.to_string()),
-        CoreError::Adaptive(a) => ("InputError", a.to_string()),
-        CoreError::Input(s) => ("InputError", s.clone()),
-        CoreError::Internal(s) => ("InternalError", s.clone()),
-    };
-    PyErr::from_type(exception(py, name), msg)
+impl From<Error> for PyErr {
+    fn from(e: Error) -> PyErr {
+        use core::SimulationError as S;
+        match e {
+            Error::Body(core::BodyError::Mesh(m)) => MeshError::new_err(m.to_string()),
+            Error::Body(b @ core::BodyError::TooLarge { .. }) => MemoryLimitError::new_err(b.to_string()),
+            Error::Body(b) => InputError::new_err(b.to_string()),
+            Error::Material(m) => MaterialError::new_err(m.to_string()),
+            Error::Simulation(s @ (S::NoConvergence { .. } | S::NewtonNoConvergence { .. } | S::StepNoConvergence { .. })) => ConvergenceError::new_err(s.to_string()),
+            Error::Simulation(s @ S::Diverged { .. }) => DivergenceError::new_err(s.to_string()),
+            Error::Simulation(s @ (S::Direct(_) | S::Unconstrained)) => SingularSystemError::new_err(s.to_string()),
+            Error::Simulation(s) => InputError::new_err(s.to_string()),
+            Error::Snapshot(s) => StateFileError::new_err(s.to_string()),
+            Error::Adaptive(a @ AdaptiveError::Diverged { .. }) => DivergenceError::new_err(a.to_string()),
+            Error::Adaptive(a @ AdaptiveError::Unconstrained) => SingularSystemError::new_err(a.to_string()),
+            Error::Adaptive(a) => InputError::new_err(a.to_string()),
+            Error::Render(r) => InputError::new_err(r.to_string()),
+            Error::Input(s) => InputError::new_err(s),
+            Error::Busy => BusyError::new_err(
+                "another thread is using this simulation (stepping, solving or changing it) and blocking=False was passed: \
+                 call again once that call returns, or leave blocking=True (the default) to wait for it",
+            ),
+            Error::Internal(s) => InternalError::new_err(format!("internal error in octoflex (please report it): {s}")),
+        }
+    }
 }
 
-pub fn internal_error(py: Python<'_>, msg: &str) -> PyErr {
-    PyErr::from_type(exception(py, "InternalError"), format!("internal error in octoflex (please report it): {msg}"))
+/// Runs `f`, turning a panic into [`Error::Internal`].
+pub fn guard<T>(f: impl FnOnce() -> Result<T, Error>) -> Result<T, Error> {
+    catch_unwind(AssertUnwindSafe(f)).unwrap_or_else(|payload| {
+        let msg = payload
+            .downcast_ref::<String>()
+            .cloned()
+            .or_else(|| payload.downcast_ref::<&str>().map(|s| s.to_string()))
+            .unwrap_or_else(|| "unknown panic".into());
+        Err(Error::Internal(msg))
+    })
 }

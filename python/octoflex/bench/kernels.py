@@ -5,8 +5,9 @@ STREAM-style triad ``a = b + s c`` (bytes/s, 24 bytes per element) and a dense f
 matrix product (faer, ``2 n^3`` flops). Every kernel then gets two model times,
 ``bytes / triad_bandwidth`` and ``flops / matmul_rate``; the larger one is the bound
 that binds, and the fraction printed is ``bound / measured`` (1.0 = at the limit).
-The byte and flop models are those of ``octoflex._core.kernel_benchmark`` (every array
-read once, vectors read and written once, ideal caches).
+The timings and the sizes they depend on come from ``octoflex._core.kernel_benchmark``;
+the byte and flop model is :func:`kernel_model` (every array read once, vectors read and
+written once, ideal caches).
 
 Bodies: the cube beam at 16^3, 32^3 and 64^3 cells and the liver at Nmax 5 and 6 (when
 ``../shared/data/liver-smooth.obj`` is present). A second table lists the bytes per
@@ -25,6 +26,31 @@ from octoflex import _core
 
 KERNELS = ("bsr_k", "bsr_k_plus_m", "matrix_free_k", "matrix_free_k_plus_m")
 TARGET_FRACTION = 0.5
+
+
+def kernel_model(r: dict) -> dict:
+    """Bytes and flops of one application of each kernel, from the sizes in a
+    ``_core.kernel_benchmark`` report ``r``: ``{kernel: {"bytes": ..., "flops": ...}}``.
+
+    With ``n`` nodes, ``nnzb`` non-zero 3x3 blocks and ``p = 4 row_ptr_len + 4 nnzb``
+    bytes of block-CSR pattern: BSR ``K`` reads ``72 nnzb`` bytes of values ``+ p`` ``+ 24 n``
+    (x) ``+ 24 n`` (y) and makes ``18 nnzb`` flops; BSR ``a K + b M`` reads ``144 nnzb`` of
+    values and makes ``36 nnzb + 12 n`` flops. Matrix-free (``K`` and ``a K + b M`` alike):
+    the operator's bytes (``40`` per cell: 8 u32 DOF offsets and one f64 weight, ``16`` per
+    slab, ``8`` per cleared run; the two shared 24x24 matrices excluded, they stay in cache)
+    ``+ 24 n`` (x) ``+ 48 n`` (y cleared, then read and written), and ``2·24·24 + 48`` flops
+    per cell (the 24x24 product, the gather scaling and the scatter adds).
+    """
+    n, nnzb = r["nodes"], r["nnz_blocks"]
+    vec = 24.0 * n
+    pattern = 4.0 * r["row_ptr_len"] + 4.0 * nnzb
+    mf_bytes = float(r["matrix_free_bytes"] - 2 * 24 * 24 * 8) + 3.0 * vec
+    return {
+        "bsr_k": {"bytes": 72.0 * nnzb + pattern + 2.0 * vec, "flops": 18.0 * nnzb},
+        "bsr_k_plus_m": {"bytes": 144.0 * nnzb + pattern + 2.0 * vec, "flops": 36.0 * nnzb + 12.0 * n},
+        "matrix_free_k": {"bytes": mf_bytes, "flops": r["matrix_free_flops"]},
+        "matrix_free_k_plus_m": {"bytes": mf_bytes, "flops": r["matrix_free_flops"]},
+    }
 
 
 def bodies(beam_levels, liver_levels):
@@ -59,6 +85,8 @@ def main(args) -> int:
             print(f"  {name}", file=sys.stderr, flush=True)
         r = _core.kernel_benchmark(body, material, repeats=args.repeats)
         r["name"] = name
+        for k, model in kernel_model(r).items():
+            r["kernels"][k].update(model)
         # The multilevel preconditioners' data (built for a static solve fixed on x = min).
         for basis in ("multigrid", "bpx"):
             sim = of.Simulation(body, material, basis=basis, tolerance=0.0, max_iterations=1)

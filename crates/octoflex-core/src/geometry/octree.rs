@@ -28,6 +28,8 @@ pub enum BodyError {
     OutsideRoot { lo: [f64; 3], hi: [f64; 3], root_lo: [f64; 3], root_hi: [f64; 3] },
     #[error("margin must be finite and >= 0 (a relative enlargement of the root cube), got {0}; 0.05 is the default")]
     BadMargin(f64),
+    #[error("samples_per_cell must be >= 1 (sampling rays per fine cell and axis), got 0; leave it out for the default")]
+    NoSamples,
 }
 
 /// The root cell: an axis-aligned cube.
@@ -164,6 +166,9 @@ impl Body {
         }
         if !(0.0..1.0).contains(&params.fill_threshold) {
             return Err(BodyError::BadThreshold(params.fill_threshold));
+        }
+        if params.samples_per_cell == Some(0) {
+            return Err(BodyError::NoSamples);
         }
         let (lo, hi, volume, area) = match &source {
             FillSource::Mesh(m, r) => {
@@ -303,6 +308,55 @@ impl Body {
         let h = self.cell_size(level);
         self.octree.levels[level as usize].fill.iter().sum::<f64>() * h.powi(3)
     }
+
+    /// Cell, vertex and volume counts of every level `0..=Nmax`.
+    pub fn level_stats(&self) -> Vec<LevelStats> {
+        (0..=self.max_level())
+            .map(|l| {
+                let cells = &self.octree.levels[l as usize];
+                let vertices = &self.hierarchy.levels[l as usize];
+                LevelStats {
+                    level: l,
+                    cell_size: self.cell_size(l),
+                    active_cells: cells.keys.len(),
+                    full_cells: cells.fill.iter().filter(|&&f| f >= 1.0 - 1e-12).count(),
+                    vertices: vertices.keys.len(),
+                    new_vertices: vertices.new_vertices.len(),
+                    fill_volume: self.fill_volume(l),
+                }
+            })
+            .collect()
+    }
+
+    /// Bytes held by the octree keys, the hierarchy's vertex tables and the embedding.
+    pub fn memory_bytes(&self) -> usize {
+        let octree: usize = self.octree.levels.iter().map(|l| l.keys.len() * 16).sum();
+        let hierarchy: usize = self
+            .hierarchy
+            .levels
+            .iter()
+            .map(|l| l.keys.len() * 16 + l.cell_corners.len() * 32 + l.parent_idx.len() * 12 + l.parent_ptr.len() * 4 + l.new_vertices.len() * 4)
+            .sum();
+        let embedding = self.embedding.points.len() * std::mem::size_of::<crate::geometry::embedding::EmbeddedPoint>();
+        octree + hierarchy + embedding
+    }
+}
+
+/// One level of a body's octree and hierarchy ([`Body::level_stats`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LevelStats {
+    pub level: u32,
+    /// `h_l` (m).
+    pub cell_size: f64,
+    pub active_cells: usize,
+    /// Active cells with fill ratio 1.
+    pub full_cells: usize,
+    /// Lattice vertices of the level's cells.
+    pub vertices: usize,
+    /// Vertices new at this level (the level's hierarchical coefficients).
+    pub new_vertices: usize,
+    /// `Σ fill h³` (m³).
+    pub fill_volume: f64,
 }
 
 /// Largest doubly enclosed volume, relative to the mesh volume, filled as the union

@@ -894,6 +894,7 @@ impl Simulation {
             });
         }
         Ok(StaticInfo {
+            converged: true,
             cg: cg_total,
             wall_time: t0.elapsed().as_secs_f64(),
             preconditioner_setup: setup,

@@ -20,7 +20,8 @@ use crate::fem::corotational;
 use crate::fem::hex8::unit_stiffness;
 use crate::solver::multigrid::{Bpx, CellBlocks, CorotatedLevels, LevelOperators, LocalSmoothing, Multigrid, MultigridParams};
 use crate::assembly::BlockSparseMatrix;
-use std::sync::Arc;
+use crate::geometry::render_level::SurfaceLevels;
+use std::sync::{Arc, OnceLock};
 use std::time::Instant;
 use thiserror::Error;
 
@@ -67,6 +68,12 @@ pub enum SimulationError {
     NewtonNoConvergence { law: &'static str, residual: f64, iterations: usize, tolerance: f64, inverted: usize },
     #[error("newton tolerance must be finite and > 0 and max_iterations >= 1 (got tolerance={tolerance}, max_iterations={max_iterations})")]
     NewtonParams { tolerance: f64, max_iterations: usize },
+    #[error("the fixed box [{lo:?}, {hi:?}] contains no node of the body: enlarge it (node spacing is {spacing:.4e} m), or allow an empty selection")]
+    EmptyFixedBox { lo: [f64; 3], hi: [f64; 3], spacing: f64 },
+    #[error("the step from t = {time} s did not converge: relative residual {residual:.3e} after {iterations} CG iterations (target {tolerance:e}); the step was rejected and the state kept (strict mode): raise max_iterations, reduce dt, or turn strict off to accept such steps")]
+    StepNoConvergence { time: f64, residual: f64, iterations: usize, tolerance: f64 },
+    #[error("{0}")]
+    MultigridParams(String),
 }
 
 /// Solver settings.
@@ -89,6 +96,12 @@ pub struct SolverParams {
     /// residual tolerance of 1e-2 the linear step needs 2.67 iterations instead of 4.13
     /// (1e-4: 5.67 instead of 7.07). More than 2 vectors gave nothing more.
     pub warm_start_history: usize,
+    /// Strict mode: a dynamic step whose CG stops at `max_iterations` above a positive
+    /// `tolerance` is rejected ([`SimulationError::StepNoConvergence`], the state kept)
+    /// instead of being accepted with `converged: false`. Static solves reject such a solve
+    /// either way. No effect with `tolerance = 0` (the budget mode always spends the whole
+    /// budget). Default false.
+    pub strict: bool,
 }
 
 /// Upper bound of [`SolverParams::warm_start_history`].
@@ -96,13 +109,16 @@ pub const MAX_WARM_START_HISTORY: usize = 8;
 
 impl Default for SolverParams {
     fn default() -> Self {
-        Self { basis: Basis::Hierarchical, tolerance: 1e-8, max_iterations: 1000, warm_start_history: 2 }
+        Self { basis: Basis::Hierarchical, tolerance: 1e-8, max_iterations: 1000, warm_start_history: 2, strict: false }
     }
 }
 
 /// Statistics of a static solve.
 #[derive(Debug, Clone, Default)]
 pub struct StaticInfo {
+    /// Whether the solve reached its tolerance (CG's, or Newton's with a nonlinear law;
+    /// false only in the budget mode `tolerance = 0`: any other miss is an error).
+    pub converged: bool,
     pub cg: CgInfo,
     pub wall_time: f64,
     /// Seconds spent building a multilevel preconditioner (0 when reused).
@@ -114,6 +130,15 @@ pub struct StaticInfo {
     pub newton_residuals: Vec<f64>,
     /// Inverted cells at the solution (nonlinear laws).
     pub inverted_cells: usize,
+}
+
+/// What [`Simulation::solve_static_traced`] recorded: one entry per iteration and the
+/// start (`errors`: relative errors to the reference, `probes`: the probe's displacement).
+#[derive(Debug, Clone, Default)]
+pub struct StaticTrace {
+    pub errors: Vec<f64>,
+    pub probes: Vec<[f64; 3]>,
+    pub info: StaticInfo,
 }
 
 /// Statistics of one time step.
@@ -186,6 +211,9 @@ pub struct Simulation {
     newton: NewtonParams,
     /// `Lagged`: (CG iterations of the first solve after the last rebuild, stale).
     lag: Option<(usize, bool)>,
+    /// The rendering level's per-body precomputation (N_Rend), built at the first
+    /// surface-for-a-camera and shared with the [`StateView`](super::StateView)s.
+    pub(super) surface_levels: Arc<OnceLock<SurfaceLevels>>,
 }
 
 /// A multilevel preconditioner built for one system matrix.
@@ -252,6 +280,7 @@ impl Simulation {
             tangent_preconditioner: TangentPreconditioner::Corotated,
             newton: NewtonParams::default(),
             lag: None,
+            surface_levels: Arc::new(OnceLock::new()),
             body,
         })
     }
@@ -403,6 +432,20 @@ impl Simulation {
             .collect()
     }
 
+    /// Fixes the `axes` of every node in the closed box `[lo, hi]` at `value`; returns how
+    /// many nodes that is. A box holding no node is [`SimulationError::EmptyFixedBox`]
+    /// unless `allow_empty`.
+    pub fn fix_box(&mut self, lo: [f64; 3], hi: [f64; 3], axes: [bool; 3], value: [f64; 3], allow_empty: bool) -> Result<usize, SimulationError> {
+        check_finite("fixed box corner", &lo)?;
+        check_finite("fixed box corner", &hi)?;
+        let nodes = self.nodes_in_box(lo, hi);
+        if nodes.is_empty() && !allow_empty {
+            return Err(SimulationError::EmptyFixedBox { lo, hi, spacing: self.body.cell_size(self.body.max_level()) });
+        }
+        self.fix_nodes(&nodes, axes, value)?;
+        Ok(nodes.len())
+    }
+
     /// The nodes of the cells containing the given surface vertices.
     pub fn nodes_of_surface_vertices(&self, vertices: &[usize]) -> Result<Vec<usize>, SimulationError> {
         let pts = &self.body.embedding.points;
@@ -439,13 +482,7 @@ impl Simulation {
     }
 
     fn embed_checked(&self, p: [f64; 3]) -> Result<([u32; 8], [f64; 8]), SimulationError> {
-        check_finite("point", &p)?;
-        let e = embed_point(&self.body, p);
-        let limit = 2.0 * self.body.cell_size(self.body.max_level());
-        if e.distance > limit {
-            return Err(SimulationError::OutsideBody { point: p, distance: e.distance, limit });
-        }
-        Ok(resolve(self.body.cell_nodes(), &e))
+        embed_checked(&self.body, p)
     }
 
     /// Adds a constant force (N) at a point of the body.
@@ -609,6 +646,30 @@ impl Simulation {
     /// Drops the cached multilevel preconditioner (rebuilt at the next solve).
     pub fn invalidate_preconditioner(&mut self) {
         self.multilevel = None;
+    }
+
+    /// Sets the multilevel preconditioners' parameters (checked; the cached one is
+    /// dropped). `multigrid` is a public field too, for the parameters not checked here.
+    pub fn set_multigrid(&mut self, params: MultigridParams) -> Result<(), SimulationError> {
+        let p = &params;
+        if p.smoother_degree == 0 || !(p.smoothing_range > 0.0 && p.smoothing_range < 1.0) {
+            return Err(SimulationError::MultigridParams(format!("smoother_degree must be >= 1 and 0 < smoothing_range < 1 (got {}, {})", p.smoother_degree, p.smoothing_range)));
+        }
+        if p.first_coarse_cycles > 2 {
+            return Err(SimulationError::MultigridParams(format!(
+                "first_coarse_cycles must be 1 (V-cycle), 2 (W-cycle on the first coarse level) or 0 (the default, 2), got {}",
+                p.first_coarse_cycles
+            )));
+        }
+        if !(p.local_smoothing_strain >= 0.0) {
+            return Err(SimulationError::MultigridParams(format!(
+                "local_smoothing_strain must be >= 0 (a strain such as 0.7, the default; inf for none), got {}",
+                p.local_smoothing_strain
+            )));
+        }
+        self.multigrid = params;
+        self.invalidate_preconditioner();
+        Ok(())
     }
 
     /// The assembled system matrix `c_m M + c_k K + c_s K_s` (springs included).
@@ -956,6 +1017,46 @@ impl Simulation {
         rayon::scope(|_| self.solve_static_on_pool(monitor.map(|m| m as &mut dyn FnMut(usize, &[f64]))))
     }
 
+    /// A static solve that records, after every CG (or Newton) iteration, the relative
+    /// error `‖u_k − reference‖ / ‖reference‖` (`reference`: `3 n` values) and the
+    /// displacement at the point `probe`: the convergence histories of the benchmarks.
+    /// Stopping at the iteration cap is no error here (`converged: false` in the info).
+    pub fn solve_static_traced(&mut self, reference: &[f64], probe: [f64; 3]) -> Result<StaticTrace, SimulationError> {
+        if reference.len() != self.u.len() {
+            return Err(SimulationError::StateLength { what: "reference", expected: self.u.len(), got: reference.len() });
+        }
+        check_finite("reference", reference)?;
+        let (nodes, weights) = self.embed_checked(probe)?;
+        let norm = reference.iter().map(|x| x * x).sum::<f64>().sqrt().max(f64::MIN_POSITIVE);
+        let mut errors = Vec::new();
+        let mut probes = Vec::new();
+        let mut monitor = |_k: usize, x: &[f64]| {
+            let d: f64 = x.iter().zip(reference).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
+            errors.push(d / norm);
+            let mut t = [0.0; 3];
+            for a in 0..8 {
+                for c in 0..3 {
+                    t[c] += weights[a] * x[3 * nodes[a] as usize + c];
+                }
+            }
+            probes.push(t);
+        };
+        let info = match self.solve_static_monitored(Some(&mut monitor)) {
+            Ok(info) => info,
+            Err(SimulationError::NoConvergence { residual, iterations, .. }) => StaticInfo {
+                cg: CgInfo { iterations, relative_residual: residual, converged: false, residual_history: Vec::new() },
+                ..Default::default()
+            },
+            Err(SimulationError::NewtonNoConvergence { residual, iterations, .. }) => StaticInfo {
+                cg: CgInfo { relative_residual: residual, ..Default::default() },
+                newton_iterations: iterations,
+                ..Default::default()
+            },
+            Err(e) => return Err(e),
+        };
+        Ok(StaticTrace { errors, probes, info })
+    }
+
     fn solve_static_on_pool(&mut self, monitor: Option<&mut dyn FnMut(usize, &[f64])>) -> Result<StaticInfo, SimulationError> {
         self.check_constrained()?;
         if self.nonlinear() {
@@ -971,7 +1072,7 @@ impl Simulation {
         }
         self.u = x;
         self.v.iter_mut().for_each(|v| *v = 0.0);
-        let info = StaticInfo { wall_time: t0.elapsed().as_secs_f64(), cg, preconditioner_setup: setup, ..Default::default() };
+        let info = StaticInfo { converged: cg.converged, wall_time: t0.elapsed().as_secs_f64(), cg, preconditioner_setup: setup, ..Default::default() };
         if !info.cg.converged && self.solver.tolerance > 0.0 {
             return Err(SimulationError::NoConvergence {
                 residual: info.cg.relative_residual,
@@ -1081,6 +1182,9 @@ impl Simulation {
         if dv.iter().any(|x| !x.is_finite()) || !cg.relative_residual.is_finite() {
             return Err(SimulationError::Diverged { iterations: cg.iterations });
         }
+        if self.solver.strict && self.solver.tolerance > 0.0 && !cg.converged {
+            return Err(SimulationError::StepNoConvergence { time: self.time, residual: cg.relative_residual, iterations: cg.iterations, tolerance: self.solver.tolerance });
+        }
         for i in 0..n {
             self.v[i] += dv[i];
             self.u[i] += dt * self.v[i];
@@ -1134,40 +1238,12 @@ impl Simulation {
 
     /// Displacement at points (m), by trilinear interpolation in their cells.
     pub fn probe(&self, points: &[[f64; 3]]) -> Result<Vec<[f64; 3]>, SimulationError> {
-        points
-            .iter()
-            .map(|&p| {
-                let (nodes, w) = self.embed_checked(p)?;
-                let mut d = [0.0; 3];
-                for a in 0..8 {
-                    for c in 0..3 {
-                        d[c] += w[a] * self.u[3 * nodes[a] as usize + c];
-                    }
-                }
-                Ok(d)
-            })
-            .collect()
+        probe(&self.body, &self.u, points)
     }
 
     /// Deformed surface vertex positions.
     pub fn deformed_surface(&self) -> Vec<[f64; 3]> {
-        let cells = self.body.cell_nodes();
-        self.body
-            .embedding
-            .points
-            .iter()
-            .zip(&self.body.surface.vertices)
-            .map(|(e, x)| {
-                let nodes = cells[e.cell as usize];
-                let mut p = *x;
-                for a in 0..8 {
-                    for c in 0..3 {
-                        p[c] += e.weights[a] * self.u[3 * nodes[a] as usize + c];
-                    }
-                }
-                p
-            })
-            .collect()
+        deformed_surface(&self.body, &self.u)
     }
 
     /// Scalar triplets of `c_m M + c_k K + c_s K_s`.
@@ -1195,6 +1271,55 @@ impl Simulation {
         }
         t
     }
+}
+
+/// The cell nodes and trilinear weights of a point on or inside the body (at most two
+/// fine cells away from an active cell).
+pub(super) fn embed_checked(body: &Body, p: [f64; 3]) -> Result<([u32; 8], [f64; 8]), SimulationError> {
+    check_finite("point", &p)?;
+    let e = embed_point(body, p);
+    let limit = 2.0 * body.cell_size(body.max_level());
+    if e.distance > limit {
+        return Err(SimulationError::OutsideBody { point: p, distance: e.distance, limit });
+    }
+    Ok(resolve(body.cell_nodes(), &e))
+}
+
+/// Displacement at points of the fine nodal field `u` (`3 n`), trilinear in their cells.
+pub(super) fn probe(body: &Body, u: &[f64], points: &[[f64; 3]]) -> Result<Vec<[f64; 3]>, SimulationError> {
+    points
+        .iter()
+        .map(|&p| {
+            let (nodes, w) = embed_checked(body, p)?;
+            let mut d = [0.0; 3];
+            for a in 0..8 {
+                for c in 0..3 {
+                    d[c] += w[a] * u[3 * nodes[a] as usize + c];
+                }
+            }
+            Ok(d)
+        })
+        .collect()
+}
+
+/// The surface vertices displaced by the fine nodal field `u` (`3 n`).
+pub(super) fn deformed_surface(body: &Body, u: &[f64]) -> Vec<[f64; 3]> {
+    let cells = body.cell_nodes();
+    body.embedding
+        .points
+        .iter()
+        .zip(&body.surface.vertices)
+        .map(|(e, x)| {
+            let nodes = cells[e.cell as usize];
+            let mut p = *x;
+            for a in 0..8 {
+                for c in 0..3 {
+                    p[c] += e.weights[a] * u[3 * nodes[a] as usize + c];
+                }
+            }
+            p
+        })
+        .collect()
 }
 
 fn check_finite(what: &'static str, v: &[f64]) -> Result<(), SimulationError> {

@@ -29,10 +29,10 @@ use thiserror::Error;
 const MAGIC: &[u8; 8] = b"OCTOFLEX";
 /// Version 2 added `MultigridParams::first_coarse_cycles`, version 3
 /// `SolverParams::warm_start_history` and the history itself, version 4
-/// `MultigridParams::local_smoothing_strain`; older files are still read (with the one
-/// cycle, the plain warm start and the uniform extra fine smoothing degree their writers
-/// used).
-const VERSION: u32 = 4;
+/// `MultigridParams::local_smoothing_strain`, version 5 `SolverParams::strict`; older
+/// files are still read (with the one cycle, the plain warm start, the uniform extra fine
+/// smoothing degree and the non-strict steps their writers used).
+const VERSION: u32 = 5;
 
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum SnapshotError {
@@ -238,6 +238,7 @@ impl Simulation {
         w.u64(history.len() as u64);
         history.iter().for_each(|h| w.f64s(h));
         w.f64(self.multigrid.local_smoothing_strain);
+        w.u8(self.solver.strict as u8);
 
         let payload = w.0;
         let mut out = Vec::with_capacity(payload.len() + 28);
@@ -392,6 +393,9 @@ impl Simulation {
         }
         if version >= 4 {
             sim.multigrid.local_smoothing_strain = r.f64()?;
+        }
+        if version >= 5 {
+            sim.solver.strict = r.u8()? != 0;
         }
         if r.at != payload.len() {
             return Err(SnapshotError::Invalid(format!("{} unread bytes", payload.len() - r.at)));

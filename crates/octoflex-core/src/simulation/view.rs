@@ -1,0 +1,167 @@
+//! [`StateView`]: a completed state of a [`Simulation`], detached from it.
+//!
+//! A view holds copies of `u`, `v` and `t` (and the deformed surface evaluated from them),
+//! so a reader on another thread (a render loop, a probe, a logger) gets a consistent
+//! state while the simulation goes on stepping: the view of step `k` stays what it is
+//! whatever step `k + 1` does. The surface for a camera (N_Rend) is evaluated from the
+//! view's `u` with the per-body precomputation the simulation owns (built once, at the
+//! first call on the simulation or any of its views).
+
+use super::simulation::{probe, Simulation, SimulationError};
+use crate::geometry::octree::Body;
+use crate::geometry::render_level::{Camera, CameraSurface, RenderError, RenderParams, SurfaceLevels};
+use std::sync::{Arc, OnceLock};
+use std::time::Instant;
+
+/// A snapshot of a simulation's state after a completed step or change.
+#[derive(Debug, Clone)]
+pub struct StateView {
+    body: Arc<Body>,
+    levels: Arc<OnceLock<SurfaceLevels>>,
+    u: Vec<f64>,
+    v: Vec<f64>,
+    time: f64,
+    surface: Vec<[f64; 3]>,
+    energies: Option<[f64; 4]>,
+}
+
+impl Simulation {
+    /// A view of the current state; with `energies`, [`Simulation::energies`] evaluated
+    /// for it too (an operator application and, with a nonlinear law, an evaluation of
+    /// every cell: ask only when they will be read).
+    pub fn view(&self, energies: bool) -> StateView {
+        StateView {
+            body: self.body.clone(),
+            levels: self.surface_levels.clone(),
+            u: self.u.clone(),
+            v: self.v.clone(),
+            time: self.time,
+            surface: self.deformed_surface(),
+            energies: energies.then(|| self.energies()),
+        }
+    }
+
+    /// The rendering level's per-body precomputation, built at the first call.
+    pub fn surface_levels(&self) -> &SurfaceLevels {
+        self.surface_levels.get_or_init(|| SurfaceLevels::new(&self.body))
+    }
+}
+
+impl StateView {
+    pub fn body(&self) -> &Arc<Body> {
+        &self.body
+    }
+
+    /// Nodal displacements (`3 n`).
+    pub fn displacement(&self) -> &[f64] {
+        &self.u
+    }
+
+    /// Nodal velocities (`3 n`).
+    pub fn velocity(&self) -> &[f64] {
+        &self.v
+    }
+
+    /// Simulated time (s).
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+
+    /// Number of nodal DOFs (`3 n`).
+    pub fn dofs(&self) -> usize {
+        self.u.len()
+    }
+
+    /// The deformed surface vertices, bit for bit [`Simulation::deformed_surface`] of the
+    /// state viewed.
+    pub fn deformed_surface(&self) -> &[[f64; 3]] {
+        &self.surface
+    }
+
+    /// Kinetic, elastic, spring and gravity energies (J), if the view was taken with them.
+    pub fn energies(&self) -> Option<[f64; 4]> {
+        self.energies
+    }
+
+    /// Displacement at points (m), as [`Simulation::probe`].
+    pub fn probe(&self, points: &[[f64; 3]]) -> Result<Vec<[f64; 3]>, SimulationError> {
+        probe(&self.body, &self.u, points)
+    }
+
+    /// Whether the rendering level's precomputation is built (a surface for a camera then
+    /// costs no set-up).
+    pub fn surface_levels_ready(&self) -> bool {
+        self.levels.get().is_some()
+    }
+
+    fn surface_levels(&self) -> &SurfaceLevels {
+        self.levels.get_or_init(|| SurfaceLevels::new(&self.body))
+    }
+
+    /// The surface from the displacement truncated at `level` (`Nmax`: the deformed surface).
+    pub fn surface_at_level(&self, level: u32) -> Result<Vec<[f64; 3]>, RenderError> {
+        self.surface_levels().surface_at_level(&self.body, &self.u, level)
+    }
+
+    /// The surface for a camera, and the seconds spent building the per-body
+    /// precomputation in this call (0 once it is built).
+    pub fn surface_for_camera(&self, camera: &Camera, params: &RenderParams) -> Result<(CameraSurface, f64), RenderError> {
+        let t0 = Instant::now();
+        let ready = self.surface_levels_ready();
+        let levels = self.surface_levels();
+        let setup = if ready { 0.0 } else { t0.elapsed().as_secs_f64() };
+        Ok((levels.surface_for_camera(&self.body, &self.u, camera, params)?, setup))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fem::Material;
+    use crate::geometry::octree::{BodyParams, FillSource};
+
+    fn beam() -> Simulation {
+        let params = BodyParams { max_level: 2, ..Default::default() };
+        let body = Body::new(FillSource::Box { lo: [0.0; 3], hi: [1.0, 0.25, 0.25] }, &params).unwrap();
+        let mut sim = Simulation::new(Arc::new(body), Material::default()).unwrap();
+        sim.fix_box([-1.0; 3], [0.01, 1.0, 1.0], [true; 3], [0.0; 3], false).unwrap();
+        sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
+        sim
+    }
+
+    /// A view keeps the state it was taken at, bit for bit, while the simulation steps on.
+    #[test]
+    fn a_view_is_the_state_it_was_taken_at() {
+        let mut sim = beam();
+        sim.step(0.01).unwrap();
+        let view = sim.view(true);
+        let (surface, u, energies) = (sim.deformed_surface(), sim.displacement().to_vec(), sim.energies());
+        sim.step(0.01).unwrap();
+        assert_ne!(sim.deformed_surface(), surface);
+        assert_eq!(view.deformed_surface(), &surface[..]);
+        assert_eq!(view.displacement(), &u[..]);
+        assert_eq!(view.energies(), Some(energies));
+        assert_eq!(view.time(), 0.01);
+        let tip = [[1.0, 0.125, 0.125]];
+        let p = view.probe(&tip).unwrap();
+        sim.set_state(&u, view.velocity(), 0.01).unwrap();
+        assert_eq!(sim.probe(&tip).unwrap(), p);
+        assert!(sim.view(false).energies().is_none());
+    }
+
+    /// The per-body precomputation is built once and shared by the simulation's views.
+    #[test]
+    fn views_share_the_surface_levels() {
+        let sim = beam();
+        let first = sim.view(false);
+        assert!(!first.surface_levels_ready());
+        let nmax = sim.body().max_level();
+        assert_eq!(first.surface_at_level(nmax).unwrap(), sim.deformed_surface());
+        assert!(sim.view(false).surface_levels_ready());
+        let cam = Camera::look_at([0.5, -2.0, 0.1], [0.5, 0.1, 0.1], 45.0, 480.0);
+        let params = RenderParams::default();
+        let (out, setup) = first.surface_for_camera(&cam, &params).unwrap();
+        assert_eq!(setup, 0.0);
+        assert_eq!(out.positions.len(), sim.deformed_surface().len());
+    }
+}
