@@ -16,7 +16,7 @@
   (distinct vertex values read: (level, vertex) pairs against fine nodes of the surface
   cells), ``pyramid_values``, ``detail_values``, and the seconds ``pyramid_seconds``,
   ``visibility_seconds``, ``evaluation_seconds``, ``total_seconds``, ``setup_seconds``
-  (the per-body precomputation, 0 after the first call for a body).
+  (the per-body precomputation, built once per simulation: 0 after its first call).
 
 Visible vertices take the coarsest level whose dropped hierarchical details project below
 ``tolerance_px`` pixels (default 0.5; a proven bound, not an estimate); off-screen and

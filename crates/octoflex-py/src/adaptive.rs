@@ -39,7 +39,7 @@ pub struct AdaptiveSimulation {
 
 impl AdaptiveSimulation {
     fn write<T: Send>(&self, py: Python<'_>, wait: Wait, f: impl FnOnce(&mut ad::AdaptiveSimulation) -> Result<T, Error> + Send) -> Result<T, Error> {
-        self.shared.write(py, wait, AdaptiveView::of, f)
+        self.shared.write(py, wait, |sim, _spare| AdaptiveView::of(sim), f)
     }
 
     fn read<T: Send>(&self, py: Python<'_>, f: impl FnOnce(&ad::AdaptiveSimulation) -> T + Send) -> PyResult<T> {

@@ -35,7 +35,17 @@ impl Simulation {
     /// A call that may change the state: waits its turn (or not), then publishes a view.
     fn write<T: Send>(&self, py: Python<'_>, wait: Wait, f: impl FnOnce(&mut core::Simulation) -> Result<T, Error> + Send) -> Result<T, Error> {
         let energies = &self.energies;
-        self.shared.write(py, wait, |sim| sim.view(energies.load(Ordering::Relaxed)), f)
+        let publish = |sim: &core::Simulation, spare: Option<core::StateView>| {
+            let energies = energies.load(Ordering::Relaxed);
+            match spare {
+                Some(mut view) => {
+                    sim.refresh_view(&mut view, energies);
+                    view
+                }
+                None => sim.view(energies),
+            }
+        };
+        self.shared.write(py, wait, publish, f)
     }
 
     /// A call that reads the core simulation without changing its state.

@@ -17,6 +17,9 @@ use std::sync::{Arc, Mutex, MutexGuard, TryLockError};
 pub struct Shared<S, V> {
     object: Mutex<S>,
     view: Mutex<Arc<V>>,
+    /// The view published before the current one: refreshed in place at the next
+    /// publication once no reader holds it (double buffering: no allocation per step).
+    spare: Mutex<Option<Arc<V>>>,
 }
 
 /// Whether a call waits for another thread's call on the same object.
@@ -44,7 +47,7 @@ fn unpoison<'a, T>(r: Result<MutexGuard<'a, T>, std::sync::PoisonError<MutexGuar
 
 impl<S: Send, V: Send + Sync> Shared<S, V> {
     pub fn new(object: S, view: V) -> Self {
-        Self { object: Mutex::new(object), view: Mutex::new(Arc::new(view)) }
+        Self { object: Mutex::new(object), view: Mutex::new(Arc::new(view)), spare: Mutex::new(None) }
     }
 
     /// The view of the last completed state.
@@ -62,21 +65,25 @@ impl<S: Send, V: Send + Sync> Shared<S, V> {
         })
     }
 
-    /// As [`read`](Self::read), then publishes `publish(&object)` as the new view (also
-    /// when `f` fails: a rejected step keeps its state, but a static solve that stops
-    /// at its cap keeps its last iterate).
+    /// As [`read`](Self::read), then publishes `publish(&object, spare)` as the new view
+    /// (also when `f` fails: a rejected step keeps its state, but a static solve that
+    /// stops at its cap keeps its last iterate). `spare` is the view before the current
+    /// one when no reader holds it any more, to be refreshed in place.
     pub fn write<T: Send>(
         &self,
         py: Python<'_>,
         wait: Wait,
-        publish: impl FnOnce(&S) -> V + Send,
+        publish: impl FnOnce(&S, Option<V>) -> V + Send,
         f: impl FnOnce(&mut S) -> Result<T, Error> + Send,
     ) -> Result<T, Error> {
         py.detach(|| {
             let mut object = self.lock(wait)?;
             let out = guard(|| f(&mut object));
-            let view = guard(|| Ok(publish(&object)))?;
-            *unpoison(self.view.lock()) = Arc::new(view);
+            // Only writers, holding `object`, touch the spare.
+            let spare = unpoison(self.spare.lock()).take().and_then(|v| Arc::try_unwrap(v).ok());
+            let view = guard(|| Ok(publish(&object, spare)))?;
+            let previous = std::mem::replace(&mut *unpoison(self.view.lock()), Arc::new(view));
+            *unpoison(self.spare.lock()) = Some(previous);
             out
         })
     }

@@ -1304,22 +1304,25 @@ pub(super) fn probe(body: &Body, u: &[f64], points: &[[f64; 3]]) -> Result<Vec<[
 
 /// The surface vertices displaced by the fine nodal field `u` (`3 n`).
 pub(super) fn deformed_surface(body: &Body, u: &[f64]) -> Vec<[f64; 3]> {
+    let mut out = Vec::new();
+    deformed_surface_into(body, u, &mut out);
+    out
+}
+
+/// [`deformed_surface`] into `out` (its allocation reused).
+pub(super) fn deformed_surface_into(body: &Body, u: &[f64], out: &mut Vec<[f64; 3]>) {
     let cells = body.cell_nodes();
-    body.embedding
-        .points
-        .iter()
-        .zip(&body.surface.vertices)
-        .map(|(e, x)| {
-            let nodes = cells[e.cell as usize];
-            let mut p = *x;
-            for a in 0..8 {
-                for c in 0..3 {
-                    p[c] += e.weights[a] * u[3 * nodes[a] as usize + c];
-                }
+    out.clear();
+    out.extend(body.embedding.points.iter().zip(&body.surface.vertices).map(|(e, x)| {
+        let nodes = cells[e.cell as usize];
+        let mut p = *x;
+        for a in 0..8 {
+            for c in 0..3 {
+                p[c] += e.weights[a] * u[3 * nodes[a] as usize + c];
             }
-            p
-        })
-        .collect()
+        }
+        p
+    }));
 }
 
 fn check_finite(what: &'static str, v: &[f64]) -> Result<(), SimulationError> {

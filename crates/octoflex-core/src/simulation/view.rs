@@ -7,7 +7,7 @@
 //! view's `u` with the per-body precomputation the simulation owns (built once, at the
 //! first call on the simulation or any of its views).
 
-use super::simulation::{probe, Simulation, SimulationError};
+use super::simulation::{deformed_surface_into, probe, Simulation, SimulationError};
 use crate::geometry::octree::Body;
 use crate::geometry::render_level::{Camera, CameraSurface, RenderError, RenderParams, SurfaceLevels};
 use std::sync::{Arc, OnceLock};
@@ -39,6 +39,21 @@ impl Simulation {
             surface: self.deformed_surface(),
             energies: energies.then(|| self.energies()),
         }
+    }
+
+    /// Makes `view` a view of the current state, reusing its buffers (a double-buffered
+    /// publisher refreshes the view no reader holds any more instead of allocating one).
+    pub fn refresh_view(&self, view: &mut StateView, energies: bool) {
+        if !Arc::ptr_eq(&view.body, &self.body) {
+            *view = self.view(energies);
+            return;
+        }
+        view.levels = self.surface_levels.clone();
+        view.u.clone_from(&self.u);
+        view.v.clone_from(&self.v);
+        view.time = self.time;
+        deformed_surface_into(&self.body, &self.u, &mut view.surface);
+        view.energies = energies.then(|| self.energies());
     }
 
     /// The rendering level's per-body precomputation, built at the first call.
@@ -147,6 +162,12 @@ mod tests {
         sim.set_state(&u, view.velocity(), 0.01).unwrap();
         assert_eq!(sim.probe(&tip).unwrap(), p);
         assert!(sim.view(false).energies().is_none());
+        // A refreshed view is the view taken afresh.
+        let mut old = view;
+        sim.refresh_view(&mut old, false);
+        let new = sim.view(false);
+        assert_eq!((old.displacement(), old.velocity(), old.time(), old.deformed_surface()), (new.displacement(), new.velocity(), new.time(), new.deformed_surface()));
+        assert!(old.energies().is_none());
     }
 
     /// The per-body precomputation is built once and shared by the simulation's views.
