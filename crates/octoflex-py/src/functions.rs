@@ -15,6 +15,7 @@ use pyo3::types::PyDict;
 /// Dense hierarchical `(K_h, M_h)` by the paper's Algorithm 1 (small bodies only).
 #[pyfunction]
 #[pyo3(signature = (body, material, max_coefficients=2000))]
+#[allow(clippy::type_complexity)]
 fn algorithm1_matrices<'py>(py: Python<'py>, body: &Body, material: &Material, max_coefficients: usize) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
     let (b, m) = (body.inner.clone(), material.inner);
     let r = py.detach(|| guard(|| Ok(core::algorithm1::hierarchical_matrices(&b, &m, max_coefficients))))?;
@@ -91,8 +92,8 @@ fn machine_limits<'py>(py: Python<'py>, triad_mib: f64, matmul_n: usize, repeats
 /// matrix_free_kernel, matrix_free_tile_log2, matrix_free_slabs, matrix_free_bytes,
 /// matrix_free_flops, combined ((a, b) of the a K + b M kernels), assemble_seconds,
 /// matrix_free_setup_seconds, relative_difference_k, relative_difference_k_plus_m``,
-/// ``kernels`` (name -> dict ``seconds`` (best), ``median_seconds``), ``bytes`` (structure
-/// -> bytes) and ``bytes_per_cell`` (structure -> bytes per active fine cell).
+/// ``kernels`` (name -> dict ``seconds`` (best), ``median_seconds``) and ``bytes``
+/// (structure -> bytes).
 #[pyfunction]
 #[pyo3(signature = (body, material, repeats=20))]
 fn kernel_benchmark<'py>(py: Python<'py>, body: &Body, material: &Material, repeats: usize) -> PyResult<Bound<'py, PyDict>> {

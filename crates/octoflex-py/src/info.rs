@@ -161,12 +161,9 @@ pub fn kernel_report<'py>(py: Python<'py>, r: &core::limits::KernelReport) -> Py
     }
     d.set_item("kernels", kernels)?;
     let bytes = PyDict::new(py);
-    let per_cell = PyDict::new(py);
     for (name, b) in &r.structures {
         bytes.set_item(name, *b)?;
-        per_cell.set_item(name, *b as f64 / r.cells as f64)?;
     }
     d.set_item("bytes", bytes)?;
-    d.set_item("bytes_per_cell", per_cell)?;
     Ok(d)
 }

@@ -87,6 +87,7 @@ def main(args) -> int:
         r["name"] = name
         for k, model in kernel_model(r).items():
             r["kernels"][k].update(model)
+        r["bytes_per_cell"] = {name: b / r["cells"] for name, b in r["bytes"].items()}
         # The multilevel preconditioners' data (built for a static solve fixed on x = min).
         for basis in ("multigrid", "bpx"):
             sim = of.Simulation(body, material, basis=basis, tolerance=0.0, max_iterations=1)
