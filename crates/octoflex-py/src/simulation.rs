@@ -66,7 +66,7 @@ impl Simulation {
 #[pymethods]
 impl Simulation {
     #[new]
-    #[pyo3(signature = (body, material, basis="hierarchical", tolerance=1e-8, max_iterations=1000, gravity=None, law="linear", strict=false))]
+    #[pyo3(signature = (body, material, basis="multigrid", tolerance=1e-8, max_iterations=1000, gravity=None, law="corotational", strict=false))]
     #[allow(clippy::too_many_arguments)]
     fn new(py: Python<'_>, body: &Body, material: &Material, basis: &str, tolerance: f64, max_iterations: usize, gravity: Option<Vec<f64>>, law: &str, strict: bool) -> PyResult<Self> {
         let (b, m) = (body.inner.clone(), material.inner);
@@ -136,13 +136,9 @@ impl Simulation {
     }
 
     /// How BPX / multigrid follow a nonlinear law's tangent: "corotated" (default: the
-    /// linear hierarchy's coarse operators re-rotated cell by cell at every step, the finest
-    /// level smoothing the current tangent), "rotated_tangent" (the linear hierarchy
-    /// conjugated by per-node rotations, its finest level smoothing the current tangent),
-    /// "rotated" (the same with the linear fine level), "lagged" (rebuilt from the
-    /// tangent when CG needs twice the iterations of the last rebuild), "reuse"
-    /// (the linear hierarchy), "rebuild" (every linearisation), "hybrid" (linear hierarchy,
-    /// current fine operator).
+    /// linear hierarchy follows the rotations, its coarse operators re-rotated cell by cell
+    /// at every step) or "rebuild" (the reference: rebuilt from the assembled tangent at
+    /// every linearisation).
     #[getter]
     fn tangent_preconditioner(&self, py: Python<'_>) -> PyResult<&'static str> {
         Ok(self.read(py, |sim| Ok(sim.tangent_preconditioner().name()))?)
