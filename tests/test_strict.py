@@ -9,9 +9,12 @@ import octoflex as of
 DT = 0.01
 
 
-def beam(**kw):
+def beam(young=1e5, **kw):
+    """A cantilever under gravity; the linear law and the hierarchical basis unless told
+    (the multigrid solves so small a body directly: no step of it stops at a cap)."""
     body = of.Body.box_([0, 0, 0], [1, 0.25, 0.25], max_level=3)
-    sim = of.Simulation(body, of.Material(), gravity=[0, 0, -9.81], **kw)
+    kw = {"law": "linear", "basis": "hierarchical", **kw}
+    sim = of.Simulation(body, of.Material(young=young), gravity=[0, 0, -9.81], **kw)
     sim.fix_box([-1, -1, -1], [0.01, 1, 1])
     return sim
 
@@ -86,7 +89,7 @@ def test_static_solves_report_converged():
     errors, tips, info = beam(tolerance=1e-10, max_iterations=3).solve_static_traced(np.zeros((beam().dofs // 3, 3)), [1.0, 0.125, 0.125])
     assert info["converged"] is False and len(errors) == len(tips) == 4
     # Newton (a nonlinear law): converged once its residual reaches the Newton tolerance.
-    sim = beam(tolerance=1e-10, law="corotational")
+    sim = beam(young=1e6, tolerance=1e-10, law="corotational", basis="multigrid")
     info = sim.solve_static()
     assert info["converged"] is True and info["newton_iterations"] >= 1
 

@@ -18,7 +18,7 @@ PROBE = np.array([[1.0, 0.125, 0.125], [0.5, 0.0, 0.25]])
 
 def beam(**kw):
     body = of.Body.box_([0, 0, 0], [1, 0.25, 0.25], max_level=3)
-    sim = of.Simulation(body, of.Material(young=1e5, poisson=0.3, density=1000.0), tolerance=1e-6, gravity=[0, 0, -9.81], **kw)
+    sim = of.Simulation(body, of.Material(young=1e5, poisson=0.3, density=1000.0), tolerance=1e-6, gravity=[0, 0, -9.81], law="linear", **kw)
     sim.fix_box([-1, -1, -1], [0.01, 1, 1])
     return sim
 
@@ -127,7 +127,7 @@ def test_four_steppers_four_readers_see_only_completed_steps():
 def long_step_sim():
     """A step of a few tenths of a second: budget mode, 600 Jacobi-CG iterations."""
     body = of.Body.box_([0, 0, 0], [1, 0.25, 0.25], max_level=5)
-    sim = of.Simulation(body, of.Material(), basis="jacobi", tolerance=0.0, max_iterations=600, gravity=[0, 0, -9.81])
+    sim = of.Simulation(body, of.Material(), basis="jacobi", tolerance=0.0, max_iterations=600, gravity=[0, 0, -9.81], law="linear")
     sim.fix_box([-1, -1, -1], [0.01, 1, 1])
     return sim
 
