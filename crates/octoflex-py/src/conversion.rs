@@ -31,12 +31,10 @@ pub fn vec3(v: &[f64], what: &str) -> Result<[f64; 3], Error> {
     Ok([v[0], v[1], v[2]])
 }
 
-/// Non-negative indices (an int64 `(k,)` array) as `usize`.
-pub fn indices(a: &PyReadonlyArray1<'_, i64>, what: &str) -> Result<Vec<usize>, Error> {
-    a.as_array()
-        .iter()
-        .map(|&i| usize::try_from(i).map_err(|_| Error::Input(format!("{what} must be >= 0, got {i}"))))
-        .collect()
+/// Non-negative indices (an int64 `(k,)` array) as `usize`; `negative(i)` says what is
+/// wrong with a negative one.
+pub fn indices(a: &PyReadonlyArray1<'_, i64>, negative: impl Fn(i64) -> String) -> Result<Vec<usize>, Error> {
+    a.as_array().iter().map(|&i| usize::try_from(i).map_err(|_| Error::Input(negative(i)))).collect()
 }
 
 /// Rows of `N` values as a `(n, N)` array.
@@ -58,11 +56,15 @@ pub fn axes(axes: &str) -> Result<[bool; 3], Error> {
             'x' | 'X' => out[0] = true,
             'y' | 'Y' => out[1] = true,
             'z' | 'Z' => out[2] = true,
-            _ => return Err(Error::Input(format!("axes must be letters among 'xyz', got {axes:?}"))),
+            _ => {
+                return Err(Error::Input(format!(
+                    "axes must be letters among 'xyz', got {axes:?}: pass the axes to hold as one string, such as \"xyz\" (all three, the default), \"z\" or \"xy\""
+                )))
+            }
         }
     }
     if out == [false; 3] {
-        return Err(Error::Input("axes must name at least one of 'x', 'y', 'z'".into()));
+        return Err(Error::Input("axes must name at least one of 'x', 'y', 'z', got an empty string: pass \"xyz\" to hold all three (the default)".into()));
     }
     Ok(out)
 }

@@ -259,7 +259,7 @@ impl Simulation {
         let v = conv::flat3(&velocity, "velocity")?;
         Ok(self.write(py, Wait::Yes, |sim| {
             if u.len() != sim.dofs() || v.len() != sim.dofs() {
-                return Err(Error::Input(format!("displacement and velocity must have shape ({}, 3)", sim.dofs() / 3)));
+                return Err(Error::Input(format!("displacement and velocity must have shape ({}, 3), one row per node: pass arrays shaped like sim.displacement", sim.dofs() / 3)));
             }
             Ok(sim.set_state(&u, &v, time)?)
         })?)
@@ -301,7 +301,8 @@ impl Simulation {
     /// Fixes nodes by index (int array (k,)).
     #[pyo3(signature = (nodes, axes="xyz", displacement=None))]
     fn fix_nodes(&self, py: Python<'_>, nodes: PyReadonlyArray1<'_, i64>, axes: &str, displacement: Option<Vec<f64>>) -> PyResult<()> {
-        let (nodes, axes) = (conv::indices(&nodes, "node indices")?, conv::axes(axes)?);
+        let nodes = conv::indices(&nodes, |i| format!("node index {i} is negative: node indices are 0-based rows of body.node_positions()"))?;
+        let axes = conv::axes(axes)?;
         let value = displacement.map(|d| vec3(&d, "displacement")).transpose()?.unwrap_or([0.0; 3]);
         Ok(self.write(py, Wait::Yes, |sim| Ok(sim.fix_nodes(&nodes, axes, value)?))?)
     }
@@ -310,7 +311,8 @@ impl Simulation {
     /// Returns the number of nodes fixed.
     #[pyo3(signature = (vertices, axes="xyz"))]
     fn fix_surface_vertices(&self, py: Python<'_>, vertices: PyReadonlyArray1<'_, i64>, axes: &str) -> PyResult<usize> {
-        let (vertices, axes) = (conv::indices(&vertices, "surface vertex indices")?, conv::axes(axes)?);
+        let vertices = conv::indices(&vertices, |_| "surface vertex indices must be >= 0: they are 0-based rows of body.surface_vertices".into())?;
+        let axes = conv::axes(axes)?;
         Ok(self.write(py, Wait::Yes, |sim| {
             let nodes = sim.nodes_of_surface_vertices(&vertices)?;
             sim.fix_nodes(&nodes, axes, [0.0; 3])?;
