@@ -6,6 +6,8 @@ exactly these ids (test_catalogue_lists_every_case_and_only_those)."""
 from __future__ import annotations
 
 import re
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +39,31 @@ def sim(fixed=True, **kw):
 
 def from_mesh(v, f, **kw):
     return lambda: of.Body.from_mesh(v, f, **kw)
+
+
+def strict_capped_step():
+    """A strict step that stops at its one CG iteration above the tolerance."""
+    s = sim(basis="jacobi", law="linear", tolerance=1e-10, max_iterations=1, gravity=[0, 0, -9.81], strict=True)
+    s.step(0.01)
+
+
+def step_while_another_thread_steps():
+    """``step(blocking=False)`` while another thread's step of a few tenths of a second runs
+    (a step of -1 s is refused as bad input whenever the simulation is free)."""
+    big = of.Body.box_([0, 0, 0], [1, 0.25, 0.25], max_level=5)
+    s = of.Simulation(big, of.Material(), basis="jacobi", law="linear", tolerance=0.0, max_iterations=600, gravity=[0, 0, -9.81])
+    s.fix_box([-1, -1, -1], [0.01, 1, 1])
+    worker = threading.Thread(target=lambda: [s.step(1.0) for _ in range(3)])
+    worker.start()
+    try:
+        deadline = time.monotonic() + 20
+        while worker.is_alive() and time.monotonic() < deadline:
+            try:
+                s.step(-1.0, blocking=False)
+            except of.InputError:
+                pass
+    finally:
+        worker.join()
 
 
 def with_nan(value):
@@ -160,6 +187,10 @@ ERRORS = [
     ("solver-tolerance-negative", lambda: setattr(sim(), "tolerance", -1.0), of.InputError, r"solver tolerance must be finite and >= 0 .*got tolerance=-1", r"the defaults are tolerance=1e-8 and max_iterations=1000"),
     ("newton-tolerance-zero", lambda: sim().set_newton(tolerance=0.0), of.InputError, r"newton tolerance must be finite and > 0 .*got tolerance=0", r"the defaults are tolerance=1e-6 and max_iterations=100"),
     ("unknown-basis", lambda: sim(basis="magic"), of.InputError, r"unknown basis \"magic\"", r"use one of"),
+    ("strict-step-at-cap", strict_capped_step, of.ConvergenceError, r"the step from t = 0 s did not converge: relative residual .* after 1 CG iterations",
+     r"rejected and the state kept \(strict mode\): raise max_iterations, reduce dt, or turn strict off"),
+    ("step-while-another-thread-steps", step_while_another_thread_steps, of.BusyError, r"another thread is using this simulation",
+     r"leave blocking=True \(the default\) to wait for it"),
 ]
 
 SCENE_ERRORS = [
@@ -398,6 +429,28 @@ def test_divergent_static_solve_keeps_state():
         s.solve_static()
     assert np.isfinite(s.displacement).all()
     assert np.array_equal(s.displacement, u)
+
+
+@repair("threads-share-a-simulation")
+def test_threads_stepping_and_reading_one_simulation_take_turns():
+    s = sim(law="linear", gravity=[0, 0, -9.81])
+    rest = body().surface_vertices
+    errors = []
+
+    def run(f):
+        try:
+            f()
+        except BaseException as e:  # noqa: BLE001 - reported below
+            errors.append(e)
+
+    steps = [threading.Thread(target=run, args=(lambda: [s.step(0.01) for _ in range(50)],)) for _ in range(2)]
+    reads = [threading.Thread(target=run, args=(lambda: [s.deformed_surface() for _ in range(500)],)) for _ in range(2)]
+    for t in steps + reads:
+        t.start()
+    for t in steps + reads:
+        t.join()
+    assert not errors, errors[:3]
+    assert s.time == pytest.approx(1.0) and not np.array_equal(s.deformed_surface(), rest)
 
 
 @repair("rust-panic")
