@@ -2,14 +2,14 @@
 //! surface made in Python) and of meshes as they come (generalized winding-number fill).
 //! Kept apart from `lib.rs` so that the per-class split can move it whole.
 
-use super::errors::{py_err, CoreError};
-use super::{body_params, guard, Body};
+use crate::body::{body_params, Body};
+use crate::conversion::vec3;
+use crate::errors::{guard, Error};
 use numpy::ndarray::Array1;
 use numpy::{IntoPyArray, PyArray1, PyReadonlyArray2, PyReadonlyArray3, PyUntypedArrayMethods};
 use octoflex_core as core;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
-use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::Arc;
 
 /// Issues an `octoflex.errors.OctoflexWarning`.
@@ -20,9 +20,8 @@ fn warn(py: Python<'_>, message: &str) -> PyResult<()> {
 }
 
 /// Runs a body construction without the GIL, a panic becoming `InternalError`.
-fn build_detached(py: Python<'_>, f: impl FnOnce() -> Result<core::Body, CoreError> + Send) -> PyResult<core::Body> {
-    let r = py.detach(|| catch_unwind(AssertUnwindSafe(f)));
-    guard(py, || r.map_err(|_| CoreError::Internal("panic while building the body".into()))?)
+fn build_detached(py: Python<'_>, f: impl FnOnce() -> Result<core::Body, Error> + Send) -> PyResult<core::Body> {
+    Ok(py.detach(|| guard(f))?)
 }
 
 /// `Body.from_labels`: see its docstring in `lib.rs`.
@@ -43,7 +42,7 @@ pub(super) fn from_labels(
 ) -> PyResult<Body> {
     let images = py.import("octoflex.images")?;
     if !matches!(surface, "union" | "labels") {
-        return Err(py_err(py, CoreError::Input(format!("surface must be \"union\" (one surface around the selected labels) or \"labels\" (one per label), got {surface:?}"))));
+        return Err(Error::Input(format!("surface must be \"union\" (one surface around the selected labels) or \"labels\" (one per label), got {surface:?}")).into());
     }
     // Checks, reorients to world-aligned axes and numbers the selected labels 1..=L.
     let prepared = images.getattr("prepare_labels")?.call1((labels, affine, select, threshold))?;
@@ -52,11 +51,11 @@ pub(super) fn from_labels(
     let shape = index.shape();
     let dims = [shape[0], shape[1], shape[2]];
     let flat: Vec<u16> = index.as_array().iter().copied().collect();
-    let params = guard(py, || body_params(max_level, root, margin, fill_threshold, None, memory_limit_gib))?;
-    let grid = guard(py, || {
-        let o = super::vec3(&origin, "origin")?;
-        let s = super::vec3(&spacing, "spacing")?;
-        core::VoxelGrid::new(flat, dims, o, s, values).map_err(|e| CoreError::Body(e.into()))
+    let params = body_params(max_level, root, margin, fill_threshold, None, memory_limit_gib)?;
+    let grid = guard(|| {
+        let o = vec3(&origin, "origin")?;
+        let s = vec3(&spacing, "spacing")?;
+        core::VoxelGrid::new(flat, dims, o, s, values).map_err(|e| Error::Body(e.into()))
     })?;
     // The memory estimate comes first inside Body::new, before the fill allocates.
     let mut body = build_detached(py, move || Ok(core::Body::new(core::FillSource::Voxels(grid), &params)?))?;
@@ -67,7 +66,7 @@ pub(super) fn from_labels(
     let mut triangles = Vec::with_capacity(f.as_array().nrows());
     for r in f.as_array().rows() {
         if r.iter().any(|&i| i < 0 || i >= nv) {
-            return Err(py_err(py, CoreError::Internal("the label surface refers to a vertex it does not have".into())));
+            return Err(Error::Internal("the label surface refers to a vertex it does not have".into()).into());
         }
         triangles.push([r[0] as u32, r[1] as u32, r[2] as u32]);
     }
@@ -97,12 +96,12 @@ pub(super) enum Repair {
     Winding,
 }
 
-pub(super) fn parse_repair(s: &str) -> Result<Repair, CoreError> {
+pub(super) fn parse_repair(s: &str) -> Result<Repair, Error> {
     match s {
         "none" => Ok(Repair::None),
         "auto" => Ok(Repair::Auto),
         "winding" => Ok(Repair::Winding),
-        _ => Err(CoreError::Input(format!(
+        _ => Err(Error::Input(format!(
             "repair must be \"auto\" (exact fill of clean closed meshes, winding-number fill of the others), \"winding\" (always the winding number) or \"none\" (refuse meshes that are not clean and closed), got {s:?}"
         ))),
     }
@@ -111,8 +110,8 @@ pub(super) fn parse_repair(s: &str) -> Result<Repair, CoreError> {
 /// Builds a body from a surface according to `repair`.
 pub(super) fn mesh_body(py: Python<'_>, verts: Vec<[f64; 3]>, tris: Vec<[i64; 3]>, params: core::BodyParams, repair: Repair) -> PyResult<Body> {
     let body = build_detached(py, move || {
-        let winding = |verts: Vec<[f64; 3]>| -> Result<core::Body, CoreError> {
-            let (m, r) = core::soup(verts, &tris).map_err(|e| CoreError::Body(e.into()))?;
+        let winding = |verts: Vec<[f64; 3]>| -> Result<core::Body, Error> {
+            let (m, r) = core::soup(verts, &tris)?;
             Ok(core::Body::new(core::FillSource::Winding(m, r), &params)?)
         };
         if repair == Repair::Winding {
@@ -126,7 +125,7 @@ pub(super) fn mesh_body(py: Python<'_>, verts: Vec<[f64; 3]>, tris: Vec<[i64; 3]
                 other => Ok(other?),
             },
             Err(core::MeshError::NotClosed { .. } | core::MeshError::NonManifold { .. } | core::MeshError::InconsistentOrientation { .. }) if fallback => winding(copy),
-            Err(e) => Err(CoreError::Body(e.into())),
+            Err(e) => Err(e.into()),
         }
     })?;
     if repair == Repair::Auto {
@@ -213,13 +212,13 @@ pub(super) fn label_stats<'py>(py: Python<'py>, body: &core::Body) -> PyResult<O
 /// Fill fraction of one label in every active cell of a level, float64 (n,).
 pub(super) fn label_fill<'py>(py: Python<'py>, body: &core::Body, label: i64, level: u32) -> PyResult<Bound<'py, PyArray1<f64>>> {
     let Some(lf) = &body.labels else {
-        return Err(py_err(py, CoreError::Input("this body has no labels: label fills exist for bodies from label images (Body.from_labels)".into())));
+        return Err(Error::Input("this body has no labels: label fills exist for bodies from label images (Body.from_labels)".into()).into());
     };
     let Some(i) = lf.labels.iter().position(|&l| l == label) else {
-        return Err(py_err(py, CoreError::Input(format!("label {label} is not part of this body: its labels are {:?}", lf.labels))));
+        return Err(Error::Input(format!("label {label} is not part of this body: its labels are {:?}", lf.labels)).into());
     };
     if level > body.max_level() {
-        return Err(py_err(py, CoreError::Input(format!("level {level} is out of range: this body has levels 0..={}", body.max_level()))));
+        return Err(Error::Input(format!("level {level} is out of range: this body has levels 0..={}", body.max_level())).into());
     }
     let fill = core::label_fill(body, i, level).expect("label index and level in range");
     Ok(Array1::from_vec(fill).into_pyarray(py))
