@@ -225,3 +225,16 @@ def test_a_reader_during_the_writes_sees_only_whole_files(tmp_path):
         proc.kill()
         proc.wait()
     assert reads > 20
+
+
+def test_a_strict_scene_stops_at_the_first_capped_step(tmp_path):
+    p = scene(tmp_path, capped(BEAM).replace("[solver]\n", "[solver]\nstrict = true\n"))
+    r = subprocess.run([*OCTOFLEX, "simulate", str(p), "--json", str(tmp_path / "s.json")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 1, r.stdout + r.stderr
+    errors = [line for line in r.stderr.splitlines() if line.startswith("octoflex: error:")]
+    assert len(errors) == 1 and re.match(r"octoflex: error: step 1 \(t = 0 s\) failed: .*did not converge.*raise max_iterations", errors[0]), r.stderr
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["run"]["done"] == 0 and s["run"]["failed"].startswith("step 1")
+    bad = scene(tmp_path, BEAM.replace("[solver]\n", '[solver]\nstrict = "yes"\n'), "bad.toml")
+    r = subprocess.run([*OCTOFLEX, "simulate", str(bad)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "solver.strict must be true or false, got 'yes': write strict = true" in r.stderr, r.stderr

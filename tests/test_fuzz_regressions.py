@@ -90,11 +90,12 @@ def test_regressions_are_present():
 
 def test_meshio_sys_exit_does_not_end_the_program(tmp_path):
     # meshio calls sys.exit(1) when no reader of an extension succeeds (found by fuzzing).
-    p = tmp_path / "cube.off"
-    p.write_text("NOFF\n8 12 0\n")  # meshio's OFF reader raises ReadError, then meshio exits
+    # (Surface formats now go to trimesh; meshio still reads the volume formats such as VTK.)
+    p = tmp_path / "cube.vtk"
+    p.write_text("garbage\n")  # meshio's VTK reader raises ReadError, then meshio exits
     r = run_case("mesh", str(p), "2")
     assert r["error"] == "InputError" and "could not read" in r["message"], r
-    assert "Expected the first line to be `OFF`" in r["message"]
+    assert "Illegal VTK header" in r["message"]
 
 
 BOX = "[body]\nbox = { lo = [0,0,0], hi = [1,1,1] }\n"

@@ -6,6 +6,8 @@ exactly these ids (test_catalogue_lists_every_case_and_only_those)."""
 from __future__ import annotations
 
 import re
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +39,31 @@ def sim(fixed=True, **kw):
 
 def from_mesh(v, f, **kw):
     return lambda: of.Body.from_mesh(v, f, **kw)
+
+
+def strict_capped_step():
+    """A strict step that stops at its one CG iteration above the tolerance."""
+    s = sim(basis="jacobi", law="linear", tolerance=1e-10, max_iterations=1, gravity=[0, 0, -9.81], strict=True)
+    s.step(0.01)
+
+
+def step_while_another_thread_steps():
+    """``step(blocking=False)`` while another thread's step of a few tenths of a second runs
+    (a step of -1 s is refused as bad input whenever the simulation is free)."""
+    big = of.Body.box_([0, 0, 0], [1, 0.25, 0.25], max_level=5)
+    s = of.Simulation(big, of.Material(), basis="jacobi", law="linear", tolerance=0.0, max_iterations=600, gravity=[0, 0, -9.81])
+    s.fix_box([-1, -1, -1], [0.01, 1, 1])
+    worker = threading.Thread(target=lambda: [s.step(1.0) for _ in range(3)])
+    worker.start()
+    try:
+        deadline = time.monotonic() + 20
+        while worker.is_alive() and time.monotonic() < deadline:
+            try:
+                s.step(-1.0, blocking=False)
+            except of.InputError:
+                pass
+    finally:
+        worker.join()
 
 
 def with_nan(value):
@@ -71,6 +98,49 @@ def inconsistent():
     return v, f
 
 
+def labels(data, affine=None, **kw):
+    return lambda: of.Body.from_labels(data, np.diag([0.001, 0.001, 0.001, 1.0]) if affine is None else affine, **kw)
+
+
+def blob():
+    a = np.zeros((8, 8, 8), np.uint8)
+    a[2:6, 2:6, 2:6] = 7
+    a[2:4, 2:6, 2:6] = 3
+    return a
+
+
+def rotated(degrees):
+    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+    a = np.eye(4)
+    a[:2, :2] = 0.001 * np.array([[c, -s], [s, c]])
+    return a
+
+
+def nifti_file(tmp):
+    import nibabel as nib
+
+    p = tmp / "seg.nii.gz"
+    nib.save(nib.Nifti1Image(np.tile(blob(), (4, 4, 4)), np.diag([1.0, 1.0, 1.0, 1.0])), str(p))
+    return p
+
+
+def nrrd_file(tmp, header=None):
+    import nrrd
+
+    p = tmp / "seg.nrrd"
+    nrrd.write(str(p), np.tile(blob(), (4, 4, 4)), header or {"encoding": "raw"})
+    return p
+
+
+def truncated(p):
+    data = p.read_bytes()
+    p.write_bytes(data[: len(data) * 2 // 3])
+    return p
+
+
+CUBE_OBJ = "".join(f"v {a & 1} {(a >> 1) & 1} {(a >> 2) & 1}\n" for a in range(8)) + "f 1 3 2\nf 2 3 4\n"
+
+
 def write(tmp_path, name, text):
     p = tmp_path / name
     p.write_text(text)
@@ -101,11 +171,11 @@ ERRORS = [
     # ---- meshes
     ("empty-mesh", from_mesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64)), of.MeshError, r"mesh is empty \(0 vertices", r"pass a closed triangle surface"),
     ("single-triangle", from_mesh(np.eye(3), [[0, 1, 2]]), of.MeshError, r"too few elements .*1 non-degenerate triangles", r"at least 4 .*pass a closed triangle surface"),
-    ("open-mesh", from_mesh(cube()[0], cube()[1][:-1]), of.MeshError, r"not closed: 3 edges belong to a single triangle", r"close the holes"),
-    ("non-manifold-edge", from_mesh(*non_manifold()), of.MeshError, r"not manifold: 1 edges are shared by more than two", r"split it into separate closed surfaces"),
-    ("inconsistent-orientation", from_mesh(*inconsistent()), of.MeshError, r"orientation is inconsistent", r"orient all triangles consistently"),
-    ("self-intersecting", from_mesh(*overlapping(), max_level=4), of.MeshError, r"intersects itself or has overlapping shells: .*enclosed twice .*\(6\.2\d*% of the volume", r"remove the self-intersections .*merge overlapping parts into one closed surface"),
-    ("nested-shells", from_mesh(*nested(), max_level=4), of.MeshError, r"2 closed shells, and the smaller ones \(1\.25e-1 m\^3 together\) lie inside the largest with the same orientation", r"reverse its triangles' vertex order so its normals point into the cavity; if it is a separate part, remove it"),
+    ("open-mesh", from_mesh(cube()[0], cube()[1][:-1], repair="none"), of.MeshError, r"not closed: 3 edges belong to a single triangle", r"close the holes"),
+    ("non-manifold-edge", from_mesh(*non_manifold(), repair="none"), of.MeshError, r"not manifold: 1 edges are shared by more than two", r"split it into separate closed surfaces"),
+    ("inconsistent-orientation", from_mesh(*inconsistent(), repair="none"), of.MeshError, r"orientation is inconsistent", r"orient all triangles consistently"),
+    ("self-intersecting", from_mesh(*overlapping(), max_level=4, repair="none"), of.MeshError, r"intersects itself or has overlapping shells: .*enclosed twice .*\(6\.2\d*% of the volume", r"remove the self-intersections .*merge overlapping parts into one closed surface"),
+    ("nested-shells", from_mesh(*nested(), max_level=4, repair="none"), of.MeshError, r"2 closed shells, and the smaller ones \(1\.25e-1 m\^3 together\) lie inside the largest with the same orientation", r"reverse its triangles' vertex order so its normals point into the cavity; if it is a separate part, remove it"),
     ("nan-coordinate", from_mesh(*with_nan(np.nan)), of.MeshError, r"vertex 2 has a non-finite coordinate \(NaN\)", r"remove NaN/inf values"),
     ("inf-coordinate", from_mesh(*with_nan(np.inf)), of.MeshError, r"vertex 2 has a non-finite coordinate \(inf\)", r"remove NaN/inf values"),
     ("huge-extent-1e12", from_mesh(*cube(1e12)), of.MeshError, r"span 1e12, outside the supported range", r"rescale the mesh"),
@@ -118,6 +188,17 @@ ERRORS = [
     ("vertices-wrong-shape", from_mesh(cube()[0][:, :2], cube()[1]), of.InputError, r"vertices must have shape \(n, 3\), got \[8, 2\]", r"one row of x, y, z"),
     ("quads-as-triangles", from_mesh(cube()[0], np.zeros((6, 4), np.int64)), of.InputError, r"triangles must have shape \(m, 3\), got \[6, 4\]", r"split quads"),
     ("string-vertices", from_mesh([["a", "b", "c"]] * 4, cube()[1]), of.InputError, r"vertices must be numbers, got dtype <U1", r"pass a float array"),
+    ("repair-unknown", from_mesh(*cube(), repair="magic"), of.InputError, r'repair must be "auto" .*got "magic"', r'"none" \(refuse meshes'),
+    # ---- label images (Body.from_labels; files below)
+    ("image-2d", labels(np.ones((4, 4), np.uint8)), of.InputError, r"the label image is 2-D \(one slice\), shape \[4, 4\]", r"stack the slices into a volume"),
+    ("image-4d", labels(np.ones((4, 4, 4, 2), np.uint8)), of.InputError, r"the label image is 4-D, shape \[4, 4, 4, 2\]", r"pick one volume"),
+    ("image-float", labels(np.full((4, 4, 4), 0.37)), of.InputError, r"non-integer values \(e\.g\. 0\.37\).*intensity image", r"pass threshold=\.\.\. to segment it"),
+    ("image-label-absent", labels(blob(), select=[7, 42]), of.InputError, r"label 42 is not in the image: it holds the labels 3, 7 \(2 non-zero\)", r"select labels that are present"),
+    ("image-no-label", labels(np.zeros((4, 4, 4), np.uint8)), of.InputError, r"no non-zero label", r"pass an image with labelled voxels"),
+    ("image-spacing-zero", labels(blob(), affine=np.diag([0.001, 0.0, 0.001, 1.0])), of.InputError, r"spacing along image axis 1 is zero", r"fix the image header"),
+    ("image-spacing-nan", labels(blob(), affine=np.diag([0.001, np.nan, 0.001, 1.0])), of.InputError, r"non-finite entries \(NaN or inf spacing or origin\)", r"fix the image header"),
+    ("image-oblique", labels(blob(), affine=rotated(10.0)), of.InputError, r"the image is oblique: its axes are turned 10\.00 degrees", r"resample it onto an axis-aligned grid"),
+    ("image-over-memory", labels(blob(), max_level=12, memory_limit_gib=0.01), of.MemoryLimitError, r"max_level 12 would need about \d+ fine cells", r"lower max_level"),
     # ---- body parameters and the root cube
     ("mesh-outside-root", from_mesh(*cube(1.0, 5.0), max_level=3, root=([0, 0, 0], 1.0)), of.InputError, r"no cell of the octree contains material", r"check the root cube"),
     ("mesh-partly-outside-root", from_mesh(*cube(1.0, 0.5), max_level=3, root=([0, 0, 0], 1.0)), of.InputError, r"sticks out of the given root cube", r"enlarge the root cube or leave it out"),
@@ -160,6 +241,10 @@ ERRORS = [
     ("solver-tolerance-negative", lambda: setattr(sim(), "tolerance", -1.0), of.InputError, r"solver tolerance must be finite and >= 0 .*got tolerance=-1", r"the defaults are tolerance=1e-8 and max_iterations=1000"),
     ("newton-tolerance-zero", lambda: sim().set_newton(tolerance=0.0), of.InputError, r"newton tolerance must be finite and > 0 .*got tolerance=0", r"the defaults are tolerance=1e-6 and max_iterations=100"),
     ("unknown-basis", lambda: sim(basis="magic"), of.InputError, r"unknown basis \"magic\"", r"use one of"),
+    ("strict-step-at-cap", strict_capped_step, of.ConvergenceError, r"the step from t = 0 s did not converge: relative residual .* after 1 CG iterations",
+     r"rejected and the state kept \(strict mode\): raise max_iterations, reduce dt, or turn strict off"),
+    ("step-while-another-thread-steps", step_while_another_thread_steps, of.BusyError, r"another thread is using this simulation",
+     r"leave blocking=True \(the default\) to wait for it"),
 ]
 
 SCENE_ERRORS = [
@@ -176,9 +261,17 @@ SCENE_ERRORS = [
     ("scene-force-outside", scene_build(BOX + "[[force]]\npoint = [9,9,9]\nforce = [0,0,1]\n"), of.InputError, r"force\[0\]: the point .* from the nearest active cell", r"on or inside the body"),
     ("scene-file-missing", lambda tmp: scene.load(tmp / "missing.toml"), of.InputError, r"scene file .*missing\.toml' does not exist", r"check the path"),
     ("mesh-file-missing", lambda tmp: read_surface(tmp / "nowhere.obj"), of.InputError, r"mesh file .*nowhere\.obj' does not exist", r"check the path"),
-    ("file-not-a-mesh", lambda tmp: read_surface(write(tmp, "bad.stl", "garbage")), of.InputError, r"could not read .*bad\.stl' as a mesh", r"use a surface format meshio reads"),
+    ("file-not-a-mesh", lambda tmp: read_surface(write(tmp, "bad.stl", "garbage")), of.InputError, r"could not read .*bad\.stl' as a mesh", r"re-export it as \.obj, \.stl, \.ply or \.off"),
     ("file-without-triangles", lambda tmp: read_surface(write(tmp, "text.obj", "this is not a mesh\n")), of.MeshError, r"contains no triangles or quads", r"export the surface with its faces \(triangles or quads\)"),
     ("file-unknown-format", lambda tmp: read_surface(write(tmp, "points.xyz", "1 2 3\n")), of.InputError, r"could not read .*points\.xyz' as a mesh", r"\.obj, \.stl, \.ply, \.off"),
+    ("image-file-missing", lambda tmp: of.load_body(tmp / "none.nii.gz"), of.InputError, r"image file .*none\.nii\.gz' does not exist", r"check the path"),
+    ("image-unreadable", lambda tmp: of.load_body(write(tmp, "seg.nii.gz", "garbage")), of.InputError, r"could not read .*seg\.nii\.gz' as a NIfTI image", r"re-export it"),
+    ("image-truncated", lambda tmp: of.load_body(truncated(nifti_file(tmp))), of.InputError, r"could not read .*seg\.nii\.gz' as a NIfTI image .*truncated", r"re-export it"),
+    ("image-nrrd-truncated", lambda tmp: of.load_body(truncated(nrrd_file(tmp))), of.InputError, r"could not read .*seg\.nrrd' as a NRRD image", r"re-export it"),
+    ("image-spacing-negative", lambda tmp: of.load_body(nrrd_file(tmp, {"spacings": [1.0, -1.0, 1.0]})), of.InputError, r"spacings \[1\.0, -1\.0, 1\.0\]: every spacing must be finite and > 0", r"fix the header"),
+    ("image-labels-on-a-mesh", lambda tmp: of.load_body(write(tmp, "cube.obj", CUBE_OBJ), labels=[5]), of.InputError, r"labels=\.\.\. selects labels of a label image", r"leave labels out"),
+    ("scene-image-and-mesh", scene_case('[body]\nmesh = "a.obj"\nimage = "seg.nii.gz"\n'), of.InputError, r"body needs exactly one of 'mesh'.*'image'", r"\.nii, \.nii\.gz, \.nrrd, \.nhdr"),
+    ("scene-labels-without-image", scene_case('[body]\nmesh = "a.obj"\nlabels = [5]\n'), of.InputError, r"body\.labels selects labels of a label image", r"give body\.image"),
 ]
 
 
@@ -211,6 +304,7 @@ ELSEWHERE = {
     "cli-static-solve-at-its-cap": ("test_cli_runs.py", "test_a_static_solve_at_its_cap_is_warned_about_and_its_state_written"),
     "cli-ctrl-c": ("test_cli_runs.py", "test_ctrl_c_stops_after_the_step_and_leaves_valid_outputs"),
     "cli-run-failed": ("test_cli_runs.py", "test_a_failed_run_exits_1_with_the_steps_done"),
+    "cli-strict-scene": ("test_cli_runs.py", "test_a_strict_scene_stops_at_the_first_capped_step"),
     "cli-killed-mid-write": ("test_cli_runs.py", "test_a_kill_mid_write_leaves_only_whole_files"),
     "cli-read-during-write": ("test_cli_runs.py", "test_a_reader_during_the_writes_sees_only_whole_files"),
     "cli-every-command-walked": ("test_cli_errors.py", "test_bad_input_is_one_error_line_and_status_2"),
@@ -433,6 +527,79 @@ def test_small_fold_is_filled_as_the_union():
 
 # ---------------------------------------------------------------- numerical guards
 
+def winding_repaired(v, f, level=4):
+    """A body from a mesh that is not clean, built with the default repair: the warning and
+    the report."""
+    with pytest.warns(of.OctoflexWarning, match=r"not a clean closed surface .*filled by the generalized winding number") as w:
+        b = of.Body.from_mesh(v, f, max_level=level)
+    return b, b.mesh_report()["repair"], str(w[0].message)
+
+
+@repair("winding-open-mesh")
+def test_repair_open_mesh_is_filled_by_the_winding_number():
+    v, f = cube()
+    b, r, msg = winding_repaired(v, f[:-1])
+    assert (r["boundary_edges"], r["holes"]) == (3, 1) and "3 boundary edges in 1 holes" in msg
+    assert b.fill_volume(4) == pytest.approx(1.0, rel=1e-2)
+
+
+@repair("winding-non-manifold")
+def test_repair_non_manifold_edge_is_filled_by_the_winding_number():
+    b, r, msg = winding_repaired(*non_manifold())
+    assert r["non_manifold_edges"] == 1 and r["components"] == 1 and "1 non-manifold edges" in msg
+    assert b.fill_volume(4) == pytest.approx(2.0, rel=1e-2)
+
+
+@repair("winding-inconsistent-orientation")
+def test_repair_inconsistent_orientation_is_turned():
+    b, r, msg = winding_repaired(*inconsistent())
+    assert r["reoriented_triangles"] == 1 and "1 triangles oriented against their neighbours (turned)" in msg
+    assert b.fill_volume(4) == pytest.approx(1.0, rel=5e-3)  # the fill's ray resolution
+
+
+@repair("winding-overlapping-shells")
+def test_repair_overlapping_shells_are_united():
+    b, r, msg = winding_repaired(*overlapping())
+    assert r["components"] == 2 and r["overlap_volume"] == pytest.approx(0.125, rel=2e-2) and "enclosed twice" in msg
+    assert b.fill_volume(4) == pytest.approx(2.0 - 0.125, rel=5e-3)
+
+
+@repair("winding-nested-shells")
+def test_repair_nested_shells_fill_the_outer_one():
+    b, r, _ = winding_repaired(*nested())
+    assert r["overlap_volume"] == pytest.approx(0.125, rel=2e-2)
+    assert b.fill_volume(4) == pytest.approx(1.0, rel=5e-3)
+
+
+@repair("obj-corner-normals")
+def test_repair_obj_with_normals_per_corner_is_read(tmp_path):
+    # The files meshio refused: more normals (one per face corner) than vertices.
+    v, f = cube()
+    lines = [f"v {x} {y} {z}" for x, y, z in v] + ["vn 0 0 1"] * (3 * len(f))
+    lines += [f"f {a + 1}//{3 * k + 1} {b + 1}//{3 * k + 2} {c + 1}//{3 * k + 3}" for k, (a, b, c) in enumerate(f)]
+    p = write(tmp_path, "cube.obj", "\n".join(lines) + "\n")
+    b = of.load_body(p, max_level=3)
+    assert b.mesh_report()["enclosed_volume"] == pytest.approx(1.0, rel=1e-12) and "repair" not in b.mesh_report()
+
+
+@repair("image-at-border")
+def test_repair_labels_at_the_image_border_are_cut_there():
+    a = blob()
+    a[2:6, 2:6, 0:2] = 7
+    with pytest.warns(of.OctoflexWarning, match=r"reach the image border \(z-\): the body is cut flat there"):
+        b = of.Body.from_labels(a, np.diag([0.001, 0.001, 0.001, 1.0]), max_level=3)
+    assert b.touches_border == ["z-"] and b.source_volume == pytest.approx((a > 0).sum() * 1e-9, rel=1e-12)
+
+
+@repair("image-float-labels")
+def test_repair_float_image_of_integers_and_a_threshold():
+    a = blob()
+    b = of.Body.from_labels(a.astype(np.float64), np.diag([0.001, 0.001, 0.001, 1.0]), max_level=3)
+    assert sorted(b.labels) == [3, 7]
+    t = of.Body.from_labels(a * 0.5 + 0.1, np.diag([0.001, 0.001, 0.001, 1.0]), max_level=3, threshold=3.0)
+    assert t.labels == [1] and t.source_volume == pytest.approx((a == 7).sum() * 1e-9, rel=1e-12)
+
+
 @repair("divergent-step")
 def test_divergent_step_is_rejected_and_state_kept():
     s = sim()
@@ -461,6 +628,28 @@ def test_divergent_static_solve_keeps_state():
         s.solve_static()
     assert np.isfinite(s.displacement).all()
     assert np.array_equal(s.displacement, u)
+
+
+@repair("threads-share-a-simulation")
+def test_threads_stepping_and_reading_one_simulation_take_turns():
+    s = sim(law="linear", gravity=[0, 0, -9.81])
+    rest = body().surface_vertices
+    errors = []
+
+    def run(f):
+        try:
+            f()
+        except BaseException as e:  # noqa: BLE001 - reported below
+            errors.append(e)
+
+    steps = [threading.Thread(target=run, args=(lambda: [s.step(0.01) for _ in range(50)],)) for _ in range(2)]
+    reads = [threading.Thread(target=run, args=(lambda: [s.deformed_surface() for _ in range(500)],)) for _ in range(2)]
+    for t in steps + reads:
+        t.start()
+    for t in steps + reads:
+        t.join()
+    assert not errors, errors[:3]
+    assert s.time == pytest.approx(1.0) and not np.array_equal(s.deformed_surface(), rest)
 
 
 @repair("rust-panic")
@@ -522,7 +711,7 @@ def test_nested_and_overlapping_shells_get_different_answers():
     msgs = {}
     for name, mesh in (("nested", nested()), ("overlapping", overlapping())):
         with pytest.raises(of.MeshError) as e:
-            of.Body.from_mesh(*mesh, max_level=4)
+            of.Body.from_mesh(*mesh, max_level=4, repair="none")
         msgs[name] = str(e.value)
     assert "inside the largest" in msgs["nested"] and "intersects itself" not in msgs["nested"]
     assert "intersects itself" in msgs["overlapping"] and "inside the largest" not in msgs["overlapping"]

@@ -26,8 +26,27 @@ class Body:
         fill_threshold: float = 0.0,
         samples_per_cell: int | None = None,
         memory_limit_gib: float = 8.0,
+        repair: str = "auto",
     ) -> Body:
-        """vertices float64 (n, 3), triangles int64 (m, 3) of a closed surface."""
+        """vertices float64 (n, 3), triangles int64 (m, 3). repair: "auto" (exact fill of a
+        clean closed surface, generalized winding number otherwise, with a warning),
+        "winding" (always), "none" (refuse meshes that are not clean and closed)."""
+    @staticmethod
+    def from_labels(
+        labels: npt.ArrayLike,
+        affine: npt.ArrayLike,
+        select: Sequence[int] | None = None,
+        max_level: int = 5,
+        root: tuple[Vec3, float] | None = None,
+        margin: float = 0.05,
+        fill_threshold: float = 0.0,
+        memory_limit_gib: float = 8.0,
+        surface: str = "union",
+        smoothing: int = 10,
+        threshold: float | None = None,
+    ) -> Body:
+        """labels integer (nx, ny, nz), affine float64 (4, 4) voxel indices to metres; exact
+        fill per label; marching-cubes surface ("union" or "labels")."""
     @staticmethod
     def box_(
         lo: Vec3,
@@ -64,6 +83,14 @@ class Body:
     def level_stats(self) -> list[dict[str, Any]]: ...
     def mesh_report(self) -> dict[str, Any] | None: ...
     def memory_bytes(self) -> int: ...
+    @property
+    def labels(self) -> list[int] | None: ...
+    def label_stats(self) -> dict[str, dict[str, float]] | None:
+        """Per label: voxels, volume and fill volume (m^3) at the finest level."""
+    def label_fill(self, label: int, level: int) -> FloatArray:
+        """Fill fraction of one label per active cell of a level, (n,)."""
+    @property
+    def touches_border(self) -> list[str] | None: ...
 
 class Material:
     def __init__(
@@ -86,6 +113,11 @@ class Material:
     def rayleigh_mass(self) -> float: ...
 
 class Simulation:
+    """Safe to call from any thread. Steps, solves and changes take turns (a second one
+    waits with the GIL released, or with ``blocking=False`` raises ``BusyError``); reads of
+    the state (``time``, ``displacement``, ``velocity``, ``deformed_surface``, ``probe``,
+    ``energies``, ``surface_at_level``, ``surface_for_camera``, ``dofs``, ``body``) return
+    the last completed state at once, never a half-done step."""
     def __init__(
         self,
         body: Body,
@@ -95,6 +127,7 @@ class Simulation:
         max_iterations: int = 1000,
         gravity: Vec3 | None = None,
         law: str = "corotational",
+        strict: bool = False,
     ) -> None: ...
     @property
     def body(self) -> Body: ...
@@ -115,6 +148,10 @@ class Simulation:
     warm_start_history: int
     """Dynamic steps: CG starts from the energy-optimal combination of the last this many
     steps' velocity changes (0: the last one as is; default 2, at most 8)."""
+    strict: bool
+    """A step whose CG stops at max_iterations above the tolerance raises ConvergenceError
+    (the step rejected, the state kept) instead of returning converged=False; no effect
+    with tolerance 0 (budget mode). Static solves raise either way. Saved by to_bytes."""
     gravity: list[float]
     @property
     def dofs(self) -> int: ...
@@ -152,11 +189,16 @@ class Simulation:
     def set_spring_target(self, spring: int, target: Vec3) -> None: ...
     def remove_spring(self, spring: int) -> None: ...
     def spring_anchor(self, spring: int) -> list[float]: ...
-    def solve_static(self) -> dict[str, Any]: ...
+    def solve_static(self, blocking: bool = True) -> dict[str, Any]:
+        """iterations, residual, converged, wall_time, residual_history, preconditioner_setup,
+        newton_iterations, newton_residuals, inverted_cells; ConvergenceError at the cap."""
     def solve_static_traced(self, reference: npt.ArrayLike, probe: Vec3) -> tuple[FloatArray, FloatArray, dict[str, Any]]: ...
     def solve_static_direct(self) -> float: ...
-    def step(self, dt: float) -> dict[str, Any]: ...
-    def energies(self) -> dict[str, float]: ...
+    def step(self, dt: float, blocking: bool = True) -> dict[str, Any]:
+        """iterations, residual, converged, wall_time, time, preconditioner_setup,
+        inverted_cells, phases; with strict, ConvergenceError at the iteration cap."""
+    def energies(self) -> dict[str, float]:
+        """kinetic, elastic, spring, gravity (J) of the last completed state."""
     def total_mass(self) -> float: ...
     def external_force(self) -> FloatArray: ...
     def residual_forces(self) -> FloatArray: ...
@@ -214,10 +256,10 @@ class AdaptiveSimulation:
     def clear_forced_levels(self) -> None: ...
     def set_uniform_level(self, level: int) -> None: ...
     def adapt(self) -> dict[str, Any]: ...
-    def step(self, dt: float) -> dict[str, Any]: ...
-    def solve_static(self) -> dict[str, Any]: ...
+    def step(self, dt: float, blocking: bool = True) -> dict[str, Any]: ...
+    def solve_static(self, blocking: bool = True) -> dict[str, Any]: ...
     def deformed_surface(self) -> FloatArray:
-        """(n, 3) surface vertices."""
+        """(n, 3) surface vertices of the last completed step."""
     def surface_displacement(self) -> FloatArray:
         """(n, 3) surface vertex displacements."""
     def probe(self, points: npt.NDArray[np.float64]) -> FloatArray: ...
@@ -250,7 +292,8 @@ def _provoke_internal_error() -> None: ...
 def machine_limits(triad_mib: float = 32.0, matmul_n: int = 1024, repeats: int = 10) -> dict[str, Any]:
     """STREAM-triad bandwidth (bytes/s) and dense-product FLOP rate of this machine, all threads."""
 def kernel_benchmark(body: Body, material: Material, repeats: int = 20) -> dict[str, Any]:
-    """Timings, bytes and flops of the matrix-free and block-sparse operator applications."""
+    """Timings of the matrix-free and block-sparse operator applications and the sizes they
+    read (octoflex.bench.kernels.kernel_model turns those into bytes and flops)."""
 def matrix_free_apply(
     body: Body, material: Material, x: npt.ArrayLike, stiffness: float = 1.0, mass: float = 0.0
 ) -> tuple[FloatArray, FloatArray]:

@@ -154,14 +154,6 @@ def output_file(path: str | os.PathLike, option: str, suffixes: tuple[str, ...] 
     return p
 
 
-def check_module(name: str, purpose: str, install: str) -> None:
-    """Refuses, before any work, an option whose optional package is not installed."""
-    import importlib.util
-
-    if importlib.util.find_spec(name) is None:
-        raise InputError(f"{purpose} needs the Python package {name!r}, which is not installed: pip install {install}")
-
-
 # ---------------------------------------------------------------- Ctrl-C
 
 class StopOnInterrupt:
