@@ -67,15 +67,19 @@ def test_clients_killed_or_stalled_mid_drag_leave_nothing_behind(viewer):
     a = viewers.abrupt(viewer, 20, viewers.Sampler(viewer, 5.0))
     assert a["clean_seconds"] is not None and a["clean_seconds"] < 10, a
     assert viewer.status()["grab"] is None and viewer.status()["clients"] == 0
-    # Connect-kill cycles, every client dragging or reading: memory levels off.
-    marks = []
-    for cycle in range(4):
+    # Connect-kill cycles, the first client dragging: memory levels off. The warm-up ends
+    # when the thread count stops changing (viser's callback pool grows to its 32 workers
+    # as clients come, and each new thread may get a malloc arena); then three cycles, the
+    # last one stalled first, may not grow the resident set.
+    import threading
+
+    def cycle(stall=False):
         c = viewers.Clients(viewer, 20, drag=True)
         c.wait_connected(viewer)
         t0 = time.perf_counter()
         while viewer.status()["grab"] is None and time.perf_counter() - t0 < 30:
             time.sleep(0.02)
-        if cycle == 3:
+        if stall:
             # Stalled: the connections stay open and read nothing (as when a network
             # drops); the viewer goes on stepping and its memory does not follow the frames.
             c.proc.send_signal(signal.SIGSTOP)
@@ -87,8 +91,15 @@ def test_clients_killed_or_stalled_mid_drag_leave_nothing_behind(viewer):
             time.sleep(1.0)
         c.kill()
         assert viewers.wait_clean(viewer) is not None, viewer.status()
-        marks.append(rss_mib())
-    assert marks[-1] - marks[0] < 12.0, marks
+        return rss_mib(), threading.active_count()
+
+    threads = [cycle()[1]]
+    for _ in range(6):
+        threads.append(cycle()[1])
+        if threads[-1] == threads[-2]:
+            break
+    marks = [cycle()[0], cycle()[0], cycle(stall=True)[0]]
+    assert marks[-1] - marks[0] < 12.0, (marks, threads)
     assert viewer.grabs >= 4
     assert viewer.status()["error"] == ""
 

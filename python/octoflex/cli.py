@@ -194,7 +194,7 @@ def cmd_info(args) -> int:
 
 # ---------------------------------------------------------------- simulate
 
-def _simulate_outputs(args, name: str) -> dict:
+def _simulate_outputs(args) -> dict:
     """Checks every output of ``simulate`` before the scene is built (a bad path is refused
     at once, not after the run)."""
     paths = {}
@@ -203,9 +203,8 @@ def _simulate_outputs(args, name: str) -> dict:
     if args.json:
         paths["json"] = cli_support.output_file(args.json, "--json")
     if args.render:
-        from .render import SUFFIXES
-
         from ._optional import require
+        from .render import SUFFIXES
 
         paths["render"] = cli_support.output_file(args.render, "--render", SUFFIXES)
         require("imageio", "render", f"--render {paths['render'].name}")
@@ -220,7 +219,7 @@ def cmd_simulate(args) -> int:
     from .io import SeriesWriter, write_json_atomic
 
     sc = scene_mod.load(args.scene)
-    paths = _simulate_outputs(args, sc.name)
+    paths = _simulate_outputs(args)
     with _Notes():
         sim = sc.build()
     run = sc.run
