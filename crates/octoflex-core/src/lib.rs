@@ -17,7 +17,6 @@
 //!
 //! No Python, no IO, no GUI: those live in the `octoflex` Python package.
 
-pub mod adaptivity;
 mod assembly;
 pub mod discretization;
 mod fem;
@@ -41,9 +40,11 @@ pub use geometry::{
 };
 pub use geometry::render_level::{Camera, CameraFrame, CameraSurface, RenderError, RenderParams, RenderStats, SurfaceLevels};
 pub use hierarchy::{algorithm1, Hierarchy, LevelVertices};
+pub use assembly::coarse_material::CoarseMaterial;
+pub use assembly::LeafOperator;
 pub use simulation::{
-    Basis, Constraints, Law, NewtonParams, Simulation, SimulationError, SnapshotError, SolverParams, Spring, SpringId,
-    StaticInfo, StepInfo, StepPhases, TangentPreconditioner,
+    leaf_indicators, AdaptInfo, AdaptParams, Basis, Constraints, ForcedLevel, Law, NewtonParams, Simulation, SimulationError, SnapshotError,
+    SolverParams, Spring, SpringId, StaticInfo, StepInfo, StepPhases, TangentPreconditioner,
 };
 pub use solver::multigrid::MultigridParams;
 pub use solver::{

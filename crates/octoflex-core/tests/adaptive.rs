@@ -1,10 +1,28 @@
-//! Adaptive mechanical level (issue 5): the adaptive solver on uniform leaves equals the
-//! uniform solver; refinement keeps the field exactly; merges respect the tolerance;
-//! condensed coarse cells stay close to the fine result.
+//! Adaptive mechanical leaves: the one `Simulation` on uniform leaves equals the uniform
+//! level; refinement keeps the field exactly; merges respect the tolerance; condensed
+//! coarse cells stay close to the fine result; every law on adaptive leaves follows the
+//! uniform finest level.
 
-use octoflex_core::adaptivity::{AdaptParams, AdaptiveSimulation, CoarseMaterial};
 use octoflex_core::*;
 use std::sync::Arc;
+
+/// A linear-law simulation on adaptive leaves (the former `AdaptiveSimulation`'s set-up:
+/// multigrid, relative residual 1e-6).
+fn adaptive(body: Arc<Body>, material: Material, params: AdaptParams) -> Simulation {
+    let mut sim = Simulation::new(body, material).unwrap();
+    sim.set_law(Law::Linear);
+    sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 1e-6, max_iterations: 500, ..Default::default() }).unwrap();
+    sim.set_adaptive(Some(params)).unwrap();
+    sim
+}
+
+fn fix_box(sim: &mut Simulation, lo: [f64; 3], hi: [f64; 3]) {
+    assert!(sim.fix_box(lo, hi, [true; 3], [0.0; 3]).unwrap() > 0);
+}
+
+fn mesh(sim: &Simulation) -> &discretization::AdaptiveMesh {
+    sim.discretization().mesh().expect("adaptive leaves")
+}
 
 /// The linear law: these checks are linear-elasticity oracles (the default law is corotational).
 fn linear(mut sim: Simulation) -> Simulation {
@@ -40,12 +58,12 @@ fn uniform_leaves_reproduce_the_uniform_solver() {
     let mut params = AdaptParams::for_body(4, body.cell_size(4));
     params.min_level = 4;
     params.fixed_level = Some(4);
-    let mut ad = AdaptiveSimulation::new(body.clone(), material, params).unwrap();
-    ad.fix_box([-1.0; 3], [1.0, 1.0, 0.3]).unwrap();
+    let mut ad = adaptive(body.clone(), material, params);
+    fix_box(&mut ad, [-1.0; 3], [1.0, 1.0, 0.3]);
     ad.set_gravity([0.0, 0.0, -9.81]).unwrap();
     ad.add_spring([0.5, 0.5, 0.85], [0.6, 0.5, 0.95], 500.0).unwrap();
-    ad.cg.tolerance = 1e-12;
-    let info = ad.solve_static().unwrap();
+    ad.solver.tolerance = 1e-12;
+    let info = ad.solve_static().unwrap().cg;
     assert!(info.converged, "{info:?}");
     assert_eq!(ad.dofs(), 3 * body.node_count());
     let (a, b) = (ad.deformed_surface(), uni.deformed_surface());
@@ -64,16 +82,16 @@ fn refinement_keeps_the_field_and_merges_respect_the_tolerance() {
     let mut params = AdaptParams::for_body(5, body.cell_size(5));
     params.min_level = 3;
     params.interval = 0;
-    let mut ad = AdaptiveSimulation::new(body.clone(), material, params).unwrap();
-    ad.fix_box([-1.0; 3], [1.0, 1.0, 0.25]).unwrap();
+    let mut ad = adaptive(body.clone(), material, params);
+    fix_box(&mut ad, [-1.0; 3], [1.0, 1.0, 0.25]);
     ad.set_gravity([0.0, 0.0, -9.81]).unwrap();
     ad.add_spring([0.5, 0.5, 0.88], [0.55, 0.5, 0.98], 2000.0).unwrap();
     ad.force_level([0.4, 0.4, 0.7], [0.6, 0.6, 1.0], 5).unwrap();
-    assert!(ad.mesh().hanging_count() > 0);
-    let hist = ad.mesh().leaves.histogram();
+    assert!(mesh(&ad).hanging_count() > 0);
+    let hist = mesh(&ad).leaves.histogram();
     assert!(hist[3] > 0 && hist[5] > 0, "{hist:?}");
-    ad.cg.tolerance = 1e-10;
-    let info = ad.solve_static().unwrap();
+    ad.solver.tolerance = 1e-10;
+    let info = ad.solve_static().unwrap().cg;
     assert!(info.converged && info.iterations < 60, "{info:?}");
     let before = ad.deformed_surface();
     // Refine every leaf down to Nmax (two stages for the level-3 leaves; only the interior
@@ -91,8 +109,8 @@ fn refinement_keeps_the_field_and_merges_respect_the_tolerance() {
     p2.min_change_fraction = 0.0;
     p2.refine_strain = 0.01;
     p2.coarsen_strain = 0.0025;
-    let mut ad = AdaptiveSimulation::new(body.clone(), material, p2).unwrap();
-    ad.fix_box([-1.0; 3], [1.0, 1.0, 0.25]).unwrap();
+    let mut ad = adaptive(body.clone(), material, p2);
+    fix_box(&mut ad, [-1.0; 3], [1.0, 1.0, 0.25]);
     let spring = ad.add_spring([0.5, 0.5, 0.88], [0.55, 0.5, 1.0], 2000.0).unwrap();
     let (mut refined, mut merged) = (0, 0);
     for step in 0..40 {
@@ -119,8 +137,8 @@ fn refinement_keeps_the_field_and_merges_respect_the_tolerance() {
     p3.min_change_fraction = 0.0;
     p3.coarsen_strain = 1.0; // the indicator alone would merge everything: the tolerance decides
     p3.refine_strain = 2.0;
-    let mut ad = AdaptiveSimulation::new(body.clone(), material, p3).unwrap();
-    ad.fix_box([-1.0; 3], [1.0, 1.0, 0.25]).unwrap();
+    let mut ad = adaptive(body.clone(), material, p3);
+    fix_box(&mut ad, [-1.0; 3], [1.0, 1.0, 0.25]);
     ad.set_gravity([0.0, 0.0, -9.81]).unwrap();
     ad.force_level([0.0; 3], [1.0; 3], 5).unwrap();
     ad.solve_static().unwrap();
@@ -146,22 +164,22 @@ fn multigrid_on_mixed_leaves_equals_the_direct_solve_and_is_spd() {
     let mut params = AdaptParams::for_body(5, body.cell_size(5));
     params.min_level = 2;
     params.interval = 0;
-    let mut ad = AdaptiveSimulation::new(body.clone(), Material { poisson: 0.45, ..Default::default() }, params).unwrap();
-    ad.fix_box([-1.0; 3], [0.25, 1.0, 1.0]).unwrap();
+    let mut ad = adaptive(body.clone(), Material { poisson: 0.45, ..Default::default() }, params);
+    fix_box(&mut ad, [-1.0; 3], [0.25, 1.0, 1.0]);
     ad.set_gravity([0.0, 0.0, -9.81]).unwrap();
     ad.add_spring([0.8, 0.5, 0.6], [0.85, 0.5, 0.7], 300.0).unwrap();
     ad.force_level([0.6, 0.0, 0.0], [1.0, 1.0, 1.0], 5).unwrap();
     ad.force_level([0.3, 0.0, 0.0], [0.6, 1.0, 1.0], 4).unwrap();
-    let hist = ad.mesh().leaves.histogram();
+    let hist = mesh(&ad).leaves.histogram();
     assert!(hist[2] + hist[3] > 0 && hist[4] > 0 && hist[5] > 0, "{hist:?}");
     ad.solve_static_direct().unwrap();
     let direct = ad.displacement().to_vec();
-    ad.cg.tolerance = 1e-11;
-    let info = ad.solve_static().unwrap();
+    ad.solver.tolerance = 1e-11;
+    let info = ad.solve_static().unwrap().cg;
     assert!(info.converged && info.iterations <= 60, "{info:?}");
     let e: f64 = ad.displacement().iter().zip(&direct).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt() / direct.iter().map(|b| b * b).sum::<f64>().sqrt();
     assert!(e < 1e-8, "multigrid-CG vs direct: {e:e}");
-    let mask = ad.fixed_mask().to_vec();
+    let mask = ad.constraints().fixed.clone();
     let n = mask.len();
     let rnd = |seed: u64| -> Vec<f64> {
         let mut s = seed | 1;
@@ -205,12 +223,12 @@ fn condensed_coarse_cells_keep_fine_stiffness() {
         params.min_level = level;
         params.fixed_level = Some(level);
         params.coarse_material = mode;
-        let mut ad = AdaptiveSimulation::new(body.clone(), Material::default(), params).unwrap();
-        ad.fix_box([-1.0; 3], [0.05, 1.0, 1.0]).unwrap();
+        let mut ad = adaptive(body.clone(), Material::default(), params);
+        fix_box(&mut ad, [-1.0; 3], [0.05, 1.0, 1.0]);
         ad.set_gravity([0.0, 0.0, -9.81]).unwrap();
-        ad.cg.tolerance = 1e-10;
+        ad.solver.tolerance = 1e-10;
         ad.solve_static().unwrap();
-        ad.probe(&[[0.88, 0.45, 0.85]])[0][2]
+        ad.probe(&[[0.88, 0.45, 0.85]]).unwrap()[0][2]
     };
     let fine = tip(nmax, CoarseMaterial::Condensation);
     let cond = tip(nmax - 2, CoarseMaterial::Condensation);
@@ -249,4 +267,50 @@ pub fn c_shape(scale: f64, y0: f64, y1: f64) -> TriMesh {
             TriMesh::new(v, &f).expect("C shape is closed").0
         }
     }
+}
+
+/// A beam fixed at one end and pulled at the other, with `law`: uniform Nmax against
+/// adaptive leaves (min level Nmax − 2, refined around the pull), dynamic steps.
+fn pulled_beam(law: Law, adaptive_leaves: bool) -> (Vec<[f64; 3]>, usize) {
+    let nmax = 4;
+    let p = BodyParams { max_level: nmax, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
+    let body = Arc::new(Body::new(FillSource::Box { lo: [0.0, 0.375, 0.375], hi: [1.0, 0.625, 0.625] }, &p).unwrap());
+    let mut sim = Simulation::new(body.clone(), Material { young: 2e4, poisson: 0.3, density: 1000.0, rayleigh_stiffness: 0.01, rayleigh_mass: 1.0 }).unwrap();
+    sim.set_law(law);
+    sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 1e-9, max_iterations: 500, ..Default::default() }).unwrap();
+    if adaptive_leaves {
+        let mut params = AdaptParams::for_body(nmax, body.cell_size(nmax));
+        params.min_level = nmax - 2;
+        params.fixed_level = Some(nmax);
+        params.interval = 0;
+        sim.set_adaptive(Some(params)).unwrap();
+        // Resolve the whole beam's bending region finely, as the criterion would under the pull.
+        sim.force_level([0.0; 3], [1.0; 3], nmax).unwrap();
+    }
+    assert!(sim.fix_box([-1.0; 3], [0.0, 2.0, 2.0], [true; 3], [0.0; 3]).unwrap() > 0);
+    sim.add_spring([1.0, 0.5, 0.5], [1.0, 0.5, 0.8], 200.0).unwrap();
+    for _ in 0..20 {
+        assert!(sim.step(0.01).unwrap().converged);
+    }
+    (sim.deformed_surface(), sim.dofs())
+}
+
+/// Every law on adaptive leaves refined to Nmax everywhere reproduces the uniform level
+/// (the same space), and on leaves at mixed levels stays close to it.
+#[test]
+fn every_law_on_adaptive_leaves_follows_the_uniform_level() {
+    for law in [Law::Linear, Law::Corotational, Law::NeoHookean] {
+        let (uni, n_uni) = pulled_beam(law, false);
+        let (ad, n_ad) = pulled_beam(law, true);
+        assert_eq!(n_uni, n_ad, "{law:?}: refined everywhere, the same DOFs");
+        let d = max_abs_diff(&uni, &ad);
+        let scale = uni.iter().zip(&pulled_beam_rest()).map(|(a, b)| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()).fold(0.0, f64::max);
+        assert!(scale > 0.05, "{law:?}: the beam moved ({scale})");
+        assert!(d < 1e-6 * scale, "{law:?}: adaptive leaves at Nmax differ from the uniform level by {d:e} (motion {scale:e})");
+    }
+}
+
+fn pulled_beam_rest() -> Vec<[f64; 3]> {
+    let p = BodyParams { max_level: 4, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
+    Body::new(FillSource::Box { lo: [0.0, 0.375, 0.375], hi: [1.0, 0.625, 0.625] }, &p).unwrap().surface.vertices
 }

@@ -2,6 +2,8 @@
 //! `M = Σ_c fill_c ρ h³ M_e(1)`, in one shared block pattern.
 
 use super::bsr::BlockSparseMatrix;
+use super::coarse_material::LeafMatrices;
+use crate::discretization::Discretization;
 use crate::fem::hex8::{ElementMatrix, ReferenceElement};
 use crate::fem::Material;
 use crate::geometry::octree::Body;
@@ -21,6 +23,8 @@ pub struct Operators {
     /// scatter over the cells in order, and can run in parallel over the nodes.
     pub node_cells: Vec<u32>,
     pub node_cells_ptr: Vec<u32>,
+    /// Mass carried by each DOF node, `m_i = ∫ N_i ρ dV` (gravity per unit acceleration).
+    pub node_mass: Vec<f64>,
 }
 
 impl Operators {
@@ -39,12 +43,26 @@ impl Operators {
             scatter(&mut mass, blocks, &re.m1, fill[c] * material.density * h * h * h);
         }
         let (node_cells, node_cells_ptr) = node_cell_incidence(n, body.cell_nodes());
-        Self { stiffness: k, mass, cell_blocks, node_cells, node_cells_ptr }
+        Self { stiffness: k, mass, cell_blocks, node_cells, node_cells_ptr, node_mass: fine_node_mass(body, material.density) }
+    }
+
+    /// Assembles `K`, `M` and the node masses of a discretization with per-cell matrices
+    /// (`matrices`, ignored on the uniform level: [`assemble`](Self::assemble)). On
+    /// adaptive leaves the pattern is the DOF nodes' ([`leaf_pattern`](super::leaf_pattern)),
+    /// there is no per-cell scatter map (`cell_blocks` is empty: cells assemble through
+    /// their corners' expansions) and the node → cell incidence is the corner nodes'.
+    pub fn for_discretization(disc: &Discretization, material: &Material, matrices: &[LeafMatrices]) -> Self {
+        let Some(mesh) = disc.mesh() else { return Self::assemble(disc.body(), material) };
+        let (lambda, mu) = material.lame();
+        let re = ReferenceElement::new(lambda, mu);
+        let (stiffness, mass, node_mass) = super::assemble_leaves(mesh, matrices, &re);
+        let (node_cells, node_cells_ptr) = node_cell_incidence(disc.corner_nodes(), disc.cells());
+        Self { stiffness, mass, cell_blocks: Vec::new(), node_cells, node_cells_ptr, node_mass }
     }
 
     /// Bytes held (pattern, K, M, scatter map).
     pub fn bytes(&self) -> usize {
-        self.stiffness.bytes() + self.mass.len() * 72 + self.cell_blocks.len() * 256 + 4 * (self.node_cells.len() + self.node_cells_ptr.len())
+        self.stiffness.bytes() + self.mass.len() * 72 + self.cell_blocks.len() * 256 + 4 * (self.node_cells.len() + self.node_cells_ptr.len()) + 8 * self.node_mass.len()
     }
 }
 
@@ -83,4 +101,19 @@ pub fn scatter(vals: &mut [[f64; 9]], blocks: &[u32; 64], e: &ElementMatrix, s: 
             }
         }
     }
+}
+
+/// `m_a = Σ_c fill_c ρ h³ / 8` over the fine cells of node `a`.
+fn fine_node_mass(body: &Body, density: f64) -> Vec<f64> {
+    let l = body.max_level();
+    let h = body.cell_size(l);
+    let fill = &body.octree.levels[l as usize].fill;
+    let mut m = vec![0.0; body.node_count()];
+    for (c, nodes) in body.cell_nodes().iter().enumerate() {
+        let w = fill[c] * density * h * h * h / 8.0;
+        for &a in nodes {
+            m[a as usize] += w;
+        }
+    }
+    m
 }

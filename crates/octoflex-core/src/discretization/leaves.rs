@@ -92,6 +92,28 @@ impl LeafSet {
         Self::new(self.max_level, leaves)
     }
 
+    /// Whether every active fine cell of `octree` lies in exactly one leaf (and every
+    /// leaf is an active cell).
+    pub fn covers_exactly_once(&self, octree: &Octree) -> bool {
+        let nmax = self.max_level;
+        if octree.max_level != nmax || self.leaves.iter().any(|l| octree.find(l.level, l.key).is_none()) {
+            return false;
+        }
+        let fine = &octree.levels[nmax as usize].keys;
+        let mut covered = 0usize;
+        let ok = fine.iter().all(|&k| {
+            let c = unpack(k);
+            let n = (0..=nmax).filter(|&level| {
+                let s = nmax - level;
+                self.find(level, pack(c[0] >> s, c[1] >> s, c[2] >> s)).is_some()
+            });
+            let count = n.count();
+            covered += (count == 1) as usize;
+            count == 1
+        });
+        ok && covered == fine.len()
+    }
+
     /// Finest leaf level present.
     pub fn finest_level(&self) -> u32 {
         self.leaves.iter().map(|l| l.level).max().unwrap_or(0)

@@ -1,22 +1,43 @@
 //! External loads: gravity, point forces and springs to moving targets.
 //!
-//! Gravity: `f_a = Σ_c fill_c ρ h³ g / 8` over the cells of node `a` (`∫ N_a ρ g dV`).
-//! A force `F` at an embedded point loads its cell's nodes with `w_a F`.
-//! A spring of stiffness `k` from an embedded point `p` (rest position `X_p`) to a target
-//! `t` has energy `½ k |X_p + Σ_a w_a u_a − t|²`: a constant force `k w_a (t − X_p)` and a
-//! stiffness `k w wᵀ ⊗ I₃` added to the operator.
+//! Gravity: `f_i = m_i g` with `m_i = ∫ N_i ρ dV` the mass a DOF node carries (on the
+//! uniform level `Σ_c fill_c ρ h³ / 8` over its cells). A force `F` at a point loads the
+//! DOF nodes of its tie with `w_i F`. A spring of stiffness `k` from a material point `p`
+//! (rest position `X_p`) to a target `t` has energy `½ k |X_p + Σ_i w_i u_i − t|²`: a
+//! constant force `k w_i (t − X_p)` and a stiffness `k w wᵀ ⊗ I₃` added to the operator.
+//!
+//! Every load remembers the fine cell it lies in (its *anchor*), so that it is tied again
+//! when the mechanical leaves change.
 
+use crate::discretization::{Discretization, Tie};
 use crate::geometry::embedding::EmbeddedPoint;
 
 /// Handle of a spring.
 pub type SpringId = usize;
 
-/// A spring from a material point to a target.
-#[derive(Debug, Clone, Copy)]
-pub struct Spring {
-    /// Node indices and trilinear weights of the anchor.
-    pub nodes: [u32; 8],
+/// Where a load acts: a point in a fine cell with the cell's trilinear weights.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Anchor {
+    pub fine_cell: u32,
     pub weights: [f64; 8],
+}
+
+impl Anchor {
+    pub fn of(p: &EmbeddedPoint) -> Self {
+        Self { fine_cell: p.cell, weights: p.weights }
+    }
+
+    pub fn tie(&self, disc: &Discretization) -> Tie {
+        disc.tie_in_fine_cell(self.fine_cell, self.weights)
+    }
+}
+
+/// A spring from a material point to a target.
+#[derive(Debug, Clone)]
+pub struct Spring {
+    pub anchor: Anchor,
+    /// The anchor's DOF nodes and weights on the current leaves.
+    pub tie: Tie,
     /// Rest position of the anchor (m).
     pub rest: [f64; 3],
     /// Target position (m).
@@ -28,53 +49,27 @@ pub struct Spring {
 impl Spring {
     /// `y += s k w (wᵀ x)` per component.
     pub fn apply_add(&self, s: f64, x: &[f64], y: &mut [f64]) {
-        let mut wx = [0.0; 3];
-        for a in 0..8 {
-            let n = 3 * self.nodes[a] as usize;
-            for c in 0..3 {
-                wx[c] += self.weights[a] * x[n + c];
-            }
-        }
-        for a in 0..8 {
-            let n = 3 * self.nodes[a] as usize;
-            for c in 0..3 {
-                y[n + c] += s * self.stiffness * self.weights[a] * wx[c];
-            }
-        }
+        let wx = self.tie.eval(x);
+        self.tie.scatter_add(s * self.stiffness, wx, y);
     }
 
     /// Constant part of the force, `k w (t − X)`.
     pub fn add_constant_force(&self, f: &mut [f64]) {
-        for a in 0..8 {
-            let n = 3 * self.nodes[a] as usize;
-            for c in 0..3 {
-                f[n + c] += self.stiffness * self.weights[a] * (self.target[c] - self.rest[c]);
-            }
-        }
+        let d: [f64; 3] = std::array::from_fn(|c| self.target[c] - self.rest[c]);
+        self.tie.scatter_add(self.stiffness, d, f);
     }
 
     /// Current anchor position for displacement `u`.
-    pub fn anchor(&self, u: &[f64]) -> [f64; 3] {
-        let mut p = self.rest;
-        for a in 0..8 {
-            let n = 3 * self.nodes[a] as usize;
-            for c in 0..3 {
-                p[c] += self.weights[a] * u[n + c];
-            }
-        }
-        p
+    pub fn anchor_position(&self, u: &[f64]) -> [f64; 3] {
+        let d = self.tie.eval(u);
+        std::array::from_fn(|c| self.rest[c] + d[c])
     }
 }
 
-/// Point load at an embedded point.
-#[derive(Debug, Clone, Copy)]
+/// Point load at an anchored point.
+#[derive(Debug, Clone)]
 pub struct PointLoad {
-    pub nodes: [u32; 8],
-    pub weights: [f64; 8],
+    pub anchor: Anchor,
+    pub tie: Tie,
     pub force: [f64; 3],
-}
-
-/// Nodes and weights of an embedded point.
-pub fn resolve(cells: &[[u32; 8]], p: &EmbeddedPoint) -> ([u32; 8], [f64; 8]) {
-    (cells[p.cell as usize], p.weights)
 }

@@ -1,12 +1,34 @@
-//! The simulation: constraints, loads, springs, static equilibrium and implicit Euler.
+//! The simulation: one [`Simulation`] over a discretization of the octree (every fine
+//! cell, or adaptive mechanical leaves), with constraints, loads, springs, static
+//! equilibrium and implicit Euler.
+//!
+//! ```text
+//! simulation   (the state, constraints and loads: set-up)
+//!   -> operators (the matrix-free system, the multilevel preconditioners, the PCG)
+//!   -> solve     (static solves, implicit Euler steps, outputs)
+//!   -> nonlinear (corotational and Neo-Hookean laws: linearisations, Newton)
+//!   -> adaptivity(the refine / merge criterion, the switch of leaves with the state)
+//!   -> snapshot  (save and restore, bit for bit)
+//! ```
+mod adaptivity;
 mod constraints;
+mod error;
+mod info;
 mod loads;
+mod nonlinear;
+mod operators;
 mod preconditioners;
+#[allow(clippy::module_inception)]
 mod simulation;
 mod snapshot;
+mod solve;
 
-pub use constraints::Constraints;
-pub use loads::{Spring, SpringId};
+pub use adaptivity::{leaf_indicators, AdaptParams, ForcedLevel};
+pub use constraints::{Constraints, FixRule};
+pub use error::SimulationError;
+pub use info::{AdaptInfo, SolverParams, StaticInfo, StepInfo, StepPhases, MAX_WARM_START_HISTORY};
+pub use loads::{Anchor, PointLoad, Spring, SpringId};
+pub use nonlinear::{Law, NewtonParams, TangentPreconditioner};
 pub use preconditioners::Basis;
-pub use simulation::{Law, NewtonParams, Simulation, SimulationError, SolverParams, StaticInfo, StepInfo, StepPhases, TangentPreconditioner};
+pub use simulation::Simulation;
 pub use snapshot::SnapshotError;

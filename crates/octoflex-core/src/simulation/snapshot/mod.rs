@@ -12,11 +12,15 @@
 //! the payload, and the FNV-1a 64-bit hash of the payload. A short file is *truncated*,
 //! a hash mismatch *corrupted*; both are refused before anything is built.
 
+mod adaptive;
+
 use super::constraints::Constraints;
-use super::loads::{PointLoad, Spring};
-use super::simulation::{NewtonParams, TangentPreconditioner};
+use super::loads::{Anchor, PointLoad, Spring};
+use super::nonlinear::{NewtonParams, TangentPreconditioner};
 use super::preconditioners::Basis;
-use super::simulation::{Simulation, SimulationError, SolverParams};
+use super::error::SimulationError;
+use super::info::SolverParams;
+use super::simulation::Simulation;
 use crate::fem::{Law, Material};
 use crate::geometry::mesh::{MeshReport, TriMesh};
 use crate::geometry::octree::{Body, BodyError, RootCube};
@@ -27,10 +31,11 @@ use thiserror::Error;
 const MAGIC: &[u8; 8] = b"OCTOFLEX";
 /// Version 2 added `MultigridParams::first_coarse_cycles`, version 3
 /// `SolverParams::warm_start_history` and the history itself, version 4
-/// `MultigridParams::local_smoothing_strain`; older files are still read (with the one
-/// cycle, the plain warm start and the uniform extra fine smoothing degree their writers
-/// used).
-const VERSION: u32 = 4;
+/// `MultigridParams::local_smoothing_strain`, version 5 the constraint rules and the
+/// adaptive leaves (with their state), and loads anchored in fine cells (before: by
+/// node); older files are still read (with the one cycle, the plain warm start and the
+/// uniform extra fine smoothing degree their writers used).
+const VERSION: u32 = 5;
 
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum SnapshotError {
@@ -60,40 +65,40 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 }
 
 #[derive(Default)]
-struct Writer(Vec<u8>);
+pub(super) struct Writer(Vec<u8>);
 
 impl Writer {
-    fn u8(&mut self, x: u8) {
+    pub(super) fn u8(&mut self, x: u8) {
         self.0.push(x);
     }
-    fn u32(&mut self, x: u32) {
+    pub(super) fn u32(&mut self, x: u32) {
         self.0.extend_from_slice(&x.to_le_bytes());
     }
-    fn u64(&mut self, x: u64) {
+    pub(super) fn u64(&mut self, x: u64) {
         self.0.extend_from_slice(&x.to_le_bytes());
     }
-    fn f64(&mut self, x: f64) {
+    pub(super) fn f64(&mut self, x: f64) {
         self.0.extend_from_slice(&x.to_le_bytes());
     }
-    fn f64s(&mut self, xs: &[f64]) {
+    pub(super) fn f64s(&mut self, xs: &[f64]) {
         self.u64(xs.len() as u64);
         xs.iter().for_each(|&x| self.f64(x));
     }
-    fn bools(&mut self, xs: &[bool]) {
+    pub(super) fn bools(&mut self, xs: &[bool]) {
         self.u64(xs.len() as u64);
         xs.iter().for_each(|&x| self.u8(x as u8));
     }
-    fn str(&mut self, s: &str) {
+    pub(super) fn str(&mut self, s: &str) {
         self.u64(s.len() as u64);
         self.0.extend_from_slice(s.as_bytes());
     }
-    fn embedded(&mut self, nodes: &[u32; 8], weights: &[f64; 8]) {
-        nodes.iter().for_each(|&n| self.u32(n));
-        weights.iter().for_each(|&w| self.f64(w));
+    fn anchor(&mut self, a: &Anchor) {
+        self.u32(a.fine_cell);
+        a.weights.iter().for_each(|&w| self.f64(w));
     }
 }
 
-struct Reader<'a> {
+pub(super) struct Reader<'a> {
     b: &'a [u8],
     at: usize,
 }
@@ -105,38 +110,58 @@ impl Reader<'_> {
         self.at = end;
         Ok(s)
     }
-    fn u8(&mut self) -> Result<u8, SnapshotError> {
+    pub(super) fn u8(&mut self) -> Result<u8, SnapshotError> {
         Ok(self.take(1)?[0])
     }
-    fn u32(&mut self) -> Result<u32, SnapshotError> {
+    pub(super) fn u32(&mut self) -> Result<u32, SnapshotError> {
         Ok(u32::from_le_bytes(self.take(4)?.try_into().expect("4 bytes")))
     }
-    fn u64(&mut self) -> Result<u64, SnapshotError> {
+    pub(super) fn u64(&mut self) -> Result<u64, SnapshotError> {
         Ok(u64::from_le_bytes(self.take(8)?.try_into().expect("8 bytes")))
     }
-    fn f64(&mut self) -> Result<f64, SnapshotError> {
+    pub(super) fn f64(&mut self) -> Result<f64, SnapshotError> {
         Ok(f64::from_le_bytes(self.take(8)?.try_into().expect("8 bytes")))
     }
     /// A length that must fit in what is left, `unit` bytes per item.
-    fn len(&mut self, unit: usize) -> Result<usize, SnapshotError> {
+    pub(super) fn len(&mut self, unit: usize) -> Result<usize, SnapshotError> {
         let n = self.u64()? as usize;
         if n.checked_mul(unit).is_none_or(|b| b > self.b.len() - self.at) {
             return Err(SnapshotError::Invalid(format!("a length of {n} items exceeds the file")));
         }
         Ok(n)
     }
-    fn f64s(&mut self) -> Result<Vec<f64>, SnapshotError> {
+    pub(super) fn f64s(&mut self) -> Result<Vec<f64>, SnapshotError> {
         let n = self.len(8)?;
         (0..n).map(|_| self.f64()).collect()
     }
-    fn bools(&mut self) -> Result<Vec<bool>, SnapshotError> {
+    pub(super) fn bools(&mut self) -> Result<Vec<bool>, SnapshotError> {
         let n = self.len(1)?;
         (0..n).map(|_| Ok(self.u8()? != 0)).collect()
     }
-    fn string(&mut self) -> Result<String, SnapshotError> {
+    pub(super) fn string(&mut self) -> Result<String, SnapshotError> {
         let n = self.len(1)?;
         String::from_utf8(self.take(n)?.to_vec()).map_err(|_| SnapshotError::Invalid("a name is not UTF-8".into()))
     }
+    /// An anchor: a fine cell and its weights (version 5), or (before) the 8 nodes of
+    /// the cell and the weights.
+    fn anchor(&mut self, version: u32, body: &Body, cells: &mut Option<std::collections::HashMap<[u32; 8], u32>>) -> Result<Anchor, SnapshotError> {
+        if version >= 5 {
+            let fine_cell = self.u32()?;
+            let mut weights = [0.0; 8];
+            for w in &mut weights {
+                *w = self.f64()?;
+            }
+            if fine_cell as usize >= body.cell_nodes().len() || weights.iter().any(|w| !w.is_finite()) {
+                return Err(SnapshotError::Invalid("a load refers to a missing cell".into()));
+            }
+            return Ok(Anchor { fine_cell, weights });
+        }
+        let (nodes, weights) = self.embedded()?;
+        let map = cells.get_or_insert_with(|| body.cell_nodes().iter().enumerate().map(|(c, n)| (*n, c as u32)).collect());
+        let fine_cell = *map.get(&nodes).ok_or_else(|| SnapshotError::Invalid("a load refers to missing nodes".into()))?;
+        Ok(Anchor { fine_cell, weights })
+    }
+
     fn embedded(&mut self) -> Result<([u32; 8], [f64; 8]), SnapshotError> {
         let mut nodes = [0u32; 8];
         let mut w = [0.0; 8];
@@ -187,13 +212,15 @@ impl Simulation {
         for x in [m.young, m.poisson, m.density, m.rayleigh_stiffness, m.rayleigh_mass] {
             w.f64(x);
         }
+        // The constraint rules and the adaptive leaves (the DOF nodes of what follows).
+        adaptive::write(self, &mut w);
         // Constraints, loads, springs.
         w.bools(&self.constraints.fixed);
         w.f64s(&self.constraints.prescribed);
         self.gravity.iter().for_each(|&g| w.f64(g));
         w.u64(self.point_loads.len() as u64);
         for p in &self.point_loads {
-            w.embedded(&p.nodes, &p.weights);
+            w.anchor(&p.anchor);
             p.force.iter().for_each(|&f| w.f64(f));
         }
         w.u64(self.springs.len() as u64);
@@ -202,7 +229,7 @@ impl Simulation {
                 None => w.u8(0),
                 Some(s) => {
                     w.u8(1);
-                    w.embedded(&s.nodes, &s.weights);
+                    w.anchor(&s.anchor);
                     s.rest.iter().chain(&s.target).for_each(|&x| w.f64(x));
                     w.f64(s.stiffness);
                 }
@@ -302,7 +329,10 @@ impl Simulation {
         let body = Arc::new(Body::from_parts(root, max_level, keys.into_iter().zip(fill).collect(), surface, mesh_report, source_volume)?);
         let material = Material { young: r.f64()?, poisson: r.f64()?, density: r.f64()?, rayleigh_stiffness: r.f64()?, rayleigh_mass: r.f64()? };
         let mut sim = Simulation::new(body.clone(), material)?;
-        let dofs = 3 * body.node_count();
+        if version >= 5 {
+            adaptive::read(&mut sim, &mut r)?;
+        }
+        let dofs = sim.dofs();
         let fixed = r.bools()?;
         let prescribed = r.f64s()?;
         if fixed.len() != dofs || prescribed.len() != dofs {
@@ -310,17 +340,12 @@ impl Simulation {
         }
         sim.constraints = Constraints { fixed, prescribed };
         sim.gravity = [r.f64()?, r.f64()?, r.f64()?];
-        let check_nodes = |nodes: &[u32; 8]| -> Result<(), SnapshotError> {
-            if nodes.iter().any(|&n| n as usize >= body.node_count()) {
-                return Err(SnapshotError::Invalid("a load refers to a missing node".into()));
-            }
-            Ok(())
-        };
-        let np = r.len(8 * 4 + 8 * 8 + 24)?;
+        let mut cells = None;
+        let np = r.len(4 + 8 * 8 + 24)?;
         for _ in 0..np {
-            let (nodes, weights) = r.embedded()?;
-            check_nodes(&nodes)?;
-            sim.point_loads.push(PointLoad { nodes, weights, force: [r.f64()?, r.f64()?, r.f64()?] });
+            let anchor = r.anchor(version, &body, &mut cells)?;
+            let tie = anchor.tie(&sim.disc);
+            sim.point_loads.push(PointLoad { anchor, tie, force: [r.f64()?, r.f64()?, r.f64()?] });
         }
         let ns = r.len(1)?;
         for _ in 0..ns {
@@ -328,11 +353,11 @@ impl Simulation {
                 sim.springs.push(None);
                 continue;
             }
-            let (nodes, weights) = r.embedded()?;
-            check_nodes(&nodes)?;
+            let anchor = r.anchor(version, &body, &mut cells)?;
+            let tie = anchor.tie(&sim.disc);
             let rest = [r.f64()?, r.f64()?, r.f64()?];
             let target = [r.f64()?, r.f64()?, r.f64()?];
-            sim.springs.push(Some(Spring { nodes, weights, rest, target, stiffness: r.f64()? }));
+            sim.springs.push(Some(Spring { anchor, tie, rest, target, stiffness: r.f64()? }));
         }
         let basis_index = r.u8()? as usize;
         let basis = Basis::NAMES.get(basis_index).and_then(|n| Basis::parse(n)).ok_or_else(|| SnapshotError::Invalid(format!("unknown basis {basis_index}")))?;

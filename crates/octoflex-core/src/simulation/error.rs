@@ -1,0 +1,52 @@
+//! The one error type of the simulation.
+
+use super::loads::SpringId;
+use crate::fem::MaterialError;
+use crate::solver::direct::DirectError;
+use thiserror::Error;
+
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum SimulationError {
+    #[error(transparent)]
+    Material(#[from] MaterialError),
+    #[error(transparent)]
+    Direct(#[from] DirectError),
+    #[error("CG did not converge: relative residual {residual:.3e} after {iterations} iterations (target {tolerance:e}); raise max_iterations, use basis=\"multigrid\", or check that the body is fixed")]
+    NoConvergence { residual: f64, iterations: usize, tolerance: f64 },
+    #[error("time step must be a finite number > 0 (s), got {0}; 0.01 is a good start")]
+    TimeStep(f64),
+    #[error("{what} must have {expected} values (3 per node), got {got}")]
+    StateLength { what: &'static str, expected: usize, got: usize },
+    #[error("{what} must be finite, got {value:?}")]
+    NonFinite { what: &'static str, value: Vec<f64> },
+    #[error("node index {index} is out of range: the body has {nodes} nodes")]
+    NodeIndex { index: usize, nodes: usize },
+    #[error("surface vertex {index} is out of range: the surface has {count} vertices")]
+    SurfaceIndex { index: usize, count: usize },
+    #[error("no spring with id {0} (it was removed or never added)")]
+    NoSpring(SpringId),
+    #[error("spring stiffness must be finite and > 0 (N/m), got {0}")]
+    SpringStiffness(f64),
+    #[error("solver tolerance must be finite and >= 0 and max_iterations >= 1 (got tolerance={tolerance}, max_iterations={max_iterations})")]
+    SolverParams { tolerance: f64, max_iterations: usize },
+    #[error("warm_start_history must be at most {max} (earlier velocity changes kept), got {got}; 2 is the default, 0 starts from the last one as is")]
+    WarmStartHistory { got: usize, max: usize },
+    #[error("the step produced non-finite values (NaN/inf) after {iterations} CG iterations; the step was rejected and the state kept: reduce dt, add damping or fix the body")]
+    Diverged { iterations: usize },
+    #[error("the point {point:?} is {distance:.3e} m from the nearest active cell (more than {limit:.3e} m): put forces and springs on or inside the body")]
+    OutsideBody { point: [f64; 3], distance: f64, limit: f64 },
+    #[error("a static solve of a body with no fixed point and no spring is singular (its 6 rigid motions are free): fix part of it (fix_box, or [[fixed]] in a scene), attach springs, or run dynamic steps")]
+    Unconstrained,
+    #[error("Newton ({law}) did not converge: relative residual {residual:.3e} after {iterations} iterations (target {tolerance:e}), {inverted} inverted cells; apply the load in smaller increments, raise newton max_iterations, or stiffen/fix the body")]
+    NewtonNoConvergence { law: &'static str, residual: f64, iterations: usize, tolerance: f64, inverted: usize },
+    #[error("newton tolerance must be finite and > 0 and max_iterations >= 1 (got tolerance={tolerance}, max_iterations={max_iterations})")]
+    NewtonParams { tolerance: f64, max_iterations: usize },
+    #[error("invalid adaptive parameter: {0}")]
+    AdaptiveParams(String),
+    #[error("level {level} is outside [{min}, {max}]: choose a level between the adaptive min_level and the body's Nmax")]
+    Level { level: u32, min: u32, max: u32 },
+    #[error("basis {basis:?} needs every leaf at the finest level (its preconditioner lives on the octree hierarchy); with adaptive leaves use basis \"multigrid\", \"jacobi\" or \"nodal\"")]
+    BasisNeedsUniformLeaves { basis: &'static str },
+    #[error("the simulation is not adaptive: pass adaptive parameters (Simulation(..., adaptive=AdaptiveParams(...)) or an [adaptive] table) to use {what}")]
+    NotAdaptive { what: &'static str },
+}

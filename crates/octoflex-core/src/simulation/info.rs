@@ -1,0 +1,102 @@
+//! Solver settings in, solve and step statistics out.
+
+use super::preconditioners::Basis;
+use crate::solver::cg::CgInfo;
+
+/// Solver settings.
+#[derive(Debug, Clone, Copy)]
+pub struct SolverParams {
+    /// Basis / preconditioner. Default multigrid.
+    pub basis: Basis,
+    /// Relative residual target; 0 means "always use the whole budget". Default 1e-8.
+    pub tolerance: f64,
+    /// Iteration budget per solve. Default 1000.
+    pub max_iterations: usize,
+    /// Dynamic steps: CG starts from the energy-optimal combination of the last this many
+    /// steps' velocity changes ([`SolutionHistory`](crate::SolutionHistory): up to `k`
+    /// applications of the step operator, one of which CG would make anyway; with an
+    /// unchanged operator, the linear law at a fixed time step, only one); 0 starts from
+    /// the last one as is. At most [`MAX_WARM_START_HISTORY`]. Default 2 (see
+    /// `docs/solvers.md` for what it saves).
+    pub warm_start_history: usize,
+}
+
+/// Upper bound of [`SolverParams::warm_start_history`].
+pub const MAX_WARM_START_HISTORY: usize = 8;
+
+impl Default for SolverParams {
+    fn default() -> Self {
+        Self { basis: Basis::Multigrid, tolerance: 1e-8, max_iterations: 1000, warm_start_history: 2 }
+    }
+}
+
+/// Statistics of a static solve.
+#[derive(Debug, Clone, Default)]
+pub struct StaticInfo {
+    pub cg: CgInfo,
+    pub wall_time: f64,
+    /// Seconds spent building a multilevel preconditioner (0 when reused).
+    pub preconditioner_setup: f64,
+    /// Newton iterations (nonlinear laws; 0 for the linear law). `cg` then sums the CG
+    /// iterations of all Newton systems.
+    pub newton_iterations: usize,
+    /// Relative Newton residual before each iteration and at the end (nonlinear laws).
+    pub newton_residuals: Vec<f64>,
+    /// Inverted cells at the solution (nonlinear laws).
+    pub inverted_cells: usize,
+}
+
+/// Statistics of one time step.
+#[derive(Debug, Clone, Default)]
+pub struct StepInfo {
+    pub iterations: usize,
+    pub relative_residual: f64,
+    /// Whether CG reached the tolerance (false where it stopped at `max_iterations`).
+    pub converged: bool,
+    /// Seconds of wall time for the step (an adaptation before it included).
+    pub wall_time: f64,
+    /// Simulated time after the step.
+    pub time: f64,
+    /// Seconds spent building a multilevel preconditioner (0 when reused).
+    pub preconditioner_setup: f64,
+    /// Inverted cells at the start of the step (nonlinear laws; 0 for linear).
+    pub inverted_cells: usize,
+    /// DOFs of the step (3 per DOF node; they change with adaptive leaves).
+    pub dofs: usize,
+    /// Where the step's wall time went.
+    pub phases: StepPhases,
+    /// Adaptive leaves: what the adaptation before the step changed (`None` where none ran).
+    pub adapt: Option<AdaptInfo>,
+}
+
+/// The parts of a step's wall time, in seconds (what the rest of `wall_time` is: the
+/// constraints, the state update and the history).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepPhases {
+    /// The right-hand side: external, elastic and damping forces (a nonlinear law's
+    /// evaluation and linearisation included).
+    pub forces: f64,
+    /// Refreshing the preconditioner for the step's operator: the corotated coarse levels
+    /// on the calling thread (their coarsest factorisation overlaps the next phases; 0
+    /// where nothing is refreshed). A set-up from scratch is `preconditioner_setup`, not
+    /// counted here.
+    pub preconditioner_refresh: f64,
+    /// The CG start from the last solutions ([`SolverParams::warm_start_history`]).
+    pub start: f64,
+    /// The preconditioned CG iterations.
+    pub cg: f64,
+}
+
+/// What one adaptation of the mechanical leaves changed.
+#[derive(Debug, Clone, Default)]
+pub struct AdaptInfo {
+    pub refined: usize,
+    pub merged: usize,
+    /// Largest change of any node's displacement caused by the switch (m).
+    pub jump: f64,
+    /// Merges were withdrawn because they would have moved a node by more than the tolerance.
+    pub merges_withdrawn: bool,
+    pub leaves: usize,
+    pub dofs: usize,
+    pub wall_time: f64,
+}

@@ -1,0 +1,465 @@
+//! The operators of a [`Simulation`] and the preconditioned CG on them.
+//!
+//! Every CG iteration applies `c_m M + c_k K + c_s K_s` matrix-free ([`LeafOperator`];
+//! `K` is the tangent of the current linearisation for a nonlinear law, `K_s` the
+//! springs'). The multilevel preconditioners are built from the assembled system once per
+//! operator (the linear law between edits) and cached; the corotated multigrid levels
+//! follow each linearisation's rotations.
+
+use super::error::SimulationError;
+use super::info::StepPhases;
+use super::nonlinear::{Linearization, TangentPreconditioner};
+use super::preconditioners::{Basis, BlockJacobi, HierarchicalPreconditioner};
+use super::simulation::Simulation;
+use crate::assembly::{BlockSparseMatrix, CellSubset};
+use crate::fem::corotational;
+use crate::fem::hex8::unit_stiffness;
+use crate::solver::cg::{pcg_from, CgInfo, CgParams, Identity, Preconditioner, StartProducts};
+use crate::solver::multigrid::{Bpx, CellBlocks, CorotatedLevels, LevelOperators, LocalSmoothing, Multigrid};
+use crate::solver::warm_start::SolutionHistory;
+use std::time::Instant;
+
+/// A multilevel preconditioner built for one system matrix.
+pub(crate) struct MultilevelCache {
+    pub(super) key: (u64, u64, u64, u64, Basis),
+    pub(super) pre: MultilevelPre,
+    /// `TangentPreconditioner::Corotated`: the condensed coarse cells, and the
+    /// linearisation the levels are rotated to (0: none yet, the linear hierarchy).
+    pub(super) corotated: Option<(CorotatedLevels, u64)>,
+    /// The finest level's locally smoothed nodes at that linearisation
+    /// ([`MultigridParams::local_smoothing_strain`]; `None`: the extra degree everywhere).
+    pub(super) local: Option<LocalSet>,
+}
+
+/// Nodes of strained cells and the cells their rows of the operator need.
+pub(super) struct LocalSet {
+    pub(super) nodes: Vec<u32>,
+    pub(super) cells: CellSubset,
+}
+
+/// Waits for (and puts back) a corotated coarsest-level refresh still in flight.
+pub(super) fn finish_coarsest_refresh(cache: &mut Option<MultilevelCache>) {
+    if let Some(MultilevelCache { pre: MultilevelPre::Mg(mg), .. }) = cache.as_mut() {
+        mg.finish_coarsest_refresh();
+    }
+}
+
+pub(super) enum MultilevelPre {
+    Mg(Multigrid),
+    Bpx(Bpx),
+}
+
+impl Simulation {
+    /// `y = c_m M x + c_k K x + c_s K_springs x`.
+    pub(crate) fn apply_system(&self, cm: f64, ck: f64, cs: f64, x: &[f64], y: &mut [f64]) {
+        match self.current_lin() {
+            Some(lin) => self.apply_tangent_combined(lin, cm, ck, x, y),
+            None => self.matrix_free.apply_combined(ck, cm, x, y),
+        }
+        if cs != 0.0 {
+            for s in self.springs.iter().flatten() {
+                s.apply_add(cs, x, y);
+            }
+        }
+    }
+
+    /// `y = K x` (elastic stiffness only).
+    pub fn apply_stiffness(&self, x: &[f64], y: &mut [f64]) {
+        self.apply_system(0.0, 1.0, 0.0, x, y);
+    }
+
+    /// `y = M x`.
+    pub fn apply_mass(&self, x: &[f64], y: &mut [f64]) {
+        self.apply_system(1.0, 0.0, 0.0, x, y);
+    }
+
+    /// Mask of hierarchical coefficients dropped because their vertex is fixed.
+    pub(crate) fn dropped_coefficients(&self) -> Vec<bool> {
+        let mut d = vec![false; 3 * self.body.hierarchy.n_coefficients];
+        for (node, &c) in self.body.hierarchy.fine_node_coefficients().iter().enumerate() {
+            for a in 0..3 {
+                if self.constraints.fixed[3 * node + a] {
+                    d[3 * c as usize + a] = true;
+                }
+            }
+        }
+        d
+    }
+
+    /// The multigrid's level spaces of the current discretization (built once per leaf set
+    /// and coarsest size).
+    pub(super) fn level_spaces(&mut self) -> crate::discretization::LevelSpaces {
+        let key = self.multigrid.coarse_max_dofs;
+        match &self.levels {
+            Some((k, l)) if *k == key => l.clone(),
+            _ => {
+                let l = self.disc.multigrid_levels(key);
+                self.levels = Some((key, l.clone()));
+                l
+            }
+        }
+    }
+
+    /// `z = B r` with the preconditioner of the static system `K + K_s` (for tests of its
+    /// symmetry; `r` and `z` on the DOF nodes).
+    #[doc(hidden)]
+    pub fn apply_static_preconditioner(&mut self, r: &[f64]) -> Vec<f64> {
+        let mut z = vec![0.0; r.len()];
+        self.prepare_multilevel(0.0, 1.0, 1.0);
+        let mut cache = self.multilevel.take();
+        {
+            let this = &*self;
+            let fine = |p: &[f64], q: &mut [f64]| this.apply_system(0.0, 1.0, 1.0, p, q);
+            let spaces = this.levels.as_ref().map(|l| l.1.clone()).expect("prepared");
+            if let Some(MultilevelPre::Mg(mg)) = cache.as_mut().map(|c| &mut c.pre) {
+                mg.with_fine(spaces.levels(), &fine).apply(r, &mut z);
+            }
+        }
+        finish_coarsest_refresh(&mut cache);
+        self.multilevel = cache;
+        z
+    }
+
+    /// The bases that live on the octree hierarchy need every leaf at the finest level.
+    pub(super) fn check_basis(&self) -> Result<(), SimulationError> {
+        if !self.disc.is_uniform() && matches!(self.solver.basis, Basis::Hierarchical | Basis::Bpx) {
+            return Err(SimulationError::BasisNeedsUniformLeaves { basis: self.solver.basis.name() });
+        }
+        Ok(())
+    }
+
+    /// Bytes held by the cached multilevel preconditioner (0 when none is built), without
+    /// the coarsest level's Cholesky factor.
+    pub fn preconditioner_bytes(&self) -> usize {
+        let corotated = self.multilevel.as_ref().and_then(|c| c.corotated.as_ref()).map_or(0, |(c, _)| c.bytes());
+        corotated
+            + match self.multilevel.as_ref().map(|c| &c.pre) {
+                Some(MultilevelPre::Mg(m)) => m.bytes(),
+                Some(MultilevelPre::Bpx(b)) => b.bytes(),
+                None => 0,
+            }
+    }
+
+    /// Drops the cached multilevel preconditioner (rebuilt at the next solve).
+    pub fn invalidate_preconditioner(&mut self) {
+        self.multilevel = None;
+    }
+
+    /// The assembled system matrix `c_m M + c_k K + c_s K_s` (springs included).
+    /// With a nonlinear law, `K` is the tangent of the last linearisation.
+    pub fn system_matrix(&self, cm: f64, ck: f64, cs: f64) -> BlockSparseMatrix {
+        self.system_matrix_of(&self.stiffness_values(), cm, ck, cs)
+    }
+
+    pub(crate) fn system_matrix_of(&self, kvals: &[[f64; 9]], cm: f64, ck: f64, cs: f64) -> BlockSparseMatrix {
+        let k = &self.ops.stiffness;
+        let vals: Vec<[f64; 9]> = kvals
+            .iter()
+            .zip(&self.ops.mass)
+            .map(|(kb, mb)| {
+                let mut o = [0.0; 9];
+                for q in 0..9 {
+                    o[q] = ck * kb[q] + cm * mb[q];
+                }
+                o
+            })
+            .collect();
+        let mut a = BlockSparseMatrix { n: k.n, row_ptr: k.row_ptr.clone(), cols: k.cols.clone(), vals };
+        if cs != 0.0 {
+            for s in self.springs.iter().flatten() {
+                for &(np, wp) in &s.tie.entries {
+                    for &(nq, wq) in &s.tie.entries {
+                        let v = cs * s.stiffness * wp * wq;
+                        if v != 0.0 {
+                            let e = a.block_index(np as usize, nq as usize).expect("spring nodes share a cell") as usize;
+                            a.vals[e][0] += v;
+                            a.vals[e][4] += v;
+                            a.vals[e][8] += v;
+                        }
+                    }
+                }
+            }
+        }
+        a
+    }
+
+    /// Identifies the operator `c_m M + c_k K + c_s K_s` while it does not change (the
+    /// linear law between edits of the system); `None` for a nonlinear law's tangent,
+    /// which changes at every linearisation.
+    pub(crate) fn operator_key(&self, cm: f64, ck: f64, cs: f64) -> Option<[u64; 4]> {
+        (!self.nonlinear()).then(|| [cm.to_bits(), ck.to_bits(), cs.to_bits(), self.system_version])
+    }
+
+    /// Builds (or reuses) the multilevel preconditioner for `(c_m, c_k, c_s)`.
+    /// Returns the seconds spent building (0 when reused).
+    pub(crate) fn prepare_multilevel(&mut self, cm: f64, ck: f64, cs: f64) -> f64 {
+        let basis = self.solver.basis;
+        if !matches!(basis, Basis::Bpx | Basis::Multigrid) {
+            return 0.0;
+        }
+        // A nonlinear law's tangent changes at every linearisation: rebuild (keyed on the
+        // linearisation) or reuse the hierarchy of the linear system.
+        let mode = self.tangent_preconditioner;
+        let rebuild = self.nonlinear() && mode == TangentPreconditioner::Rebuild;
+        let version = if rebuild { self.lin.as_ref().map_or(0, |l| l.version) } else { 0 };
+        let key = (cm.to_bits(), ck.to_bits(), cs.to_bits(), self.system_version ^ (version << 32), basis);
+        if self.multilevel.as_ref().is_some_and(|c| c.key == key) {
+            return 0.0;
+        }
+        let t0 = Instant::now();
+        let levels = self.level_spaces();
+        let a = if rebuild { self.system_matrix(cm, ck, cs) } else { self.system_matrix_of(&self.ops.stiffness.vals, cm, ck, cs) };
+        // The finest level's power iteration runs matrix-free on the operator `a` holds:
+        // the current tangent when rebuilding, else the linear system.
+        let linear_fine = !rebuild && self.nonlinear();
+        let fine = |p: &[f64], q: &mut [f64]| {
+            if linear_fine {
+                self.matrix_free.apply_combined(ck, cm, p, q);
+                if cs != 0.0 {
+                    for s in self.springs.iter().flatten() {
+                        s.apply_add(cs, p, q);
+                    }
+                }
+            } else {
+                self.apply_system(cm, ck, cs, p, q)
+            }
+        };
+        let ops = LevelOperators::new_with(levels.levels(), a, &self.constraints.fixed, &self.multigrid, Some(&fine));
+        let mut corotated = None;
+        let pre = match basis {
+            Basis::Multigrid => {
+                let mut mg = Multigrid::new(ops, self.multigrid);
+                if self.corotates_levels() {
+                    let l = self.body.max_level();
+                    let h = self.body.cell_size(l);
+                    let fill = &self.body.octree.levels[l as usize].fill;
+                    let (lambda, mu) = self.material.lame();
+                    let k1 = unit_stiffness(lambda, mu);
+                    let blocks: CellBlocks = std::array::from_fn(|e| std::array::from_fn(|m| k1[(3 * (e / 8) + m / 3, 3 * (e % 8) + m % 3)]));
+                    let weights: Vec<f64> = fill.iter().map(|f| f * h).collect();
+                    corotated = Some((CorotatedLevels::new(&mg, &self.body.hierarchy, &self.body.octree, &blocks, &weights, fill, ck), 0));
+                }
+                // CG always applies the finest level matrix-free (`with_fine`).
+                mg.drop_finest_matrix();
+                MultilevelPre::Mg(mg)
+            }
+            _ => MultilevelPre::Bpx(Bpx::new(&ops, true)),
+        };
+        self.multilevel = Some(MultilevelCache { key, pre, corotated, local: None });
+        t0.elapsed().as_secs_f64()
+    }
+
+    /// `Corotated`: rotates the multigrid's levels to the current linearisation (part of
+    /// the step's cost, not of the one-time set-up).
+    #[cfg(test)]
+    pub(crate) fn corotate_levels(&mut self) {
+        let mut cache = self.multilevel.take();
+        rayon::in_place_scope(|scope| {
+            self.corotate_levels_in(scope, &mut cache);
+        });
+        finish_coarsest_refresh(&mut cache);
+        self.multilevel = cache;
+    }
+
+    /// As [`corotate_levels`](Self::corotate_levels), the coarsest level refactorised by a
+    /// task of `scope` that the next V-cycle waits for at the coarsest level.
+    /// Returns whether there was anything to refresh.
+    pub(crate) fn corotate_levels_in(&self, scope: &rayon::Scope<'_>, cache: &mut Option<MultilevelCache>) -> bool {
+        if !self.corotates_levels() {
+            return false;
+        }
+        let (Some(lin), Some(cache)) = (self.lin.as_ref(), cache.as_mut()) else { return false };
+        if let (Some((levels, version)), MultilevelPre::Mg(mg)) = (cache.corotated.as_mut(), &mut cache.pre) {
+            if *version != lin.version {
+                let change = self.rotated_diagonal_change_at(&lin.rotations);
+                let polar = |ms: &mut [[f64; 9]]| corotational::polar_rotations(ms);
+                levels.corotate_in(scope, mg, &lin.rotations, &change, &polar);
+                *version = lin.version;
+                // (While the coarsest level is refactorised.)
+                cache.local = self.local_set(&lin.strain);
+                // Without the local step (an infinite threshold, or no cell strained that
+                // much), one more Chebyshev degree on the whole finest level, where the
+                // cells' own rotations and strains differ from their neighbours' (the
+                // coarse levels see them only averaged): on mildly strained bodies it saves
+                // a CG iteration (the bench's beam: 1 instead of 2 for 1 %).
+                mg.set_fine_smoother_degree(self.multigrid.smoother_degree + cache.local.as_ref().is_none_or(|l| l.nodes.is_empty()) as usize);
+                return true;
+            }
+        }
+        false
+    }
+
+    /// The nodes of the finest cells whose strain is not below
+    /// [`MultigridParams::local_smoothing_strain`] (`strain` per body cell), without the
+    /// nodes that have a fixed DOF, and the cells those nodes' rows need; `None` where the
+    /// threshold is infinite (or no strains were evaluated).
+    pub(crate) fn local_set(&self, strain: &[f64]) -> Option<LocalSet> {
+        let tau = self.multigrid.local_smoothing_strain;
+        let cell_nodes = self.disc.cells();
+        if tau == f64::INFINITY || strain.len() != cell_nodes.len() {
+            return None;
+        }
+        // (Serial: it runs while the other thread refactorises the coarsest level; split
+        // into parallel passes it took 2.5x as long at Nmax 5 and 6.)
+        let n = self.u.len() / 3;
+        let mut mark = vec![false; n];
+        for (nodes, &e) in cell_nodes.iter().zip(strain) {
+            if !(e < tau) {
+                for &v in nodes {
+                    mark[v as usize] = true;
+                }
+            }
+        }
+        let fixed = &self.constraints.fixed;
+        for (i, m) in mark.iter_mut().enumerate() {
+            *m &= !(fixed[3 * i] || fixed[3 * i + 1] || fixed[3 * i + 2]);
+        }
+        let nodes: Vec<u32> = (0..n as u32).filter(|&i| mark[i as usize]).collect();
+        let cells = if nodes.is_empty() { CellSubset::default() } else { self.matrix_free.subset_touching(&mark) };
+        Some(LocalSet { nodes, cells })
+    }
+
+    /// `q = (c_m M + c_k R K Rᵀ + c_s K_s) p` on the rows of `set`'s nodes (the rest of `q`
+    /// is scratch): the corotational system of `lin` over the cells of those nodes only.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn apply_system_local(&self, set: &LocalSet, lin: &Linearization, cm: f64, ck: f64, cs: f64, p: &[f64], q: &mut [f64]) {
+        self.matrix_free.apply_rotated_subset(&set.cells, ck, cm, &lin.rotations, p, q);
+        if cs != 0.0 {
+            for s in self.springs.iter().flatten() {
+                s.apply_add(cs, p, q);
+            }
+        }
+    }
+
+    /// Runs projected PCG on `(c_m M + c_k K + c_s K_s) x = b` with the configured basis.
+    /// Returns the CG info and the preconditioner set-up time.
+    pub(crate) fn run_cg(&mut self, cm: f64, ck: f64, cs: f64, b: &[f64], x: &mut [f64], monitor: Option<&mut dyn FnMut(usize, &[f64])>) -> (CgInfo, f64) {
+        self.run_cg_from(cm, ck, cs, b, x, monitor, None, None)
+    }
+
+    /// [`run_cg`](Self::run_cg) started by [`SolutionHistory::start`] when `history` holds
+    /// solutions (`x` then only gives the prescribed values of fixed DOFs). `phases`
+    /// receives the times of the refresh, the start and the PCG iterations.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn run_cg_from(&mut self, cm: f64, ck: f64, cs: f64, b: &[f64], x: &mut [f64], monitor: Option<&mut dyn FnMut(usize, &[f64])>, history: Option<&mut SolutionHistory>, phases: Option<&mut StepPhases>) -> (CgInfo, f64) {
+        let setup = self.prepare_multilevel(cm, ck, cs);
+        let mut cache = self.multilevel.take();
+        // The corotated coarsest level is refactorised by a task of this scope while the
+        // other levels are refreshed, the start is computed and the first V-cycle descends
+        // to it.
+        let info = rayon::in_place_scope(|scope| {
+            let t0 = Instant::now();
+            let refreshed = self.corotate_levels_in(scope, &mut cache);
+            let t1 = Instant::now();
+            let this = &*self;
+            let started = history.as_ref().is_some_and(|h| !h.solutions().is_empty());
+            let known = history.and_then(|h| h.start(&mut |p, q| this.apply_system(cm, ck, cs, p, q), b, x, &this.constraints.fixed, this.operator_key(cm, ck, cs)));
+            let t2 = Instant::now();
+            let info = self.run_pcg(cm, ck, cs, b, x, monitor, &mut cache, known);
+            if let Some(p) = phases {
+                // (0 exactly where the phase had nothing to do.)
+                p.preconditioner_refresh = if refreshed { (t1 - t0).as_secs_f64() } else { 0.0 };
+                p.start = if started { (t2 - t1).as_secs_f64() } else { 0.0 };
+                p.cg = t2.elapsed().as_secs_f64();
+            }
+            info
+        });
+        self.multilevel = cache;
+        (info, setup)
+    }
+
+    /// The PCG solve of [`run_cg`](Self::run_cg) with the prepared preconditioner `cache`.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn run_pcg(&self, cm: f64, ck: f64, cs: f64, b: &[f64], x: &mut [f64], monitor: Option<&mut dyn FnMut(usize, &[f64])>, cache: &mut Option<MultilevelCache>, known: Option<StartProducts>) -> CgInfo {
+        let params = CgParams { tolerance: self.solver.tolerance, max_iterations: self.solver.max_iterations };
+        let this = &*self;
+        let fixed = &this.constraints.fixed;
+        let mut apply = |p: &[f64], q: &mut [f64]| this.apply_system(cm, ck, cs, p, q);
+        let info = match this.solver.basis {
+            Basis::Nodal => pcg_from(&mut apply, &mut Identity, b, x, fixed, &params, monitor, known),
+            Basis::Jacobi => {
+                let k = &this.ops.stiffness;
+                let kvals = this.stiffness_values();
+                let mut terms = vec![(ck, &*kvals)];
+                if cm != 0.0 {
+                    terms.push((cm, &this.ops.mass));
+                }
+                let mut diag = k.diagonal_blocks(&terms);
+                if cs != 0.0 {
+                    for s in this.springs.iter().flatten() {
+                        for &(i, w) in &s.tie.entries {
+                            let w2 = cs * s.stiffness * w * w;
+                            let d = &mut diag[i as usize];
+                            d[0] += w2;
+                            d[4] += w2;
+                            d[8] += w2;
+                        }
+                    }
+                }
+                let mut pre = BlockJacobi::new(&diag);
+                pcg_from(&mut apply, &mut pre, b, x, fixed, &params, monitor, known)
+            }
+            Basis::Hierarchical => {
+                let dropped = this.dropped_coefficients();
+                let mut pre = HierarchicalPreconditioner::new(&this.body.hierarchy, &dropped);
+                pcg_from(&mut apply, &mut pre as &mut dyn Preconditioner, b, x, fixed, &params, monitor, known)
+            }
+            Basis::Bpx | Basis::Multigrid => {
+                let spaces = this.levels.as_ref().map(|l| l.1.clone()).expect("prepared with the preconditioner");
+                let h = spaces.levels();
+                let (pre, local_set) = match cache.as_mut() {
+                    Some(c) => (Some(&mut c.pre), c.local.as_ref()),
+                    None => (None, None),
+                };
+                match pre {
+                    Some(MultilevelPre::Mg(mg)) => {
+                        // The fine level of the V-cycle applies the current operator, or
+                        // the linear one the hierarchy was built from (Newton iterations).
+                        let linear_fine = this.linear_fine_level();
+                        let fine = |p: &[f64], q: &mut [f64]| {
+                            if linear_fine {
+                                this.matrix_free.apply_combined(ck, cm, p, q);
+                                if cs != 0.0 {
+                                    for s in this.springs.iter().flatten() {
+                                        s.apply_add(cs, p, q);
+                                    }
+                                }
+                            } else {
+                                this.apply_system(cm, ck, cs, p, q)
+                            }
+                        };
+                        // The corotated levels' local smoothing step: the rotated kernel on
+                        // the cells of the strained nodes only.
+                        // (Only with the corotated levels of the current corotational
+                        // linearisation: the set was made for them.)
+                        let lin = this.current_lin().filter(|l| this.corotates_levels() && !l.matrix_tangent && l.rotations.len() == this.disc.cells().len());
+                        let local_apply = |p: &[f64], q: &mut [f64]| {
+                            if let (Some(set), Some(lin)) = (local_set, lin) {
+                                this.apply_system_local(set, lin, cm, ck, cs, p, q);
+                            }
+                        };
+                        let local = local_set.filter(|set| !set.nodes.is_empty() && lin.is_some()).map(|set| LocalSmoothing { nodes: &set.nodes, apply: &local_apply });
+                        match this.rotated_nodes() {
+                            Some(rot) => {
+                                let mut pre = super::nonlinear::RotatedPreconditioner { inner: mg.with_fine(h, &fine), rotations: rot, tmp: vec![0.0; b.len()], tmp2: vec![0.0; b.len()] };
+                                pcg_from(&mut apply, &mut pre, b, x, fixed, &params, monitor, known)
+                            }
+                            None => pcg_from(&mut apply, &mut mg.with_fine_local(h, &fine, local), b, x, fixed, &params, monitor, known),
+                        }
+                    }
+                    Some(MultilevelPre::Bpx(bpx)) => match this.rotated_nodes() {
+                        Some(rot) => {
+                            let mut pre = super::nonlinear::RotatedPreconditioner { inner: bpx.with(h), rotations: rot, tmp: vec![0.0; b.len()], tmp2: vec![0.0; b.len()] };
+                            pcg_from(&mut apply, &mut pre, b, x, fixed, &params, monitor, known)
+                        }
+                        None => pcg_from(&mut apply, &mut bpx.with(h), b, x, fixed, &params, monitor, known),
+                    },
+                    None => unreachable!("prepared above"),
+                }
+            }
+        };
+        finish_coarsest_refresh(cache);
+        info
+    }
+
+}

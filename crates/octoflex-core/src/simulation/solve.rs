@@ -1,0 +1,285 @@
+//! Static solves, implicit Euler steps and what a simulation reports.
+
+use super::error::SimulationError;
+use super::info::{StaticInfo, StepInfo, StepPhases};
+use super::simulation::Simulation;
+use crate::solver::direct::DirectSolver;
+use std::time::Instant;
+
+impl Simulation {
+    // ---------------------------------------------------------------- solves
+
+    /// Static equilibrium `K u = f` by CG from the current displacement (warm start).
+    /// Non-convergence to a positive tolerance is an error (the state keeps the last iterate).
+    pub fn solve_static(&mut self) -> Result<StaticInfo, SimulationError> {
+        self.solve_static_monitored(None)
+    }
+
+    /// As [`solve_static`](Self::solve_static), calling `monitor(k, u_k)` every iteration.
+    pub fn solve_static_monitored(&mut self, monitor: Option<&mut (dyn FnMut(usize, &[f64]) + Send)>) -> Result<StaticInfo, SimulationError> {
+        // The whole solve runs on a rayon worker: its many short parallel loops then fork
+        // within the pool instead of each being injected from (and waited on by) an
+        // outside thread, which costs more than the loops themselves on small bodies.
+        rayon::scope(|_| self.solve_static_on_pool(monitor.map(|m| m as &mut dyn FnMut(usize, &[f64]))))
+    }
+
+    pub(crate) fn solve_static_on_pool(&mut self, monitor: Option<&mut dyn FnMut(usize, &[f64])>) -> Result<StaticInfo, SimulationError> {
+        self.check_constrained()?;
+        self.check_basis()?;
+        if self.nonlinear() {
+            return self.solve_static_newton(monitor, false);
+        }
+        let t0 = Instant::now();
+        let f = self.external_force();
+        let mut x = self.u.clone();
+        self.apply_prescribed(&mut x);
+        let (cg, setup) = self.run_cg(0.0, 1.0, 1.0, &f, &mut x, monitor);
+        if x.iter().any(|v| !v.is_finite()) {
+            return Err(SimulationError::Diverged { iterations: cg.iterations });
+        }
+        self.u = x;
+        self.v.iter_mut().for_each(|v| *v = 0.0);
+        let info = StaticInfo { wall_time: t0.elapsed().as_secs_f64(), cg, preconditioner_setup: setup, ..Default::default() };
+        if !info.cg.converged && self.solver.tolerance > 0.0 {
+            return Err(SimulationError::NoConvergence {
+                residual: info.cg.relative_residual,
+                iterations: info.cg.iterations,
+                tolerance: self.solver.tolerance,
+            });
+        }
+        Ok(info)
+    }
+
+    /// Static equilibrium by sparse Cholesky (faer) on the free DOFs: the reference.
+    /// With a nonlinear law: Newton, each system solved directly.
+    pub fn solve_static_direct(&mut self) -> Result<f64, SimulationError> {
+        self.check_constrained()?;
+        if self.nonlinear() {
+            return rayon::scope(|_| self.solve_static_newton(None, true)).map(|i| i.wall_time);
+        }
+        let t0 = Instant::now();
+        let f = self.external_force();
+        let trip = self.system_triplets(0.0, 1.0, 1.0);
+        let solver = DirectSolver::new(self.u.len(), &trip, &self.constraints.fixed)?;
+        let mut x = vec![0.0; self.u.len()];
+        self.apply_prescribed(&mut x);
+        let mut apply = |p: &[f64], q: &mut [f64]| self.apply_system(0.0, 1.0, 1.0, p, q);
+        solver.solve(&mut apply, &f, &mut x, &self.constraints.fixed);
+        if x.iter().any(|v| !v.is_finite()) {
+            return Err(SimulationError::Diverged { iterations: 0 });
+        }
+        self.u = x;
+        self.v.iter_mut().for_each(|v| *v = 0.0);
+        Ok(t0.elapsed().as_secs_f64())
+    }
+
+    /// A static solve needs a fixed DOF or a spring (else `K` is singular).
+    pub(super) fn check_constrained(&self) -> Result<(), SimulationError> {
+        if self.constraints.fixed.iter().any(|&f| f) || self.springs.iter().any(|s| s.is_some()) {
+            Ok(())
+        } else {
+            Err(SimulationError::Unconstrained)
+        }
+    }
+
+    pub(super) fn apply_prescribed(&self, x: &mut [f64]) {
+        for i in 0..x.len() {
+            if self.constraints.fixed[i] {
+                x[i] = self.constraints.prescribed[i];
+            }
+        }
+    }
+
+    /// One implicit Euler step of length `dt` (s).
+    pub fn step(&mut self, dt: f64) -> Result<StepInfo, SimulationError> {
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(SimulationError::TimeStep(dt));
+        }
+        // On a rayon worker, as in `solve_static_monitored`.
+        rayon::scope(|_| self.step_on_pool(dt))
+    }
+
+    pub(crate) fn step_on_pool(&mut self, dt: f64) -> Result<StepInfo, SimulationError> {
+        let t0 = Instant::now();
+        self.check_basis()?;
+        let adapt = self.adapt_before_step();
+        let (alpha, beta) = (self.material.rayleigh_stiffness, self.material.rayleigh_mass);
+        let n = self.u.len();
+        // rhs = h (f − (K + K_s) u − (α K + β M) v)
+        let f = self.external_force();
+        // Nonlinear laws: one linearisation per step, at the start-of-step displacement;
+        // f_int(u) replaces K u.
+        let mut inverted_cells = 0;
+        let ku = if self.nonlinear() {
+            let u = std::mem::take(&mut self.u);
+            self.linearize_for_step(&u);
+            self.u = u;
+            let lin = self.lin.as_ref().expect("just linearised");
+            inverted_cells = lin.inverted;
+            let mut ku = lin.force.clone();
+            for s in self.springs.iter().flatten() {
+                s.apply_add(1.0, &self.u, &mut ku);
+            }
+            ku
+        } else {
+            let mut ku = vec![0.0; n];
+            self.apply_system(0.0, 1.0, 1.0, &self.u, &mut ku);
+            ku
+        };
+        let mut dv_term = vec![0.0; n];
+        if alpha != 0.0 || beta != 0.0 {
+            self.apply_system(beta, alpha, 0.0, &self.v, &mut dv_term);
+        }
+        let rhs: Vec<f64> = (0..n).map(|i| dt * (f[i] - ku[i] - dv_term[i])).collect();
+        let mut phases = StepPhases { forces: t0.elapsed().as_secs_f64(), ..Default::default() };
+        // Fixed DOFs: reach the prescribed displacement at the end of the step.
+        let mut dv = self.last_dv.clone();
+        for i in 0..n {
+            if self.constraints.fixed[i] {
+                let v_new = (self.constraints.prescribed[i] - self.u[i]) / dt;
+                dv[i] = v_new - self.v[i];
+            }
+        }
+        let cm = 1.0 + dt * beta;
+        let ck = dt * alpha + dt * dt;
+        let cs = dt * dt;
+        self.sync_history_capacity();
+        let mut history = std::mem::take(&mut self.dv_history);
+        let (cg, setup) = self.run_cg_from(cm, ck, cs, &rhs, &mut dv, None, Some(&mut history), Some(&mut phases));
+        self.dv_history = history;
+        if dv.iter().any(|x| !x.is_finite()) || !cg.relative_residual.is_finite() {
+            return Err(SimulationError::Diverged { iterations: cg.iterations });
+        }
+        for i in 0..n {
+            self.v[i] += dv[i];
+            self.u[i] += dt * self.v[i];
+        }
+        self.dv_history.push(&dv, &self.constraints.fixed);
+        self.last_dv = dv;
+        self.time += dt;
+        if let Some(a) = self.adaptive.as_mut() {
+            a.steps += 1;
+        }
+        Ok(StepInfo {
+            iterations: cg.iterations,
+            relative_residual: cg.relative_residual,
+            converged: cg.converged,
+            wall_time: t0.elapsed().as_secs_f64(),
+            time: self.time,
+            preconditioner_setup: setup,
+            inverted_cells,
+            dofs: n,
+            phases,
+            adapt,
+        })
+    }
+
+    // ---------------------------------------------------------------- outputs
+
+    /// Kinetic `½ vᵀ M v`, elastic `½ uᵀ K u`, spring and gravity potential energies.
+    pub fn energies(&self) -> [f64; 4] {
+        let n = self.u.len();
+        let mut y = vec![0.0; n];
+        self.apply_mass(&self.v, &mut y);
+        let kin = 0.5 * crate::solver::cg::dot(&self.v, &y);
+        let ela = self.elastic_energy();
+        let mut spr = 0.0;
+        for s in self.springs.iter().flatten() {
+            let p = s.anchor_position(&self.u);
+            let d2: f64 = (0..3).map(|c| (p[c] - s.target[c]).powi(2)).sum();
+            spr += 0.5 * s.stiffness * d2;
+        }
+        let mut grav = 0.0;
+        for (i, &m) in self.ops.node_mass.iter().enumerate() {
+            for c in 0..3 {
+                grav -= m * self.gravity[c] * self.u[3 * i + c];
+            }
+        }
+        [kin, ela, spr, grav]
+    }
+
+    /// Nodal reaction forces `K u + K_s u − f` (non-zero on fixed DOFs at equilibrium).
+    pub fn residual_forces(&self) -> Vec<f64> {
+        let n = self.u.len();
+        let y = self.internal_force(&self.u);
+        let f = self.external_force();
+        (0..n).map(|i| y[i] - f[i]).collect()
+    }
+
+    /// Displacement at points (m), by interpolation in their leaves.
+    pub fn probe(&self, points: &[[f64; 3]]) -> Result<Vec<[f64; 3]>, SimulationError> {
+        points.iter().map(|&p| Ok(self.tie_point(p)?.eval(&self.u))).collect()
+    }
+
+    /// Deformed surface vertex positions.
+    pub fn deformed_surface(&self) -> Vec<[f64; 3]> {
+        let vertices = &self.body.surface.vertices;
+        if let Some(a) = &self.adaptive {
+            return a.surface_ties.iter().zip(vertices).map(|(t, x)| {
+                let d = t.eval(&self.u);
+                [x[0] + d[0], x[1] + d[1], x[2] + d[2]]
+            }).collect();
+        }
+        let cells = self.body.cell_nodes();
+        self.body
+            .embedding
+            .points
+            .iter()
+            .zip(vertices)
+            .map(|(e, x)| {
+                let nodes = cells[e.cell as usize];
+                let mut p = *x;
+                for a in 0..8 {
+                    for c in 0..3 {
+                        p[c] += e.weights[a] * self.u[3 * nodes[a] as usize + c];
+                    }
+                }
+                p
+            })
+            .collect()
+    }
+
+    /// Displacement of every fine node of the body (3 per node, m): the state itself on
+    /// the uniform level, the leaves' field at the fine nodes on adaptive leaves (what
+    /// rendering levels and comparisons with a uniform run read).
+    pub fn fine_displacement(&self) -> std::borrow::Cow<'_, [f64]> {
+        match self.disc.fine_node_ties() {
+            None => std::borrow::Cow::Borrowed(&self.u),
+            Some(ties) => std::borrow::Cow::Owned(ties.iter().flat_map(|e| {
+                let mut s = [0.0; 3];
+                for &(i, w) in e {
+                    for c in 0..3 {
+                        s[c] += w * self.u[3 * i as usize + c];
+                    }
+                }
+                s
+            }).collect()),
+        }
+    }
+
+    /// Scalar triplets of `c_m M + c_k K + c_s K_s`.
+    pub fn system_triplets(&self, cm: f64, ck: f64, cs: f64) -> Vec<(usize, usize, f64)> {
+        let k = &self.ops.stiffness;
+        let kvals = self.stiffness_values();
+        let mut terms = vec![(ck, &*kvals)];
+        if cm != 0.0 {
+            terms.push((cm, &self.ops.mass));
+        }
+        let mut t = k.triplets(&terms);
+        if cs != 0.0 {
+            for s in self.springs.iter().flatten() {
+                for &(na, wa) in &s.tie.entries {
+                    for &(nb, wb) in &s.tie.entries {
+                        let v = cs * s.stiffness * wa * wb;
+                        if v != 0.0 {
+                            for c in 0..3 {
+                                t.push((3 * na as usize + c, 3 * nb as usize + c, v));
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        t
+    }
+}
