@@ -96,3 +96,64 @@ fn restored_corotational_run_continues_bit_for_bit() {
         assert!(a.displacement().iter().zip(b.displacement()).all(|(x, y)| x.to_bits() == y.to_bits()), "step {k}");
     }
 }
+
+/// Adaptive leaves with every law: a run saved, restored and continued equals the one
+/// that never stopped, bit for bit, across a refinement (a region forced to the finest
+/// level after the save) and merges (the region released, the spring removed).
+#[test]
+fn adaptive_run_restored_across_refinements_and_merges_continues_bit_for_bit() {
+    for law in [Law::Linear, Law::Corotational, Law::NeoHookean] {
+        let p = BodyParams { max_level: 4, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
+        let body = Arc::new(Body::new(FillSource::Box { lo: [0.0, 0.1, 0.2], hi: [0.93, 0.6, 0.55] }, &p).unwrap());
+        let mut a = Simulation::new(body.clone(), Material { young: 2e4, poisson: 0.4, rayleigh_stiffness: 0.01, rayleigh_mass: 0.3, ..Default::default() }).unwrap();
+        a.set_law(law);
+        a.solver = SolverParams { basis: Basis::Multigrid, tolerance: 1e-6, max_iterations: 100, ..Default::default() };
+        let mut params = AdaptParams::for_body(4, body.cell_size(4));
+        params.min_level = 2;
+        params.interval = 1;
+        params.min_change_fraction = 0.0;
+        // The indicator alone would merge everything: the tolerance decides.
+        params.refine_strain = 2.0;
+        params.coarsen_strain = 1.0;
+        params.coarsen_tolerance = 2e-3;
+        a.set_adaptive(Some(params)).unwrap();
+        a.fix_box([-1.0; 3], [0.1, 1.0, 1.0], [true; 3], [0.0; 3]).unwrap();
+        a.set_gravity([0.0, 0.0, -9.81]).unwrap();
+        let s = a.add_spring([0.9, 0.35, 0.4], [0.95, 0.4, 0.6], 500.0).unwrap();
+        let (mut refined, mut merged) = (0, 0);
+        let mut b: Option<Simulation> = None;
+        for k in 0..30 {
+            for (i, sim) in std::iter::once(&mut a).chain(b.as_mut()).enumerate() {
+                match k {
+                    4 => {
+                        let r = sim.force_level([0.4, 0.0, 0.0], [0.7, 1.0, 1.0], 4).unwrap().refined;
+                        refined += if i == 0 { r } else { 0 };
+                    }
+                    12 => {
+                        sim.clear_forced_levels();
+                        sim.remove_spring(s).unwrap();
+                    }
+                    _ => {}
+                }
+            }
+            if k == 2 {
+                let bytes = a.to_bytes();
+                let restored = Simulation::from_bytes(&bytes).unwrap();
+                assert_eq!(restored.to_bytes(), bytes, "{law:?}: a restored state saves to the same bytes");
+                assert_eq!(restored.discretization().cells().len(), a.discretization().cells().len());
+                b = Some(restored);
+            }
+            let ia = a.step(0.01).unwrap();
+            if let (Some(ad), true) = (&ia.adapt, b.is_some()) {
+                merged += ad.merged;
+            }
+            if let Some(b) = b.as_mut() {
+                let ib = b.step(0.01).unwrap();
+                assert_eq!(ia.iterations, ib.iterations, "{law:?} step {k}");
+                assert_eq!(ia.dofs, ib.dofs, "{law:?} step {k}");
+                assert!(a.displacement().iter().zip(b.displacement()).all(|(x, y)| x.to_bits() == y.to_bits()), "{law:?} step {k}: u differs");
+            }
+        }
+        assert!(refined > 0 && merged > 0, "{law:?}: refined {refined}, merged {merged}");
+    }
+}
