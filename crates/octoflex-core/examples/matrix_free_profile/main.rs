@@ -2,8 +2,6 @@
 //! count: `cargo run --release -p octoflex-core --example matrix_free_profile`
 //! (`ONLY=liver` for some bodies, `VARIANTS=layout` for the slab/tile sweep, `REPEATS=n`).
 //! Times are the best of `REPEATS` applications (after a warm-up), in microseconds.
-mod old_layout;
-
 use octoflex_core::*;
 use std::time::Instant;
 
@@ -48,9 +46,9 @@ fn main() {
             v
         }
         _ => vec![
-            ("new default".into(), MatrixFreeParams::default()),
-            ("new parallel".into(), MatrixFreeParams { sequential_below_cells: 0, ..Default::default() }),
-            ("new sequential".into(), MatrixFreeParams { sequential_below_cells: usize::MAX, ..Default::default() }),
+            ("default".into(), MatrixFreeParams::default()),
+            ("parallel".into(), MatrixFreeParams { sequential_below_cells: 0, ..Default::default() }),
+            ("sequential".into(), MatrixFreeParams { sequential_below_cells: usize::MAX, ..Default::default() }),
         ],
     };
     // Rounds of every variant in turn, the best of each kept: on a shared machine the
@@ -63,16 +61,15 @@ fn main() {
         }
         let x: Vec<f64> = (0..3 * body.node_count()).map(|i| ((i * 7919) % 1000) as f64 * 1e-3 - 0.5).collect();
         let mut y = vec![0.0; x.len()];
-        let old = old_layout::MatrixFreeOperator::new(body, &mat);
         let new: Vec<MatrixFreeOperator> = variants.iter().map(|(_, p)| MatrixFreeOperator::with_params(body, &mat, p)).collect();
-        let mut labels: Vec<(String, String)> = vec![(format!("old 8 colours, tile 2^{}", old.tile_log2()), format!("{:?}", old.tiles_per_color()))];
+        let mut labels: Vec<(String, String)> = Vec::new();
         for ((l, _), op) in variants.iter().zip(&new) {
             labels.push((l.clone(), format!("{:?} axis {}", op.slabs_per_phase(), op.slab_axis())));
         }
         let mut best = vec![[f64::INFINITY; 2]; labels.len()];
         for _ in 0..rounds {
             for (k, b) in best.iter_mut().enumerate() {
-                let apply = |y: &mut Vec<f64>| if k == 0 { old.apply_combined(1e-4, 1.0, &x, y) } else { new[k - 1].apply_combined(1e-4, 1.0, &x, y) };
+                let apply = |y: &mut Vec<f64>| new[k].apply_combined(1e-4, 1.0, &x, y);
                 // From the main thread (as Python calls it) and from inside the pool (as CG runs).
                 b[0] = b[0].min(best_of(repeats, || apply(&mut y)));
                 b[1] = b[1].min(best_of(repeats, || rayon::scope(|_| apply(&mut y))));

@@ -128,6 +128,10 @@ impl Simulation {
     pub fn operators(&self) -> &Operators {
         &self.ops
     }
+    /// Bytes held by the matrix-free operator.
+    pub fn matrix_free_bytes(&self) -> usize {
+        self.matrix_free.bytes()
+    }
     pub fn constraints(&self) -> &Constraints {
         &self.constraints
     }

@@ -46,7 +46,7 @@ use std::sync::Arc;
 pub type CellBlocks = [[f64; 9]; 64];
 
 /// The 36 corner pairs `(a, b)`, `a ≤ b`, of a cell's upper block triangle.
-const UPPER: [(usize, usize); 36] = {
+pub(super) const UPPER: [(usize, usize); 36] = {
     let mut out = [(0, 0); 36];
     let (mut k, mut a) = (0, 0);
     while a < 8 {
@@ -183,7 +183,7 @@ fn rotate_upper_portable(r: &[f64; 9], b: &UpperBlocks, scale: f64, out: &mut Up
 
 /// Trilinear weights of a child cell's corners in its parent's: `p[a][b]`, child corner `a`,
 /// parent corner `b`, for the child at offset `o ∈ {0,1}³` in its parent.
-fn child_interpolation(o: [u32; 3]) -> [[f64; 8]; 8] {
+pub(super) fn child_interpolation(o: [u32; 3]) -> [[f64; 8]; 8] {
     let mut p = [[0.0; 8]; 8];
     for (a, row) in p.iter_mut().enumerate() {
         let x = [0, 1, 2].map(|d| (o[d] + ((a >> d) & 1) as u32) as f64 / 2.0);
@@ -195,7 +195,7 @@ fn child_interpolation(o: [u32; 3]) -> [[f64; 8]; 8] {
 }
 
 /// Zeroes the rows and columns of fixed DOFs of a full cell matrix on `corners`.
-fn mask_cell(k: &mut CellBlocks, corners: &[u32; 8], fixed: &[bool]) {
+pub(super) fn mask_cell(k: &mut CellBlocks, corners: &[u32; 8], fixed: &[bool]) {
     for a in 0..8 {
         for b in 0..8 {
             k[8 * a + b] = masked_block(k[8 * a + b], corners[a] as usize, corners[b] as usize, fixed);
@@ -204,7 +204,7 @@ fn mask_cell(k: &mut CellBlocks, corners: &[u32; 8], fixed: &[bool]) {
 }
 
 /// `out += Pᵀ K P` on the upper blocks, `P = p ⊗ I₃`.
-fn condense_into(k: &CellBlocks, p: &[[f64; 8]; 8], out: &mut [[f64; 9]; 36]) {
+pub(super) fn condense_into(k: &CellBlocks, p: &[[f64; 8]; 8], out: &mut [[f64; 9]; 36]) {
     // T = K P: T[a][b'] = Σ_b K[a][b] p[b][b'].
     let mut t = [[0.0; 9]; 64];
     for a in 0..8 {
@@ -254,7 +254,7 @@ fn children(parent: &[u32], n_parents: usize) -> (Vec<u32>, Vec<u32>) {
 }
 
 /// The full cell matrix from its upper blocks.
-fn full(upper: &[[f64; 9]; 36]) -> CellBlocks {
+pub(super) fn full(upper: &[[f64; 9]; 36]) -> CellBlocks {
     let mut k = [[0.0; 9]; 64];
     for (blk, &(a, b)) in upper.iter().zip(&UPPER) {
         k[8 * a + b] = *blk;

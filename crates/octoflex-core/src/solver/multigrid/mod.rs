@@ -19,6 +19,7 @@
 //!   prolongation from level `l` to the finest, `D_l` the diagonal of `A_l`. O(N).
 
 mod corotated;
+mod from_cells;
 mod galerkin;
 mod smoother;
 
@@ -27,6 +28,7 @@ use crate::hierarchy::Levels;
 use crate::solver::cg::Preconditioner;
 use crate::solver::direct::DirectSolver;
 pub use corotated::{CellBlocks, CorotatedLevels};
+pub use from_cells::FineCells;
 pub use galerkin::{galerkin_product, masked_block, masked_level_matrix};
 pub use smoother::Chebyshev;
 
@@ -93,18 +95,28 @@ pub struct Level {
     pub a32: Option<BlockSparseF32>,
     /// Indices of the fixed DOFs.
     pub fixed_idx: Vec<u32>,
+    /// The masked operator's 3×3 diagonal blocks.
+    pub diag_blocks: Vec<[f64; 9]>,
 }
 
 impl Level {
     pub fn bytes(&self) -> usize {
-        self.a.bytes() + self.a32.as_ref().map_or(0, |a| a.bytes()) + self.smoother.bytes() + self.fixed.len() + 8 * self.diag.len() + 4 * self.fixed_idx.len()
+        self.a.bytes() + self.a32.as_ref().map_or(0, |a| a.bytes()) + self.smoother.bytes() + self.fixed.len() + 8 * self.diag.len() + 4 * self.fixed_idx.len() + 72 * self.diag_blocks.len()
     }
 
     fn new(a: BlockSparseMatrix, fixed: Vec<bool>, params: &MultigridParams, fine: Option<OperatorFn<'_>>) -> Self {
-        let diag: Vec<f64> = a.diagonal_blocks(&[(1.0, &a.vals)]).iter().flat_map(|b| [b[0], b[4], b[8]]).collect();
+        let blocks = a.diagonal_blocks(&[(1.0, &a.vals)]);
+        Self::with_diagonal(a, blocks, fixed, params, fine)
+    }
+
+    /// A level with its masked diagonal blocks given (the finest level built from its
+    /// cells has no assembled matrix: `a` is then an empty pattern of the level's size and
+    /// `fine` must be given).
+    fn with_diagonal(a: BlockSparseMatrix, blocks: Vec<[f64; 9]>, fixed: Vec<bool>, params: &MultigridParams, fine: Option<OperatorFn<'_>>) -> Self {
+        let diag: Vec<f64> = blocks.iter().flat_map(|b| [b[0], b[4], b[8]]).collect();
         let fixed_idx = crate::solver::vector::true_indices(&fixed);
         let smoother = match fine {
-            None => Chebyshev::new(&a, params),
+            None => Chebyshev::from_diagonal(&blocks, params, &mut |p, q| a.apply(p, q)),
             Some(f) => {
                 // The masked operator through `f`: q = A Π p, then q = diag p on fixed DOFs.
                 let mut scratch = vec![0.0; diag.len()];
@@ -118,10 +130,10 @@ impl Level {
                         q[i as usize] = diag[i as usize] * p[i as usize];
                     }
                 };
-                Chebyshev::new_with(&a, params, Some(&mut apply))
+                Chebyshev::from_diagonal(&blocks, params, &mut apply)
             }
         };
-        Self { smoother, a, fixed, diag, a32: None, fixed_idx }
+        Self { smoother, a, fixed, diag, a32: None, fixed_idx, diag_blocks: blocks }
     }
 }
 

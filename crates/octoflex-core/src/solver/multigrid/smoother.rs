@@ -90,9 +90,18 @@ impl Chebyshev {
 
     /// As [`new`](Self::new), running the power iteration with `apply` (`q = A p`, the same
     /// operator as `a`, e.g. matrix-free) instead of `a`'s values.
-    pub fn new_with(a: &BlockSparseMatrix, params: &MultigridParams, mut apply: Option<&mut dyn FnMut(&[f64], &mut [f64])>) -> Self {
-        let inv_diag: Vec<[f64; 9]> = a.diagonal_blocks(&[(1.0, &a.vals)]).iter().map(invert3).collect();
-        let n = 3 * a.n;
+    pub fn new_with(a: &BlockSparseMatrix, params: &MultigridParams, apply: Option<&mut dyn FnMut(&[f64], &mut [f64])>) -> Self {
+        let blocks = a.diagonal_blocks(&[(1.0, &a.vals)]);
+        match apply {
+            Some(f) => Self::from_diagonal(&blocks, params, f),
+            None => Self::from_diagonal(&blocks, params, &mut |p, q| a.apply(p, q)),
+        }
+    }
+
+    /// The smoother of the operator `apply` (`q = A p`) with diagonal blocks `blocks`.
+    pub fn from_diagonal(blocks: &[[f64; 9]], params: &MultigridParams, apply: &mut dyn FnMut(&[f64], &mut [f64])) -> Self {
+        let inv_diag: Vec<[f64; 9]> = blocks.iter().map(invert3).collect();
+        let n = 3 * blocks.len();
         // Power iteration on D⁻¹A from a deterministic, non-smooth start.
         let mut x: Vec<f64> = (0..n).map(|i| 1.0 + ((i * 2654435761) % 1000) as f64 / 1000.0).collect();
         let mut y = vec![0.0; n];
@@ -104,10 +113,7 @@ impl Chebyshev {
                 break;
             }
             x.iter_mut().for_each(|v| *v /= nx);
-            match apply.as_deref_mut() {
-                Some(f) => f(&x, &mut y),
-                None => a.apply(&x, &mut y),
-            }
+            apply(&x, &mut y);
             apply_blocks(&inv_diag, &y, &mut z);
             lambda = x.iter().zip(&z).map(|(a, b)| a * b).sum::<f64>();
             std::mem::swap(&mut x, &mut z);
