@@ -28,7 +28,7 @@ mod solver;
 #[cfg(test)]
 mod test_scenes;
 
-pub use assembly::{BlockSparseMatrix, Operators};
+pub use assembly::{BlockSparseMatrix, LazyOperators, Operators};
 pub use assembly::{CellSubset, MatrixFreeKernel, MatrixFreeOperator, MatrixFreeParams};
 pub use assembly::rotate_simd;
 pub use fem::{corotational, hex8, neo_hookean, Material, MaterialError};

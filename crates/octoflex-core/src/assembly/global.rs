@@ -4,6 +4,7 @@
 use super::bsr::BlockSparseMatrix;
 use super::coarse_material::LeafMatrices;
 use crate::discretization::Discretization;
+use std::sync::{Arc, OnceLock};
 use crate::fem::hex8::{ElementMatrix, ReferenceElement};
 use crate::fem::Material;
 use crate::geometry::octree::Body;
@@ -116,4 +117,54 @@ fn fine_node_mass(body: &Body, density: f64) -> Vec<f64> {
         }
     }
     m
+}
+
+/// What a simulation keeps of its operators: the node masses and the node → cell
+/// incidence; the assembled `K`, `M` and scatter map are built on first use
+/// ([`assembled`](Self::assembled): a preconditioner or law that needs matrices, a direct
+/// solve, an export) and kept from then on. The default corotational multigrid step never
+/// builds them: memory follows the cells, not the fine matrix.
+#[derive(Debug)]
+pub struct LazyOperators {
+    /// Node → cell incidence of the corner nodes (see [`Operators::node_cells`]).
+    pub node_cells: Vec<u32>,
+    pub node_cells_ptr: Vec<u32>,
+    /// Mass carried by each DOF node (see [`Operators::node_mass`]).
+    pub node_mass: Vec<f64>,
+    assembled: OnceLock<Operators>,
+    disc: Discretization,
+    material: Material,
+    matrices: Arc<Vec<LeafMatrices>>,
+}
+
+impl LazyOperators {
+    pub fn new(disc: &Discretization, material: &Material, matrices: Arc<Vec<LeafMatrices>>) -> Self {
+        if let Some(mesh) = disc.mesh() {
+            // (Adaptive leaves: the node masses come with the assembly, which is small.)
+            let _ = mesh;
+            let ops = Operators::for_discretization(disc, material, &matrices);
+            let (node_cells, node_cells_ptr, node_mass) = (ops.node_cells.clone(), ops.node_cells_ptr.clone(), ops.node_mass.clone());
+            let assembled = OnceLock::new();
+            let _ = assembled.set(ops);
+            return Self { node_cells, node_cells_ptr, node_mass, assembled, disc: disc.clone(), material: *material, matrices };
+        }
+        let body = disc.body();
+        let (node_cells, node_cells_ptr) = node_cell_incidence(body.node_count(), body.cell_nodes());
+        Self { node_cells, node_cells_ptr, node_mass: fine_node_mass(body, material.density), assembled: OnceLock::new(), disc: disc.clone(), material: *material, matrices }
+    }
+
+    /// The assembled operators (built now if they were not).
+    pub fn assembled(&self) -> &Operators {
+        self.assembled.get_or_init(|| Operators::for_discretization(&self.disc, &self.material, &self.matrices))
+    }
+
+    /// Whether the assembled operators exist.
+    pub fn is_assembled(&self) -> bool {
+        self.assembled.get().is_some()
+    }
+
+    /// Bytes held (the assembled operators where built).
+    pub fn bytes(&self) -> usize {
+        4 * (self.node_cells.len() + self.node_cells_ptr.len()) + 8 * self.node_mass.len() + self.assembled.get().map_or(0, |o| o.bytes())
+    }
 }

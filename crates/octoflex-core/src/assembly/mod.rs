@@ -8,7 +8,7 @@ mod leaf_assembly;
 mod leaf_operator;
 
 pub use bsr::{BlockSparseF32, BlockSparseMatrix};
-pub use global::{scatter, Operators};
+pub use global::{scatter, LazyOperators, Operators};
 pub use leaf_assembly::{assemble_leaves, leaf_pattern};
 pub use leaf_operator::LeafOperator;
 pub mod rotate_simd;

@@ -15,7 +15,7 @@ use crate::assembly::{BlockSparseMatrix, CellSubset};
 use crate::fem::corotational;
 use crate::fem::hex8::unit_stiffness;
 use crate::solver::cg::{pcg_from, CgInfo, CgParams, Identity, Preconditioner, StartProducts};
-use crate::solver::multigrid::{Bpx, CellBlocks, CorotatedLevels, LevelOperators, LocalSmoothing, Multigrid};
+use crate::solver::multigrid::{Bpx, CellBlocks, CorotatedLevels, FineCells, LevelOperators, LocalSmoothing, Multigrid};
 use crate::solver::warm_start::SolutionHistory;
 use std::time::Instant;
 
@@ -120,6 +120,23 @@ impl Simulation {
         z
     }
 
+    /// The uniform linear system `c_m M + c_k K + c_s K_s` by its fine cells.
+    fn fine_cells(&self, cm: f64, ck: f64, cs: f64) -> FineCells<'_> {
+        let body = &self.body;
+        let l = body.max_level();
+        let h = body.cell_size(l);
+        let (lambda, mu) = self.material.lame();
+        let (k1, m1) = (unit_stiffness(lambda, mu), crate::fem::hex8::unit_mass());
+        let ms = self.material.density * h * h;
+        let cell_matrix: CellBlocks = std::array::from_fn(|e| std::array::from_fn(|m| {
+            let (i, j) = (3 * (e / 8) + m / 3, 3 * (e % 8) + m % 3);
+            ck * k1[(i, j)] + cm * ms * m1[(i, j)]
+        }));
+        let weights: Vec<f64> = body.octree.levels[l as usize].fill.iter().map(|f| f * h).collect();
+        let springs = if cs == 0.0 { Vec::new() } else { self.springs.iter().flatten().map(|s| (s.tie.entries.clone(), cs * s.stiffness)).collect() };
+        FineCells { hierarchy: &body.hierarchy, octree: &body.octree, cell_matrix, weights: std::borrow::Cow::Owned(weights), springs, fixed: &self.constraints.fixed }
+    }
+
     /// The bases that live on the octree hierarchy need every leaf at the finest level.
     pub(super) fn check_basis(&self) -> Result<(), SimulationError> {
         if !self.disc.is_uniform() && matches!(self.solver.basis, Basis::Hierarchical | Basis::Bpx) {
@@ -152,10 +169,10 @@ impl Simulation {
     }
 
     pub(crate) fn system_matrix_of(&self, kvals: &[[f64; 9]], cm: f64, ck: f64, cs: f64) -> BlockSparseMatrix {
-        let k = &self.ops.stiffness;
+        let k = &self.ops.assembled().stiffness;
         let vals: Vec<[f64; 9]> = kvals
             .iter()
-            .zip(&self.ops.mass)
+            .zip(&self.ops.assembled().mass)
             .map(|(kb, mb)| {
                 let mut o = [0.0; 9];
                 for q in 0..9 {
@@ -208,9 +225,8 @@ impl Simulation {
         }
         let t0 = Instant::now();
         let levels = self.level_spaces();
-        let a = if rebuild { self.system_matrix(cm, ck, cs) } else { self.system_matrix_of(&self.ops.stiffness.vals, cm, ck, cs) };
-        // The finest level's power iteration runs matrix-free on the operator `a` holds:
-        // the current tangent when rebuilding, else the linear system.
+        // The finest level's power iteration runs matrix-free on the operator the levels are
+        // built from: the current tangent when rebuilding, else the linear system.
         let linear_fine = !rebuild && self.nonlinear();
         let fine = |p: &[f64], q: &mut [f64]| {
             if linear_fine {
@@ -224,7 +240,16 @@ impl Simulation {
                 self.apply_system(cm, ck, cs, p, q)
             }
         };
-        let ops = LevelOperators::new_with(levels.levels(), a, &self.constraints.fixed, &self.multigrid, Some(&fine));
+        // The uniform linear hierarchy of a multigrid is built from the fine cells (no
+        // assembled fine matrix: the set-up's memory follows the coarse levels); the rest
+        // from the assembled system.
+        let from_cells = !rebuild && basis == Basis::Multigrid && self.disc.is_uniform() && 3 * self.disc.dof_nodes() > self.multigrid.coarse_max_dofs;
+        let ops = if from_cells {
+            LevelOperators::from_fine_cells(&self.fine_cells(cm, ck, cs), &self.multigrid, &fine)
+        } else {
+            let a = if rebuild { self.system_matrix(cm, ck, cs) } else { self.system_matrix_of(&self.ops.assembled().stiffness.vals, cm, ck, cs) };
+            LevelOperators::new_with(levels.levels(), a, &self.constraints.fixed, &self.multigrid, Some(&fine))
+        };
         let mut corotated = None;
         let pre = match basis {
             Basis::Multigrid => {
@@ -378,11 +403,11 @@ impl Simulation {
         let info = match this.solver.basis {
             Basis::Nodal => pcg_from(&mut apply, &mut Identity, b, x, fixed, &params, monitor, known),
             Basis::Jacobi => {
-                let k = &this.ops.stiffness;
+                let k = &this.ops.assembled().stiffness;
                 let kvals = this.stiffness_values();
                 let mut terms = vec![(ck, &*kvals)];
                 if cm != 0.0 {
-                    terms.push((cm, &this.ops.mass));
+                    terms.push((cm, &this.ops.assembled().mass));
                 }
                 let mut diag = k.diagonal_blocks(&terms);
                 if cs != 0.0 {

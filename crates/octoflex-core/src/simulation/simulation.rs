@@ -20,7 +20,7 @@ use super::loads::{Anchor, PointLoad, Spring, SpringId};
 use super::nonlinear::{Linearization, NewtonParams, TangentPreconditioner};
 use super::operators::MultilevelCache;
 use crate::assembly::coarse_material::LeafMatrices;
-use crate::assembly::{LeafOperator, MatrixFreeParams, Operators};
+use crate::assembly::{LazyOperators, LeafOperator, MatrixFreeParams};
 use crate::discretization::{Discretization, LevelSpaces, Tie};
 use crate::fem::{Law, Material};
 use crate::geometry::embedding::embed_point;
@@ -36,7 +36,7 @@ pub struct Simulation {
     pub(super) material: Material,
     /// Per-cell matrices of adaptive leaves (empty on the uniform level).
     pub(super) cell_matrices: Vec<LeafMatrices>,
-    pub(super) ops: Operators,
+    pub(super) ops: LazyOperators,
     /// Matrix-free `a K + b M` of the cells (the fast path of every CG iteration).
     pub(super) matrix_free: LeafOperator,
     pub(super) constraints: Constraints,
@@ -79,7 +79,7 @@ impl Simulation {
     pub fn new(body: Arc<Body>, material: Material) -> Result<Self, SimulationError> {
         material.validate()?;
         let disc = Discretization::uniform(body.clone());
-        let ops = Operators::assemble(&body, &material);
+        let ops = LazyOperators::new(&disc, &material, Arc::new(Vec::new()));
         let matrix_free = LeafOperator::new(&disc, &material, &[], &MatrixFreeParams::default());
         let n = disc.dof_nodes();
         Ok(Self {
@@ -125,7 +125,8 @@ impl Simulation {
     pub fn material(&self) -> &Material {
         &self.material
     }
-    pub fn operators(&self) -> &Operators {
+    /// The node masses and incidence; [`LazyOperators::assembled`] assembles `K` and `M`.
+    pub fn operators(&self) -> &LazyOperators {
         &self.ops
     }
     /// Bytes held by the matrix-free operator.
@@ -169,7 +170,7 @@ impl Simulation {
             Some(a) => a.cell_matrices(&self.disc, &self.material),
             None => Vec::new(),
         };
-        self.ops = Operators::for_discretization(&self.disc, &self.material, &self.cell_matrices);
+        self.ops = LazyOperators::new(&self.disc, &self.material, Arc::new(self.cell_matrices.clone()));
         self.matrix_free = LeafOperator::new(&self.disc, &self.material, &self.cell_matrices, &MatrixFreeParams::default());
         self.system_version += 1;
         self.multilevel = None;

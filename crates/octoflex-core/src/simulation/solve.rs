@@ -259,11 +259,11 @@ impl Simulation {
 
     /// Scalar triplets of `c_m M + c_k K + c_s K_s`.
     pub fn system_triplets(&self, cm: f64, ck: f64, cs: f64) -> Vec<(usize, usize, f64)> {
-        let k = &self.ops.stiffness;
+        let k = &self.ops.assembled().stiffness;
         let kvals = self.stiffness_values();
         let mut terms = vec![(ck, &*kvals)];
         if cm != 0.0 {
-            terms.push((cm, &self.ops.mass));
+            terms.push((cm, &self.ops.assembled().mass));
         }
         let mut t = k.triplets(&terms);
         if cs != 0.0 {

@@ -109,10 +109,10 @@ impl Simulation {
     /// on adaptive leaves.
     fn scatter_cell(&self, t: &mut [[f64; 9]], c: usize, e: &ElementMatrix, s: f64) {
         if self.disc.is_uniform() {
-            return scatter_element(t, &self.ops.cell_blocks[c], e, s);
+            return scatter_element(t, &self.ops.assembled().cell_blocks[c], e, s);
         }
         let mesh = self.disc.mesh().expect("adaptive");
-        let k = &self.ops.stiffness;
+        let k = &self.ops.assembled().stiffness;
         let corners = &self.disc.cells()[c];
         for a in 0..8 {
             for (i, wi) in mesh.expansion(corners[a] as usize) {
@@ -151,7 +151,7 @@ impl Simulation {
         let u: &[f64] = &uc;
         let mut force = vec![0.0; u.len()];
         let mut rotations = if law == Law::Corotational { vec![[0.0; 9]; cells.len()] } else { Vec::new() };
-        let mut tangent = if assemble { Some(vec![[0.0; 9]; self.ops.mass.len()]) } else { None };
+        let mut tangent = if assemble { Some(vec![[0.0; 9]; self.ops.assembled().mass.len()]) } else { None };
         let mut energy = 0.0;
         let mut inverted = 0;
         let groups = self.disc.groups();
@@ -281,7 +281,7 @@ impl Simulation {
             Some(own) => (&*own.k, 1.0),
         };
         if self.disc.is_uniform() {
-            let blocks = &self.ops.cell_blocks[c];
+            let blocks = &self.ops.assembled().cell_blocks[c];
             for a in 0..8 {
                 for b in 0..8 {
                     let blk = corotational::rotated_block(k, r, a, b, w);
@@ -501,7 +501,7 @@ impl Simulation {
     /// the assembled tangent, or the rotated matrix assembled on demand.
     pub(crate) fn stiffness_values(&self) -> Cow<'_, Vec<[f64; 9]>> {
         match self.current_lin() {
-            None => Cow::Borrowed(&self.ops.stiffness.vals),
+            None => Cow::Borrowed(&self.ops.assembled().stiffness.vals),
             Some(lin) => match &lin.tangent {
                 Some(t) => Cow::Borrowed(t),
                 None => Cow::Owned(self.assemble_rotated(&lin.rotations)),
@@ -512,7 +512,7 @@ impl Simulation {
     pub(crate) fn assemble_rotated(&self, rotations: &[[f64; 9]]) -> Vec<[f64; 9]> {
         let (lambda, mu) = self.material.lame();
         let k1 = unit_stiffness(lambda, mu);
-        let mut t = vec![[0.0; 9]; self.ops.mass.len()];
+        let mut t = vec![[0.0; 9]; self.ops.assembled().mass.len()];
         for (c, r) in rotations.iter().enumerate() {
             self.scatter_rotated(&mut t, c, &k1, r);
         }
@@ -525,9 +525,9 @@ impl Simulation {
             (_, Law::Corotational) if !lin.matrix_tangent => self.matrix_free.apply_rotated(ck, cm, &lin.rotations, x, y),
             (Some(t), _) => {
                 if cm != 0.0 {
-                    self.ops.stiffness.apply_combined(&[(ck, t), (cm, &self.ops.mass)], x, y)
+                    self.ops.assembled().stiffness.apply_combined(&[(ck, t), (cm, &self.ops.assembled().mass)], x, y)
                 } else {
-                    self.ops.stiffness.apply_combined(&[(ck, t)], x, y)
+                    self.ops.assembled().stiffness.apply_combined(&[(ck, t)], x, y)
                 }
             }
             (None, _) => self.matrix_free.apply_combined(ck, cm, x, y),

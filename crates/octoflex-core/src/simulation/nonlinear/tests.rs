@@ -240,7 +240,7 @@ fn rotated_matrix_free_equals_assembled_rotated_tangent() {
     sim.apply_tangent_combined(lin, 0.7, 2.0, &x, &mut y);
     let t = sim.assemble_rotated(&lin.rotations);
     let mut want = vec![0.0; n];
-    sim.ops.stiffness.apply_combined(&[(2.0, &t), (0.7, &sim.ops.mass)], &x, &mut want);
+    sim.ops.assembled().stiffness.apply_combined(&[(2.0, &t), (0.7, &sim.ops.assembled().mass)], &x, &mut want);
     let err = norm(&y.iter().zip(&want).map(|(a, b)| a - b).collect::<Vec<_>>()) / norm(&want);
     assert!(err < 1e-12, "{err}");
 }

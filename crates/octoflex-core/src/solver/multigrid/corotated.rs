@@ -415,15 +415,13 @@ fn distinct_cells(cells: Vec<UpperBlocks>) -> (Vec<UpperBlocks>, Vec<u32>) {
 
 impl CorotatedLevels {
     /// Condensed cells of every coarse level of `mg` (built for the linear system with
-    /// stiffness coefficient `ck`, its finest matrix not yet dropped). The fine cells'
+    /// stiffness coefficient `ck`). The fine cells'
     /// stiffness is `cell_weight[c] · k1` (unit blocks `k1`), their weight in the
     /// rotation averages `fill[c]`.
     pub fn new(mg: &Multigrid, hierarchy: &Hierarchy, octree: &Octree, k1: &CellBlocks, cell_weight: &[f64], fill: &[f64], ck: f64) -> Self {
-        assert!(!mg.finest_dropped, "CorotatedLevels::new needs the finest level matrix");
         let nl = mg.ops.levels.len();
         let top = nl - 1;
-        let fine_a = &mg.ops.levels[top].a;
-        let fine_diag = (0..fine_a.n).map(|i| fine_a.vals[fine_a.block_index(i, i).expect("diagonal") as usize]).collect();
+        let fine_diag = mg.ops.levels[top].diag_blocks.clone();
         let parent_of = |l: usize| -> (Vec<u32>, Vec<[u32; 3]>) {
             // Parent index at level l − 1 and offset in it of every level-l cell.
             octree.levels[l]

@@ -24,7 +24,7 @@ pub struct FineCells<'a> {
     /// `E = c_k K1 + c_m ρ h² M1` as 64 row-major blocks.
     pub cell_matrix: CellBlocks,
     /// `w_c` of every fine cell.
-    pub weights: &'a [f64],
+    pub weights: std::borrow::Cow<'a, [f64]>,
     /// Springs: the fine nodes and weights of each, and `c_s k`.
     pub springs: Vec<(Vec<(u32, f64)>, f64)>,
     /// Fixed DOFs of the fine level.
@@ -182,4 +182,58 @@ fn first_coarse(sys: &FineCells<'_>, fixed: &[bool]) -> BlockSparseMatrix {
         }
     }
     a
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fem::hex8::{unit_mass, unit_stiffness};
+
+    /// The levels built from the fine cells equal the ones built from the assembled fine
+    /// system (fixed DOFs, one-axis constraints, partial fills, mass and springs): the
+    /// finest masked diagonal and fixed set exactly, every coarse operator to round-off.
+    #[test]
+    fn levels_from_cells_equal_the_assembled_galerkin_levels() {
+        let (body, mut sim) = crate::test_scenes::constrained_half_filled_box();
+        sim.add_spring([0.8, 0.3, 0.3], [0.9, 0.3, 0.4], 700.0).unwrap();
+        sim.add_spring([0.55, 0.5, 0.2], [0.5, 0.5, 0.2], 300.0).unwrap();
+        let (cm, ck, cs) = (1.3, 2e-4, 1e-4);
+        let a = sim.system_matrix(cm, ck, cs);
+        let fixed = sim.constraints().fixed.clone();
+        let params = MultigridParams { coarse_max_dofs: 30, ..Default::default() };
+        let apply = |p: &[f64], q: &mut [f64]| a.apply(p, q);
+        let want = LevelOperators::new_with(&body.hierarchy, a.clone(), &fixed, &params, Some(&apply));
+        let l = body.max_level();
+        let h = body.cell_size(l);
+        let (lambda, mu) = sim.material().lame();
+        let (k1, m1) = (unit_stiffness(lambda, mu), unit_mass());
+        let ms = sim.material().density * h * h;
+        let cell_matrix: CellBlocks = std::array::from_fn(|e| std::array::from_fn(|m| {
+            let (i, j) = (3 * (e / 8) + m / 3, 3 * (e % 8) + m % 3);
+            ck * k1[(i, j)] + cm * ms * m1[(i, j)]
+        }));
+        let weights: Vec<f64> = body.octree.levels[l as usize].fill.iter().map(|f| f * h).collect();
+        let springs = vec![
+            (sim.tie_point([0.8, 0.3, 0.3]).unwrap().entries, cs * 700.0),
+            (sim.tie_point([0.55, 0.5, 0.2]).unwrap().entries, cs * 300.0),
+        ];
+        let sys = FineCells { hierarchy: &body.hierarchy, octree: &body.octree, cell_matrix, weights: std::borrow::Cow::Owned(weights), springs, fixed: &fixed };
+        let got = LevelOperators::from_fine_cells(&sys, &params, &apply);
+        assert_eq!(got.levels.len(), want.levels.len());
+        let top = want.levels.len() - 1;
+        assert_eq!(got.levels[top].fixed, want.levels[top].fixed);
+        for (g, w) in got.levels[top].diag_blocks.iter().zip(&want.levels[top].diag_blocks) {
+            for m in 0..9 {
+                assert!((g[m] - w[m]).abs() <= 1e-12 * w[0].abs().max(1.0), "finest diagonal {g:?} vs {w:?}");
+            }
+        }
+        for l in 0..top {
+            let (g, w) = (&got.levels[l], &want.levels[l]);
+            assert_eq!(g.fixed, w.fixed, "level {l} fixed set");
+            assert_eq!((g.a.row_ptr.clone(), g.a.cols.clone()), (w.a.row_ptr.clone(), w.a.cols.clone()), "level {l} pattern");
+            let scale = w.a.vals.iter().flatten().fold(0.0f64, |s, x| s.max(x.abs()));
+            let err = g.a.vals.iter().flatten().zip(w.a.vals.iter().flatten()).fold(0.0f64, |s, (x, y)| s.max((x - y).abs()));
+            assert!(err <= 1e-12 * scale, "level {l}: {err:e} of {scale:e}");
+        }
+    }
 }
