@@ -266,6 +266,7 @@ impl Simulation {
                 }
                 // CG always applies the finest level matrix-free (`with_fine`).
                 mg.drop_finest_matrix();
+                mg.release_setup_data();
                 MultilevelPre::Mg(mg)
             }
             _ => MultilevelPre::Bpx(Bpx::new(&ops, true)),

@@ -428,6 +428,21 @@ impl Multigrid {
         }
     }
 
+    /// Frees what only the set-up reads: the double-precision values of the levels applied
+    /// in single precision (their `f32` copy is what the V-cycle and a corotated refresh
+    /// use) and the kept diagonal blocks. After this, [`with`](Self::with) must not be
+    /// used (it would apply the freed finest matrix) and no level can be built from these.
+    pub fn release_setup_data(&mut self) {
+        for lv in &mut self.ops.levels {
+            if lv.a32.is_some() {
+                lv.a.vals = Vec::new();
+                lv.a.cols = Vec::new();
+                lv.a.row_ptr = Vec::new();
+            }
+            lv.diag_blocks = Vec::new();
+        }
+    }
+
     /// Bytes of the level operators and work vectors (the coarsest factor not included).
     pub fn bytes(&self) -> usize {
         self.ops.bytes() + self.work.iter().map(|w| 24 * w[0].len()).sum::<usize>() + 8 * self.masked.len()
