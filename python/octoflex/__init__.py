@@ -1,6 +1,6 @@
 """octoflex: real-time soft bodies with octree hierarchical hexahedral finite elements.
 
-Four nouns:
+Three nouns (and the parameters of adaptive leaves):
 
 * :class:`Body` -- the octree of the volume inside a closed surface (or a box), with
   fill ratios, the level hierarchy and the embedded surface.
@@ -8,8 +8,12 @@ Four nouns:
   (``"linear"``, ``"corotational"``, ``"neo_hookean"``) is chosen on the simulation.
 * :class:`Simulation` -- a body and a material with constraints, loads and springs;
   static solves and implicit Euler steps; numpy in and out (float64 arrays of shape (n, 3)).
-* :class:`AdaptiveSimulation` -- the same on adaptive mechanical leaves (N_FE): fine where
-  the strain varies and where the body is held or pulled, coarse elsewhere.
+  Safe to share between threads: steps and changes take turns (the GIL released while
+  they run), and reads of the state (surface, displacement, probes, energies, time) return
+  the last completed step without waiting for the one in flight.
+  ``Simulation(..., adaptive=AdaptiveParams(...))`` runs it on adaptive mechanical leaves
+  (N_FE): fine where the strain varies and where the body is held or pulled, coarse
+  elsewhere, with every law.
 
 See ``octoflex.io`` for reading meshes (any format meshio reads) and writing ParaView
 series, ``octoflex.shapes`` for built-in bodies and ``octoflex.scene`` for scene files.
@@ -18,7 +22,7 @@ series, ``octoflex.shapes`` for built-in bodies and ``octoflex.scene`` for scene
 from ._core import (
     BASES,
     COARSE_MATERIALS,
-    AdaptiveSimulation,
+    AdaptiveParams,
     LAWS,
     Body,
     Material,
@@ -28,6 +32,7 @@ from ._core import (
     nodal_to_hierarchical,
 )
 from .errors import (
+    BusyError,
     ConvergenceError,
     DivergenceError,
     InputError,
@@ -47,7 +52,7 @@ __version__ = "0.1.0"
 __all__ = [
     "BASES",
     "COARSE_MATERIALS",
-    "AdaptiveSimulation",
+    "AdaptiveParams",
     "LAWS",
     "Body",
     "Material",
@@ -56,6 +61,7 @@ __all__ = [
     "algorithm1_matrices",
     "hierarchical_to_nodal",
     "nodal_to_hierarchical",
+    "BusyError",
     "ConvergenceError",
     "DivergenceError",
     "InputError",

@@ -147,7 +147,7 @@ def cmd_simulate(args) -> int:
 
         recorder = Recorder(sim, args.render, dt=run["dt"] if run["mode"] == "dynamic" else None, title=sc.name)
     probes = np.array([p for _, p in sc.probes], float).reshape(-1, 3)
-    summary = {"scene": str(args.scene), "mode": run["mode"], "dofs": sim.dofs, "basis": sim.basis, "steps": []}
+    summary = {"scene": str(args.scene), "mode": run["mode"], "dofs": sim.dofs, "basis": sim.basis, "adaptive": sim.adaptive is not None, "steps": []}
 
     def probe_values():
         if len(probes) == 0:
@@ -199,6 +199,13 @@ def cmd_simulate(args) -> int:
 
 # ---------------------------------------------------------------- view
 
+def _adaptive_params():
+    """The viewer's adaptive leaves: adapting every 5 steps, quick to react."""
+    from . import AdaptiveParams
+
+    return AdaptiveParams(interval=5, min_change_fraction=0.0)
+
+
 def cmd_view(args) -> int:
     from .viewer import default_simulation, demo_viewer_simulation, view
 
@@ -206,6 +213,8 @@ def cmd_view(args) -> int:
     dt = args.dt
     if target is None:
         sim, title = demo_viewer_simulation(args.max_level or 5), "octoflex: demo organ"
+        if args.adaptive:
+            sim.adaptive = _adaptive_params()
     elif target.lower().endswith(".toml"):
         from . import scene as scene_mod
 
@@ -220,6 +229,8 @@ def cmd_view(args) -> int:
         v, f = read_surface(target)
         body = Body.from_mesh(np.asarray(v, float) * args.scale, f, max_level=args.max_level or 5)
         sim, title = default_simulation(body), f"octoflex: {Path(target).name}"
+        if args.adaptive:
+            sim.adaptive = _adaptive_params()
     octree = {"off": "off", "leaves": "mechanical leaves", "all": "all levels"}[args.octree]
     view(sim, dt=dt or 0.01, host=args.host, port=args.port, title=title, octree=octree)
     return 0
@@ -318,6 +329,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--dt", type=float, help="time step in seconds (default 0.01, or the scene's run.dt)")
     v.add_argument("--octree", default="off", choices=["off", "leaves", "all"],
                    help="initial octree overlay: the mechanical leaves (live) or every level (default off)")
+    v.add_argument("--adaptive", action="store_true",
+                   help="adaptive mechanical leaves (N_FE): refined where the mouse pulls, merged after release (a scene's [adaptive] table does the same)")
     v.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1, loopback only)")
     v.add_argument("--port", type=int, default=8080, help="port (default 8080; the next free one if taken)")
     v.set_defaults(func=cmd_view)

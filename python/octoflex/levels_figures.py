@@ -13,8 +13,8 @@
 
 Cells are passed around as ``(levels uint8 (n,), lower corners float64 (n, 3) in metres,
 sizes float64 (n,) in metres)``. :func:`mechanical_leaves_for` chooses the mechanical
-leaves by running the adaptive N_FE model (:class:`octoflex.AdaptiveSimulation`) under a
-reference load; pass ``mechanical=`` to draw others (e.g. ``AdaptiveSimulation.leaves()``
+leaves by running the adaptive N_FE model (``Simulation(..., adaptive=...)``) under a
+reference load; pass ``mechanical=`` to draw others (e.g. ``Simulation.leaves()``
 of your own run).
 """
 
@@ -45,21 +45,21 @@ def octree_leaves(body) -> Cells:
 
 
 def mechanical_leaves_for(body, steps: int = 30, dt: float = 0.01) -> Cells:
-    """The mechanical leaves of :class:`octoflex.AdaptiveSimulation` on ``body`` after
+    """The mechanical leaves of an adaptive :class:`octoflex.Simulation` on ``body`` after
     ``steps`` implicit steps of a reference load (the first 15 % of the surface's x extent
     held, gravity, and a spring pulling the surface vertex of largest x 15 % of the body
     size downwards; E = 10 kPa, nu = 0.45): fine where the strain varies and at the
     support and the pull, merged to Nmax - 2 elsewhere. Deterministic; returns
     ``(levels uint8 (n,), lower corners float64 (n, 3), sizes (n,))``."""
-    from . import AdaptiveSimulation, Material
+    from . import AdaptiveParams, Material, Simulation
 
     v = np.asarray(body.surface_vertices, float)
     lo, hi = v.min(0), v.max(0)
     size = float((hi - lo).max())
     mat = Material(young=1e4, poisson=0.45, density=1000.0, rayleigh_stiffness=0.01, rayleigh_mass=0.1)
-    sim = AdaptiveSimulation(body, mat, tolerance=1e-4)
+    sim = Simulation(body, mat, law="linear", tolerance=1e-4, max_iterations=500, adaptive=AdaptiveParams())
     sim.fix_box(lo - size, [lo[0] + 0.15 * (hi[0] - lo[0]), hi[1] + size, hi[2] + size])
-    sim.set_gravity([0.0, 0.0, -9.81])
+    sim.gravity = [0.0, 0.0, -9.81]
     tip = v[int(np.argmax(v[:, 0]))]
     sim.add_spring(tip, tip + np.array([0.0, 0.0, -0.15 * size]), 20.0 * size / 0.064)
     for _ in range(steps):

@@ -43,7 +43,7 @@ Example::
     first_coarse_cycles = 0     # multigrid: V-cycles on the first coarse level (2 = W-cycle there; 0 = default, 2)
     warm_start_history = 2      # dynamic steps: CG starts from the best mix of the last k velocity changes (0 = the last one)
 
-    # [adaptive]                # optional: adaptive mechanical leaves (N_FE), linear law
+    # [adaptive]                # optional: adaptive mechanical leaves (N_FE), any law
     # min_level = 4             # coarsest leaf level (default Nmax - 2)
     # refine_strain = 0.15      # strain-error indicator above which a leaf refines
     # coarsen_strain = 0.04     # ... below which 8 siblings merge (hysteresis)
@@ -91,7 +91,8 @@ _PROBE = {"name", "point"}
 
 def _check_keys(table: dict, allowed: set[str], where: str) -> None:
     if not isinstance(table, dict):
-        raise InputError(f"{where} must be a table, got {type(table).__name__}")
+        raise InputError(f"{where} must be a table, got {type(table).__name__}: write it as a [{where}] section of key = value lines "
+                         "(or an inline table { key = value, ... })")
     for k in table:
         if k not in allowed:
             import difflib
@@ -105,20 +106,20 @@ def _vec3(v, where: str) -> list[float]:
     try:
         a = [float(x) for x in v]
     except (TypeError, ValueError):
-        raise InputError(f"{where} must be a list of 3 numbers, got {v!r}") from None
+        raise InputError(f"{where} must be a list of 3 numbers, got {v!r}: write it as [x, y, z], e.g. [0.0, 0.0, 1.0]") from None
     if len(a) != 3 or not all(np.isfinite(a)):
-        raise InputError(f"{where} must be a list of 3 finite numbers, got {v!r}")
+        raise InputError(f"{where} must be a list of 3 finite numbers, got {v!r}: write exactly three finite numbers [x, y, z] (no nan or inf)")
     return a
 
 
 def _number(v, where: str, *, positive=False, integer=False, nonneg=False):
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise InputError(f"{where} must be a number, got {v!r}")
+        raise InputError(f"{where} must be a number, got {v!r}: write a bare TOML number without quotes, such as 1000 or 2.5e4")
     if integer and not isinstance(v, int):
-        raise InputError(f"{where} must be an integer, got {v!r}")
+        raise InputError(f"{where} must be an integer, got {v!r}: write a whole number without a decimal point, such as 5")
     if not np.isfinite(v) or (positive and v <= 0) or (nonneg and v < 0):
-        cond = "> 0" if positive else ">= 0" if nonneg else "finite"
-        raise InputError(f"{where} must be {cond}, got {v!r}")
+        cond, use = ("> 0", "a positive value") if positive else (">= 0", "0 or a positive value") if nonneg else ("finite", "a finite number")
+        raise InputError(f"{where} must be {cond}, got {v!r}: write {use} (SI units)")
     return v
 
 
@@ -173,11 +174,14 @@ class Scene:
         law = material.pop("law", "corotational")
         mat = Material(**material)
         solver = d.get("solver", {})
+        adaptive = None
         if "adaptive" in d:
-            return self._build_adaptive(body, mat)
+            from . import AdaptiveParams
+
+            adaptive = AdaptiveParams(**d["adaptive"])
         sim = Simulation(body, mat, basis=solver.get("basis", "multigrid"),
                          tolerance=float(solver.get("tolerance", 1e-8)),
-                         max_iterations=int(solver.get("max_iterations", 1000)), law=law)
+                         max_iterations=int(solver.get("max_iterations", 1000)), law=law, adaptive=adaptive)
         if "tangent_preconditioner" in solver:
             sim.tangent_preconditioner = solver["tangent_preconditioner"]
         if "warm_start_history" in solver:
@@ -209,26 +213,6 @@ class Scene:
         return sim
 
 
-    def _build_adaptive(self, body: Body, mat: Material):
-        """An :class:`octoflex.AdaptiveSimulation` for a scene with an ``[adaptive]`` table."""
-        from . import AdaptiveSimulation
-
-        d = self.data
-        solver = d.get("solver", {})
-        sim = AdaptiveSimulation(body, mat, tolerance=float(solver.get("tolerance", 1e-6)) or 1e-6,
-                                 max_iterations=int(solver.get("max_iterations", 500)), **d["adaptive"])
-        if "gravity" in d:
-            sim.set_gravity(_vec3(d["gravity"], "gravity"))
-        for i, fx in enumerate(d.get("fixed", [])):
-            sim.fix_box(_vec3(fx["lo"], f"fixed[{i}].lo"), _vec3(fx["hi"], f"fixed[{i}].hi"))
-        for i, fo in enumerate(d.get("force", [])):
-            sim.add_force(_vec3(fo["point"], f"force[{i}].point"), _vec3(fo["force"], f"force[{i}].force"))
-        for i, sp in enumerate(d.get("spring", [])):
-            sim.add_spring(_vec3(sp["point"], f"spring[{i}].point"), _vec3(sp["target"], f"spring[{i}].target"),
-                           float(_number(sp["stiffness"], f"spring[{i}].stiffness", positive=True)))
-        return sim
-
-
 def _array_of_tables(d: dict, key: str) -> list:
     v = d.get(key, [])
     if not isinstance(v, list):
@@ -239,7 +223,7 @@ def _array_of_tables(d: dict, key: str) -> list:
 def _require(table: dict, keys: list[str], where: str) -> None:
     for k in keys:
         if k not in table:
-            raise InputError(f"{where} is missing the required key {k!r}")
+            raise InputError(f"{where} is missing the required key {k!r}: add `{k} = ...` to that entry (it needs {', '.join(keys)})")
 
 
 def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
@@ -247,7 +231,8 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
     try:
         d = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise InputError(f"the scene is not valid TOML: {e}") from None
+        raise InputError(f"the scene is not valid TOML: {e}; correct the TOML syntax at that line (a table is [name] or [[name]] "
+                         "on its own line, an entry is key = value, a string is in quotes)") from None
     _check_keys(d, _TOP, "scene")
     if "body" not in d:
         raise InputError("the scene needs a [body] table with 'mesh' (a file) or 'box' (lo, hi)")
@@ -333,13 +318,9 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
                 _number(v, f"adaptive.{k}", integer=True, nonneg=True)
             else:
                 _number(v, f"adaptive.{k}", nonneg=True)
-        if d.get("material", {}).get("law", "linear") != "linear":
-            raise InputError("[adaptive] works with material.law = 'linear' only for now; set law = 'linear' or remove [adaptive]")
-        if d.get("solver", {}).get("basis") not in (None, "multigrid"):
-            raise InputError("[adaptive] solves with its own multigrid: drop solver.basis (or set it to 'multigrid')")
-        for i, t in enumerate(d.get("fixed", [])):
-            if t.get("axes", "xyz") != "xyz" or "displacement" in t:
-                raise InputError(f"fixed[{i}]: with [adaptive] a fixed box holds all three axes at zero (no 'axes', no 'displacement')")
+        if d.get("solver", {}).get("basis") not in (None, "multigrid", "jacobi", "nodal"):
+            raise InputError("[adaptive] leaves are solved with basis 'multigrid' (the default), 'jacobi' or 'nodal': "
+                             "'hierarchical' and 'bpx' live on the uniform octree hierarchy; drop solver.basis")
     run = d.get("run", {})
     _check_keys(run, _RUN, "run")
     if run.get("mode", "static") not in ("static", "dynamic"):

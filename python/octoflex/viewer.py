@@ -135,9 +135,16 @@ class Viewer:
         # (a step holds the simulation mutably, so reading it elsewhere would raise).
         self._cache = {"time": sim.time, "dofs": sim.dofs, "basis": sim.basis}
         self._fine_cells = len(self.body.cells(self.body.max_level))
-        self._cell_nodes = self.body.cell_nodes()
-        self._node_pos = self.body.node_positions()
+        # The mechanical leaves as the core gives them: their edges over their corner nodes
+        # (refreshed on the simulation thread after each step when the overlay is on).
+        self._leaf_edges = sim.leaf_edges()
+        self._corners = sim.corner_positions()
+        self._leaves = len(sim.leaves()[0])
+        self._adaptive = sim.adaptive is not None
         self._single_steps = 0
+        # Passes of the simulation loop that saw `paused` and did not step: a test waits on
+        # this count (the loop went round N times paused) instead of sleeping a wall time.
+        self.paused_passes = 0
         self.slow = False            # True while steps cannot keep up with wall time
         self.camera: dict | None = None
         # N_Rend: the surface shown is evaluated for the (last reporting) browser camera.
@@ -151,25 +158,9 @@ class Viewer:
         self._threads: list[threading.Thread] = []
         fixed = sim.fixed_mask().any(axis=1)
         self._fixed_nodes = fixed
-        self._fixed_vertices = self._surface_fixed(fixed)
+        self._fixed_vertices = sim.fixed_surface_vertices()
 
     # ------------------------------------------------------------ geometry helpers
-
-    def _surface_fixed(self, fixed_nodes: np.ndarray) -> np.ndarray:
-        """Surface vertices whose fine cell has all 8 nodes fixed (they cannot move)."""
-        L = self.body.max_level
-        origin, h = np.asarray(self.body.root[0]), self.body.cell_size(L)
-        cells = self.body.cells(L)
-        m = int(cells.max()) + 2
-        keys = (cells[:, 0] * m + cells[:, 1]) * m + cells[:, 2]
-        order = np.argsort(keys)
-        ijk = np.clip(np.floor((self._rest - origin) / h).astype(np.int64), 0, m - 2)
-        q = (ijk[:, 0] * m + ijk[:, 1]) * m + ijk[:, 2]
-        pos = np.clip(np.searchsorted(keys[order], q), 0, len(keys) - 1)
-        found = keys[order][pos] == q
-        cell = order[pos]
-        allfixed = fixed_nodes[self.body.cell_nodes()].all(axis=1)
-        return found & allfixed[cell]
 
     def render_camera(self):
         """The browser camera as an :class:`octoflex.rendering.Camera` (None before a
@@ -244,10 +235,13 @@ class Viewer:
             if len(c) == 0:
                 continue
             if lev == L and mode != "all levels":      # the mechanical leaves, deformed
-                nodes = self._cell_nodes
-                corners = self._node_pos[nodes] + self._displacement[nodes]
-            else:
-                corners = origin + (c[:, None, :] + _CORNERS[None]) * body.cell_size(lev)
+                e = self._leaf_edges
+                s = np.stack([self._corners[e[:, 0]], self._corners[e[:, 1]]], axis=1)
+                col = np.asarray(_LEVEL_COLORS[e[:, 2] % len(_LEVEL_COLORS)])
+                segs.append(s)
+                cols.append(np.repeat(col[:, None, :], 2, axis=1))
+                continue
+            corners = origin + (c[:, None, :] + _CORNERS[None]) * body.cell_size(lev)
             cell, ea, eb = self._edges(lev)
             s = np.stack([corners[cell, ea], corners[cell, eb]], axis=1)
             if color_by == "fill ratio":
@@ -292,13 +286,21 @@ class Viewer:
         wall = time.perf_counter() - t0
         surf = sim.deformed_surface()
         self._displacement = sim.displacement
+        if info.get("adapt") or self._leaves is None:
+            # The leaves changed: their edges, the held surface and the DOF count with them.
+            self._leaf_edges = sim.leaf_edges()
+            self._leaves = len(sim.leaves()[0])
+            self._fixed_vertices = sim.fixed_surface_vertices()
+            self._cache = dict(self._cache, dofs=sim.dofs)
+        if getattr(self, "_octree_key", None) is not None and self._octree_key[0] == "mechanical leaves":
+            self._corners = sim.corner_positions()
         self._surface = surf
         self._update_shown()
         self._version += 1
         st = self._stats
         st.steps += 1
         st.last = info
-        self._cache = dict(self._cache, time=sim.time)
+        self._cache = dict(self._cache, time=sim.time, dofs=info.get("dofs", sim.dofs))
         st.window.append((time.perf_counter(), sim.time, wall, info["iterations"], info["residual"]))
         if self._grab is not None:
             self._grab.peak = max(self._grab.peak, float(np.linalg.norm(surf[self._grab.vertex] - self._grab.start)))
@@ -319,6 +321,7 @@ class Viewer:
                 time.sleep(0.01)
                 anchor_wall, anchor_sim = time.perf_counter(), self.sim.time
                 self.slow = False
+                self.paused_passes += 1
                 continue
             now = time.perf_counter()
             ahead = (self.sim.time - anchor_sim) - (now - anchor_wall)
@@ -390,10 +393,17 @@ class Viewer:
             "steps_per_second": sps, "step_seconds": mean_step, "realtime_factor": rt, "slower_than_realtime": self.slow,
             "iterations": self._stats.last.get("iterations"), "residual": self._stats.last.get("residual"),
             "dofs": self._cache["dofs"], "basis": self._cache["basis"], "grab": grab, "last_grab": last,
+            "adaptive": self._adaptive, "leaves": self._leaves, "leaf_levels": self._leaf_levels(),
             "clients": len(self.server.get_clients()) if self.server else 0, "camera": self.camera,
             "error": self._stats.error, "max_displacement": float(np.linalg.norm(surf - self._rest, axis=1).max()),
             "nrend": self.render_statistics(),
         }
+
+    def _leaf_levels(self) -> str:
+        """The levels of the leaves shown ("4-6"), from their edges."""
+        lv = self._leaf_edges[:, 2] if len(self._leaf_edges) else np.zeros(1, np.int64)
+        lo, hi = int(lv.min()), int(lv.max())
+        return f"{lo}" if lo == hi else f"{lo}-{hi}"
 
     def _stats_markdown(self) -> str:
         s = self.status()
@@ -410,7 +420,8 @@ class Viewer:
             f"**{s['steps_per_second']:.0f} steps/s** &nbsp; step {1000 * s['step_seconds']:.1f} ms",
             f"{pace}",
             f"CG iterations {s['iterations'] if s['iterations'] is not None else '-'}, residual {res:.1e}" if res is not None else "CG: -",
-            f"DOFs {s['dofs']} &nbsp; {fine} leaves at level {L} &nbsp; basis {s['basis']}",
+            (f"DOFs {s['dofs']} &nbsp; {s['leaves']} adaptive leaves (levels {s['leaf_levels']}) &nbsp; basis {s['basis']}"
+             if s["adaptive"] else f"DOFs {s['dofs']} &nbsp; {fine} leaves at level {L} &nbsp; basis {s['basis']}"),
             f"t = {s['time']:.2f} s, N_Rend = {self.render_level()}",
         ]
         nr = s["nrend"]
@@ -447,7 +458,9 @@ class Viewer:
         return f"http://{host}:{self.server.get_port() if self.server else self.port}"
 
     def start(self) -> "Viewer":
-        import viser
+        from ._optional import require
+
+        viser = require("viser", "viewer", "the browser viewer (octoflex view)")
 
         self.server = server = viser.ViserServer(host=self.host, port=self.port, label=self.title, verbose=self.verbose)
         server.scene.set_up_direction("+z")
@@ -666,7 +679,7 @@ class Viewer:
         o = self._overlay
         key = (o["mode"], o["level"], o["color"])
         segs, cols = self._octree_segments(*key)
-        if self.octree is not None and key == self._octree_key:
+        if self.octree is not None and key == self._octree_key and len(segs) == len(self.octree.points):
             self.octree.points = segs          # same cells, moved corners: no colour resend
             self.octree.visible = True
             return

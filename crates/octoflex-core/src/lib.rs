@@ -36,7 +36,7 @@ pub use geometry::{
     embedding::{embed_point, Embedding, EmbeddedPoint},
     lattice::{pack as pack_key, unpack as unpack_key, vertex_level},
     mesh::{uv_sphere, MeshError, MeshReport, TriMesh},
-    octree::{Body, BodyError, BodyParams, FillSource, Octree, RootCube},
+    octree::{Body, BodyError, BodyParams, FillSource, LevelStats, Octree, RootCube},
 };
 pub use geometry::render_level::{Camera, CameraFrame, CameraSurface, RenderError, RenderParams, RenderStats, SurfaceLevels};
 pub use hierarchy::{algorithm1, Hierarchy, LevelVertices};
@@ -44,7 +44,7 @@ pub use assembly::coarse_material::CoarseMaterial;
 pub use assembly::LeafOperator;
 pub use simulation::{
     leaf_indicators, AdaptInfo, AdaptParams, Basis, Constraints, ForcedLevel, Law, NewtonParams, Simulation, SimulationError, SnapshotError,
-    SolverParams, Spring, SpringId, StaticInfo, StepInfo, StepPhases, TangentPreconditioner,
+    SolverParams, Spring, SpringId, StateView, StaticInfo, StaticTrace, StepInfo, StepPhases, TangentPreconditioner,
 };
 pub use solver::multigrid::MultigridParams;
 pub use solver::{

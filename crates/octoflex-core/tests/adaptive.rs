@@ -17,7 +17,7 @@ fn adaptive(body: Arc<Body>, material: Material, params: AdaptParams) -> Simulat
 }
 
 fn fix_box(sim: &mut Simulation, lo: [f64; 3], hi: [f64; 3]) {
-    assert!(sim.fix_box(lo, hi, [true; 3], [0.0; 3]).unwrap() > 0);
+    assert!(sim.fix_box(lo, hi, [true; 3], [0.0; 3], false).unwrap() > 0);
 }
 
 fn mesh(sim: &Simulation) -> &discretization::AdaptiveMesh {
@@ -51,7 +51,7 @@ fn uniform_leaves_reproduce_the_uniform_solver() {
     let material = Material::default();
     let mut uni = linear(Simulation::new(body.clone(), material).unwrap());
     let held = uni.nodes_in_box([-1.0; 3], [1.0, 1.0, 0.3]);
-    uni.fix_nodes(&held, [true; 3], [0.0; 3]).unwrap();
+    uni.fix_nodes(&held, [true; 3], [0.0; 3], false).unwrap();
     uni.set_gravity([0.0, 0.0, -9.81]).unwrap();
     uni.add_spring([0.5, 0.5, 0.85], [0.6, 0.5, 0.95], 500.0).unwrap();
     uni.solve_static_direct().unwrap();
@@ -287,7 +287,7 @@ fn pulled_beam(law: Law, adaptive_leaves: bool) -> (Vec<[f64; 3]>, usize) {
         // Resolve the whole beam's bending region finely, as the criterion would under the pull.
         sim.force_level([0.0; 3], [1.0; 3], nmax).unwrap();
     }
-    assert!(sim.fix_box([-1.0; 3], [0.0, 2.0, 2.0], [true; 3], [0.0; 3]).unwrap() > 0);
+    assert!(sim.fix_box([-1.0; 3], [0.0, 2.0, 2.0], [true; 3], [0.0; 3], false).unwrap() > 0);
     sim.add_spring([1.0, 0.5, 0.5], [1.0, 0.5, 0.8], 200.0).unwrap();
     for _ in 0..20 {
         assert!(sim.step(0.01).unwrap().converged);

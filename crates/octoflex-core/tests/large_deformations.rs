@@ -306,14 +306,12 @@ fn every_basis_solves_the_corotational_step() {
 #[path = "support/liver.rs"]
 mod support_liver;
 
-fn liver(level: u32) -> Option<Arc<Body>> {
-    let path = support_liver::liver_path();
-    let Some((v, f)) = support_liver::read_obj(&path, 0.01) else {
-        eprintln!("SKIPPED: liver mesh {path} not found (set OCTOFLEX_LIVER)");
-        return None;
-    };
+/// The liver body at `level` (panics when `data/liver-smooth.obj` is missing: the checks
+/// below need it and must not pass without it).
+fn liver(level: u32) -> Arc<Body> {
+    let (v, f) = support_liver::liver_surface();
     let (m, rep) = TriMesh::new(v, &f).unwrap();
-    Some(Arc::new(Body::new(FillSource::Mesh(m, rep), &BodyParams { max_level: level, ..Default::default() }).unwrap()))
+    Arc::new(Body::new(FillSource::Mesh(m, rep), &BodyParams { max_level: level, ..Default::default() }).unwrap())
 }
 
 /// A liver scene: left end fixed, gravity, a stiff spring pulling a right-hand surface
@@ -344,7 +342,7 @@ fn liver_scene(body: Arc<Body>, law: Law, basis: Basis) -> Simulation {
 #[ignore]
 fn liver_10000_corotational_steps_stay_finite_and_energy_decays() {
     let level: u32 = std::env::var("LIVER_10K_LEVEL").map(|s| s.parse().unwrap()).unwrap_or(4);
-    let Some(body) = liver(level) else { return };
+    let body = liver(level);
     let mut sim = liver_scene(body, Law::Corotational, Basis::Multigrid);
     let total = |sim: &Simulation| sim.energies().iter().sum::<f64>();
     let e_start = total(&sim);
@@ -402,7 +400,7 @@ fn liver_10000_corotational_steps_stay_finite_and_energy_decays() {
 /// `LIVER_CI_ITERATIONS=3 LIVER_CI_TOL=0`.
 #[test]
 fn liver_nmax5_real_time_steps_stay_finite_and_energy_decays() {
-    let Some(body) = liver(5) else { return };
+    let body = liver(5);
     let mut sim = liver_scene(body, Law::Corotational, Basis::Multigrid);
     let budget: usize = std::env::var("LIVER_CI_ITERATIONS").map(|s| s.parse().unwrap()).unwrap_or(10);
     let tolerance: f64 = std::env::var("LIVER_CI_TOL").map(|s| s.parse().unwrap()).unwrap_or(1e-2);
@@ -455,7 +453,7 @@ fn liver_step_timing() {
     let level: u32 = std::env::var("LIVER_LEVEL").map(|s| s.parse().unwrap()).unwrap_or(5);
     let steps: usize = std::env::var("LIVER_STEPS").map(|s| s.parse().unwrap()).unwrap_or(60);
     let tol: f64 = std::env::var("LIVER_TOL").map(|s| s.parse().unwrap()).unwrap_or(1e-3);
-    let Some(body) = liver(level) else { return };
+    let body = liver(level);
     let mut base = 0.0;
     for (law, mode) in [(Law::Linear, TangentPreconditioner::Corotated), (Law::Corotational, TangentPreconditioner::Rebuild), (Law::Corotational, TangentPreconditioner::Corotated)] {
         let mut sim = liver_scene(body.clone(), law, Basis::Multigrid);
@@ -555,7 +553,7 @@ fn worst_step_error(law: Law, history: usize, steps: usize) -> f64 {
         sim
     };
     let mut sim = scene();
-    sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 2, warm_start_history: history }).unwrap();
+    sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 0.0, max_iterations: 2, warm_start_history: history, ..Default::default() }).unwrap();
     let mut reference = scene();
     reference.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: 1e-11, max_iterations: 500, ..Default::default() }).unwrap();
     let mut worst: f64 = 0.0;

@@ -10,7 +10,7 @@ fn scene(basis: Basis) -> Simulation {
     let mat = Material { poisson: 0.4, rayleigh_stiffness: 0.01, rayleigh_mass: 0.3, ..Default::default() };
     let mut sim = Simulation::new(body, mat).unwrap();
     let fixed = sim.nodes_in_box([-1.0; 3], [0.1, 1.0, 1.0]);
-    sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
+    sim.fix_nodes(&fixed, [true; 3], [0.0; 3], false).unwrap();
     sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
     sim.add_force([0.9, 0.3, 0.5], [0.0, 3.0, -5.0]).unwrap();
     let s = sim.add_spring([0.8, 0.5, 0.5], [0.85, 0.55, 0.7], 3e3).unwrap();
@@ -117,7 +117,7 @@ fn adaptive_run_restored_across_refinements_and_merges_continues_bit_for_bit() {
         params.coarsen_strain = 1.0;
         params.coarsen_tolerance = 2e-3;
         a.set_adaptive(Some(params)).unwrap();
-        a.fix_box([-1.0; 3], [0.1, 1.0, 1.0], [true; 3], [0.0; 3]).unwrap();
+        a.fix_box([-1.0; 3], [0.1, 1.0, 1.0], [true; 3], [0.0; 3], false).unwrap();
         a.set_gravity([0.0, 0.0, -9.81]).unwrap();
         let s = a.add_spring([0.9, 0.35, 0.4], [0.95, 0.4, 0.6], 500.0).unwrap();
         let (mut refined, mut merged) = (0, 0);

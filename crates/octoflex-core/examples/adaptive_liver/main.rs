@@ -29,7 +29,7 @@ fn main() {
         if adaptive {
             sim.set_adaptive(Some(AdaptParams::for_body(level, body.cell_size(level)))).unwrap();
         }
-        sim.fix_box([lo[0] - 1.0, lo[1] - 1.0, lo[2] - 1.0], [lo[0] + 0.15 * (hi[0] - lo[0]), hi[1] + 1.0, hi[2] + 1.0], [true; 3], [0.0; 3]).unwrap();
+        sim.fix_box([lo[0] - 1.0, lo[1] - 1.0, lo[2] - 1.0], [lo[0] + 0.15 * (hi[0] - lo[0]), hi[1] + 1.0, hi[2] + 1.0], [true; 3], [0.0; 3], false).unwrap();
         let p = v[tip];
         sim.add_spring(p, [p[0], p[1], p[2] - 0.03], 20.0).unwrap();
         sim

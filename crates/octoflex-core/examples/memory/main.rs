@@ -36,7 +36,7 @@ fn main() {
     }
     let (lo, hi) = body.surface.bounding_box();
     let xcut = lo[0] + 0.15 * (hi[0] - lo[0]);
-    sim.fix_box([lo[0] - 1.0, lo[1] - 1.0, lo[2] - 1.0], [xcut, hi[1] + 1.0, hi[2] + 1.0], [true; 3], [0.0; 3]).unwrap();
+    sim.fix_box([lo[0] - 1.0, lo[1] - 1.0, lo[2] - 1.0], [xcut, hi[1] + 1.0, hi[2] + 1.0], [true; 3], [0.0; 3], false).unwrap();
     sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
     let verts = &body.surface.vertices;
     let tip = (0..verts.len()).max_by(|&i, &j| verts[i][0].total_cmp(&verts[j][0])).unwrap();

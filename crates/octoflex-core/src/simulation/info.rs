@@ -19,6 +19,12 @@ pub struct SolverParams {
     /// the last one as is. At most [`MAX_WARM_START_HISTORY`]. Default 2 (see
     /// `docs/solvers.md` for what it saves).
     pub warm_start_history: usize,
+    /// Strict mode: a dynamic step whose CG stops at `max_iterations` above a positive
+    /// `tolerance` is rejected ([`SimulationError::StepNoConvergence`](super::SimulationError::StepNoConvergence),
+    /// the state kept) instead of being accepted with `converged: false`. Static solves
+    /// reject such a solve either way. No effect with `tolerance = 0` (the budget mode
+    /// always spends the whole budget). Default false.
+    pub strict: bool,
 }
 
 /// Upper bound of [`SolverParams::warm_start_history`].
@@ -26,13 +32,16 @@ pub const MAX_WARM_START_HISTORY: usize = 8;
 
 impl Default for SolverParams {
     fn default() -> Self {
-        Self { basis: Basis::Multigrid, tolerance: 1e-8, max_iterations: 1000, warm_start_history: 2 }
+        Self { basis: Basis::Multigrid, tolerance: 1e-8, max_iterations: 1000, warm_start_history: 2, strict: false }
     }
 }
 
 /// Statistics of a static solve.
 #[derive(Debug, Clone, Default)]
 pub struct StaticInfo {
+    /// Whether the solve reached its tolerance (CG's, or Newton's with a nonlinear law;
+    /// false only in the budget mode `tolerance = 0`: any other miss is an error).
+    pub converged: bool,
     pub cg: CgInfo,
     pub wall_time: f64,
     /// Seconds spent building a multilevel preconditioner (0 when reused).
@@ -44,6 +53,16 @@ pub struct StaticInfo {
     pub newton_residuals: Vec<f64>,
     /// Inverted cells at the solution (nonlinear laws).
     pub inverted_cells: usize,
+}
+
+/// What [`Simulation::solve_static_traced`](super::Simulation::solve_static_traced)
+/// recorded: one entry per iteration and the start (`errors`: relative errors to the
+/// reference, `probes`: the probe's displacement).
+#[derive(Debug, Clone, Default)]
+pub struct StaticTrace {
+    pub errors: Vec<f64>,
+    pub probes: Vec<[f64; 3]>,
+    pub info: StaticInfo,
 }
 
 /// Statistics of one time step.

@@ -22,13 +22,15 @@ mod preconditioners;
 mod simulation;
 mod snapshot;
 mod solve;
+mod view;
 
 pub use adaptivity::{leaf_indicators, AdaptParams, ForcedLevel};
 pub use constraints::{Constraints, FixRule};
 pub use error::SimulationError;
-pub use info::{AdaptInfo, SolverParams, StaticInfo, StepInfo, StepPhases, MAX_WARM_START_HISTORY};
+pub use info::{AdaptInfo, SolverParams, StaticInfo, StaticTrace, StepInfo, StepPhases, MAX_WARM_START_HISTORY};
 pub use loads::{Anchor, PointLoad, Spring, SpringId};
 pub use nonlinear::{Law, NewtonParams, TangentPreconditioner};
 pub use preconditioners::Basis;
 pub use simulation::Simulation;
 pub use snapshot::SnapshotError;
+pub use view::StateView;

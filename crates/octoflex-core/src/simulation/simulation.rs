@@ -27,7 +27,8 @@ use crate::geometry::embedding::embed_point;
 use crate::geometry::octree::Body;
 use crate::solver::multigrid::MultigridParams;
 use crate::solver::warm_start::SolutionHistory;
-use std::sync::Arc;
+use crate::geometry::render_level::SurfaceLevels;
+use std::sync::{Arc, OnceLock};
 
 /// A deformable body in a scene.
 pub struct Simulation {
@@ -71,6 +72,9 @@ pub struct Simulation {
     pub(super) in_newton: bool,
     /// Adaptive mechanical leaves (`None`: every leaf at the finest level).
     pub(super) adaptive: Option<AdaptiveState>,
+    /// The rendering level's per-body precomputation (N_Rend), built at the first
+    /// surface-for-a-camera and shared with the [`StateView`](super::StateView)s.
+    pub(super) surface_levels: Arc<OnceLock<SurfaceLevels>>,
 }
 
 impl Simulation {
@@ -110,6 +114,7 @@ impl Simulation {
             newton: NewtonParams::default(),
             in_newton: false,
             adaptive: None,
+            surface_levels: Arc::new(OnceLock::new()),
             disc,
             body,
         })
@@ -167,7 +172,7 @@ impl Simulation {
     /// masses for the current discretization and material.
     pub(super) fn rebuild_operators(&mut self) {
         self.cell_matrices = match &self.adaptive {
-            Some(a) => a.cell_matrices(&self.disc, &self.material),
+            Some(a) => a.cell_matrices(&self.disc, &self.material, self.law),
             None => Vec::new(),
         };
         self.ops = LazyOperators::new(&self.disc, &self.material, Arc::new(self.cell_matrices.clone()));
@@ -175,6 +180,30 @@ impl Simulation {
         self.system_version += 1;
         self.multilevel = None;
         self.lin = None;
+    }
+
+    /// Sets the multilevel preconditioners' parameters (checked; the cached one is
+    /// dropped). `multigrid` is a public field too, for the parameters not checked here.
+    pub fn set_multigrid(&mut self, params: MultigridParams) -> Result<(), SimulationError> {
+        let p = &params;
+        if p.smoother_degree == 0 || !(p.smoothing_range > 0.0 && p.smoothing_range < 1.0) {
+            return Err(SimulationError::MultigridParams(format!("smoother_degree must be >= 1 and 0 < smoothing_range < 1 (got {}, {})", p.smoother_degree, p.smoothing_range)));
+        }
+        if p.first_coarse_cycles > 2 {
+            return Err(SimulationError::MultigridParams(format!(
+                "first_coarse_cycles must be 1 (V-cycle), 2 (W-cycle on the first coarse level) or 0 (the default, 2), got {}",
+                p.first_coarse_cycles
+            )));
+        }
+        if !(p.local_smoothing_strain >= 0.0) {
+            return Err(SimulationError::MultigridParams(format!(
+                "local_smoothing_strain must be >= 0 (a strain such as 0.7, the default; inf for none), got {}",
+                p.local_smoothing_strain
+            )));
+        }
+        self.multigrid = params;
+        self.invalidate_preconditioner();
+        Ok(())
     }
 
     pub fn set_solver(&mut self, params: SolverParams) -> Result<(), SimulationError> {
@@ -279,14 +308,18 @@ impl Simulation {
 
     /// Fixes the selected axes of every DOF node in the closed box `[lo, hi]` (m) at
     /// zero (or `value`) displacement, on these and on any later leaves. Returns the
-    /// number of nodes it fixed (0 where the box holds none).
-    pub fn fix_box(&mut self, lo: [f64; 3], hi: [f64; 3], axes: [bool; 3], value: [f64; 3]) -> Result<usize, SimulationError> {
-        check_finite("box corner", &lo)?;
-        check_finite("box corner", &hi)?;
+    /// number of nodes it fixed; a box holding no node is
+    /// [`SimulationError::EmptyFixedBox`] unless `allow_empty`.
+    pub fn fix_box(&mut self, lo: [f64; 3], hi: [f64; 3], axes: [bool; 3], value: [f64; 3], allow_empty: bool) -> Result<usize, SimulationError> {
+        check_finite("fixed box corner", &lo)?;
+        check_finite("fixed box corner", &hi)?;
         check_finite("prescribed displacement", &value)?;
         let nodes = self.nodes_in_box(lo, hi);
         if nodes.is_empty() {
-            return Ok(0);
+            if allow_empty {
+                return Ok(0);
+            }
+            return Err(SimulationError::EmptyFixedBox { lo, hi, spacing: self.body.cell_size(self.body.max_level()) });
         }
         self.fix_rules.push(FixRule::Box { lo, hi, axes, value });
         self.fix_indices(&nodes, axes, value);

@@ -1,7 +1,7 @@
 //! Static solves, implicit Euler steps and what a simulation reports.
 
 use super::error::SimulationError;
-use super::info::{StaticInfo, StepInfo, StepPhases};
+use super::info::{StaticInfo, StaticTrace, StepInfo, StepPhases};
 use super::simulation::Simulation;
 use crate::solver::direct::DirectSolver;
 use std::time::Instant;
@@ -39,7 +39,7 @@ impl Simulation {
         }
         self.u = x;
         self.v.iter_mut().for_each(|v| *v = 0.0);
-        let info = StaticInfo { wall_time: t0.elapsed().as_secs_f64(), cg, preconditioner_setup: setup, ..Default::default() };
+        let info = StaticInfo { converged: cg.converged, wall_time: t0.elapsed().as_secs_f64(), cg, preconditioner_setup: setup, ..Default::default() };
         if !info.cg.converged && self.solver.tolerance > 0.0 {
             return Err(SimulationError::NoConvergence {
                 residual: info.cg.relative_residual,
@@ -48,6 +48,40 @@ impl Simulation {
             });
         }
         Ok(info)
+    }
+
+    /// A static solve that records, after every CG (or Newton) iteration, the relative
+    /// error `‖u_k − reference‖ / ‖reference‖` (`reference`: `3 n` values) and the
+    /// displacement at the point `probe`: the convergence histories of the benchmarks.
+    /// Stopping at the iteration cap is no error here (`converged: false` in the info).
+    pub fn solve_static_traced(&mut self, reference: &[f64], probe: [f64; 3]) -> Result<StaticTrace, SimulationError> {
+        if reference.len() != self.u.len() {
+            return Err(SimulationError::StateLength { what: "reference", expected: self.u.len(), got: reference.len() });
+        }
+        super::simulation::check_finite("reference", reference)?;
+        let tie = self.tie_point(probe)?;
+        let norm = reference.iter().map(|x| x * x).sum::<f64>().sqrt().max(f64::MIN_POSITIVE);
+        let mut errors = Vec::new();
+        let mut probes = Vec::new();
+        let mut monitor = |_k: usize, x: &[f64]| {
+            let d: f64 = x.iter().zip(reference).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
+            errors.push(d / norm);
+            probes.push(tie.eval(x));
+        };
+        let info = match self.solve_static_monitored(Some(&mut monitor)) {
+            Ok(info) => info,
+            Err(SimulationError::NoConvergence { residual, iterations, .. }) => StaticInfo {
+                cg: crate::solver::cg::CgInfo { iterations, relative_residual: residual, converged: false, residual_history: Vec::new() },
+                ..Default::default()
+            },
+            Err(SimulationError::NewtonNoConvergence { residual, iterations, .. }) => StaticInfo {
+                cg: crate::solver::cg::CgInfo { relative_residual: residual, ..Default::default() },
+                newton_iterations: iterations,
+                ..Default::default()
+            },
+            Err(e) => return Err(e),
+        };
+        Ok(StaticTrace { errors, probes, info })
     }
 
     /// Static equilibrium by sparse Cholesky (faer) on the free DOFs: the reference.
@@ -150,6 +184,9 @@ impl Simulation {
         if dv.iter().any(|x| !x.is_finite()) || !cg.relative_residual.is_finite() {
             return Err(SimulationError::Diverged { iterations: cg.iterations });
         }
+        if self.solver.strict && self.solver.tolerance > 0.0 && !cg.converged {
+            return Err(SimulationError::StepNoConvergence { time: self.time, residual: cg.relative_residual, iterations: cg.iterations, tolerance: self.solver.tolerance });
+        }
         for i in 0..n {
             self.v[i] += dv[i];
             self.u[i] += dt * self.v[i];
@@ -213,48 +250,40 @@ impl Simulation {
 
     /// Deformed surface vertex positions.
     pub fn deformed_surface(&self) -> Vec<[f64; 3]> {
+        let mut out = Vec::new();
+        self.deformed_surface_into(&mut out);
+        out
+    }
+
+    /// [`deformed_surface`](Self::deformed_surface) into `out` (its allocation reused).
+    pub fn deformed_surface_into(&self, out: &mut Vec<[f64; 3]>) {
         let vertices = &self.body.surface.vertices;
+        out.clear();
         if let Some(a) = &self.adaptive {
-            return a.surface_ties.iter().zip(vertices).map(|(t, x)| {
+            out.extend(a.surface_ties.iter().zip(vertices).map(|(t, x)| {
                 let d = t.eval(&self.u);
                 [x[0] + d[0], x[1] + d[1], x[2] + d[2]]
-            }).collect();
+            }));
+            return;
         }
         let cells = self.body.cell_nodes();
-        self.body
-            .embedding
-            .points
-            .iter()
-            .zip(vertices)
-            .map(|(e, x)| {
-                let nodes = cells[e.cell as usize];
-                let mut p = *x;
-                for a in 0..8 {
-                    for c in 0..3 {
-                        p[c] += e.weights[a] * self.u[3 * nodes[a] as usize + c];
-                    }
+        out.extend(self.body.embedding.points.iter().zip(vertices).map(|(e, x)| {
+            let nodes = cells[e.cell as usize];
+            let mut p = *x;
+            for a in 0..8 {
+                for c in 0..3 {
+                    p[c] += e.weights[a] * self.u[3 * nodes[a] as usize + c];
                 }
-                p
-            })
-            .collect()
+            }
+            p
+        }));
     }
 
     /// Displacement of every fine node of the body (3 per node, m): the state itself on
     /// the uniform level, the leaves' field at the fine nodes on adaptive leaves (what
     /// rendering levels and comparisons with a uniform run read).
     pub fn fine_displacement(&self) -> std::borrow::Cow<'_, [f64]> {
-        match self.disc.fine_node_ties() {
-            None => std::borrow::Cow::Borrowed(&self.u),
-            Some(ties) => std::borrow::Cow::Owned(ties.iter().flat_map(|e| {
-                let mut s = [0.0; 3];
-                for &(i, w) in e {
-                    for c in 0..3 {
-                        s[c] += w * self.u[3 * i as usize + c];
-                    }
-                }
-                s
-            }).collect()),
-        }
+        self.disc.fine_field(&self.u)
     }
 
     /// Scalar triplets of `c_m M + c_k K + c_s K_s`.
@@ -281,5 +310,57 @@ impl Simulation {
             }
         }
         t
+    }
+}
+
+impl Simulation {
+    /// Positions of the cells' corner nodes (m): at rest, or `deformed` by the current
+    /// displacement (a hanging corner takes the coarser leaf's interpolated value).
+    pub fn corner_positions(&self, deformed: bool) -> Vec<[f64; 3]> {
+        let keys = self.disc.corner_keys();
+        let h = self.body.cell_size(self.body.max_level());
+        let o = self.body.root.origin;
+        let mut u = vec![0.0; 3 * keys.len()];
+        if deformed {
+            self.disc.expand(&self.u, &mut u);
+        }
+        keys.iter()
+            .enumerate()
+            .map(|(i, &k)| {
+                let c = crate::geometry::lattice::unpack(k);
+                std::array::from_fn(|x| o[x] + c[x] as f64 * h + u[3 * i + x])
+            })
+            .collect()
+    }
+
+    /// The edges of the mechanical leaves, each once: `[corner a, corner b, level]` over
+    /// the nodes of [`corner_positions`](Self::corner_positions) (an edge shared by leaves of
+    /// two levels counts for the finer).
+    pub fn leaf_edges(&self) -> Vec<[u32; 3]> {
+        const EDGES: [(usize, usize); 12] = [(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (0, 4), (1, 5), (2, 6), (3, 7)];
+        let mut out: Vec<[u32; 3]> = Vec::with_capacity(3 * self.disc.cells().len());
+        for (c, corners) in self.disc.cells().iter().enumerate() {
+            let level = self.disc.cell(c).level;
+            for &(a, b) in &EDGES {
+                let (p, q) = (corners[a].min(corners[b]), corners[a].max(corners[b]));
+                out.push([p, q, level]);
+            }
+        }
+        out.sort_unstable_by(|x, y| (x[0], x[1], std::cmp::Reverse(x[2])).cmp(&(y[0], y[1], std::cmp::Reverse(y[2]))));
+        out.dedup_by(|x, y| x[0] == y[0] && x[1] == y[1]);
+        out
+    }
+
+    /// Whether each surface vertex is held: every DOF node it is tied to (with a non-zero
+    /// weight) has all three axes fixed, so the vertex cannot move.
+    pub fn fixed_surface_vertices(&self) -> Vec<bool> {
+        let fixed = &self.constraints.fixed;
+        let held = |i: u32| (0..3).all(|c| fixed[3 * i as usize + c]);
+        self.body
+            .embedding
+            .points
+            .iter()
+            .map(|p| super::loads::Anchor::of(p).tie(&self.disc).entries.iter().filter(|e| e.1 > 1e-12).all(|e| held(e.0)))
+            .collect()
     }
 }

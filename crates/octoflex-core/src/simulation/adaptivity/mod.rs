@@ -58,8 +58,12 @@ pub(crate) struct AdaptiveState {
 }
 
 impl AdaptiveState {
-    /// The matrices of every leaf of `disc` for `material`.
-    pub fn cell_matrices(&self, disc: &Discretization, material: &Material) -> Vec<LeafMatrices> {
+    /// The matrices of every leaf of `disc` for `material` and `law`. The Neo-Hookean law
+    /// integrates every leaf with its fill ratio (there is no condensed hyperelastic
+    /// element), so its linear hierarchy takes the fill ratio too: at small strain the
+    /// law is then exactly the linear one it is preconditioned by.
+    pub fn cell_matrices(&self, disc: &Discretization, material: &Material, law: crate::fem::Law) -> Vec<LeafMatrices> {
+        let mode = if law == crate::fem::Law::NeoHookean { crate::assembly::coarse_material::CoarseMaterial::FillRatio } else { self.params.coarse_material };
         let body = disc.body();
         let (lambda, mu) = material.lame();
         let re = ReferenceElement::new(lambda, mu);
@@ -67,7 +71,7 @@ impl AdaptiveState {
             .into_par_iter()
             .map(|c| {
                 let l = disc.cell(c);
-                leaf_matrices(&body.octree, &re, material.density, body.root.size, l.level, l.key, self.params.coarse_material, &self.cache)
+                leaf_matrices(&body.octree, &re, material.density, body.root.size, l.level, l.key, mode, &self.cache)
             })
             .collect()
     }

@@ -147,7 +147,12 @@ impl Simulation {
 
     /// Selects the law. The state is kept; the next step or solve linearises at it.
     pub fn set_law(&mut self, law: Law) {
+        let refill = self.adaptive.is_some() && (law == Law::NeoHookean) != (self.law == Law::NeoHookean);
         self.law = law;
+        if refill {
+            // (The leaves' matrices depend on whether the law is Neo-Hookean.)
+            self.rebuild_operators();
+        }
         self.lin = None;
         self.system_version += 1;
         self.multilevel = None;
