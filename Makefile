@@ -11,7 +11,7 @@ PY     := $(VENV)/bin/python
 LOCK   := requirements/lock.txt
 # pyproject.toml's requirement lines of the named groups (build, runtime, extras).
 REQS   := requirements/from_pyproject.py
-TEST_EXTRAS := test viewer render fuzz
+TEST_EXTRAS := test viewer render fuzz images
 VENV_STAMP := $(VENV)/.venv-stamp
 DEMO_DEPS  := $(VENV)/.demo-deps-stamp
 TEST_DEPS  := $(VENV)/.test-deps-stamp

@@ -14,6 +14,7 @@ mod body;
 mod conversion;
 mod errors;
 mod functions;
+mod images;
 mod info;
 mod material;
 mod simulation;
