@@ -169,6 +169,52 @@ def test_browser_drag_moves_the_grabbed_point_and_release_lets_go():
         viewer.close()
 
 
+@pytest.mark.timeout(900, method="thread")
+def test_browser_drag_refines_adaptive_leaves_and_release_merges_them():
+    """``octoflex view --adaptive``: the mechanical leaves (drawn in the browser) refine
+    where the mouse pulls and merge after release; the DOF count follows in the status."""
+    exe = _chromium()
+    sync_playwright = pytest.importorskip("playwright.sync_api", reason="playwright is not installed").sync_playwright
+    pytest.importorskip("viser")
+    import octoflex as of
+    from octoflex.viewer import Viewer, demo_viewer_simulation
+
+    sim = demo_viewer_simulation(max_level=4, gravity=False)
+    sim.adaptive = of.AdaptiveParams(interval=2, min_change_fraction=0.0)
+    viewer = Viewer(sim, port=_free_port()).start()
+    viewer.set_octree("mechanical leaves")
+    width, height = 1000, 700
+    try:
+        with sync_playwright() as p:
+            try:
+                ctx = p.chromium.launch_persistent_context(tempfile.mkdtemp(prefix="octoflex-chromium-"), executable_path=exe,
+                                                           args=CHROMIUM_ARGS, headless=True,
+                                                           viewport={"width": width, "height": height})
+            except Exception as e:  # a broken browser install is not a viewer failure
+                pytest.skip(f"Chromium at {exe} does not start under Playwright: {e}")
+            try:
+                page = ctx.new_page()
+                page.goto(viewer.url)
+                page.wait_for_selector("canvas", timeout=60_000)
+                _wait(lambda: viewer.status()["camera"] if viewer.status()["clients"] >= 1 else None, 60, "the browser to connect")
+                _wait(lambda: (lambda q: q if len(q) > 2000 else None)(_body_pixels(page.screenshot(), width)),
+                      60, "the surface to be drawn (a non-blank screenshot)")
+                before = viewer.status()
+                assert before["adaptive"] and before["leaves"] > 0 and "DOFs" in viewer._stats_markdown()
+                _drag_start(page, viewer, width)
+                refined = _wait_sim(viewer, lambda s: s if s["leaves"] > before["leaves"] and s["dofs"] > before["dofs"] else None,
+                                    1.0, "the leaves to refine around the grab")
+                page.mouse.up()
+                released = _wait(lambda: viewer.status()["last_grab"] if viewer.status()["grab"] is None else None, 120, "the release")
+                _wait_sim(viewer, lambda s: s["leaves"] < refined["leaves"] and s["dofs"] < refined["dofs"], 10.0,
+                          "the leaves to merge after release", since=released["released_at"])
+            finally:
+                ctx.close()
+        assert viewer.status()["error"] == "", viewer.status()["error"]
+    finally:
+        viewer.close()
+
+
 def test_viewer_controls_take_effect_without_restart():
     pytest.importorskip("viser")
     from octoflex.viewer import Viewer, demo_viewer_simulation

@@ -156,8 +156,8 @@ class Viewer:
         self._shown_camera = -1
         self.server = None
         self._threads: list[threading.Thread] = []
-        fixed = sim.fixed_mask().any(axis=1)
-        self._fixed_nodes = fixed
+        self._fixed_nodes = sim.fixed_mask().any(axis=1)
+        self._fixed_node_positions = sim.node_positions()[self._fixed_nodes]
         self._fixed_vertices = sim.fixed_surface_vertices()
 
     # ------------------------------------------------------------ geometry helpers
@@ -286,12 +286,8 @@ class Viewer:
         wall = time.perf_counter() - t0
         surf = sim.deformed_surface()
         self._displacement = sim.displacement
-        if info.get("adapt") or self._leaves is None:
-            # The leaves changed: their edges, the held surface and the DOF count with them.
-            self._leaf_edges = sim.leaf_edges()
-            self._leaves = len(sim.leaves()[0])
-            self._fixed_vertices = sim.fixed_surface_vertices()
-            self._cache = dict(self._cache, dofs=sim.dofs)
+        if info.get("adapt") or info.get("dofs", self._cache["dofs"]) != self._cache["dofs"]:
+            self._refresh_leaves()
         if getattr(self, "_octree_key", None) is not None and self._octree_key[0] == "mechanical leaves":
             self._corners = sim.corner_positions()
         self._surface = surf
@@ -345,6 +341,17 @@ class Viewer:
         spring = self.sim.add_surface_spring(v, target.tolist(), self.drag_stiffness)
         self._grab = _Grab(vertex=v, spring=spring, start=surf[v].copy(), target=target.copy())
         self._drag_target = target.copy()
+        self._refresh_leaves()      # (adaptive leaves refine around a new spring at once)
+
+    def _refresh_leaves(self) -> None:
+        """After the leaves changed: their edges and corners, the held surface and the DOF
+        count (simulation thread)."""
+        sim = self.sim
+        self._leaf_edges = sim.leaf_edges()
+        self._corners = sim.corner_positions()
+        self._leaves = len(sim.leaves()[0])
+        self._fixed_vertices = sim.fixed_surface_vertices()
+        self._cache = dict(self._cache, dofs=sim.dofs)
 
     def _grab_end(self) -> None:
         g = self._grab
@@ -508,7 +515,7 @@ class Viewer:
             self.fixed_patch = sc.add_mesh_simple("/fixed/surface", (self._surface + self._fixed_normals).astype(f32),
                                                   self._fixed_tri.astype(np.uint32), color=_FIXED_COLOR, side="double",
                                                   cast_shadow=False, receive_shadow=False)
-        npos = self.body.node_positions()[self._fixed_nodes]
+        npos = self._fixed_node_positions
         self.fixed_points = sc.add_point_cloud("/fixed/nodes", npos.astype(f32), _FIXED_COLOR, point_size=0.25 * h,
                                                point_shape="circle", visible=False)
         self.spring_line = sc.add_line_segments("/drag/spring", np.zeros((1, 2, 3), f32), (250, 190, 0),

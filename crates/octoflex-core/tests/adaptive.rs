@@ -51,7 +51,7 @@ fn uniform_leaves_reproduce_the_uniform_solver() {
     let material = Material::default();
     let mut uni = linear(Simulation::new(body.clone(), material).unwrap());
     let held = uni.nodes_in_box([-1.0; 3], [1.0, 1.0, 0.3]);
-    uni.fix_nodes(&held, [true; 3], [0.0; 3], false).unwrap();
+    uni.fix_nodes(&held, [true; 3], [0.0; 3]).unwrap();
     uni.set_gravity([0.0, 0.0, -9.81]).unwrap();
     uni.add_spring([0.5, 0.5, 0.85], [0.6, 0.5, 0.95], 500.0).unwrap();
     uni.solve_static_direct().unwrap();

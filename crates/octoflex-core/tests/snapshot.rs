@@ -10,7 +10,7 @@ fn scene(basis: Basis) -> Simulation {
     let mat = Material { poisson: 0.4, rayleigh_stiffness: 0.01, rayleigh_mass: 0.3, ..Default::default() };
     let mut sim = Simulation::new(body, mat).unwrap();
     let fixed = sim.nodes_in_box([-1.0; 3], [0.1, 1.0, 1.0]);
-    sim.fix_nodes(&fixed, [true; 3], [0.0; 3], false).unwrap();
+    sim.fix_nodes(&fixed, [true; 3], [0.0; 3]).unwrap();
     sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
     sim.add_force([0.9, 0.3, 0.5], [0.0, 3.0, -5.0]).unwrap();
     let s = sim.add_spring([0.8, 0.5, 0.5], [0.85, 0.55, 0.7], 3e3).unwrap();

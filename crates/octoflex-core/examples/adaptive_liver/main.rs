@@ -1,7 +1,8 @@
 //! Uniform against adaptive leaves on the pulled liver (the scene of `octoflex bench
 //! adaptive`), every step to the same CG relative residual:
-//! `cargo run --release -p octoflex-core --example adaptive_liver -- [LEVEL] [STEPS] [LAW] [TOL]`
-//! (defaults 6, 100, corotational, 1e-3). Prints DOFs, milliseconds per step and the
+//! `cargo run --release -p octoflex-core --example adaptive_liver -- [LEVEL] [STEPS] [LAW] [TOL]
+//! [MODE]` (defaults 6, 100, corotational, 1e-3, corotated: the adaptive run's tangent
+//! preconditioner). Prints DOFs, milliseconds per step and the
 //! largest surface difference relative to the largest displacement.
 
 use octoflex_core::*;
@@ -17,7 +18,8 @@ fn main() {
     let steps: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(100);
     let law = args.get(3).and_then(|s| Law::parse(s)).unwrap_or(Law::Corotational);
     let tol: f64 = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(1e-3);
-    let (v, f) = support_liver::read_obj(&support_liver::liver_path(), 0.01).expect("liver surface");
+    let mode = args.get(5).and_then(|s| TangentPreconditioner::parse(s)).unwrap_or(TangentPreconditioner::Corotated);
+    let (v, f) = support_liver::liver_surface();
     let (m, rep) = TriMesh::new(v.clone(), &f).unwrap();
     let body = Arc::new(Body::new(FillSource::Mesh(m, rep), &BodyParams { max_level: level, ..Default::default() }).unwrap());
     let (lo, hi) = body.surface.bounding_box();
@@ -25,6 +27,9 @@ fn main() {
     let make = |adaptive: bool| {
         let mut sim = Simulation::new(body.clone(), Material { young: 1e4, poisson: 0.45, density: 1000.0, rayleigh_stiffness: 0.01, rayleigh_mass: 0.1 }).unwrap();
         sim.set_law(law);
+        if adaptive {
+            sim.set_tangent_preconditioner(mode);
+        }
         sim.set_solver(SolverParams { basis: Basis::Multigrid, tolerance: tol, max_iterations: 500, ..Default::default() }).unwrap();
         if adaptive {
             sim.set_adaptive(Some(AdaptParams::for_body(level, body.cell_size(level)))).unwrap();

@@ -23,7 +23,7 @@ fn main() {
     let steps: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(5);
     let adaptive = args.iter().any(|a| a == "adaptive");
     let path = support_liver::liver_path();
-    let (v, f) = support_liver::read_obj(&path, 0.01).unwrap_or_else(|| panic!("liver surface not found at {path}"));
+    let (v, f) = support_liver::read_obj(&path, 0.01);
     let base = status_kib("VmRSS:");
     let (m, rep) = TriMesh::new(v, &f).unwrap();
     let body = Arc::new(Body::new(FillSource::Mesh(m, rep), &BodyParams { max_level: level, ..Default::default() }).unwrap());
