@@ -60,7 +60,9 @@ fn main() {
     let (mut adapt_t, mut setup_t, mut cg_t, mut forces_t) = (0.0, 0.0, 0.0, 0.0);
     for s in 0..steps {
         let t = Instant::now();
-        itu += uni.step(0.01).unwrap().iterations;
+        if std::env::var_os("ONLY_ADAPTIVE").is_none() {
+            itu += uni.step(0.01).unwrap().iterations;
+        }
         tu += t.elapsed().as_secs_f64();
         let t = Instant::now();
         let ia = ad.step(0.01).unwrap();

@@ -172,15 +172,27 @@ impl LeafOperator {
                 (Some(r), true) => g.corotational_force(r, xc, yc),
             }
         }
-        for cell in &self.own {
-            apply_own(cell, a, b, rotations.map(|r| &r[cell.id as usize]), rest, xc, yc);
+        if !self.own.is_empty() {
+            // Each dense cell's 24 results in parallel, then added in cell order (the same
+            // sums with any number of threads).
+            use rayon::prelude::*;
+            let xs: &[f64] = xc;
+            let local: Vec<[f64; 24]> = self.own.par_iter().with_min_len(64).map(|cell| apply_own(cell, a, b, rotations.map(|r| &r[cell.id as usize]), rest, xs)).collect();
+            for (cell, l) in self.own.iter().zip(&local) {
+                for k in 0..8 {
+                    let n = 3 * cell.corners[k] as usize;
+                    for c in 0..3 {
+                        yc[n + c] += l[3 * k + c];
+                    }
+                }
+            }
         }
         self.disc.restrict(yc, y);
     }
 }
 
-/// `y_c += R (a K + b M) (Rᵀ x_c [+ (Rᵀ − I) X])` for one dense cell.
-fn apply_own(cell: &OwnCell, a: f64, b: f64, rotation: Option<&[f64; 9]>, rest: bool, x: &[f64], y: &mut [f64]) {
+/// `R (a K + b M) (Rᵀ x_c [+ (Rᵀ − I) X])` of one dense cell (its 24 corner values).
+fn apply_own(cell: &OwnCell, a: f64, b: f64, rotation: Option<&[f64; 9]>, rest: bool, x: &[f64]) -> [f64; 24] {
     let mut xl = [0.0; 24];
     for k in 0..8 {
         let n = 3 * cell.corners[k] as usize;
@@ -198,26 +210,23 @@ fn apply_own(cell: &OwnCell, a: f64, b: f64, rotation: Option<&[f64; 9]>, rest: 
         }
         xl[3 * k..3 * k + 3].copy_from_slice(&v);
     }
-    let (km, mm) = (&cell.matrices.k, &cell.matrices.m);
-    for k in 0..8 {
-        let mut v = [0.0; 3];
-        for c in 0..3 {
-            let i = 3 * k + c;
-            let mut s = 0.0;
-            for j in 0..24 {
-                let e = if b != 0.0 { a * km[(i, j)] + b * mm[(i, j)] } else { a * km[(i, j)] };
-                s += e * xl[j];
-            }
-            v[c] = s;
-        }
-        if let Some(r) = rotation {
-            v = rot(r, v);
-        }
-        let n = 3 * cell.corners[k] as usize;
-        for c in 0..3 {
-            y[n + c] += v[c];
+    // The matrices are symmetric: column j (contiguous) is row j. y = a K x + b M x.
+    let mut y = [0.0; 24];
+    let (ks, ms) = (cell.matrices.k.as_slice(), cell.matrices.m.as_slice());
+    for (j, &xj) in xl.iter().enumerate() {
+        let (kc, mc) = (&ks[24 * j..24 * j + 24], &ms[24 * j..24 * j + 24]);
+        let (ax, bx) = (a * xj, b * xj);
+        for i in 0..24 {
+            y[i] += ax * kc[i] + bx * mc[i];
         }
     }
+    if let Some(r) = rotation {
+        for k in 0..8 {
+            let v = rot(r, [y[3 * k], y[3 * k + 1], y[3 * k + 2]]);
+            y[3 * k..3 * k + 3].copy_from_slice(&v);
+        }
+    }
+    y
 }
 
 #[cfg(test)]
