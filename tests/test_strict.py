@@ -96,8 +96,8 @@ def test_static_solves_report_converged():
 
 def test_adaptive_infos_report_converged():
     body = of.Body.box_([0, 0, 0], [1, 0.25, 0.25], max_level=3)
-    sim = of.AdaptiveSimulation(body, of.Material())
+    sim = of.Simulation(body, of.Material(), tolerance=1e-6, adaptive=of.AdaptiveParams())
     sim.fix_box([-1, -1, -1], [0.01, 1, 1])
-    sim.set_gravity([0, 0, -9.81])
+    sim.gravity = [0, 0, -9.81]
     assert sim.step(DT)["converged"] is True
     assert sim.solve_static()["converged"] is True

@@ -231,9 +231,9 @@ def test_changes_from_other_threads_take_turns_with_steps():
 
 def test_adaptive_simulation_is_shared_the_same_way():
     body = of.Body.box_([0, 0, 0], [1, 0.25, 0.25], max_level=3)
-    sim = of.AdaptiveSimulation(body, of.Material(), interval=2)
+    sim = of.Simulation(body, of.Material(), tolerance=1e-6, adaptive=of.AdaptiveParams(interval=2))
     sim.fix_box([-1, -1, -1], [0.01, 1, 1])
-    sim.set_gravity([0, 0, -9.81])
+    sim.gravity = [0, 0, -9.81]
     errors, surfaces = [], []
 
     def stepper():

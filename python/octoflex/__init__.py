@@ -1,6 +1,6 @@
 """octoflex: real-time soft bodies with octree hierarchical hexahedral finite elements.
 
-Four nouns:
+Three nouns (and the parameters of adaptive leaves):
 
 * :class:`Body` -- the octree of the volume inside a closed surface (or a box), with
   fill ratios, the level hierarchy and the embedded surface.
@@ -11,8 +11,9 @@ Four nouns:
   Safe to share between threads: steps and changes take turns (the GIL released while
   they run), and reads of the state (surface, displacement, probes, energies, time) return
   the last completed step without waiting for the one in flight.
-* :class:`AdaptiveSimulation` -- the same on adaptive mechanical leaves (N_FE): fine where
-  the strain varies and where the body is held or pulled, coarse elsewhere.
+  ``Simulation(..., adaptive=AdaptiveParams(...))`` runs it on adaptive mechanical leaves
+  (N_FE): fine where the strain varies and where the body is held or pulled, coarse
+  elsewhere, with every law.
 
 See ``octoflex.io`` for reading meshes (trimesh for OBJ/STL/PLY/OFF, meshio for the rest)
 and writing ParaView series, ``octoflex.images`` for label images (NIfTI, NRRD), ``octoflex.shapes`` for built-in bodies and ``octoflex.scene`` for scene files.
@@ -21,7 +22,7 @@ and writing ParaView series, ``octoflex.images`` for label images (NIfTI, NRRD),
 from ._core import (
     BASES,
     COARSE_MATERIALS,
-    AdaptiveSimulation,
+    AdaptiveParams,
     LAWS,
     Body,
     Material,
@@ -52,7 +53,7 @@ __version__ = "0.1.0"
 __all__ = [
     "BASES",
     "COARSE_MATERIALS",
-    "AdaptiveSimulation",
+    "AdaptiveParams",
     "LAWS",
     "Body",
     "Material",

@@ -46,7 +46,7 @@ Example::
     warm_start_history = 2      # dynamic steps: CG starts from the best mix of the last k velocity changes (0 = the last one)
     # strict = true             # a step that stops at max_iterations raises ConvergenceError (simulate: exit status 1)
 
-    # [adaptive]                # optional: adaptive mechanical leaves (N_FE), linear law
+    # [adaptive]                # optional: adaptive mechanical leaves (N_FE), any law
     # min_level = 4             # coarsest leaf level (default Nmax - 2)
     # refine_strain = 0.15      # strain-error indicator above which a leaf refines
     # coarsen_strain = 0.04     # ... below which 8 siblings merge (hysteresis)
@@ -181,11 +181,15 @@ class Scene:
         law = material.pop("law", "corotational")
         mat = Material(**material)
         solver = d.get("solver", {})
+        adaptive = None
         if "adaptive" in d:
-            return self._build_adaptive(body, mat)
+            from . import AdaptiveParams
+
+            adaptive = AdaptiveParams(**d["adaptive"])
         sim = Simulation(body, mat, basis=solver.get("basis", "multigrid"),
                          tolerance=float(solver.get("tolerance", 1e-8)),
-                         max_iterations=int(solver.get("max_iterations", 1000)), law=law, strict=bool(solver.get("strict", False)))
+                         max_iterations=int(solver.get("max_iterations", 1000)), law=law, adaptive=adaptive,
+                         strict=bool(solver.get("strict", False)))
         if "tangent_preconditioner" in solver:
             sim.tangent_preconditioner = solver["tangent_preconditioner"]
         if "warm_start_history" in solver:
@@ -214,26 +218,6 @@ class Scene:
                                float(_number(sp["stiffness"], f"spring[{i}].stiffness", positive=True)))
             except InputError as e:
                 raise InputError(f"spring[{i}]: {e}") from None
-        return sim
-
-
-    def _build_adaptive(self, body: Body, mat: Material):
-        """An :class:`octoflex.AdaptiveSimulation` for a scene with an ``[adaptive]`` table."""
-        from . import AdaptiveSimulation
-
-        d = self.data
-        solver = d.get("solver", {})
-        sim = AdaptiveSimulation(body, mat, tolerance=float(solver.get("tolerance", 1e-6)) or 1e-6,
-                                 max_iterations=int(solver.get("max_iterations", 500)), **d["adaptive"])
-        if "gravity" in d:
-            sim.set_gravity(_vec3(d["gravity"], "gravity"))
-        for i, fx in enumerate(d.get("fixed", [])):
-            sim.fix_box(_vec3(fx["lo"], f"fixed[{i}].lo"), _vec3(fx["hi"], f"fixed[{i}].hi"))
-        for i, fo in enumerate(d.get("force", [])):
-            sim.add_force(_vec3(fo["point"], f"force[{i}].point"), _vec3(fo["force"], f"force[{i}].force"))
-        for i, sp in enumerate(d.get("spring", [])):
-            sim.add_spring(_vec3(sp["point"], f"spring[{i}].point"), _vec3(sp["target"], f"spring[{i}].target"),
-                           float(_number(sp["stiffness"], f"spring[{i}].stiffness", positive=True)))
         return sim
 
 
@@ -362,13 +346,9 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
                 _number(v, f"adaptive.{k}", integer=True, nonneg=True)
             else:
                 _number(v, f"adaptive.{k}", nonneg=True)
-        if d.get("material", {}).get("law", "linear") != "linear":
-            raise InputError("[adaptive] works with material.law = 'linear' only for now; set law = 'linear' or remove [adaptive]")
-        if d.get("solver", {}).get("basis") not in (None, "multigrid"):
-            raise InputError("[adaptive] solves with its own multigrid: drop solver.basis (or set it to 'multigrid')")
-        for i, t in enumerate(d.get("fixed", [])):
-            if t.get("axes", "xyz") != "xyz" or "displacement" in t:
-                raise InputError(f"fixed[{i}]: with [adaptive] a fixed box holds all three axes at zero (no 'axes', no 'displacement')")
+        if d.get("solver", {}).get("basis") not in (None, "multigrid", "jacobi", "nodal"):
+            raise InputError("[adaptive] leaves are solved with basis 'multigrid' (the default), 'jacobi' or 'nodal': "
+                             "'hierarchical' and 'bpx' live on the uniform octree hierarchy; drop solver.basis")
     run = d.get("run", {})
     _check_keys(run, _RUN, "run")
     if run.get("mode", "static") not in ("static", "dynamic"):

@@ -135,8 +135,12 @@ class Viewer:
         # (a step holds the simulation mutably, so reading it elsewhere would raise).
         self._cache = {"time": sim.time, "dofs": sim.dofs, "basis": sim.basis}
         self._fine_cells = len(self.body.cells(self.body.max_level))
-        self._cell_nodes = self.body.cell_nodes()
-        self._node_pos = self.body.node_positions()
+        # The mechanical leaves as the core gives them: their edges over their corner nodes
+        # (refreshed on the simulation thread after each step when the overlay is on).
+        self._leaf_edges = sim.leaf_edges()
+        self._corners = sim.corner_positions()
+        self._leaves = len(sim.leaves()[0])
+        self._adaptive = sim.adaptive is not None
         self._single_steps = 0
         self.grabs = 0                   # drags started (a browser's, or grab())
         # Passes of the simulation loop that saw `paused` and did not step: a test waits on
@@ -153,27 +157,11 @@ class Viewer:
         self._shown_camera = -1
         self.server = None
         self._threads: list[threading.Thread] = []
-        fixed = sim.fixed_mask().any(axis=1)
-        self._fixed_nodes = fixed
-        self._fixed_vertices = self._surface_fixed(fixed)
+        self._fixed_nodes = sim.fixed_mask().any(axis=1)
+        self._fixed_node_positions = sim.node_positions()[self._fixed_nodes]
+        self._fixed_vertices = sim.fixed_surface_vertices()
 
     # ------------------------------------------------------------ geometry helpers
-
-    def _surface_fixed(self, fixed_nodes: np.ndarray) -> np.ndarray:
-        """Surface vertices whose fine cell has all 8 nodes fixed (they cannot move)."""
-        L = self.body.max_level
-        origin, h = np.asarray(self.body.root[0]), self.body.cell_size(L)
-        cells = self.body.cells(L)
-        m = int(cells.max()) + 2
-        keys = (cells[:, 0] * m + cells[:, 1]) * m + cells[:, 2]
-        order = np.argsort(keys)
-        ijk = np.clip(np.floor((self._rest - origin) / h).astype(np.int64), 0, m - 2)
-        q = (ijk[:, 0] * m + ijk[:, 1]) * m + ijk[:, 2]
-        pos = np.clip(np.searchsorted(keys[order], q), 0, len(keys) - 1)
-        found = keys[order][pos] == q
-        cell = order[pos]
-        allfixed = fixed_nodes[self.body.cell_nodes()].all(axis=1)
-        return found & allfixed[cell]
 
     def render_camera(self):
         """The browser camera as an :class:`octoflex.rendering.Camera` (None before a
@@ -248,10 +236,13 @@ class Viewer:
             if len(c) == 0:
                 continue
             if lev == L and mode != "all levels":      # the mechanical leaves, deformed
-                nodes = self._cell_nodes
-                corners = self._node_pos[nodes] + self._displacement[nodes]
-            else:
-                corners = origin + (c[:, None, :] + _CORNERS[None]) * body.cell_size(lev)
+                e = self._leaf_edges
+                s = np.stack([self._corners[e[:, 0]], self._corners[e[:, 1]]], axis=1)
+                col = np.asarray(_LEVEL_COLORS[e[:, 2] % len(_LEVEL_COLORS)])
+                segs.append(s)
+                cols.append(np.repeat(col[:, None, :], 2, axis=1))
+                continue
+            corners = origin + (c[:, None, :] + _CORNERS[None]) * body.cell_size(lev)
             cell, ea, eb = self._edges(lev)
             s = np.stack([corners[cell, ea], corners[cell, eb]], axis=1)
             if color_by == "fill ratio":
@@ -296,13 +287,17 @@ class Viewer:
         wall = time.perf_counter() - t0
         surf = sim.deformed_surface()
         self._displacement = sim.displacement
+        if info.get("adapt") or info.get("dofs", self._cache["dofs"]) != self._cache["dofs"]:
+            self._refresh_leaves()
+        if getattr(self, "_octree_key", None) is not None and self._octree_key[0] == "mechanical leaves":
+            self._corners = sim.corner_positions()
         self._surface = surf
         self._update_shown()
         self._version += 1
         st = self._stats
         st.steps += 1
         st.last = info
-        self._cache = dict(self._cache, time=sim.time)
+        self._cache = dict(self._cache, time=sim.time, dofs=info.get("dofs", sim.dofs))
         st.window.append((time.perf_counter(), sim.time, wall, info["iterations"], info["residual"]))
         if self._grab is not None:
             self._grab.peak = max(self._grab.peak, float(np.linalg.norm(surf[self._grab.vertex] - self._grab.start)))
@@ -348,6 +343,17 @@ class Viewer:
         self._grab = _Grab(vertex=v, spring=spring, start=surf[v].copy(), target=target.copy())
         self._drag_target = target.copy()
         self.grabs += 1
+        self._refresh_leaves()      # (adaptive leaves refine around a new spring at once)
+
+    def _refresh_leaves(self) -> None:
+        """After the leaves changed: their edges and corners, the held surface and the DOF
+        count (simulation thread)."""
+        sim = self.sim
+        self._leaf_edges = sim.leaf_edges()
+        self._corners = sim.corner_positions()
+        self._leaves = len(sim.leaves()[0])
+        self._fixed_vertices = sim.fixed_surface_vertices()
+        self._cache = dict(self._cache, dofs=sim.dofs)
 
     def _grab_end(self) -> None:
         g = self._grab
@@ -396,10 +402,17 @@ class Viewer:
             "steps_per_second": sps, "step_seconds": mean_step, "realtime_factor": rt, "slower_than_realtime": self.slow,
             "iterations": self._stats.last.get("iterations"), "residual": self._stats.last.get("residual"),
             "dofs": self._cache["dofs"], "basis": self._cache["basis"], "grab": grab, "last_grab": last,
+            "adaptive": self._adaptive, "leaves": self._leaves, "leaf_levels": self._leaf_levels(),
             "clients": len(self.server.get_clients()) if self.server else 0, "camera": self.camera,
             "error": self._stats.error, "max_displacement": float(np.linalg.norm(surf - self._rest, axis=1).max()),
             "nrend": self.render_statistics(), "grabs": self.grabs,
         }
+
+    def _leaf_levels(self) -> str:
+        """The levels of the leaves shown ("4-6"), from their edges."""
+        lv = self._leaf_edges[:, 2] if len(self._leaf_edges) else np.zeros(1, np.int64)
+        lo, hi = int(lv.min()), int(lv.max())
+        return f"{lo}" if lo == hi else f"{lo}-{hi}"
 
     def _stats_markdown(self) -> str:
         s = self.status()
@@ -416,7 +429,8 @@ class Viewer:
             f"**{s['steps_per_second']:.0f} steps/s** &nbsp; step {1000 * s['step_seconds']:.1f} ms",
             f"{pace}",
             f"CG iterations {s['iterations'] if s['iterations'] is not None else '-'}, residual {res:.1e}" if res is not None else "CG: -",
-            f"DOFs {s['dofs']} &nbsp; {fine} leaves at level {L} &nbsp; basis {s['basis']}",
+            (f"DOFs {s['dofs']} &nbsp; {s['leaves']} adaptive leaves (levels {s['leaf_levels']}) &nbsp; basis {s['basis']}"
+             if s["adaptive"] else f"DOFs {s['dofs']} &nbsp; {fine} leaves at level {L} &nbsp; basis {s['basis']}"),
             f"t = {s['time']:.2f} s, N_Rend = {self.render_level()}",
         ]
         nr = s["nrend"]
@@ -508,7 +522,7 @@ class Viewer:
             self.fixed_patch = sc.add_mesh_simple("/fixed/surface", (self._fixed_sent + self._fixed_normals).astype(f32),
                                                   self._fixed_tri.astype(np.uint32), color=_FIXED_COLOR, side="double",
                                                   cast_shadow=False, receive_shadow=False)
-        npos = self.body.node_positions()[self._fixed_nodes]
+        npos = self._fixed_node_positions
         self.fixed_points = sc.add_point_cloud("/fixed/nodes", npos.astype(f32), _FIXED_COLOR, point_size=0.25 * h,
                                                point_shape="circle", visible=False)
         self.spring_line = sc.add_line_segments("/drag/spring", np.zeros((1, 2, 3), f32), (250, 190, 0),
@@ -679,7 +693,7 @@ class Viewer:
         o = self._overlay
         key = (o["mode"], o["level"], o["color"])
         segs, cols = self._octree_segments(*key)
-        if self.octree is not None and key == self._octree_key:
+        if self.octree is not None and key == self._octree_key and len(segs) == len(self.octree.points):
             self.octree.points = segs          # same cells, moved corners: no colour resend
             self.octree.visible = True
             return

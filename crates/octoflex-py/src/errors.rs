@@ -6,7 +6,6 @@
 //! `PanicException`.
 
 use octoflex_core as core;
-use octoflex_core::adaptivity::AdaptiveError;
 use pyo3::PyErr;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
@@ -28,7 +27,6 @@ pub enum Error {
     Material(core::MaterialError),
     Simulation(core::SimulationError),
     Snapshot(core::SnapshotError),
-    Adaptive(AdaptiveError),
     Render(core::RenderError),
     /// An argument the binding could not convert (shape, type, unknown name).
     Input(String),
@@ -66,14 +64,6 @@ impl From<core::SnapshotError> for Error {
         Self::Snapshot(e)
     }
 }
-impl From<AdaptiveError> for Error {
-    fn from(e: AdaptiveError) -> Self {
-        match e {
-            AdaptiveError::Material(m) => Self::Material(m),
-            other => Self::Adaptive(other),
-        }
-    }
-}
 impl From<core::RenderError> for Error {
     fn from(e: core::RenderError) -> Self {
         Self::Render(e)
@@ -93,9 +83,6 @@ impl From<Error> for PyErr {
             Error::Simulation(s @ (S::Direct(_) | S::Unconstrained)) => SingularSystemError::new_err(s.to_string()),
             Error::Simulation(s) => InputError::new_err(s.to_string()),
             Error::Snapshot(s) => StateFileError::new_err(s.to_string()),
-            Error::Adaptive(a @ AdaptiveError::Diverged { .. }) => DivergenceError::new_err(a.to_string()),
-            Error::Adaptive(a @ AdaptiveError::Unconstrained) => SingularSystemError::new_err(a.to_string()),
-            Error::Adaptive(a) => InputError::new_err(a.to_string()),
             Error::Render(r) => InputError::new_err(r.to_string()),
             Error::Input(s) => InputError::new_err(s),
             Error::Busy => BusyError::new_err(

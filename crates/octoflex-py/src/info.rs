@@ -2,7 +2,6 @@
 
 use numpy::PyArray1;
 use octoflex_core as core;
-use octoflex_core::adaptivity as ad;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -30,7 +29,8 @@ pub fn static_solve<'py>(py: Python<'py>, info: &core::StaticInfo) -> PyResult<B
 
 /// A dynamic step: `iterations, residual, converged, wall_time, time,
 /// preconditioner_setup, inverted_cells, phases` (seconds of `forces,
-/// preconditioner_refresh, start, cg`).
+/// preconditioner_refresh, start, cg`), `dofs`, and `adapt` (an [`adapt`] dict where the
+/// adaptive leaves adapted before the step, else None).
 pub fn step<'py>(py: Python<'py>, info: &core::StepInfo) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("iterations", info.iterations)?;
@@ -46,6 +46,21 @@ pub fn step<'py>(py: Python<'py>, info: &core::StepInfo) -> PyResult<Bound<'py, 
     p.set_item("start", info.phases.start)?;
     p.set_item("cg", info.phases.cg)?;
     d.set_item("phases", p)?;
+    d.set_item("dofs", info.dofs)?;
+    d.set_item("adapt", info.adapt.as_ref().map(|a| adapt(py, a)).transpose()?)?;
+    Ok(d)
+}
+
+/// What an adaptation changed: `refined, merged, jump, merges_withdrawn, leaves, dofs, wall_time`.
+pub fn adapt<'py>(py: Python<'py>, a: &core::AdaptInfo) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("refined", a.refined)?;
+    d.set_item("merged", a.merged)?;
+    d.set_item("jump", a.jump)?;
+    d.set_item("merges_withdrawn", a.merges_withdrawn)?;
+    d.set_item("leaves", a.leaves)?;
+    d.set_item("dofs", a.dofs)?;
+    d.set_item("wall_time", a.wall_time)?;
     Ok(d)
 }
 
@@ -103,35 +118,6 @@ pub fn mesh_report<'py>(py: Python<'py>, r: &core::MeshReport) -> PyResult<Bound
     Ok(d)
 }
 
-/// What an adaptation changed: `refined, merged, jump, merges_withdrawn, leaves, dofs, wall_time`.
-pub fn adapt<'py>(py: Python<'py>, a: &ad::AdaptInfo) -> PyResult<Bound<'py, PyDict>> {
-    let d = PyDict::new(py);
-    d.set_item("refined", a.refined)?;
-    d.set_item("merged", a.merged)?;
-    d.set_item("jump", a.jump)?;
-    d.set_item("merges_withdrawn", a.merges_withdrawn)?;
-    d.set_item("leaves", a.leaves)?;
-    d.set_item("dofs", a.dofs)?;
-    d.set_item("wall_time", a.wall_time)?;
-    Ok(d)
-}
-
-/// An adaptive step: `iterations, residual, converged, dofs, leaves, solve_time,
-/// adapt_time, wall_time, time, adapt` (an [`adapt`] dict or None).
-pub fn adaptive_step<'py>(py: Python<'py>, info: &ad::AdaptiveStepInfo, time: f64) -> PyResult<Bound<'py, PyDict>> {
-    let d = PyDict::new(py);
-    d.set_item("iterations", info.iterations)?;
-    d.set_item("residual", info.relative_residual)?;
-    d.set_item("converged", info.converged)?;
-    d.set_item("dofs", info.dofs)?;
-    d.set_item("leaves", info.leaves)?;
-    d.set_item("solve_time", info.solve_time)?;
-    d.set_item("adapt_time", info.adapt_time)?;
-    d.set_item("wall_time", info.wall_time)?;
-    d.set_item("time", time)?;
-    d.set_item("adapt", info.adapt.as_ref().map(|a| adapt(py, a)).transpose()?)?;
-    Ok(d)
-}
 
 /// [`core::limits::operator_kernels`]'s report (keys in `_core.pyi`).
 pub fn kernel_report<'py>(py: Python<'py>, r: &core::limits::KernelReport) -> PyResult<Bound<'py, PyDict>> {

@@ -11,8 +11,9 @@ Three tables:
   steps, condensed coarse cells). Both solve each step to the same CG relative residual
   (``--tolerance``). Printed: DOFs (uniform; adaptive mean and at the end), time per step
   (adaptation included), and the largest surface displacement difference over the run
-  relative to the largest displacement over the run. Targets (issue 5): >= 3x fewer DOFs,
-  >= 2x faster per step, difference < 5 %.
+  relative to the largest displacement over the run, with the law of ``--law``
+  (corotational by default). Targets: >= 3x fewer DOFs, >= 5x faster per step, difference
+  < 3 %.
 * **coarse material**: a C-shaped prism (``octoflex.shapes.c_shape``, arms leave coarse
   cells partly empty) fixed at its spine, under gravity: the tip deflection with every leaf
   at Nmax - 1, - 2, - 3 against every leaf at Nmax, for the fill ratio and for
@@ -50,13 +51,12 @@ def liver_scene(surface, level: int):
     return body, mat, box, point, point + np.array([0.0, 0.0, -0.03])
 
 
-def liver_row(surface, level: int, steps: int, tolerance: float, quiet: bool) -> dict:
+def liver_row(surface, level: int, steps: int, tolerance: float, quiet: bool, law: str = "linear") -> dict:
     body, mat, box, point, target = liver_scene(surface, level)
-    uni = of.Simulation(body, mat, basis="multigrid", law="linear")
+    uni = of.Simulation(body, mat, basis="multigrid", law=law, tolerance=tolerance, max_iterations=500)
     uni.fix_box(*box)
     uni.add_spring(point, target, 20.0)
-    uni.tolerance = tolerance
-    ad = of.AdaptiveSimulation(body, mat, tolerance=tolerance)
+    ad = of.Simulation(body, mat, basis="multigrid", law=law, tolerance=tolerance, max_iterations=500, adaptive=of.AdaptiveParams())
     ad.fix_box(*box)
     ad.add_spring(point, target, 20.0)
     rest = body.surface_vertices
@@ -71,7 +71,7 @@ def liver_row(surface, level: int, steps: int, tolerance: float, quiet: bool) ->
         ia = ad.step(DT)
         t_ad += time.perf_counter() - t0
         du = uni.deformed_surface() - rest
-        da = ad.surface_displacement()
+        da = ad.deformed_surface() - rest
         max_disp = max(max_disp, float(np.linalg.norm(du, axis=1).max()))
         max_diff = max(max_diff, float(np.linalg.norm(du - da, axis=1).max()))
         dofs.append(ia["dofs"])
@@ -107,9 +107,10 @@ def coarse_material_rows(level: int) -> list[dict]:
     mat = of.Material(young=1e5, poisson=0.3, density=1000.0)
 
     def tip(l: int, mode: str) -> float:
-        s = of.AdaptiveSimulation(body, mat, min_level=l, fixed_level=l, coarse_material=mode, tolerance=1e-10, interval=0)
+        s = of.Simulation(body, mat, law="linear", tolerance=1e-10, max_iterations=2000,
+                          adaptive=of.AdaptiveParams(min_level=l, fixed_level=l, coarse_material=mode, interval=0))
         s.fix_box([-1, -1, -1], [0.05, 2, 2])
-        s.set_gravity([0, 0, -9.81])
+        s.gravity = [0, 0, -9.81]
         s.solve_static()
         return float(s.probe(np.array([[0.88, 0.45, 0.85]]))[0, 2])
 
@@ -131,20 +132,22 @@ def add_arguments(parser) -> None:
     parser.add_argument("--steps", type=int, default=200, help="implicit steps of 10 ms (default 200)")
     parser.add_argument("--tolerance", type=float, default=1e-4, help="CG relative residual of every step, both runs (default 1e-4)")
     parser.add_argument("--c-level", type=int, default=6, help="fine level of the C-shaped body (default 6)")
+    parser.add_argument("--law", default="corotational", choices=list(of.LAWS), help="constitutive law of both runs (default corotational)")
 
 
 def main(args) -> int:
     out: dict = {"liver": None, "coarse_material": []}
     surface = liver_surface()
-    r = liver_row(surface, args.level, args.steps, args.tolerance, args.quiet)
+    r = liver_row(surface, args.level, args.steps, args.tolerance, args.quiet, law=args.law)
+    r["law"] = args.law
     out["liver"] = r
-    print(f"\nLiver, Nmax {r['level']}, {r['steps']} steps of 10 ms, spring pull, CG to {r['tolerance']:g} (uniform vs adaptive)")
+    print(f"\nLiver, Nmax {r['level']}, {args.law}, {r['steps']} steps of 10 ms, spring pull, CG to {r['tolerance']:g} (uniform vs adaptive)")
     print(f"{'':28}{'uniform':>12}{'adaptive':>12}{'ratio':>9}   target")
     print(f"{'DOFs (mean over the run)':28}{r['uniform_dofs']:>12}{r['adaptive_dofs_mean']:>12.0f}{r['dof_ratio']:>8.2f}x   >= 3x: {'met' if r['dof_ratio'] >= 3 else 'NOT met'}")
-    print(f"{'time per step (ms)':28}{r['uniform_ms_per_step']:>12.1f}{r['adaptive_ms_per_step']:>12.1f}{r['speedup']:>8.2f}x   >= 2x: {'met' if r['speedup'] >= 2 else 'NOT met'}")
+    print(f"{'time per step (ms)':28}{r['uniform_ms_per_step']:>12.1f}{r['adaptive_ms_per_step']:>12.1f}{r['speedup']:>8.2f}x   >= 5x: {'met' if r['speedup'] >= 5 else 'NOT met'}")
     print(f"{'CG iterations per step':28}{r['uniform_iterations_mean']:>12.1f}{r['adaptive_iterations_mean']:>12.1f}")
     print(f"max surface difference / max displacement: {100 * r['relative_difference']:.2f} % "
-          f"({1e3 * r['max_difference_m']:.3f} mm of {1e3 * r['max_displacement_m']:.2f} mm)   < 5 %: {'met' if r['relative_difference'] < 0.05 else 'NOT met'}")
+          f"({1e3 * r['max_difference_m']:.3f} mm of {1e3 * r['max_displacement_m']:.2f} mm)   < 3 %: {'met' if r['relative_difference'] < 0.03 else 'NOT met'}")
     print(f"switching: {r['refined']} leaves refined, {r['merged']} groups merged; largest jump {r['max_jump_m']:.2e} m "
           f"(coarsening tolerance {r['coarsen_tolerance_m']:.2e} m): {'within' if r['max_jump_m'] <= r['coarsen_tolerance_m'] * (1 + 1e-9) else 'ABOVE'}")
     print(f"adaptive leaves per level at the end: {r['leaves_per_level']}")

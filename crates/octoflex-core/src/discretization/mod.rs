@@ -76,6 +76,8 @@ struct Adaptive {
     incoming: Vec<(u32, f64)>,
     /// Cells (leaves) of each level present, as ranges of the leaf order.
     groups: Vec<(u32, Range<usize>)>,
+    /// The ties of the body's fine nodes (built on first use).
+    fine_ties: std::sync::OnceLock<Vec<Expansion>>,
 }
 
 /// The mechanical discretization of a body: uniform (every active fine cell) or adaptive
@@ -128,7 +130,7 @@ impl Discretization {
                 _ => groups.push((leaf.level, c..c + 1)),
             }
         }
-        Self { body, adaptive: Some(Arc::new(Adaptive { mesh, incoming_ptr: count, incoming, groups })) }
+        Self { body, adaptive: Some(Arc::new(Adaptive { mesh, incoming_ptr: count, incoming, groups, fine_ties: std::sync::OnceLock::new() })) }
     }
 
     pub fn body(&self) -> &Arc<Body> {
@@ -290,10 +292,30 @@ impl Discretization {
     /// Per fine node of the body, its value as a tie over the DOF nodes (`None` for the
     /// uniform level, where fine nodes are the DOF nodes): the field at the octree's finest
     /// level, for rendering and for comparing with a uniform run.
-    pub fn fine_node_ties(&self) -> Option<Vec<Expansion>> {
+    pub fn fine_node_ties(&self) -> Option<&[Expansion]> {
         let a = self.adaptive.as_ref()?;
         let keys = &self.body.hierarchy.fine().keys;
-        Some(keys.par_iter().map(|&k| a.mesh.expansion_at_or_near(unpack(k))).collect())
+        Some(a.fine_ties.get_or_init(|| keys.par_iter().map(|&k| a.mesh.expansion_at_or_near(unpack(k))).collect()))
+    }
+
+    /// The field `u` (DOF values) at the body's fine nodes (borrowed on the uniform level).
+    pub fn fine_field<'a>(&self, u: &'a [f64]) -> std::borrow::Cow<'a, [f64]> {
+        match self.fine_node_ties() {
+            None => std::borrow::Cow::Borrowed(u),
+            Some(ties) => std::borrow::Cow::Owned(
+                ties.iter()
+                    .flat_map(|e| {
+                        let mut s = [0.0; 3];
+                        for &(i, w) in e {
+                            for c in 0..3 {
+                                s[c] += w * u[3 * i as usize + c];
+                            }
+                        }
+                        s
+                    })
+                    .collect(),
+            ),
+        }
     }
 
     /// Multigrid levels: the octree hierarchy (uniform) or the clamped leaf sets.

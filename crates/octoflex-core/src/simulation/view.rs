@@ -1,13 +1,17 @@
 //! [`StateView`]: a completed state of a [`Simulation`], detached from it.
 //!
-//! A view holds copies of `u`, `v` and `t` (and the deformed surface evaluated from them),
+//! A view holds copies of `u`, `v` and `t` (and the deformed surface evaluated from them)
+//! with the discretization they live on (shared, not copied),
 //! so a reader on another thread (a render loop, a probe, a logger) gets a consistent
 //! state while the simulation goes on stepping: the view of step `k` stays what it is
 //! whatever step `k + 1` does. The surface for a camera (N_Rend) is evaluated from the
 //! view's `u` with the per-body precomputation the simulation owns (built once, at the
 //! first call on the simulation or any of its views).
 
-use super::simulation::{deformed_surface_into, probe, Simulation, SimulationError};
+use super::error::SimulationError;
+use super::simulation::Simulation;
+use crate::discretization::Discretization;
+use crate::geometry::embedding::embed_point;
 use crate::geometry::octree::Body;
 use crate::geometry::render_level::{Camera, CameraSurface, RenderError, RenderParams, SurfaceLevels};
 use std::sync::{Arc, OnceLock};
@@ -17,6 +21,7 @@ use std::time::Instant;
 #[derive(Debug, Clone)]
 pub struct StateView {
     body: Arc<Body>,
+    disc: Discretization,
     levels: Arc<OnceLock<SurfaceLevels>>,
     u: Vec<f64>,
     v: Vec<f64>,
@@ -32,6 +37,7 @@ impl Simulation {
     pub fn view(&self, energies: bool) -> StateView {
         StateView {
             body: self.body.clone(),
+            disc: self.disc.clone(),
             levels: self.surface_levels.clone(),
             u: self.u.clone(),
             v: self.v.clone(),
@@ -49,10 +55,11 @@ impl Simulation {
             return;
         }
         view.levels = self.surface_levels.clone();
+        view.disc = self.disc.clone();
         view.u.clone_from(&self.u);
         view.v.clone_from(&self.v);
         view.time = self.time;
-        deformed_surface_into(&self.body, &self.u, &mut view.surface);
+        self.deformed_surface_into(&mut view.surface);
         view.energies = energies.then(|| self.energies());
     }
 
@@ -100,7 +107,18 @@ impl StateView {
 
     /// Displacement at points (m), as [`Simulation::probe`].
     pub fn probe(&self, points: &[[f64; 3]]) -> Result<Vec<[f64; 3]>, SimulationError> {
-        probe(&self.body, &self.u, points)
+        points
+            .iter()
+            .map(|&p| {
+                super::simulation::check_finite("point", &p)?;
+                let e = embed_point(&self.body, p);
+                let limit = 2.0 * self.body.cell_size(self.body.max_level());
+                if e.distance > limit {
+                    return Err(SimulationError::OutsideBody { point: p, distance: e.distance, limit });
+                }
+                Ok(super::loads::Anchor::of(&e).tie(&self.disc).eval(&self.u))
+            })
+            .collect()
     }
 
     /// Whether the rendering level's precomputation is built (a surface for a camera then
@@ -115,7 +133,7 @@ impl StateView {
 
     /// The surface from the displacement truncated at `level` (`Nmax`: the deformed surface).
     pub fn surface_at_level(&self, level: u32) -> Result<Vec<[f64; 3]>, RenderError> {
-        self.surface_levels().surface_at_level(&self.body, &self.u, level)
+        self.surface_levels().surface_at_level(&self.body, &self.disc.fine_field(&self.u), level)
     }
 
     /// The surface for a camera, and the seconds spent building the per-body
@@ -125,7 +143,7 @@ impl StateView {
         let ready = self.surface_levels_ready();
         let levels = self.surface_levels();
         let setup = if ready { 0.0 } else { t0.elapsed().as_secs_f64() };
-        Ok((levels.surface_for_camera(&self.body, &self.u, camera, params)?, setup))
+        Ok((levels.surface_for_camera(&self.body, &self.disc.fine_field(&self.u), camera, params)?, setup))
     }
 }
 
