@@ -29,9 +29,11 @@ def scene(tmp_path, text, name="s.toml"):
     return p
 
 
-def capped(text, iterations=3):
-    """The scene with a solver that cannot reach its tolerance in ``iterations``."""
-    return re.sub(r"\[solver\][^\[]*", f'[solver]\nbasis = "jacobi"\ntolerance = 1e-12\nmax_iterations = {iterations}\n\n', text)
+def capped(text, iterations=3, retry_residual=1.0):
+    """The scene with a solver that cannot reach its tolerance in ``iterations`` (and, with
+    ``retry_residual = 1``, accepts such steps instead of retrying them in substeps)."""
+    return re.sub(r"\[solver\][^\[]*", f'[solver]\nbasis = "jacobi"\ntolerance = 1e-12\nmax_iterations = {iterations}\n'
+                  f'retry_residual = {retry_residual}\n\n', text)
 
 
 def series(out: Path, name: str) -> list[Path]:
@@ -113,6 +115,19 @@ def test_ctrl_c_stops_after_the_step_and_leaves_valid_outputs(tmp_path):
     assert not list(out.glob(".*.tmp")), "a temporary file was left behind"
 
 
+def test_steps_far_above_their_tolerance_are_retried_in_substeps_and_counted(tmp_path):
+    # Jacobi with 5 iterations: too few for the beam's first 0.01 s step, enough for halves.
+    p = scene(tmp_path, capped(BEAM, iterations=5, retry_residual=1e-3).replace("tolerance = 1e-12", "tolerance = 1e-6"))
+    r = subprocess.run([*OCTOFLEX, "simulate", str(p), "--json", str(tmp_path / "s.json")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    s = json.loads((tmp_path / "s.json").read_text())
+    sub = [st for st in s["steps"] if st["substeps"] > 1]
+    assert sub and all(st["rejected"] >= 1 and st["residual"] <= 1e-3 for st in sub), s["steps"][:3]
+    c = s["convergence"]
+    assert c["substepped"] == len(sub) and c["rejected"] == sum(st["rejected"] for st in s["steps"])
+    assert re.search(rf"octoflex: note: {len(sub)} of 50 steps were retried in substeps \({c['rejected']} attempts rejected", r.stderr), r.stderr
+
+
 def test_a_failed_run_exits_1_with_the_steps_done(tmp_path):
     p = scene(tmp_path, BEAM + "\n[[force]]\npoint = [0.9, 0.5, 0.5]\nforce = [1e300, 0, 0]\n")
     r = subprocess.run([*OCTOFLEX, "simulate", str(p), "--json", str(tmp_path / "s.json"), "--out", str(tmp_path / "o")],
@@ -120,7 +135,8 @@ def test_a_failed_run_exits_1_with_the_steps_done(tmp_path):
     assert r.returncode == 1, r.stdout + r.stderr
     errors = [line for line in r.stderr.splitlines() if line.startswith("octoflex: error:")]
     assert len(errors) == 1 and "Traceback" not in r.stderr, r.stderr
-    assert re.match(r"octoflex: error: step 1 \(t = 0 s\) failed: the step produced non-finite values .* reduce dt", errors[0]), errors
+    assert re.match(r"octoflex: error: step 1 \(t = 0 s\) failed: the step from t = 0 s \(dt = 0.01 s\) failed even as 16 substeps: "
+                    r"the solve produced non-finite values .* reduce dt", errors[0]), errors
     s = json.loads((tmp_path / "s.json").read_text())
     assert s["run"]["failed"].startswith("step 1") and s["run"]["done"] == 0
     assert len(series(tmp_path / "o", "beam_dynamic")) == 1

@@ -610,13 +610,34 @@ def test_divergent_step_is_rejected_and_state_kept():
     s.add_force([0.9, 0.5, 0.5], [1e300, 0, 0])  # finite, but overflows in the solve
     with pytest.raises(of.DivergenceError) as e:
         s.step(0.01)
-    _check(e, r"non-finite values \(NaN/inf\).*the step was rejected and the state kept", r"reduce dt")
+    _check(e, r"failed even as 16 substeps: the solve produced non-finite values \(NaN/inf\).*the step was rejected and the state kept", r"reduce dt")
     assert np.array_equal(s.displacement, u) and np.array_equal(s.velocity, w) and s.time == t
     assert np.array_equal(s.warm_start, warm)  # the next step's initial guess is not poisoned
     s.clear_forces()
     s.add_force([0.9, 0.5, 0.5], [1.0, 0, 0])
     s.step(0.01)  # the simulation goes on from the kept state
     assert np.isfinite(s.displacement).all() and s.time == pytest.approx(t + 0.01)
+
+
+@repair("step-at-its-cap")
+def test_step_stopped_far_from_its_tolerance_is_retried_in_substeps():
+    # Jacobi CG with 40 iterations: enough for short steps (the mass dominates), not for
+    # a long step of a stiff body.
+    s = of.Simulation(body(max_level=3), of.Material(young=1e7, poisson=0.3, density=1000.0), basis="jacobi",
+                      tolerance=1e-6, max_iterations=40, law="linear", gravity=[0, 0, -9.81])
+    s.fix_box([-1, -1, -1], [0.01, 2, 2])
+    s.retry_residual = 1e-5
+    info = s.step(0.05)
+    assert info["substeps"] > 1 and info["rejected"] >= 1 and info["residual"] <= 1e-5, info
+    assert s.time == 0.05
+    s.max_substep_depth = 0
+    with pytest.raises(of.DivergenceError) as e:
+        s.step(0.05)
+    _check(e, r"failed even as 1 substeps: CG stopped at 40 iterations", r"reduce dt")
+    assert s.time == 0.05
+    with pytest.raises(of.InputError) as e:
+        s.max_substep_depth = 13
+    _check(e, r"max_substep_depth must be at most 12", r"defaults are 4, 1e-3 and 0.01")
 
 
 @repair("divergent-static-solve")

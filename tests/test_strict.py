@@ -33,6 +33,7 @@ def test_strict_is_off_by_default_and_a_property():
 
 def test_a_capped_step_is_returned_unconverged_without_strict():
     sim = beam(tolerance=1e-10, max_iterations=1)
+    sim.retry_residual = 1.0   # (else a step this far from its tolerance is retried in substeps)
     info = sim.step(DT)
     assert info["converged"] is False and info["iterations"] == 1
     assert sim.time == DT

@@ -177,6 +177,12 @@ class Simulation:
     """A step whose CG stops at max_iterations above the tolerance raises ConvergenceError
     (the step rejected, the state kept) instead of returning converged=False; no effect
     with tolerance 0 (budget mode). Static solves raise either way. Saved by to_bytes."""
+    max_substep_depth: int
+    """A failed step is retried as up to 2**max_substep_depth substeps (default 4; 0: off)."""
+    retry_residual: float
+    """A step stopped at max_iterations above this residual is retried (default 1e-3)."""
+    max_inverted_fraction: float
+    """Neo-Hookean: fraction of cells a step may invert before it is retried (default 0.01)."""
     gravity: list[float]
     @property
     def dofs(self) -> int: ...
@@ -221,7 +227,9 @@ class Simulation:
     def solve_static_direct(self) -> float: ...
     def step(self, dt: float, blocking: bool = True) -> dict[str, Any]:
         """iterations, residual, converged, wall_time, time, preconditioner_setup,
-        inverted_cells, phases; with strict, ConvergenceError at the iteration cap."""
+        inverted_cells, phases, dofs, substeps, rejected, adapt. A failed attempt is
+        retried in substeps; DivergenceError when every depth fails (ConvergenceError
+        with strict), the state kept."""
     def energies(self) -> dict[str, float]:
         """kinetic, elastic, spring, gravity (J) of the last completed state."""
     def total_mass(self) -> float: ...

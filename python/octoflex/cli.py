@@ -276,7 +276,8 @@ def cmd_simulate(args) -> int:
                         break
                     info = sim.step(dt)
                     summary["steps"].append({"time": info["time"], "iterations": info["iterations"], "residual": info["residual"],
-                                             "wall_time": info["wall_time"], "converged": info["converged"]})
+                                             "wall_time": info["wall_time"], "converged": info["converged"],
+                                             "substeps": info["substeps"], "rejected": info["rejected"]})
                     for name, v in probe_values().items():
                         summary["probes"][name].append(v)
                     if writer and k % every == 0:

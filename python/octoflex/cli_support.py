@@ -206,20 +206,28 @@ def static_failure(sim, error: ConvergenceError) -> dict:
 
 
 def convergence_summary(steps: list[dict]) -> dict:
-    """``{"steps", "not_converged", "worst_residual"}`` of per-step (or per-solve) infos:
-    the worst residual is over the steps that did not converge (over all when all did)."""
+    """``{"steps", "not_converged", "worst_residual", "substepped", "rejected"}`` of per-step
+    (or per-solve) infos: the worst residual is over the steps that did not converge (over
+    all when all did); ``substepped`` counts the steps retried in substeps, ``rejected`` the
+    attempts thrown away."""
     bad = [s for s in steps if not s.get("converged", True)]
     pool = [s.get("residual") for s in (bad or steps)]
     pool = [r for r in pool if r is not None and math.isfinite(r)]
-    return {"steps": len(steps), "not_converged": len(bad), "worst_residual": max(pool) if pool else None}
+    return {"steps": len(steps), "not_converged": len(bad), "worst_residual": max(pool) if pool else None,
+            "substepped": sum(1 for s in steps if s.get("substeps", 1) > 1), "rejected": sum(s.get("rejected", 0) for s in steps)}
 
 
 def convergence_warning(summary: dict, sim, static_message: str | None = None) -> str | None:
     """The line ``simulate`` prints when steps or a static solve stopped at a cap (None
     when every one converged)."""
     n, bad, worst = summary["steps"], summary["not_converged"], summary["worst_residual"]
+    sub = summary.get("substepped", 0)
+    note = (f"octoflex: note: {sub} of {n} steps were retried in substeps ({summary.get('rejected', 0)} attempts rejected: "
+            "stopped at their cap above retry_residual, non-finite or inverted); a smaller dt avoids the retries") if sub else None
     if bad == 0:
-        return None
+        return note
+    if note:
+        return note + "\n" + convergence_warning(dict(summary, substepped=0), sim, static_message)
     if static_message is not None:
         return f"octoflex: warning: the static solve stopped at its cap; the outputs hold the state it reached: {static_message}"
     res = f"worst relative residual {worst:.2g}" if worst is not None else "residual unknown"

@@ -45,6 +45,8 @@ Example::
     first_coarse_cycles = 0     # multigrid: V-cycles on the first coarse level (2 = W-cycle there; 0 = default, 2)
     warm_start_history = 2      # dynamic steps: CG starts from the best mix of the last k velocity changes (0 = the last one)
     # strict = true             # a step that stops at max_iterations raises ConvergenceError (simulate: exit status 1)
+    max_substep_depth = 4       # a failed step (NaN, stopped at its cap above retry_residual) is retried in up to 2**4 substeps
+    retry_residual = 1e-3       # ... the residual above which a step stopped at max_iterations is retried
 
     # [adaptive]                # optional: adaptive mechanical leaves (N_FE), any law
     # min_level = 4             # coarsest leaf level (default Nmax - 2)
@@ -86,7 +88,7 @@ _FIXED = {"lo", "hi", "axes", "displacement"}
 _FORCE = {"point", "force"}
 _SPRING = {"point", "target", "stiffness"}
 _SOLVER = {"basis", "tolerance", "max_iterations", "tangent_preconditioner", "smoother_degree", "smoothing_range", "coarse_max_dofs", "first_coarse_cycles",
-           "warm_start_history", "local_smoothing_strain", "strict"}
+           "warm_start_history", "local_smoothing_strain", "strict", "max_substep_depth", "retry_residual"}
 _MULTIGRID = ("smoother_degree", "smoothing_range", "coarse_max_dofs", "first_coarse_cycles", "local_smoothing_strain")
 _RUN = {"mode", "dt", "steps", "output_every"}
 _PROBE = {"name", "point"}
@@ -194,6 +196,10 @@ class Scene:
             sim.tangent_preconditioner = solver["tangent_preconditioner"]
         if "warm_start_history" in solver:
             sim.warm_start_history = int(solver["warm_start_history"])
+        if "max_substep_depth" in solver:
+            sim.max_substep_depth = int(solver["max_substep_depth"])
+        if "retry_residual" in solver:
+            sim.retry_residual = float(solver["retry_residual"])
         mg = {k: solver[k] for k in _MULTIGRID if k in solver}
         if mg:
             sim.set_multigrid(**{k: (float(v) if k in ("smoothing_range", "local_smoothing_strain") else int(v)) for k, v in mg.items()})
@@ -309,8 +315,12 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
     if "strict" in solver:
         if not isinstance(solver["strict"], bool):
             raise InputError(f"solver.strict must be true or false, got {solver['strict']!r}: write strict = true (a TOML boolean, without quotes)")
-        if solver["strict"] and "adaptive" in d:
-            raise InputError("solver.strict applies to uniform scenes (no [adaptive] table) for now: leave strict out of this scene")
+    if "max_substep_depth" in solver:
+        k = _number(solver["max_substep_depth"], "solver.max_substep_depth", integer=True, nonneg=True)
+        if k > 12:
+            raise InputError(f"solver.max_substep_depth must be 0 to 12 (a failed step is retried in up to 2**depth substeps), got {k}; 4 is the default, 0 turns the retry off")
+    if "retry_residual" in solver:
+        _number(solver["retry_residual"], "solver.retry_residual", positive=True)
     for k in ("smoother_degree", "coarse_max_dofs"):
         if k in solver:
             _number(solver[k], f"solver.{k}", integer=True, positive=True)

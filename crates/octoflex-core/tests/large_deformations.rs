@@ -267,8 +267,27 @@ fn neo_hookean_reports_inverted_cells_without_nan() {
         }
     }
     assert!(sim.displacement().iter().all(|v| v.is_finite()));
-    // Dynamics through inversion stays finite too.
+    // Dynamics: a step that inverts more than 1 % of the cells is retried in substeps
+    // and, when they invert them too, refused with the reason (the state kept, finite).
     sim.reset();
+    let mut refused = None;
+    for k in 0..20 {
+        match sim.step(0.01) {
+            Ok(s) => assert!(s.relative_residual.is_finite()),
+            Err(e) => {
+                refused = Some(k);
+                assert!(matches!(e, SimulationError::StepFailed { substeps: 16, .. }), "{e}");
+                assert!(e.to_string().contains("cells inverted"), "{e}");
+                break;
+            }
+        }
+    }
+    assert!(refused.is_some(), "a 1e5 N point load on a 1 kPa slab inverts cells");
+    assert!(sim.displacement().iter().all(|v| v.is_finite()));
+    // Allowed to invert (and to stop at the cap), the dynamics through inversion stays finite.
+    sim.reset();
+    sim.solver.max_inverted_fraction = 1.0;
+    sim.solver.retry_residual = f64::INFINITY;
     for _ in 0..20 {
         let s = sim.step(0.01).unwrap();
         assert!(s.relative_residual.is_finite());

@@ -79,7 +79,7 @@ impl From<Error> for PyErr {
             Error::Body(b) => InputError::new_err(b.to_string()),
             Error::Material(m) => MaterialError::new_err(m.to_string()),
             Error::Simulation(s @ (S::NoConvergence { .. } | S::NewtonNoConvergence { .. } | S::StepNoConvergence { .. })) => ConvergenceError::new_err(s.to_string()),
-            Error::Simulation(s @ S::Diverged { .. }) => DivergenceError::new_err(s.to_string()),
+            Error::Simulation(s @ (S::Diverged { .. } | S::StepFailed { .. })) => DivergenceError::new_err(s.to_string()),
             Error::Simulation(s @ (S::Direct(_) | S::Unconstrained)) => SingularSystemError::new_err(s.to_string()),
             Error::Simulation(s) => InputError::new_err(s.to_string()),
             Error::Snapshot(s) => StateFileError::new_err(s.to_string()),

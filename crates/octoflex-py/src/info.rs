@@ -29,8 +29,9 @@ pub fn static_solve<'py>(py: Python<'py>, info: &core::StaticInfo) -> PyResult<B
 
 /// A dynamic step: `iterations, residual, converged, wall_time, time,
 /// preconditioner_setup, inverted_cells, phases` (seconds of `forces,
-/// preconditioner_refresh, start, cg`), `dofs`, and `adapt` (an [`adapt`] dict where the
-/// adaptive leaves adapted before the step, else None).
+/// preconditioner_refresh, start, cg`), `dofs`, `substeps` (1, or the substeps a failed
+/// attempt was retried in), `rejected` (attempts rejected first), and `adapt` (an [`adapt`]
+/// dict where the adaptive leaves adapted before the step, else None).
 pub fn step<'py>(py: Python<'py>, info: &core::StepInfo) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("iterations", info.iterations)?;
@@ -47,6 +48,8 @@ pub fn step<'py>(py: Python<'py>, info: &core::StepInfo) -> PyResult<Bound<'py, 
     p.set_item("cg", info.phases.cg)?;
     d.set_item("phases", p)?;
     d.set_item("dofs", info.dofs)?;
+    d.set_item("substeps", info.substeps)?;
+    d.set_item("rejected", info.rejected)?;
     d.set_item("adapt", info.adapt.as_ref().map(|a| adapt(py, a)).transpose()?)?;
     Ok(d)
 }

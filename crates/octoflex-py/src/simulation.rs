@@ -222,6 +222,37 @@ impl Simulation {
     fn set_strict(&self, py: Python<'_>, strict: bool) -> PyResult<()> {
         self.edit_solver(py, |p| p.strict = strict)
     }
+    /// A failed step (non-finite, stopped at its cap above `retry_residual`, or Neo-Hookean
+    /// cells inverted beyond `max_inverted_fraction`) is retried as up to
+    /// `2**max_substep_depth` substeps (default 4; 0 turns the retry off; at most 12).
+    #[getter]
+    fn max_substep_depth(&self, py: Python<'_>) -> PyResult<u32> {
+        Ok(self.read(py, |sim| Ok(sim.solver.max_substep_depth))?)
+    }
+    #[setter]
+    fn set_max_substep_depth(&self, py: Python<'_>, depth: u32) -> PyResult<()> {
+        self.edit_solver(py, |p| p.max_substep_depth = depth)
+    }
+    /// Relative residual above which a step stopped at `max_iterations` is retried in
+    /// substeps (default 1e-3; between the tolerance and this it is accepted, not converged).
+    #[getter]
+    fn retry_residual(&self, py: Python<'_>) -> PyResult<f64> {
+        Ok(self.read(py, |sim| Ok(sim.solver.retry_residual))?)
+    }
+    #[setter]
+    fn set_retry_residual(&self, py: Python<'_>, r: f64) -> PyResult<()> {
+        self.edit_solver(py, |p| p.retry_residual = r)
+    }
+    /// Neo-Hookean: the fraction of cells a step may leave inverted (at a Gauss point, more
+    /// than at its start) before it is retried in substeps (default 0.01).
+    #[getter]
+    fn max_inverted_fraction(&self, py: Python<'_>) -> PyResult<f64> {
+        Ok(self.read(py, |sim| Ok(sim.solver.max_inverted_fraction))?)
+    }
+    #[setter]
+    fn set_max_inverted_fraction(&self, py: Python<'_>, f: f64) -> PyResult<()> {
+        self.edit_solver(py, |p| p.max_inverted_fraction = f)
+    }
 
     /// Gravity acceleration (m/s²), (3,).
     #[getter]

@@ -130,6 +130,25 @@ pub fn gauss_gradients(h: f64) -> [[[f64; 3]; 8]; 8] {
     out
 }
 
+/// The smallest `J = det F` over the Gauss points of a cell with nodal displacements `u`
+/// (`grads` from [`gauss_gradients`]): the inversion test of [`element`] without the rest.
+pub fn min_jacobian(grads: &[[[f64; 3]; 8]; 8], u: &[f64; 24]) -> f64 {
+    grads.iter().map(|gn| deformation_gradient(gn, u).determinant()).fold(f64::INFINITY, f64::min)
+}
+
+/// `F = I + Σ_a u_a ⊗ ∇N_a` at one Gauss point.
+fn deformation_gradient(gn: &[[f64; 3]; 8], u: &[f64; 24]) -> Matrix3<f64> {
+    let mut f = Matrix3::identity();
+    for a in 0..8 {
+        for j in 0..3 {
+            for i in 0..3 {
+                f[(i, j)] += u[3 * a + i] * gn[a][j];
+            }
+        }
+    }
+    f
+}
+
 /// One element's energy, internal force, projected tangent (when asked) and the smallest
 /// `J` over its Gauss points.
 pub struct ElementState {
@@ -148,14 +167,7 @@ pub fn element(law: &NeoHookean, grads: &[[[f64; 3]; 8]; 8], u: &[f64; 24], h: f
     let mut k = if tangent { Some(Box::new(ElementMatrix::zeros())) } else { None };
     let mut min_j = f64::INFINITY;
     for gn in grads {
-        let mut f = Matrix3::identity();
-        for a in 0..8 {
-            for j in 0..3 {
-                for i in 0..3 {
-                    f[(i, j)] += u[3 * a + i] * gn[a][j];
-                }
-            }
-        }
+        let f = deformation_gradient(gn, u);
         min_j = min_j.min(f.determinant());
         energy += wg * law.energy_density(&f);
         let p = law.pk1(&f);

@@ -25,14 +25,29 @@ pub struct SolverParams {
     /// reject such a solve either way. No effect with `tolerance = 0` (the budget mode
     /// always spends the whole budget). Default false.
     pub strict: bool,
+    /// A failed step is retried as up to `2^max_substep_depth` substeps (halving `dt` at
+    /// each depth; see [`Simulation::step`](super::Simulation::step)); 0 turns the retry off.
+    /// At most [`MAX_SUBSTEP_DEPTH`]. Default 4 (16 substeps).
+    pub max_substep_depth: u32,
+    /// A dynamic step whose CG stops at `max_iterations` with a relative residual above this
+    /// (looser than `tolerance`) is retried in substeps; between `tolerance` and this it is
+    /// accepted with `converged: false`. Not used in the budget mode (`tolerance = 0`).
+    /// Default 1e-3.
+    pub retry_residual: f64,
+    /// Neo-Hookean law: a step that leaves more than this fraction of the cells inverted at
+    /// a Gauss point (and more than at its start) is retried in substeps. Default 0.01.
+    pub max_inverted_fraction: f64,
 }
+
+/// Upper bound of [`SolverParams::max_substep_depth`].
+pub const MAX_SUBSTEP_DEPTH: u32 = 12;
 
 /// Upper bound of [`SolverParams::warm_start_history`].
 pub const MAX_WARM_START_HISTORY: usize = 8;
 
 impl Default for SolverParams {
     fn default() -> Self {
-        Self { basis: Basis::Multigrid, tolerance: 1e-8, max_iterations: 1000, warm_start_history: 2, strict: false }
+        Self { basis: Basis::Multigrid, tolerance: 1e-8, max_iterations: 1000, warm_start_history: 2, strict: false, max_substep_depth: 4, retry_residual: 1e-3, max_inverted_fraction: 0.01 }
     }
 }
 
@@ -86,6 +101,12 @@ pub struct StepInfo {
     pub phases: StepPhases,
     /// Adaptive leaves: what the adaptation before the step changed (`None` where none ran).
     pub adapt: Option<AdaptInfo>,
+    /// Substeps the step was made of (1 unless an attempt failed; then a power of 2).
+    /// `iterations` sums the CG iterations of every attempt; `relative_residual` is the
+    /// worst of the accepted substeps.
+    pub substeps: usize,
+    /// Attempts rejected before the accepted one (0 for a step taken whole).
+    pub rejected: usize,
 }
 
 /// The parts of a step's wall time, in seconds (what the rest of `wall_time` is: the
@@ -104,6 +125,16 @@ pub struct StepPhases {
     pub start: f64,
     /// The preconditioned CG iterations.
     pub cg: f64,
+}
+
+impl StepPhases {
+    /// Adds another attempt's phases (substeps).
+    pub fn add(&mut self, o: &StepPhases) {
+        self.forces += o.forces;
+        self.preconditioner_refresh += o.preconditioner_refresh;
+        self.start += o.start;
+        self.cg += o.cg;
+    }
 }
 
 /// What one adaptation of the mechanical leaves changed.

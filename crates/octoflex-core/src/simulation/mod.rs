@@ -5,7 +5,8 @@
 //! ```text
 //! simulation   (the state, constraints and loads: set-up)
 //!   -> operators (the matrix-free system, the multilevel preconditioners, the PCG)
-//!   -> solve     (static solves, implicit Euler steps, outputs)
+//!   -> solve     (static solves, outputs)
+//!   -> step      (implicit Euler steps, substeps when an attempt fails)
 //!   -> nonlinear (corotational and Neo-Hookean laws: linearisations, Newton)
 //!   -> adaptivity(the refine / merge criterion, the switch of leaves with the state)
 //!   -> snapshot  (save and restore, bit for bit)
@@ -22,12 +23,13 @@ mod preconditioners;
 mod simulation;
 mod snapshot;
 mod solve;
+mod step;
 mod view;
 
 pub use adaptivity::{leaf_indicators, AdaptParams, ForcedLevel};
 pub use constraints::{Constraints, FixRule};
 pub use error::SimulationError;
-pub use info::{AdaptInfo, SolverParams, StaticInfo, StaticTrace, StepInfo, StepPhases, MAX_WARM_START_HISTORY};
+pub use info::{AdaptInfo, SolverParams, StaticInfo, StaticTrace, StepInfo, StepPhases, MAX_SUBSTEP_DEPTH, MAX_WARM_START_HISTORY};
 pub use loads::{Anchor, PointLoad, Spring, SpringId};
 pub use nonlinear::{Law, NewtonParams, TangentPreconditioner};
 pub use preconditioners::Basis;

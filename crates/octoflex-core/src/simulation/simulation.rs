@@ -15,7 +15,7 @@
 use super::adaptivity::AdaptiveState;
 use super::constraints::{Constraints, FixRule};
 use super::error::SimulationError;
-use super::info::{SolverParams, MAX_WARM_START_HISTORY};
+use super::info::{SolverParams, MAX_SUBSTEP_DEPTH, MAX_WARM_START_HISTORY};
 use super::loads::{Anchor, PointLoad, Spring, SpringId};
 use super::nonlinear::{Linearization, NewtonParams, TangentPreconditioner};
 use super::operators::MultilevelCache;
@@ -209,6 +209,17 @@ impl Simulation {
     pub fn set_solver(&mut self, params: SolverParams) -> Result<(), SimulationError> {
         if !(params.tolerance.is_finite() && params.tolerance >= 0.0) || params.max_iterations == 0 {
             return Err(SimulationError::SolverParams { tolerance: params.tolerance, max_iterations: params.max_iterations });
+        }
+        if params.max_substep_depth > MAX_SUBSTEP_DEPTH
+            || !(params.retry_residual > 0.0 && !params.retry_residual.is_nan())
+            || !(params.max_inverted_fraction > 0.0 && params.max_inverted_fraction.is_finite())
+        {
+            return Err(SimulationError::SubstepParams {
+                depth: params.max_substep_depth,
+                max: MAX_SUBSTEP_DEPTH,
+                retry_residual: params.retry_residual,
+                max_inverted_fraction: params.max_inverted_fraction,
+            });
         }
         if params.warm_start_history > MAX_WARM_START_HISTORY {
             return Err(SimulationError::WarmStartHistory { got: params.warm_start_history, max: MAX_WARM_START_HISTORY });

@@ -1,7 +1,7 @@
-//! Static solves, implicit Euler steps and what a simulation reports.
+//! Static solves and what a simulation reports (the implicit Euler step is in `step.rs`).
 
 use super::error::SimulationError;
-use super::info::{StaticInfo, StaticTrace, StepInfo, StepPhases};
+use super::info::{StaticInfo, StaticTrace};
 use super::simulation::Simulation;
 use crate::solver::direct::DirectSolver;
 use std::time::Instant;
@@ -122,93 +122,6 @@ impl Simulation {
                 x[i] = self.constraints.prescribed[i];
             }
         }
-    }
-
-    /// One implicit Euler step of length `dt` (s).
-    pub fn step(&mut self, dt: f64) -> Result<StepInfo, SimulationError> {
-        if !(dt.is_finite() && dt > 0.0) {
-            return Err(SimulationError::TimeStep(dt));
-        }
-        // On a rayon worker, as in `solve_static_monitored`.
-        rayon::scope(|_| self.step_on_pool(dt))
-    }
-
-    pub(crate) fn step_on_pool(&mut self, dt: f64) -> Result<StepInfo, SimulationError> {
-        let t0 = Instant::now();
-        self.check_basis()?;
-        let adapt = self.adapt_before_step();
-        let (alpha, beta) = (self.material.rayleigh_stiffness, self.material.rayleigh_mass);
-        let n = self.u.len();
-        // rhs = h (f − (K + K_s) u − (α K + β M) v)
-        let f = self.external_force();
-        // Nonlinear laws: one linearisation per step, at the start-of-step displacement;
-        // f_int(u) replaces K u.
-        let mut inverted_cells = 0;
-        let ku = if self.nonlinear() {
-            let u = std::mem::take(&mut self.u);
-            self.linearize_for_step(&u);
-            self.u = u;
-            let lin = self.lin.as_ref().expect("just linearised");
-            inverted_cells = lin.inverted;
-            let mut ku = lin.force.clone();
-            for s in self.springs.iter().flatten() {
-                s.apply_add(1.0, &self.u, &mut ku);
-            }
-            ku
-        } else {
-            let mut ku = vec![0.0; n];
-            self.apply_system(0.0, 1.0, 1.0, &self.u, &mut ku);
-            ku
-        };
-        let mut dv_term = vec![0.0; n];
-        if alpha != 0.0 || beta != 0.0 {
-            self.apply_system(beta, alpha, 0.0, &self.v, &mut dv_term);
-        }
-        let rhs: Vec<f64> = (0..n).map(|i| dt * (f[i] - ku[i] - dv_term[i])).collect();
-        let mut phases = StepPhases { forces: t0.elapsed().as_secs_f64(), ..Default::default() };
-        // Fixed DOFs: reach the prescribed displacement at the end of the step.
-        let mut dv = self.last_dv.clone();
-        for i in 0..n {
-            if self.constraints.fixed[i] {
-                let v_new = (self.constraints.prescribed[i] - self.u[i]) / dt;
-                dv[i] = v_new - self.v[i];
-            }
-        }
-        let cm = 1.0 + dt * beta;
-        let ck = dt * alpha + dt * dt;
-        let cs = dt * dt;
-        self.sync_history_capacity();
-        let mut history = std::mem::take(&mut self.dv_history);
-        let (cg, setup) = self.run_cg_from(cm, ck, cs, &rhs, &mut dv, None, Some(&mut history), Some(&mut phases));
-        self.dv_history = history;
-        if dv.iter().any(|x| !x.is_finite()) || !cg.relative_residual.is_finite() {
-            return Err(SimulationError::Diverged { iterations: cg.iterations });
-        }
-        if self.solver.strict && self.solver.tolerance > 0.0 && !cg.converged {
-            return Err(SimulationError::StepNoConvergence { time: self.time, residual: cg.relative_residual, iterations: cg.iterations, tolerance: self.solver.tolerance });
-        }
-        for i in 0..n {
-            self.v[i] += dv[i];
-            self.u[i] += dt * self.v[i];
-        }
-        self.dv_history.push(&dv, &self.constraints.fixed);
-        self.last_dv = dv;
-        self.time += dt;
-        if let Some(a) = self.adaptive.as_mut() {
-            a.steps += 1;
-        }
-        Ok(StepInfo {
-            iterations: cg.iterations,
-            relative_residual: cg.relative_residual,
-            converged: cg.converged,
-            wall_time: t0.elapsed().as_secs_f64(),
-            time: self.time,
-            preconditioner_setup: setup,
-            inverted_cells,
-            dofs: n,
-            phases,
-            adapt,
-        })
     }
 
     // ---------------------------------------------------------------- outputs

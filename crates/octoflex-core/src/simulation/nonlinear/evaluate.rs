@@ -307,6 +307,21 @@ impl Simulation {
         self.scatter_cell(t, c, &e, 1.0);
     }
 
+    /// Cells with `det F ≤ 0` at a Gauss point at `u` (the Neo-Hookean count of
+    /// [`evaluate`](Self::evaluate), without forces).
+    pub(crate) fn inverted_cells_at(&self, u: &[f64]) -> usize {
+        let cells = self.disc.cells();
+        let uc = self.corner_values(u);
+        self.disc
+            .groups()
+            .into_iter()
+            .map(|(level, range)| {
+                let grads = neo_hookean::gauss_gradients(self.body.cell_size(level));
+                range.into_par_iter().filter(|&c| neo_hookean::min_jacobian(&grads, &cell_values(&cells[c], &uc)) <= 0.0).count()
+            })
+            .sum()
+    }
+
     /// The corotational rotations, strains and inverted count at `u` (see
     /// [`cell_rotations_into`]).
     #[cfg(test)]

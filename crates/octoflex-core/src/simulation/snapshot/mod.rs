@@ -35,7 +35,7 @@ const MAGIC: &[u8; 8] = b"OCTOFLEX";
 /// adaptive leaves (with their state), loads anchored in fine cells (before: by node)
 /// and `SolverParams::strict`; older files are still read (with the one cycle, the plain warm start and the
 /// uniform extra fine smoothing degree their writers used).
-const VERSION: u32 = 5;
+const VERSION: u32 = 6;
 
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum SnapshotError {
@@ -264,6 +264,9 @@ impl Simulation {
         history.iter().for_each(|h| w.f64s(h));
         w.f64(self.multigrid.local_smoothing_strain);
         w.u8(self.solver.strict as u8);
+        w.u64(self.solver.max_substep_depth as u64);
+        w.f64(self.solver.retry_residual);
+        w.f64(self.solver.max_inverted_fraction);
 
         let payload = w.0;
         let mut out = Vec::with_capacity(payload.len() + 28);
@@ -419,6 +422,11 @@ impl Simulation {
         }
         if version >= 5 {
             sim.solver.strict = r.u8()? != 0;
+        }
+        if version >= 6 {
+            sim.solver.max_substep_depth = r.u64()? as u32;
+            sim.solver.retry_residual = r.f64()?;
+            sim.solver.max_inverted_fraction = r.f64()?;
         }
         if r.at != payload.len() {
             return Err(SnapshotError::Invalid(format!("{} unread bytes", payload.len() - r.at)));
