@@ -42,6 +42,7 @@ pub use geometry::{
 };
 pub use geometry::render_level::{Camera, CameraFrame, CameraSurface, RenderError, RenderParams, RenderStats, SurfaceLevels};
 pub use hierarchy::{algorithm1, Hierarchy, LevelVertices};
+pub use assembly::cell_materials::CellMaterials;
 pub use assembly::coarse_material::CoarseMaterial;
 pub use assembly::LeafOperator;
 pub use simulation::{

@@ -53,13 +53,18 @@ pub struct CondensedCell {
     pub k: Box<ElementMatrix>,
     pub m: Box<ElementMatrix>,
     pub corner_mass: [f64; 8],
+    /// The fill-weighted mean Lamé parameters `(λ, μ)` of the material inside (with the
+    /// cell's fill they weigh the Neo-Hookean law, whose energy is linear in them).
+    pub lame: (f64, f64),
 }
 
 /// A leaf's matrices: the reference element scaled, or its own condensed matrices.
 #[derive(Debug, Clone)]
 pub enum LeafMatrices {
-    /// `K = k_scale K_e(1)`, `M = m_scale M_e(1)`, each corner carrying `m_scale / 8`.
-    Scaled { k_scale: f64, m_scale: f64 },
+    /// `K = k_scale K_e(1)`, `M = m_scale M_e(1)`, each corner carrying `m_scale / 8`,
+    /// `K_e(1)` that of material `material` (an index into the simulation's materials,
+    /// see [`CellMaterials`](super::cell_materials::CellMaterials); 0 the default).
+    Scaled { k_scale: f64, m_scale: f64, material: u16 },
     Own(Arc<CondensedCell>),
 }
 
@@ -72,13 +77,24 @@ impl LeafMatrices {
     }
 }
 
-/// Memo of condensed cells by `(level, key)`; only cells cut by the surface are stored.
+/// Memo of condensed cells by `(level, key)`; only cells cut by the surface (or holding
+/// several materials) are stored.
 #[derive(Debug, Default)]
 pub struct CondensationCache {
     cells: Mutex<HashMap<(u32, u64), Arc<CondensedCell>>>,
 }
 
 impl CondensationCache {
+    pub(crate) fn get(&self, level: u32, key: u64) -> Option<Arc<CondensedCell>> {
+        self.cells.lock().ok().and_then(|m| m.get(&(level, key)).cloned())
+    }
+
+    pub(crate) fn insert(&self, level: u32, key: u64, cell: Arc<CondensedCell>) {
+        if let Ok(mut map) = self.cells.lock() {
+            map.insert((level, key), cell);
+        }
+    }
+
     pub fn len(&self) -> usize {
         self.cells.lock().map(|c| c.len()).unwrap_or(0)
     }
@@ -89,23 +105,25 @@ impl CondensationCache {
 }
 
 /// Full cells (every fine descendant full) have the exact scaled reference matrices.
-const FULL: f64 = 1.0 - 1e-12;
+pub(crate) const FULL: f64 = 1.0 - 1e-12;
 
-/// The matrices of leaf `(level, key)` for `material`.
-pub fn leaf_matrices(octree: &Octree, re: &ReferenceElement, density: f64, root_size: f64, level: u32, key: u64, mode: CoarseMaterial, cache: &CondensationCache) -> LeafMatrices {
+/// The matrices of leaf `(level, key)` of one material (`re`, `density`; its index
+/// `material` goes into the scaled matrices).
+#[allow(clippy::too_many_arguments)]
+pub fn leaf_matrices(octree: &Octree, re: &ReferenceElement, density: f64, material: u16, root_size: f64, level: u32, key: u64, mode: CoarseMaterial, cache: &CondensationCache) -> LeafMatrices {
     let h = root_size / (1u64 << level) as f64;
     let idx = octree.find(level, key).expect("a leaf is an active cell");
     let fill = octree.levels[level as usize].fill[idx];
     if mode == CoarseMaterial::FillRatio || level == octree.max_level || fill >= FULL {
         let f = if mode == CoarseMaterial::FillRatio || level == octree.max_level { fill } else { 1.0 };
-        return LeafMatrices::Scaled { k_scale: f * h, m_scale: f * density * h * h * h };
+        return LeafMatrices::Scaled { k_scale: f * h, m_scale: f * density * h * h * h, material };
     }
     LeafMatrices::Own(condensed_cell(octree, re, density, root_size, level, key, cache))
 }
 
 /// `P_child`: weights of the parent's 8 corners at each corner of child `c`
 /// (`p[b][A]`, child corner `b`, parent corner `A`).
-fn child_interpolation(c: usize) -> [[f64; 8]; 8] {
+pub(crate) fn child_interpolation(c: usize) -> [[f64; 8]; 8] {
     let oc = corner_offset(c);
     std::array::from_fn(|b| {
         let ob = corner_offset(b);
@@ -118,7 +136,7 @@ fn child_interpolation(c: usize) -> [[f64; 8]; 8] {
 }
 
 /// `out += Pᵀ E P` for a 24×24 matrix `E` and interpolation `p[b][A]` (⊗ I₃).
-fn add_condensed(out: &mut ElementMatrix, e: &ElementMatrix, scale: f64, p: &[[f64; 8]; 8]) {
+pub(crate) fn add_condensed(out: &mut ElementMatrix, e: &ElementMatrix, scale: f64, p: &[[f64; 8]; 8]) {
     // T = E P (24 × 24), then out += Pᵀ T.
     let mut t = ElementMatrix::zeros();
     for i in 0..24 {
@@ -186,7 +204,7 @@ pub fn condensed_cell(octree: &Octree, re: &ReferenceElement, density: f64, root
             }
         }
     }
-    let cell = Arc::new(CondensedCell { k, m, corner_mass });
+    let cell = Arc::new(CondensedCell { k, m, corner_mass, lame: (re.lambda, re.mu) });
     if let Ok(mut map) = cache.cells.lock() {
         map.insert((level, key), cell.clone());
     }

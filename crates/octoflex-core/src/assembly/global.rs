@@ -52,11 +52,15 @@ impl Operators {
     /// adaptive leaves the pattern is the DOF nodes' ([`leaf_pattern`](super::leaf_pattern)),
     /// there is no per-cell scatter map (`cell_blocks` is empty: cells assemble through
     /// their corners' expansions) and the node → cell incidence is the corner nodes'.
-    pub fn for_discretization(disc: &Discretization, material: &Material, matrices: &[LeafMatrices]) -> Self {
-        let Some(mesh) = disc.mesh() else { return Self::assemble(disc.body(), material) };
-        let (lambda, mu) = material.lame();
-        let re = ReferenceElement::new(lambda, mu);
-        let (stiffness, mass, node_mass) = super::assemble_leaves(mesh, matrices, &re);
+    /// `materials[m]` is the material of the scaled leaves of index `m` (the uniform level
+    /// has one material, `materials[0]`).
+    pub fn for_discretization(disc: &Discretization, materials: &[Material], matrices: &[LeafMatrices]) -> Self {
+        let Some(mesh) = disc.mesh() else { return Self::assemble(disc.body(), &materials[0]) };
+        let elements: Vec<ReferenceElement> = materials.iter().map(|m| {
+            let (lambda, mu) = m.lame();
+            ReferenceElement::new(lambda, mu)
+        }).collect();
+        let (stiffness, mass, node_mass) = super::assemble_leaves(mesh, matrices, &elements);
         let (node_cells, node_cells_ptr) = node_cell_incidence(disc.corner_nodes(), disc.cells());
         Self { stiffness, mass, cell_blocks: Vec::new(), node_cells, node_cells_ptr, node_mass }
     }
@@ -133,29 +137,31 @@ pub struct LazyOperators {
     pub node_mass: Vec<f64>,
     assembled: OnceLock<Operators>,
     disc: Discretization,
-    material: Material,
+    materials: Vec<Material>,
     matrices: Arc<Vec<LeafMatrices>>,
 }
 
 impl LazyOperators {
-    pub fn new(disc: &Discretization, material: &Material, matrices: Arc<Vec<LeafMatrices>>) -> Self {
+    /// `materials` as in [`Operators::for_discretization`].
+    pub fn new(disc: &Discretization, materials: &[Material], matrices: Arc<Vec<LeafMatrices>>) -> Self {
         if let Some(mesh) = disc.mesh() {
             // (Adaptive leaves: the node masses come with the assembly, which is small.)
             let _ = mesh;
-            let ops = Operators::for_discretization(disc, material, &matrices);
+            let ops = Operators::for_discretization(disc, materials, &matrices);
             let (node_cells, node_cells_ptr, node_mass) = (ops.node_cells.clone(), ops.node_cells_ptr.clone(), ops.node_mass.clone());
             let assembled = OnceLock::new();
             let _ = assembled.set(ops);
-            return Self { node_cells, node_cells_ptr, node_mass, assembled, disc: disc.clone(), material: *material, matrices };
+            return Self { node_cells, node_cells_ptr, node_mass, assembled, disc: disc.clone(), materials: materials.to_vec(), matrices };
         }
         let body = disc.body();
         let (node_cells, node_cells_ptr) = node_cell_incidence(body.node_count(), body.cell_nodes());
-        Self { node_cells, node_cells_ptr, node_mass: fine_node_mass(body, material.density), assembled: OnceLock::new(), disc: disc.clone(), material: *material, matrices }
+        let node_mass = fine_node_mass(body, materials[0].density);
+        Self { node_cells, node_cells_ptr, node_mass, assembled: OnceLock::new(), disc: disc.clone(), materials: materials.to_vec(), matrices }
     }
 
     /// The assembled operators (built now if they were not).
     pub fn assembled(&self) -> &Operators {
-        self.assembled.get_or_init(|| Operators::for_discretization(&self.disc, &self.material, &self.matrices))
+        self.assembled.get_or_init(|| Operators::for_discretization(&self.disc, &self.materials, &self.matrices))
     }
 
     /// Whether the assembled operators exist.

@@ -26,8 +26,9 @@ pub fn leaf_pattern(mesh: &AdaptiveMesh) -> (BlockSparseMatrix, Vec<Vec<u32>>) {
 }
 
 /// Assembles stiffness and mass on the free DOFs (one pattern, two value arrays) and
-/// the mass carried by each free node (`∫ N_i ρ dV`, which weighs gravity).
-pub fn assemble_leaves(mesh: &AdaptiveMesh, matrices: &[LeafMatrices], re: &ReferenceElement) -> (BlockSparseMatrix, Vec<[f64; 9]>, Vec<f64>) {
+/// the mass carried by each free node (`∫ N_i ρ dV`, which weighs gravity). A scaled
+/// leaf of material `m` scales `elements[m]`.
+pub fn assemble_leaves(mesh: &AdaptiveMesh, matrices: &[LeafMatrices], elements: &[ReferenceElement]) -> (BlockSparseMatrix, Vec<[f64; 9]>, Vec<f64>) {
     let (mut k, leaf_dofs) = leaf_pattern(mesh);
     let mut m = vec![[0.0; 9]; k.vals.len()];
     let mut node_mass = vec![0.0; mesh.free_count()];
@@ -55,7 +56,10 @@ pub fn assemble_leaves(mesh: &AdaptiveMesh, matrices: &[LeafMatrices], re: &Refe
                 let l = l as usize;
                 let ce = &corner_exp[l];
                 let (ke, me, ks, ms): (&ElementMatrix, &ElementMatrix, f64, f64) = match &matrices[l] {
-                    LeafMatrices::Scaled { k_scale, m_scale } => (&re.k1, &re.m1, *k_scale, *m_scale),
+                    LeafMatrices::Scaled { k_scale, m_scale, material } => {
+                        let re = &elements[*material as usize];
+                        (&re.k1, &re.m1, *k_scale, *m_scale)
+                    }
                     LeafMatrices::Own(c) => (&c.k, &c.m, 1.0, 1.0),
                 };
                 let cm = matrices[l].corner_mass();

@@ -52,13 +52,14 @@ impl Clone for LeafOperator {
 impl LeafOperator {
     /// The operator of `disc` with one matrix pair per cell (`matrices[c]`, in the order of
     /// [`Discretization::cells`]; ignored on the uniform level, whose cells are the fine
-    /// ones with their fill ratios).
-    pub fn new(disc: &Discretization, material: &Material, matrices: &[LeafMatrices], params: &MatrixFreeParams) -> Self {
+    /// ones with their fill ratios). A scaled cell of material `m` uses `materials[m]`
+    /// (one kernel per level and material); the uniform level has `materials[0]`.
+    pub fn new(disc: &Discretization, materials: &[Material], matrices: &[LeafMatrices], params: &MatrixFreeParams) -> Self {
         let body = disc.body();
         let cells = disc.cells();
         let direct = disc.is_uniform();
         if direct {
-            let op = MatrixFreeOperator::with_params(body, material, params);
+            let op = MatrixFreeOperator::with_params(body, &materials[0], params);
             return Self { disc: disc.clone(), groups: vec![op], own: Vec::new(), direct, cells: cells.len(), scratch: Mutex::new((Vec::new(), Vec::new())) };
         }
         assert_eq!(matrices.len(), cells.len(), "one matrix pair per cell");
@@ -67,23 +68,28 @@ impl LeafOperator {
         let mut own = Vec::new();
         for (level, range) in groups_of {
             let h = body.cell_size(level);
-            let (mut keys, mut corners, mut ids, mut weights) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+            // Per material: (keys, corners, ids, weights) of its scaled cells.
+            type Cells = (Vec<u64>, Vec<[u32; 8]>, Vec<u32>, Vec<f64>);
+            let mut per: Vec<Cells> = vec![Default::default(); materials.len()];
             for c in range {
                 match &matrices[c] {
-                    LeafMatrices::Scaled { k_scale, .. } => {
-                        keys.push(disc.cell(c).key);
-                        corners.push(cells[c]);
-                        ids.push(c as u32);
-                        weights.push(*k_scale);
+                    LeafMatrices::Scaled { k_scale, material, .. } => {
+                        let p = &mut per[*material as usize];
+                        p.0.push(disc.cell(c).key);
+                        p.1.push(cells[c]);
+                        p.2.push(c as u32);
+                        p.3.push(*k_scale);
                     }
                     LeafMatrices::Own(m) => own.push(OwnCell { id: c as u32, corners: cells[c], matrices: m.clone(), cell_size: h }),
                 }
             }
-            if keys.is_empty() {
-                continue;
+            for (material, (keys, corners, ids, weights)) in materials.iter().zip(&per) {
+                if keys.is_empty() {
+                    continue;
+                }
+                let group = CellGroup { level, keys, corners, ids: Some(ids), weights, node_keys: disc.corner_keys(), cell_size: h, covers_all_nodes: false };
+                groups.push(MatrixFreeOperator::for_cells(&group, material, params));
             }
-            let group = CellGroup { level, keys: &keys, corners: &corners, ids: Some(&ids), weights: &weights, node_keys: disc.corner_keys(), cell_size: h, covers_all_nodes: false };
-            groups.push(MatrixFreeOperator::for_cells(&group, material, params));
         }
         Self { disc: disc.clone(), groups, own, direct, cells: cells.len(), scratch: Mutex::new((Vec::new(), Vec::new())) }
     }
@@ -276,7 +282,7 @@ mod tests {
         (0..disc.cells().len())
             .map(|c| {
                 let l = disc.cell(c);
-                leaf_matrices(&body.octree, &re, material.density, body.root.size, l.level, l.key, mode, &cache)
+                leaf_matrices(&body.octree, &re, material.density, 0, body.root.size, l.level, l.key, mode, &cache)
             })
             .collect()
     }
@@ -295,14 +301,14 @@ mod tests {
             let m = matrices(&disc, &material, mode);
             let own = m.iter().filter(|x| matches!(x, LeafMatrices::Own(_))).count();
             assert_eq!(own > 0, mode == CoarseMaterial::Condensation);
-            let (k, mm, _) = assemble_leaves(disc.mesh().unwrap(), &m, &re);
+            let (k, mm, _) = assemble_leaves(disc.mesh().unwrap(), &m, std::slice::from_ref(&re));
             let n = 3 * disc.dof_nodes();
             let x: Vec<f64> = (0..n).map(|i| ((i as f64) * 0.37).sin()).collect();
             let (a, b) = (0.7, 3.0);
             let mut want = vec![0.0; n];
             k.apply_combined(&[(a, &k.vals), (b, &mm)], &x, &mut want);
             for kernel in [MatrixFreeKernel::Portable, MatrixFreeKernel::Avx2, MatrixFreeKernel::Avx512].into_iter().filter(|k| k.is_supported()) {
-                let op = LeafOperator::new(&disc, &material, &m, &MatrixFreeParams { kernel: Some(kernel), sequential_below_cells: 8, ..Default::default() });
+                let op = LeafOperator::new(&disc, std::slice::from_ref(&material), &m, &MatrixFreeParams { kernel: Some(kernel), sequential_below_cells: 8, ..Default::default() });
                 let mut y = vec![f64::NAN; n];
                 op.apply_combined(a, b, &x, &mut y);
                 let scale = want.iter().fold(0.0f64, |s, v| s.max(v.abs()));

@@ -2,6 +2,7 @@
 //! element matrices through a precomputed scatter map, so that per-cell operators
 //! (fill, material, rotation) can change every step and be re-assembled in O(cells).
 mod bsr;
+pub mod cell_materials;
 pub mod coarse_material;
 mod global;
 mod leaf_assembly;

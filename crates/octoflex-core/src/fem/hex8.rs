@@ -160,11 +160,14 @@ pub struct ReferenceElement {
     pub k1: ElementMatrix,
     /// `M_e(1)` for density 1.
     pub m1: ElementMatrix,
+    /// The Lamé parameters of `k1`.
+    pub lambda: f64,
+    pub mu: f64,
 }
 
 impl ReferenceElement {
     pub fn new(lambda: f64, mu: f64) -> Self {
-        Self { k1: unit_stiffness(lambda, mu), m1: unit_mass() }
+        Self { k1: unit_stiffness(lambda, mu), m1: unit_mass(), lambda, mu }
     }
 }
 

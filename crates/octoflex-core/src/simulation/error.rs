@@ -57,6 +57,8 @@ pub enum SimulationError {
     Level { level: u32, min: u32, max: u32 },
     #[error("basis {basis:?} needs every leaf at the finest level (its preconditioner lives on the octree hierarchy); with adaptive leaves use basis \"multigrid\", \"jacobi\" or \"nodal\"")]
     BasisNeedsUniformLeaves { basis: &'static str },
+    #[error("{0}")]
+    Regions(String),
     #[error("the simulation is not adaptive: pass adaptive parameters (Simulation(..., adaptive=AdaptiveParams(...)) or an [adaptive] table) to use {what}")]
     NotAdaptive { what: &'static str },
 }

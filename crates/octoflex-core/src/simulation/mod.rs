@@ -16,6 +16,7 @@ mod constraints;
 mod error;
 mod info;
 mod loads;
+mod materials;
 mod nonlinear;
 mod operators;
 mod preconditioners;

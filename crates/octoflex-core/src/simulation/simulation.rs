@@ -19,6 +19,7 @@ use super::info::{SolverParams, MAX_SUBSTEP_DEPTH, MAX_WARM_START_HISTORY};
 use super::loads::{Anchor, PointLoad, Spring, SpringId};
 use super::nonlinear::{Linearization, NewtonParams, TangentPreconditioner};
 use super::operators::MultilevelCache;
+use crate::assembly::cell_materials::CellMaterials;
 use crate::assembly::coarse_material::LeafMatrices;
 use crate::assembly::{LazyOperators, LeafOperator, MatrixFreeParams};
 use crate::discretization::{Discretization, LevelSpaces, Tie};
@@ -34,7 +35,12 @@ use std::sync::{Arc, OnceLock};
 pub struct Simulation {
     pub(super) body: Arc<Body>,
     pub(super) disc: Discretization,
+    /// The default material (and the law's damping).
     pub(super) material: Material,
+    /// Materials of labels of the body, `(label value, material)` (see `materials.rs`).
+    pub(super) regions: Vec<(i64, Material)>,
+    /// The materials of the cells (one, the default, without regions).
+    pub(super) cell_materials: Arc<CellMaterials>,
     /// Per-cell matrices of adaptive leaves (empty on the uniform level).
     pub(super) cell_matrices: Vec<LeafMatrices>,
     pub(super) ops: LazyOperators,
@@ -83,11 +89,13 @@ impl Simulation {
     pub fn new(body: Arc<Body>, material: Material) -> Result<Self, SimulationError> {
         material.validate()?;
         let disc = Discretization::uniform(body.clone());
-        let ops = LazyOperators::new(&disc, &material, Arc::new(Vec::new()));
-        let matrix_free = LeafOperator::new(&disc, &material, &[], &MatrixFreeParams::default());
+        let ops = LazyOperators::new(&disc, std::slice::from_ref(&material), Arc::new(Vec::new()));
+        let matrix_free = LeafOperator::new(&disc, std::slice::from_ref(&material), &[], &MatrixFreeParams::default());
         let n = disc.dof_nodes();
         Ok(Self {
             material,
+            regions: Vec::new(),
+            cell_materials: Arc::new(CellMaterials::single(material)),
             cell_matrices: Vec::new(),
             ops,
             matrix_free,
@@ -160,23 +168,32 @@ impl Simulation {
         self.disc.dof_position(i)
     }
 
-    /// Replaces the material (re-assembles the operators).
+    /// Replaces the (default) material (re-assembles the operators; the regions keep theirs,
+    /// and take its damping).
     pub fn set_material(&mut self, material: Material) -> Result<(), SimulationError> {
         material.validate()?;
+        super::materials::check_regions(&self.body, &material, &self.regions)?;
         self.material = material;
+        self.cell_materials = Arc::new(CellMaterials::new(&self.body, material, &self.regions));
+        if let Some(a) = self.adaptive.as_mut() {
+            // (The condensed cells are the old material's.)
+            a.cache = crate::assembly::coarse_material::CondensationCache::default();
+        }
         self.rebuild_operators();
         Ok(())
     }
 
     /// Rebuilds the per-cell matrices, the assembled and matrix-free operators and the node
-    /// masses for the current discretization and material.
+    /// masses for the current discretization and materials.
     pub(super) fn rebuild_operators(&mut self) {
         self.cell_matrices = match &self.adaptive {
-            Some(a) => a.cell_matrices(&self.disc, &self.material, self.law),
+            Some(a) => a.cell_matrices(&self.disc, &self.cell_materials, self.law),
+            None if !self.disc.is_uniform() => super::materials::fine_leaf_matrices(&self.disc, &self.cell_materials),
             None => Vec::new(),
         };
-        self.ops = LazyOperators::new(&self.disc, &self.material, Arc::new(self.cell_matrices.clone()));
-        self.matrix_free = LeafOperator::new(&self.disc, &self.material, &self.cell_matrices, &MatrixFreeParams::default());
+        let materials = &self.cell_materials.materials;
+        self.ops = LazyOperators::new(&self.disc, materials, Arc::new(self.cell_matrices.clone()));
+        self.matrix_free = LeafOperator::new(&self.disc, materials, &self.cell_matrices, &MatrixFreeParams::default());
         self.system_version += 1;
         self.multilevel = None;
         self.lin = None;

@@ -18,10 +18,9 @@ use super::error::SimulationError;
 use super::info::AdaptInfo;
 use super::loads::SpringId;
 use super::simulation::Simulation;
-use crate::assembly::coarse_material::{leaf_matrices, CondensationCache, LeafMatrices};
+use crate::assembly::cell_materials::CellMaterials;
+use crate::assembly::coarse_material::{CondensationCache, LeafMatrices};
 use crate::discretization::{active_children, parent_key, AdaptiveMesh, Discretization, Leaf, LeafSet, Tie};
-use crate::fem::hex8::ReferenceElement;
-use crate::fem::Material;
 use crate::geometry::lattice::unpack;
 use rayon::prelude::*;
 use std::collections::{BTreeMap, BTreeSet};
@@ -62,16 +61,14 @@ impl AdaptiveState {
     /// integrates every leaf with its fill ratio (there is no condensed hyperelastic
     /// element), so its linear hierarchy takes the fill ratio too: at small strain the
     /// law is then exactly the linear one it is preconditioned by.
-    pub fn cell_matrices(&self, disc: &Discretization, material: &Material, law: crate::fem::Law) -> Vec<LeafMatrices> {
+    pub fn cell_matrices(&self, disc: &Discretization, materials: &CellMaterials, law: crate::fem::Law) -> Vec<LeafMatrices> {
         let mode = if law == crate::fem::Law::NeoHookean { crate::assembly::coarse_material::CoarseMaterial::FillRatio } else { self.params.coarse_material };
         let body = disc.body();
-        let (lambda, mu) = material.lame();
-        let re = ReferenceElement::new(lambda, mu);
         (0..disc.cells().len())
             .into_par_iter()
             .map(|c| {
                 let l = disc.cell(c);
-                leaf_matrices(&body.octree, &re, material.density, body.root.size, l.level, l.key, mode, &self.cache)
+                materials.leaf_matrices(&body.octree, body.root.size, l.level, l.key, mode, &self.cache)
             })
             .collect()
     }
@@ -85,7 +82,7 @@ impl Simulation {
         match params {
             None => {
                 if self.adaptive.take().is_some() {
-                    self.switch_to(Discretization::uniform(self.body.clone()));
+                    self.switch_to(self.base_discretization());
                 }
                 Ok(())
             }

@@ -12,7 +12,7 @@ use crate::assembly::coarse_material::{CondensedCell, LeafMatrices};
 use crate::assembly::scatter as scatter_element;
 use crate::discretization::Discretization;
 use crate::fem::corotational;
-use crate::fem::hex8::{unit_stiffness, ElementMatrix};
+use crate::fem::hex8::ElementMatrix;
 use crate::fem::neo_hookean::{self, NeoHookean};
 use crate::solver::cg::Preconditioner;
 use rayon::prelude::*;
@@ -51,14 +51,28 @@ const CHUNK: usize = 2048;
 /// chunked serial scatter.
 const PARALLEL_SCATTER_CELLS: usize = 1 << 18;
 
-/// How one cell's law is weighted: its side, its scaled stiffness weight `w = fill h`, its
-/// fill ratio, or its own condensed matrices.
+/// How one cell's law is weighted: its side, its scaled stiffness weight `w = fill h` of
+/// its material's unit stiffness `k1`, its fill ratio and Neo-Hookean parameters (the
+/// fill-weighted mean of its materials'), or its own condensed matrices.
 #[derive(Clone, Copy)]
 pub(crate) struct CellLaw<'a> {
     pub h: f64,
     pub weight: f64,
     pub fill: f64,
     pub own: Option<&'a CondensedCell>,
+    pub k1: &'a ElementMatrix,
+    pub nh: NeoHookean,
+}
+
+impl<'a> CellLaw<'a> {
+    /// The stiffness the corotational law rotates and its weight.
+    #[inline]
+    fn stiffness(&self) -> (&'a ElementMatrix, f64) {
+        match self.own {
+            None => (self.k1, self.weight),
+            Some(own) => (&own.k, 1.0),
+        }
+    }
 }
 
 impl Simulation {
@@ -70,14 +84,21 @@ impl Simulation {
         let uniform = self.disc.is_uniform();
         let disc = &self.disc;
         let matrices = &self.cell_matrices;
+        let elements = &self.cell_materials.elements;
+        let nhs: Vec<NeoHookean> = elements.iter().map(|e| NeoHookean::from_lame(e.lambda, e.mu)).collect();
         move |c| {
             if uniform {
-                return CellLaw { h: fine_h, weight: fine_fill[c] * fine_h, fill: fine_fill[c], own: None };
+                return CellLaw { h: fine_h, weight: fine_fill[c] * fine_h, fill: fine_fill[c], own: None, k1: &elements[0].k1, nh: nhs[0] };
             }
             let h = body.cell_size(disc.cell(c).level);
             match &matrices[c] {
-                LeafMatrices::Scaled { k_scale, .. } => CellLaw { h, weight: *k_scale, fill: k_scale / h, own: None },
-                LeafMatrices::Own(m) => CellLaw { h, weight: 1.0, fill: disc.cell_fill(c), own: Some(m) },
+                LeafMatrices::Scaled { k_scale, material, .. } => {
+                    let m = *material as usize;
+                    CellLaw { h, weight: *k_scale, fill: k_scale / h, own: None, k1: &elements[m].k1, nh: nhs[m] }
+                }
+                LeafMatrices::Own(own) => {
+                    CellLaw { h, weight: 1.0, fill: disc.cell_fill(c), own: Some(own), k1: &elements[0].k1, nh: NeoHookean::from_lame(own.lame.0, own.lame.1) }
+                }
             }
         }
     }
@@ -143,9 +164,6 @@ impl Simulation {
     /// indefinite.
     pub(crate) fn evaluate_with(&self, law: Law, u: &[f64], assemble: bool, project: bool) -> Linearization {
         let cells = self.disc.cells();
-        let (lambda, mu) = self.material.lame();
-        let k1 = unit_stiffness(lambda, mu);
-        let nh = NeoHookean::from_lame(lambda, mu);
         let cell_law = self.cell_law();
         let uc = self.corner_values(u);
         let u: &[f64] = &uc;
@@ -159,7 +177,6 @@ impl Simulation {
             // All cells at once, then the force gathered per node in parallel over the node →
             // cell incidence (cells in increasing order: the bits of the serial scatter below).
             let n_cells = cells.len();
-            let k1 = &k1;
             let mut cell_rot = vec![[0.0; 9]; n_cells];
             let mut cell_strain = vec![0.0; n_cells];
             let mut cell_force = vec![[0.0; 24]; n_cells];
@@ -183,11 +200,8 @@ impl Simulation {
                         let uc: [[f64; 24]; ROTATION_LANES] = std::array::from_fn(|l| cell_values(&cells[lo + l.min(m - 1)], u));
                         let frames = corotational::cell_rotations(&uc, h);
                         for l in 0..m {
-                            let cl = cell_law(lo + l);
-                            let (rr, f, e) = match cl.own {
-                                None => corotational::element_with_rotation(k1, &uc[l], h, cl.weight, &frames[l].rotation),
-                                Some(own) => corotational::element_with_rotation(&own.k, &uc[l], h, 1.0, &frames[l].rotation),
-                            };
+                            let (k, w) = cell_law(lo + l).stiffness();
+                            let (rr, f, e) = corotational::element_with_rotation(k, &uc[l], h, w, &frames[l].rotation);
                             rot[l] = rr;
                             st[l] = frames[l].strain;
                             frc[l] = f;
@@ -229,17 +243,14 @@ impl Simulation {
                         let cl = cell_law(c);
                         match law {
                             Law::Corotational | Law::Linear => {
-                                let (k, w) = match cl.own {
-                                    None => (&k1, cl.weight),
-                                    Some(own) => (&*own.k, 1.0),
-                                };
+                                let (k, w) = cl.stiffness();
                                 let (rotation, inverted) = corotational::cell_rotation(&uc, h);
                                 let (rotation, force, energy) = corotational::element_with_rotation(k, &uc, h, w, &rotation);
                                 let tangent = (assemble && !project).then(|| Box::new(corotational::consistent_tangent(k, &uc, h, w, false)));
                                 CellEval { rotation, force, energy, inverted, tangent }
                             }
                             Law::NeoHookean => {
-                                let s = neo_hookean::element(&nh, &grads, &uc, h, cl.fill, assemble, project);
+                                let s = neo_hookean::element(&cl.nh, &grads, &uc, h, cl.fill, assemble, project);
                                 CellEval { rotation: [0.0; 9], force: s.force, energy: s.energy, inverted: s.min_j <= 0.0, tangent: s.tangent }
                             }
                         }
@@ -262,7 +273,7 @@ impl Simulation {
                     if let Some(t) = tangent.as_mut() {
                         match &e.tangent {
                             Some(kt) => self.scatter_cell(t, c, kt, 1.0),
-                            None => self.scatter_rotated(t, c, &k1, &e.rotation),
+                            None => self.scatter_rotated(t, c, &e.rotation),
                         }
                     }
                 }
@@ -274,12 +285,12 @@ impl Simulation {
     }
 
     /// Adds cell `c`'s rotated stiffness `R K_c Rᵀ` into the tangent values `t`.
-    fn scatter_rotated(&self, t: &mut [[f64; 9]], c: usize, k1: &ElementMatrix, r: &[f64; 9]) {
-        let cl = self.cell_law()(c);
-        let (k, w) = match cl.own {
-            None => (k1, cl.weight),
-            Some(own) => (&*own.k, 1.0),
-        };
+    fn scatter_rotated(&self, t: &mut [[f64; 9]], c: usize, r: &[f64; 9]) {
+        self.scatter_rotated_with(&self.cell_law(), t, c, r)
+    }
+
+    fn scatter_rotated_with<'s>(&'s self, cell_law: &impl Fn(usize) -> CellLaw<'s>, t: &mut [[f64; 9]], c: usize, r: &[f64; 9]) {
+        let (k, w) = cell_law(c).stiffness();
         if self.disc.is_uniform() {
             let blocks = &self.ops.assembled().cell_blocks[c];
             for a in 0..8 {
@@ -525,11 +536,10 @@ impl Simulation {
     }
 
     pub(crate) fn assemble_rotated(&self, rotations: &[[f64; 9]]) -> Vec<[f64; 9]> {
-        let (lambda, mu) = self.material.lame();
-        let k1 = unit_stiffness(lambda, mu);
+        let cell_law = self.cell_law();
         let mut t = vec![[0.0; 9]; self.ops.assembled().mass.len()];
         for (c, r) in rotations.iter().enumerate() {
-            self.scatter_rotated(&mut t, c, &k1, r);
+            self.scatter_rotated_with(&cell_law, &mut t, c, r);
         }
         t
     }

@@ -13,6 +13,7 @@
 //! a hash mismatch *corrupted*; both are refused before anything is built.
 
 mod adaptive;
+mod materials;
 
 use super::constraints::Constraints;
 use super::loads::{Anchor, PointLoad, Spring};
@@ -33,9 +34,10 @@ const MAGIC: &[u8; 8] = b"OCTOFLEX";
 /// `SolverParams::warm_start_history` and the history itself, version 4
 /// `MultigridParams::local_smoothing_strain`, version 5 the constraint rules, the
 /// adaptive leaves (with their state), loads anchored in fine cells (before: by node)
-/// and `SolverParams::strict`; older files are still read (with the one cycle, the plain warm start and the
+/// and `SolverParams::strict`, version 6 the substep settings, version 7 the body's label
+/// fills and the material regions; older files are still read (with the one cycle, the plain warm start and the
 /// uniform extra fine smoothing degree their writers used).
-const VERSION: u32 = 6;
+const VERSION: u32 = 7;
 
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum SnapshotError {
@@ -212,6 +214,8 @@ impl Simulation {
         for x in [m.young, m.poisson, m.density, m.rayleigh_stiffness, m.rayleigh_mass] {
             w.f64(x);
         }
+        // The label fills and the regions' materials.
+        materials::write(self, &mut w);
         // The constraint rules and the adaptive leaves (the DOF nodes of what follows).
         adaptive::write(self, &mut w);
         // Constraints, loads, springs.
@@ -330,9 +334,11 @@ impl Simulation {
         };
         let source_volume = r.f64()?;
         let surface = TriMesh { vertices, triangles };
-        let body = Arc::new(Body::from_parts(root, max_level, keys.into_iter().zip(fill).collect(), surface, mesh_report, source_volume)?);
+        let mut body = Body::from_parts(root, max_level, keys.into_iter().zip(fill).collect(), surface, mesh_report, source_volume)?;
         let material = Material { young: r.f64()?, poisson: r.f64()?, density: r.f64()?, rayleigh_stiffness: r.f64()?, rayleigh_mass: r.f64()? };
-        let mut sim = Simulation::new(body.clone(), material)?;
+        let regions = if version >= 7 { materials::read(&mut body, &mut r)? } else { Vec::new() };
+        let body = Arc::new(body);
+        let mut sim = Simulation::with_materials(body.clone(), material, &regions)?;
         if version >= 5 {
             adaptive::read(&mut sim, &mut r)?;
         }

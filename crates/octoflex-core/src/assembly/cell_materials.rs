@@ -1,0 +1,255 @@
+//! Several materials in one body: a material per label of a body made from a label image
+//! ([`Body::labels`]), the default material for the other labels.
+//!
+//! A fine cell `c` of side `h` holding the labels `l` with the fill fractions `f_{c,l}` gets
+//! the fill-weighted mix of their elements (the paper's fill ratio, generalised),
+//!
+//! ```text
+//! K_c = Σ_l f_{c,l} h K1(λ_l, μ_l) = h K1(Σ_l f_{c,l} λ_l, Σ_l f_{c,l} μ_l),
+//! M_c = Σ_l f_{c,l} ρ_l h³ M1,
+//! ```
+//!
+//! the second form because the isotropic unit stiffness is linear in `(λ, μ)`; the stable
+//! Neo-Hookean energy density is linear in them too, so the mix of a nonlinear cell is one
+//! element with the fill-weighted Lamé parameters. A cell whose labels all have one
+//! material is that material's scaled element (`fill h K1`, a matrix-free kernel per
+//! material); a cell of several materials has its own dense matrices. Coarse cells: the
+//! mean of their fine cells' fills per material (fill-ratio mode), or the condensation
+//! `Pᵀ (Σ_f K_f) P` of their fine cells' own mixes.
+//!
+//! The Rayleigh damping and the law are the body's (the default material's).
+
+use super::coarse_material::{add_condensed, child_interpolation, condensed_cell, leaf_matrices, CoarseMaterial, CondensationCache, CondensedCell, LeafMatrices, FULL};
+use crate::fem::hex8::{unit_mass, unit_stiffness, ElementMatrix, ReferenceElement};
+use crate::fem::Material;
+use crate::geometry::lattice::{corner_offset, pack, unpack};
+use crate::geometry::octree::{Body, Octree};
+use crate::geometry::voxels::LabelFills;
+use std::sync::Arc;
+
+/// A cell holding several materials.
+pub const MIXED: u16 = u16::MAX;
+
+/// The materials of a body's cells: the materials (index 0 the default, then the regions
+/// in order), their reference elements, and per active cell of every level the one
+/// material all its fine cells hold (or [`MIXED`]).
+#[derive(Debug, Clone)]
+pub struct CellMaterials {
+    pub materials: Vec<Material>,
+    pub elements: Vec<ReferenceElement>,
+    /// Per level, per active cell (octree order): its material or [`MIXED`]; empty when
+    /// every cell has the default material.
+    cell_material: Vec<Vec<u16>>,
+    /// The fine cells of several materials (ascending fine-cell indices) and their parts
+    /// `(material, fill fraction of the cell)`, ascending material.
+    mixed_cells: Vec<u32>,
+    mixed_ptr: Vec<u32>,
+    mixed_parts: Vec<(u16, f64)>,
+}
+
+impl CellMaterials {
+    /// One material for every cell.
+    pub fn single(material: Material) -> Self {
+        let (lambda, mu) = material.lame();
+        Self { materials: vec![material], elements: vec![ReferenceElement::new(lambda, mu)], cell_material: Vec::new(), mixed_cells: Vec::new(), mixed_ptr: vec![0], mixed_parts: Vec::new() }
+    }
+
+    /// `default` for the cells without label data and the labels without a region,
+    /// `regions[i].1` for the label value `regions[i].0` (checked by the caller: the body
+    /// has label fills holding every region label, each once).
+    pub fn new(body: &Body, default: Material, regions: &[(i64, Material)]) -> Self {
+        let mut out = Self::single(default);
+        let Some(lf) = body.labels.as_ref().filter(|_| !regions.is_empty()) else { return out };
+        for (_, m) in regions {
+            let (lambda, mu) = m.lame();
+            out.materials.push(*m);
+            out.elements.push(ReferenceElement::new(lambda, mu));
+        }
+        let of_label: Vec<u16> = lf.labels.iter().map(|l| regions.iter().position(|r| r.0 == *l).map_or(0, |i| i as u16 + 1)).collect();
+        let nmax = body.max_level() as usize;
+        let fine = &body.octree.levels[nmax];
+        let mut fine_material = vec![0u16; fine.keys.len()];
+        for (c, &l) in lf.cell_label.iter().enumerate() {
+            if l != LabelFills::MIXED {
+                fine_material[c] = of_label[l as usize];
+            }
+        }
+        for (m, &c) in lf.mixed_cells.iter().enumerate() {
+            let mut parts: Vec<(u16, f64)> = Vec::new();
+            for &(l, f) in &lf.mixed_parts[lf.mixed_ptr[m] as usize..lf.mixed_ptr[m + 1] as usize] {
+                let mat = of_label[l as usize];
+                match parts.iter_mut().find(|p| p.0 == mat) {
+                    Some(p) => p.1 += f,
+                    None => parts.push((mat, f)),
+                }
+            }
+            if parts.len() == 1 {
+                fine_material[c as usize] = parts[0].0;
+                continue;
+            }
+            parts.sort_by_key(|p| p.0);
+            fine_material[c as usize] = MIXED;
+            out.mixed_cells.push(c);
+            out.mixed_parts.extend(parts);
+            out.mixed_ptr.push(out.mixed_parts.len() as u32);
+        }
+        let mut levels = vec![Vec::new(); nmax + 1];
+        levels[nmax] = fine_material;
+        for l in (0..nmax).rev() {
+            let coarse = &body.octree.levels[l];
+            let mut mat = vec![u16::MAX - 1; coarse.keys.len()];
+            let child = &body.octree.levels[l + 1];
+            for (ci, &k) in child.keys.iter().enumerate() {
+                let c = unpack(k);
+                let p = body.octree.find(l as u32, pack(c[0] >> 1, c[1] >> 1, c[2] >> 1)).expect("a parent of an active cell is active");
+                let m = levels[l + 1][ci];
+                mat[p] = if mat[p] == u16::MAX - 1 || mat[p] == m { m } else { MIXED };
+            }
+            levels[l] = mat;
+        }
+        out.cell_material = levels;
+        out
+    }
+
+    /// Number of materials (the default first).
+    pub fn count(&self) -> usize {
+        self.materials.len()
+    }
+
+    /// The material of the active cell `index` of `level`, or [`MIXED`].
+    pub fn material_of(&self, level: u32, index: usize) -> u16 {
+        self.cell_material.get(level as usize).map_or(0, |m| m[index])
+    }
+
+    /// Whether some cell holds several materials.
+    pub fn has_mixed_cells(&self) -> bool {
+        !self.mixed_cells.is_empty() || self.cell_material.iter().any(|l| l.contains(&MIXED))
+    }
+
+    /// `(material, fill fraction)` of the active cell `(level, key)`: the mean over its fine
+    /// cells (empty fine cells count 0), ascending material.
+    pub fn parts(&self, octree: &Octree, level: u32, key: u64) -> Vec<(u16, f64)> {
+        let idx = octree.find(level, key).expect("an active cell");
+        let m = self.material_of(level, idx);
+        if m != MIXED {
+            return vec![(m, octree.levels[level as usize].fill[idx])];
+        }
+        if level == octree.max_level {
+            let at = self.mixed_cells.binary_search(&(idx as u32)).expect("a mixed fine cell is listed");
+            return self.mixed_parts[self.mixed_ptr[at] as usize..self.mixed_ptr[at + 1] as usize].to_vec();
+        }
+        let mut out: Vec<(u16, f64)> = Vec::new();
+        let c = unpack(key);
+        for child in 0..8 {
+            let o = corner_offset(child);
+            let ck = pack(2 * c[0] + o[0], 2 * c[1] + o[1], 2 * c[2] + o[2]);
+            if octree.find(level + 1, ck).is_none() {
+                continue;
+            }
+            for (m, f) in self.parts(octree, level + 1, ck) {
+                match out.iter_mut().find(|p| p.0 == m) {
+                    Some(p) => p.1 += f / 8.0,
+                    None => out.push((m, f / 8.0)),
+                }
+            }
+        }
+        out.sort_by_key(|p| p.0);
+        out
+    }
+
+    /// The dense matrices of a cell of side `h` holding `parts` (see the module docs),
+    /// its Lamé parameters the mean for its `fill`.
+    pub fn mix(&self, parts: &[(u16, f64)], h: f64, fill: f64) -> CondensedCell {
+        let (lambda, mu, rho) = self.sums(parts);
+        let mass = rho * h * h * h;
+        let k: ElementMatrix = unit_stiffness(lambda, mu) * h;
+        let m: ElementMatrix = unit_mass() * mass;
+        CondensedCell { k: Box::new(k), m: Box::new(m), corner_mass: [mass / 8.0; 8], lame: mean_lame(lambda, mu, fill) }
+    }
+
+    /// `(Σ f λ, Σ f μ, Σ f ρ)` over `parts`.
+    fn sums(&self, parts: &[(u16, f64)]) -> (f64, f64, f64) {
+        let (mut lambda, mut mu, mut rho) = (0.0, 0.0, 0.0);
+        for &(m, f) in parts {
+            let e = &self.elements[m as usize];
+            lambda += f * e.lambda;
+            mu += f * e.mu;
+            rho += f * self.materials[m as usize].density;
+        }
+        (lambda, mu, rho)
+    }
+
+    /// The matrices of leaf `(level, key)` (see the module docs and
+    /// [`leaf_matrices`](super::coarse_material::leaf_matrices)).
+    pub fn leaf_matrices(&self, octree: &Octree, root_size: f64, level: u32, key: u64, mode: CoarseMaterial, cache: &CondensationCache) -> LeafMatrices {
+        let idx = octree.find(level, key).expect("a leaf is an active cell");
+        let m = self.material_of(level, idx);
+        if m != MIXED {
+            let e = &self.elements[m as usize];
+            return leaf_matrices(octree, e, self.materials[m as usize].density, m, root_size, level, key, mode, cache);
+        }
+        let h = root_size / (1u64 << level) as f64;
+        let fill = octree.levels[level as usize].fill[idx];
+        if mode == CoarseMaterial::FillRatio || level == octree.max_level {
+            return LeafMatrices::Own(Arc::new(self.mix(&self.parts(octree, level, key), h, fill)));
+        }
+        LeafMatrices::Own(self.condensed(octree, root_size, level, key, cache))
+    }
+
+    /// The condensation of the fine cells' mixes in the coarse cell `(level, key)` of
+    /// several materials (memoised in `cache`).
+    fn condensed(&self, octree: &Octree, root_size: f64, level: u32, key: u64, cache: &CondensationCache) -> Arc<CondensedCell> {
+        if let Some(c) = cache.get(level, key) {
+            return c;
+        }
+        let mut k = Box::new(ElementMatrix::zeros());
+        let mut m = Box::new(ElementMatrix::zeros());
+        let mut corner_mass = [0.0; 8];
+        let hc = root_size / (1u64 << (level + 1)) as f64;
+        let c = unpack(key);
+        let fine = level + 1 == octree.max_level;
+        for child in 0..8 {
+            let o = corner_offset(child);
+            let ck = pack(2 * c[0] + o[0], 2 * c[1] + o[1], 2 * c[2] + o[2]);
+            let Some(ci) = octree.find(level + 1, ck) else { continue };
+            let fill = octree.levels[level as usize + 1].fill[ci];
+            let p = child_interpolation(child);
+            let cm = self.material_of(level + 1, ci);
+            let child_mass: [f64; 8];
+            if cm != MIXED && (fine || fill >= FULL) {
+                let (e, rho) = (&self.elements[cm as usize], self.materials[cm as usize].density);
+                let f = if fine { fill } else { 1.0 };
+                add_condensed(&mut k, &e.k1, f * hc, &p);
+                add_condensed(&mut m, &e.m1, f * rho * hc * hc * hc, &p);
+                child_mass = [f * rho * hc * hc * hc / 8.0; 8];
+            } else {
+                let cc = if cm != MIXED {
+                    condensed_cell(octree, &self.elements[cm as usize], self.materials[cm as usize].density, root_size, level + 1, ck, cache)
+                } else if fine {
+                    Arc::new(self.mix(&self.parts(octree, level + 1, ck), hc, fill))
+                } else {
+                    self.condensed(octree, root_size, level + 1, ck, cache)
+                };
+                add_condensed(&mut k, &cc.k, 1.0, &p);
+                add_condensed(&mut m, &cc.m, 1.0, &p);
+                child_mass = cc.corner_mass;
+            }
+            for b in 0..8 {
+                for a in 0..8 {
+                    corner_mass[a] += p[b][a] * child_mass[b];
+                }
+            }
+        }
+        let fill = octree.levels[level as usize].fill[octree.find(level, key).expect("an active cell")];
+        let (lambda, mu, _) = self.sums(&self.parts(octree, level, key));
+        let cell = Arc::new(CondensedCell { k, m, corner_mass, lame: mean_lame(lambda, mu, fill) });
+        cache.insert(level, key, cell.clone());
+        cell
+    }
+}
+
+/// The Lamé parameters whose law weighted by `fill` is the sums `(Σ f λ, Σ f μ)`.
+fn mean_lame(lambda: f64, mu: f64, fill: f64) -> (f64, f64) {
+    let fill = if fill > 0.0 { fill } else { 1.0 };
+    (lambda / fill, mu / fill)
+}
