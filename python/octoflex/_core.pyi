@@ -1,7 +1,7 @@
 """Type stubs of the compiled core (octoflex._core). Arrays are numpy float64 unless noted."""
 
 from os import PathLike
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -129,9 +129,21 @@ class Simulation:
         law: str = "corotational",
         strict: bool = False,
         adaptive: AdaptiveParams | None = None,
-    ) -> None: ...
+        regions: Mapping[int, Material] | None = None,
+    ) -> None:
+        """``regions``: a material per label of a body made from a label image,
+        ``{label: Material}`` (E, poisson, density; the damping and the law are the body's,
+        ``material`` for every other label). A cell shared by labels gets the fill-weighted
+        mix of their stiffness and mass."""
     @property
     def body(self) -> Body: ...
+    regions: dict[int, Material]
+    """The material regions, ``{label: Material}`` in the order given; assign a mapping to
+    replace them (``{}``: one material for the whole body; the state is kept)."""
+    @property
+    def materials(self) -> dict[int, Material]:
+        """Every label of the body with its cells' material (its region's or the default);
+        empty for a body without labels."""
     adaptive: AdaptiveParams | None
     """The adaptive leaves' parameters (defaults resolved), or None on the uniform level
     (every leaf an active fine cell); set it to switch (the state is carried over)."""

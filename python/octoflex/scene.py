@@ -20,6 +20,11 @@ Example::
     rayleigh_mass = 0.0         # 1/s
     law = "corotational"        # corotational (default) | linear | neo_hookean
 
+    # [[region]]                # image bodies: a label with its own material (the rest: [material])
+    # label = 4                 # a label of the body (in body.labels when given)
+    # young = 5e5               # Pa; young, poisson, density default to [material]'s
+    # density = 1100            # kg/m^3 (the damping and the law are the body's: [material])
+
     [[fixed]]                   # every node inside the closed box
     lo = [-1, -1, -1]
     hi = [0, 2, 2]
@@ -79,11 +84,12 @@ import numpy as np
 from . import Body, Material, Simulation
 from .errors import InputError
 
-_TOP = {"body", "material", "fixed", "force", "spring", "solver", "run", "probe", "gravity", "name", "adaptive"}
+_TOP = {"body", "material", "region", "fixed", "force", "spring", "solver", "run", "probe", "gravity", "name", "adaptive"}
 _ADAPTIVE = {"min_level", "max_level", "refine_strain", "coarsen_strain", "rate_time", "coarsen_tolerance", "max_changes",
              "min_change_fraction", "interval", "coarse_material", "fixed_level"}
 _BODY = {"mesh", "box", "image", "labels", "repair", "max_level", "root", "margin", "fill_threshold", "samples_per_cell"}
 _MATERIAL = {"young", "poisson", "density", "rayleigh_stiffness", "rayleigh_mass", "law"}
+_REGION = {"label", "young", "poisson", "density"}
 _FIXED = {"lo", "hi", "axes", "displacement"}
 _FORCE = {"point", "force"}
 _SPRING = {"point", "target", "stiffness"}
@@ -182,6 +188,10 @@ class Scene:
         material = dict(d.get("material", {}))
         law = material.pop("law", "corotational")
         mat = Material(**material)
+        # A region's unset parameters are the default material's; the damping is the body's.
+        regions = {int(r["label"]): Material(young=float(r.get("young", mat.young)), poisson=float(r.get("poisson", mat.poisson)),
+                                             density=float(r.get("density", mat.density)))
+                   for r in d.get("region", [])}
         solver = d.get("solver", {})
         adaptive = None
         if "adaptive" in d:
@@ -191,7 +201,7 @@ class Scene:
         sim = Simulation(body, mat, basis=solver.get("basis", "multigrid"),
                          tolerance=float(solver.get("tolerance", 1e-8)),
                          max_iterations=int(solver.get("max_iterations", 1000)), law=law, adaptive=adaptive,
-                         strict=bool(solver.get("strict", False)))
+                         strict=bool(solver.get("strict", False)), regions=regions or None)
         if "tangent_preconditioner" in solver:
             sim.tangent_preconditioner = solver["tangent_preconditioner"]
         if "warm_start_history" in solver:
@@ -288,6 +298,24 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
                 raise InputError(f"material.law must be one of {list(LAWS)}, got {v!r}")
             continue
         _number(v, f"material.{k}")
+    seen: set[int] = set()
+    for i, t in enumerate(_array_of_tables(d, "region")):
+        _check_keys(t, _REGION, f"region[{i}]")
+        _require(t, ["label"], f"region[{i}]")
+        if "image" not in d["body"]:
+            raise InputError(f"region[{i}] gives a label its own material: the body must be a label image (body.image); "
+                             "a mesh or box body has one material, [material]")
+        lab = t["label"]
+        if not isinstance(lab, int) or isinstance(lab, bool):
+            raise InputError(f"region[{i}].label must be an integer label of the image, e.g. 4, got {lab!r}")
+        if "labels" in d["body"] and lab not in d["body"]["labels"]:
+            raise InputError(f"region[{i}].label = {lab} is not among body.labels = {d['body']['labels']}: add it there or drop the region")
+        if lab in seen:
+            raise InputError(f"region[{i}].label = {lab} has another [[region]] already: give each label one region")
+        seen.add(lab)
+        for k in ("young", "poisson", "density"):
+            if k in t:
+                _number(t[k], f"region[{i}].{k}")
     for i, t in enumerate(_array_of_tables(d, "fixed")):
         _check_keys(t, _FIXED, f"fixed[{i}]")
         _require(t, ["lo", "hi"], f"fixed[{i}]")

@@ -1,5 +1,6 @@
 //! Thin PyO3 binding of `octoflex-core`: converts arguments, results and errors, nothing
-//! else. One file per class (`body`, `material`, `simulation`, `adaptive`), the
+//! else. One file per class (`body`, `material`, `simulation`, `adaptive`; a simulation's
+//! material `regions`), the
 //! module-level functions (`functions`), the conversions (`conversion`, `info`), the one
 //! error mapping (`errors`) and the sharing of a simulation between threads (`sync`).
 //!
@@ -17,6 +18,7 @@ mod functions;
 mod images;
 mod info;
 mod material;
+mod regions;
 mod simulation;
 mod sync;
 

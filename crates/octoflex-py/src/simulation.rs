@@ -67,17 +67,18 @@ impl Simulation {
 #[pymethods]
 impl Simulation {
     #[new]
-    #[pyo3(signature = (body, material, basis="multigrid", tolerance=1e-8, max_iterations=1000, gravity=None, law="corotational", strict=false, adaptive=None))]
+    #[pyo3(signature = (body, material, basis="multigrid", tolerance=1e-8, max_iterations=1000, gravity=None, law="corotational", strict=false, adaptive=None, regions=None))]
     #[allow(clippy::too_many_arguments)]
-    fn new(py: Python<'_>, body: &Body, material: &Material, basis: &str, tolerance: f64, max_iterations: usize, gravity: Option<Vec<f64>>, law: &str, strict: bool, adaptive: Option<PyRef<'_, AdaptiveParams>>) -> PyResult<Self> {
+    fn new(py: Python<'_>, body: &Body, material: &Material, basis: &str, tolerance: f64, max_iterations: usize, gravity: Option<Vec<f64>>, law: &str, strict: bool, adaptive: Option<PyRef<'_, AdaptiveParams>>, regions: Option<Bound<'_, PyDict>>) -> PyResult<Self> {
         let (b, m) = (body.inner.clone(), material.inner);
+        let regions = crate::regions::from_dict(regions.as_ref())?;
         let basis = conv::basis(basis)?;
         let law = conv::law(law)?;
         let adaptive = adaptive.map(|a| a.clone());
         let gravity = gravity.map(|g| vec3(&g, "gravity")).transpose()?;
         let sim = py.detach(|| {
             guard(|| {
-                let mut sim = core::Simulation::new(b, m)?;
+                let mut sim = core::Simulation::with_materials(b, m, &regions)?;
                 sim.set_solver(core::SolverParams { basis, tolerance, max_iterations, strict, ..Default::default() })?;
                 if let Some(g) = gravity {
                     sim.set_gravity(g)?;
@@ -125,6 +126,26 @@ impl Simulation {
     fn set_material(&self, py: Python<'_>, m: &Material) -> PyResult<()> {
         let m = m.inner;
         Ok(self.write(py, Wait::Yes, |sim| Ok(sim.set_material(m)?))?)
+    }
+
+    /// Materials of labels of the body, `{label: Material}` (E, ν, density; the damping and
+    /// the law are the body's); assigning a mapping replaces them (`{}`: one material).
+    #[getter]
+    fn regions<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let r = self.read(py, |sim| Ok(sim.regions().to_vec()))?;
+        crate::regions::to_dict(py, &r)
+    }
+    #[setter]
+    fn set_regions(&self, py: Python<'_>, regions: Bound<'_, PyDict>) -> PyResult<()> {
+        let r = crate::regions::from_dict(Some(&regions))?;
+        Ok(self.write(py, Wait::Yes, |sim| Ok(sim.set_regions(&r)?))?)
+    }
+
+    /// Every label of the body with its cells' material (its region's or the default).
+    #[getter]
+    fn materials<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let m = self.read(py, |sim| Ok(crate::regions::per_label(sim)))?;
+        crate::regions::to_dict(py, &m)
     }
 
     /// Constitutive law: "linear", "corotational" or "neo_hookean".
