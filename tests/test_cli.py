@@ -48,8 +48,14 @@ def test_info_json_on_generated_mesh(tmp_path):
     assert info["max_level"] == 5 and len(info["levels"]) == 6
     assert abs(info["volume_error"]) < 5e-3
     assert info["hierarchical_dofs"] >= info["nodal_dofs"]
+    m = info["simulation_memory"]
+    assert m["total"] == sum(m[k] for k in ("body", "discretization", "operators", "matrix_free", "preconditioner", "linearization", "state"))
+    assert m["fine_cells"] == info["levels"][5]["active_cells"] and m["preconditioner"] > 0
+    assert m["bytes_per_fine_cell"] == pytest.approx(m["total"] / m["fine_cells"]) and 300 < m["bytes_per_fine_cell"] < 5000, m
     table = run("info", p, "--max-level", 3)
     assert "fill volume" in table and "hierarchical basis" in table
+    assert re.search(r"a default simulation after one step \(corotational, multigrid\): [0-9.]+ MiB, \d+ B per fine cell", table), table
+    assert "simulation_memory" not in json.loads(run("info", p, "--max-level", 3, "--json", "--body-only"))
 
 
 def test_info_on_liver():

@@ -230,6 +230,9 @@ class Simulation:
         inverted_cells, phases, dofs, substeps, rejected, adapt. A failed attempt is
         retried in substeps; DivergenceError when every depth fails (ConvergenceError
         with strict), the state kept."""
+    def memory(self) -> dict[str, float]:
+        """Bytes held: body, discretization, operators, matrix_free, preconditioner,
+        linearization, state, total, fine_cells, bytes_per_fine_cell (ask after a step)."""
     def energies(self) -> dict[str, float]:
         """kinetic, elastic, spring, gravity (J) of the last completed state."""
     def total_mass(self) -> float: ...

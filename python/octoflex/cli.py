@@ -164,6 +164,8 @@ def cmd_info(args) -> int:
         "memory_bytes": body.memory_bytes(),
         "build_seconds": build,
     }
+    if not args.body_only:
+        info["simulation_memory"] = _simulation_memory(body)
     labels = body.label_stats()
     if labels is not None:
         # An image: mesh_volume is the selected voxels' volume; per label the same three numbers.
@@ -189,7 +191,21 @@ def cmd_info(args) -> int:
         if "repair" in report:
             print(report["repair"]["summary"])
     print(f"memory (octree, hierarchy, embedding): {body.memory_bytes() / 2**20:.2f} MiB; built in {build:.2f} s")
+    m = info.get("simulation_memory")
+    if m:
+        parts = ", ".join(f"{k.replace('_', ' ')} {m[k] / 2**20:.2f}" for k in ("body", "discretization", "operators", "matrix_free", "preconditioner", "linearization", "state"))
+        print(f"a default simulation after one step (corotational, multigrid): {m['total'] / 2**20:.2f} MiB, "
+              f"{m['bytes_per_fine_cell']:.0f} B per fine cell ({parts} MiB)")
     return 0
+
+
+def _simulation_memory(body) -> dict:
+    """Bytes a default simulation of ``body`` holds after one step (``Simulation.memory``)."""
+    from . import Material, Simulation
+
+    sim = Simulation(body, Material(), max_iterations=50, tolerance=1e-3)
+    sim.step(0.01)
+    return sim.memory()
 
 
 # ---------------------------------------------------------------- simulate
@@ -467,6 +483,7 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--margin", type=float, default=0.05, help="root cube enlargement (default 0.05)")
     i.add_argument("--root", type=float, nargs=4, metavar=("X", "Y", "Z", "SIZE"), help="exact root cube")
     i.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    i.add_argument("--body-only", action="store_true", help="skip the default simulation (one step) that measures the bytes per fine cell")
     i.set_defaults(func=cmd_info)
 
     s = sub.add_parser("simulate", help="run a scene file (TOML)")

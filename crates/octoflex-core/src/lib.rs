@@ -45,7 +45,7 @@ pub use hierarchy::{algorithm1, Hierarchy, LevelVertices};
 pub use assembly::coarse_material::CoarseMaterial;
 pub use assembly::LeafOperator;
 pub use simulation::{
-    leaf_indicators, AdaptInfo, AdaptParams, Basis, Constraints, ForcedLevel, Law, NewtonParams, Simulation, SimulationError, SnapshotError,
+    leaf_indicators, AdaptInfo, AdaptParams, MemoryInfo, Basis, Constraints, ForcedLevel, Law, NewtonParams, Simulation, SimulationError, SnapshotError,
     SolverParams, Spring, SpringId, StateView, StaticInfo, StaticTrace, StepInfo, StepPhases, TangentPreconditioner,
 };
 pub use solver::multigrid::MultigridParams;

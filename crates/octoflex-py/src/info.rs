@@ -156,3 +156,19 @@ pub fn kernel_report<'py>(py: Python<'py>, r: &core::limits::KernelReport) -> Py
     d.set_item("bytes", bytes)?;
     Ok(d)
 }
+
+/// Bytes held by part (see `core::MemoryInfo`), their total and the total per fine cell.
+pub fn memory<'py>(py: Python<'py>, m: &core::MemoryInfo) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("body", m.body)?;
+    d.set_item("discretization", m.discretization)?;
+    d.set_item("operators", m.operators)?;
+    d.set_item("matrix_free", m.matrix_free)?;
+    d.set_item("preconditioner", m.preconditioner)?;
+    d.set_item("linearization", m.linearization)?;
+    d.set_item("state", m.state)?;
+    d.set_item("total", m.total())?;
+    d.set_item("fine_cells", m.fine_cells)?;
+    d.set_item("bytes_per_fine_cell", m.per_fine_cell())?;
+    Ok(d)
+}

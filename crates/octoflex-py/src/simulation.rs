@@ -461,6 +461,14 @@ impl Simulation {
         info::step(py, &info)
     }
 
+    /// Bytes held, by part: dict with body, discretization, operators, matrix_free,
+    /// preconditioner, linearization, state, total, fine_cells and bytes_per_fine_cell
+    /// (the preconditioner is built at the first solve: ask after a step).
+    fn memory<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let m = self.read(py, |sim| Ok(sim.memory()))?;
+        info::memory(py, &m)
+    }
+
     /// Energies: dict with kinetic, elastic, spring, gravity (J). The first call may wait
     /// for a step in flight; from then on every step evaluates them as it completes.
     fn energies<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {

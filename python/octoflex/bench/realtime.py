@@ -251,7 +251,7 @@ def run_case(scene: str, level: int, basis: str, make, steps: int, calibration_s
     body = sim.body
     return {
         "scene": scene, "level": level, "basis": basis, "law": law, "cells": int(body.cells(level).shape[0]), "dofs": sim.dofs,
-        "steps": steps, "calibration_retries": retries, "tangent_preconditioner": sim.tangent_preconditioner if law != "linear" else None,
+        "bytes_per_fine_cell": sim.memory()["bytes_per_fine_cell"], "steps": steps, "calibration_retries": retries, "tangent_preconditioner": sim.tangent_preconditioner if law != "linear" else None,
         "first_coarse_cycles": first_coarse_cycles, "warm_start_history": warm_start_history,
         "setting_1pct": setting_name(setting), "tolerance_1pct": setting[0], "budget_1pct": setting[1],
         "one_percent": {**one, "max_error": max(one_errs), "mean_error": float(np.mean(one_errs))},
@@ -311,7 +311,7 @@ def fmt_case(r: dict) -> str:
         law += f", history {r['warm_start_history']}"
     return (f"| {r['scene']} | {r['level']} | {r['cells']} | {r['dofs']} | {r['basis']} | {law} | {r['setting_1pct']} | "
             f"{o['mean_iterations']:.1f} | **{o['steps_per_second']:.1f}** | {o['max_error'] * 100:.2f} | "
-            f"{t['steps_per_second']:.1f} | {t['max_error'] * 100:.3f} | {o['setup_seconds'] * 1e3:.0f} |")
+            f"{t['steps_per_second']:.1f} | {t['max_error'] * 100:.3f} | {o['setup_seconds'] * 1e3:.0f} | {r.get('bytes_per_fine_cell', 0):.0f} |")
 
 
 def fmt_phases(rows: list[dict]) -> str:
@@ -409,8 +409,8 @@ def main(args) -> int:
           f"(fastest of {max(1, getattr(args, 'repeats', 1))} timed runs), {os.cpu_count()} CPU threads")
     print()
     print("| scene | Nmax | cells | DOFs | basis | law | setting for 1 % | its/step | steps/s at 1 % | max err % | "
-          "steps/s at 10 its | err % at 10 its | precond. set-up ms |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "steps/s at 10 its | err % at 10 its | precond. set-up ms | B per fine cell |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(fmt_case(r))
     print()

@@ -150,3 +150,35 @@ pub struct AdaptInfo {
     pub dofs: usize,
     pub wall_time: f64,
 }
+
+/// Bytes a simulation holds, by part (see [`Simulation::memory`](super::Simulation::memory)):
+/// what a step needs, no assembled fine-level `K` or `M` unless a solve asked for them.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MemoryInfo {
+    /// The body: octree, hierarchy, embedding (shared between simulations of it).
+    pub body: usize,
+    /// The mechanical discretization (adaptive leaves, hanging-node ties; small uniform).
+    pub discretization: usize,
+    /// Node masses and incidence, and the assembled `K`, `M` where built.
+    pub operators: usize,
+    /// The matrix-free fine operator.
+    pub matrix_free: usize,
+    /// The multilevel preconditioner (multigrid levels, corotated levels).
+    pub preconditioner: usize,
+    /// The nonlinear law's linearisation (cell and node rotations, strains, forces).
+    pub linearization: usize,
+    /// Displacement, velocity, the CG start's history, constraints.
+    pub state: usize,
+    /// Active fine cells of the body (the denominator of [`MemoryInfo::per_fine_cell`]).
+    pub fine_cells: usize,
+}
+
+impl MemoryInfo {
+    pub fn total(&self) -> usize {
+        self.body + self.discretization + self.operators + self.matrix_free + self.preconditioner + self.linearization + self.state
+    }
+    /// Bytes per active fine cell, the body included.
+    pub fn per_fine_cell(&self) -> f64 {
+        self.total() as f64 / self.fine_cells.max(1) as f64
+    }
+}

@@ -15,7 +15,7 @@
 use super::adaptivity::AdaptiveState;
 use super::constraints::{Constraints, FixRule};
 use super::error::SimulationError;
-use super::info::{SolverParams, MAX_SUBSTEP_DEPTH, MAX_WARM_START_HISTORY};
+use super::info::{MemoryInfo, SolverParams, MAX_SUBSTEP_DEPTH, MAX_WARM_START_HISTORY};
 use super::loads::{Anchor, PointLoad, Spring, SpringId};
 use super::nonlinear::{Linearization, NewtonParams, TangentPreconditioner};
 use super::operators::MultilevelCache;
@@ -137,6 +137,26 @@ impl Simulation {
     /// Bytes held by the matrix-free operator.
     pub fn matrix_free_bytes(&self) -> usize {
         self.matrix_free.bytes()
+    }
+    /// Bytes held, by part. The preconditioner is built at the first solve: measure after
+    /// a step for what a running simulation holds.
+    pub fn memory(&self) -> MemoryInfo {
+        let f64s = |n: usize| 8 * n;
+        let linearization = self.lin.as_ref().map_or(0, |l| {
+            72 * (l.rotations.len() + l.node_rotations.len() + l.tangent.as_ref().map_or(0, |t| t.len())) + f64s(l.force.len() + l.strain.len())
+        });
+        let history: usize = self.dv_history.solutions().iter().map(|h| h.len()).sum();
+        let state = f64s(self.u.len() + self.v.len() + self.last_dv.len() + history + self.constraints.prescribed.len()) + self.constraints.fixed.len();
+        MemoryInfo {
+            body: self.body.memory_bytes(),
+            discretization: self.disc.bytes(),
+            operators: self.ops.bytes(),
+            matrix_free: self.matrix_free.bytes(),
+            preconditioner: self.preconditioner_bytes(),
+            linearization,
+            state,
+            fine_cells: self.body.octree.fine_cells(),
+        }
     }
     pub fn constraints(&self) -> &Constraints {
         &self.constraints
