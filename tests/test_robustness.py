@@ -109,6 +109,10 @@ def blob():
     return a
 
 
+def regions(r):
+    return lambda: of.Simulation(of.Body.from_labels(blob(), np.diag([0.001, 0.001, 0.001, 1.0]), max_level=3), of.Material(), regions=r)
+
+
 def rotated(degrees):
     c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
     a = np.eye(4)
@@ -199,6 +203,16 @@ ERRORS = [
     ("image-spacing-nan", labels(blob(), affine=np.diag([0.001, np.nan, 0.001, 1.0])), of.InputError, r"non-finite entries \(NaN or inf spacing or origin\)", r"fix the image header"),
     ("image-oblique", labels(blob(), affine=rotated(10.0)), of.InputError, r"the image is oblique: its axes are turned 10\.00 degrees", r"resample it onto an axis-aligned grid"),
     ("image-over-memory", labels(blob(), max_level=12, memory_limit_gib=0.01), of.MemoryLimitError, r"max_level 12 would need about \d+ fine cells", r"lower max_level"),
+    # ---- material regions (a material per label)
+    ("region-without-labels", lambda: of.Simulation(body(), of.Material(), regions={1: of.Material()}), of.InputError,
+     r"material regions need a body made from a label image .*this body has no labels", r"give it one material"),
+    ("region-label-absent", regions({9: of.Material()}), of.InputError, r"the region label 9 is not in the body \(its labels are \[3, 7\]\)",
+     r"select it when building the body \(labels=\[\.\.\.\]\) or drop the region"),
+    ("region-label-not-int", regions({"3": of.Material()}), of.InputError, r"regions must map label values \(int\) to Material.*got '3' -> Material",
+     r"e\.g\. \{4: Material\(young=5e4\)\}"),
+    ("region-value-not-material", regions({3: 5e4}), of.InputError, r"regions must map label values \(int\) to Material.*got 3 -> float", r"e\.g\. \{4: Material\(young=5e4\)\}"),
+    ("region-own-damping", regions({3: of.Material(rayleigh_mass=0.5)}), of.InputError, r"the material of label 3 has its own Rayleigh damping \(0, 0\.5\)",
+     r"set it on the default material .*leave it 0 in the regions"),
     # ---- body parameters and the root cube
     ("mesh-outside-root", from_mesh(*cube(1.0, 5.0), max_level=3, root=([0, 0, 0], 1.0)), of.InputError, r"no cell of the octree contains material", r"check the root cube"),
     ("mesh-partly-outside-root", from_mesh(*cube(1.0, 0.5), max_level=3, root=([0, 0, 0], 1.0)), of.InputError, r"sticks out of the given root cube", r"enlarge the root cube or leave it out"),
@@ -272,6 +286,16 @@ SCENE_ERRORS = [
     ("image-labels-on-a-mesh", lambda tmp: of.load_body(write(tmp, "cube.obj", CUBE_OBJ), labels=[5]), of.InputError, r"labels=\.\.\. selects labels of a label image", r"leave labels out"),
     ("scene-image-and-mesh", scene_case('[body]\nmesh = "a.obj"\nimage = "seg.nii.gz"\n'), of.InputError, r"body needs exactly one of 'mesh'.*'image'", r"\.nii, \.nii\.gz, \.nrrd, \.nhdr"),
     ("scene-labels-without-image", scene_case('[body]\nmesh = "a.obj"\nlabels = [5]\n'), of.InputError, r"body\.labels selects labels of a label image", r"give body\.image"),
+    ("scene-region-without-image", scene_case(BOX + "[[region]]\nlabel = 1\nyoung = 5e4\n"), of.InputError,
+     r"region\[0\] gives a label its own material: the body must be a label image \(body\.image\)", r"a mesh or box body has one material, \[material\]"),
+    ("scene-region-label-not-selected", scene_case('[body]\nimage = "seg.nii.gz"\nlabels = [5, 4]\n[[region]]\nlabel = 3\n'), of.InputError,
+     r"region\[0\]\.label = 3 is not among body\.labels = \[5, 4\]", r"add it there or drop the region"),
+    ("scene-region-twice", scene_case('[body]\nimage = "seg.nii.gz"\n[[region]]\nlabel = 4\n[[region]]\nlabel = 4\n'), of.InputError,
+     r"region\[1\]\.label = 4 has another \[\[region\]\] already", r"give each label one region"),
+    ("scene-region-damping", scene_case('[body]\nimage = "seg.nii.gz"\n[[region]]\nlabel = 4\nrayleigh_mass = 1\n'), of.InputError,
+     r"region\[0\]\.rayleigh_mass: the damping is the body's, shared by every region", r"set it in \[material\] and drop it from the region"),
+    ("scene-region-young-negative", lambda tmp: (nifti_file(tmp), scene.parse('[body]\nimage = "seg.nii.gz"\nmax_level = 3\n[[region]]\nlabel = 3\nyoung = -1\n', base_dir=tmp).build()),
+     of.MaterialError, r"young's modulus must be a finite number > 0 \(Pa\), got -1", r"soft tissue is typically 1e3\.\.1e5 Pa"),
 ]
 
 

@@ -300,6 +300,10 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
         _number(v, f"material.{k}")
     seen: set[int] = set()
     for i, t in enumerate(_array_of_tables(d, "region")):
+        for k in ("rayleigh_stiffness", "rayleigh_mass", "law"):
+            if isinstance(t, dict) and k in t:
+                raise InputError(f"region[{i}].{k}: the {'law' if k == 'law' else 'damping'} is the body's, shared by every region: "
+                                 f"set it in [material] and drop it from the region")
         _check_keys(t, _REGION, f"region[{i}]")
         _require(t, ["label"], f"region[{i}]")
         if "image" not in d["body"]:

@@ -111,6 +111,11 @@ impl CellMaterials {
         out
     }
 
+    /// Bytes held (per-cell materials and the mixed fine cells' parts).
+    pub fn bytes(&self) -> usize {
+        self.cell_material.iter().map(|l| 2 * l.len()).sum::<usize>() + 4 * (self.mixed_cells.len() + self.mixed_ptr.len()) + 16 * self.mixed_parts.len()
+    }
+
     /// Number of materials (the default first).
     pub fn count(&self) -> usize {
         self.materials.len()

@@ -61,6 +61,13 @@ impl Simulation {
         &self.cell_materials
     }
 
+    /// Bytes held by the cells' materials and, on leaves at `Nmax`, the dense matrices of
+    /// the cells of several materials (adaptive leaves count theirs with the condensed cells).
+    pub(super) fn materials_bytes(&self) -> usize {
+        let own = if self.adaptive.is_none() { self.cell_matrices.iter().filter(|m| matches!(m, LeafMatrices::Own(_))).count() } else { 0 };
+        self.cell_materials.bytes() + own * (2 * 24 * 24 * 8 + 112)
+    }
+
     /// The discretization without adaptive leaves: the uniform level, or (a body of several
     /// materials) every fine cell as a leaf.
     pub(super) fn base_discretization(&self) -> Discretization {

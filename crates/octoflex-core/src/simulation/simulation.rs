@@ -157,7 +157,7 @@ impl Simulation {
         let state = f64s(self.u.len() + self.v.len() + self.last_dv.len() + history + self.constraints.prescribed.len()) + self.constraints.fixed.len();
         MemoryInfo {
             body: self.body.memory_bytes(),
-            discretization: self.disc.bytes(),
+            discretization: self.disc.bytes() + self.materials_bytes(),
             operators: self.ops.bytes(),
             matrix_free: self.matrix_free.bytes(),
             preconditioner: self.preconditioner_bytes(),
