@@ -26,7 +26,13 @@ impl Simulation {
         default.validate()?;
         check_regions(&body, &default, regions)?;
         let mut sim = Self::new(body, default)?;
-        sim.set_regions(regions)?;
+        if !regions.is_empty() {
+            // (Nothing to carry over yet: the leaves at Nmax installed as they are.)
+            sim.regions = regions.to_vec();
+            sim.cell_materials = Arc::new(CellMaterials::new(&sim.body, default, regions));
+            let base = sim.base_discretization();
+            sim.install(base);
+        }
         Ok(sim)
     }
 
