@@ -258,3 +258,78 @@ fn mean_lame(lambda: f64, mu: f64, fill: f64) -> (f64, f64) {
     let fill = if fill > 0.0 { fill } else { 1.0 };
     (lambda / fill, mu / fill)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::octree::{BodyParams, FillSource, RootCube};
+    use crate::geometry::voxels::VoxelGrid;
+
+    /// A unit cube at Nmax 3 of voxels of side 1/20 (not aligned with any cell): label 1
+    /// below the plane x + y/2 = 0.45 (in voxels), label 2 above.
+    fn two_labels() -> Body {
+        let n = 20usize;
+        let s = 1.0 / n as f64;
+        let mut index = vec![0u16; n * n * n];
+        let mut volumes = [0.0; 2];
+        for i in 0..n {
+            for j in 0..n {
+                for k in 0..n {
+                    let l = if (i as f64 + 0.5 * j as f64) < 9.0 { 1 } else { 2 };
+                    index[(i * n + j) * n + k] = l;
+                    volumes[l as usize - 1] += s * s * s;
+                }
+            }
+        }
+        let grid = VoxelGrid::new(index, [n; 3], [s / 2.0; 3], [s; 3], vec![1, 2]).unwrap();
+        let p = BodyParams { max_level: 3, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
+        Body::new(FillSource::Voxels(grid), &p).unwrap()
+    }
+
+    /// Every cell of several materials, at every level and in both coarse modes: the energy
+    /// of a uniform strain is `Σ_l V_l ψ_l(ε)` over the labels' volumes in the cell (the
+    /// 2×2×2 rule integrates a constant strain exactly), and its mass `Σ_l V_l ρ_l`.
+    #[test]
+    fn mixed_cells_hold_each_material_by_its_volume() {
+        let body = two_labels();
+        let m1 = Material { young: 1e4, poisson: 0.3, density: 900.0, ..Default::default() };
+        let m2 = Material { young: 7e4, poisson: 0.45, density: 1300.0, ..Default::default() };
+        let cm = CellMaterials::new(&body, m1, &[(2, m2)]);
+        let eps = [[1e-3, 2e-4, -3e-4], [2e-4, -5e-4, 1e-4], [-3e-4, 1e-4, 7e-4]];
+        let psi = |m: &Material| {
+            let (l, mu) = m.lame();
+            let tr = eps[0][0] + eps[1][1] + eps[2][2];
+            let dd: f64 = (0..3).flat_map(|i| (0..3).map(move |j| eps[i][j] * eps[i][j])).sum();
+            0.5 * l * tr * tr + mu * dd
+        };
+        let cache = CondensationCache::default();
+        let mut mixed = 0;
+        for level in 1..=3u32 {
+            let h = body.cell_size(level);
+            for (idx, &key) in body.octree.levels[level as usize].keys.iter().enumerate() {
+                if cm.material_of(level, idx) != MIXED {
+                    continue;
+                }
+                mixed += 1;
+                let c = unpack(key);
+                let u = nalgebra::SVector::<f64, 24>::from_fn(|r, _| {
+                    let o = corner_offset(r / 3);
+                    let x: [f64; 3] = std::array::from_fn(|a| (c[a] + o[a]) as f64 * h);
+                    (0..3).map(|a| eps[r % 3][a] * x[a]).sum()
+                });
+                let parts = cm.parts(&body.octree, level, key);
+                let volume = |m: u16| parts.iter().filter(|p| p.0 == m).map(|p| p.1).sum::<f64>() * h * h * h;
+                let want = volume(0) * psi(&m1) + volume(1) * psi(&m2);
+                let mass = volume(0) * m1.density + volume(1) * m2.density;
+                for mode in [CoarseMaterial::Condensation, CoarseMaterial::FillRatio] {
+                    let LeafMatrices::Own(cell) = cm.leaf_matrices(&body.octree, 1.0, level, key, mode, &cache) else { panic!("a mixed cell has its own matrices") };
+                    let energy = 0.5 * (u.transpose() * &*cell.k * u)[0];
+                    assert!((energy - want).abs() < 1e-10 * want, "level {level} {mode:?}: energy {energy:e}, want {want:e}");
+                    let total: f64 = cell.corner_mass.iter().sum();
+                    assert!((total - mass).abs() < 1e-12 * mass, "level {level} {mode:?}: mass {total}, want {mass}");
+                }
+            }
+        }
+        assert!(mixed > 10, "{mixed} mixed cells");
+    }
+}
