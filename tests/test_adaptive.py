@@ -220,6 +220,9 @@ def test_every_law_runs_on_adaptive_leaves_near_the_uniform_level(law):
         s = of.Simulation(body, mat, law=law, tolerance=1e-6, max_iterations=500, adaptive=adaptive)
         s.fix_box(lo - 1.0, [lo[0] + 0.15 * (hi[0] - lo[0]), hi[1] + 1.0, hi[2] + 1.0])
         s.add_spring(tip, tip + [0.0, 0.0, -0.02], 20.0)
+        # Every step taken whole on both sides (a coarse Neo-Hookean leaf that inverts
+        # would send one run, not the other, into substeps of another time step).
+        s.max_inverted_fraction = 1.0
         sims.append(s)
     uni, ad = sims
     worst = motion = 0.0

@@ -637,7 +637,7 @@ def test_step_stopped_far_from_its_tolerance_is_retried_in_substeps():
     assert s.time == 0.05
     with pytest.raises(of.InputError) as e:
         s.max_substep_depth = 13
-    _check(e, r"max_substep_depth must be at most 12", r"defaults are 4, 1e-3 and 0.01")
+    _check(e, r"max_substep_depth must be at most 12", r"defaults are 4, 1e-2 and 0.01")
 
 
 @repair("divergent-static-solve")

@@ -180,7 +180,7 @@ class Simulation:
     max_substep_depth: int
     """A failed step is retried as up to 2**max_substep_depth substeps (default 4; 0: off)."""
     retry_residual: float
-    """A step stopped at max_iterations above this residual is retried (default 1e-3)."""
+    """A step stopped at max_iterations above this residual is retried (default 1e-2)."""
     max_inverted_fraction: float
     """Neo-Hookean: fraction of cells a step may invert before it is retried (default 0.01)."""
     gravity: list[float]

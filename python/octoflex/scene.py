@@ -46,7 +46,7 @@ Example::
     warm_start_history = 2      # dynamic steps: CG starts from the best mix of the last k velocity changes (0 = the last one)
     # strict = true             # a step that stops at max_iterations raises ConvergenceError (simulate: exit status 1)
     max_substep_depth = 4       # a failed step (NaN, stopped at its cap above retry_residual) is retried in up to 2**4 substeps
-    retry_residual = 1e-3       # ... the residual above which a step stopped at max_iterations is retried
+    retry_residual = 1e-2       # ... the residual above which a step stopped at max_iterations is retried
 
     # [adaptive]                # optional: adaptive mechanical leaves (N_FE), any law
     # min_level = 4             # coarsest leaf level (default Nmax - 2)

@@ -17,7 +17,7 @@ fn bar(dt_stiff: bool) -> Simulation {
     sim.set_gravity([0.0, 0.0, -9.81]).unwrap();
     // Jacobi-preconditioned CG with a small budget: enough when the mass dominates the
     // step operator (short steps), far too little when the stiffness does (long ones).
-    sim.solver = SolverParams { basis: Basis::Jacobi, tolerance: 1e-6, max_iterations: 40, ..Default::default() };
+    sim.solver = SolverParams { basis: Basis::Jacobi, tolerance: 1e-6, max_iterations: 40, retry_residual: 1e-3, ..Default::default() };
     sim
 }
 
@@ -125,7 +125,7 @@ fn bad_substep_settings_are_refused() {
         let p = SolverParams { max_substep_depth: depth, retry_residual: retry, max_inverted_fraction: inv, ..Default::default() };
         let e = a.set_solver(p).unwrap_err();
         assert!(matches!(e, SimulationError::SubstepParams { .. }), "{e:?}");
-        assert!(e.to_string().contains("defaults are 4, 1e-3 and 0.01"));
+        assert!(e.to_string().contains("defaults are 4, 1e-2 and 0.01"));
     }
     a.set_solver(SolverParams { retry_residual: f64::INFINITY, ..Default::default() }).unwrap();
 }

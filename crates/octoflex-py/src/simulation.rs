@@ -234,7 +234,7 @@ impl Simulation {
         self.edit_solver(py, |p| p.max_substep_depth = depth)
     }
     /// Relative residual above which a step stopped at `max_iterations` is retried in
-    /// substeps (default 1e-3; between the tolerance and this it is accepted, not converged).
+    /// substeps (default 1e-2; between the tolerance and this it is accepted, not converged).
     #[getter]
     fn retry_residual(&self, py: Python<'_>) -> PyResult<f64> {
         Ok(self.read(py, |sim| Ok(sim.solver.retry_residual))?)

@@ -47,7 +47,7 @@ pub enum SimulationError {
     StepNoConvergence { time: f64, residual: f64, iterations: usize, tolerance: f64 },
     #[error("the step from t = {time} s (dt = {dt} s) failed even as {substeps} substeps: {reason}; the step was rejected and the state kept: reduce dt, soften the load or the springs (stiffness), add damping, or fix more of the body")]
     StepFailed { time: f64, dt: f64, substeps: usize, reason: String },
-    #[error("substep recovery: max_substep_depth must be at most {max} (got {depth}) and retry_residual and max_inverted_fraction finite and > 0 (got {retry_residual}, {max_inverted_fraction}); the defaults are 4, 1e-3 and 0.01")]
+    #[error("substep recovery: max_substep_depth must be at most {max} (got {depth}) and retry_residual and max_inverted_fraction finite and > 0 (got {retry_residual}, {max_inverted_fraction}); the defaults are 4, 1e-2 and 0.01")]
     SubstepParams { depth: u32, max: u32, retry_residual: f64, max_inverted_fraction: f64 },
     #[error("{0}")]
     MultigridParams(String),

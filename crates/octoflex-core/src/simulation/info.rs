@@ -32,7 +32,7 @@ pub struct SolverParams {
     /// A dynamic step whose CG stops at `max_iterations` with a relative residual above this
     /// (looser than `tolerance`) is retried in substeps; between `tolerance` and this it is
     /// accepted with `converged: false`. Not used in the budget mode (`tolerance = 0`).
-    /// Default 1e-3.
+    /// Default 1e-2.
     pub retry_residual: f64,
     /// Neo-Hookean law: a step that leaves more than this fraction of the cells inverted at
     /// a Gauss point (and more than at its start) is retried in substeps. Default 0.01.
@@ -47,7 +47,7 @@ pub const MAX_WARM_START_HISTORY: usize = 8;
 
 impl Default for SolverParams {
     fn default() -> Self {
-        Self { basis: Basis::Multigrid, tolerance: 1e-8, max_iterations: 1000, warm_start_history: 2, strict: false, max_substep_depth: 4, retry_residual: 1e-3, max_inverted_fraction: 0.01 }
+        Self { basis: Basis::Multigrid, tolerance: 1e-8, max_iterations: 1000, warm_start_history: 2, strict: false, max_substep_depth: 4, retry_residual: 1e-2, max_inverted_fraction: 0.01 }
     }
 }
 

@@ -8,7 +8,7 @@
 
 use super::error::SimulationError;
 use super::info::StepPhases;
-use super::nonlinear::{Linearization, TangentPreconditioner};
+use super::nonlinear::{Law, Linearization, TangentPreconditioner};
 use super::preconditioners::{Basis, BlockJacobi, HierarchicalPreconditioner};
 use super::simulation::Simulation;
 use crate::assembly::{BlockSparseMatrix, CellSubset};
@@ -48,6 +48,10 @@ pub(super) enum MultilevelPre {
     Mg(Multigrid),
     Bpx(Bpx),
 }
+
+/// Steps between two rebuilds of the adaptive leaves' corotational hierarchy (see
+/// [`Simulation::lags_tangent`]).
+pub(crate) const LAGGED_TANGENT_STEPS: usize = 4;
 
 impl Simulation {
     /// `y = c_m M x + c_k K x + c_s K_springs x`.
@@ -207,6 +211,13 @@ impl Simulation {
         (!self.nonlinear()).then(|| [cm.to_bits(), ck.to_bits(), cs.to_bits(), self.system_version])
     }
 
+    /// Whether the multigrid over adaptive leaves is built from the corotational tangent of
+    /// every `LAGGED_TANGENT_STEPS`-th step (the default tangent preconditioner there: the
+    /// corotated coarse levels exist for the uniform level only).
+    pub(super) fn lags_tangent(&self) -> bool {
+        self.law == Law::Corotational && self.solver.basis == Basis::Multigrid && self.tangent_preconditioner == TangentPreconditioner::Corotated && !self.in_newton && !self.disc.is_uniform()
+    }
+
     /// Builds (or reuses) the multilevel preconditioner for `(c_m, c_k, c_s)`.
     /// Returns the seconds spent building (0 when reused).
     pub(crate) fn prepare_multilevel(&mut self, cm: f64, ck: f64, cs: f64) -> f64 {
@@ -218,7 +229,22 @@ impl Simulation {
         // linearisation) or reuse the hierarchy of the linear system.
         let mode = self.tangent_preconditioner;
         let rebuild = self.nonlinear() && mode == TangentPreconditioner::Rebuild;
-        let version = if rebuild { self.lin.as_ref().map_or(0, |l| l.version) } else { 0 };
+        let lagged = self.lags_tangent() && self.lin.is_some();
+        let version = if rebuild {
+            self.lin.as_ref().map_or(0, |l| l.version)
+        } else if lagged {
+            // Corotational adaptive leaves: the hierarchy follows the rotations of the first
+            // step of every `LAGGED_TANGENT_STEPS` (the CG's operator is always the current
+            // tangent; the V-cycle of a slightly older one still preconditions it well).
+            let epoch = (self.adaptive.as_ref().map_or(0, |a| a.steps) / LAGGED_TANGENT_STEPS) as u64;
+            let cells = self.disc.cells().len();
+            if self.tangent_epoch.as_ref().is_none_or(|(e, r)| *e != epoch || r.len() != cells) {
+                self.tangent_epoch = Some((epoch, self.lin.as_ref().expect("checked").rotations.clone()));
+            }
+            epoch + 1
+        } else {
+            0
+        };
         let key = (cm.to_bits(), ck.to_bits(), cs.to_bits(), self.system_version ^ (version << 32), basis);
         if self.multilevel.as_ref().is_some_and(|c| c.key == key) {
             return 0.0;
@@ -227,9 +253,17 @@ impl Simulation {
         let levels = self.level_spaces();
         // The finest level's power iteration runs matrix-free on the operator the levels are
         // built from: the current tangent when rebuilding, else the linear system.
-        let linear_fine = !rebuild && self.nonlinear();
+        let linear_fine = !rebuild && !lagged && self.nonlinear();
+        let epoch_rotations = if lagged { self.tangent_epoch.as_ref().map(|(_, r)| r.as_slice()) } else { None };
         let fine = |p: &[f64], q: &mut [f64]| {
-            if linear_fine {
+            if let Some(r) = epoch_rotations {
+                self.matrix_free.apply_rotated(ck, cm, r, p, q);
+                if cs != 0.0 {
+                    for s in self.springs.iter().flatten() {
+                        s.apply_add(cs, p, q);
+                    }
+                }
+            } else if linear_fine {
                 self.matrix_free.apply_combined(ck, cm, p, q);
                 if cs != 0.0 {
                     for s in self.springs.iter().flatten() {
@@ -247,7 +281,11 @@ impl Simulation {
         let ops = if from_cells {
             LevelOperators::from_fine_cells(&self.fine_cells(cm, ck, cs), &self.multigrid, &fine)
         } else {
-            let a = if rebuild { self.system_matrix(cm, ck, cs) } else { self.system_matrix_of(&self.ops.assembled().stiffness.vals, cm, ck, cs) };
+            let a = match epoch_rotations {
+                Some(r) => self.system_matrix_of(&self.assemble_rotated(r), cm, ck, cs),
+                None if rebuild => self.system_matrix(cm, ck, cs),
+                None => self.system_matrix_of(&self.ops.assembled().stiffness.vals, cm, ck, cs),
+            };
             LevelOperators::new_with(levels.levels(), a, &self.constraints.fixed, &self.multigrid, Some(&fine))
         };
         let mut corotated = None;

@@ -66,6 +66,10 @@ pub struct Simulation {
     pub(super) law: Law,
     pub(super) lin: Option<Linearization>,
     pub(super) lin_version: u64,
+    /// Corotational law on adaptive leaves: the step (divided by
+    /// `LAGGED_TANGENT_STEPS`) and the cell rotations the multigrid's hierarchy was last
+    /// built from (saved, so that a restored run builds the same preconditioner).
+    pub(super) tangent_epoch: Option<(u64, Vec<[f64; 9]>)>,
     pub(super) tangent_preconditioner: TangentPreconditioner,
     pub(super) newton: NewtonParams,
     /// Inside a Newton solve (see [`TangentPreconditioner::Corotated`]).
@@ -109,6 +113,7 @@ impl Simulation {
             law: Law::Corotational,
             lin: None,
             lin_version: 0,
+            tangent_epoch: None,
             // The fastest at equal accuracy on the liver (see docs/large-deformations.md).
             tangent_preconditioner: TangentPreconditioner::Corotated,
             newton: NewtonParams::default(),
@@ -200,6 +205,7 @@ impl Simulation {
         self.system_version += 1;
         self.multilevel = None;
         self.lin = None;
+        self.tangent_epoch = None;
     }
 
     /// Sets the multilevel preconditioners' parameters (checked; the cached one is

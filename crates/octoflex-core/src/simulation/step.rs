@@ -34,7 +34,7 @@ impl Failure {
         match self {
             Failure::NonFinite => "the solve produced non-finite values (NaN/inf)".into(),
             Failure::Residual { residual, iterations } => {
-                let bound = if p.strict { p.tolerance } else { p.retry_residual };
+                let bound = if p.strict { p.tolerance } else { p.retry_residual.max(p.tolerance) };
                 format!("CG stopped at {iterations} iterations with relative residual {residual:.3e} (above {bound:e})")
             }
             Failure::Inverted { cells, of } => format!("{cells} of {of} cells inverted (det F <= 0)"),
@@ -217,7 +217,7 @@ impl Simulation {
             return Err(Failure::NonFinite);
         }
         let p = &self.solver;
-        let bound = if p.strict { p.tolerance } else { p.retry_residual };
+        let bound = if p.strict { p.tolerance } else { p.retry_residual.max(p.tolerance) };
         if p.tolerance > 0.0 && !cg.converged && cg.relative_residual > bound {
             return Err(Failure::Residual { residual: cg.relative_residual, iterations: cg.iterations });
         }

@@ -267,6 +267,17 @@ impl Simulation {
         w.u64(self.solver.max_substep_depth as u64);
         w.f64(self.solver.retry_residual);
         w.f64(self.solver.max_inverted_fraction);
+        // The rotations the adaptive corotational hierarchy was built from (see
+        // `Simulation::lags_tangent`): a restored run builds the same preconditioner.
+        match &self.tangent_epoch {
+            None => w.u8(0),
+            Some((epoch, rotations)) => {
+                w.u8(1);
+                w.u64(*epoch);
+                w.u64(rotations.len() as u64);
+                rotations.iter().flatten().for_each(|&x| w.f64(x));
+            }
+        }
 
         let payload = w.0;
         let mut out = Vec::with_capacity(payload.len() + 28);
@@ -427,6 +438,22 @@ impl Simulation {
             sim.solver.max_substep_depth = r.u64()? as u32;
             sim.solver.retry_residual = r.f64()?;
             sim.solver.max_inverted_fraction = r.f64()?;
+            if r.u8()? != 0 {
+                let epoch = r.u64()?;
+                let n = r.len(72)?;
+                let mut rotations = Vec::with_capacity(n);
+                for _ in 0..n {
+                    let mut q = [0.0; 9];
+                    for x in &mut q {
+                        *x = r.f64()?;
+                    }
+                    rotations.push(q);
+                }
+                if n != sim.disc.cells().len() {
+                    return Err(SnapshotError::Invalid(format!("{n} hierarchy rotations for {} cells", sim.disc.cells().len())));
+                }
+                sim.tangent_epoch = Some((epoch, rotations));
+            }
         }
         if r.at != payload.len() {
             return Err(SnapshotError::Invalid(format!("{} unread bytes", payload.len() - r.at)));
