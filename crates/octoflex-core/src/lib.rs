@@ -18,6 +18,7 @@
 //! No Python, no IO, no GUI: those live in the `octoflex` Python package.
 
 mod assembly;
+mod body;
 pub mod discretization;
 mod fem;
 mod geometry;
@@ -32,16 +33,17 @@ pub use assembly::{BlockSparseMatrix, LazyOperators, Operators};
 pub use assembly::{CellSubset, MatrixFreeKernel, MatrixFreeOperator, MatrixFreeParams};
 pub use assembly::rotate_simd;
 pub use fem::{corotational, hex8, neo_hookean, Material, MaterialError};
+pub use body::{embed_point, label_fill, Body, BodyError, BodyParams, EmbeddedPoint, Embedding, FillSource, LevelStats};
 pub use geometry::{
-    embedding::{embed_point, Embedding, EmbeddedPoint},
     lattice::{pack as pack_key, unpack as unpack_key, vertex_level},
     mesh::{uv_sphere, MeshError, MeshReport, TriMesh},
-    octree::{Body, BodyError, BodyParams, FillSource, LevelStats, Octree, RootCube},
-    voxels::{label_fill, LabelFills, VoxelError, VoxelGrid},
+    octree::{Octree, RootCube},
+    voxels::{LabelFills, VoxelError, VoxelGrid},
     winding::{soup, WindingReport, WindingTree},
 };
 pub use geometry::render_level::{Camera, CameraFrame, CameraSurface, RenderError, RenderParams, RenderStats, SurfaceLevels};
-pub use hierarchy::{algorithm1, Hierarchy, LevelVertices};
+pub use assembly::algorithm1;
+pub use hierarchy::{Hierarchy, LevelVertices};
 pub use assembly::coarse_material::CoarseMaterial;
 pub use assembly::LeafOperator;
 pub use simulation::{

@@ -6,7 +6,7 @@
 
 use crate::assembly::{MatrixFreeOperator, Operators};
 use crate::fem::Material;
-use crate::geometry::octree::Body;
+use crate::body::Body;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, Par};
 use rayon::prelude::*;
@@ -236,8 +236,8 @@ mod tests {
 
     #[test]
     fn operator_kernels_agree_and_are_timed() {
-        let params = crate::geometry::octree::BodyParams { max_level: 2, ..Default::default() };
-        let body = Body::new(crate::geometry::octree::FillSource::Box { lo: [0.0; 3], hi: [1.0, 0.5, 0.5] }, &params).unwrap();
+        let params = crate::body::BodyParams { max_level: 2, ..Default::default() };
+        let body = Body::new(crate::body::FillSource::Box { lo: [0.0; 3], hi: [1.0, 0.5, 0.5] }, &params).unwrap();
         let r = operator_kernels(&body, &Material::default(), 2);
         assert_eq!(r.timings.len(), 4);
         assert!(r.timings.iter().all(|t| t.best > 0.0 && t.best <= t.median), "{:?}", r.timings);

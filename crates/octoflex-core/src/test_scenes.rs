@@ -1,6 +1,8 @@
 //! Scenes shared by unit tests of several modules.
 
-use crate::geometry::octree::{Body, BodyParams, FillSource, RootCube};
+use crate::body::{Body, BodyParams, FillSource};
+use crate::geometry::octree::RootCube;
+use crate::geometry::voxels::VoxelGrid;
 use crate::solver::cg::Preconditioner;
 use crate::{Material, Simulation};
 use std::sync::Arc;
@@ -51,4 +53,22 @@ pub fn assert_symmetric_positive(pre: &mut dyn Preconditioner, x: &[f64], y: &[f
     assert!((xby - ybx).abs() <= tol * scale, "{what}: x'By = {xby:e}, y'Bx = {ybx:e}");
     assert!(xbx > 0.0, "{what}: x'Bx = {xbx:e}");
     (bx, by)
+}
+
+/// A deterministic blob of two labels in a 13 × 11 × 7 image.
+pub fn labelled_blob() -> VoxelGrid {
+    let dims = [13, 11, 7];
+    let mut index = vec![0u16; 13 * 11 * 7];
+    for i in 0..13 {
+        for j in 0..11 {
+            for k in 0..7 {
+                let (x, y, z) = (i as f64 - 6.0, j as f64 - 5.0, k as f64 - 3.0);
+                let r = (x * x / 30.0 + y * y / 20.0 + z * z / 8.0).sqrt();
+                if r < 1.0 {
+                    index[(i * 11 + j) * 7 + k] = if x > 2.0 && y > -1.0 { 2 } else { 1 };
+                }
+            }
+        }
+    }
+    VoxelGrid::new(index, dims, [0.01, -0.02, 0.3], [0.003, 0.002, 0.005], vec![5, 4]).unwrap()
 }

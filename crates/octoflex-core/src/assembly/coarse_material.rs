@@ -196,7 +196,8 @@ pub fn condensed_cell(octree: &Octree, re: &ReferenceElement, density: f64, root
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::octree::{Body, BodyParams, FillSource, RootCube};
+    use crate::body::{Body, BodyParams, FillSource};
+    use crate::geometry::octree::RootCube;
 
     /// A full coarse cell condensed from its fine cells is exactly `h K_e(1)` and `ρ h³ M_e(1)`.
     #[test]

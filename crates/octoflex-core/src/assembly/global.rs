@@ -7,7 +7,7 @@ use crate::discretization::Discretization;
 use std::sync::{Arc, OnceLock};
 use crate::fem::hex8::{ElementMatrix, ReferenceElement};
 use crate::fem::Material;
-use crate::geometry::octree::Body;
+use crate::body::Body;
 
 /// Assembled fine-level operators sharing one pattern.
 #[derive(Debug, Clone)]

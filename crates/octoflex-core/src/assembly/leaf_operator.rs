@@ -228,7 +228,8 @@ mod tests {
     use crate::discretization::{Leaf, LeafSet};
     use crate::fem::hex8::ReferenceElement;
     use crate::geometry::lattice::unpack;
-    use crate::geometry::octree::{Body, BodyParams, FillSource, RootCube};
+    use crate::body::{Body, BodyParams, FillSource};
+    use crate::geometry::octree::RootCube;
 
     /// A partially filled box at Nmax 4 with leaves at levels 2, 3 and 4 (hanging nodes
     /// across two-level jumps, coarse leaves cut by the surface).

@@ -38,7 +38,7 @@
 use crate::fem::hex8::{unit_mass, unit_stiffness};
 use crate::fem::Material;
 use crate::geometry::lattice::unpack;
-use crate::geometry::octree::Body;
+use crate::body::Body;
 use rayon::prelude::*;
 
 /// A 24×24 matrix stored by columns (`m[j][i]` = row `i`, column `j`).
@@ -882,7 +882,8 @@ mod tests {
     use super::*;
     use crate::assembly::Operators;
     use crate::geometry::mesh::TriMesh;
-    use crate::geometry::octree::{BodyParams, FillSource, RootCube};
+    use crate::body::{BodyParams, FillSource};
+    use crate::geometry::octree::RootCube;
 
     fn sphere_body(level: u32) -> Body {
         let (v, f) = crate::geometry::mesh::uv_sphere(0.4, 48, 24, [0.51, 0.49, 0.5]);

@@ -1,6 +1,7 @@
 //! Global operators: block-sparse (3×3 blocks) matrices assembled from per-cell
 //! element matrices through a precomputed scatter map, so that per-cell operators
 //! (fill, material, rotation) can change every step and be re-assembled in O(cells).
+pub mod algorithm1;
 mod bsr;
 pub mod coarse_material;
 mod global;

@@ -56,7 +56,7 @@ impl AdaptiveMesh {
                     }
                     if let Some((leaf, t)) = containing_leaf(&leaves, level, n) {
                         let corners = leaves.corner_keys(leaves.leaves[leaf]);
-                        let w = crate::fem::hex8::trilinear_weights(t);
+                        let w = crate::geometry::lattice::trilinear_weights(t);
                         let parents = (0..8).filter(|&a| w[a] != 0.0).map(|a| (find(corners[a]), w[a])).collect();
                         return Some((level, parents));
                     }
@@ -182,7 +182,7 @@ impl AdaptiveMesh {
 
     /// Expansion of the point with local coordinates `t ∈ [0,1]³` in leaf `leaf`.
     pub fn expansion_in_leaf(&self, leaf: usize, t: [f64; 3]) -> Expansion {
-        let w = crate::fem::hex8::trilinear_weights(t);
+        let w = crate::geometry::lattice::trilinear_weights(t);
         let mut e = Vec::with_capacity(8);
         for a in 0..8 {
             if w[a] != 0.0 {
@@ -296,7 +296,8 @@ fn merge(mut e: Expansion) -> Expansion {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::octree::{Body, BodyParams, FillSource, RootCube};
+    use crate::body::{Body, BodyParams, FillSource};
+    use crate::geometry::octree::RootCube;
 
     fn cube(level: u32) -> Body {
         let p = BodyParams { max_level: level, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };

@@ -28,7 +28,7 @@ pub use levels::AdaptiveLevels;
 pub use mesh::{AdaptiveMesh, Expansion};
 
 use crate::geometry::lattice::{corner_offset, unpack};
-use crate::geometry::octree::Body;
+use crate::body::Body;
 use crate::hierarchy::Levels;
 use rayon::prelude::*;
 use std::ops::Range;

@@ -35,20 +35,6 @@ pub fn shape(p: [f64; 3]) -> [f64; 8] {
     n
 }
 
-/// Trilinear weights of a point with unit-cell local coordinates `t ∈ [0,1]³`.
-#[inline]
-pub fn trilinear_weights(t: [f64; 3]) -> [f64; 8] {
-    let mut w = [0.0; 8];
-    for (a, wa) in w.iter_mut().enumerate() {
-        let mut v = 1.0;
-        for c in 0..3 {
-            v *= if (a >> c) & 1 == 1 { t[c] } else { 1.0 - t[c] };
-        }
-        *wa = v;
-    }
-    w
-}
-
 /// Natural-coordinate gradients `∂N_a/∂ξ` at `p`.
 #[inline]
 pub fn shape_gradients(p: [f64; 3]) -> [[f64; 3]; 8] {
@@ -191,6 +177,7 @@ mod tests {
 
     #[test]
     fn shape_functions_partition_unity() {
+        use crate::geometry::lattice::trilinear_weights;
         let n = shape([0.3, -0.2, 0.7]);
         assert!((n.iter().sum::<f64>() - 1.0).abs() < 1e-15);
         let w = trilinear_weights([0.1, 0.5, 0.9]);

@@ -1,4 +1,4 @@
-//! Integer lattice keys.
+//! Integer lattice keys, and the order of a cell's 8 corners with their trilinear weights.
 //!
 //! Every vertex and cell is named by integer coordinates packed in one `u64`
 //! (`i | j << 21 | k << 42`), so levels up to 20 fit. Vertices use fine-lattice
@@ -33,4 +33,19 @@ pub fn vertex_level(c: [u32; 3], nmax: u32) -> u32 {
 #[inline]
 pub fn corner_offset(a: usize) -> [u32; 3] {
     [(a & 1) as u32, ((a >> 1) & 1) as u32, ((a >> 2) & 1) as u32]
+}
+
+/// Trilinear weights of the corners `a = ix + 2 iy + 4 iz` of a cell at unit-cell local
+/// coordinates `t ∈ [0,1]³` (the hexahedron's shape functions `N_a` at `ξ = 2t − 1`).
+#[inline]
+pub fn trilinear_weights(t: [f64; 3]) -> [f64; 8] {
+    let mut w = [0.0; 8];
+    for (a, wa) in w.iter_mut().enumerate() {
+        let mut v = 1.0;
+        for c in 0..3 {
+            v *= if (a >> c) & 1 == 1 { t[c] } else { 1.0 - t[c] };
+        }
+        *wa = v;
+    }
+    w
 }

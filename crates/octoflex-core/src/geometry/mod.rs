@@ -1,6 +1,6 @@
-//! Geometry: the surface mesh, the root cube, the octree with fill ratios, and the
-//! embedding of surface points in fine cells, and the camera-driven rendering level.
-pub mod embedding;
+//! Geometry: the surface mesh, the integer lattice, the root cube and the octree of active
+//! cells, and the fills that give each fine cell its fill ratio (ray casting, winding number,
+//! voxels).
 pub mod fill;
 pub mod lattice;
 pub mod mesh;

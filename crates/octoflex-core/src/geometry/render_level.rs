@@ -48,8 +48,8 @@
 //! front-facing vertices hidden behind another part of the body stay at the visible level.
 
 use super::lattice::{pack, unpack};
-use super::octree::Body;
-use crate::fem::hex8::trilinear_weights;
+use crate::body::Body;
+use crate::geometry::lattice::trilinear_weights;
 use std::time::Instant;
 use thiserror::Error;
 

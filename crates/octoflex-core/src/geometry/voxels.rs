@@ -16,10 +16,7 @@
 //! The per-label fractions are kept ([`LabelFills`]) for a later material per label: a cell that
 //! holds one label stores only that label's index; cells holding several store their parts.
 
-use super::embedding::Embedding;
-use super::lattice::{pack, unpack};
-use super::mesh::TriMesh;
-use super::octree::Body;
+use super::lattice::pack;
 use rayon::prelude::*;
 use thiserror::Error;
 
@@ -300,108 +297,9 @@ pub fn voxel_fill(grid: &VoxelGrid, origin: [f64; 3], size: f64, max_level: u32,
     (fine, fills)
 }
 
-impl Body {
-    /// Replaces the surface shown and pushed (and embeds its vertices in the fine cells): for
-    /// bodies from voxels, whose surface (e.g. marching cubes of the labels) is made outside.
-    pub fn set_surface(&mut self, surface: TriMesh) {
-        self.embedding = Embedding::new(self, &surface.vertices);
-        self.surface = surface;
-    }
-}
-
-/// Fill fraction of label index `label` in every active cell of `level` (aligned with
-/// `body.octree.levels[level]`): the mean over the fine cells below, as the total fill.
-/// `None` when the body has no label fills or the label or level is out of range.
-pub fn label_fill(body: &Body, label: usize, level: u32) -> Option<Vec<f64>> {
-    let lf = body.labels.as_ref()?;
-    if label >= lf.labels.len() || level > body.max_level() {
-        return None;
-    }
-    let fine = &body.octree.levels[body.max_level() as usize];
-    let cells = &body.octree.levels[level as usize];
-    let shift = body.max_level() - level;
-    let scale = 0.125f64.powi(shift as i32);
-    let mut out = vec![0.0; cells.keys.len()];
-    for (c, (&key, &total)) in fine.keys.iter().zip(&fine.fill).enumerate() {
-        let f: f64 = lf.parts(c, total).iter().filter(|p| p.0 as usize == label).map(|p| p.1).sum();
-        if f == 0.0 {
-            continue;
-        }
-        let q = unpack(key);
-        let k = pack(q[0] >> shift, q[1] >> shift, q[2] >> shift);
-        let idx = cells.keys.binary_search(&k).expect("every fine cell has an active parent");
-        out[idx] += f * scale;
-    }
-    Some(out)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::octree::{BodyParams, FillSource, RootCube};
-
-    /// A deterministic blob of two labels in a 13 × 11 × 7 image.
-    fn blob() -> VoxelGrid {
-        let dims = [13, 11, 7];
-        let mut index = vec![0u16; 13 * 11 * 7];
-        for i in 0..13 {
-            for j in 0..11 {
-                for k in 0..7 {
-                    let (x, y, z) = (i as f64 - 6.0, j as f64 - 5.0, k as f64 - 3.0);
-                    let r = (x * x / 30.0 + y * y / 20.0 + z * z / 8.0).sqrt();
-                    if r < 1.0 {
-                        index[(i * 11 + j) * 7 + k] = if x > 2.0 && y > -1.0 { 2 } else { 1 };
-                    }
-                }
-            }
-        }
-        VoxelGrid::new(index, dims, [0.01, -0.02, 0.3], [0.003, 0.002, 0.005], vec![5, 4]).unwrap()
-    }
-
-    #[test]
-    fn every_label_volume_is_exact_at_every_level_and_alignment() {
-        let g = blob();
-        let vv = g.voxel_volume();
-        for (level, margin, shift) in [(3, 0.05, 0.0), (5, 0.17, 0.0013), (6, 0.0, 0.0007), (2, 0.5, 0.0)] {
-            // Different margins and a root moved off the body's centre: other alignments.
-            let (lo, hi) = g.bounds();
-            let mut root = RootCube::around(lo, hi, margin);
-            root.origin = root.origin.map(|x| x - shift);
-            root.size += 2.0 * shift;
-            let p = BodyParams { max_level: level, root: Some(root), ..Default::default() };
-            let b = Body::new(FillSource::Voxels(g.clone()), &p).unwrap();
-            for l in 0..=level {
-                let h3 = b.cell_size(l).powi(3);
-                let total: f64 = (0..2).map(|li| label_fill(&b, li, l).unwrap().iter().sum::<f64>() * h3).sum();
-                assert!((b.fill_volume(l) / g.volume() - 1.0).abs() < 1e-12, "level {l}");
-                assert!((total / g.volume() - 1.0).abs() < 1e-12);
-                for li in 0..2 {
-                    let v = label_fill(&b, li, l).unwrap().iter().sum::<f64>() * h3;
-                    assert!((v / (g.counts[li] as f64 * vv) - 1.0).abs() < 1e-12, "label {li} level {l}: {v}");
-                }
-            }
-            let lf = b.labels.as_ref().unwrap();
-            assert_eq!(lf.cell_label.len(), b.octree.fine_cells());
-            assert!(lf.mixed_cells.len() > 0, "the two labels share cells");
-        }
-    }
-
-    #[test]
-    fn aligned_voxels_fill_whole_cells() {
-        // 4^3 voxels of 0.25 on a root of size 1 at level 2: one voxel per cell.
-        let index = vec![1u16; 64];
-        let g = VoxelGrid::new(index, [4, 4, 4], [0.125; 3], [0.25; 3], vec![1]).unwrap();
-        let p = BodyParams { max_level: 2, root: Some(RootCube { origin: [0.0; 3], size: 1.0 }), ..Default::default() };
-        let b = Body::new(FillSource::Voxels(g), &p).unwrap();
-        assert_eq!(b.octree.fine_cells(), 64);
-        assert!(b.octree.levels[2].fill.iter().all(|&f| f == 1.0));
-        assert!(b.labels.as_ref().unwrap().mixed_cells.is_empty());
-        let mut b = b;
-        assert!(b.surface.vertices.is_empty());
-        let s = TriMesh::new(vec![[0.1; 3], [0.9, 0.1, 0.1], [0.1, 0.9, 0.1], [0.1, 0.1, 0.9]], &[[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]).unwrap().0;
-        b.set_surface(s);
-        assert_eq!(b.embedding.points.len(), 4);
-    }
 
     #[test]
     fn bad_grids_are_refused() {
@@ -422,6 +320,6 @@ mod tests {
         assert_eq!(g.boundary_area(), 88.0);
         assert_eq!(g.bounds(), ([-0.5, -1.0, -1.5], [1.5, 3.0, 4.5]));
         assert_eq!(g.touches_border(), [true; 6]);
-        assert_eq!(blob().touches_border(), [false, false, false, false, false, false]);
+        assert_eq!(crate::test_scenes::labelled_blob().touches_border(), [false, false, false, false, false, false]);
     }
 }

@@ -13,7 +13,6 @@
 //! Its transpose runs the levels backwards: `g_{l−1} = P_lᵀ g_l`, reading `d_l = g_l` on the
 //! new vertices.
 
-pub mod algorithm1;
 mod levels;
 
 pub use levels::{Levels, Prolongation};

@@ -10,7 +10,7 @@
 //! when the mechanical leaves change.
 
 use crate::discretization::{Discretization, Tie};
-use crate::geometry::embedding::EmbeddedPoint;
+use crate::body::embedding::EmbeddedPoint;
 
 /// Handle of a spring.
 pub type SpringId = usize;

@@ -11,8 +11,8 @@
 use super::error::SimulationError;
 use super::simulation::Simulation;
 use crate::discretization::Discretization;
-use crate::geometry::embedding::embed_point;
-use crate::geometry::octree::Body;
+use crate::body::embedding::embed_point;
+use crate::body::Body;
 use crate::geometry::render_level::{Camera, CameraSurface, RenderError, RenderParams, SurfaceLevels};
 use std::sync::{Arc, OnceLock};
 use std::time::Instant;
@@ -151,7 +151,7 @@ impl StateView {
 mod tests {
     use super::*;
     use crate::fem::Material;
-    use crate::geometry::octree::{BodyParams, FillSource};
+    use crate::body::{BodyParams, FillSource};
 
     fn beam() -> Simulation {
         let params = BodyParams { max_level: 2, ..Default::default() };

@@ -343,7 +343,7 @@ impl Simulation {
                 for &v in &mesh.leaf_corners[i] {
                     let n = unpack(mesh.node_keys[v as usize]);
                     let t: [f64; 3] = std::array::from_fn(|x| (n[x] - base[x]) as f64 / size);
-                    let w = crate::fem::hex8::trilinear_weights(t);
+                    let w = crate::geometry::lattice::trilinear_weights(t);
                     for c in 0..3 {
                         let interp: f64 = (0..8).map(|a| w[a] * cv[a][c]).sum();
                         detail = detail.max((un[3 * v as usize + c] - interp).abs());

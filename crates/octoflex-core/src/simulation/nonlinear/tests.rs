@@ -7,7 +7,8 @@ use crate::fem::Material;
 use crate::simulation::info::SolverParams;
 use crate::simulation::operators::MultilevelPre;
 use std::sync::Arc;
-use crate::geometry::octree::{Body, BodyParams, FillSource, RootCube};
+use crate::body::{Body, BodyParams, FillSource};
+use crate::geometry::octree::RootCube;
 use crate::solver::multigrid::LocalSmoothing;
 
 /// The parallel per-node gather of `evaluate` and of the node rotations gives the bits

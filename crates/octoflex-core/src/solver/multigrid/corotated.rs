@@ -636,7 +636,7 @@ mod tests {
     use super::*;
     use crate::fem::corotational::{polar_rotation, to_rows};
     use crate::fem::hex8::unit_stiffness;
-    use crate::geometry::octree::Body;
+    use crate::body::Body;
     use crate::solver::multigrid::{LevelOperators, MultigridParams};
     use std::sync::Arc;
 

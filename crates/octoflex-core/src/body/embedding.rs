@@ -4,9 +4,8 @@
 //! displacements, `u(p) = Σ_a w_a u_a`; a force `F` at the point loads node `a` with
 //! `w_a F` (the transpose, `Hᵀ F`).
 
-use super::lattice::pack;
-use super::octree::Body;
-use crate::fem::hex8::trilinear_weights;
+use super::Body;
+use crate::geometry::lattice::{pack, trilinear_weights, unpack};
 
 /// A point tied to a fine cell by trilinear weights.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -87,7 +86,7 @@ pub fn embed_point(body: &Body, p: [f64; 3]) -> EmbeddedPoint {
     let mut bd = f64::INFINITY;
     let mut bc = [0i64; 3];
     for (idx, &k) in keys.iter().enumerate() {
-        let c = super::lattice::unpack(k);
+        let c = unpack(k);
         let ci = [c[0] as i64, c[1] as i64, c[2] as i64];
         let d = dist_to(ci);
         if d < bd {

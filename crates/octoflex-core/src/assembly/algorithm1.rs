@@ -11,11 +11,11 @@
 //!
 //! This never uses the map `S`; a test checks it equals `Sᵀ K S` and `Sᵀ M S`.
 
-use super::Hierarchy;
+use crate::body::Body;
 use crate::fem::hex8::{elasticity_matrix, node_sign, strain_displacement, GAUSS_1D};
-use crate::geometry::lattice::{corner_offset, pack, unpack, vertex_level};
-use crate::geometry::octree::Body;
 use crate::fem::Material;
+use crate::geometry::lattice::{corner_offset, pack, unpack, vertex_level};
+use crate::hierarchy::Hierarchy;
 use nalgebra::DMatrix;
 
 /// Dense `(K_h, M_h)` of size `3 n_coefficients`, coefficient-major (3 per coefficient).
