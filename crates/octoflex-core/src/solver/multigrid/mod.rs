@@ -18,15 +18,19 @@
 //!   every level — with diagonal scaling: `z = Σ_l Q_l D_l⁻¹ Q_lᵀ r`, `Q_l` the
 //!   prolongation from level `l` to the finest, `D_l` the diagonal of `A_l`. O(N).
 
+mod bpx;
 mod corotated;
 mod from_cells;
 mod galerkin;
 mod smoother;
+#[cfg(test)]
+mod tests;
 
 use crate::assembly::{BlockSparseF32, BlockSparseMatrix};
 use crate::hierarchy::Levels;
 use crate::solver::cg::Preconditioner;
 use crate::solver::direct::DirectSolver;
+pub use bpx::Bpx;
 pub use corotated::{CellBlocks, CorotatedLevels};
 pub use from_cells::FineCells;
 pub use galerkin::{galerkin_product, masked_block, masked_level_matrix};
@@ -601,180 +605,5 @@ fn level_operator<'b>(level: &'b Level, fine: Option<OperatorFn<'b>>, scratch: &
 impl Preconditioner for WithHierarchy<'_, Multigrid> {
     fn apply(&mut self, r: &[f64], z: &mut [f64]) {
         self.inner.apply_vcycle(self.hierarchy, r, z, self.fine, self.local)
-    }
-}
-
-impl Preconditioner for WithHierarchy<'_, Bpx> {
-    fn apply(&mut self, r: &[f64], z: &mut [f64]) {
-        self.inner.apply_bpx(self.hierarchy, r, z)
-    }
-}
-
-/// The BPX preconditioner with (block-)diagonal scaling on every level.
-pub struct Bpx {
-    inv_diag: Vec<Vec<[f64; 9]>>,
-    fixed: Vec<Vec<bool>>,
-    r: Vec<Vec<f64>>,
-    z: Vec<Vec<f64>>,
-}
-
-impl Bpx {
-    /// `block = true` scales by inverse 3×3 diagonal blocks, otherwise by the scalar diagonal.
-    pub fn new(ops: &LevelOperators, block: bool) -> Self {
-        let inv_diag = ops
-            .levels
-            .iter()
-            .map(|l| {
-                let d = l.a.diagonal_blocks(&[(1.0, &l.a.vals)]);
-                d.iter()
-                    .map(|b| if block { smoother::invert3(b) } else { [1.0 / b[0], 0.0, 0.0, 0.0, 1.0 / b[4], 0.0, 0.0, 0.0, 1.0 / b[8]] })
-                    .collect()
-            })
-            .collect();
-        let fixed = ops.levels.iter().map(|l| l.fixed.clone()).collect();
-        let r = ops.levels.iter().map(|l| vec![0.0; 3 * l.a.n]).collect();
-        let z = ops.levels.iter().map(|l| vec![0.0; 3 * l.a.n]).collect();
-        Self { inv_diag, fixed, r, z }
-    }
-
-    pub fn with<'a>(&'a mut self, hierarchy: &'a dyn Levels) -> WithHierarchy<'a, Self> {
-        WithHierarchy { inner: self, hierarchy, fine: None, local: None }
-    }
-
-    pub fn bytes(&self) -> usize {
-        self.inv_diag.iter().map(|d| 72 * d.len()).sum::<usize>() + self.r.iter().chain(&self.z).map(|v| 8 * v.len()).sum::<usize>()
-    }
-
-    fn apply_bpx(&mut self, hierarchy: &dyn Levels, r: &[f64], z: &mut [f64]) {
-        let nl = self.r.len();
-        self.r[nl - 1].copy_from_slice(r);
-        for l in (1..nl).rev() {
-            let (lo, hi) = self.r.split_at_mut(l);
-            restrict(hierarchy, l, &hi[0], &self.fixed[l], &mut lo[l - 1], &self.fixed[l - 1]);
-        }
-        for l in 0..nl {
-            let (rl, zl, d, fx) = (&self.r[l], &mut self.z[l], &self.inv_diag[l], &self.fixed[l]);
-            for (i, b) in d.iter().enumerate() {
-                let (x0, x1, x2) = (rl[3 * i], rl[3 * i + 1], rl[3 * i + 2]);
-                zl[3 * i] = b[0] * x0 + b[1] * x1 + b[2] * x2;
-                zl[3 * i + 1] = b[3] * x0 + b[4] * x1 + b[5] * x2;
-                zl[3 * i + 2] = b[6] * x0 + b[7] * x1 + b[8] * x2;
-            }
-            for (x, &f) in zl.iter_mut().zip(fx) {
-                if f {
-                    *x = 0.0;
-                }
-            }
-            if l > 0 {
-                let (lo, hi) = self.z.split_at_mut(l);
-                prolongate_add(hierarchy, l, &lo[l - 1], &mut hi[0], &self.fixed[l]);
-            }
-        }
-        z.copy_from_slice(&self.z[nl - 1]);
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn random(n: usize, seed: u64) -> Vec<f64> {
-        let mut s = seed | 1;
-        (0..n)
-            .map(|_| {
-                s ^= s << 13;
-                s ^= s >> 7;
-                s ^= s << 17;
-                (s >> 11) as f64 / (1u64 << 52) as f64 - 1.0
-            })
-            .collect()
-    }
-
-    fn dot(a: &[f64], b: &[f64]) -> f64 {
-        a.iter().zip(b).map(|(x, y)| x * y).sum()
-    }
-
-    /// The coarsest level is factorised on its free DOFs only (no shift needed here) and
-    /// refactorises in place; its solve is the free block's: zero on fixed DOFs, the dense
-    /// solution of the free rows elsewhere.
-    #[test]
-    fn coarsest_factor_is_the_free_block_refactorised_in_place() {
-        let (body, sim) = crate::test_scenes::constrained_half_filled_box();
-        let a = sim.system_matrix(1.0, 1e-3, 0.0);
-        let mask = sim.constraints().fixed.clone();
-        for coarse in [30, 1000] {
-            let params = MultigridParams { coarse_max_dofs: coarse, ..Default::default() };
-            let mg = Multigrid::new(LevelOperators::new(&body.hierarchy, a.clone(), &mask, &params), params);
-            let level = &mg.ops.levels[mg.coarsest];
-            let free: Vec<usize> = (0..level.fixed.len()).filter(|&i| !level.fixed[i]).collect();
-            assert!(free.len() < level.fixed.len(), "the coarsest level has fixed DOFs");
-            let solver = mg.coarse.as_ref().unwrap();
-            assert_eq!(solver.free_count(), free.len());
-            assert_eq!(mg.coarse_shift, 0.0);
-            assert!(solver.refactors_in_place());
-            // (faer's automatic choice would take the simplicial factor for these sizes.)
-            assert!(solver.is_supernodal());
-            let b = random(level.fixed.len(), 5);
-            let mut x = vec![1.0; b.len()];
-            solver.solve_homogeneous(&b, &mut x);
-            let mut dense = nalgebra::DMatrix::<f64>::zeros(level.fixed.len(), level.fixed.len());
-            for (r, c, v) in level.a.triplets(&[(1.0, &level.a.vals)]) {
-                dense[(r, c)] += v;
-            }
-            let block = nalgebra::DMatrix::from_fn(free.len(), free.len(), |i, j| dense[(free[i], free[j])]);
-            let rhs = nalgebra::DVector::from_fn(free.len(), |i, _| b[free[i]]);
-            let want = block.cholesky().expect("free block SPD").solve(&rhs);
-            for (k, &i) in free.iter().enumerate() {
-                assert!((x[i] - want[k]).abs() <= 1e-9 * want.amax(), "DOF {i}: {} against {}", x[i], want[k]);
-            }
-            assert!((0..b.len()).filter(|&i| level.fixed[i]).all(|i| x[i] == 0.0));
-            // Where a shift is needed (the realtime liver's coarsest level), it is folded
-            // into the diagonal entries: the values a refactorisation gathers are the
-            // triplets' bits, one per entry.
-            let diagonal = diagonal_blocks(&level.a);
-            for shift in [0.0, 1e-3] {
-                let trip = coarsest_triplets(&level.a, shift);
-                assert!(trip.iter().enumerate().all(|(k, t)| coarsest_triplet_value(&level.a, shift, &diagonal, k).to_bits() == t.2.to_bits()));
-                assert!(DirectSolver::new(level.fixed.len(), &trip, &level.fixed).unwrap().refactors_in_place());
-            }
-        }
-    }
-
-    /// The V-cycle and BPX are symmetric positive definite on the free DOFs: for random
-    /// `x, y`, `xᵀ B y = yᵀ B x` and `xᵀ B x > 0` (fixed DOFs are masked to zero).
-    #[test]
-    fn preconditioners_are_symmetric_positive_definite_on_random_vectors() {
-        let (body, mut sim) = crate::test_scenes::constrained_half_filled_box();
-        let a = sim.system_matrix(1.0, 1e-3, 0.0);
-        let mask = sim.constraints().fixed.clone();
-        for coarse in [30, 1000] {
-            let params = MultigridParams { coarse_max_dofs: coarse, ..Default::default() };
-            let ops = LevelOperators::new(&body.hierarchy, a.clone(), &mask, &params);
-            let mut bpx = Bpx::new(&ops, true);
-            let mut mg = Multigrid::new(ops, params);
-            // coarse 30: four levels, the first coarse one solved by two V-cycles.
-            assert_eq!(mg.first_coarse_single_cycle(), coarse == 1000);
-            let n = mask.len();
-            for trial in 0..5 {
-                let mut x = random(n, 11 + trial);
-                let mut y = random(n, 97 + trial);
-                for i in 0..n {
-                    if mask[i] {
-                        x[i] = 0.0;
-                        y[i] = 0.0;
-                    }
-                }
-                for name in ["multigrid", "bpx"] {
-                    let mut pre: Box<dyn Preconditioner + '_> =
-                        if name == "multigrid" { Box::new(mg.with(&body.hierarchy)) } else { Box::new(bpx.with(&body.hierarchy)) };
-                    let (bx, _) = crate::test_scenes::assert_symmetric_positive(&mut *pre, &x, &y, 1e-10, &format!("{name} (coarse {coarse})"));
-                    for i in 0..n {
-                        if mask[i] {
-                            assert_eq!(bx[i], 0.0, "{name}: fixed DOF {i} stays zero");
-                        }
-                    }
-                }
-            }
-        }
     }
 }
