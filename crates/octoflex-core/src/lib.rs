@@ -7,12 +7,15 @@
 //! The crate follows the pipeline of the method, one folder per stage:
 //!
 //! ```text
-//! geometry  (surface mesh, root cube, octree, fill ratio, embedding)
-//!   -> hierarchy (lattice vertices per level, prolongation, hierarchical map S, Algorithm 1)
-//!   -> fem       (materials, the reference hexahedron)
-//!   -> assembly  (block-sparse global operators, per-cell scatter maps)
-//!   -> solver    (projected preconditioned CG, sparse direct Cholesky)
-//!   -> simulation(constraints, loads, springs, static and implicit-Euler time stepping)
+//! geometry        (surface mesh, lattice keys, root cube, octree, fill ratios)
+//!   -> hierarchy    (lattice vertices per level, prolongation)
+//!   -> body         (a body built from a fill source: octree, hierarchy, embedded surface)
+//!   -> discretization (uniform fine cells or adaptive leaves)
+//!   -> fem          (materials, the reference hexahedron, corotational and Neo-Hookean cells)
+//!   -> assembly     (block-sparse and matrix-free operators, hierarchical map S, Algorithm 1)
+//!   -> solver       (projected preconditioned CG, multigrid, sparse direct Cholesky)
+//!   -> simulation   (constraints, loads, springs, static and implicit-Euler time stepping)
+//!   -> render       (the rendering level N_Rend: the surface for a camera)
 //! ```
 //!
 //! No Python, no IO, no GUI: those live in the `octoflex` Python package.
@@ -24,6 +27,7 @@ mod fem;
 mod geometry;
 mod hierarchy;
 pub mod limits;
+mod render;
 mod simulation;
 mod solver;
 #[cfg(test)]
@@ -41,7 +45,7 @@ pub use geometry::{
     voxels::{LabelFills, VoxelError, VoxelGrid},
     winding::{soup, WindingReport, WindingTree},
 };
-pub use geometry::render_level::{Camera, CameraFrame, CameraSurface, RenderError, RenderParams, RenderStats, SurfaceLevels};
+pub use render::{Camera, CameraFrame, CameraSurface, RenderError, RenderParams, RenderStats, SurfaceLevels};
 pub use assembly::algorithm1;
 pub use hierarchy::{Hierarchy, LevelVertices};
 pub use assembly::coarse_material::CoarseMaterial;

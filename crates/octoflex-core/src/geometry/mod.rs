@@ -5,6 +5,5 @@ pub mod fill;
 pub mod lattice;
 pub mod mesh;
 pub mod octree;
-pub mod render_level;
 pub mod voxels;
 pub mod winding;

@@ -13,7 +13,7 @@ use super::simulation::Simulation;
 use crate::discretization::Discretization;
 use crate::body::embedding::embed_point;
 use crate::body::Body;
-use crate::geometry::render_level::{Camera, CameraSurface, RenderError, RenderParams, SurfaceLevels};
+use crate::render::{Camera, CameraSurface, RenderError, RenderParams, SurfaceLevels};
 use std::sync::{Arc, OnceLock};
 use std::time::Instant;
 
