@@ -326,7 +326,7 @@ impl Simulation {
             return None;
         }
         // (Serial: it runs while the other thread refactorises the coarsest level; split
-        // into parallel passes it took 2.5x as long at Nmax 5 and 6.)
+        // into parallel passes it took longer.)
         let n = self.u.len() / 3;
         let mut mark = vec![false; n];
         for (nodes, &e) in cell_nodes.iter().zip(strain) {

@@ -71,9 +71,8 @@ impl DirectSolver {
         let nf = free.len();
         let (pattern, order) = SymbolicSparseColMat::try_new_from_indices(nf, nf, &idx).map_err(|e| DirectError::Build(format!("{e:?}")))?;
         // AMD ordering, and always the supernodal factorisation: faer's automatic choice
-        // (a flop-ratio heuristic) took the simplicial one for the free block of the 8^3
-        // beam's coarsest level (300 DOFs), 0.64 ms a refactorisation against 0.26 ms
-        // supernodal.
+        // (a flop-ratio heuristic) took the simplicial one for small coarsest levels,
+        // where it refactorised slower than the supernodal one.
         let params = CholeskySymbolicParams { supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL, ..Default::default() };
         let symbolic = factorize_symbolic_cholesky(pattern.as_ref(), Side::Lower, Default::default(), params).map_err(|e| DirectError::Build(format!("{e:?}")))?;
         let workspace = MemBuffer::try_new(symbolic.factorize_numeric_llt_scratch::<f64>(Par::Seq, Default::default())).map_err(|e| DirectError::Build(format!("{e:?}")))?;

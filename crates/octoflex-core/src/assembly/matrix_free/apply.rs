@@ -17,7 +17,7 @@ impl MatrixFreeOperator {
     }
 
     /// Corotational `y = (a R K Rᵀ + b M) x = Σ_c R_c (w_c E (R_cᵀ x_c))` with one rotation
-    /// per body cell (`rotations[c]`, row-major, indexed like [`Body::cell_nodes`]).
+    /// per body cell (`rotations[c]`, row-major, indexed like [`Body::cell_nodes`](crate::Body::cell_nodes)).
     /// `M` commutes with the block rotation (it is `m ⊗ I₃`), so the same `E = a K1 + b ρh² M1`
     /// serves: the cost is the linear one plus two 3×3 products per node of each cell.
     pub fn apply_rotated(&self, a: f64, b: f64, rotations: &[[f64; 9]], x: &[f64], y: &mut [f64]) {
@@ -72,7 +72,7 @@ impl MatrixFreeOperator {
     /// `y` on their nodes (exact on every node all of whose cells are in the subset, a
     /// partial sum on the others) and leaves the rest of `y` as it was. The same kernel, so
     /// the same products per cell, and the operator's slabs (in parallel above
-    /// [`MatrixFreeParams::sequential_below_cells`] cells), so the same order of the sums
+    /// [`MatrixFreeParams::sequential_below_cells`](super::MatrixFreeParams::sequential_below_cells) cells), so the same order of the sums
     /// with any number of threads.
     pub fn apply_rotated_subset(&self, cells: &CellSubset, a: f64, b: f64, rotations: &[[f64; 9]], x: &[f64], y: &mut [f64]) {
         assert_eq!(x.len(), 3 * self.n, "x must have 3 entries per node");

@@ -152,10 +152,8 @@ mod x86 {
     //! updates, the accumulators of the whole batch in registers, each column of `E`
     //! loaded once per batch. AVX-512: 3 zmm per cell, 8 cells (24 accumulators of 32
     //! registers); AVX2: 6 ymm per cell, 2 cells (12 of 16). The rotated AVX-512 tile keeps
-    //! a cell component-major from gather to scatter (`tile8::<true>`): without the 18
-    //! permutes per cell (which share ports with the FMAs) the rotated application on the
-    //! realtime liver (Nmax 5, 2 threads, best of 200) went from 1.40x to 1.26x the plain one
-    //! (0.111 to 0.100 ms).
+    //! a cell component-major from gather to scatter (`tile8::<true>`): it saves the 18
+    //! permutes per cell of the node-major order, which share ports with the FMAs.
     use super::{gather, gather_cell, scatter_cell, Mat24, Rot, SharedMut, PREFETCH_CELLS};
     use std::arch::x86_64::*;
 

@@ -116,8 +116,8 @@ pub const DEFAULT_SLABS: usize = 32;
 /// two slabs of one phase share cache lines (false sharing between the threads).
 pub const MIN_Z_PLANES: usize = 8;
 
-/// Default [`MatrixFreeParams::sequential_below_cells`] (measured on 2 cores: below this
-/// one thread beats two fork/joins).
+/// Default [`MatrixFreeParams::sequential_below_cells`] (below this one thread beats two
+/// fork/joins).
 pub const DEFAULT_SEQUENTIAL_CELLS: usize = 512;
 
 impl Default for MatrixFreeParams {

@@ -300,7 +300,7 @@ fn norm2_lanes<const L: usize>(x: &[[f64; L]; 9]) -> [f64; L] {
 
 /// Replaces every matrix (row-major) by its polar rotation ([`polar_rotation`], the same
 /// bits), eight at a time through [`polar_rotation_newton_lanes`] (its AVX-512 path
-/// where available: the corotated levels' sums at Nmax 5, 0.19 -> 0.145 ms a refresh).
+/// where available).
 pub fn polar_rotations(ms: &mut [[f64; 9]]) {
     for group in ms.chunks_mut(8) {
         let n = group.len();
@@ -344,7 +344,7 @@ pub fn stretch_norm(r: &[f64; 9], f: &[f64; 9]) -> f64 {
     s.sqrt()
 }
 
-/// [`cell_rotation`] of `L` cells at once (the same bits, see
+/// [`cell_rotation`](super::cell_rotation) of `L` cells at once (the same bits, see
 /// [`polar_rotation_newton_lanes`]), with each cell's strain.
 pub fn cell_rotations<const L: usize>(u: &[[f64; 24]; L], h: f64) -> [CellFrame; L] {
     let f: [[f64; 9]; L] = std::array::from_fn(|l| centre_gradient_rows(&u[l], h));

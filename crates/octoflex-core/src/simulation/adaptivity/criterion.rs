@@ -42,8 +42,8 @@ pub struct AdaptParams {
     pub coarse_material: CoarseMaterial,
     /// Level of the leaves crossing a fixed box's boundary (they never change after
     /// `fix_box`, so the set of held nodes, and the field, never jumps there). `None`:
-    /// `max_level − 1` (the liver bench: 21 % fewer DOFs than `max_level`, 26 % faster,
-    /// surface difference 2.41 % against 2.38 %).
+    /// `max_level − 1` (on the liver bench: fewer DOFs and faster steps than `max_level`,
+    /// for about the same surface difference).
     pub fixed_level: Option<u32>,
 }
 

@@ -476,7 +476,7 @@ impl Simulation {
         let l = self.body.max_level();
         let h = self.body.cell_size(l);
         let fill = &self.body.octree.levels[l as usize].fill;
-        // (The operator's `K1`, not integrated again: 6 µs per refresh.)
+        // (The operator's `K1`, not integrated again.)
         let corner = corner_diagonal_forms(|i, j| self.matrix_free.unit_stiffness_entry(i, j));
         let (nc, ptr) = (&self.ops.node_cells, &self.ops.node_cells_ptr);
         move |i| {

@@ -53,14 +53,12 @@ pub struct MultigridParams {
     pub single_precision_coarse: bool,
     /// V-cycles that solve the first coarse level's correction: 1 (a plain V-cycle), 2
     /// (`e = V r + V (r − A V r)`, a W-cycle at that level only), or 0 (the default, 2).
-    /// The second cycle makes a CG iteration about 1.3× as costly on the realtime liver at
-    /// Nmax 5 (the first coarse level's assembled operator costs about as much to apply as
-    /// the matrix-free finest one) but the linear step reaches 1 % in 2 CG iterations
-    /// instead of 3 (Nmax 5 and 6: 0.84–0.90× the time per step), and with the history
-    /// start ([`SolverParams::warm_start_history`](crate::SolverParams)) the corotational
-    /// one too (Nmax 5: 0.88 % against 2.03 % with the V-cycle; 0.91× the time per step of
-    /// the 3 V-cycle iterations it needed before; Nmax 6: 0.77× of 4). No effect where the
-    /// first coarse level is the coarsest.
+    /// The second cycle makes a CG iteration costlier (the first coarse level's assembled
+    /// operator costs about as much to apply as the matrix-free finest one) but saves a CG
+    /// iteration at the realtime tolerance, for the linear step and, with the history start
+    /// ([`SolverParams::warm_start_history`](crate::SolverParams)), the corotational one:
+    /// less time per step on the realtime liver. No effect where the first coarse level is
+    /// the coarsest.
     pub first_coarse_cycles: usize,
     /// Corotational law, corotated levels ([`TangentPreconditioner::Corotated`](crate::TangentPreconditioner)):
     /// the nodes of the finest cells whose strain `‖Rᵀ F − I‖_F` at the centre exceeds
@@ -68,15 +66,14 @@ pub struct MultigridParams {
     /// finest level's pre-smoother and before its post-smoother; the smoother's degree is
     /// `smoother_degree` there as on the coarse levels. Strongly strained cells near a load
     /// turn unlike their neighbours, which only the finest smoother sees; elsewhere the
-    /// coarse levels follow the rotations. Default 0.7 (70 % stretch; on the realtime liver
-    /// at Nmax 5 it selects 2-13 % of the nodes, and the step error at 2 CG iterations is
-    /// 0.88 % as with the extra degree everywhere, against 1.01 % with neither; 0.5 gave
-    /// 0.89 % on 8-30 % of the nodes, 1.5 % slower per step).
+    /// coarse levels follow the rotations. Default 0.7 (70 % stretch: on the realtime
+    /// liver it selects a small share of the nodes and gives the step error of the extra
+    /// degree everywhere; a lower threshold selects more nodes for no better error).
     /// Where no cell reaches it (a body at rest or mildly strained), the whole finest level
     /// gets one more Chebyshev degree instead, as before: there that is what saves a CG
-    /// iteration (the realtime bench's beam: 1 instead of 2 for 1 %). `f64::INFINITY`: no
-    /// local step, always the extra degree everywhere (the former default: 1.05-1.1× the
-    /// corotational step's time on the liver). 0: every free node.
+    /// iteration (the realtime bench's beam). `f64::INFINITY`: no local step, always the
+    /// extra degree everywhere (the former default, slower on the liver). 0: every free
+    /// node.
     pub local_smoothing_strain: f64,
 }
 

@@ -47,11 +47,7 @@ fn apply_blocks(inv: &[[f64; 9]], r: &[f64], z: &mut [f64]) {
 /// scaling and the update together, no vector in between): `z = D⁻¹ (b − ax)` (`b` where
 /// `ax` is `None`), then `d = c1 d + c2 z` (`d = c2 z` where `c1` is `None`) and `x += d`.
 /// The products and sums of the three separate passes it replaced, in their order: the
-/// same bits. On the realtime liver's finest level at Nmax 5 (21 375 DOFs: short enough to
-/// run on one thread) the separate passes read and wrote ten vectors per step, this one
-/// six: the corotational step 8.11-8.57 -> 7.87-8.04 ms (twelve Chebyshev steps per time
-/// step on that level), the linear one unchanged within the noise (eight), in alternated
-/// runs.
+/// same bits. The separate passes read and wrote ten vectors per step, this one six.
 fn chebyshev_step(inv: &[[f64; 9]], b: &[f64], ax: Option<&[f64]>, x: &mut [f64], d: &mut [f64], c1: Option<f64>, c2: f64) {
     for_chunks2(x, d, |o, xs, ds| {
         for (k, (xb, db)) in xs.chunks_mut(3).zip(ds.chunks_mut(3)).enumerate() {

@@ -529,8 +529,8 @@ impl CorotatedLevels {
     /// is the coarsest, the factorisation is most of the refresh, so the task starts first
     /// and overlaps the finest diagonal, the CG start and the first V-cycle's descent.
     /// Otherwise the other coarse levels and the finest diagonal are refreshed first on
-    /// every thread (they scale with threads, about 1.7x on two), and the task overlaps
-    /// the CG start and descent, which gain less from a second thread (about 1.2x).
+    /// every thread (they scale with threads), and the task overlaps the CG start and
+    /// descent, which gain less from a second thread.
     pub fn corotate_in(&self, scope: &rayon::Scope<'_>, mg: &mut Multigrid, fine_rot: &[[f64; 9]], fine_diag_delta: &(dyn Fn(usize) -> [f64; 9] + Sync), polar: &(dyn Fn(&mut [[f64; 9]]) + Sync)) {
         let nl = mg.ops.levels.len();
         let top = nl - 1;
