@@ -23,11 +23,11 @@ use crate::assembly::coarse_material::LeafMatrices;
 use crate::assembly::{LazyOperators, LeafOperator, MatrixFreeParams};
 use crate::discretization::{Discretization, LevelSpaces, Tie};
 use crate::fem::{Law, Material};
-use crate::geometry::embedding::embed_point;
-use crate::geometry::octree::Body;
+use crate::body::embedding::embed_point;
+use crate::body::Body;
 use crate::solver::multigrid::MultigridParams;
 use crate::solver::warm_start::SolutionHistory;
-use crate::geometry::render_level::SurfaceLevels;
+use crate::render::SurfaceLevels;
 use std::sync::{Arc, OnceLock};
 
 /// A deformable body in a scene.
