@@ -23,7 +23,8 @@ use super::coarse_material::{add_condensed, child_interpolation, condensed_cell,
 use crate::fem::hex8::{unit_mass, unit_stiffness, ElementMatrix, ReferenceElement};
 use crate::fem::Material;
 use crate::geometry::lattice::{corner_offset, pack, unpack};
-use crate::geometry::octree::{Body, Octree};
+use crate::body::Body;
+use crate::geometry::octree::Octree;
 use crate::geometry::voxels::LabelFills;
 use std::sync::Arc;
 

@@ -14,7 +14,7 @@ use crate::assembly::cell_materials::CellMaterials;
 use crate::assembly::coarse_material::{CoarseMaterial, CondensationCache, LeafMatrices};
 use crate::discretization::{Discretization, LeafSet};
 use crate::fem::Material;
-use crate::geometry::octree::Body;
+use crate::body::Body;
 use rayon::prelude::*;
 use std::sync::Arc;
 

@@ -24,11 +24,11 @@ use crate::assembly::coarse_material::LeafMatrices;
 use crate::assembly::{LazyOperators, LeafOperator, MatrixFreeParams};
 use crate::discretization::{Discretization, LevelSpaces, Tie};
 use crate::fem::{Law, Material};
-use crate::geometry::embedding::embed_point;
-use crate::geometry::octree::Body;
+use crate::body::embedding::embed_point;
+use crate::body::Body;
 use crate::solver::multigrid::MultigridParams;
 use crate::solver::warm_start::SolutionHistory;
-use crate::geometry::render_level::SurfaceLevels;
+use crate::render::SurfaceLevels;
 use std::sync::{Arc, OnceLock};
 
 /// A deformable body in a scene.
@@ -72,6 +72,10 @@ pub struct Simulation {
     pub(super) law: Law,
     pub(super) lin: Option<Linearization>,
     pub(super) lin_version: u64,
+    /// Corotational law on adaptive leaves: the step (divided by
+    /// `LAGGED_TANGENT_STEPS`) and the cell rotations the multigrid's hierarchy was last
+    /// built from (saved, so that a restored run builds the same preconditioner).
+    pub(super) tangent_epoch: Option<(u64, Vec<[f64; 9]>)>,
     pub(super) tangent_preconditioner: TangentPreconditioner,
     pub(super) newton: NewtonParams,
     /// Inside a Newton solve (see [`TangentPreconditioner::Corotated`]).
@@ -117,6 +121,7 @@ impl Simulation {
             law: Law::Corotational,
             lin: None,
             lin_version: 0,
+            tangent_epoch: None,
             // The fastest at equal accuracy on the liver (see docs/large-deformations.md).
             tangent_preconditioner: TangentPreconditioner::Corotated,
             newton: NewtonParams::default(),
@@ -217,6 +222,7 @@ impl Simulation {
         self.system_version += 1;
         self.multilevel = None;
         self.lin = None;
+        self.tangent_epoch = None;
     }
 
     /// Sets the multilevel preconditioners' parameters (checked; the cached one is

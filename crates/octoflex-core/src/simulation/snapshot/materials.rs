@@ -7,7 +7,7 @@
 
 use super::{Reader, SnapshotError, Writer};
 use crate::fem::Material;
-use crate::geometry::octree::Body;
+use crate::body::Body;
 use crate::geometry::voxels::LabelFills;
 use crate::simulation::simulation::Simulation;
 
