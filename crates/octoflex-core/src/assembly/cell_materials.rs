@@ -263,7 +263,8 @@ fn mean_lame(lambda: f64, mu: f64, fill: f64) -> (f64, f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::octree::{BodyParams, FillSource, RootCube};
+    use crate::body::{BodyParams, FillSource};
+    use crate::geometry::octree::RootCube;
     use crate::geometry::voxels::VoxelGrid;
 
     /// A unit cube at Nmax 3 of voxels of side 1/20 (not aligned with any cell): label 1
