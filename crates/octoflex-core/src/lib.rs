@@ -18,6 +18,7 @@
 //! No Python, no IO, no GUI: those live in the `octoflex` Python package.
 
 mod assembly;
+pub mod contact;
 pub mod discretization;
 mod fem;
 mod geometry;

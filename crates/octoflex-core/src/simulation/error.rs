@@ -11,6 +11,8 @@ pub enum SimulationError {
     Material(#[from] MaterialError),
     #[error(transparent)]
     Direct(#[from] DirectError),
+    #[error(transparent)]
+    Contact(#[from] crate::contact::ContactError),
     #[error("CG did not converge: relative residual {residual:.3e} after {iterations} iterations (target {tolerance:e}); raise max_iterations, use basis=\"multigrid\", or check that the body is fixed")]
     NoConvergence { residual: f64, iterations: usize, tolerance: f64 },
     #[error("time step must be a finite number > 0 (s), got {0}; 0.01 is a good start")]

@@ -12,6 +12,7 @@
 //! ```
 mod adaptivity;
 mod constraints;
+mod contact_hooks;
 mod error;
 mod info;
 mod loads;

@@ -63,6 +63,13 @@ impl Simulation {
         }
     }
 
+    /// The operator CG solves: `apply_system` plus the rows of a contact solve in progress
+    /// (not seen by the preconditioner, which stays that of the body's system).
+    fn apply_solve_operator(&self, cm: f64, ck: f64, cs: f64, x: &[f64], y: &mut [f64]) {
+        self.apply_system(cm, ck, cs, x, y);
+        self.apply_contact_rows(x, y);
+    }
+
     /// `y = K x` (elastic stiffness only).
     pub fn apply_stiffness(&self, x: &[f64], y: &mut [f64]) {
         self.apply_system(0.0, 1.0, 0.0, x, y);
@@ -379,7 +386,8 @@ impl Simulation {
             let t1 = Instant::now();
             let this = &*self;
             let started = history.as_ref().is_some_and(|h| !h.solutions().is_empty());
-            let known = history.and_then(|h| h.start(&mut |p, q| this.apply_system(cm, ck, cs, p, q), b, x, &this.constraints.fixed, this.operator_key(cm, ck, cs)));
+            let key = if this.contact_op.is_some() { None } else { this.operator_key(cm, ck, cs) };
+            let known = history.and_then(|h| h.start(&mut |p, q| this.apply_solve_operator(cm, ck, cs, p, q), b, x, &this.constraints.fixed, key));
             let t2 = Instant::now();
             let info = self.run_pcg(cm, ck, cs, b, x, monitor, &mut cache, known);
             if let Some(p) = phases {
@@ -400,7 +408,7 @@ impl Simulation {
         let params = CgParams { tolerance: self.solver.tolerance, max_iterations: self.solver.max_iterations };
         let this = &*self;
         let fixed = &this.constraints.fixed;
-        let mut apply = |p: &[f64], q: &mut [f64]| this.apply_system(cm, ck, cs, p, q);
+        let mut apply = |p: &[f64], q: &mut [f64]| this.apply_solve_operator(cm, ck, cs, p, q);
         let info = match this.solver.basis {
             Basis::Nodal => pcg_from(&mut apply, &mut Identity, b, x, fixed, &params, monitor, known),
             Basis::Jacobi => {

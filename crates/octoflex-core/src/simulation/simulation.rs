@@ -75,6 +75,10 @@ pub struct Simulation {
     /// The rendering level's per-body precomputation (N_Rend), built at the first
     /// surface-for-a-camera and shared with the [`StateView`](super::StateView)s.
     pub(super) surface_levels: Arc<OnceLock<SurfaceLevels>>,
+    /// Obstacles and what contact keeps between steps (see `contact_hooks.rs`).
+    pub(super) contact: crate::contact::ContactSet,
+    /// The contact rows of the contact solve in progress (added to the CG's operator).
+    pub(super) contact_op: Option<crate::contact::ContactOperator>,
 }
 
 impl Simulation {
@@ -115,6 +119,8 @@ impl Simulation {
             in_newton: false,
             adaptive: None,
             surface_levels: Arc::new(OnceLock::new()),
+            contact: Default::default(),
+            contact_op: None,
             disc,
             body,
         })

@@ -27,16 +27,20 @@ impl Simulation {
         self.check_constrained()?;
         self.check_basis()?;
         if self.nonlinear() {
+            if !self.contact.obstacles.is_empty() {
+                return Err(crate::contact::ContactError::NonlinearStatic.into());
+            }
             return self.solve_static_newton(monitor, false);
         }
         let t0 = Instant::now();
         let f = self.external_force();
         let mut x = self.u.clone();
         self.apply_prescribed(&mut x);
-        let (cg, setup) = self.run_cg(0.0, 1.0, 1.0, &f, &mut x, monitor);
+        let (cg, setup) = if self.contact.obstacles.is_empty() { self.run_cg(0.0, 1.0, 1.0, &f, &mut x, monitor) } else { self.solve_static_contact(&f, &mut x)? };
         if x.iter().any(|v| !v.is_finite()) {
             return Err(SimulationError::Diverged { iterations: cg.iterations });
         }
+        self.finish_contact_step();
         self.u = x;
         self.v.iter_mut().for_each(|v| *v = 0.0);
         let info = StaticInfo { converged: cg.converged, wall_time: t0.elapsed().as_secs_f64(), cg, preconditioner_setup: setup, ..Default::default() };
@@ -179,8 +183,9 @@ impl Simulation {
         let cs = dt * dt;
         self.sync_history_capacity();
         let mut history = std::mem::take(&mut self.dv_history);
-        let (cg, setup) = self.run_cg_from(cm, ck, cs, &rhs, &mut dv, None, Some(&mut history), Some(&mut phases));
+        let solved = self.solve_step_system(dt, cm, ck, cs, &rhs, &mut dv, &mut history, &mut phases);
         self.dv_history = history;
+        let (cg, setup) = solved?;
         if dv.iter().any(|x| !x.is_finite()) || !cg.relative_residual.is_finite() {
             return Err(SimulationError::Diverged { iterations: cg.iterations });
         }
@@ -194,6 +199,7 @@ impl Simulation {
         self.dv_history.push(&dv, &self.constraints.fixed);
         self.last_dv = dv;
         self.time += dt;
+        self.finish_contact_step();
         if let Some(a) = self.adaptive.as_mut() {
             a.steps += 1;
         }

@@ -1,0 +1,420 @@
+//! The contact solve around the body's own linear solver: an augmented Lagrangian
+//! (method of multipliers) on the contact rows, one preconditioned CG per update.
+//!
+//! The unknown `x` of the body's linear system `A x = b` (the velocity change `Δv` of an
+//! implicit Euler step, or the displacement `u` of a static solve) moves each contact point
+//! to `e_p(x) = base_p + s H_p x`, `H_p` the trilinear weights of its fine cell tied to the
+//! DOF nodes (a combination of the 8 corner nodes, restricted to the leaves' nodes on
+//! adaptive leaves), `s = h` for a step, `1` for a static solve. A contact force `F_p` (N,
+//! the obstacle's force on the body) enters as `b += s H_pᵀ F_p`.
+//!
+//! Per candidate point, linearised at `y_p` (the last iterate's position) in the frame
+//! `R = [n, t₁, t₂]` of the obstacle's normal there, the three rows
+//!
+//! ```text
+//! g_n(x) = φ(y) + n·(e_p(x) − y)                  (gap)
+//! g_t(x) = [t₁ t₂]ᵀ (e_p(x) − c_p − v_o h)          (slip over the step, relative to the obstacle)
+//! ```
+//!
+//! with `c_p` the start-of-step position and `v_o` the obstacle's velocity. The multipliers
+//! `λ = (λ_n, λ_t)` (N, in the frame) are updated by the projection of the trial force
+//! `τ = λ − ρ g(x)` onto the Coulomb cone `K_μ = {λ_n ≥ 0, |λ_t| ≤ μ λ_n}`:
+//! `τ_n ≤ 0` separates (no force: nothing sticks to a receding tool), `|τ_t| ≤ μ τ_n` sticks
+//! (`λ = τ`), else slides (`λ = (τ_n, μ τ_n τ_t/|τ_t|)`). The force as a function of `x` at a
+//! fixed state is affine and every point in contact adds `ρ s² H_pᵀ H_p` (3 rows) to the
+//! operator: sticking points take `τ(x)`, sliding points `τ_n(x)` normally and, tangentially,
+//! the last update's cone force `μ λ_n t̂` at the last iterate `x_k` stiffened about it,
+//! `λ_t − ρ (g_t(x) − g_t(x_k))` (a proximal step: without it the tangential update is a
+//! plain Uzawa step, which diverges for a `ρ` this large; with it, a fixed point is a Coulomb
+//! solution). The operator stays symmetric positive definite, and the body's own
+//! multigrid-preconditioned CG solves it warm-started from the last iterate. The outer loop
+//! stops when, at the true positions `e_p(x)`, no point penetrates by more than the
+//! tolerance, no point carrying a force is farther than the tolerance, sticking points
+//! slipped less than the tolerance, and no multiplier changed by more than 1e-3 of the largest. `ρ` is a multiple of the points' own stiffness
+//! (elastic `E h` plus inertial `m/h²`): the updates then contract the error by about
+//! `1/(1 + factor)` each, and the CG sees a bounded change of its operator.
+//!
+//! The multipliers start from the last step's (warm start: a body at rest converges in one
+//! CG). The penalty method, for comparison only, keeps `λ = 0`: the force is `−ρ g`, so a
+//! load needs a penetration `F/ρ`.
+
+use super::obstacle::Obstacle;
+use super::motion::Pose;
+use super::shape::{dot, norm, scale, sub, tangents};
+use crate::discretization::Tie;
+use crate::solver::cg::CgInfo;
+use std::collections::HashMap;
+
+/// The outer loop also waits until no multiplier changes by more than this fraction of the
+/// largest (the slip and gap tolerance alone would accept force errors of `ρ × tolerance`).
+const FORCE_TOLERANCE: f64 = 1e-3;
+
+/// A point that can touch obstacles: its position is `base + s H x` (see the module docs).
+#[derive(Debug, Clone)]
+pub struct ContactPoint {
+    pub tie: Tie,
+    /// Position at `x = 0` (m).
+    pub base: [f64; 3],
+    /// Position at the start of the step (m).
+    pub start: [f64; 3],
+}
+
+/// How contact is solved.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Method {
+    /// Augmented Lagrangian: non-penetration to the tolerance (the default).
+    AugmentedLagrangian,
+    /// Penalty springs `−ρ g` on penetrating points (the benchmark's comparison).
+    Penalty,
+}
+
+impl Method {
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "augmented_lagrangian" => Some(Self::AugmentedLagrangian),
+            "penalty" => Some(Self::Penalty),
+            _ => None,
+        }
+    }
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::AugmentedLagrangian => "augmented_lagrangian",
+            Self::Penalty => "penalty",
+        }
+    }
+}
+
+/// Parameters of the contact solve.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ContactParams {
+    /// Penetration (and separation under force) tolerance (m); `None`: 1 % of the fine
+    /// cell size.
+    pub tolerance: Option<f64>,
+    /// `ρ` as a multiple of the points' stiffness. Default 10.
+    pub stiffness_factor: f64,
+    /// Outer (multiplier) iterations at most. Default 30.
+    pub max_iterations: usize,
+    pub method: Method,
+}
+
+impl Default for ContactParams {
+    fn default() -> Self {
+        Self { tolerance: None, stiffness_factor: 10.0, max_iterations: 30, method: Method::AugmentedLagrangian }
+    }
+}
+
+/// The contact rows' contribution `Σ_p H_pᵀ S_p H_p` to the operator (`S_p` symmetric 3×3,
+/// row-major; the `ρ s²` factor included).
+#[derive(Debug, Clone, Default)]
+pub struct ContactOperator {
+    pub rows: Vec<(Tie, [f64; 9])>,
+}
+
+impl ContactOperator {
+    /// `y += Σ_p H_pᵀ S_p H_p x`.
+    pub fn apply_add(&self, x: &[f64], y: &mut [f64]) {
+        for (tie, s) in &self.rows {
+            let hx = tie.eval(x);
+            let f: [f64; 3] = std::array::from_fn(|i| s[3 * i] * hx[0] + s[3 * i + 1] * hx[1] + s[3 * i + 2] * hx[2]);
+            tie.scatter_add(1.0, f, y);
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.rows.is_empty()
+    }
+}
+
+/// An obstacle over one solve: its end-of-step pose and velocity.
+pub struct ObstacleStep<'a> {
+    pub obstacle: &'a Obstacle,
+    pub pose: Pose,
+    pub velocity: [f64; 3],
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum State {
+    Free,
+    Stick,
+    Slide,
+}
+
+#[derive(Debug, Clone)]
+struct Candidate {
+    point: u32,
+    obstacle: u32,
+    /// Columns `n, t₁, t₂`.
+    frame: [[f64; 3]; 3],
+    /// `g(x) = gc + s Rᵀ H x`.
+    gc: [f64; 3],
+    lambda: [f64; 3],
+    state: State,
+    /// Sliding: the tangential force held in the solve (world).
+    slide_force: [f64; 3],
+}
+
+/// A contact point carrying a force at the end of the solve.
+#[derive(Debug, Clone)]
+pub struct ActiveContact {
+    pub obstacle: usize,
+    pub point: usize,
+    pub normal: [f64; 3],
+    /// Force of the obstacle on the body (N, world).
+    pub force: [f64; 3],
+    /// Signed distance at the end position (m).
+    pub gap: f64,
+    pub sticking: bool,
+}
+
+/// What one obstacle did over the solve.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ObstacleReport {
+    /// Points carrying a force.
+    pub points: usize,
+    /// Total force of the obstacle on the body (N).
+    pub force: [f64; 3],
+    /// Deepest penetration of a contact point at the end of the solve (m, ≥ 0).
+    pub max_penetration: f64,
+}
+
+/// The outcome of a contact solve.
+#[derive(Debug, Clone, Default)]
+pub struct ContactOutcome {
+    pub reports: Vec<ObstacleReport>,
+    pub active: Vec<ActiveContact>,
+    /// Outer iterations (linear solves).
+    pub iterations: usize,
+    pub converged: bool,
+    /// CG iterations over all linear solves.
+    pub cg_iterations: usize,
+    /// The last linear solve's info.
+    pub last_cg: CgInfo,
+    /// The tolerance used (m).
+    pub tolerance: f64,
+}
+
+/// The inputs of one contact solve.
+pub struct ContactProblem<'a> {
+    pub points: &'a [ContactPoint],
+    /// `s` of `e_p(x) = base + s H x`.
+    pub scale: f64,
+    /// Time over which the obstacles move (the step; 0 for a static solve).
+    pub dt: f64,
+    pub obstacles: &'a [ObstacleStep<'a>],
+    /// `ρ` (N/m).
+    pub rho: f64,
+    pub tolerance: f64,
+    /// Candidates are the points within this distance of an obstacle (m).
+    pub margin: f64,
+    pub max_iterations: usize,
+    pub method: Method,
+}
+
+fn position(p: &ContactPoint, s: f64, x: &[f64]) -> [f64; 3] {
+    let d = p.tie.eval(x);
+    std::array::from_fn(|c| p.base[c] + s * d[c])
+}
+
+fn to_local(frame: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
+    [dot(frame[0], v), dot(frame[1], v), dot(frame[2], v)]
+}
+
+fn to_world(frame: &[[f64; 3]; 3], l: [f64; 3]) -> [f64; 3] {
+    std::array::from_fn(|c| frame[0][c] * l[0] + frame[1][c] * l[1] + frame[2][c] * l[2])
+}
+
+impl ContactProblem<'_> {
+    /// Points whose position `y` lies within the margin of an obstacle, linearised there.
+    fn detect(&self, y: &[[f64; 3]], warm: &[HashMap<u32, [f64; 3]>]) -> Vec<Candidate> {
+        let mut out = Vec::new();
+        for (oi, o) in self.obstacles.iter().enumerate() {
+            let bounds = o.obstacle.world_bounds(&o.pose);
+            for (pi, &yp) in y.iter().enumerate() {
+                if let Some((lo, hi)) = bounds {
+                    if (0..3).any(|c| yp[c] < lo[c] - self.margin || yp[c] > hi[c] + self.margin) {
+                        continue;
+                    }
+                }
+                let d = o.obstacle.distance_at(&o.pose, yp);
+                if d.phi >= self.margin {
+                    continue;
+                }
+                let n = d.normal;
+                let (t1, t2) = tangents(n);
+                let frame = [n, t1, t2];
+                let p = &self.points[pi];
+                // g_n = φ(y) + n·(e − y) with e = base + s H x: constant part φ(y) − n·(y − base) etc.
+                let gn = d.phi - dot(n, sub(yp, p.base));
+                let slip0 = sub(p.base, p.start);
+                let slip0 = sub(slip0, scale(self.dt, o.velocity));
+                let gc = [gn, dot(t1, slip0), dot(t2, slip0)];
+                let lambda = match (self.method, warm.get(oi).and_then(|w| w.get(&(pi as u32)))) {
+                    (Method::AugmentedLagrangian, Some(f)) => {
+                        let l = to_local(&frame, *f);
+                        if l[0] > 0.0 { l } else { [0.0; 3] }
+                    }
+                    _ => [0.0; 3],
+                };
+                out.push(Candidate { point: pi as u32, obstacle: oi as u32, frame, gc, lambda, state: State::Free, slide_force: [0.0; 3] });
+            }
+        }
+        out
+    }
+
+    /// `g(x)` of a candidate.
+    fn rows(&self, c: &Candidate, x: &[f64]) -> [f64; 3] {
+        let hx = self.points[c.point as usize].tie.eval(x);
+        let l = to_local(&c.frame, hx);
+        std::array::from_fn(|i| c.gc[i] + self.scale * l[i])
+    }
+
+    /// The projection of the trial force onto the cone, and the state it falls in.
+    fn project(&self, c: &Candidate, g: [f64; 3]) -> ([f64; 3], State) {
+        let mu = self.obstacles[c.obstacle as usize].obstacle.friction;
+        let base = if self.method == Method::Penalty { [0.0; 3] } else { c.lambda };
+        let tau: [f64; 3] = std::array::from_fn(|i| base[i] - self.rho * g[i]);
+        if tau[0] <= 0.0 {
+            return ([0.0; 3], State::Free);
+        }
+        let tt = (tau[1] * tau[1] + tau[2] * tau[2]).sqrt();
+        if mu > 0.0 && tt <= mu * tau[0] {
+            (tau, State::Stick)
+        } else {
+            let k = mu * tau[0] / tt;
+            ([tau[0], k * tau[1], k * tau[2]], State::Slide)
+        }
+    }
+
+    /// Runs the solve. `solve(op, b_extra, x)` solves `(A + op) x = b + b_extra` in place
+    /// (warm-started from `x`) and returns its CG info; `x` enters as the linearisation guess.
+    pub fn solve(&self, x: &mut [f64], warm: &mut Vec<HashMap<u32, [f64; 3]>>, solve: &mut dyn FnMut(&ContactOperator, &[f64], &mut [f64]) -> CgInfo) -> ContactOutcome {
+        let s = self.scale;
+        let mut out = ContactOutcome { tolerance: self.tolerance, ..Default::default() };
+        warm.resize_with(self.obstacles.len(), HashMap::new);
+        let positions = |x: &[f64]| -> Vec<[f64; 3]> { self.points.iter().map(|p| position(p, s, x)).collect() };
+        let mut y = positions(x);
+        let mut cands = self.detect(&y, warm);
+        for c in cands.iter_mut() {
+            let g = self.rows(c, x);
+            c.state = self.project(c, g).1;
+        }
+        for it in 0..self.max_iterations.max(1) {
+            // The affine force of each candidate at its state.
+            let mut op = ContactOperator::default();
+            let mut extra = vec![0.0; x.len()];
+            for c in cands.iter_mut() {
+                let tie = &self.points[c.point as usize].tie;
+                let base = if self.method == Method::Penalty { [0.0; 3] } else { c.lambda };
+                let n = c.frame[0];
+                let k = self.rho * s * s;
+                match c.state {
+                    State::Free => {}
+                    State::Stick => {
+                        let f0 = to_world(&c.frame, std::array::from_fn(|i| base[i] - self.rho * c.gc[i]));
+                        tie.scatter_add(s, f0, &mut extra);
+                        op.rows.push((tie.clone(), [k, 0.0, 0.0, 0.0, k, 0.0, 0.0, 0.0, k]));
+                    }
+                    State::Slide => {
+                        // Normal row as for sticking; the tangential rows proximal: the
+                        // force is the last update's cone force μ λ_n t̂ at the last
+                        // iterate, stiffened by ρ about it (without the stiffness, the
+                        // tangential update is a plain Uzawa step that diverges for ρ this
+                        // large; with it, a fixed point is a Coulomb solution).
+                        let hx = to_local(&c.frame, tie.eval(x));
+                        let f0 = [base[0] - self.rho * c.gc[0], c.lambda[1] + self.rho * s * hx[1], c.lambda[2] + self.rho * s * hx[2]];
+                        c.slide_force = to_world(&c.frame, [0.0, c.lambda[1], c.lambda[2]]);
+                        tie.scatter_add(s, to_world(&c.frame, f0), &mut extra);
+                        op.rows.push((tie.clone(), [k, 0.0, 0.0, 0.0, k, 0.0, 0.0, 0.0, k]));
+                    }
+                }
+            }
+            let cg = solve(&op, &extra, x);
+            out.cg_iterations += cg.iterations;
+            out.last_cg = cg;
+            out.iterations = it + 1;
+            // Multiplier update and the checks at the true positions.
+            y = positions(x);
+            let mut ok = true;
+            let mut change: f64 = 0.0;
+            let mut largest: f64 = 0.0;
+            for c in cands.iter_mut() {
+                let g = self.rows(c, x);
+                let (l, state) = self.project(c, g);
+                let o = &self.obstacles[c.obstacle as usize];
+                let phi = o.obstacle.distance_at(&o.pose, y[c.point as usize]).phi;
+                let slip = (g[1] * g[1] + g[2] * g[2]).sqrt();
+                if self.method == Method::AugmentedLagrangian {
+                    if phi < -self.tolerance || (l[0] > 0.0 && phi > self.tolerance) || (state == State::Stick && slip > self.tolerance) {
+                        ok = false;
+                    }
+                }
+                if (state == State::Free) != (c.state == State::Free) && phi.abs() > self.tolerance {
+                    ok = false;
+                }
+                change = change.max(norm(sub(l, c.lambda)));
+                largest = largest.max(norm(l));
+                c.lambda = l;
+                c.state = state;
+            }
+            // The multipliers settled: their last update is small against the largest.
+            if self.method == Method::AugmentedLagrangian && change > FORCE_TOLERANCE * largest {
+                ok = false;
+            }
+            // Points that were not candidates and now touch an obstacle.
+            let fresh = self.detect(&y, &[]);
+            let known: std::collections::HashSet<(u32, u32)> = cands.iter().map(|c| (c.obstacle, c.point)).collect();
+            let mut added = false;
+            for c in fresh {
+                let o = &self.obstacles[c.obstacle as usize];
+                if !known.contains(&(c.obstacle, c.point)) && o.obstacle.distance_at(&o.pose, y[c.point as usize]).phi < -self.tolerance {
+                    added = true;
+                    let mut c = c;
+                    c.state = State::Stick;
+                    cands.push(c);
+                }
+            }
+            if ok && !added {
+                out.converged = true;
+                break;
+            }
+            if it + 1 == self.max_iterations.max(1) {
+                break;
+            }
+            // Linearise again at the new positions (the forces kept in world coordinates).
+            let forces: HashMap<(u32, u32), ([f64; 3], State)> = cands.iter().map(|c| ((c.obstacle, c.point), (to_world(&c.frame, c.lambda), c.state))).collect();
+            let mut relin = self.detect(&y, &[]);
+            for c in relin.iter_mut() {
+                if let Some((f, st)) = forces.get(&(c.obstacle, c.point)) {
+                    let l = to_local(&c.frame, *f);
+                    c.lambda = if l[0] > 0.0 { l } else { [0.0; 3] };
+                    c.state = *st;
+                } else {
+                    c.state = self.project(c, self.rows(c, x)).1;
+                }
+            }
+            cands = relin;
+        }
+        // Report.
+        out.reports = vec![ObstacleReport::default(); self.obstacles.len()];
+        for w in warm.iter_mut() {
+            w.clear();
+        }
+        for c in &cands {
+            let o = &self.obstacles[c.obstacle as usize];
+            let yp = y[c.point as usize];
+            let d = o.obstacle.distance_at(&o.pose, yp);
+            let r = &mut out.reports[c.obstacle as usize];
+            r.max_penetration = r.max_penetration.max(-d.phi);
+            if c.lambda[0] > 0.0 {
+                let f = to_world(&c.frame, c.lambda);
+                r.points += 1;
+                for k in 0..3 {
+                    r.force[k] += f[k];
+                }
+                warm[c.obstacle as usize].insert(c.point, f);
+                out.active.push(ActiveContact { obstacle: c.obstacle as usize, point: c.point as usize, normal: c.frame[0], force: f, gap: d.phi, sticking: c.state == State::Stick });
+            }
+        }
+        out
+    }
+}
