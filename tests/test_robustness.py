@@ -162,6 +162,26 @@ def bad_dt(dt):
     return lambda: sim().step(dt)
 
 
+def obstacle_too_fast():
+    """A driven sphere just above the body moved half a metre in one step."""
+    s = sim()
+    s.add_obstacle("t", "sphere", center=[0.5, 0.5, 1.2], radius=0.1, motion="driven")
+    s.set_obstacle_pose("t", [0.5, 0.5, 0.7])
+    s.step(0.01)
+
+
+def duplicate_obstacle():
+    s = sim()
+    s.add_obstacle("t", "sphere", center=[2, 2, 2], radius=0.1)
+    s.add_obstacle("t", "plane", point=[0, 0, -1], normal=[0, 0, 1])
+
+
+def keyframed_posed():
+    s = sim()
+    s.add_obstacle("t", "sphere", center=[2, 2, 2], radius=0.1, motion=[[0, 2, 2, 2], [1, 2, 2, 3]])
+    s.set_obstacle_pose("t", [2, 2, 2])
+
+
 def material(**kw):
     return lambda: of.Material(**kw)
 
@@ -245,9 +265,27 @@ ERRORS = [
      r"rejected and the state kept \(strict mode\): raise max_iterations, reduce dt, or turn strict off"),
     ("step-while-another-thread-steps", step_while_another_thread_steps, of.BusyError, r"another thread is using this simulation",
      r"leave blocking=True \(the default\) to wait for it"),
+    # ---- obstacles and contact
+    ("obstacle-negative-friction", lambda: sim().add_obstacle("t", "sphere", center=[2, 2, 2], radius=0.1, friction=-0.1), of.InputError,
+     r"friction of obstacle \"t\" must be a finite number >= 0 .*got -0\.1", r"0 frictionless"),
+    ("obstacle-open-mesh", lambda: sim().add_obstacle("m", "mesh", vertices=cube(offset=3.0)[0], triangles=cube()[1][:-1]), of.MeshError,
+     r"mesh obstacle \"m\": the mesh is not closed", r"must be a closed, non-degenerate triangle surface"),
+    ("obstacle-flat-mesh", lambda: sim().add_obstacle("m", "mesh", vertices=cube(offset=3.0)[0] * [1, 1, 0], triangles=cube()[1]), of.MeshError,
+     r"mesh obstacle \"m\": the mesh encloses no volume", r"pass a closed surface around a solid"),
+    ("obstacle-keyframes-out-of-order", lambda: sim().add_obstacle("t", "sphere", center=[2, 2, 2], radius=0.1, motion=[[0, 2, 2, 2], [1, 2, 2, 3], [0.5, 2, 2, 4]]),
+     of.InputError, r"keyframe 2 is at t = 0\.5 s, not after the previous one at 1 s", r"sort them by time"),
+    ("obstacle-starts-inside", lambda: sim().add_obstacle("t", "sphere", center=[0.5, 0.5, 0.5], radius=0.45), of.InputError,
+     r"obstacle \"t\" starts .* m deep inside the body", r"move the obstacle out of the body before adding it"),
+    ("obstacle-too-fast", obstacle_too_fast, of.InputError, r"obstacle \"t\" would move 5\.000e-1 m in one step of 0\.01 s, more than one fine cell",
+     r"use a smaller dt, move it in smaller increments"),
+    ("obstacle-unknown-shape", lambda: sim().add_obstacle("t", "cone", center=[2, 2, 2]), of.InputError, r"unknown obstacle shape \"cone\"", r"use one of"),
+    ("obstacle-duplicate-name", duplicate_obstacle, of.InputError, r"already an obstacle named \"t\"", r"give each obstacle its own name"),
+    ("obstacle-pose-keyframed", keyframed_posed, of.InputError, r"obstacle \"t\" follows keyframes", r"create it without motion \(or motion = \"driven\"\)"),
 ]
 
 SCENE_ERRORS = [
+    ("scene-obstacle-missing-parameter", scene_case(BOX + '[[obstacle]]\nname = "tool"\nshape = "sphere"\ncenter = [0, 0, 2]\n'), of.InputError,
+     r"obstacle\[0\] is missing 'radius'", r"a sphere obstacle needs center, radius"),
     ("scene-mistyped-key", scene_case(BOX + "[material]\nyoungs = 3\n"), of.InputError, r"unknown key material\.youngs", r"did you mean 'young'"),
     ("scene-unknown-table", scene_case(BOX + "[materal]\nyoung = 3\n"), of.InputError, r"unknown key scene\.materal", r"did you mean 'material'"),
     ("scene-value-wrong-type", scene_case(BOX + '[material]\nyoung = "soft"\n'), of.InputError, r"material\.young must be a number, got 'soft'", r"write a bare TOML number without quotes"),
@@ -537,6 +575,17 @@ def test_repair_float_image_of_integers_and_a_threshold():
 
 
 @repair("divergent-step")
+@repair("obstacle-shallow-overlap")
+def test_repair_obstacle_overlapping_less_than_a_cell_is_pushed_out():
+    s = sim(law="linear")
+    h = 1.0 / 4
+    s.add_obstacle("t", "sphere", center=[0.5, 0.5, 1.2 - 0.5 * h], radius=0.2)
+    s.step(0.01)
+    c = s.contacts()["t"]
+    assert c["points"] > 0 and c["force"][2] < 0
+    assert c["max_penetration"] <= s.contact_info()["tolerance"]
+
+
 def test_divergent_step_is_rejected_and_state_kept():
     s = sim()
     s.add_force([0.9, 0.5, 0.5], [1.0, 0, 0])

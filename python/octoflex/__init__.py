@@ -25,6 +25,7 @@ from ._core import (
     AdaptiveParams,
     LAWS,
     Body,
+    HapticModel,
     Material,
     Simulation,
     algorithm1_matrices,
@@ -51,6 +52,7 @@ from .rendering import Camera  # N_Rend: Simulation.surface_for_camera(Camera(..
 __version__ = "0.1.0"
 
 __all__ = [
+    "HapticModel",
     "BASES",
     "COARSE_MATERIALS",
     "AdaptiveParams",

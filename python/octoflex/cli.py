@@ -221,7 +221,8 @@ def cmd_simulate(args) -> int:
         writer.write(sim)
     if run["mode"] == "static":
         info = sim.solve_static()
-        summary["steps"].append({"iterations": info["iterations"], "residual": info["residual"], "wall_time": info["wall_time"], "converged": info["converged"]})
+        summary["steps"].append({"iterations": info["iterations"], "residual": info["residual"], "wall_time": info["wall_time"], "converged": info["converged"],
+                                 "contacts": sim.contacts()})
         summary["probes"] = probe_values()
         print(f"static solve: {info['iterations']} CG iterations ({sim.basis}), relative residual {info['residual']:.2e}, {info['wall_time']:.3f} s")
         if writer:
@@ -235,7 +236,7 @@ def cmd_simulate(args) -> int:
         for k in range(1, steps + 1):
             info = sim.step(dt)
             summary["steps"].append({"time": info["time"], "iterations": info["iterations"], "residual": info["residual"],
-                                     "wall_time": info["wall_time"], "converged": info["converged"]})
+                                     "wall_time": info["wall_time"], "converged": info["converged"], "contacts": sim.contacts()})
             for name, v in probe_values().items():
                 summary["probes"][name].append(v)
             if writer and k % every == 0:
@@ -360,6 +361,7 @@ BENCHMARKS = {
     "adaptive": "adaptive N_FE on the liver against uniform Nmax; coarse material (fill vs condensation)",
     "large": "large deformations: the 45° cantilever (linear vs corotational) and liver steps/s, corotational vs linear",
     "nrend": "N_Rend: the surface for a camera against the full-level surface (pixel error, work saved, time)",
+    "contact": "a sphere tool pressing the liver: steps/s with contact, haptic update rate and error, constraint vs penalty",
 }
 
 

@@ -62,6 +62,13 @@ Example::
     name = "tip"
     point = [1, 1, 1]
 
+    [[obstacle]]                # rigid obstacles and tools (see octoflex.obstacles, docs/contact.md)
+    name = "floor"
+    shape = "plane"             # plane | sphere | capsule | box | mesh
+    point = [0, 0, -0.01]
+    normal = [0, 0, 1]
+    friction = 0.3
+
 Unknown keys and bad values raise :class:`octoflex.InputError` naming the key.
 """
 
@@ -76,7 +83,7 @@ import numpy as np
 from . import Body, Material, Simulation
 from .errors import InputError
 
-_TOP = {"body", "material", "fixed", "force", "spring", "solver", "run", "probe", "gravity", "name", "adaptive"}
+_TOP = {"body", "material", "fixed", "force", "spring", "solver", "run", "probe", "gravity", "name", "adaptive", "obstacle"}
 _ADAPTIVE = {"min_level", "max_level", "refine_strain", "coarsen_strain", "rate_time", "coarsen_tolerance", "max_changes",
              "min_change_fraction", "interval", "coarse_material", "fixed_level"}
 _BODY = {"mesh", "box", "image", "labels", "repair", "max_level", "root", "margin", "fill_threshold", "samples_per_cell"}
@@ -216,6 +223,10 @@ class Scene:
                                float(_number(sp["stiffness"], f"spring[{i}].stiffness", positive=True)))
             except InputError as e:
                 raise InputError(f"spring[{i}]: {e}") from None
+        if "obstacle" in d:
+            from .obstacles import add_all
+
+            add_all(sim, d["obstacle"], self.base_dir)
         return sim
 
 
@@ -358,6 +369,10 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
         probes.append((str(p.get("name", f"probe{i}")), _vec3(p["point"], f"probe[{i}].point")))
     if "gravity" in d:
         _vec3(d["gravity"], "gravity")
+    if "obstacle" in d:
+        from .obstacles import check
+
+        check(d["obstacle"])
     return Scene(data=d, base_dir=Path(base_dir), name=str(d.get("name", name)), probes=probes)
 
 

@@ -80,12 +80,19 @@ fn dropped_cube_rests_on_the_plane_adaptive() {
 /// Hertz: a rigid sphere of radius R pressed by d into an elastic block (quarter model with
 /// symmetry planes x = 0 and y = 0, the base on rollers) gives F = (4/3) E/(1 − ν²) √R d^{3/2}
 /// while the contact radius √(R d) spans several cells and stays small against the block.
-fn hertz(level: u32, depths: &[f64]) -> Vec<(f64, f64, f64)> {
+fn hertz(level: u32, coarse: u32, fine_box: f64, depths: &[f64]) -> Vec<(f64, f64, f64)> {
     let body = cube(1.0, level);
     let (e, nu) = (1e5, 0.3);
     let mut sim = Simulation::new(body, Material { young: e, poisson: nu, density: 1000.0, ..Default::default() }).unwrap();
     sim.set_law(Law::Linear);
     sim.set_solver(SolverParams { tolerance: 1e-8, ..Default::default() }).unwrap();
+    if coarse < level {
+        // Adaptive leaves: the finest level only around the contact, coarse far away (the
+        // block is large against the contact radius without 8^level cells).
+        let h = 1.0 / (1u32 << level) as f64;
+        sim.set_adaptive(Some(AdaptParams { min_level: coarse, max_level: level, interval: 0, fixed_level: Some(coarse), ..AdaptParams::for_body(level, h) })).unwrap();
+        sim.force_level([-1.0, -1.0, 1.0 - fine_box], [fine_box, fine_box, 2.0], level).unwrap();
+    }
     let t = 1e-9;
     sim.fix_box([-1.0; 3], [t, 2.0, 2.0], [true, false, false], [0.0; 3], false).unwrap();
     sim.fix_box([-1.0; 3], [2.0, t, 2.0], [false, true, false], [0.0; 3], false).unwrap();
@@ -107,8 +114,9 @@ fn hertz(level: u32, depths: &[f64]) -> Vec<(f64, f64, f64)> {
 
 #[test]
 fn hertz_indentation_within_ten_percent() {
-    let h = 1.0 / 32.0;
-    let rows = hertz(5, &[0.6 * h, 0.8 * h, 1.0 * h]);
+    let h = 1.0 / 64.0;
+    // Contact radius 4 to 6 cells of Nmax 6, at most 0.1 of the block.
+    let rows = hertz(6, 3, 0.2, &[0.5 * h, 0.7 * h, 1.1 * h]);
     for (d, f, hz) in &rows {
         eprintln!("hertz d = {d:.4e} m, a = {:.3} cells: F = {f:.4e} N, Hertz {hz:.4e} N ({:+.2} %)", (2.0 * d).sqrt() / h, 100.0 * (f / hz - 1.0));
     }

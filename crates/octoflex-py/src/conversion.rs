@@ -24,6 +24,14 @@ pub fn flat3(a: &PyReadonlyArray2<'_, f64>, what: &str) -> Result<Vec<f64>, Erro
     Ok(rows3(a, what)?.into_iter().flatten().collect())
 }
 
+/// A rotation given as 3 rows of 3 (row-major).
+pub fn rotation(r: &[Vec<f64>]) -> Result<[f64; 9], Error> {
+    if r.len() != 3 || r.iter().any(|row| row.len() != 3) {
+        return Err(Error::Input("rotation must be a (3, 3) matrix (3 rows of 3 numbers)".into()));
+    }
+    Ok(std::array::from_fn(|i| r[i / 3][i % 3]))
+}
+
 pub fn vec3(v: &[f64], what: &str) -> Result<[f64; 3], Error> {
     if v.len() != 3 {
         return Err(Error::Input(format!("{what} must have 3 components, got {}", v.len())));

@@ -81,6 +81,7 @@ impl From<Error> for PyErr {
             Error::Simulation(s @ (S::NoConvergence { .. } | S::NewtonNoConvergence { .. } | S::StepNoConvergence { .. })) => ConvergenceError::new_err(s.to_string()),
             Error::Simulation(s @ S::Diverged { .. }) => DivergenceError::new_err(s.to_string()),
             Error::Simulation(s @ (S::Direct(_) | S::Unconstrained)) => SingularSystemError::new_err(s.to_string()),
+            Error::Simulation(s @ S::Contact(core::contact::ContactError::Mesh { .. })) => MeshError::new_err(s.to_string()),
             Error::Simulation(s) => InputError::new_err(s.to_string()),
             Error::Snapshot(s) => StateFileError::new_err(s.to_string()),
             Error::Render(r) => InputError::new_err(r.to_string()),

@@ -11,6 +11,7 @@ use pyo3::prelude::*;
 
 mod adaptive;
 mod body;
+mod contact;
 mod conversion;
 mod errors;
 mod functions;
@@ -25,6 +26,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<body::Body>()?;
     m.add_class::<material::Material>()?;
     m.add_class::<simulation::Simulation>()?;
+    m.add_class::<contact::HapticModel>()?;
     adaptive::register(m)?;
     functions::register(m)?;
     m.add("BASES", core::Basis::NAMES.to_vec())?;

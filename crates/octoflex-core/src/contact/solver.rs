@@ -280,7 +280,7 @@ impl ContactProblem<'_> {
         if mu > 0.0 && tt <= mu * tau[0] {
             (tau, State::Stick)
         } else {
-            let k = mu * tau[0] / tt;
+            let k = if tt > 0.0 { mu * tau[0] / tt } else { 0.0 };
             ([tau[0], k * tau[1], k * tau[2]], State::Slide)
         }
     }
