@@ -2,7 +2,7 @@
 //! indentation law, no sticking to a receding tool, Coulomb friction on a slope, every law
 //! and adaptive leaves.
 
-use octoflex_core::contact::{ContactParams, Method, Motion, ShapeSpec};
+use octoflex_core::contact::{Motion, ShapeSpec};
 use octoflex_core::*;
 use std::sync::Arc;
 
@@ -91,7 +91,11 @@ fn hertz(level: u32, coarse: u32, fine_box: f64, depths: &[f64]) -> Vec<(f64, f6
         // block is large against the contact radius without 8^level cells).
         let h = 1.0 / (1u32 << level) as f64;
         sim.set_adaptive(Some(AdaptParams { min_level: coarse, max_level: level, interval: 0, fixed_level: Some(coarse), ..AdaptParams::for_body(level, h) })).unwrap();
-        sim.force_level([-1.0, -1.0, 1.0 - fine_box], [fine_box, fine_box, 2.0], level).unwrap();
+        // Graded: each coarser level over twice the size (the finer regions forced last).
+        for l in coarse + 1..=level {
+            let b = fine_box * (1 << (level - l)) as f64;
+            sim.force_level([-1.0, -1.0, 1.0 - b], [b, b, 2.0], l).unwrap();
+        }
     }
     let t = 1e-9;
     sim.fix_box([-1.0; 3], [t, 2.0, 2.0], [true, false, false], [0.0; 3], false).unwrap();
@@ -114,9 +118,10 @@ fn hertz(level: u32, coarse: u32, fine_box: f64, depths: &[f64]) -> Vec<(f64, f6
 
 #[test]
 fn hertz_indentation_within_ten_percent() {
-    let h = 1.0 / 64.0;
-    // Contact radius 4 to 6 cells of Nmax 6, at most 0.1 of the block.
-    let rows = hertz(6, 3, 0.2, &[0.5 * h, 0.7 * h, 1.1 * h]);
+    let h = 1.0 / 128.0;
+    // Contact radius 9 to 11 cells of Nmax 7 (graded adaptive leaves: 8^7 uniform cells
+    // would not fit a test), at most 0.09 of the block.
+    let rows = hertz(7, 3, 0.08, &[0.3 * h, 0.4 * h, 0.5 * h]);
     for (d, f, hz) in &rows {
         eprintln!("hertz d = {d:.4e} m, a = {:.3} cells: F = {f:.4e} N, Hertz {hz:.4e} N ({:+.2} %)", (2.0 * d).sqrt() / h, 100.0 * (f / hz - 1.0));
     }

@@ -74,7 +74,7 @@ pub fn motion(m: Option<&Bound<'_, PyAny>>) -> PyResult<Motion> {
 /// Contact parameters from `set_contact`'s arguments.
 pub fn params(tolerance: Option<f64>, stiffness_factor: f64, max_iterations: usize, method: &str) -> Result<ContactParams, Error> {
     let method = Method::parse(method).ok_or_else(|| Error::Input(format!("unknown contact method {method:?}: use \"augmented_lagrangian\" (the default) or \"penalty\" (a comparison only)")))?;
-    Ok(ContactParams { tolerance, stiffness_factor, max_iterations, method })
+    Ok(ContactParams { tolerance, stiffness_factor, max_iterations, method, ..Default::default() })
 }
 
 /// `{name: {"points", "force", "max_penetration"}}` of the last solve.

@@ -6,7 +6,8 @@ The liver is fixed on the 15 % of its length at the low-x end, under gravity; a 
 radius 2 cm starts touching the top of the liver above its centre, moves 1 cm down in 1 mm
 steps (one per time step) and is held there. Reported, over the held steps: steps per
 second with every step's contact solved to the tolerance, contact (outer) and CG iterations
-per step, the deepest penetration, the tool force; the haptic update rate (the compliance
+per step, the deepest penetration, the tool force; the time of a step that also builds the
+haptic model (one CG per contact point); the haptic update rate (the compliance
 model of the last step, ``HapticModel.force``, called in a loop from Python) and its error
 against the next full step's tool force for a 0.5 mm tool move; and the same pressing with
 the penalty method (the comparison: penetration and time at the same stiffness).
@@ -69,6 +70,11 @@ def press(sim: of.Simulation, center: np.ndarray, hold: int) -> dict:
 
 
 def haptic_rate(sim: of.Simulation, pos: np.ndarray) -> dict:
+    sim.set_contact(haptics=True)
+    sim.set_obstacle_pose("tool", pos.tolist())
+    t0 = time.perf_counter()
+    sim.step(0.01)
+    with_model = time.perf_counter() - t0
     model = sim.haptic_model("tool")
     target = pos + [0, 0, -5e-4]
     n = 2000
@@ -80,7 +86,7 @@ def haptic_rate(sim: of.Simulation, pos: np.ndarray) -> dict:
     sim.set_obstacle_pose("tool", target.tolist())
     sim.step(0.01)
     full = np.array(sim.tool_force("tool"))
-    return {"haptic_hz": rate, "model_points": model.points, "predicted": predicted.tolist(), "next_step": full.tolist(),
+    return {"haptic_hz": rate, "model_points": model.points, "step_with_model_ms": 1e3 * with_model, "predicted": predicted.tolist(), "next_step": full.tolist(),
             "relative_error": float(np.linalg.norm(predicted - full) / max(np.linalg.norm(full), 1e-12))}
 
 
@@ -96,7 +102,7 @@ def main(args) -> int:
     body = of.Body.from_mesh(np.asarray(verts) * 0.01, tris, max_level=args.level)
     rows = {}
     for method in ("augmented_lagrangian", "penalty"):
-        sim, center = setup(body, method, args.radius, haptics=(method == "augmented_lagrangian"))
+        sim, center = setup(body, method, args.radius, haptics=False)
         sim.step(0.01)
         r = press(sim, center, args.hold)
         if method == "augmented_lagrangian":
@@ -111,7 +117,8 @@ def main(args) -> int:
     for m, r in rows.items():
         print(f"{m:>22}{r['steps_per_s']:>9.1f}{r['ms_per_step']:>9.1f}{r['contact_iterations']:>9.1f}{r['cg_iterations']:>7.1f}{r['points']:>7}"
               f"{r['max_penetration']:>13.2e}{np.linalg.norm(r['tool_force']):>9.3f}")
-    print(f"tolerance {al['tolerance']:.2e} m; haptic update {al['haptic_hz']:.0f} Hz over {al['model_points']} points; "
+    print(f"tolerance {al['tolerance']:.2e} m; a step that also builds the haptic model: {al['step_with_model_ms']:.0f} ms; "
+          f"haptic update {al['haptic_hz']:.0f} Hz over {al['model_points']} points; "
           f"its force for a 0.5 mm move against the next full step: {100 * al['relative_error']:.1f} % "
           f"(predicted {np.round(al['predicted'], 4).tolist()} N, step {np.round(al['next_step'], 4).tolist()} N)")
     print(f"penalty: penetration {pen['max_penetration'] / max(al['max_penetration'], 1e-12):.0f}x the augmented Lagrangian's, "

@@ -30,7 +30,8 @@
 //! multigrid-preconditioned CG solves it warm-started from the last iterate. The outer loop
 //! stops when, at the true positions `e_p(x)`, no point penetrates by more than the
 //! tolerance, no point carrying a force is farther than the tolerance, sticking points
-//! slipped less than the tolerance, and no multiplier changed by more than 1e-3 of the largest. `ρ` is a multiple of the points' own stiffness
+//! slipped less than the tolerance, and no multiplier changed by more than `force_tolerance`
+//! (1e-2) of the largest. `ρ` is a multiple of the points' own stiffness
 //! (elastic `E h` plus inertial `m/h²`): the updates then contract the error by about
 //! `1/(1 + factor)` each, and the CG sees a bounded change of its operator.
 //!
@@ -44,10 +45,6 @@ use super::shape::{dot, norm, scale, sub, tangents};
 use crate::discretization::Tie;
 use crate::solver::cg::CgInfo;
 use std::collections::HashMap;
-
-/// The outer loop also waits until no multiplier changes by more than this fraction of the
-/// largest (the slip and gap tolerance alone would accept force errors of `ρ × tolerance`).
-const FORCE_TOLERANCE: f64 = 1e-3;
 
 /// A point that can touch obstacles: its position is `base + s H x` (see the module docs).
 #[derive(Debug, Clone)]
@@ -95,11 +92,15 @@ pub struct ContactParams {
     /// Outer (multiplier) iterations at most. Default 30.
     pub max_iterations: usize,
     pub method: Method,
+    /// Largest change of a multiplier in the last update, relative to the largest
+    /// multiplier, for the loop to stop (it should be above the CG's relative tolerance,
+    /// whose error the multipliers inherit). Default 1e-2.
+    pub force_tolerance: f64,
 }
 
 impl Default for ContactParams {
     fn default() -> Self {
-        Self { tolerance: None, stiffness_factor: 10.0, max_iterations: 30, method: Method::AugmentedLagrangian }
+        Self { tolerance: None, stiffness_factor: 10.0, max_iterations: 30, method: Method::AugmentedLagrangian, force_tolerance: 1e-2 }
     }
 }
 
@@ -208,6 +209,9 @@ pub struct ContactProblem<'a> {
     pub margin: f64,
     pub max_iterations: usize,
     pub method: Method,
+    /// The loop also waits until no multiplier changes by more than this fraction of the
+    /// largest (the gap and slip tolerance alone would accept force errors of `ρ × tolerance`).
+    pub force_tolerance: f64,
 }
 
 fn position(p: &ContactPoint, s: f64, x: &[f64]) -> [f64; 3] {
@@ -357,7 +361,7 @@ impl ContactProblem<'_> {
                 c.state = state;
             }
             // The multipliers settled: their last update is small against the largest.
-            if self.method == Method::AugmentedLagrangian && change > FORCE_TOLERANCE * largest {
+            if self.method == Method::AugmentedLagrangian && change > self.force_tolerance * largest {
                 ok = false;
             }
             // Points that were not candidates and now touch an obstacle.

@@ -71,6 +71,9 @@ impl Simulation {
         if !(p.stiffness_factor.is_finite() && p.stiffness_factor > 0.0) {
             return Err(ContactError::Params(format!("stiffness_factor must be finite and > 0 (10 is the default), got {}", p.stiffness_factor)).into());
         }
+        if !(p.force_tolerance.is_finite() && p.force_tolerance > 0.0) {
+            return Err(ContactError::Params(format!("force_tolerance must be finite and > 0 (1e-2 is the default), got {}", p.force_tolerance)).into());
+        }
         if p.max_iterations == 0 {
             return Err(ContactError::Params("max_iterations must be >= 1 (30 is the default)".into()).into());
         }
@@ -223,6 +226,7 @@ impl Simulation {
                 margin: h,
                 max_iterations: p.max_iterations,
                 method: p.method,
+                force_tolerance: p.force_tolerance,
             };
             let this = &mut *self;
             problem.solve(x, &mut warm, &mut |op, extra, x| solve(this, op, extra, x))
