@@ -270,11 +270,12 @@ ERRORS = [
      r"friction of obstacle \"t\" must be a finite number >= 0 .*got -0\.1", r"0 frictionless"),
     ("obstacle-open-mesh", lambda: sim().add_obstacle("m", "mesh", vertices=cube(offset=3.0)[0], triangles=cube()[1][:-1]), of.MeshError,
      r"mesh obstacle \"m\": the mesh is not closed", r"must be a closed, non-degenerate triangle surface"),
-    ("obstacle-flat-mesh", lambda: sim().add_obstacle("m", "mesh", vertices=cube(offset=3.0)[0] * [1, 1, 0], triangles=cube()[1]), of.MeshError,
+    ("obstacle-flat-mesh", lambda: sim().add_obstacle("m", "mesh", vertices=np.array([[3, 3, 3], [4, 3, 3], [3, 4, 3], [4, 4, 3]], float),
+                                                      triangles=[[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]]), of.MeshError,
      r"mesh obstacle \"m\": the mesh encloses no volume", r"pass a closed surface around a solid"),
     ("obstacle-keyframes-out-of-order", lambda: sim().add_obstacle("t", "sphere", center=[2, 2, 2], radius=0.1, motion=[[0, 2, 2, 2], [1, 2, 2, 3], [0.5, 2, 2, 4]]),
      of.InputError, r"keyframe 2 is at t = 0\.5 s, not after the previous one at 1 s", r"sort them by time"),
-    ("obstacle-starts-inside", lambda: sim().add_obstacle("t", "sphere", center=[0.5, 0.5, 0.5], radius=0.45), of.InputError,
+    ("obstacle-starts-inside", lambda: sim().add_obstacle("t", "sphere", center=[0.5, 0.5, 0.5], radius=1.2), of.InputError,
      r"obstacle \"t\" starts .* m deep inside the body", r"move the obstacle out of the body before adding it"),
     ("obstacle-too-fast", obstacle_too_fast, of.InputError, r"obstacle \"t\" would move 5\.000e-1 m in one step of 0\.01 s, more than one fine cell",
      r"use a smaller dt, move it in smaller increments"),
@@ -578,12 +579,15 @@ def test_repair_float_image_of_integers_and_a_threshold():
 @repair("obstacle-shallow-overlap")
 def test_repair_obstacle_overlapping_less_than_a_cell_is_pushed_out():
     s = sim(law="linear")
-    h = 1.0 / 4
-    s.add_obstacle("t", "sphere", center=[0.5, 0.5, 1.2 - 0.5 * h], radius=0.2)
+    h = s.body.cell_size(2)
+    # The top corner (a surface vertex) half a cell inside the sphere.
+    d = (0.2 - 0.5 * h) / np.sqrt(3)
+    s.add_obstacle("t", "sphere", center=[1 + d, 1 + d, 1 + d], radius=0.2)
     s.step(0.01)
     c = s.contacts()["t"]
     assert c["points"] > 0 and c["force"][2] < 0
     assert c["max_penetration"] <= s.contact_info()["tolerance"]
+    assert np.linalg.norm(s.deformed_surface()[7] - [1 + d] * 3) >= 0.2 - s.contact_info()["tolerance"]
 
 
 def test_divergent_step_is_rejected_and_state_kept():

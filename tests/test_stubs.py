@@ -49,6 +49,7 @@ def test_every_runtime_name_is_stubbed_and_parameters_match():
                     except (TypeError, ValueError):
                         continue
                     stub_params = [a.arg for a in node.args.args + node.args.kwonlyargs if a.arg not in ("self",)]
+                    stub_params += [node.args.kwarg.arg] if node.args.kwarg else []  # (**params)
                     rt_params = [p for p in sig.parameters if p not in ("self", "$self", "cls")]
                     assert stub_params == rt_params, f"{name}.{attr}: stub {stub_params} vs runtime {rt_params}"
         elif callable(obj):

@@ -129,3 +129,50 @@ fn hertz_indentation_within_ten_percent() {
         assert!((f / hz - 1.0).abs() < 0.10, "d = {d:e}: F = {f:e} against Hertz {hz:e}");
     }
 }
+
+/// Coulomb friction on a slope (gravity tilted by θ, tan θ = 0.3): μ = 0.5 holds the cube,
+/// μ = 0.1 lets it slide with acceleration g (sin θ − μ cos θ).
+fn slope(mu: f64) -> (f64, f64) {
+    let body = cube(0.1, 3);
+    let mat = Material { young: 5e4, poisson: 0.3, density: 1000.0, rayleigh_mass: 0.0, rayleigh_stiffness: 0.005 };
+    let mut sim = Simulation::new(body, mat).unwrap();
+    sim.set_law(Law::Corotational);
+    let theta = 0.3f64.atan();
+    let g = 9.81;
+    sim.add_obstacle("slope", ShapeSpec::Plane { point: [0.0, 0.0, -1e-6], normal: [0.0, 0.0, 1.0] }, mu, Motion::Fixed).unwrap();
+    // Settle on the plane under the normal component first.
+    sim.set_gravity([0.0, 0.0, -g * theta.cos()]).unwrap();
+    for _ in range(0, 30) {
+        sim.step(0.01).unwrap();
+    }
+    sim.set_gravity([g * theta.sin(), 0.0, -g * theta.cos()]).unwrap();
+    let mean_vx = |sim: &Simulation| {
+        let m = sim.node_masses();
+        let v = sim.velocity();
+        m.iter().enumerate().map(|(i, mi)| mi * v[3 * i]).sum::<f64>() / m.iter().sum::<f64>()
+    };
+    let v0 = mean_vx(&sim);
+    let steps = 30;
+    for _ in 0..steps {
+        sim.step(0.01).unwrap();
+    }
+    let t = steps as f64 * 0.01;
+    ((mean_vx(&sim) - v0) / t, g * (theta.sin() - mu * theta.cos()))
+}
+
+fn range(a: usize, b: usize) -> std::ops::Range<usize> {
+    a..b
+}
+
+#[test]
+fn static_friction_holds_on_a_slope() {
+    let (a, _) = slope(0.5);
+    assert!(a.abs() < 0.02, "the cube slid with mean acceleration {a} m/s^2 at mu = 0.5 > tan(theta) = 0.3");
+}
+
+#[test]
+fn sliding_friction_dissipates_at_the_coulomb_rate() {
+    let (a, expected) = slope(0.1);
+    eprintln!("sliding: acceleration {a:.4} m/s^2, Coulomb {expected:.4}");
+    assert!((a / expected - 1.0).abs() < 0.1, "acceleration {a} against g (sin - mu cos) = {expected}");
+}

@@ -126,7 +126,9 @@ impl Obstacle {
             (_, Some((p, v))) => (*p, *v),
             _ => (self.pose, None),
         };
-        let v = v.unwrap_or_else(|| std::array::from_fn(|c| (end.position[c] - self.pose.position[c]) / dt));
+        // (Keyframes: the motion over the step itself, wherever the last pose was.)
+        let start = self.motion.position_at(t).unwrap_or(self.pose.position);
+        let v = v.unwrap_or_else(|| std::array::from_fn(|c| (end.position[c] - start[c]) / dt));
         (end, v)
     }
 
@@ -177,7 +179,8 @@ mod tests {
         assert!(Obstacle::new("t", ShapeSpec::Box { lo: [0.0; 3], hi: [1.0, 0.0, 1.0] }, 0.0, Motion::Fixed, 0.0).is_err());
         assert!(Obstacle::new("t", ShapeSpec::Capsule { a: [0.0; 3], b: [0.0; 3], radius: 0.1 }, 0.0, Motion::Fixed, 0.0).is_err());
         // An open mesh (a cube without its top face) and a flat one.
-        let (v, t) = TriMesh::cube();
+        let v: Vec<[f64; 3]> = (0..8).map(|a| [(a & 1) as f64, ((a >> 1) & 1) as f64, ((a >> 2) & 1) as f64]).collect();
+        let t: Vec<[i64; 3]> = vec![[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4], [2, 6, 3], [3, 6, 7], [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5]];
         let open: Vec<[i64; 3]> = t.iter().copied().filter(|tri| !tri.iter().all(|&i| v[i as usize][2] > 0.5)).collect();
         let e = Obstacle::new("lid", ShapeSpec::Mesh { vertices: v.clone(), triangles: open }, 0.0, Motion::Fixed, 0.0).unwrap_err();
         assert!(e.to_string().contains("not closed"), "{e}");

@@ -26,7 +26,8 @@
 //! the last update's cone force `μ λ_n t̂` at the last iterate `x_k` stiffened about it,
 //! `λ_t − ρ (g_t(x) − g_t(x_k))` (a proximal step: without it the tangential update is a
 //! plain Uzawa step, which diverges for a `ρ` this large; with it, a fixed point is a Coulomb
-//! solution). The operator stays symmetric positive definite, and the body's own
+//! solution; a frictionless point has the normal row alone). The operator stays symmetric
+//! positive definite, and the body's own
 //! multigrid-preconditioned CG solves it warm-started from the last iterate. The outer loop
 //! stops when, at the true positions `e_p(x)`, no point penetrates by more than the
 //! tolerance, no point carrying a force is farther than the tolerance, sticking points
@@ -317,6 +318,12 @@ impl ContactProblem<'_> {
                         let f0 = to_world(&c.frame, std::array::from_fn(|i| base[i] - self.rho * c.gc[i]));
                         tie.scatter_add(s, f0, &mut extra);
                         op.rows.push((tie.clone(), [k, 0.0, 0.0, 0.0, k, 0.0, 0.0, 0.0, k]));
+                    }
+                    State::Slide if self.obstacles[c.obstacle as usize].obstacle.friction == 0.0 => {
+                        // Frictionless: the normal row alone (the tangents are free).
+                        let f0 = scale(base[0] - self.rho * c.gc[0], n);
+                        tie.scatter_add(s, f0, &mut extra);
+                        op.rows.push((tie.clone(), std::array::from_fn(|q| k * n[q / 3] * n[q % 3])));
                     }
                     State::Slide => {
                         // Normal row as for sticking; the tangential rows proximal: the
