@@ -44,6 +44,9 @@ Example::
     coarse_max_dofs = 1000      # multigrid: coarsest level solved directly (faer)
     first_coarse_cycles = 0     # multigrid: V-cycles on the first coarse level (2 = W-cycle there; 0 = default, 2)
     warm_start_history = 2      # dynamic steps: CG starts from the best mix of the last k velocity changes (0 = the last one)
+    # strict = true             # a step that stops at max_iterations raises ConvergenceError (simulate: exit status 1)
+    max_substep_depth = 4       # a failed step (NaN, stopped at its cap above retry_residual) is retried in up to 2**4 substeps
+    retry_residual = 1e-2       # ... the residual above which a step stopped at max_iterations is retried
 
     # [adaptive]                # optional: adaptive mechanical leaves (N_FE), any law
     # min_level = 4             # coarsest leaf level (default Nmax - 2)
@@ -92,7 +95,7 @@ _FIXED = {"lo", "hi", "axes", "displacement"}
 _FORCE = {"point", "force"}
 _SPRING = {"point", "target", "stiffness"}
 _SOLVER = {"basis", "tolerance", "max_iterations", "tangent_preconditioner", "smoother_degree", "smoothing_range", "coarse_max_dofs", "first_coarse_cycles",
-           "warm_start_history", "local_smoothing_strain"}
+           "warm_start_history", "local_smoothing_strain", "strict", "max_substep_depth", "retry_residual"}
 _MULTIGRID = ("smoother_degree", "smoothing_range", "coarse_max_dofs", "first_coarse_cycles", "local_smoothing_strain")
 _RUN = {"mode", "dt", "steps", "output_every"}
 _PROBE = {"name", "point"}
@@ -194,11 +197,16 @@ class Scene:
             adaptive = AdaptiveParams(**d["adaptive"])
         sim = Simulation(body, mat, basis=solver.get("basis", "multigrid"),
                          tolerance=float(solver.get("tolerance", 1e-8)),
-                         max_iterations=int(solver.get("max_iterations", 1000)), law=law, adaptive=adaptive)
+                         max_iterations=int(solver.get("max_iterations", 1000)), law=law, adaptive=adaptive,
+                         strict=bool(solver.get("strict", False)))
         if "tangent_preconditioner" in solver:
             sim.tangent_preconditioner = solver["tangent_preconditioner"]
         if "warm_start_history" in solver:
             sim.warm_start_history = int(solver["warm_start_history"])
+        if "max_substep_depth" in solver:
+            sim.max_substep_depth = int(solver["max_substep_depth"])
+        if "retry_residual" in solver:
+            sim.retry_residual = float(solver["retry_residual"])
         mg = {k: solver[k] for k in _MULTIGRID if k in solver}
         if mg:
             sim.set_multigrid(**{k: (float(v) if k in ("smoothing_range", "local_smoothing_strain") else int(v)) for k, v in mg.items()})
@@ -315,6 +323,15 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
         _number(solver["tolerance"], "solver.tolerance", nonneg=True)
     if "max_iterations" in solver:
         _number(solver["max_iterations"], "solver.max_iterations", integer=True, positive=True)
+    if "strict" in solver:
+        if not isinstance(solver["strict"], bool):
+            raise InputError(f"solver.strict must be true or false, got {solver['strict']!r}: write strict = true (a TOML boolean, without quotes)")
+    if "max_substep_depth" in solver:
+        k = _number(solver["max_substep_depth"], "solver.max_substep_depth", integer=True, nonneg=True)
+        if k > 12:
+            raise InputError(f"solver.max_substep_depth must be 0 to 12 (a failed step is retried in up to 2**depth substeps), got {k}; 4 is the default, 0 turns the retry off")
+    if "retry_residual" in solver:
+        _number(solver["retry_residual"], "solver.retry_residual", positive=True)
     for k in ("smoother_degree", "coarse_max_dofs"):
         if k in solver:
             _number(solver[k], f"solver.{k}", integer=True, positive=True)
@@ -381,4 +398,11 @@ def load(path: str | Path) -> Scene:
     p = Path(path)
     if not p.exists():
         raise InputError(f"scene file {str(p)!r} does not exist: check the path (relative paths are from the current directory)")
-    return parse(p.read_text(), base_dir=p.parent, name=p.stem)
+    if p.is_dir():
+        raise InputError(f"scene file {str(p)!r} is a directory: pass a scene file (TOML), such as examples/beam.toml")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise InputError(f"scene file {str(p)!r} is not text (byte {e.start} is not UTF-8): pass a scene file (TOML, UTF-8), "
+                         "such as examples/beam.toml") from None
+    return parse(text, base_dir=p.parent, name=p.stem)

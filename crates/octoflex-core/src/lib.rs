@@ -7,23 +7,28 @@
 //! The crate follows the pipeline of the method, one folder per stage:
 //!
 //! ```text
-//! geometry  (surface mesh, root cube, octree, fill ratio, embedding)
-//!   -> hierarchy (lattice vertices per level, prolongation, hierarchical map S, Algorithm 1)
-//!   -> fem       (materials, the reference hexahedron)
-//!   -> assembly  (block-sparse global operators, per-cell scatter maps)
-//!   -> solver    (projected preconditioned CG, sparse direct Cholesky)
-//!   -> simulation(constraints, loads, springs, static and implicit-Euler time stepping)
+//! geometry        (surface mesh, lattice keys, root cube, octree, fill ratios)
+//!   -> hierarchy    (lattice vertices per level, prolongation)
+//!   -> body         (a body built from a fill source: octree, hierarchy, embedded surface)
+//!   -> discretization (uniform fine cells or adaptive leaves)
+//!   -> fem          (materials, the reference hexahedron, corotational and Neo-Hookean cells)
+//!   -> assembly     (block-sparse and matrix-free operators, hierarchical map S, Algorithm 1)
+//!   -> solver       (projected preconditioned CG, multigrid, sparse direct Cholesky)
+//!   -> simulation   (constraints, loads, springs, static and implicit-Euler time stepping)
+//!   -> render       (the rendering level N_Rend: the surface for a camera)
 //! ```
 //!
 //! No Python, no IO, no GUI: those live in the `octoflex` Python package.
 
 mod assembly;
+mod body;
 pub mod contact;
 pub mod discretization;
 mod fem;
 mod geometry;
 mod hierarchy;
 pub mod limits;
+mod render;
 mod simulation;
 mod solver;
 #[cfg(test)]
@@ -33,20 +38,21 @@ pub use assembly::{BlockSparseMatrix, LazyOperators, Operators};
 pub use assembly::{CellSubset, MatrixFreeKernel, MatrixFreeOperator, MatrixFreeParams};
 pub use assembly::rotate_simd;
 pub use fem::{corotational, hex8, neo_hookean, Material, MaterialError};
+pub use body::{embed_point, label_fill, Body, BodyError, BodyParams, EmbeddedPoint, Embedding, FillSource, LevelStats};
 pub use geometry::{
-    embedding::{embed_point, Embedding, EmbeddedPoint},
     lattice::{pack as pack_key, unpack as unpack_key, vertex_level},
     mesh::{uv_sphere, MeshError, MeshReport, TriMesh},
-    octree::{Body, BodyError, BodyParams, FillSource, LevelStats, Octree, RootCube},
-    voxels::{label_fill, LabelFills, VoxelError, VoxelGrid},
+    octree::{Octree, RootCube},
+    voxels::{LabelFills, VoxelError, VoxelGrid},
     winding::{soup, WindingReport, WindingTree},
 };
-pub use geometry::render_level::{Camera, CameraFrame, CameraSurface, RenderError, RenderParams, RenderStats, SurfaceLevels};
-pub use hierarchy::{algorithm1, Hierarchy, LevelVertices};
+pub use render::{Camera, CameraFrame, CameraSurface, RenderError, RenderParams, RenderStats, SurfaceLevels};
+pub use assembly::algorithm1;
+pub use hierarchy::{Hierarchy, LevelVertices};
 pub use assembly::coarse_material::CoarseMaterial;
 pub use assembly::LeafOperator;
 pub use simulation::{
-    leaf_indicators, AdaptInfo, AdaptParams, Basis, Constraints, ForcedLevel, Law, NewtonParams, Simulation, SimulationError, SnapshotError,
+    leaf_indicators, AdaptInfo, AdaptParams, MemoryInfo, Basis, Constraints, ForcedLevel, Law, NewtonParams, Simulation, SimulationError, SnapshotError,
     SolverParams, Spring, SpringId, StateView, StaticInfo, StaticTrace, StepInfo, StepPhases, TangentPreconditioner,
 };
 pub use solver::multigrid::MultigridParams;

@@ -29,8 +29,9 @@ pub fn static_solve<'py>(py: Python<'py>, info: &core::StaticInfo) -> PyResult<B
 
 /// A dynamic step: `iterations, residual, converged, wall_time, time,
 /// preconditioner_setup, inverted_cells, phases` (seconds of `forces,
-/// preconditioner_refresh, start, cg`), `dofs`, and `adapt` (an [`adapt`] dict where the
-/// adaptive leaves adapted before the step, else None).
+/// preconditioner_refresh, start, cg`), `dofs`, `substeps` (1, or the substeps a failed
+/// attempt was retried in), `rejected` (attempts rejected first), and `adapt` (an [`adapt`]
+/// dict where the adaptive leaves adapted before the step, else None).
 pub fn step<'py>(py: Python<'py>, info: &core::StepInfo) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("iterations", info.iterations)?;
@@ -47,6 +48,8 @@ pub fn step<'py>(py: Python<'py>, info: &core::StepInfo) -> PyResult<Bound<'py, 
     p.set_item("cg", info.phases.cg)?;
     d.set_item("phases", p)?;
     d.set_item("dofs", info.dofs)?;
+    d.set_item("substeps", info.substeps)?;
+    d.set_item("rejected", info.rejected)?;
     d.set_item("adapt", info.adapt.as_ref().map(|a| adapt(py, a)).transpose()?)?;
     Ok(d)
 }
@@ -151,5 +154,21 @@ pub fn kernel_report<'py>(py: Python<'py>, r: &core::limits::KernelReport) -> Py
         bytes.set_item(name, *b)?;
     }
     d.set_item("bytes", bytes)?;
+    Ok(d)
+}
+
+/// Bytes held by part (see `core::MemoryInfo`), their total and the total per fine cell.
+pub fn memory<'py>(py: Python<'py>, m: &core::MemoryInfo) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("body", m.body)?;
+    d.set_item("discretization", m.discretization)?;
+    d.set_item("operators", m.operators)?;
+    d.set_item("matrix_free", m.matrix_free)?;
+    d.set_item("preconditioner", m.preconditioner)?;
+    d.set_item("linearization", m.linearization)?;
+    d.set_item("state", m.state)?;
+    d.set_item("total", m.total())?;
+    d.set_item("fine_cells", m.fine_cells)?;
+    d.set_item("bytes_per_fine_cell", m.per_fine_cell())?;
     Ok(d)
 }

@@ -188,6 +188,8 @@ def liver(levels, steps: int, tolerance: float, path: str | None, quiet: bool) -
 
 
 def main(args) -> int:
+    if not args.skip_liver and args.liver is not None and not Path(args.liver).is_file():
+        raise of.InputError(f"--liver {args.liver!r} does not exist: check the path, or leave --liver out for data/liver-smooth.obj")
     result = {}
     if not args.skip_cantilever:
         result["cantilever"] = cantilever(args.plot, args.quiet)

@@ -15,7 +15,7 @@
 use super::adaptivity::AdaptiveState;
 use super::constraints::{Constraints, FixRule};
 use super::error::SimulationError;
-use super::info::{SolverParams, MAX_WARM_START_HISTORY};
+use super::info::{MemoryInfo, SolverParams, MAX_SUBSTEP_DEPTH, MAX_WARM_START_HISTORY};
 use super::loads::{Anchor, PointLoad, Spring, SpringId};
 use super::nonlinear::{Linearization, NewtonParams, TangentPreconditioner};
 use super::operators::MultilevelCache;
@@ -23,11 +23,11 @@ use crate::assembly::coarse_material::LeafMatrices;
 use crate::assembly::{LazyOperators, LeafOperator, MatrixFreeParams};
 use crate::discretization::{Discretization, LevelSpaces, Tie};
 use crate::fem::{Law, Material};
-use crate::geometry::embedding::embed_point;
-use crate::geometry::octree::Body;
+use crate::body::embedding::embed_point;
+use crate::body::Body;
 use crate::solver::multigrid::MultigridParams;
 use crate::solver::warm_start::SolutionHistory;
-use crate::geometry::render_level::SurfaceLevels;
+use crate::render::SurfaceLevels;
 use std::sync::{Arc, OnceLock};
 
 /// A deformable body in a scene.
@@ -66,6 +66,10 @@ pub struct Simulation {
     pub(super) law: Law,
     pub(super) lin: Option<Linearization>,
     pub(super) lin_version: u64,
+    /// Corotational law on adaptive leaves: the step (divided by
+    /// `LAGGED_TANGENT_STEPS`) and the cell rotations the multigrid's hierarchy was last
+    /// built from (saved, so that a restored run builds the same preconditioner).
+    pub(super) tangent_epoch: Option<(u64, Vec<[f64; 9]>)>,
     pub(super) tangent_preconditioner: TangentPreconditioner,
     pub(super) newton: NewtonParams,
     /// Inside a Newton solve (see [`TangentPreconditioner::Corotated`]).
@@ -113,6 +117,7 @@ impl Simulation {
             law: Law::Corotational,
             lin: None,
             lin_version: 0,
+            tangent_epoch: None,
             // The fastest at equal accuracy on the liver (see docs/large-deformations.md).
             tangent_preconditioner: TangentPreconditioner::Corotated,
             newton: NewtonParams::default(),
@@ -143,6 +148,26 @@ impl Simulation {
     /// Bytes held by the matrix-free operator.
     pub fn matrix_free_bytes(&self) -> usize {
         self.matrix_free.bytes()
+    }
+    /// Bytes held, by part. The preconditioner is built at the first solve: measure after
+    /// a step for what a running simulation holds.
+    pub fn memory(&self) -> MemoryInfo {
+        let f64s = |n: usize| 8 * n;
+        let linearization = self.lin.as_ref().map_or(0, |l| {
+            72 * (l.rotations.len() + l.node_rotations.len() + l.tangent.as_ref().map_or(0, |t| t.len())) + f64s(l.force.len() + l.strain.len())
+        });
+        let history: usize = self.dv_history.solutions().iter().map(|h| h.len()).sum();
+        let state = f64s(self.u.len() + self.v.len() + self.last_dv.len() + history + self.constraints.prescribed.len()) + self.constraints.fixed.len();
+        MemoryInfo {
+            body: self.body.memory_bytes(),
+            discretization: self.disc.bytes(),
+            operators: self.ops.bytes(),
+            matrix_free: self.matrix_free.bytes(),
+            preconditioner: self.preconditioner_bytes(),
+            linearization,
+            state,
+            fine_cells: self.body.octree.fine_cells(),
+        }
     }
     pub fn constraints(&self) -> &Constraints {
         &self.constraints
@@ -186,6 +211,7 @@ impl Simulation {
         self.system_version += 1;
         self.multilevel = None;
         self.lin = None;
+        self.tangent_epoch = None;
     }
 
     /// Sets the multilevel preconditioners' parameters (checked; the cached one is
@@ -215,6 +241,17 @@ impl Simulation {
     pub fn set_solver(&mut self, params: SolverParams) -> Result<(), SimulationError> {
         if !(params.tolerance.is_finite() && params.tolerance >= 0.0) || params.max_iterations == 0 {
             return Err(SimulationError::SolverParams { tolerance: params.tolerance, max_iterations: params.max_iterations });
+        }
+        if params.max_substep_depth > MAX_SUBSTEP_DEPTH
+            || !(params.retry_residual > 0.0 && !params.retry_residual.is_nan())
+            || !(params.max_inverted_fraction > 0.0 && params.max_inverted_fraction.is_finite())
+        {
+            return Err(SimulationError::SubstepParams {
+                depth: params.max_substep_depth,
+                max: MAX_SUBSTEP_DEPTH,
+                retry_residual: params.retry_residual,
+                max_inverted_fraction: params.max_inverted_fraction,
+            });
         }
         if params.warm_start_history > MAX_WARM_START_HISTORY {
             return Err(SimulationError::WarmStartHistory { got: params.warm_start_history, max: MAX_WARM_START_HISTORY });
