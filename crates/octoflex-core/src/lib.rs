@@ -49,6 +49,7 @@ pub use geometry::{
 pub use render::{Camera, CameraFrame, CameraSurface, RenderError, RenderParams, RenderStats, SurfaceLevels};
 pub use assembly::algorithm1;
 pub use hierarchy::{Hierarchy, LevelVertices};
+pub use assembly::cell_materials::CellMaterials;
 pub use assembly::coarse_material::CoarseMaterial;
 pub use assembly::LeafOperator;
 pub use simulation::{

@@ -3,6 +3,7 @@
 //! (fill, material, rotation) can change every step and be re-assembled in O(cells).
 pub mod algorithm1;
 mod bsr;
+pub mod cell_materials;
 pub mod coarse_material;
 mod global;
 mod leaf_assembly;

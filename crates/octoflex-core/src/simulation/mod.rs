@@ -17,6 +17,7 @@ mod contact_hooks;
 mod error;
 mod info;
 mod loads;
+mod materials;
 mod nonlinear;
 mod operators;
 mod preconditioners;
