@@ -266,7 +266,7 @@ def cmd_simulate(args) -> int:
                 try:
                     info = sim.solve_static()
                     row = {"iterations": info["iterations"], "residual": info["residual"], "wall_time": info["wall_time"],
-                           "converged": info["converged"]}
+                           "converged": info["converged"], "contacts": sim.contacts()}
                 except ConvergenceError as e:
                     if getattr(sim, "strict", False):
                         raise
@@ -293,7 +293,7 @@ def cmd_simulate(args) -> int:
                     info = sim.step(dt)
                     summary["steps"].append({"time": info["time"], "iterations": info["iterations"], "residual": info["residual"],
                                              "wall_time": info["wall_time"], "converged": info["converged"],
-                                             "substeps": info["substeps"], "rejected": info["rejected"]})
+                                             "substeps": info["substeps"], "rejected": info["rejected"], "contacts": sim.contacts()})
                     for name, v in probe_values().items():
                         summary["probes"][name].append(v)
                     if writer and k % every == 0:

@@ -22,6 +22,7 @@
 
 mod assembly;
 mod body;
+pub mod contact;
 pub mod discretization;
 mod fem;
 mod geometry;

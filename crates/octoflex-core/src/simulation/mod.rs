@@ -13,6 +13,7 @@
 //! ```
 mod adaptivity;
 mod constraints;
+mod contact_hooks;
 mod error;
 mod info;
 mod loads;

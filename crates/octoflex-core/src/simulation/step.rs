@@ -27,6 +27,8 @@ enum Failure {
     NonFinite,
     Residual { residual: f64, iterations: usize },
     Inverted { cells: usize, of: usize },
+    /// An input the step refuses whatever its length (contact: a tool too fast): no retry.
+    Refused(SimulationError),
 }
 
 impl Failure {
@@ -38,6 +40,7 @@ impl Failure {
                 format!("CG stopped at {iterations} iterations with relative residual {residual:.3e} (above {bound:e})")
             }
             Failure::Inverted { cells, of } => format!("{cells} of {of} cells inverted (det F <= 0)"),
+            Failure::Refused(e) => e.to_string(),
         }
     }
 }
@@ -82,6 +85,7 @@ impl Simulation {
         let mut total = Attempt::default();
         let (substeps, rejected) = match self.attempt(dt, &mut total) {
             Ok(()) => (1, 0),
+            Err(Failure::Refused(e)) => return Err(e),
             Err(first) => self.recover(dt, first, &mut total)?,
         };
         if let Some(a) = self.adaptive.as_mut() {
@@ -205,8 +209,9 @@ impl Simulation {
         let cs = dt * dt;
         self.sync_history_capacity();
         let mut history = std::mem::take(&mut self.dv_history);
-        let (cg, setup) = self.run_cg_from(cm, ck, cs, &rhs, &mut dv, None, Some(&mut history), Some(&mut phases));
+        let solved = self.solve_step_system(dt, cm, ck, cs, &rhs, &mut dv, &mut history, &mut phases);
         self.dv_history = history;
+        let (cg, setup) = solved.map_err(Failure::Refused)?;
         total.iterations += cg.iterations;
         total.residual = cg.relative_residual;
         total.converged = cg.converged;
@@ -236,6 +241,7 @@ impl Simulation {
         self.dv_history.push(&dv, &self.constraints.fixed);
         self.last_dv = dv;
         self.time += dt;
+        self.finish_contact_step();
         Ok(())
     }
 }
