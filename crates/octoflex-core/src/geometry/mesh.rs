@@ -62,6 +62,54 @@ pub struct TriMesh {
     pub triangles: Vec<[u32; 3]>,
 }
 
+/// Triangles over welded vertices (see [`weld`]).
+pub(crate) struct Welded {
+    pub triangles: Vec<[u32; 3]>,
+    /// Vertices merged into an earlier one at the same position.
+    pub welded: usize,
+    /// Triangles dropped because two of their corners became one vertex.
+    pub dropped_degenerate: usize,
+}
+
+/// Welds exactly coincident vertices (each maps to its first occurrence), checks the
+/// indices and drops the triangles that repeat a vertex.
+pub(crate) fn weld(vertices: &[[f64; 3]], triangles_in: &[[i64; 3]]) -> Result<Welded, MeshError> {
+    let nv = vertices.len();
+    let mut canon: Vec<u32> = (0..nv as u32).collect();
+    let mut welded = 0;
+    let mut seen: HashMap<[u64; 3], u32> = HashMap::with_capacity(nv);
+    for (i, v) in vertices.iter().enumerate() {
+        match seen.get(&v.map(norm_bits)) {
+            Some(&j) => {
+                canon[i] = j;
+                welded += 1;
+            }
+            None => {
+                seen.insert(v.map(norm_bits), i as u32);
+            }
+        }
+    }
+    drop(seen);
+    let mut triangles = Vec::with_capacity(triangles_in.len());
+    let mut dropped_degenerate = 0;
+    for (t, tri) in triangles_in.iter().enumerate() {
+        let mut out = [0u32; 3];
+        for c in 0..3 {
+            let idx = tri[c];
+            if idx < 0 || idx as usize >= nv {
+                return Err(MeshError::IndexOutOfRange { triangle: t, index: idx, vertices: nv });
+            }
+            out[c] = canon[idx as usize];
+        }
+        if out[0] == out[1] || out[1] == out[2] || out[0] == out[2] {
+            dropped_degenerate += 1;
+            continue;
+        }
+        triangles.push(out);
+    }
+    Ok(Welded { triangles, welded, dropped_degenerate })
+}
+
 impl TriMesh {
     /// Validates and repairs; see the module docs.
     pub fn new(vertices: Vec<[f64; 3]>, triangles_in: &[[i64; 3]]) -> Result<(Self, MeshReport), MeshError> {
@@ -80,39 +128,10 @@ impl TriMesh {
         }
         let nv = vertices.len();
         let mut report = MeshReport::default();
-        // Weld exactly coincident vertices.
-        let mut canon: Vec<u32> = (0..nv as u32).collect();
-        {
-            let mut seen: HashMap<[u64; 3], u32> = HashMap::with_capacity(nv);
-            for (i, v) in vertices.iter().enumerate() {
-                let key = [norm_bits(v[0]), norm_bits(v[1]), norm_bits(v[2])];
-                match seen.get(&key) {
-                    Some(&j) => {
-                        canon[i] = j;
-                        report.welded_vertices += 1;
-                    }
-                    None => {
-                        seen.insert(key, i as u32);
-                    }
-                }
-            }
-        }
-        let mut triangles = Vec::with_capacity(triangles_in.len());
-        for (t, tri) in triangles_in.iter().enumerate() {
-            let mut out = [0u32; 3];
-            for c in 0..3 {
-                let idx = tri[c];
-                if idx < 0 || idx as usize >= nv {
-                    return Err(MeshError::IndexOutOfRange { triangle: t, index: idx, vertices: nv });
-                }
-                out[c] = canon[idx as usize];
-            }
-            if out[0] == out[1] || out[1] == out[2] || out[0] == out[2] {
-                report.dropped_degenerate += 1;
-                continue;
-            }
-            triangles.push(out);
-        }
+        let welded = weld(&vertices, triangles_in)?;
+        report.welded_vertices = welded.welded;
+        report.dropped_degenerate = welded.dropped_degenerate;
+        let triangles = welded.triangles;
         if triangles.len() < 4 {
             return Err(MeshError::TooFew { vertices: nv, triangles: triangles.len() });
         }

@@ -101,10 +101,6 @@ impl WindingReport {
     }
 }
 
-fn norm_bits(x: f64) -> u64 {
-    if x == 0.0 { 0 } else { x.to_bits() }
-}
-
 fn find(parent: &mut [u32], mut x: u32) -> u32 {
     while parent[x as usize] != x {
         parent[x as usize] = parent[parent[x as usize] as usize];
@@ -135,37 +131,10 @@ pub fn soup(vertices: Vec<[f64; 3]>, triangles_in: &[[i64; 3]]) -> Result<(TriMe
     }
     let nv = vertices.len();
     let mut r = WindingReport::default();
-    let mut canon: Vec<u32> = (0..nv as u32).collect();
-    let mut seen: HashMap<[u64; 3], u32> = HashMap::with_capacity(nv);
-    for (i, v) in vertices.iter().enumerate() {
-        let key = v.map(norm_bits);
-        match seen.get(&key) {
-            Some(&j) => {
-                canon[i] = j;
-                r.welded_vertices += 1;
-            }
-            None => {
-                seen.insert(key, i as u32);
-            }
-        }
-    }
-    drop(seen);
-    let mut tris: Vec<[u32; 3]> = Vec::with_capacity(triangles_in.len());
-    for (t, tri) in triangles_in.iter().enumerate() {
-        let mut out = [0u32; 3];
-        for c in 0..3 {
-            let idx = tri[c];
-            if idx < 0 || idx as usize >= nv {
-                return Err(MeshError::IndexOutOfRange { triangle: t, index: idx, vertices: nv });
-            }
-            out[c] = canon[idx as usize];
-        }
-        if out[0] == out[1] || out[1] == out[2] || out[0] == out[2] {
-            r.dropped_degenerate += 1;
-            continue;
-        }
-        tris.push(out);
-    }
+    let welded = super::mesh::weld(&vertices, triangles_in)?;
+    r.welded_vertices = welded.welded;
+    r.dropped_degenerate = welded.dropped_degenerate;
+    let mut tris = welded.triangles;
     if tris.is_empty() {
         return Err(MeshError::TooFew { vertices: nv, triangles: 0 });
     }
