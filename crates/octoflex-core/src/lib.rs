@@ -9,7 +9,8 @@
 //! ```text
 //! geometry        (surface mesh, lattice keys, root cube, octree, fill ratios)
 //!   -> hierarchy    (lattice vertices per level, prolongation)
-//!   -> body         (a body built from a fill source: octree, hierarchy, embedded surface)
+//!   -> body         (a body built from a fill source: octree, hierarchy, embedded surface
+//!                    and its levels)
 //!   -> discretization (uniform fine cells or adaptive leaves)
 //!   -> fem          (materials, the reference hexahedron, corotational and Neo-Hookean cells)
 //!   -> assembly     (block-sparse and matrix-free operators, hierarchical map S, Algorithm 1)
@@ -38,7 +39,7 @@ pub use assembly::{BlockSparseMatrix, LazyOperators, Operators};
 pub use assembly::{CellSubset, MatrixFreeKernel, MatrixFreeOperator, MatrixFreeParams};
 pub use assembly::rotate_simd;
 pub use fem::{corotational, hex8, neo_hookean, Material, MaterialError};
-pub use body::{embed_point, label_fill, Body, BodyError, BodyParams, EmbeddedPoint, Embedding, FillSource, LevelStats};
+pub use body::{embed_point, label_fill, Body, BodyError, BodyParams, EmbeddedPoint, Embedding, FillSource, LevelStats, SurfaceLevels};
 pub use geometry::{
     lattice::{pack as pack_key, unpack as unpack_key, vertex_level},
     mesh::{uv_sphere, MeshError, MeshReport, TriMesh},
@@ -46,7 +47,7 @@ pub use geometry::{
     voxels::{LabelFills, VoxelError, VoxelGrid},
     winding::{soup, WindingReport, WindingTree},
 };
-pub use render::{Camera, CameraFrame, CameraSurface, RenderError, RenderParams, RenderStats, SurfaceLevels};
+pub use render::{Camera, CameraFrame, CameraSurface, RenderError, RenderParams, RenderStats};
 pub use assembly::algorithm1;
 pub use hierarchy::{Hierarchy, LevelVertices};
 pub use assembly::cell_materials::CellMaterials;

@@ -161,10 +161,10 @@ fn camera_is_validated() {
     for c in bad {
         assert!(matches!(levels.surface_for_camera(&body, &u, &c, &RenderParams::default()), Err(RenderError::Camera(_))), "{c:?}");
     }
-    assert!(matches!(levels.surface_for_camera(&body, &u[1..], &good, &RenderParams::default()), Err(RenderError::Displacement { .. })));
+    assert!(matches!(levels.surface_for_camera(&body, &u[1..], &good, &RenderParams::default()), Err(RenderError::Body(BodyError::Displacement { .. }))));
     let p = RenderParams { tolerance_px: 0.0, ..Default::default() };
     assert!(matches!(levels.surface_for_camera(&body, &u, &good, &p), Err(RenderError::Params(_))));
-    assert!(matches!(levels.surface_at_level(&body, &u, 9), Err(RenderError::Level { .. })));
+    assert!(matches!(levels.surface_at_level(&body, &u, 9), Err(BodyError::SurfaceLevel { .. })));
 }
 
 #[test]

@@ -1,7 +1,9 @@
-//! Obstacles and haptics: the conversions behind `Simulation.add_obstacle`,
-//! `set_obstacle_pose`, `contacts`, `set_contact`, and the `HapticModel` class. Converts only.
+//! Obstacles and haptics: `Simulation.add_obstacle`, `set_obstacle_pose`, `contacts`,
+//! `set_contact`, `tool_force`, their conversions, and the `HapticModel` class. Converts only.
 
-use crate::conversion::{mesh_arrays, vec3};
+use crate::conversion::{self as conv, mesh_arrays, vec3};
+use crate::simulation::Simulation;
+use crate::sync::Wait;
 use crate::errors::{guard, Error};
 use octoflex_core::contact::{ContactOutcome, ContactParams, HapticModel as CoreHaptic, Method, Motion, ShapeSpec};
 use pyo3::prelude::*;
@@ -131,4 +133,67 @@ impl HapticModel {
     fn position(&self) -> Vec<f64> {
         self.inner.position.to_vec()
     }
+}
+
+#[pymethods]
+impl Simulation {
+    /// Adds a rigid obstacle: `shape` "plane" (point=, normal=), "sphere" (center=, radius=),
+    /// "capsule" (a=, b=, radius=), "box" (lo=, hi=) or "mesh" (vertices= (n, 3) float64,
+    /// triangles= (m, 3) int64, closed); Coulomb `friction` >= 0; `motion` None (fixed),
+    /// "driven" (set_obstacle_pose before steps) or keyframes (k, 4) `[t, x, y, z]` of the
+    /// shape's reference point. See docs/contact.md.
+    #[pyo3(signature = (name, shape, friction=0.0, motion=None, **params))]
+    fn add_obstacle(&self, py: Python<'_>, name: &str, shape: &str, friction: f64, motion: Option<&Bound<'_, PyAny>>, params: Option<&Bound<'_, PyDict>>) -> PyResult<()> {
+        let (spec, motion) = (crate::contact::shape_spec(py, shape, params)?, crate::contact::motion(motion)?);
+        Ok(self.write(py, Wait::Yes, |sim| Ok(sim.add_obstacle(name, spec, friction, motion)?))?)
+    }
+
+    fn remove_obstacle(&self, py: Python<'_>, name: &str) -> PyResult<()> {
+        Ok(self.write(py, Wait::Yes, |sim| Ok(sim.remove_obstacle(name)?))?)
+    }
+
+    /// Poses an obstacle for the end of the next step: reference point `position` (3,),
+    /// optional `rotation` (3, 3) about it and `velocity` (3,) over the step.
+    #[pyo3(signature = (name, position, rotation=None, velocity=None))]
+    fn set_obstacle_pose(&self, py: Python<'_>, name: &str, position: Vec<f64>, rotation: Option<Vec<Vec<f64>>>, velocity: Option<Vec<f64>>) -> PyResult<()> {
+        let p = vec3(&position, "position")?;
+        let r = rotation.map(|r| conv::rotation(&r)).transpose()?;
+        let v = velocity.map(|v| vec3(&v, "velocity")).transpose()?;
+        Ok(self.write(py, Wait::Yes, |sim| Ok(sim.set_obstacle_pose(name, p, r, v)?))?)
+    }
+
+    /// `{name: {"points": n, "force": [fx, fy, fz], "max_penetration": d}}` of the last
+    /// step: the force (N) the obstacle exerts on the body, its deepest penetration (m).
+    fn contacts<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let (names, last) = self.read(py, |sim| Ok((sim.obstacle_names(), sim.contact_outcome().cloned())))?;
+        crate::contact::reports(py, &names, last.as_ref())
+    }
+
+    /// The last contact solve: iterations, cg_iterations, converged, tolerance (m).
+    fn contact_info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let last = self.read(py, |sim| Ok(sim.contact_outcome().cloned()))?;
+        crate::contact::solve_info(py, last.as_ref())
+    }
+
+    /// The force (3,) the body exerted on obstacle `name` in the last step (N).
+    fn tool_force(&self, py: Python<'_>, name: &str) -> PyResult<Vec<f64>> {
+        Ok(self.read(py, |sim| Ok(sim.tool_force(name)?.to_vec()))?)
+    }
+
+    /// Contact solve: penetration `tolerance` (m, None: 1 % of the fine cell), the
+    /// multiplier stiffness factor, outer iterations, method ("augmented_lagrangian", "penalty").
+    #[pyo3(signature = (tolerance=None, stiffness_factor=10.0, max_iterations=30, method="augmented_lagrangian", haptics=false))]
+    fn set_contact(&self, py: Python<'_>, tolerance: Option<f64>, stiffness_factor: f64, max_iterations: usize, method: &str, haptics: bool) -> PyResult<()> {
+        let p = crate::contact::params(tolerance, stiffness_factor, max_iterations, method)?;
+        Ok(self.write(py, Wait::Yes, |sim| {
+            sim.set_haptics(haptics);
+            Ok(sim.set_contact_params(p)?)
+        })?)
+    }
+
+    /// The haptic model of obstacle `name` from the last step (needs set_contact(haptics=True)).
+    fn haptic_model(&self, py: Python<'_>, name: &str) -> PyResult<HapticModel> {
+        Ok(crate::contact::HapticModel { inner: self.read(py, |sim| Ok(sim.haptic_model(name)?))? })
+    }
+
 }

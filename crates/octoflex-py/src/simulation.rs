@@ -4,6 +4,8 @@
 //! their turn with the GIL released; reads of the state (`time`, `displacement`,
 //! `velocity`, `deformed_surface`, `probe`, `energies`, the surfaces for a camera) come
 //! from the view published after the last completed call and never wait for a step.
+//! The methods on obstacles and contact are in `contact.rs`, those on adaptive leaves in
+//! `adaptive.rs` (more `#[pymethods]` blocks of this class).
 
 use crate::adaptive::AdaptiveParams;
 use crate::body::Body;
@@ -34,7 +36,7 @@ impl Simulation {
     }
 
     /// A call that may change the state: waits its turn (or not), then publishes a view.
-    fn write<T: Send>(&self, py: Python<'_>, wait: Wait, f: impl FnOnce(&mut core::Simulation) -> Result<T, Error> + Send) -> Result<T, Error> {
+    pub(crate) fn write<T: Send>(&self, py: Python<'_>, wait: Wait, f: impl FnOnce(&mut core::Simulation) -> Result<T, Error> + Send) -> Result<T, Error> {
         let energies = &self.energies;
         let publish = |sim: &core::Simulation, spare: Option<core::StateView>| {
             let energies = energies.load(Ordering::Relaxed);
@@ -50,7 +52,7 @@ impl Simulation {
     }
 
     /// A call that reads the core simulation without changing its state.
-    fn read<T: Send>(&self, py: Python<'_>, f: impl FnOnce(&core::Simulation) -> Result<T, Error> + Send) -> Result<T, Error> {
+    pub(crate) fn read<T: Send>(&self, py: Python<'_>, f: impl FnOnce(&core::Simulation) -> Result<T, Error> + Send) -> Result<T, Error> {
         self.shared.read(py, Wait::Yes, |sim| f(sim))
     }
 
@@ -440,65 +442,6 @@ impl Simulation {
         Ok(self.read(py, |sim| Ok(sim.spring_anchor(spring)?.to_vec()))?)
     }
 
-    /// Adds a rigid obstacle: `shape` "plane" (point=, normal=), "sphere" (center=, radius=),
-    /// "capsule" (a=, b=, radius=), "box" (lo=, hi=) or "mesh" (vertices= (n, 3) float64,
-    /// triangles= (m, 3) int64, closed); Coulomb `friction` >= 0; `motion` None (fixed),
-    /// "driven" (set_obstacle_pose before steps) or keyframes (k, 4) `[t, x, y, z]` of the
-    /// shape's reference point. See docs/contact.md.
-    #[pyo3(signature = (name, shape, friction=0.0, motion=None, **params))]
-    fn add_obstacle(&self, py: Python<'_>, name: &str, shape: &str, friction: f64, motion: Option<&Bound<'_, PyAny>>, params: Option<&Bound<'_, PyDict>>) -> PyResult<()> {
-        let (spec, motion) = (crate::contact::shape_spec(py, shape, params)?, crate::contact::motion(motion)?);
-        Ok(self.write(py, Wait::Yes, |sim| Ok(sim.add_obstacle(name, spec, friction, motion)?))?)
-    }
-
-    fn remove_obstacle(&self, py: Python<'_>, name: &str) -> PyResult<()> {
-        Ok(self.write(py, Wait::Yes, |sim| Ok(sim.remove_obstacle(name)?))?)
-    }
-
-    /// Poses an obstacle for the end of the next step: reference point `position` (3,),
-    /// optional `rotation` (3, 3) about it and `velocity` (3,) over the step.
-    #[pyo3(signature = (name, position, rotation=None, velocity=None))]
-    fn set_obstacle_pose(&self, py: Python<'_>, name: &str, position: Vec<f64>, rotation: Option<Vec<Vec<f64>>>, velocity: Option<Vec<f64>>) -> PyResult<()> {
-        let p = vec3(&position, "position")?;
-        let r = rotation.map(|r| conv::rotation(&r)).transpose()?;
-        let v = velocity.map(|v| vec3(&v, "velocity")).transpose()?;
-        Ok(self.write(py, Wait::Yes, |sim| Ok(sim.set_obstacle_pose(name, p, r, v)?))?)
-    }
-
-    /// `{name: {"points": n, "force": [fx, fy, fz], "max_penetration": d}}` of the last
-    /// step: the force (N) the obstacle exerts on the body, its deepest penetration (m).
-    fn contacts<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let (names, last) = self.read(py, |sim| Ok((sim.obstacle_names(), sim.contact_outcome().cloned())))?;
-        crate::contact::reports(py, &names, last.as_ref())
-    }
-
-    /// The last contact solve: iterations, cg_iterations, converged, tolerance (m).
-    fn contact_info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let last = self.read(py, |sim| Ok(sim.contact_outcome().cloned()))?;
-        crate::contact::solve_info(py, last.as_ref())
-    }
-
-    /// The force (3,) the body exerted on obstacle `name` in the last step (N).
-    fn tool_force(&self, py: Python<'_>, name: &str) -> PyResult<Vec<f64>> {
-        Ok(self.read(py, |sim| Ok(sim.tool_force(name)?.to_vec()))?)
-    }
-
-    /// Contact solve: penetration `tolerance` (m, None: 1 % of the fine cell), the
-    /// multiplier stiffness factor, outer iterations, method ("augmented_lagrangian", "penalty").
-    #[pyo3(signature = (tolerance=None, stiffness_factor=10.0, max_iterations=30, method="augmented_lagrangian", haptics=false))]
-    fn set_contact(&self, py: Python<'_>, tolerance: Option<f64>, stiffness_factor: f64, max_iterations: usize, method: &str, haptics: bool) -> PyResult<()> {
-        let p = crate::contact::params(tolerance, stiffness_factor, max_iterations, method)?;
-        Ok(self.write(py, Wait::Yes, |sim| {
-            sim.set_haptics(haptics);
-            Ok(sim.set_contact_params(p)?)
-        })?)
-    }
-
-    /// The haptic model of obstacle `name` from the last step (needs set_contact(haptics=True)).
-    fn haptic_model(&self, py: Python<'_>, name: &str) -> PyResult<crate::contact::HapticModel> {
-        Ok(crate::contact::HapticModel { inner: self.read(py, |sim| Ok(sim.haptic_model(name)?))? })
-    }
-
     /// Static equilibrium `K u = f` by CG (warm start from the current displacement).
     /// Returns a dict (iterations, residual, converged, wall_time, residual_history,
     /// preconditioner_setup, newton_iterations, newton_residuals, inverted_cells); raises
@@ -671,97 +614,6 @@ impl Simulation {
     /// Bytes held by the assembled operators.
     fn operator_bytes(&self, py: Python<'_>) -> PyResult<usize> {
         Ok(self.read(py, |sim| Ok(sim.operators().bytes()))?)
-    }
-
-    /// The adaptive leaves' parameters (every default resolved), or None on the uniform level.
-    #[getter]
-    fn adaptive(&self, py: Python<'_>) -> PyResult<Option<AdaptiveParams>> {
-        Ok(self.read(py, |sim| Ok(sim.adaptive_params().map(AdaptiveParams::from_core)))?)
-    }
-
-    /// Switches adaptive leaves on (`AdaptiveParams`) or off (`None`), the state carried over.
-    #[setter]
-    fn set_adaptive(&self, py: Python<'_>, params: Option<PyRef<'_, AdaptiveParams>>) -> PyResult<()> {
-        let params = params.map(|a| a.clone());
-        Ok(self.write(py, Wait::Yes, |sim| {
-            let nmax = sim.body().max_level();
-            Ok(sim.set_adaptive(params.map(|a| a.to_core(nmax, sim.body().cell_size(nmax))))?)
-        })?)
-    }
-
-    /// Refines and merges the adaptive leaves now: dict (`refined`, `merged`, `jump` (m), ...).
-    fn adapt<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let a = self.write(py, Wait::Yes, |sim| Ok(sim.adapt()))?;
-        info::adapt(py, &a)
-    }
-
-    /// Keeps the adaptive leaves meeting the box `[lo, hi]` (m) at `level`: dict of what changed.
-    fn force_level<'py>(&self, py: Python<'py>, lo: Vec<f64>, hi: Vec<f64>, level: u32) -> PyResult<Bound<'py, PyDict>> {
-        let (lo, hi) = (vec3(&lo, "lo")?, vec3(&hi, "hi")?);
-        let a = self.write(py, Wait::Yes, |sim| Ok(sim.force_level(lo, hi, level)?))?;
-        info::adapt(py, &a)
-    }
-
-    /// Forgets the regions given to `force_level` (fixed boxes and loads keep theirs).
-    fn clear_forced_levels(&self, py: Python<'_>) -> PyResult<()> {
-        Ok(self.write(py, Wait::Yes, |sim| {
-            sim.clear_forced_levels();
-            Ok(())
-        })?)
-    }
-
-    /// The mechanical leaves: `(levels uint8 (n,), lower corners float64 (n, 3), sizes
-    /// float64 (n,))` (on the uniform level every fine cell).
-    #[allow(clippy::type_complexity)]
-    fn leaves<'py>(&self, py: Python<'py>) -> PyResult<(Bound<'py, PyArray1<u8>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>)> {
-        let l = self.read(py, |sim| Ok(sim.leaves()))?;
-        let levels = PyArray1::from_vec(py, l.iter().map(|x| x.0 as u8).collect());
-        let lo: Vec<[f64; 3]> = l.iter().map(|x| x.1).collect();
-        let sizes = PyArray1::from_vec(py, l.iter().map(|x| x.2).collect());
-        Ok((levels, rows_to_array2(py, &lo), sizes))
-    }
-
-    /// Leaf count per level `0..=Nmax`.
-    fn level_histogram(&self, py: Python<'_>) -> PyResult<Vec<usize>> {
-        Ok(self.read(py, |sim| {
-            let mut h = vec![0; sim.body().max_level() as usize + 1];
-            for l in sim.leaves() {
-                h[l.0 as usize] += 1;
-            }
-            Ok(h)
-        })?)
-    }
-
-    /// Refinement indicator of each adaptive leaf (the order of `leaves()`), float64 (n,).
-    fn indicators<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        Ok(PyArray1::from_vec(py, self.read(py, |sim| Ok(sim.indicators()))?))
-    }
-
-    /// Hanging nodes of the adaptive leaves (corners on a coarser leaf's edge or face).
-    #[getter]
-    fn hanging_nodes(&self, py: Python<'_>) -> PyResult<usize> {
-        Ok(self.read(py, |sim| Ok(sim.discretization().mesh().map_or(0, |m| m.hanging_count())))?)
-    }
-
-    /// Rest positions of the DOF nodes (the rows of `displacement`), float64 (n, 3).
-    fn node_positions<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        let p = self.read(py, |sim| Ok((0..sim.dofs() / 3).map(|i| sim.node_position(i)).collect::<Vec<_>>()))?;
-        Ok(rows_to_array2(py, &p))
-    }
-
-    /// Corner nodes of the mechanical leaves, float64 (n, 3) (m): at rest or `deformed`.
-    #[pyo3(signature = (deformed=true))]
-    fn corner_positions<'py>(&self, py: Python<'py>, deformed: bool) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        let p = self.read(py, |sim| Ok(sim.corner_positions(deformed)))?;
-        Ok(rows_to_array2(py, &p))
-    }
-
-    /// The leaves' edges, each once: int64 (m, 3) of (corner a, corner b, level), over the
-    /// rows of `corner_positions()`.
-    fn leaf_edges<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<i64>>> {
-        let e = self.read(py, |sim| Ok(sim.leaf_edges()))?;
-        let flat: Vec<i64> = e.iter().flat_map(|x| x.map(|v| v as i64)).collect();
-        Ok(Array2::from_shape_vec((e.len(), 3), flat).expect("shape").into_pyarray(py))
     }
 
     /// Whether each surface vertex is held (all its nodes fully fixed), bool (n,).

@@ -142,7 +142,6 @@ impl BlockSparseMatrix {
 /// symmetric matrix exactly symmetric.
 #[derive(Debug, Clone, Default)]
 pub struct BlockSparseF32 {
-    pub n: usize,
     pub row_ptr: Vec<u32>,
     pub cols: Vec<u32>,
     pub vals: Vec<[f32; 9]>,
@@ -150,7 +149,7 @@ pub struct BlockSparseF32 {
 
 impl BlockSparseF32 {
     pub fn from_f64(a: &BlockSparseMatrix) -> Self {
-        Self { n: a.n, row_ptr: a.row_ptr.clone(), cols: a.cols.clone(), vals: a.vals.iter().map(|b| b.map(|v| v as f32)).collect() }
+        Self { row_ptr: a.row_ptr.clone(), cols: a.cols.clone(), vals: a.vals.iter().map(|b| b.map(|v| v as f32)).collect() }
     }
 
     /// `y = A x` (both of length `3n`), parallel over block rows.

@@ -11,8 +11,8 @@ mod leaf_operator;
 
 pub use bsr::{BlockSparseF32, BlockSparseMatrix};
 pub use global::{scatter, LazyOperators, Operators};
-pub use leaf_assembly::{assemble_leaves, leaf_pattern};
+pub use leaf_assembly::assemble_leaves;
 pub use leaf_operator::LeafOperator;
 pub mod rotate_simd;
 mod matrix_free;
-pub use matrix_free::{CellGroup, CellSubset, MatrixFreeKernel, MatrixFreeOperator, MatrixFreeParams};
+pub use matrix_free::{CellSubset, MatrixFreeKernel, MatrixFreeOperator, MatrixFreeParams};

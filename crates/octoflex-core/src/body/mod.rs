@@ -7,9 +7,11 @@
 mod build;
 pub mod embedding;
 mod labels;
+mod surface_levels;
 
 pub use embedding::{embed_point, EmbeddedPoint, Embedding};
 pub use labels::label_fill;
+pub use surface_levels::SurfaceLevels;
 
 use crate::geometry::lattice::unpack;
 use crate::geometry::mesh::{MeshError, MeshReport, TriMesh};
@@ -43,6 +45,10 @@ pub enum BodyError {
     NoSamples,
     #[error(transparent)]
     Voxels(#[from] VoxelError),
+    #[error("the displacement has {got} values, expected {expected} (3 per fine node)")]
+    Displacement { got: usize, expected: usize },
+    #[error("level {level} is out of range: use 0..={max}")]
+    SurfaceLevel { level: u32, max: u32 },
 }
 
 /// Where the material comes from.

@@ -35,6 +35,7 @@ pub struct WindingCheck {
 
 /// Returns `(cell key, fill)` for every fine cell with a positive fill, sorted by key.
 /// `origin`/`size` describe the root cube; `n = 2^max_level` cells per axis.
+#[cfg(test)]
 pub fn mesh_fill(mesh: &TriMesh, origin: [f64; 3], size: f64, max_level: u32, samples: u32) -> Vec<(u64, f64)> {
     mesh_fill_checked(mesh, origin, size, max_level, samples).0
 }

@@ -1,7 +1,7 @@
 //! [`SurfaceLevels::surface_for_camera`]: the camera-driven choice of each surface vertex's level.
 
-use super::{cross, dot, norm, sub, Camera, CameraSurface, RenderError, RenderParams, RenderStats, SurfaceLevels};
-use crate::body::Body;
+use super::{cross, dot, norm, sub, Camera, CameraSurface, RenderError, RenderParams, RenderStats};
+use crate::body::{Body, SurfaceLevels};
 use std::time::Instant;
 
 impl SurfaceLevels {

@@ -1,37 +1,8 @@
 //! The rendering level `N_Rend`: the surface evaluated from the displacement field
 //! truncated at a level, chosen per surface vertex from a camera.
 //!
-//! **Level-`L` field.** Every solver returns nodal displacements `u` on the fine nodes.
-//! The level-`L` vertex values `ũ_L` live on `V_L`, the corners of the active level-`L`
-//! cells, and are built bottom-up (a *pyramid*, O(vertices), no coefficient vector):
-//!
-//! ```text
-//! ũ_Nmax = u
-//! ũ_l[v] = ũ_{l+1}[v]                     if v ∈ V_{l+1}   (injection)
-//! ũ_l[v] = Σ_j α_j ũ_{l+1}[j]              otherwise        (affine extension)
-//! ```
-//!
-//! A vertex of `V_l` that is a fine node is in every `V_{l'}`, `l' ≥ l` (a fine cell at
-//! that corner has an active ancestor at each level with the vertex as a corner), so the
-//! injection chain reaches `u` itself: on fine nodes `ũ_l = u`, which is the hierarchical
-//! truncation (the interpolating hierarchical coefficients `d_l = ũ_l − P_l ũ_{l−1}` of
-//! levels `> L` are dropped). Vertices of `V_l` outside the material (corners of partly
-//! filled coarse cells that are not in `V_{l+1}`) get the weighted least-squares affine fit
-//! of the nearest `V_{l+1}` values (the 3×3×3 block at level-`(l+1)` spacing around them,
-//! or, when those do not span 3-D, all of the closed active level-`l` cells around them):
-//! `α_j = w_j m_jᵀ N⁻¹ e₀`, `m_j = [1, (x_j − x_v)/h]`, `N = Σ w_j m_j m_jᵀ`,
-//! `w_j = 1/(1 + |x_j − x_v|²/h²)`. `Σ α_j = 1` and `Σ α_j (x_j − x_v) = 0`, so an affine
-//! `u` is reproduced exactly at every level (by induction over the levels), and the values
-//! are shared per vertex, so the level-`L` field is continuous across cells.
-//!
-//! A surface vertex at level `L` is `x + Σ_a φ_a(ξ_L) ũ_L[corner_a]`, trilinear in the
-//! level-`L` ancestor of its fine cell; at `L = Nmax` this is the full surface, bit for bit.
-//!
-//! **Error bound.** Within a level-`l` cell, `field_l − field_{l−1}` is the trilinear
-//! interpolation of the details `d_l` at the cell's 8 corners, so
-//! `|field_Nmax(x) − field_L(x)| ≤ B_L(x) = Σ_{l=L+1}^{Nmax} m_l(anc_l(x))` with
-//! `m_l(c) = max_a |d_l(corner_a(c))|` (the detail pyramid, computed only for cells that
-//! contain surface vertices). A world error `e` at camera depth `z` moves the projection
+//! The level-`L` field `ũ_L` and its error bound `B_L` are the body's
+//! ([`crate::body::SurfaceLevels`]). A world error `e` at camera depth `e` at camera depth `z` moves the projection
 //! by at most `f |e| κ / (z − |e|)` pixels (`f` the focal length in pixels,
 //! `κ = √(1 + tan²(fov_x/2) + tan²(fov_y/2))` the frustum's widest ray), so a visible
 //! vertex takes the coarsest `L` whose bound projects below the pixel tolerance.
@@ -48,8 +19,9 @@
 //! front-facing vertices hidden behind another part of the body stay at the visible level.
 
 mod camera;
-mod levels;
+mod view;
 
+use crate::body::BodyError;
 use thiserror::Error;
 
 /// Errors of the rendering-level module.
@@ -57,8 +29,8 @@ use thiserror::Error;
 pub enum RenderError {
     #[error("invalid camera: {0}")]
     Camera(String),
-    #[error("the displacement has {got} values, expected {expected} (3 per fine node)")]
-    Displacement { got: usize, expected: usize },
+    #[error(transparent)]
+    Body(#[from] BodyError),
     #[error("level {level} is out of range: use 0..={max}")]
     Level { level: u32, max: u32 },
     #[error("invalid rendering parameter: {0}")]
@@ -266,36 +238,6 @@ pub struct CameraSurface {
     /// Error bound of each vertex's position against the full-level surface (m).
     pub bound: Vec<f64>,
     pub stats: RenderStats,
-}
-
-/// Per-body precomputation: the pyramid's extension weights, every surface vertex's
-/// ancestor cells and local coordinates, and the cells that hold surface vertices.
-#[derive(Debug, Clone)]
-pub struct SurfaceLevels {
-    nmax: u32,
-    /// Per level `l < Nmax`: CSR rows over `V_{l+1}` giving `ũ_l` (one entry, weight 1,
-    /// for an injection).
-    pyramid_ptr: Vec<Vec<u32>>,
-    pyramid_idx: Vec<Vec<u32>>,
-    pyramid_w: Vec<Vec<f64>>,
-    /// Ancestor cell of each surface vertex per level: `ancestors[l][v]`.
-    ancestors: Vec<Vec<u32>>,
-    /// Local coordinates in the fine cell (from the embedding weights) and the fine cell's
-    /// lattice coordinates.
-    local_fine: Vec<[f64; 3]>,
-    fine_cell: Vec<[u32; 3]>,
-    /// Position of each surface vertex's ancestor among the sorted distinct cells of level
-    /// `l` that hold surface vertices: `anc_slot[l][v]`.
-    anc_slot: Vec<Vec<u32>>,
-    /// Sorted distinct corner vertices (indices into `V_l`) of the surface cells, and each
-    /// surface cell's 8 corners as positions in that list.
-    corner_vertices: Vec<Vec<u32>>,
-    corner_slots: Vec<Vec<[u32; 8]>>,
-    /// Per level `l < Nmax`, the sorted vertices of `V_l` whose pyramid value a camera
-    /// surface needs (corners of surface cells, and the sources of those of level `l − 1`).
-    needed: Vec<Vec<u32>>,
-    /// Distinct fine nodes of the surface cells (the full surface's values read).
-    fine_values: usize,
 }
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {

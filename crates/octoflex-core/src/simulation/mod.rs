@@ -29,10 +29,10 @@ mod step;
 mod view;
 
 pub use adaptivity::{leaf_indicators, AdaptParams, ForcedLevel};
-pub use constraints::{Constraints, FixRule};
+pub use constraints::Constraints;
 pub use error::SimulationError;
-pub use info::{AdaptInfo, MemoryInfo, SolverParams, StaticInfo, StaticTrace, StepInfo, StepPhases, MAX_SUBSTEP_DEPTH, MAX_WARM_START_HISTORY};
-pub use loads::{Anchor, PointLoad, Spring, SpringId};
+pub use info::{AdaptInfo, MemoryInfo, SolverParams, StaticInfo, StaticTrace, StepInfo, StepPhases};
+pub use loads::{Spring, SpringId};
 pub use nonlinear::{Law, NewtonParams, TangentPreconditioner};
 pub use preconditioners::Basis;
 pub use simulation::Simulation;

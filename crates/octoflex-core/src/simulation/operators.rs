@@ -32,7 +32,7 @@ pub(crate) struct MultilevelCache {
 }
 
 /// Nodes of strained cells and the cells their rows of the operator need.
-pub(super) struct LocalSet {
+pub(crate) struct LocalSet {
     pub(super) nodes: Vec<u32>,
     pub(super) cells: CellSubset,
 }

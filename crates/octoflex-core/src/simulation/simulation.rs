@@ -28,7 +28,7 @@ use crate::body::embedding::embed_point;
 use crate::body::Body;
 use crate::solver::multigrid::MultigridParams;
 use crate::solver::warm_start::SolutionHistory;
-use crate::render::SurfaceLevels;
+use crate::body::SurfaceLevels;
 use std::sync::{Arc, OnceLock};
 
 /// A deformable body in a scene.

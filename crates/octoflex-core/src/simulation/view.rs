@@ -4,18 +4,17 @@
 //! with the discretization they live on (shared, not copied),
 //! so a reader on another thread (a render loop, a probe, a logger) gets a consistent
 //! state while the simulation goes on stepping: the view of step `k` stays what it is
-//! whatever step `k + 1` does. The surface for a camera (N_Rend) is evaluated from the
-//! view's `u` with the per-body precomputation the simulation owns (built once, at the
-//! first call on the simulation or any of its views).
+//! whatever step `k + 1` does. The surfaces at coarser levels (and, in `crate::render`,
+//! the surface for a camera) are evaluated from the view's `u` with the per-body
+//! [`SurfaceLevels`] the simulation owns (built once, at the first call on the simulation
+//! or any of its views).
 
 use super::error::SimulationError;
 use super::simulation::Simulation;
 use crate::discretization::Discretization;
 use crate::body::embedding::embed_point;
-use crate::body::Body;
-use crate::render::{Camera, CameraSurface, RenderError, RenderParams, SurfaceLevels};
+use crate::body::{Body, BodyError, SurfaceLevels};
 use std::sync::{Arc, OnceLock};
-use std::time::Instant;
 
 /// A snapshot of a simulation's state after a completed step or change.
 #[derive(Debug, Clone)]
@@ -127,23 +126,20 @@ impl StateView {
         self.levels.get().is_some()
     }
 
-    fn surface_levels(&self) -> &SurfaceLevels {
+    /// The per-body precomputation shared with the simulation, built at the first call.
+    pub fn surface_levels(&self) -> &SurfaceLevels {
         self.levels.get_or_init(|| SurfaceLevels::new(&self.body))
     }
 
-    /// The surface from the displacement truncated at `level` (`Nmax`: the deformed surface).
-    pub fn surface_at_level(&self, level: u32) -> Result<Vec<[f64; 3]>, RenderError> {
-        self.surface_levels().surface_at_level(&self.body, &self.disc.fine_field(&self.u), level)
+    /// The displacement on the fine nodes (`3 n`): the view's own on uniform leaves, the
+    /// leaves' field prolonged on adaptive ones.
+    pub fn fine_displacement(&self) -> std::borrow::Cow<'_, [f64]> {
+        self.disc.fine_field(&self.u)
     }
 
-    /// The surface for a camera, and the seconds spent building the per-body
-    /// precomputation in this call (0 once it is built).
-    pub fn surface_for_camera(&self, camera: &Camera, params: &RenderParams) -> Result<(CameraSurface, f64), RenderError> {
-        let t0 = Instant::now();
-        let ready = self.surface_levels_ready();
-        let levels = self.surface_levels();
-        let setup = if ready { 0.0 } else { t0.elapsed().as_secs_f64() };
-        Ok((levels.surface_for_camera(&self.body, &self.disc.fine_field(&self.u), camera, params)?, setup))
+    /// The surface from the displacement truncated at `level` (`Nmax`: the deformed surface).
+    pub fn surface_at_level(&self, level: u32) -> Result<Vec<[f64; 3]>, BodyError> {
+        self.surface_levels().surface_at_level(&self.body, &self.fine_displacement(), level)
     }
 }
 
@@ -151,6 +147,7 @@ impl StateView {
 mod tests {
     use super::*;
     use crate::fem::Material;
+    use crate::render::{Camera, RenderParams};
     use crate::body::{BodyParams, FillSource};
 
     fn beam() -> Simulation {

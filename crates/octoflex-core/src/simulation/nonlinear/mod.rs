@@ -35,7 +35,6 @@ mod newton;
 #[cfg(test)]
 mod tests;
 
-pub(super) use evaluate::cell_rotations_into;
 pub(crate) use evaluate::RotatedPreconditioner;
 
 use super::error::SimulationError;

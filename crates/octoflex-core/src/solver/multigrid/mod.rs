@@ -160,6 +160,7 @@ pub struct LevelOperators {
 impl LevelOperators {
     /// Builds every level from the fine system `fine` (pattern + values) and the fine
     /// fixed mask.
+    #[cfg(test)]
     pub fn new(levels: &dyn Levels, fine: BlockSparseMatrix, fine_fixed: &[bool], params: &MultigridParams) -> Self {
         Self::new_with(levels, fine, fine_fixed, params, None)
     }
@@ -178,11 +179,6 @@ impl LevelOperators {
             levels[l - 1] = Some(Level::new(a, fixed, params, None));
         }
         Self { levels: levels.into_iter().map(|l| l.expect("built")).collect() }
-    }
-
-    /// Bytes held by the level matrices (excluding the finest).
-    pub fn coarse_bytes(&self) -> usize {
-        self.levels[..self.levels.len() - 1].iter().map(|l| l.bytes()).sum()
     }
 
     /// Bytes held by every level (matrices, single-precision copies, smoothers, masks).
@@ -411,6 +407,7 @@ impl Multigrid {
     }
 
     /// The Chebyshev degree of the finest level's smoother.
+    #[cfg(test)]
     pub fn fine_smoother_degree(&self) -> usize {
         self.fine_degree
     }
@@ -449,6 +446,7 @@ impl Multigrid {
         self.ops.bytes() + self.work.iter().map(|w| 24 * w[0].len()).sum::<usize>() + 8 * self.masked.len()
     }
 
+    #[cfg(test)]
     pub fn coarsest_level(&self) -> usize {
         self.coarsest
     }
@@ -531,6 +529,7 @@ impl Multigrid {
     }
 
     /// Binds the hierarchy for use as a CG preconditioner.
+    #[cfg(test)]
     pub fn with<'a>(&'a mut self, hierarchy: &'a dyn Levels) -> WithHierarchy<'a, Self> {
         WithHierarchy { inner: self, hierarchy, fine: None, local: None }
     }

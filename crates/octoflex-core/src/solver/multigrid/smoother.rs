@@ -7,7 +7,6 @@
 //! a V-cycle that uses it before and after the coarse correction symmetric.
 
 use super::MultigridParams;
-use crate::assembly::BlockSparseMatrix;
 use crate::solver::vector::{for_chunks, for_chunks2};
 
 pub fn invert3(d: &[f64; 9]) -> [f64; 9] {
@@ -74,26 +73,11 @@ pub struct Chebyshev {
     pub inv_diag: Vec<[f64; 9]>,
     /// Work vector of `smooth` (the direction), kept between calls.
     scratch: std::sync::Mutex<Vec<f64>>,
-    pub lambda_max: f64,
     pub lower: f64,
     pub upper: f64,
 }
 
 impl Chebyshev {
-    pub fn new(a: &BlockSparseMatrix, params: &MultigridParams) -> Self {
-        Self::new_with(a, params, None)
-    }
-
-    /// As [`new`](Self::new), running the power iteration with `apply` (`q = A p`, the same
-    /// operator as `a`, e.g. matrix-free) instead of `a`'s values.
-    pub fn new_with(a: &BlockSparseMatrix, params: &MultigridParams, apply: Option<&mut dyn FnMut(&[f64], &mut [f64])>) -> Self {
-        let blocks = a.diagonal_blocks(&[(1.0, &a.vals)]);
-        match apply {
-            Some(f) => Self::from_diagonal(&blocks, params, f),
-            None => Self::from_diagonal(&blocks, params, &mut |p, q| a.apply(p, q)),
-        }
-    }
-
     /// The smoother of the operator `apply` (`q = A p`) with diagonal blocks `blocks`.
     pub fn from_diagonal(blocks: &[[f64; 9]], params: &MultigridParams, apply: &mut dyn FnMut(&[f64], &mut [f64])) -> Self {
         let inv_diag: Vec<[f64; 9]> = blocks.iter().map(invert3).collect();
@@ -115,7 +99,7 @@ impl Chebyshev {
             std::mem::swap(&mut x, &mut z);
         }
         let upper = 1.1 * lambda.max(1e-12);
-        Self { inv_diag, scratch: Default::default(), lambda_max: lambda, lower: params.smoothing_range * upper, upper }
+        Self { inv_diag, scratch: Default::default(), lower: params.smoothing_range * upper, upper }
     }
 
     /// `degree` Chebyshev steps on `A x = b` from the current `x` (taken as zero when

@@ -1,9 +1,72 @@
-//! [`SurfaceLevels::new`], the per-body precomputation, and the level-`L` field: the pyramid,
-//! the surface at one level and the per-vertex error bounds.
+//! [`SurfaceLevels`]: the body's embedded surface at every level of the hierarchy, from the
+//! displacement field truncated at that level: the per-body precomputation, the pyramid,
+//! the surface at one level and the per-vertex error bounds. The rendering level `N_Rend`
+//! (`crate::render`) chooses among these levels per vertex for a camera.
+//!
+//! **Level-`L` field.** Every solver returns nodal displacements `u` on the fine nodes.
+//! The level-`L` vertex values `ũ_L` live on `V_L`, the corners of the active level-`L`
+//! cells, and are built bottom-up (a *pyramid*, O(vertices), no coefficient vector):
+//!
+//! ```text
+//! ũ_Nmax = u
+//! ũ_l[v] = ũ_{l+1}[v]                     if v ∈ V_{l+1}   (injection)
+//! ũ_l[v] = Σ_j α_j ũ_{l+1}[j]              otherwise        (affine extension)
+//! ```
+//!
+//! A vertex of `V_l` that is a fine node is in every `V_{l'}`, `l' ≥ l` (a fine cell at
+//! that corner has an active ancestor at each level with the vertex as a corner), so the
+//! injection chain reaches `u` itself: on fine nodes `ũ_l = u`, which is the hierarchical
+//! truncation (the interpolating hierarchical coefficients `d_l = ũ_l − P_l ũ_{l−1}` of
+//! levels `> L` are dropped). Vertices of `V_l` outside the material (corners of partly
+//! filled coarse cells that are not in `V_{l+1}`) get the weighted least-squares affine fit
+//! of the nearest `V_{l+1}` values (the 3×3×3 block at level-`(l+1)` spacing around them,
+//! or, when those do not span 3-D, all of the closed active level-`l` cells around them):
+//! `α_j = w_j m_jᵀ N⁻¹ e₀`, `m_j = [1, (x_j − x_v)/h]`, `N = Σ w_j m_j m_jᵀ`,
+//! `w_j = 1/(1 + |x_j − x_v|²/h²)`. `Σ α_j = 1` and `Σ α_j (x_j − x_v) = 0`, so an affine
+//! `u` is reproduced exactly at every level (by induction over the levels), and the values
+//! are shared per vertex, so the level-`L` field is continuous across cells.
+//!
+//! A surface vertex at level `L` is `x + Σ_a φ_a(ξ_L) ũ_L[corner_a]`, trilinear in the
+//! level-`L` ancestor of its fine cell; at `L = Nmax` this is the full surface, bit for bit.
+//!
+//! **Error bound.** Within a level-`l` cell, `field_l − field_{l−1}` is the trilinear
+//! interpolation of the details `d_l` at the cell's 8 corners, so
+//! `|field_Nmax(x) − field_L(x)| ≤ B_L(x) = Σ_{l=L+1}^{Nmax} m_l(anc_l(x))` with
+//! `m_l(c) = max_a |d_l(corner_a(c))|` (the detail pyramid, computed only for cells that
+//! contain surface vertices).
 
-use super::{norm, RenderError, SurfaceLevels};
-use crate::body::Body;
+use super::{Body, BodyError};
 use crate::geometry::lattice::{pack, trilinear_weights, unpack};
+
+/// Per-body precomputation: the pyramid's extension weights, every surface vertex's
+/// ancestor cells and local coordinates, and the cells that hold surface vertices.
+#[derive(Debug, Clone)]
+pub struct SurfaceLevels {
+    pub(crate) nmax: u32,
+    /// Per level `l < Nmax`: CSR rows over `V_{l+1}` giving `ũ_l` (one entry, weight 1,
+    /// for an injection).
+    pub(crate) pyramid_ptr: Vec<Vec<u32>>,
+    pub(crate) pyramid_idx: Vec<Vec<u32>>,
+    pub(crate) pyramid_w: Vec<Vec<f64>>,
+    /// Ancestor cell of each surface vertex per level: `ancestors[l][v]`.
+    pub(crate) ancestors: Vec<Vec<u32>>,
+    /// Local coordinates in the fine cell (from the embedding weights) and the fine cell's
+    /// lattice coordinates.
+    pub(crate) local_fine: Vec<[f64; 3]>,
+    pub(crate) fine_cell: Vec<[u32; 3]>,
+    /// Position of each surface vertex's ancestor among the sorted distinct cells of level
+    /// `l` that hold surface vertices: `anc_slot[l][v]`.
+    pub(crate) anc_slot: Vec<Vec<u32>>,
+    /// Sorted distinct corner vertices (indices into `V_l`) of the surface cells, and each
+    /// surface cell's 8 corners as positions in that list.
+    pub(crate) corner_vertices: Vec<Vec<u32>>,
+    pub(crate) corner_slots: Vec<Vec<[u32; 8]>>,
+    /// Per level `l < Nmax`, the sorted vertices of `V_l` whose pyramid value a camera
+    /// surface needs (corners of surface cells, and the sources of those of level `l − 1`).
+    pub(crate) needed: Vec<Vec<u32>>,
+    /// Distinct fine nodes of the surface cells (the full surface's values read).
+    pub(crate) fine_values: usize,
+}
 
 impl SurfaceLevels {
     pub fn new(body: &Body) -> Self {
@@ -159,10 +222,10 @@ impl SurfaceLevels {
         self.nmax
     }
 
-    pub(super) fn check_u(&self, body: &Body, u: &[f64]) -> Result<(), RenderError> {
+    pub(crate) fn check_u(&self, body: &Body, u: &[f64]) -> Result<(), BodyError> {
         let expected = 3 * body.node_count();
         if u.len() != expected {
-            return Err(RenderError::Displacement { got: u.len(), expected });
+            return Err(BodyError::Displacement { got: u.len(), expected });
         }
         Ok(())
     }
@@ -227,7 +290,7 @@ impl SurfaceLevels {
     }
 
     /// Level-`l` values: the pyramid's, or `u` at `Nmax`.
-    pub(super) fn values<'a>(&self, pyr: &'a [Vec<f64>], u: &'a [f64], l: u32) -> &'a [f64] {
+    pub(crate) fn values<'a>(&self, pyr: &'a [Vec<f64>], u: &'a [f64], l: u32) -> &'a [f64] {
         if l == self.nmax {
             u
         } else {
@@ -237,7 +300,7 @@ impl SurfaceLevels {
 
     /// Deformed position of surface vertex `i` from the level-`l` field (accumulated onto
     /// the rest position in the order `Simulation::deformed_surface` uses).
-    pub(super) fn position_at(&self, body: &Body, vals: &[f64], i: usize, l: u32) -> [f64; 3] {
+    pub(crate) fn position_at(&self, body: &Body, vals: &[f64], i: usize, l: u32) -> [f64; 3] {
         let cell = self.ancestors[l as usize][i] as usize;
         let corners = &body.hierarchy.levels[l as usize].cell_corners[cell];
         let w = if l == self.nmax {
@@ -262,10 +325,10 @@ impl SurfaceLevels {
 
     /// The whole surface from the field truncated at one level (`level = Nmax`: the full
     /// surface, identical to `Simulation::deformed_surface`).
-    pub fn surface_at_level(&self, body: &Body, u: &[f64], level: u32) -> Result<Vec<[f64; 3]>, RenderError> {
+    pub fn surface_at_level(&self, body: &Body, u: &[f64], level: u32) -> Result<Vec<[f64; 3]>, BodyError> {
         self.check_u(body, u)?;
         if level > self.nmax {
-            return Err(RenderError::Level { level, max: self.nmax });
+            return Err(BodyError::SurfaceLevel { level, max: self.nmax });
         }
         let pyr = self.pyramid(u);
         let vals = self.values(&pyr, u, level);
@@ -355,4 +418,8 @@ fn affine_fit_weights(rows: &[[f64; 4]], w: &[f64]) -> Option<Vec<f64>> {
         y[k] = s / a[k][k];
     }
     Some(rows.iter().zip(w).map(|(m, &wj)| wj * (y[0] * m[0] + y[1] * m[1] + y[2] * m[2] + y[3] * m[3])).collect())
+}
+
+fn norm(a: [f64; 3]) -> f64 {
+    (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
 }
