@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
+import octoflex.bench
 from octoflex.cli import build_parser, main
 
 OCTOFLEX = [sys.executable, "-m", "octoflex.cli"]
@@ -65,6 +67,7 @@ BENCH_CASES["soak"] += [["--steps", "0"], ["--push-every", "0"], ["--dt", "nan"]
 BENCH_CASES["kernels"] += [["--repeats", "0"], ["--triad-mib", "0", "--beam-levels", "--liver-levels"]]
 BENCH_CASES["nrend"] += [["--levels", "40"], ["--repeats", "0"]]
 BENCH_CASES["adaptive"] += [["--level", "40"], ["--steps", "0"]]
+BENCH_CASES["contact"] += [["--level", "40"], ["--hold", "0"], ["--radius", "-1"], ["--liver", "{missing}"]]
 if "viewers" in BENCH_CASES:
     BENCH_CASES["viewers"] += [["--clients", "0"], ["--seconds", "0"], ["--rounds", "0"], ["--pacing", "sometimes"]]
 
@@ -81,6 +84,9 @@ WALK = [(c, a) for c, lists in CASES.items() for a in lists] + [(f"bench {b}", a
 def test_the_walk_covers_every_command_and_bench():
     assert set(CASES) == set(COMMANDS), f"add cases for {sorted(set(COMMANDS) - set(CASES))}"
     assert set(BENCH_CASES) == set(BENCHES)
+    # Every bench module is a command (a module left out of the table is unreachable).
+    modules = {p.stem for p in Path(octoflex.bench.__file__).parent.glob("*.py")} - {"__init__", "viewer_clients"}
+    assert modules == set(BENCHES), f"bench modules without a command: {sorted(modules - set(BENCHES))}"
 
 
 @pytest.mark.parametrize("command,args", WALK, ids=[f"{c}:{' '.join(a) or '-'}" for c, a in WALK])

@@ -446,6 +446,7 @@ BENCHMARKS = {
     "large": "large deformations: the 45° cantilever (linear vs corotational) and liver steps/s, corotational vs linear",
     "nrend": "N_Rend: the surface for a camera against the full-level surface (pixel error, work saved, time)",
     "viewers": "one viewer with 1 and with 20 browser clients: step rates, memory over time, abrupt disconnects (--soak: hours)",
+    "contact": "a sphere tool pressing the liver: steps/s with contact, haptic update rate and error, constraint vs penalty",
 }
 
 

@@ -22,12 +22,13 @@ from pathlib import Path
 import numpy as np
 
 import octoflex as of
+from octoflex import cli_support
 
 
 def add_arguments(p) -> None:
     p.add_argument("--level", type=int, default=5, help="Nmax (default 5)")
-    p.add_argument("--hold", type=int, default=40, help="steps timed with the tool held (default 40)")
-    p.add_argument("--radius", type=float, default=0.02, help="tool radius (m, default 0.02)")
+    p.add_argument("--hold", type=cli_support.at_least_one, default=40, help="steps timed with the tool held (default 40)")
+    p.add_argument("--radius", type=cli_support.positive, default=0.02, help="tool radius (m, default 0.02)")
     p.add_argument("--liver", help="liver surface (default: OCTOFLEX_LIVER, else the checkout's data/liver-smooth.obj)")
 
 
