@@ -164,3 +164,22 @@ motion = [[0.0, 0.05, 0.05, 0.14], [0.4, 0.05, 0.05, 0.124]]
     # The floor carries the weight and the tool's push (the tool still moving down).
     assert last["floor"]["force"][2] > -last["tool"]["force"][2]
     assert set(scene.load(p).build().contacts()) == {"floor", "tool"}
+
+
+def test_bench_contact_checks_what_it_prints(tmp_path, capsys):
+    """The benchmark's rows at a small level: the constraint solve holds the tolerance, the
+    penalty comparison penetrates deeper, the free step is the reference, and the haptic
+    model's force for a 0.5 mm move is close to the next full step's."""
+    from octoflex.cli import main
+
+    out = tmp_path / "c.json"
+    assert main(["bench", "contact", "--level", "4", "--hold", "3", "--json", str(out), "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert "a step with the tool held costs" in text and "no tool" in text
+    rows = json.loads(out.read_text())
+    al, pen, free = rows["augmented_lagrangian"], rows["penalty"], rows["no tool"]
+    assert al["converged"] and al["max_penetration"] <= al["tolerance"]
+    assert pen["max_penetration"] > 2 * al["max_penetration"]
+    assert al["points"] > 0 and free["points"] == 0 and free["cg_iterations"] > 0
+    assert 0.5 < np.linalg.norm(al["tool_force"]) < 2.0  # about the 1 cm press of the liver (N)
+    assert al["relative_error"] < 0.05 and al["haptic_hz"] > 0

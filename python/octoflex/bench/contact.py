@@ -70,6 +70,20 @@ def press(sim: of.Simulation, center: np.ndarray, hold: int) -> dict:
             "points": c["points"], "tool_force": sim.tool_force("tool"), "converged": sim.contact_info()["converged"], "position": pos}
 
 
+def press_free(sim: of.Simulation, hold: int) -> dict:
+    """The same steps without the tool: what a contact step is compared with."""
+    for _ in range(11):
+        sim.step(0.01)
+    walls, cgs = [], []
+    for _ in range(hold):
+        t0 = time.perf_counter()
+        info = sim.step(0.01)
+        walls.append(time.perf_counter() - t0)
+        cgs.append(info["iterations"])
+    return {"steps_per_s": 1 / float(np.mean(walls)), "ms_per_step": 1e3 * float(np.mean(walls)), "contact_iterations": 0.0,
+            "cg_iterations": float(np.mean(cgs)), "max_penetration": 0.0, "points": 0, "tool_force": [0.0, 0.0, 0.0]}
+
+
 def haptic_rate(sim: of.Simulation, pos: np.ndarray) -> dict:
     sim.set_contact(haptics=True)
     sim.set_obstacle_pose("tool", pos.tolist())
@@ -112,6 +126,9 @@ def main(args) -> int:
         rows[method] = r
         if not args.quiet:
             print(f"  {method}: {r['ms_per_step']:.1f} ms/step")
+    free, center = setup(body, "augmented_lagrangian", args.radius, haptics=False)
+    free.remove_obstacle("tool")
+    rows["no tool"] = press_free(free, args.hold)
     al, pen = rows["augmented_lagrangian"], rows["penalty"]
     print(f"Liver Nmax {args.level}, corotational, dt = 10 ms, sphere r = {args.radius * 100:g} cm pressed 1 cm, {args.hold} held steps")
     print(f"{'method':>22}{'steps/s':>9}{'ms/step':>9}{'outer it':>9}{'CG it':>7}{'points':>7}{'max pen (m)':>13}{'|F| (N)':>9}")
@@ -122,6 +139,8 @@ def main(args) -> int:
           f"haptic update {al['haptic_hz']:.0f} Hz over {al['model_points']} points; "
           f"its force for a 0.5 mm move against the next full step: {100 * al['relative_error']:.1f} % "
           f"(predicted {np.round(al['predicted'], 4).tolist()} N, step {np.round(al['next_step'], 4).tolist()} N)")
+    print(f"a step with the tool held costs {al['ms_per_step'] / rows['no tool']['ms_per_step']:.1f}x one without it "
+          f"({al['cg_iterations'] / max(rows['no tool']['cg_iterations'], 1e-12):.1f}x its CG iterations)")
     print(f"penalty: penetration {pen['max_penetration'] / max(al['max_penetration'], 1e-12):.0f}x the augmented Lagrangian's, "
           f"time {pen['ms_per_step'] / al['ms_per_step']:.2f}x")
     if args.json:

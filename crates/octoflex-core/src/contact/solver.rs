@@ -27,14 +27,18 @@
 //! `λ_t − ρ (g_t(x) − g_t(x_k))` (a proximal step: without it the tangential update is a
 //! plain Uzawa step, which diverges for a `ρ` this large; with it, a fixed point is a Coulomb
 //! solution; a frictionless point has the normal row alone). The operator stays symmetric
-//! positive definite, and the body's own
-//! multigrid-preconditioned CG solves it warm-started from the last iterate. The outer loop
-//! stops when, at the true positions `e_p(x)`, no point penetrates by more than the
-//! tolerance, no point carrying a force is farther than the tolerance, sticking points
-//! slipped less than the tolerance, and no multiplier changed by more than `force_tolerance`
-//! (1e-2) of the largest. `ρ` is a multiple of the points' own stiffness
-//! (elastic `E h` plus inertial `m/h²`): the updates then contract the error by about
-//! `1/(1 + factor)` each, and the CG sees a bounded change of its operator.
+//! positive definite, and the body's own multigrid-preconditioned CG solves it
+//! warm-started from the last iterate; the V-cycle's finest level applies the contact rows
+//! too and its block-Jacobi smoother takes their diagonal `Σ_p w_{p,i}² S_p` (without it,
+//! each stiff contact point is a mode the smoother leaves and CG resolves on its own). The
+//! outer loop stops when, at the true positions `e_p(x)`, no point penetrates by more than
+//! the tolerance, no point carrying a force is farther than the tolerance, sticking points
+//! slipped less than the tolerance, and no nodal contact force `Σ_p H_pᵀ λ_p` changed by
+//! more than `force_tolerance` (1e-2) of the largest: where a cell holds more points than
+//! its nodes have DOFs, the point forces are not unique, the nodal forces are. `ρ` is a
+//! multiple of the points' own stiffness (elastic `E h` plus inertial `m/h²`): a larger
+//! factor contracts the multiplier error faster per update but slows each CG (the default
+//! 10 is the fastest of 10, 30, 100 on the liver benchmark).
 //!
 //! The multipliers start from the last step's (warm start: a body at rest converges in one
 //! CG). The penalty method, for comparison only, keeps `λ = 0`: the force is `−ρ g`, so a
@@ -124,6 +128,20 @@ impl ContactOperator {
 
     pub fn is_empty(&self) -> bool {
         self.rows.is_empty()
+    }
+
+    /// The rows' 3×3 diagonal blocks `Σ_p w_{p,i}² S_p` per node `i`, sorted by node.
+    pub fn diagonal_blocks(&self) -> Vec<(u32, [f64; 9])> {
+        let mut out: Vec<(u32, [f64; 9])> = self.rows.iter().flat_map(|(tie, s)| tie.entries.iter().map(move |&(i, w)| (i, s.map(|v| w * w * v)))).collect();
+        out.sort_by_key(|e| e.0);
+        let mut merged: Vec<(u32, [f64; 9])> = Vec::with_capacity(out.len());
+        for (i, b) in out {
+            match merged.last_mut() {
+                Some(last) if last.0 == i => (0..9).for_each(|k| last.1[k] += b[k]),
+                _ => merged.push((i, b)),
+            }
+        }
+        merged
     }
 }
 
@@ -346,8 +364,11 @@ impl ContactProblem<'_> {
             // Multiplier update and the checks at the true positions.
             y = positions(x);
             let mut ok = true;
-            let mut change: f64 = 0.0;
-            let mut largest: f64 = 0.0;
+            // The update and the force as the nodes see them (`Σ_p H_pᵀ λ_p`): where a cell
+            // holds more points than its nodes have DOFs, some point forces are not unique
+            // (a combination summing to zero on every node changes nothing), and only the
+            // nodal forces have to settle.
+            let mut nodal: HashMap<u32, ([f64; 3], [f64; 3])> = HashMap::new();
             for c in cands.iter_mut() {
                 let g = self.rows(c, x);
                 let (l, state) = self.project(c, g);
@@ -362,12 +383,20 @@ impl ContactProblem<'_> {
                 if (state == State::Free) != (c.state == State::Free) && phi.abs() > self.tolerance {
                     ok = false;
                 }
-                change = change.max(norm(sub(l, c.lambda)));
-                largest = largest.max(norm(l));
+                let (dl, lw) = (to_world(&c.frame, sub(l, c.lambda)), to_world(&c.frame, l));
+                for &(i, w) in &self.points[c.point as usize].tie.entries {
+                    let e = nodal.entry(i).or_insert(([0.0; 3], [0.0; 3]));
+                    (0..3).for_each(|k| {
+                        e.0[k] += w * dl[k];
+                        e.1[k] += w * lw[k];
+                    });
+                }
                 c.lambda = l;
                 c.state = state;
             }
             // The multipliers settled: their last update is small against the largest.
+            let change = nodal.values().map(|e| norm(e.0)).fold(0.0, f64::max);
+            let largest = nodal.values().map(|e| norm(e.1)).fold(0.0, f64::max);
             if self.method == Method::AugmentedLagrangian && change > self.force_tolerance * largest {
                 ok = false;
             }

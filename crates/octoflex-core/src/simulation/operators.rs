@@ -516,7 +516,21 @@ impl Simulation {
                                 let mut pre = super::nonlinear::RotatedPreconditioner { inner: mg.with_fine(h, &fine), rotations: rot, tmp: vec![0.0; b.len()], tmp2: vec![0.0; b.len()] };
                                 pcg_from(&mut apply, &mut pre, b, x, fixed, &params, monitor, known)
                             }
-                            None => pcg_from(&mut apply, &mut mg.with_fine_local(h, &fine, local), b, x, fixed, &params, monitor, known),
+                            None => match this.contact_op.as_ref().filter(|op| !op.is_empty()) {
+                                // A contact solve: its rows on the finest level, their
+                                // diagonal in its smoother.
+                                Some(op) => {
+                                    let saved = mg.add_fine_diagonal(&op.diagonal_blocks());
+                                    let fine_contact = |p: &[f64], q: &mut [f64]| {
+                                        fine(p, q);
+                                        this.apply_contact_rows(p, q);
+                                    };
+                                    let info = pcg_from(&mut apply, &mut mg.with_fine_local(h, &fine_contact, local), b, x, fixed, &params, monitor, known);
+                                    mg.restore_fine_diagonal(&saved);
+                                    info
+                                }
+                                None => pcg_from(&mut apply, &mut mg.with_fine_local(h, &fine, local), b, x, fixed, &params, monitor, known),
+                            },
                         }
                     }
                     Some(MultilevelPre::Bpx(bpx)) => match this.rotated_nodes() {

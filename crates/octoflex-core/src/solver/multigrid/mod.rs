@@ -543,6 +543,38 @@ impl Multigrid {
 
     /// As [`with_fine`](Self::with_fine), with one more smoothing step on `local`'s nodes
     /// of the finest level.
+    /// Adds `extra` (node, 3×3 row-major block) to the finest level's smoother diagonal,
+    /// nodes with a fixed DOF left alone (their rows stay decoupled); returns the blocks
+    /// replaced, for [`restore_fine_diagonal`](Self::restore_fine_diagonal). A contact
+    /// solve's rows `ρ s² Hᵀ S H` are stiff and local: without their diagonal the
+    /// block-Jacobi smoother under-relaxes nothing there and CG must resolve each contact
+    /// point's mode on its own.
+    pub fn add_fine_diagonal(&mut self, extra: &[(u32, [f64; 9])]) -> Vec<(u32, [f64; 9])> {
+        let top = self.ops.levels.len() - 1;
+        let level = &mut self.ops.levels[top];
+        let mut saved = Vec::with_capacity(extra.len());
+        for &(i, e) in extra {
+            let n = i as usize;
+            if (0..3).any(|c| level.fixed[3 * n + c]) {
+                continue;
+            }
+            let inv = &mut level.smoother.inv_diag[n];
+            saved.push((i, *inv));
+            let d = smoother::invert3(inv);
+            *inv = smoother::invert3(&std::array::from_fn(|k| d[k] + e[k]));
+        }
+        saved
+    }
+
+    /// Puts back the blocks [`add_fine_diagonal`](Self::add_fine_diagonal) replaced.
+    pub fn restore_fine_diagonal(&mut self, saved: &[(u32, [f64; 9])]) {
+        let top = self.ops.levels.len() - 1;
+        let inv = &mut self.ops.levels[top].smoother.inv_diag;
+        for &(i, b) in saved {
+            inv[i as usize] = b;
+        }
+    }
+
     pub fn with_fine_local<'a>(&'a mut self, hierarchy: &'a dyn Levels, fine: OperatorFn<'a>, local: Option<LocalSmoothing<'a>>) -> WithHierarchy<'a, Self> {
         WithHierarchy { inner: self, hierarchy, fine: Some(fine), local }
     }
