@@ -41,6 +41,12 @@ pub enum ContactError {
     Params(String),
     #[error("contact in a static solve needs the linear law (the nonlinear laws' Newton iterations do not take contact rows): run time steps with damping to reach rest, or use law \"linear\"")]
     NonlinearStatic,
+    #[error("obstacle {name:?} has no surface point within its grasp margin of {margin:.3e} m: move the tool onto the body (touching it) before closing, or grasp with a larger margin")]
+    NothingToGrasp { name: String, margin: f64 },
+    #[error("obstacle {name:?} already holds {points} grasped points: release it before closing it again")]
+    AlreadyGrasping { name: String, points: usize },
+    #[error("the grasp margin of obstacle {name:?} must be finite and >= 0 (m; the default is one fine cell), got {value}")]
+    GraspMargin { name: String, value: f64 },
     #[error("no haptic model for obstacle {name:?}: it had no contact point in the last step (the device feels no force: return zero), or no step ran since the obstacle was added")]
     NoHaptics { name: String },
 }

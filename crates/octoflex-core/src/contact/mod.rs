@@ -8,6 +8,7 @@
 //! motion   (fixed, keyframes, driven poses)
 //! obstacle (a named, validated shape with friction and motion)
 //! solver   (detection on the surface points, the augmented-Lagrangian loop, the reports)
+//! grasp    (a closed tool's bilateral constraints on the points in its jaws)
 //! haptics  (the compliance of the last step's contact points; a tool force for a new pose)
 //! ```
 //!
@@ -15,6 +16,7 @@
 //! embedding, pose the obstacles over each step and hand the solver the body's CG.
 
 mod error;
+pub mod grasp;
 pub mod haptics;
 mod mesh_sdf;
 pub mod motion;
@@ -23,6 +25,7 @@ pub mod shape;
 pub mod solver;
 
 pub use error::ContactError;
+pub use grasp::Grasp;
 pub use haptics::HapticModel;
 pub use mesh_sdf::MeshSdf;
 pub use motion::{Motion, Pose};
@@ -47,6 +50,8 @@ pub struct ContactSet {
     pub haptics_enabled: bool,
     /// The obstacles' poses at the end of the step being solved (applied when it succeeds).
     pub(crate) pending: Option<Vec<Pose>>,
+    /// Per obstacle, the points it holds while closed (`None`: open).
+    pub(crate) grasps: Vec<Option<Grasp>>,
 }
 
 impl ContactSet {
@@ -65,6 +70,7 @@ impl ContactSet {
         self.obstacles.push(o);
         self.warm.push(HashMap::new());
         self.haptics.push(None);
+        self.grasps.push(None);
         Ok(())
     }
 
@@ -75,6 +81,9 @@ impl ContactSet {
         }
         if i < self.haptics.len() {
             self.haptics.remove(i);
+        }
+        if i < self.grasps.len() {
+            self.grasps.remove(i);
         }
         self.last = None;
         Ok(self.obstacles.remove(i))

@@ -39,13 +39,19 @@
 //! The multipliers start from the last step's (warm start: a body at rest converges in one
 //! CG). The penalty method, for comparison only, keeps `λ = 0`: the force is `−ρ g`, so a
 //! load needs a penetration `F/ρ`.
+//!
+//! Grasped points ([`super::grasp`]) add equality rows `g_p(x) = e_p(x) − target_p` (world
+//! frame) to the same loop: `λ ← λ − ρ g` with no cone, the operator term `ρ s² H_pᵀ H_p`
+//! at every iteration, converged when `|g_p| ≤` the tolerance and their multipliers
+//! settled like the contact ones. Their force counts in the tool's report.
 
+use super::grasp::Bilateral;
 use super::obstacle::Obstacle;
 use super::motion::Pose;
 use super::shape::{dot, norm, scale, sub, tangents};
 use crate::discretization::Tie;
 use crate::solver::cg::CgInfo;
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 
 /// A point that can touch obstacles: its position is `base + s H x` (see the module docs).
 #[derive(Debug, Clone)]
@@ -177,6 +183,8 @@ pub struct ObstacleReport {
     pub force: [f64; 3],
     /// Deepest penetration of a contact point at the end of the solve (m, ≥ 0).
     pub max_penetration: f64,
+    /// Points the obstacle holds in its grasp (their force is in `force`).
+    pub grasped: usize,
 }
 
 /// The outcome of a contact solve.
@@ -193,6 +201,9 @@ pub struct ContactOutcome {
     pub last_cg: CgInfo,
     /// The tolerance used (m).
     pub tolerance: f64,
+    /// The grasped points' multipliers at the end, in the order of
+    /// [`ContactProblem::bilateral`] (N, world).
+    pub bilateral: Vec<[f64; 3]>,
 }
 
 /// The inputs of one contact solve.
@@ -213,6 +224,8 @@ pub struct ContactProblem<'a> {
     /// The loop also waits until no multiplier changes by more than this fraction of the
     /// largest (the gap and slip tolerance alone would accept force errors of `ρ × tolerance`).
     pub force_tolerance: f64,
+    /// Grasped points' equality rows (see [`super::grasp`]).
+    pub bilateral: &'a [Bilateral],
 }
 
 fn position(p: &ContactPoint, s: f64, x: &[f64]) -> [f64; 3] {
@@ -230,11 +243,15 @@ fn to_world(frame: &[[f64; 3]; 3], l: [f64; 3]) -> [f64; 3] {
 
 impl ContactProblem<'_> {
     /// Points whose position `y` lies within the margin of an obstacle, linearised there.
-    fn detect(&self, y: &[[f64; 3]], warm: &[HashMap<u32, [f64; 3]>]) -> Vec<Candidate> {
+    /// Grasped points (`held`: obstacle, point) are no candidates of their own tool.
+    fn detect(&self, y: &[[f64; 3]], warm: &[HashMap<u32, [f64; 3]>], held: &HashSet<(u32, u32)>) -> Vec<Candidate> {
         let mut out = Vec::new();
         for (oi, o) in self.obstacles.iter().enumerate() {
             let bounds = o.obstacle.world_bounds(&o.pose);
             for (pi, &yp) in y.iter().enumerate() {
+                if held.contains(&(oi as u32, pi as u32)) {
+                    continue;
+                }
                 if let Some((lo, hi)) = bounds {
                     if (0..3).any(|c| yp[c] < lo[c] - self.margin || yp[c] > hi[c] + self.margin) {
                         continue;
@@ -298,7 +315,9 @@ impl ContactProblem<'_> {
         warm.resize_with(self.obstacles.len(), HashMap::new);
         let positions = |x: &[f64]| -> Vec<[f64; 3]> { self.points.iter().map(|p| position(p, s, x)).collect() };
         let mut y = positions(x);
-        let mut cands = self.detect(&y, warm);
+        let held: HashSet<(u32, u32)> = self.bilateral.iter().map(|b| (b.obstacle, b.point)).collect();
+        let mut bl: Vec<[f64; 3]> = self.bilateral.iter().map(|b| if self.method == Method::Penalty { [0.0; 3] } else { b.lambda }).collect();
+        let mut cands = self.detect(&y, warm, &held);
         for c in cands.iter_mut() {
             let g = self.rows(c, x);
             c.state = self.project(c, g).1;
@@ -339,6 +358,14 @@ impl ContactProblem<'_> {
                     }
                 }
             }
+            // Grasped points: the affine force λ − ρ g(x), ρ s² HᵀH in the operator.
+            let k = self.rho * s * s;
+            for (b, l) in self.bilateral.iter().zip(&bl) {
+                let p = &self.points[b.point as usize];
+                let f0: [f64; 3] = std::array::from_fn(|c| l[c] - self.rho * (p.base[c] - b.target[c]));
+                p.tie.scatter_add(s, f0, &mut extra);
+                op.rows.push((p.tie.clone(), [k, 0.0, 0.0, 0.0, k, 0.0, 0.0, 0.0, k]));
+            }
             let cg = solve(&op, &extra, x);
             out.cg_iterations += cg.iterations;
             out.last_cg = cg;
@@ -367,12 +394,25 @@ impl ContactProblem<'_> {
                 c.lambda = l;
                 c.state = state;
             }
+            // Grasped points: λ ← λ − ρ g (penalty: λ stays 0, the force is −ρ g).
+            if self.method == Method::AugmentedLagrangian {
+                for (b, l) in self.bilateral.iter().zip(bl.iter_mut()) {
+                    let g = sub(y[b.point as usize], b.target);
+                    let new: [f64; 3] = std::array::from_fn(|c| l[c] - self.rho * g[c]);
+                    if norm(g) > self.tolerance {
+                        ok = false;
+                    }
+                    change = change.max(norm(sub(new, *l)));
+                    largest = largest.max(norm(new));
+                    *l = new;
+                }
+            }
             // The multipliers settled: their last update is small against the largest.
             if self.method == Method::AugmentedLagrangian && change > self.force_tolerance * largest {
                 ok = false;
             }
             // Points that were not candidates and now touch an obstacle.
-            let fresh = self.detect(&y, &[]);
+            let fresh = self.detect(&y, &[], &held);
             let known: std::collections::HashSet<(u32, u32)> = cands.iter().map(|c| (c.obstacle, c.point)).collect();
             let mut added = false;
             for c in fresh {
@@ -393,7 +433,7 @@ impl ContactProblem<'_> {
             }
             // Linearise again at the new positions (the forces kept in world coordinates).
             let forces: HashMap<(u32, u32), ([f64; 3], State)> = cands.iter().map(|c| ((c.obstacle, c.point), (to_world(&c.frame, c.lambda), c.state))).collect();
-            let mut relin = self.detect(&y, &[]);
+            let mut relin = self.detect(&y, &[], &held);
             for c in relin.iter_mut() {
                 if let Some((f, st)) = forces.get(&(c.obstacle, c.point)) {
                     let l = to_local(&c.frame, *f);
@@ -407,6 +447,16 @@ impl ContactProblem<'_> {
         }
         // Report.
         out.reports = vec![ObstacleReport::default(); self.obstacles.len()];
+        for (b, l) in self.bilateral.iter().zip(&bl) {
+            // Penalty: the spring force at the end positions.
+            let f = if self.method == Method::Penalty { scale(-self.rho, sub(y[b.point as usize], b.target)) } else { *l };
+            let r = &mut out.reports[b.obstacle as usize];
+            r.grasped += 1;
+            for c in 0..3 {
+                r.force[c] += f[c];
+            }
+            out.bilateral.push(f);
+        }
         for w in warm.iter_mut() {
             w.clear();
         }

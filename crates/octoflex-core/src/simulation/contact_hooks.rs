@@ -12,8 +12,9 @@ use super::error::SimulationError;
 use super::info::StepPhases;
 use super::loads::Anchor;
 use super::simulation::Simulation;
+use crate::contact::grasp::Bilateral;
 use crate::contact::solver::{ContactProblem, ObstacleStep};
-use crate::contact::{ContactError, ContactOutcome, ContactParams, ContactPoint, HapticModel, Motion, Obstacle, ObstacleReport, Pose, ShapeSpec};
+use crate::contact::{ContactError, Grasp, ContactOutcome, ContactParams, ContactPoint, HapticModel, Motion, Obstacle, ObstacleReport, Pose, ShapeSpec};
 use crate::discretization::Tie;
 use crate::fem::Law;
 use crate::solver::cg::CgInfo;
@@ -81,6 +82,52 @@ impl Simulation {
         Ok(())
     }
 
+    // ---------------------------------------------------------------- grasping
+
+    /// Closes obstacle `name` on the surface points within one fine cell of it (see
+    /// [`grasp_within`](Self::grasp_within)).
+    pub fn grasp(&mut self, name: &str) -> Result<usize, SimulationError> {
+        self.grasp_within(name, self.fine_cell_size())
+    }
+
+    /// Closes obstacle `name` on the surface points whose signed distance to it is at most
+    /// `margin` (m) now: from the next step on they follow its rigid motion (bilateral
+    /// constraints, see [`crate::contact::grasp`]). Returns how many it holds. Refused when
+    /// no point is inside ([`ContactError::NothingToGrasp`]) or when it already holds some
+    /// ([`ContactError::AlreadyGrasping`]: release first).
+    pub fn grasp_within(&mut self, name: &str, margin: f64) -> Result<usize, SimulationError> {
+        let i = self.contact.index(name)?;
+        if !(margin.is_finite() && margin >= 0.0) {
+            return Err(ContactError::GraspMargin { name: name.to_string(), value: margin }.into());
+        }
+        if let Some(g) = &self.contact.grasps[i] {
+            return Err(ContactError::AlreadyGrasping { name: name.to_string(), points: g.points.len() }.into());
+        }
+        let x = self.deformed_surface();
+        let g = Grasp::close(&self.contact.obstacles[i], &x, margin, &self.contact.warm[i]).ok_or_else(|| ContactError::NothingToGrasp { name: name.to_string(), margin })?;
+        // Their contact forces on this tool become the grasp's starting multipliers.
+        for p in &g.points {
+            self.contact.warm[i].remove(p);
+        }
+        let n = g.points.len();
+        self.contact.grasps[i] = Some(g);
+        Ok(n)
+    }
+
+    /// Opens obstacle `name`: its grasped points are free again (they touch it as any
+    /// obstacle from the next step on). Returns how many it held; an open tool releases
+    /// nothing (0, not an error).
+    pub fn release(&mut self, name: &str) -> Result<usize, SimulationError> {
+        let i = self.contact.index(name)?;
+        Ok(self.contact.grasps[i].take().map_or(0, |g| g.points.len()))
+    }
+
+    /// The points obstacle `name` holds (0 when open).
+    pub fn grasped_points(&self, name: &str) -> Result<usize, SimulationError> {
+        let i = self.contact.index(name)?;
+        Ok(self.contact.grasps[i].as_ref().map_or(0, |g| g.points.len()))
+    }
+
     /// The last solve's report of an obstacle (force of the obstacle on the body, N).
     pub fn contact_report(&self, name: &str) -> Result<ObstacleReport, SimulationError> {
         Ok(self.contact.report(name)?)
@@ -92,7 +139,8 @@ impl Simulation {
     }
 
     /// The force the body exerts on the obstacle in the last step (N): what a tool held
-    /// by a haptic device feels (minus the obstacle's force on the body).
+    /// by a haptic device feels (minus the obstacle's force on the body), the grasp's
+    /// included.
     pub fn tool_force(&self, name: &str) -> Result<[f64; 3], SimulationError> {
         let f = self.contact.report(name)?.force;
         Ok([-f[0], -f[1], -f[2]])
@@ -214,6 +262,14 @@ impl Simulation {
         let set = std::mem::take(&mut self.contact);
         let p = set.params;
         let mut warm = set.warm.clone();
+        let mut bilateral = Vec::new();
+        for (oi, g) in set.grasps.iter().enumerate() {
+            if let Some(g) = g {
+                for ((&point, target), &lambda) in g.points.iter().zip(g.targets(&poses[oi].0)).zip(&g.lambda) {
+                    bilateral.push(Bilateral { point, obstacle: oi as u32, target, lambda });
+                }
+            }
+        }
         let outcome = {
             let steps: Vec<ObstacleStep> = set.obstacles.iter().zip(poses).map(|(o, (pose, v))| ObstacleStep { obstacle: o, pose: *pose, velocity: *v }).collect();
             let problem = ContactProblem {
@@ -227,12 +283,19 @@ impl Simulation {
                 max_iterations: p.max_iterations,
                 method: p.method,
                 force_tolerance: p.force_tolerance,
+                bilateral: &bilateral,
             };
             let this = &mut *self;
             problem.solve(x, &mut warm, &mut |op, extra, x| solve(this, op, extra, x))
         };
         self.contact = set;
         self.contact.warm = warm;
+        let mut forces = outcome.bilateral.iter();
+        for g in self.contact.grasps.iter_mut().flatten() {
+            for l in g.lambda.iter_mut() {
+                *l = *forces.next().expect("one multiplier per grasped point");
+            }
+        }
         outcome
     }
 
