@@ -164,3 +164,118 @@ motion = [[0.0, 0.05, 0.05, 0.14], [0.4, 0.05, 0.05, 0.124]]
     # The floor carries the weight and the tool's push (the tool still moving down).
     assert last["floor"]["force"][2] > -last["tool"]["force"][2]
     assert set(scene.load(p).build().contacts()) == {"floor", "tool"}
+
+
+# ---------------------------------------------------------------- grasping
+
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+
+
+def com_z(sim):
+    """Centre of mass height and vertical velocity of a full uniform box body: each node's lumped
+    mass is proportional to its number of adjacent cells (2 per axis inside, 1 on a face)."""
+    x = sim.node_positions()
+    lo, hi = x.min(axis=0), x.max(axis=0)
+    on_face = np.isclose(x, lo, atol=1e-9) | np.isclose(x, hi, atol=1e-9)
+    w = np.prod(np.where(on_face, 1.0, 2.0), axis=1)
+    z = x[:, 2] + sim.displacement[:, 2]
+    return float(w @ z / w.sum()), float(w @ sim.velocity[:, 2] / w.sum())
+
+
+def jaws_sim(law="corotational"):
+    body = of.Body.box_([0, 0, 0], [0.1, 0.1, 0.1], max_level=3)
+    mat = of.Material(young=1e5, poisson=0.3, density=1000.0, rayleigh_mass=0.0, rayleigh_stiffness=0.01)
+    sim = of.Simulation(body, mat, law=law, gravity=[0, 0, -9.81])
+    sim.add_obstacle("floor", "plane", point=[0, 0, -1e-6], normal=[0, 0, 1], friction=0.3)
+    sim.add_obstacle("jaws", "box", lo=[0.02, 0.02, 0.1005], hi=[0.08, 0.08, 0.12], motion="driven")
+    return sim
+
+
+def test_grasped_cube_lifts_and_falls_when_released():
+    sim = jaws_sim()
+    for _ in range(20):
+        sim.step(0.01)
+    n = sim.grasp("jaws")
+    assert n > 0 and sim.grasped_points("jaws") == n
+    z0, speed, ramp = 0.11025, 0.05, 0.1
+    t0 = sim.time
+    for _ in range(30):
+        t = sim.time + 0.01 - t0
+        z = z0 + (speed * 0.5 * (t - ramp / np.pi * np.sin(np.pi * t / ramp)) if t < ramp else speed * (t - 0.5 * ramp))
+        sim.set_obstacle_pose("jaws", [0.05, 0.05, z])
+        sim.step(0.01)
+    c = sim.contacts()
+    weight = sim.total_mass() * 9.81
+    assert c["jaws"]["grasped"] == n and c["floor"]["points"] == 0, c
+    # At constant speed the tool carries the weight (the tool force is the body's pull, down).
+    assert abs(-sim.tool_force("jaws")[2] / weight - 1) < 0.03, sim.tool_force("jaws")
+    assert abs(com_z(sim)[1] / speed - 1) < 0.05
+    assert sim.release("jaws") == n and sim.release("jaws") == 0
+    v = [com_z(sim)[1]]
+    for _ in range(4):
+        sim.step(0.01)
+        v.append(com_z(sim)[1])
+        assert sim.contacts()["jaws"] == {"points": 0, "force": [0.0, 0.0, 0.0], "max_penetration": 0.0, "grasped": 0}
+    a = np.diff(v) / 0.01
+    assert np.allclose(a, -9.81, rtol=0.01), a
+    for _ in range(20):
+        sim.step(0.01)
+    assert sim.contacts()["floor"]["points"] > 0, "the released cube never reached the floor"
+
+
+def test_grasp_refusals():
+    sim = jaws_sim(law="linear")
+    sim.add_obstacle("far", "sphere", center=[0.5, 0.5, 0.5], radius=0.05)
+    with pytest.raises(of.InputError, match="no surface point within"):
+        sim.grasp("far")
+    assert sim.release("far") == 0          # an open tool releases nothing
+    with pytest.raises(of.InputError, match="margin"):
+        sim.grasp("jaws", margin=-1.0)
+    with pytest.raises(of.InputError, match="no obstacle named"):
+        sim.grasp("nobody")
+    assert sim.grasp("jaws", margin=0.002) > 0
+    with pytest.raises(of.InputError, match="release it before"):
+        sim.grasp("jaws")
+
+
+def test_grasp_lift_example_scene(tmp_path):
+    from octoflex.cli import main
+
+    out = tmp_path / "g.json"
+    assert main(["simulate", str(ROOT / "examples" / "grasp_lift.toml"), "--json", str(out)]) == 0
+    steps = json.loads(out.read_text())["steps"]
+    held = [s for s in steps if s["contacts"]["jaws"]["grasped"] > 0]
+    # Closed from the step starting at 0.3 s to the one ending at 0.8 s.
+    assert len(held) == 50 and abs(held[0]["time"] - 0.31) < 1e-9 and abs(held[-1]["time"] - 0.8) < 1e-9
+    weight = 1000 * 0.1 ** 3 * 9.81
+    lifted = [s for s in held if s["time"] > 0.5]
+    assert all(s["contacts"]["floor"]["points"] == 0 for s in lifted)
+    assert all(abs(s["contacts"]["jaws"]["force"][2] / weight - 1) < 0.03 for s in lifted), [s["contacts"]["jaws"] for s in lifted]
+    assert steps[-1]["contacts"]["floor"]["points"] > 0 and steps[-1]["contacts"]["jaws"]["grasped"] == 0
+
+
+@pytest.mark.parametrize("grasp, message", [
+    ("[[0.5, 0.2]]", "before t_open"),
+    ("[[0.1, 0.5], [0.4, 0.9]]", "overlap"),
+    ("[0.1, 0.5]", "pair"),
+    ("[[0.1, \"x\"]]", "pair"),
+    ("[]", "list of"),
+])
+def test_grasp_intervals_are_validated(grasp, message):
+    text = f"""
+[body]
+box = {{ lo = [0, 0, 0], hi = [0.1, 0.1, 0.1] }}
+max_level = 2
+[run]
+mode = "dynamic"
+[[obstacle]]
+name = "jaws"
+shape = "sphere"
+center = [0.05, 0.05, 0.13]
+radius = 0.03
+grasp = {grasp}
+"""
+    with pytest.raises(of.InputError, match=message):
+        scene.parse(text)
+    with pytest.raises(of.InputError, match="dynamic"):
+        scene.parse(text.replace('mode = "dynamic"', 'mode = "static"').replace(f"grasp = {grasp}", "grasp = [[0.1, inf]]"))

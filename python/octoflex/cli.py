@@ -285,11 +285,13 @@ def cmd_simulate(args) -> int:
                     recorder.add(sim)
             else:
                 dt, steps, every = run["dt"], run["steps"], run["output_every"]
+                grasps = sc.grasp_schedule()
                 summary["probes"] = {name: [] for name, _ in sc.probes}
                 written = 0
                 for k in range(1, steps + 1):
                     if stop.requested:
                         break
+                    grasps.before_step(sim, dt)
                     info = sim.step(dt)
                     summary["steps"].append({"time": info["time"], "iterations": info["iterations"], "residual": info["residual"],
                                              "wall_time": info["wall_time"], "converged": info["converged"],

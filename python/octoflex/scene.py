@@ -156,6 +156,12 @@ class Scene:
         r.update(self.data.get("run", {}))
         return r
 
+    def grasp_schedule(self):
+        """The tools' ``grasp`` intervals (see :class:`octoflex.obstacles.GraspSchedule`)."""
+        from .obstacles import GraspSchedule
+
+        return GraspSchedule(self.data.get("obstacle", []))
+
     def build_body(self) -> Body:
         b = self.data["body"]
         level = b.get("max_level", 5)
@@ -422,6 +428,8 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
         from .obstacles import check
 
         check(d["obstacle"])
+        if run.get("mode", "static") == "static" and any(isinstance(t, dict) and "grasp" in t for t in d["obstacle"]):
+            raise InputError("obstacle grasp intervals act over time steps: set run.mode = \"dynamic\" (or drop grasp)")
     return Scene(data=d, base_dir=Path(base_dir), name=str(d.get("name", name)), probes=probes)
 
 

@@ -77,7 +77,7 @@ pub fn params(tolerance: Option<f64>, stiffness_factor: f64, max_iterations: usi
     Ok(ContactParams { tolerance, stiffness_factor, max_iterations, method, ..Default::default() })
 }
 
-/// `{name: {"points", "force", "max_penetration"}}` of the last solve.
+/// `{name: {"points", "force", "max_penetration", "grasped"}}` of the last solve.
 pub fn reports<'py>(py: Python<'py>, names: &[String], last: Option<&ContactOutcome>) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     for (i, n) in names.iter().enumerate() {
@@ -86,6 +86,7 @@ pub fn reports<'py>(py: Python<'py>, names: &[String], last: Option<&ContactOutc
         e.set_item("points", r.points)?;
         e.set_item("force", r.force.to_vec())?;
         e.set_item("max_penetration", r.max_penetration)?;
+        e.set_item("grasped", r.grasped)?;
         d.set_item(n, e)?;
     }
     Ok(d)

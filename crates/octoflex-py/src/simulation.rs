@@ -465,8 +465,9 @@ impl Simulation {
         Ok(self.write(py, Wait::Yes, |sim| Ok(sim.set_obstacle_pose(name, p, r, v)?))?)
     }
 
-    /// `{name: {"points": n, "force": [fx, fy, fz], "max_penetration": d}}` of the last
-    /// step: the force (N) the obstacle exerts on the body, its deepest penetration (m).
+    /// `{name: {"points": n, "force": [fx, fy, fz], "max_penetration": d, "grasped": g}}` of
+    /// the last step: the force (N) the obstacle exerts on the body (its grasp's included),
+    /// its deepest penetration (m), the points it holds.
     fn contacts<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let (names, last) = self.read(py, |sim| Ok((sim.obstacle_names(), sim.contact_outcome().cloned())))?;
         crate::contact::reports(py, &names, last.as_ref())
@@ -492,6 +493,27 @@ impl Simulation {
             sim.set_haptics(haptics);
             Ok(sim.set_contact_params(p)?)
         })?)
+    }
+
+    /// Closes obstacle `name` on the surface points within `margin` (m; None: one fine
+    /// cell) of it: they follow its rigid motion until `release`. Returns how many it holds;
+    /// raises InputError when none is inside or it already holds some. See docs/contact.md.
+    #[pyo3(signature = (name, margin=None))]
+    fn grasp(&self, py: Python<'_>, name: &str, margin: Option<f64>) -> PyResult<usize> {
+        Ok(self.write(py, Wait::Yes, |sim| Ok(match margin {
+            Some(m) => sim.grasp_within(name, m)?,
+            None => sim.grasp(name)?,
+        }))?)
+    }
+
+    /// Opens obstacle `name`; returns how many points it held (0 for an open tool).
+    fn release(&self, py: Python<'_>, name: &str) -> PyResult<usize> {
+        Ok(self.write(py, Wait::Yes, |sim| Ok(sim.release(name)?))?)
+    }
+
+    /// The points obstacle `name` holds (0 when open).
+    fn grasped_points(&self, py: Python<'_>, name: &str) -> PyResult<usize> {
+        Ok(self.read(py, |sim| Ok(sim.grasped_points(name)?))?)
     }
 
     /// The haptic model of obstacle `name` from the last step (needs set_contact(haptics=True)).
