@@ -101,7 +101,7 @@ fn grasped_cube_lifts_with_the_tool_and_falls_when_released() {
     let (outer, cg) = (cruise.iter().map(|r| r.3).sum::<f64>() / cruise.len() as f64, cruise.iter().map(|r| r.4).sum::<f64>() / cruise.len() as f64);
     eprintln!("lift: {outer:.1} multiplier updates and {cg:.1} CG iterations per cruise step");
     let tool_rise = sim.obstacle("jaws").unwrap().pose.position[2] - z0;
-    eprintln!("lift: off the floor at step {lifted_at}; cruise tool force {mean_f:.4} N (weight {weight:.4} N, {:+.2} %), com speed {mean_v:.4} m/s (tool {speed}), com rise {rise:.4} m (tool {tool_rise:.4} m)", 100.0 * (mean_f / weight - 1.0));
+    eprintln!("lift: {n} points grasped, off the floor at step {lifted_at}; cruise tool force {mean_f:.4} N (weight {weight:.4} N, {:+.2} %), com speed {mean_v:.4} m/s (tool {speed}), com rise {rise:.4} m (tool {tool_rise:.4} m)", 100.0 * (mean_f / weight - 1.0));
     assert!((mean_f / weight - 1.0).abs() < 0.03, "cruise tool force {mean_f} N against the weight {weight} N");
     assert!((mean_v / speed - 1.0).abs() < 0.03, "com speed {mean_v} against the tool's {speed}");
     assert!(rise > 0.8 * tool_rise, "com rose {rise} m, the tool {tool_rise} m");
