@@ -154,8 +154,9 @@ fn grasp_refusals_and_release_of_an_open_tool() {
 
 /// A short lift with each law and with adaptive leaves: the cube rises with the jaws, the
 /// constraints hold to the tolerance and the contact loop converges.
-fn lift_smoke(law: Law, adaptive: bool) {
+fn lift_smoke(law: Law, adaptive: bool, method: contact::Method) {
     let mut sim = cube_under_jaws(law, adaptive);
+    sim.set_contact_params(contact::ContactParams { method, ..Default::default() }).unwrap();
     for _ in 0..20 {
         sim.step(DT).unwrap();
     }
@@ -168,7 +169,7 @@ fn lift_smoke(law: Law, adaptive: bool) {
         sim.set_obstacle_pose("jaws", [0.05, 0.05, jaws_z(z0, t, 0.05, 0.1)], None, None).unwrap();
         sim.step(DT).unwrap();
         let out = sim.contact_outcome().unwrap();
-        assert!(out.converged, "{law:?} adaptive={adaptive}: contact loop not converged");
+        assert!(out.converged || method == contact::Method::Penalty, "{law:?} adaptive={adaptive}: contact loop not converged");
     }
     let (c, _) = com_z(&sim);
     let tool_rise = sim.obstacle("jaws").unwrap().pose.position[2] - z0;
@@ -182,15 +183,21 @@ fn lift_smoke(law: Law, adaptive: bool) {
 
 #[test]
 fn grasp_lifts_with_the_linear_law() {
-    lift_smoke(Law::Linear, false);
+    lift_smoke(Law::Linear, false, contact::Method::AugmentedLagrangian);
 }
 
 #[test]
 fn grasp_lifts_with_the_neo_hookean_law() {
-    lift_smoke(Law::NeoHookean, false);
+    lift_smoke(Law::NeoHookean, false, contact::Method::AugmentedLagrangian);
 }
 
 #[test]
 fn grasp_lifts_on_adaptive_leaves() {
-    lift_smoke(Law::Corotational, true);
+    lift_smoke(Law::Corotational, true, contact::Method::AugmentedLagrangian);
+}
+
+/// The penalty comparison holds grasped points by springs `−ρ g`: it lifts the cube too.
+#[test]
+fn grasp_lifts_with_the_penalty_method() {
+    lift_smoke(Law::Corotational, false, contact::Method::Penalty);
 }
