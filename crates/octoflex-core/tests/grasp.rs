@@ -201,3 +201,35 @@ fn grasp_lifts_on_adaptive_leaves() {
 fn grasp_lifts_with_the_penalty_method() {
     lift_smoke(Law::Corotational, false, contact::Method::Penalty);
 }
+
+/// A turning tool turns what it holds: jaws turned 2° per step about the vertical through
+/// their centre carry the grasped top face round with them (no gravity, no floor).
+#[test]
+fn grasped_points_follow_the_tool_rotation() {
+    let mut sim = cube_under_jaws(Law::Corotational, false);
+    sim.set_gravity([0.0; 3]).unwrap();
+    sim.remove_obstacle("floor").unwrap();
+    sim.grasp("jaws").unwrap();
+    let c = sim.obstacle("jaws").unwrap().pose.position;
+    // A point of the top face 2.5 cm from the axis (a surface vertex: on the 1/8 grid).
+    let p = [0.075, 0.05, 0.1];
+    let steps = 10;
+    for k in 1..=steps {
+        let a = (2.0 * k as f64).to_radians();
+        let rot = [a.cos(), -a.sin(), 0.0, a.sin(), a.cos(), 0.0, 0.0, 0.0, 1.0];
+        sim.set_obstacle_pose("jaws", c, Some(rot), None).unwrap();
+        sim.step(DT).unwrap();
+        assert!(sim.contact_outcome().unwrap().converged, "step {k}");
+    }
+    let a = (2.0 * steps as f64).to_radians();
+    let expected = [0.05 + 0.025 * a.cos(), 0.05 + 0.025 * a.sin(), 0.1];
+    let u = sim.probe(&[p]).unwrap()[0];
+    let got = [p[0] + u[0], p[1] + u[1], p[2] + u[2]];
+    let err = (0..3).map(|i| (got[i] - expected[i]).powi(2)).sum::<f64>().sqrt();
+    let tol = sim.contact_outcome().unwrap().tolerance;
+    eprintln!("rotation: top point {got:?}, carried rigidly {expected:?}: {err:.2e} m off (tolerance {tol:.2e} m)");
+    assert!(err <= 2.0 * tol, "the grasped point is {err} m off its carried position");
+    // The tool felt the torque of turning the cube's inertia: no net force (a pure turn).
+    let f = sim.tool_force("jaws").unwrap();
+    assert!(f[0].abs() < 0.05 && f[1].abs() < 0.05, "{f:?}");
+}
