@@ -56,6 +56,7 @@ pub use simulation::{
     leaf_indicators, AdaptInfo, AdaptParams, MemoryInfo, Basis, Constraints, ForcedLevel, Law, NewtonParams, Simulation, SimulationError, SnapshotError,
     SolverParams, Spring, SpringId, StateView, StaticInfo, StaticTrace, StepInfo, StepPhases, TangentPreconditioner,
 };
+pub use simulation::{PairReport, World, WorldContact, WorldError, WorldParams, WorldStepInfo};
 pub use solver::multigrid::MultigridParams;
 pub use solver::{
     cg::{pcg, pcg_from, CgInfo, CgParams, Preconditioner, StartProducts},

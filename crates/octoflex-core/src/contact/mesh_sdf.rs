@@ -182,6 +182,11 @@ impl MeshSdf {
     }
 
     pub fn distance(&self, p: [f64; 3]) -> Distance {
+        self.query(p).0
+    }
+
+    /// The signed distance at `p`, the closest surface point and its triangle.
+    pub fn query(&self, p: [f64; 3]) -> (Distance, [f64; 3], u32) {
         let (q, t) = self.closest(p);
         let d = sub(p, q);
         let l = norm(d);
@@ -197,7 +202,7 @@ impl MeshSdf {
         } else {
             face
         };
-        Distance { phi: if inside { -l } else { l }, normal }
+        (Distance { phi: if inside { -l } else { l }, normal }, q, t)
     }
 }
 

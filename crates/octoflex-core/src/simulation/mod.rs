@@ -10,6 +10,7 @@
 //!   -> nonlinear (corotational and Neo-Hookean laws: linearisations, Newton)
 //!   -> adaptivity(the refine / merge criterion, the switch of leaves with the state)
 //!   -> snapshot  (save and restore, bit for bit)
+//!   -> world     (several bodies stepped together, contact between them)
 //! ```
 mod adaptivity;
 mod constraints;
@@ -27,6 +28,7 @@ mod snapshot;
 mod solve;
 mod step;
 mod view;
+mod world;
 
 pub use adaptivity::{leaf_indicators, AdaptParams, ForcedLevel};
 pub use constraints::{Constraints, FixRule};
@@ -38,3 +40,4 @@ pub use preconditioners::Basis;
 pub use simulation::Simulation;
 pub use snapshot::SnapshotError;
 pub use view::StateView;
+pub use world::{PairReport, World, WorldContact, WorldError, WorldParams, WorldStepInfo};

@@ -72,6 +72,9 @@ impl Simulation {
     fn apply_solve_operator(&self, cm: f64, ck: f64, cs: f64, x: &[f64], y: &mut [f64]) {
         self.apply_system(cm, ck, cs, x, y);
         self.apply_contact_rows(x, y);
+        if let Some(op) = &self.coupling_op {
+            op.apply_add(x, y);
+        }
     }
 
     /// `y = K x` (elastic stiffness only).
@@ -424,7 +427,7 @@ impl Simulation {
             let t1 = Instant::now();
             let this = &*self;
             let started = history.as_ref().is_some_and(|h| !h.solutions().is_empty());
-            let key = if this.contact_op.is_some() { None } else { this.operator_key(cm, ck, cs) };
+            let key = if this.contact_op.is_some() || this.coupling_op.is_some() { None } else { this.operator_key(cm, ck, cs) };
             let known = history.and_then(|h| h.start(&mut |p, q| this.apply_solve_operator(cm, ck, cs, p, q), b, x, &this.constraints.fixed, key));
             let t2 = Instant::now();
             let info = self.run_pcg(cm, ck, cs, b, x, monitor, &mut cache, known);

@@ -89,6 +89,9 @@ pub struct Simulation {
     pub(super) contact: crate::contact::ContactSet,
     /// The contact rows of the contact solve in progress (added to the CG's operator).
     pub(super) contact_op: Option<crate::contact::ContactOperator>,
+    /// The rows of contact with the other bodies of a [`World`](super::World) step in
+    /// progress (added to the CG's operator, as `contact_op`).
+    pub(super) coupling_op: Option<crate::contact::ContactOperator>,
 }
 
 impl Simulation {
@@ -134,6 +137,7 @@ impl Simulation {
             surface_levels: Arc::new(OnceLock::new()),
             contact: Default::default(),
             contact_op: None,
+            coupling_op: None,
             disc,
             body,
         })

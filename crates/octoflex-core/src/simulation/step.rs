@@ -18,12 +18,26 @@ use super::error::SimulationError;
 use super::info::{SolverParams, StepInfo, StepPhases};
 use super::nonlinear::Law;
 use super::simulation::Simulation;
+use crate::solver::cg::CgInfo;
 use crate::solver::warm_start::SolutionHistory;
 use std::time::Instant;
 
+/// The linear system of one attempt at a step: `(cm M + ck K + cs K_s) Δv = rhs`, `dv` the
+/// start (and, once solved, the solution).
+pub(super) struct StepSystem {
+    pub dt: f64,
+    pub cm: f64,
+    pub ck: f64,
+    pub cs: f64,
+    pub rhs: Vec<f64>,
+    pub dv: Vec<f64>,
+    inverted_before: usize,
+    pub phases: StepPhases,
+}
+
 /// Why an attempt at a step was rejected.
 #[derive(Debug, Clone)]
-enum Failure {
+pub(super) enum Failure {
     NonFinite,
     Residual { residual: f64, iterations: usize },
     Inverted { cells: usize, of: usize },
@@ -32,7 +46,7 @@ enum Failure {
 }
 
 impl Failure {
-    fn describe(&self, p: &SolverParams) -> String {
+    pub(super) fn describe(&self, p: &SolverParams) -> String {
         match self {
             Failure::NonFinite => "the solve produced non-finite values (NaN/inf)".into(),
             Failure::Residual { residual, iterations } => {
@@ -47,10 +61,10 @@ impl Failure {
 
 /// An attempt's statistics, accepted or not (they add up over the attempts of a step).
 #[derive(Default)]
-struct Attempt {
-    iterations: usize,
-    residual: f64,
-    converged: bool,
+pub(super) struct Attempt {
+    pub iterations: usize,
+    pub residual: f64,
+    pub converged: bool,
     setup: f64,
     inverted_cells: usize,
     phases: StepPhases,
@@ -166,6 +180,21 @@ impl Simulation {
     /// One attempt at a step of `h`: on success the state moves to `t + h`; on failure it
     /// is unchanged. The statistics add to `total` either way.
     fn attempt(&mut self, dt: f64, total: &mut Attempt) -> Result<(), Failure> {
+        let mut sys = self.prepare_attempt(dt);
+        self.sync_history_capacity();
+        let mut history = std::mem::take(&mut self.dv_history);
+        let (rhs, mut dv) = (std::mem::take(&mut sys.rhs), std::mem::take(&mut sys.dv));
+        let solved = self.solve_step_system(dt, sys.cm, sys.ck, sys.cs, &rhs, &mut dv, &mut history, &mut sys.phases);
+        self.dv_history = history;
+        sys.dv = dv;
+        let (cg, setup) = solved.map_err(Failure::Refused)?;
+        let (v, u) = self.check_attempt(&sys, &cg, setup, total)?;
+        self.accept_attempt(sys, v, u);
+        Ok(())
+    }
+
+    /// The linear system of an attempt at a step of `dt` (the state unchanged).
+    pub(super) fn prepare_attempt(&mut self, dt: f64) -> StepSystem {
         let t0 = Instant::now();
         let (alpha, beta) = (self.material.rayleigh_stiffness, self.material.rayleigh_mass);
         let n = self.u.len();
@@ -195,7 +224,7 @@ impl Simulation {
             self.apply_system(beta, alpha, 0.0, &self.v, &mut dv_term);
         }
         let rhs: Vec<f64> = (0..n).map(|i| dt * (f[i] - ku[i] - dv_term[i])).collect();
-        let mut phases = StepPhases { forces: t0.elapsed().as_secs_f64(), ..Default::default() };
+        let phases = StepPhases { forces: t0.elapsed().as_secs_f64(), ..Default::default() };
         // Fixed DOFs: reach the prescribed displacement at the end of the step.
         let mut dv = self.last_dv.clone();
         for i in 0..n {
@@ -204,20 +233,18 @@ impl Simulation {
                 dv[i] = v_new - self.v[i];
             }
         }
-        let cm = 1.0 + dt * beta;
-        let ck = dt * alpha + dt * dt;
-        let cs = dt * dt;
-        self.sync_history_capacity();
-        let mut history = std::mem::take(&mut self.dv_history);
-        let solved = self.solve_step_system(dt, cm, ck, cs, &rhs, &mut dv, &mut history, &mut phases);
-        self.dv_history = history;
-        let (cg, setup) = solved.map_err(Failure::Refused)?;
+        StepSystem { dt, cm: 1.0 + dt * beta, ck: dt * alpha + dt * dt, cs: dt * dt, rhs, dv, inverted_before, phases }
+    }
+
+    /// Checks the solved attempt `sys` (its `dv`): the end-of-step `(v, u)` if accepted.
+    pub(super) fn check_attempt(&self, sys: &StepSystem, cg: &CgInfo, setup: f64, total: &mut Attempt) -> Result<(Vec<f64>, Vec<f64>), Failure> {
+        let (dt, dv, n) = (sys.dt, &sys.dv, self.u.len());
         total.iterations += cg.iterations;
         total.residual = cg.relative_residual;
         total.converged = cg.converged;
         total.setup += setup;
-        total.inverted_cells = inverted_before;
-        total.phases.add(&phases);
+        total.inverted_cells = sys.inverted_before;
+        total.phases.add(&sys.phases);
         if dv.iter().any(|x| !x.is_finite()) || !cg.relative_residual.is_finite() {
             return Err(Failure::NonFinite);
         }
@@ -232,16 +259,20 @@ impl Simulation {
             // Inversions of the candidate state (only this law's energy is undefined there).
             let inverted = self.inverted_cells_at(&u);
             let cells = self.disc.cells().len();
-            if inverted > inverted_before && inverted as f64 > self.solver.max_inverted_fraction * cells as f64 {
+            if inverted > sys.inverted_before && inverted as f64 > self.solver.max_inverted_fraction * cells as f64 {
                 return Err(Failure::Inverted { cells: inverted, of: cells });
             }
         }
+        Ok((v, u))
+    }
+
+    /// Moves the state to the end of the checked attempt `sys`.
+    pub(super) fn accept_attempt(&mut self, sys: StepSystem, v: Vec<f64>, u: Vec<f64>) {
         self.v = v;
         self.u = u;
-        self.dv_history.push(&dv, &self.constraints.fixed);
-        self.last_dv = dv;
-        self.time += dt;
+        self.dv_history.push(&sys.dv, &self.constraints.fixed);
+        self.last_dv = sys.dv;
+        self.time += sys.dt;
         self.finish_contact_step();
-        Ok(())
     }
 }
