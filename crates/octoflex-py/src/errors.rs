@@ -6,7 +6,7 @@
 //! `PanicException`.
 
 use octoflex_core as core;
-use pyo3::PyErr;
+use pyo3::{PyErr, Python};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
 pyo3::import_exception!(octoflex.errors, InputError);
@@ -28,6 +28,7 @@ pub enum Error {
     Simulation(core::SimulationError),
     Snapshot(core::SnapshotError),
     Render(core::RenderError),
+    World(core::WorldError),
     /// An argument the binding could not convert (shape, type, unknown name).
     Input(String),
     /// Another thread holds the simulation and the caller asked not to wait.
@@ -85,6 +86,13 @@ impl From<Error> for PyErr {
             Error::Simulation(s) => InputError::new_err(s.to_string()),
             Error::Snapshot(s) => StateFileError::new_err(s.to_string()),
             Error::Render(r) => InputError::new_err(r.to_string()),
+            // A body's own error keeps its class, the body's index in front.
+            Error::World(core::WorldError::Body { index, source }) => {
+                let e: PyErr = Error::from(source).into();
+                Python::attach(|py| PyErr::from_type(e.get_type(py), format!("body {index}: {}", e.value(py))))
+            }
+            Error::World(w @ core::WorldError::StepFailed { .. }) => DivergenceError::new_err(w.to_string()),
+            Error::World(w) => InputError::new_err(w.to_string()),
             Error::Input(s) => InputError::new_err(s),
             Error::Busy => BusyError::new_err(
                 "another thread is using this simulation (stepping, solving or changing it) and blocking=False was passed: \

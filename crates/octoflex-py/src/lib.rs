@@ -22,6 +22,7 @@ mod material;
 mod regions;
 mod simulation;
 mod sync;
+mod world;
 
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -29,6 +30,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<material::Material>()?;
     m.add_class::<simulation::Simulation>()?;
     m.add_class::<contact::HapticModel>()?;
+    m.add_class::<world::World>()?;
     adaptive::register(m)?;
     functions::register(m)?;
     m.add("BASES", core::Basis::NAMES.to_vec())?;

@@ -35,18 +35,23 @@ impl Simulation {
 
     /// A call that may change the state: waits its turn (or not), then publishes a view.
     fn write<T: Send>(&self, py: Python<'_>, wait: Wait, f: impl FnOnce(&mut core::Simulation) -> Result<T, Error> + Send) -> Result<T, Error> {
-        let energies = &self.energies;
-        let publish = |sim: &core::Simulation, spare: Option<core::StateView>| {
-            let energies = energies.load(Ordering::Relaxed);
-            match spare {
-                Some(mut view) => {
-                    sim.refresh_view(&mut view, energies);
-                    view
-                }
-                None => sim.view(energies),
+        self.shared.write(py, wait, |sim, spare| self.publish(sim, spare), f)
+    }
+
+    /// The view of `sim` to publish after a call (`spare` refreshed in place when given).
+    pub(crate) fn publish(&self, sim: &core::Simulation, spare: Option<core::StateView>) -> core::StateView {
+        let energies = self.energies.load(Ordering::Relaxed);
+        match spare {
+            Some(mut view) => {
+                sim.refresh_view(&mut view, energies);
+                view
             }
-        };
-        self.shared.write(py, wait, publish, f)
+            None => sim.view(energies),
+        }
+    }
+
+    pub(crate) fn shared(&self) -> &Shared<core::Simulation, core::StateView> {
+        &self.shared
     }
 
     /// A call that reads the core simulation without changing its state.

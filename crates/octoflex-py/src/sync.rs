@@ -79,13 +79,19 @@ impl<S: Send, V: Send + Sync> Shared<S, V> {
         py.detach(|| {
             let mut object = self.lock(wait)?;
             let out = guard(|| f(&mut object));
-            // Only writers, holding `object`, touch the spare.
-            let spare = unpoison(self.spare.lock()).take().and_then(|v| Arc::try_unwrap(v).ok());
-            let view = guard(|| Ok(publish(&object, spare)))?;
-            let previous = std::mem::replace(&mut *unpoison(self.view.lock()), Arc::new(view));
-            *unpoison(self.spare.lock()) = Some(previous);
+            self.publish(&object, publish)?;
             out
         })
+    }
+
+    /// Publishes `publish(object, spare)` as the new view (the caller holds `object`).
+    fn publish(&self, object: &S, publish: impl FnOnce(&S, Option<V>) -> V) -> Result<(), Error> {
+        // Only writers, holding `object`, touch the spare.
+        let spare = unpoison(self.spare.lock()).take().and_then(|v| Arc::try_unwrap(v).ok());
+        let view = guard(|| Ok(publish(object, spare)))?;
+        let previous = std::mem::replace(&mut *unpoison(self.view.lock()), Arc::new(view));
+        *unpoison(self.spare.lock()) = Some(previous);
+        Ok(())
     }
 
     fn lock(&self, wait: Wait) -> Result<MutexGuard<'_, S>, Error> {
@@ -98,4 +104,30 @@ impl<S: Send, V: Send + Sync> Shared<S, V> {
             },
         }
     }
+}
+
+/// One of the objects of [`write_all`] and how its view is made.
+pub type Publisher<'a, S, V> = (&'a Shared<S, V>, &'a (dyn Fn(&S, Option<V>) -> V + Sync));
+
+/// As [`Shared::write`] on several objects at once (a world's bodies): takes every lock
+/// (in address order, so that two such calls never wait on each other), runs `f` on the
+/// objects in the given order, then publishes each one's view.
+pub fn write_all<S: Send, V: Send + Sync, T: Send>(py: Python<'_>, items: &[Publisher<'_, S, V>], wait: Wait, f: impl FnOnce(&mut [&mut S]) -> Result<T, Error> + Send) -> Result<T, Error> {
+    py.detach(|| {
+        let mut order: Vec<usize> = (0..items.len()).collect();
+        order.sort_by_key(|&i| items[i].0 as *const Shared<S, V> as usize);
+        let mut guards: Vec<Option<MutexGuard<'_, S>>> = items.iter().map(|_| None).collect();
+        for &i in &order {
+            guards[i] = Some(items[i].0.lock(wait)?);
+        }
+        let mut objects: Vec<MutexGuard<'_, S>> = guards.into_iter().flatten().collect();
+        let out = {
+            let mut refs: Vec<&mut S> = objects.iter_mut().map(|g| &mut **g).collect();
+            guard(|| f(&mut refs))
+        };
+        for ((shared, publish), object) in items.iter().zip(&objects) {
+            shared.publish(object, publish)?;
+        }
+        out
+    })
 }

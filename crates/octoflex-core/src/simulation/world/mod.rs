@@ -54,6 +54,8 @@ pub enum WorldError {
     NoBody { index: usize, count: usize },
     #[error("the same simulation was added twice (as bodies {first} and {second}): make a second Simulation for a second body")]
     SameBody { first: usize, second: usize },
+    #[error("time step must be a finite number > 0 (s), got {0}; 0.01 is a good start")]
+    TimeStep(f64),
     #[error("invalid world contact parameter: {0}")]
     Params(String),
     #[error("the world step from t = {time} s failed for body {index}: {reason}; the state of every body was kept: reduce dt, add damping, or stiffen the bodies")]
@@ -237,7 +239,7 @@ impl WorldContact {
     /// state changed.
     pub fn step_bodies(&mut self, bodies: &mut [&mut Simulation], dt: f64) -> Result<WorldStepInfo, WorldError> {
         if !(dt.is_finite() && dt > 0.0) {
-            return Err(WorldError::Body { index: 0, source: SimulationError::TimeStep(dt) });
+            return Err(WorldError::TimeStep(dt));
         }
         self.params.validate()?;
         rayon::scope(|_| self.step_on_pool(bodies, dt))
