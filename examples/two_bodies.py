@@ -25,7 +25,7 @@ world = of.World([lower, upper])
 world.add_obstacle("floor", "plane", point=[0, 0, -0.001], normal=[0, 0, 1], friction=0.3)
 rows = []
 t0 = time.perf_counter()
-for _ in range(100):
+for _ in range(150):
     info = world.step(0.01)
     rows.append((info["wall_time"], info["detection_time"], info["iterations"], info["pairs"][0]["max_penetration"]))
 wall = time.perf_counter() - t0
