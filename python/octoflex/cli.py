@@ -358,6 +358,7 @@ def cmd_view(args) -> int:
     check_address(args.host, args.port)
     target = args.target
     dt = args.dt
+    obstacles = None
     if target is None:
         sim, title = demo_viewer_simulation(args.max_level or 5), "octoflex: demo organ"
         if args.adaptive:
@@ -370,6 +371,10 @@ def cmd_view(args) -> int:
             sc.data["body"]["max_level"] = args.max_level
         sim, title = sc.build(), f"octoflex: {sc.name}"
         dt = dt or sc.run["dt"]
+        if "obstacle" in sc.data:
+            from .viewer_tool import drawable_obstacles
+
+            obstacles = drawable_obstacles(sc.data["obstacle"], sc.base_dir)
     else:
         from .images import is_image
 
@@ -393,7 +398,8 @@ def cmd_view(args) -> int:
         if args.adaptive:
             sim.adaptive = _adaptive_params()
     octree = {"off": "off", "leaves": "mechanical leaves", "all": "all levels"}[args.octree]
-    view(sim, dt=dt or 0.01, host=args.host, port=args.port, title=title, octree=octree)
+    view(sim, dt=dt or 0.01, host=args.host, port=args.port, title=title, octree=octree, tool=args.tool,
+         tool_radius=args.tool_radius, floor=args.floor, obstacles=obstacles)
     return 0
 
 
@@ -504,6 +510,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="initial octree overlay: the mechanical leaves (live) or every level (default off)")
     v.add_argument("--adaptive", action="store_true",
                    help="adaptive mechanical leaves (N_FE): refined where the mouse pulls, merged after release (a scene's [adaptive] table does the same)")
+    v.add_argument("--tool", choices=["sphere", "capsule"], help="tool mode: a rigid sphere or capsule that follows the mouse "
+                   "(drag it) and presses the body through the contact solver; the GUI switches between drag and tool")
+    v.add_argument("--tool-radius", type=cli_support.positive, metavar="R", help="the tool's radius in metres (default 8 %% of the body's size)")
+    v.add_argument("--floor", action=argparse.BooleanOptionalAction, default=None,
+                   help="a plane obstacle a tenth of the body's size under it (default: on with --tool unless a scene has a plane)")
     v.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1, loopback only; another address "
                    "lets anyone who reaches the port control the simulation)")
     v.add_argument("--port", type=cli_support.port, default=8080, help="port (default 8080; the next free one if taken)")

@@ -37,6 +37,7 @@ import numpy as np
 
 from . import Body, Material, Simulation
 from .viewer_gui import ViewerScene
+from .viewer_tool import ToolControl
 
 
 def demo_viewer_simulation(max_level: int = 5, gravity: bool = True) -> Simulation:
@@ -86,7 +87,9 @@ class Viewer(ViewerScene):
     stops everything. :meth:`status` is the machine-readable state (used by the tests)."""
 
     def __init__(self, sim: Simulation, *, dt: float = 0.01, host: str = "127.0.0.1", port: int = 8080,
-                 title: str = "octoflex", drag_stiffness: float | None = None, fps: float = 30.0, verbose: bool = False):
+                 title: str = "octoflex", drag_stiffness: float | None = None, fps: float = 30.0, verbose: bool = False,
+                 tool: str | None = None, tool_radius: float | None = None, floor: bool | None = None,
+                 obstacles: list[dict] | None = None):
         self.sim = sim
         self.body = sim.body
         self.dt = float(dt)
@@ -140,6 +143,10 @@ class Viewer(ViewerScene):
         self._fixed_nodes = sim.fixed_mask().any(axis=1)
         self._fixed_node_positions = sim.node_positions()[self._fixed_nodes]
         self._fixed_vertices = sim.fixed_surface_vertices()
+        # Tool mode (a sphere or capsule pressing the body), the floor, drawn obstacles:
+        # octoflex.viewer_tool. tool: None (the mouse drags) | "sphere" | "capsule".
+        self.tools = ToolControl(self, tool=tool, radius=tool_radius, floor=floor, obstacles=obstacles)
+        self.tools.sim_setup()
 
     # ------------------------------------------------------------ geometry helpers
 
@@ -213,9 +220,17 @@ class Viewer(ViewerScene):
         if self._grab is not None and self._drag_target is not None:
             self._grab.target = self._drag_target
             sim.set_spring_target(self._grab.spring, self._grab.target.tolist())
+        self.tools.sim_before_step(self.dt, self._surface)
         t0 = time.perf_counter()
-        info = sim.step(self.dt)
+        try:
+            info = sim.step(self.dt)
+        except Exception as e:  # a refused or failed step keeps the state: say so, go on
+            self._stats.error = f"step: {type(e).__name__}: {e}"
+            self.tools.sim_after_step(False)
+            time.sleep(self.dt)
+            return
         wall = time.perf_counter() - t0
+        self.tools.sim_after_step(True)
         surf = sim.deformed_surface()
         self._displacement = sim.displacement
         if info.get("adapt") or info.get("dofs", self._cache["dofs"]) != self._cache["dofs"]:
@@ -336,7 +351,8 @@ class Viewer(ViewerScene):
             "adaptive": self._adaptive, "leaves": self._leaves, "leaf_levels": self._leaf_levels(),
             "clients": len(self.server.get_clients()) if self.server else 0, "camera": self.camera,
             "error": self._stats.error, "max_displacement": float(np.linalg.norm(surf - self._rest, axis=1).max()),
-            "nrend": self.render_statistics(), "grabs": self.grabs,
+            "nrend": self.render_statistics(), "grabs": self.grabs, "tool": self.tools.status(),
+            "contacts": self.tools.contacts,
         }
 
     def _leaf_levels(self) -> str:
@@ -371,6 +387,7 @@ class Viewer(ViewerScene):
                          f"{1000 * nr['seconds']:.2f} ms")
         elif not self.nrend:
             lines.append("N_Rend: off (full level everywhere)")
+        lines += self.tools.stats_lines()
         if s["grab"]:
             lines.append(f"dragging vertex {s['grab']['vertex']} (spring {self.drag_stiffness:.3g} N/m)")
         if s["error"]:
@@ -410,7 +427,9 @@ class Viewer(ViewerScene):
         cam.near = self.size * 0.01
         cam.far = self.size * 100
         self._build_scene()
+        self.tools.build_scene(server.scene)
         self._build_gui()
+        self.tools.build_gui(server.gui)
 
         @server.on_client_connect
         def _(client) -> None:
@@ -456,6 +475,7 @@ class Viewer(ViewerScene):
                             self.spring_line.visible = self.target_marker.visible = True
                         elif self.spring_line.visible:
                             self.spring_line.visible = self.target_marker.visible = False
+                        self.tools.publish(self.server.scene, self._cache["time"])
                 o = self._overlay
                 leaves_live = o["mode"] == "mechanical leaves"
                 if o["mode"] != "off" and (self._overlay_version == -1 or (leaves_live and t0 - last_octree > 0.1 and self._overlay_version != sent)):
@@ -495,19 +515,25 @@ class Viewer(ViewerScene):
 
 
 def view(sim: Simulation, *, dt: float = 0.01, host: str = "127.0.0.1", port: int = 8080, title: str = "octoflex",
-         octree: str = "off") -> None:
+         octree: str = "off", tool: str | None = None, tool_radius: float | None = None, floor: bool | None = None,
+         obstacles: list[dict] | None = None) -> None:
     """Starts the viewer, prints its address and serves until Ctrl-C. Serving beyond
-    loopback prints that anyone who reaches the port controls the simulation."""
+    loopback prints that anyone who reaches the port controls the simulation. ``tool``,
+    ``tool_radius``, ``floor``, ``obstacles``: see :class:`octoflex.viewer_tool.ToolControl`."""
     import sys
 
     from .serve import exposure_warning
 
-    v = Viewer(sim, dt=dt, host=host, port=port, title=title).start()
+    v = Viewer(sim, dt=dt, host=host, port=port, title=title, tool=tool, tool_radius=tool_radius, floor=floor,
+               obstacles=obstacles).start()
     warning = exposure_warning(host, v.server.get_port() if v.server else port)
     if warning:
         print(warning, file=sys.stderr, flush=True)
     if octree != "off":
         v.set_octree(octree)
     c = v._cache
-    print(f"octoflex viewer: {v.url}  ({c['dofs']} DOFs, basis {c['basis']}, dt = {1000 * dt:g} ms; Ctrl-C stops)", flush=True)
+    g = v.tools.geometry
+    mode = f"tool {g.shape} r = {1000 * g.radius:.3g} mm" if v.tools.enabled else "drag"
+    print(f"octoflex viewer: {v.url}  ({c['dofs']} DOFs, basis {c['basis']}, dt = {1000 * dt:g} ms, mouse: {mode}; Ctrl-C stops)",
+          flush=True)
     v.serve_forever()

@@ -126,6 +126,8 @@ class ViewerScene:
         @self.mesh.on_drag("left")
         async def _on_drag(ev) -> None:
             # async: run on viser's event loop in order (start, update..., end).
+            if self.tools.enabled:      # tool mode: the mouse moves the tool (viewer_tool), not the body
+                return
             if ev.phase == "start":
                 p, q = np.asarray(ev.start_position, float), np.asarray(ev.end_position, float)
                 self._drag_target = q
@@ -163,6 +165,7 @@ class ViewerScene:
                 def do() -> None:
                     self._grab_end()
                     sim.reset()
+                    self.tools.sim_home()
                     self._surface = sim.deformed_surface()
                     self._displacement = sim.displacement
                     self._update_shown()

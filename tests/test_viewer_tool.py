@@ -1,0 +1,288 @@
+"""The viewer's tool mode (octoflex.viewer_tool): headless Chromium drags the green tool
+sphere into the body through viser's own drag events; the contact force appears, points
+away from the organ, the body deforms, and the force returns to zero after the tool is
+moved away. Also without a browser: the per-step clamp the contact solver needs, the GUI
+mode switch, scene obstacles drawn, the capsule, and the command line."""
+
+import io
+import tempfile
+import time
+
+import numpy as np
+import pytest
+from test_viewer import CHROMIUM_ARGS, _body_pixels, _chromium, _free_port, _wait, _wait_sim
+
+from conftest import ROOT
+
+
+def _tool_pixels(png: bytes, width: int) -> np.ndarray:
+    """(y, x) of the tool's green pixels, left of the GUI panel."""
+    from PIL import Image
+
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    mask = (g > r + 40) & (g > b + 30) & (g > 80)
+    mask[:, int(0.62 * width):] = False
+    return np.argwhere(mask)
+
+
+def _arrow_pixels(png: bytes, width: int) -> int:
+    """The number of the force arrow's magenta pixels, left of the GUI panel."""
+    from PIL import Image
+
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    mask = (r > g + 60) & (b > g + 60)
+    mask[:, int(0.62 * width):] = False
+    return int(mask.sum())
+
+
+def _away_from_body(viewer, s) -> float:
+    """cos of the angle between the force on the tool and the direction from the nearest
+    deformed surface vertex to the tool's reference point."""
+    t = s["tool"]
+    p, f = np.asarray(t["position"]), np.asarray(t["force"])
+    surf = viewer._surface
+    n = p - surf[int(np.argmin(np.linalg.norm(surf - p, axis=1)))]
+    return float(f @ n / max(np.linalg.norm(f) * np.linalg.norm(n), 1e-300))
+
+
+@pytest.mark.timeout(900, method="thread")  # browser start, drawing and the waits add up on a loaded machine
+def test_browser_tool_presses_the_body_and_the_force_comes_and_goes():
+    exe = _chromium()
+    sync_playwright = pytest.importorskip("playwright.sync_api", reason="playwright is not installed").sync_playwright
+    pytest.importorskip("viser")
+    from octoflex.viewer import Viewer, demo_viewer_simulation
+
+    viewer = Viewer(demo_viewer_simulation(max_level=3, gravity=False), port=_free_port(), tool="sphere").start()
+    width, height = 1000, 700
+    try:
+        s0 = viewer.status()
+        assert s0["tool"]["enabled"] and s0["tool"]["floor"], "tool mode adds the tool and the floor"
+        with sync_playwright() as p:
+            try:
+                ctx = p.chromium.launch_persistent_context(tempfile.mkdtemp(prefix="octoflex-chromium-"), executable_path=exe,
+                                                           args=CHROMIUM_ARGS, headless=True,
+                                                           viewport={"width": width, "height": height})
+            except Exception as e:  # a broken browser install is not a viewer failure
+                pytest.skip(f"Chromium at {exe} does not start under Playwright: {e}")
+            try:
+                page = ctx.new_page()
+                page.goto(viewer.url)
+                page.wait_for_selector("canvas", timeout=60_000)
+                _wait(lambda: viewer.status()["camera"] if viewer.status()["clients"] >= 1 else None, 60, "the browser to connect")
+                _wait(lambda: len(_body_pixels(page.screenshot(), width)) > 2000, 60, "the body to be drawn")
+                pix = _wait(lambda: (lambda q: q if len(q) > 100 else None)(_tool_pixels(page.screenshot(), width)),
+                            60, "the tool to be drawn (green pixels above the body)")
+                arrow_before = _arrow_pixels(page.screenshot(), width)
+                y, x = (int(v) for v in np.median(pix, axis=0))
+                page.mouse.move(x, y)
+                page.mouse.down()
+                start = np.asarray(viewer.status()["tool"]["position"])
+                # Down the screen in 6 px moves, each waited on (the drag update reaching the
+                # viewer moves the tool's target), until the tool touches the body.
+                pressed = None
+                for k in range(1, 80):
+                    page.mouse.move(x, y + 6 * k)
+                    if k < 4:
+                        time.sleep(0.05)
+                        continue
+                    _wait(lambda: viewer.status()["tool"]["dragging"], 30, "the press to become a drag of the tool")
+                    _wait(lambda k=k: np.linalg.norm(np.asarray(viewer.status()["tool"]["target"]) - start) > 1e-9 or None,
+                          30, "the drag to move the tool's target")
+                    s = viewer.status()
+                    if s["tool"]["points"] > 0:
+                        pressed = k
+                        break
+                    target = np.asarray(s["tool"]["target"])
+                    if np.linalg.norm(target - np.asarray(s["tool"]["position"])) > viewer.tools.h:
+                        # The tool lags the pointer (at most half a cell per step near the
+                        # body): let it catch up before moving further.
+                        _wait_sim(viewer, lambda s, t=target: np.linalg.norm(t - np.asarray(s["tool"]["position"])) < viewer.tools.h
+                                  or s["tool"]["points"] > 0, 2.0, "the tool to follow the pointer")
+                assert pressed is not None, f"the tool never touched the body; last status {viewer.status()['tool']}"
+                # Press further: 5 more moves, then the force builds up.
+                for k in range(pressed + 1, pressed + 6):
+                    page.mouse.move(x, y + 6 * k)
+                    time.sleep(0.05)
+                radius = viewer.tools.geometry.radius
+
+                def pressing(s):
+                    t = s["tool"]
+                    return s if t["force_norm"] > 1e-3 and t["points"] > 0 and s["max_displacement"] > 0.1 * radius else None
+
+                s = _wait_sim(viewer, pressing, 2.0, "a contact force and a deformed body")
+                assert s["error"] == "", s["error"]
+                assert _away_from_body(viewer, s) > 0.5, f"the force on the tool should point away from the organ: {s['tool']}"
+                assert s["tool"]["force"][2] > 0, "pressed from above, the body pushes the tool up"
+                assert "tool force" in viewer._stats_markdown() and " N**" in viewer._stats_markdown()
+                _wait(lambda: viewer.tools.handles["arrow"].visible, 30, "the force arrow to be shown")
+                _wait(lambda: _arrow_pixels(page.screenshot(), width) > arrow_before + 30, 60, "the magenta force arrow to be drawn")
+                # Back up past the start: the tool leaves the body, the force returns to 0.
+                for k in range(pressed + 5, -12, -1):
+                    page.mouse.move(x, y + 6 * k)
+                    time.sleep(0.03)
+                _wait(lambda: viewer.status()["tool"]["target"][2] > start[2], 30, "the target to go back above the start")
+                _wait_sim(viewer, lambda s: s["tool"]["points"] == 0 and s["tool"]["force_norm"] == 0.0, 3.0,
+                          "the force to return to zero after moving away")
+                page.mouse.up()
+                _wait(lambda: not viewer.status()["tool"]["dragging"], 30, "the release")
+                _wait(lambda: not viewer.tools.handles["arrow"].visible, 30, "the arrow to disappear")
+            finally:
+                ctx.close()
+        assert viewer.status()["error"] == "", viewer.status()["error"]
+    finally:
+        viewer.close()
+
+
+def _stepper(sim, **kw):
+    """A Viewer stepped by hand (no server, no threads)."""
+    from octoflex.viewer import Viewer
+
+    return Viewer(sim, **kw)
+
+
+@pytest.mark.parametrize("shape", ["sphere", "capsule"])
+def test_tool_steps_no_more_than_the_contact_solver_accepts(shape):
+    """A target deep inside the body: the tool moves at most half a fine cell per step near
+    the body (the core refuses more than a cell), faster far from it, and presses; moved
+    away, the force is zero again."""
+    pytest.importorskip("viser")
+    from octoflex.viewer import demo_viewer_simulation
+
+    v = _stepper(demo_viewer_simulation(max_level=3, gravity=False), tool=shape)
+    t = v.tools
+    h = t.h
+    start = t.position.copy()
+    t.move(start - t.up * 0.08)          # far into the body (its top is ~3 cm below the tool)
+    moves, prev = [], start
+    for _ in range(60):
+        near = float(t.geometry.distance(v._surface, t.position).min()) < 2 * h
+        v._step()
+        assert v._stats.error == "", v._stats.error
+        moves.append((float(np.linalg.norm(t.position - prev)), near))
+        prev = t.position.copy()
+    assert max(m for m, near in moves if near) <= 0.5 * h + 1e-12
+    assert max(m for m, _ in moves) > 0.5 * h, "far from the body the tool may move faster"
+    s = v.status()["tool"]
+    assert s["points"] > 0 and s["force"][2] > 0.1, s
+    assert np.allclose(s["force"], v.sim.tool_force(t.tool_name))
+    t.move(start)
+    for _ in range(60):
+        v._step()
+    s = v.status()["tool"]
+    assert s["points"] == 0 and s["force_norm"] == 0.0, s
+
+
+def test_tool_mode_switch_floor_and_radius():
+    pytest.importorskip("viser")
+    from octoflex.viewer import demo_viewer_simulation
+
+    from octoflex import InputError
+
+    v = _stepper(demo_viewer_simulation(max_level=3, gravity=False))
+    t = v.tools
+    assert not t.enabled and not t.installed and not t.floor_installed, "drag mode: no tool, no floor by default"
+    assert set(v.sim.contacts()) == set()
+    t.sim_set_mode(True)
+    t.sim_set_floor(True)
+    assert set(v.sim.contacts()) == {"tool", "floor"}
+    r0 = t.geometry.radius
+    assert r0 == pytest.approx(0.08 * v.size)
+    t.sim_set_shape("capsule", 0.5 * r0)
+    assert t.geometry.shape == "capsule" and t.geometry.radius == 0.5 * r0
+    assert abs(t.geometry.axis @ t.up) < 1e-12, "the capsule lies horizontally"
+    t.sim_set_mode(False)
+    assert set(v.sim.contacts()) == {"floor"}
+    with pytest.raises(InputError, match="tool must be one of"):
+        _stepper(demo_viewer_simulation(max_level=2), tool="cone")
+    with pytest.raises(InputError, match="radius"):
+        _stepper(demo_viewer_simulation(max_level=2), tool="sphere", tool_radius=-1.0)
+
+
+def test_scene_obstacles_are_drawn_and_follow_their_keyframes(tmp_path):
+    pytest.importorskip("viser")
+    from octoflex import scene as scene_mod
+    from octoflex.viewer import Viewer
+    from octoflex.viewer_tool import drawable_obstacles
+
+    scene = tmp_path / "s.toml"
+    scene.write_text("""
+gravity = [0, 0, -9.81]
+[body]
+box = { lo = [0, 0, 0], hi = [0.1, 0.02, 0.02] }
+max_level = 3
+[material]
+young = 3e4
+poisson = 0.4
+density = 1000
+[[fixed]]
+lo = [-1, -1, -1]
+hi = [0.01, 1, 1]
+[run]
+mode = "dynamic"
+dt = 0.01
+steps = 10
+[[obstacle]]
+name = "table"
+shape = "plane"
+point = [0, 0, -0.01]
+normal = [0, 0, 1]
+[[obstacle]]
+name = "tool"
+shape = "capsule"
+a = [0.08, -0.02, 0.04]
+b = [0.08, 0.04, 0.04]
+radius = 0.005
+motion = [[0.0, 0.08, 0.01, 0.04], [1.0, 0.08, 0.01, 0.03]]
+""")
+    sc = scene_mod.load(str(scene))
+    tables = drawable_obstacles(sc.data["obstacle"], sc.base_dir)
+    v = Viewer(sc.build(), port=_free_port(), obstacles=tables).start()
+    try:
+        t = v.tools
+        assert not t.floor, "a scene with a plane gets no second floor"
+        assert t.tool_name == "viewer-tool", "the scene's own 'tool' keeps its name"
+        assert len(t._keyframed) == 1
+        handle, _ = t._keyframed[0]
+        z0 = float(handle.position[2])
+        _wait_sim(v, lambda s: s["time"] > 0.5, 5.0, "half a second of simulated time")
+        _wait(lambda: float(handle.position[2]) < z0 - 0.003 or None, 30, "the keyframed capsule to be drawn lower")
+        assert set(t.handles) >= {"tool", "arrow", "floor"} and not t.handles["floor"].visible
+        assert v.status()["error"] == ""
+    finally:
+        v.close()
+
+
+def test_view_command_with_a_tool_serves_the_client():
+    pytest.importorskip("viser")
+    import signal
+    import subprocess
+    import sys
+    import urllib.request
+
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "octoflex.cli", "view", "--max-level", "3", "--tool", "capsule",
+                             "--tool-radius", "0.01", "--port", str(port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+    try:
+        lines = []
+        t0 = time.time()
+        while time.time() - t0 < 120:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            lines.append(line)
+            if line.startswith("octoflex viewer: http://"):
+                break
+        assert lines and lines[-1].startswith(f"octoflex viewer: http://127.0.0.1:{port}"), "".join(lines)
+        assert "capsule" in lines[-1], lines[-1]
+        html = urllib.request.urlopen(f"http://127.0.0.1:{port}", timeout=30).read().decode()
+        assert "<html" in html.lower()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
