@@ -15,6 +15,11 @@ from test_viewer import CHROMIUM_ARGS, _body_pixels, _chromium, _free_port, _wai
 from conftest import ROOT
 
 
+def _shot(page) -> bytes:
+    """A screenshot, with time for a software-rendering browser on a loaded machine."""
+    return page.screenshot(timeout=120_000)
+
+
 def _tool_pixels(png: bytes, width: int) -> np.ndarray:
     """(y, x) of the tool's green pixels, left of the GUI panel."""
     from PIL import Image
@@ -71,10 +76,10 @@ def test_browser_tool_presses_the_body_and_the_force_comes_and_goes():
                 page.goto(viewer.url)
                 page.wait_for_selector("canvas", timeout=60_000)
                 _wait(lambda: viewer.status()["camera"] if viewer.status()["clients"] >= 1 else None, 60, "the browser to connect")
-                _wait(lambda: len(_body_pixels(page.screenshot(), width)) > 2000, 60, "the body to be drawn")
-                pix = _wait(lambda: (lambda q: q if len(q) > 100 else None)(_tool_pixels(page.screenshot(), width)),
+                _wait(lambda: len(_body_pixels(_shot(page), width)) > 2000, 60, "the body to be drawn")
+                pix = _wait(lambda: (lambda q: q if len(q) > 100 else None)(_tool_pixels(_shot(page), width)),
                             60, "the tool to be drawn (green pixels above the body)")
-                arrow_before = _arrow_pixels(page.screenshot(), width)
+                arrow_before = _arrow_pixels(_shot(page), width)
                 y, x = (int(v) for v in np.median(pix, axis=0))
                 page.mouse.move(x, y)
                 page.mouse.down()
@@ -83,13 +88,14 @@ def test_browser_tool_presses_the_body_and_the_force_comes_and_goes():
                 # viewer moves the tool's target), until the tool touches the body.
                 pressed = None
                 for k in range(1, 80):
+                    before = np.asarray(viewer.status()["tool"]["target"])
                     page.mouse.move(x, y + 6 * k)
                     if k < 4:
                         time.sleep(0.05)
                         continue
                     _wait(lambda: viewer.status()["tool"]["dragging"], 30, "the press to become a drag of the tool")
-                    _wait(lambda k=k: np.linalg.norm(np.asarray(viewer.status()["tool"]["target"]) - start) > 1e-9 or None,
-                          30, "the drag to move the tool's target")
+                    _wait(lambda b=before: np.linalg.norm(np.asarray(viewer.status()["tool"]["target"]) - b) > 1e-9 or None,
+                          30, "the drag update of this move to reach the tool's target")
                     s = viewer.status()
                     if s["tool"]["points"] > 0:
                         pressed = k
@@ -117,7 +123,7 @@ def test_browser_tool_presses_the_body_and_the_force_comes_and_goes():
                 assert s["tool"]["force"][2] > 0, "pressed from above, the body pushes the tool up"
                 assert "tool force" in viewer._stats_markdown() and " N**" in viewer._stats_markdown()
                 _wait(lambda: viewer.tools.handles["arrow"].visible, 30, "the force arrow to be shown")
-                _wait(lambda: _arrow_pixels(page.screenshot(), width) > arrow_before + 30, 60, "the magenta force arrow to be drawn")
+                _wait(lambda: _arrow_pixels(_shot(page), width) > arrow_before + 30, 60, "the magenta force arrow to be drawn")
                 # Back up past the start: the tool leaves the body, the force returns to 0.
                 for k in range(pressed + 5, -12, -1):
                     page.mouse.move(x, y + 6 * k)
@@ -192,6 +198,9 @@ def test_tool_mode_switch_floor_and_radius():
     t.sim_set_shape("capsule", 0.5 * r0)
     assert t.geometry.shape == "capsule" and t.geometry.radius == 0.5 * r0
     assert abs(t.geometry.axis @ t.up) < 1e-12, "the capsule lies horizontally"
+    t.position = v.center.copy()        # inside the body: a big sphere there would start deep inside
+    t.sim_set_shape("sphere", 0.4 * v.size)
+    assert t.installed and np.allclose(t.position, t.home_position()), "re-added above the body instead"
     t.sim_set_mode(False)
     assert set(v.sim.contacts()) == {"floor"}
     with pytest.raises(InputError, match="tool must be one of"):

@@ -20,7 +20,9 @@ surface), then reports the pointer on the camera-aligned plane through that poin
 surface vertex of the *deformed* surface is grabbed with a spring
 (``add_surface_spring``, one preconditioner rebuild); ``update`` only moves the spring's
 target (``set_spring_target``, no rebuild); ``end`` removes the spring. Left-drag on the
-body grabs it; left-drag on empty space orbits the camera.
+body grabs it; left-drag on empty space orbits the camera. In tool mode
+(:mod:`octoflex.viewer_tool`) the mouse moves a rigid sphere or capsule instead, which
+presses the body through the contact solver.
 """
 
 from __future__ import annotations

@@ -177,10 +177,13 @@ class ToolControl:
         return ToolGeometry("capsule", float(radius), _unit(axis), 2.0 * float(radius))
 
     def _floor_point(self) -> np.ndarray:
-        """A point of the floor: a tenth of the body's size below its lowest rest point."""
+        """A point of the floor: a quarter of the body's size below its lowest rest point.
+        The demo organ hanging under gravity settles 0.15 of its size lower (it touches
+        on its first swing only), so a press of the free end squeezes it against the
+        floor while resting contact, which costs CG iterations every step, is avoided."""
         v = self.viewer._rest
         low = v[int(np.argmin(v @ self.up))]
-        return self.viewer.center + ((low - self.viewer.center) @ self.up - 0.1 * self.viewer.size) * self.up
+        return self.viewer.center + ((low - self.viewer.center) @ self.up - 0.25 * self.viewer.size) * self.up
 
     def home_position(self) -> np.ndarray:
         """Above the body (against gravity), over 70 % of its longest horizontal extent
