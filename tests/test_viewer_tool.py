@@ -263,16 +263,46 @@ motion = [[0.0, 0.08, 0.01, 0.04], [1.0, 0.08, 0.01, 0.03]]
         v.close()
 
 
-def test_view_command_with_a_tool_serves_the_client():
+@pytest.mark.parametrize("target", ["demo", "scene"])
+def test_view_command_with_a_tool_serves_the_client(tmp_path, target):
+    """``octoflex view --tool``: the demo with a capsule; a scene with a mesh obstacle (read
+    for drawing) and a sphere."""
     pytest.importorskip("viser")
     import signal
     import subprocess
     import sys
     import urllib.request
 
+    import meshio
+
+    from octoflex.shapes import icosphere
+
+    if target == "scene":
+        v, f = icosphere(2, radius=0.01, center=(0.05, 0.01, -0.02))
+        meshio.write(tmp_path / "pebble.obj", meshio.Mesh(v, [("triangle", f)]))
+        (tmp_path / "s.toml").write_text("""
+[body]
+box = { lo = [0, 0, 0], hi = [0.1, 0.02, 0.02] }
+max_level = 3
+[material]
+young = 3e4
+poisson = 0.4
+density = 1000
+[[fixed]]
+lo = [-1, -1, -1]
+hi = [0.01, 1, 1]
+[run]
+mode = "dynamic"
+[[obstacle]]
+name = "pebble"
+shape = "mesh"
+mesh = "pebble.obj"
+""")
+        args, shape = [str(tmp_path / "s.toml"), "--tool", "sphere"], "sphere"
+    else:
+        args, shape = ["--max-level", "3", "--tool", "capsule", "--tool-radius", "0.01"], "capsule"
     port = _free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "octoflex.cli", "view", "--max-level", "3", "--tool", "capsule",
-                             "--tool-radius", "0.01", "--port", str(port)],
+    proc = subprocess.Popen([sys.executable, "-m", "octoflex.cli", "view", *args, "--port", str(port)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
     try:
         lines = []
@@ -285,7 +315,7 @@ def test_view_command_with_a_tool_serves_the_client():
             if line.startswith("octoflex viewer: http://"):
                 break
         assert lines and lines[-1].startswith(f"octoflex viewer: http://127.0.0.1:{port}"), "".join(lines)
-        assert "capsule" in lines[-1], lines[-1]
+        assert f"mouse: tool {shape}" in lines[-1], lines[-1]
         html = urllib.request.urlopen(f"http://127.0.0.1:{port}", timeout=30).read().decode()
         assert "<html" in html.lower()
     finally:
