@@ -209,6 +209,31 @@ def test_tool_mode_switch_floor_and_radius():
         _stepper(demo_viewer_simulation(max_level=2), tool="sphere", tool_radius=-1.0)
 
 
+def test_gui_tool_folder_switches_mode_shape_and_floor():
+    """The "Tool" folder's controls (set from the server side, which runs the same
+    callbacks as a browser's change) go through the simulation thread."""
+    pytest.importorskip("viser")
+    from octoflex.viewer import Viewer, demo_viewer_simulation
+
+    v = Viewer(demo_viewer_simulation(max_level=2, gravity=False), port=_free_port()).start()
+    try:
+        gui, t = v.tools.gui, v.tools
+        assert gui["mode"].value == "drag" and not t.handles["tool"].visible
+        gui["mode"].value = "tool"
+        _wait(lambda: t.installed, 30, "the tool to be added")
+        _wait(lambda: t.handles["tool"].visible, 30, "the tool to be drawn")
+        gui["shape"].value = "capsule"
+        _wait(lambda: t.geometry.shape == "capsule" and not v._tool_mesh_stale, 30, "the capsule to be drawn")
+        gui["floor"].value = True
+        _wait(lambda: t.floor_installed and t.handles["floor"].visible, 30, "the floor")
+        gui["mode"].value = "drag"
+        _wait(lambda: not t.installed and not t.handles["tool"].visible, 30, "the tool to go")
+        _wait(lambda: set(v.status()["contacts"]) == {"floor"}, 30, "a step's contact reports without the tool")
+        assert v.status()["error"] == ""
+    finally:
+        v.close()
+
+
 def test_scene_obstacles_are_drawn_and_follow_their_keyframes(tmp_path):
     pytest.importorskip("viser")
     from octoflex import scene as scene_mod
