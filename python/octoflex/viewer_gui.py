@@ -165,8 +165,8 @@ class ViewerScene:
                 def do() -> None:
                     self._grab_end()
                     sim.reset()
-                    self.tools.sim_home()
                     self._surface = sim.deformed_surface()
+                    self.tools.sim_home()
                     self._displacement = sim.displacement
                     self._update_shown()
                     self._version += 1

@@ -222,6 +222,7 @@ class ToolControl:
             sim.remove_obstacle(self.floor_name)
             self.floor_installed = False
         self.floor = on
+        self.viewer._version += 1            # redrawn also while paused
 
     def sim_install(self) -> None:
         """Puts the tool into the simulation at its position, or home when it would start
@@ -256,17 +257,20 @@ class ToolControl:
             self.sim_install()
         else:
             self.sim_uninstall()
+        self.viewer._version += 1
 
     def sim_set_shape(self, shape: str, radius: float) -> None:
         self.geometry = self._geometry(shape, radius)
         if self.enabled:
             self.sim_install()
         self.viewer._tool_mesh_stale = True
+        self.viewer._version += 1
 
     def sim_home(self) -> None:
         self.position = self.home_position()
         if self.enabled:
             self.sim_install()
+        self.viewer._version += 1
 
     def step_limit(self, surface: np.ndarray) -> float:
         """The largest move of the tool in one step that the contact solver accepts, with
