@@ -514,7 +514,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "(drag it) and presses the body through the contact solver; the GUI switches between drag and tool")
     v.add_argument("--tool-radius", type=cli_support.positive, metavar="R", help="the tool's radius in metres (default 8 %% of the body's size)")
     v.add_argument("--floor", action=argparse.BooleanOptionalAction, default=None,
-                   help="a plane obstacle a tenth of the body's size under it (default: on with --tool unless a scene has a plane)")
+                   help="a plane obstacle a quarter of the body's size under it (default: on with --tool unless a scene has a plane)")
     v.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1, loopback only; another address "
                    "lets anyone who reaches the port control the simulation)")
     v.add_argument("--port", type=cli_support.port, default=8080, help="port (default 8080; the next free one if taken)")

@@ -232,6 +232,8 @@ class Viewer(ViewerScene):
             time.sleep(self.dt)
             return
         wall = time.perf_counter() - t0
+        if self._stats.error.startswith("step: "):
+            self._stats.error = ""          # a later step went through
         self.tools.sim_after_step(True)
         surf = sim.deformed_surface()
         self._displacement = sim.displacement
