@@ -56,3 +56,30 @@ def check_address(host: str, port: int) -> None:
                 last = e
     raise InputError(f"--host {host!r}: cannot serve on it ({last.strerror if last else 'no address'}): give an address of this "
                      "machine, 127.0.0.1 (this machine only) or 0.0.0.0 (every interface)")
+
+
+def release_freed_memory() -> bool:
+    """Hands the heap memory this process has freed back to the operating system (glibc's
+    ``malloc_trim(0)``); False where the C library has no such call (macOS, musl, Windows).
+
+    Why: every browser that connects gets the scene replayed and then every frame, each
+    serialised for it alone; with 20 clients at Nmax 5 that is tens of MiB a second of
+    short-lived buffers spread over glibc's per-thread arenas (up to 8 per core). When the
+    clients leave, the memory is free but glibc keeps it in those arenas, and each new
+    wave of clients lands partly in other arenas: the resident set rises by a few MiB per
+    connect-kill cycle while the memory in use stays flat (``mallinfo2``), until every
+    arena has reached its own high-water mark. Trimming after the clients left gives it
+    back, so that the resident set follows the memory in use."""
+    import ctypes
+    import platform
+    import sys
+
+    if not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc":
+        return False
+    try:
+        trim = ctypes.CDLL("libc.so.6").malloc_trim
+    except (OSError, AttributeError):
+        return False
+    trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
+    trim(0)
+    return True

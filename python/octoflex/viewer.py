@@ -36,6 +36,7 @@ from typing import Any, Callable
 import numpy as np
 
 from . import Body, Material, Simulation
+from .serve import release_freed_memory
 from .viewer_gui import ViewerScene
 
 
@@ -123,6 +124,10 @@ class Viewer(ViewerScene):
         self._adaptive = sim.adaptive is not None
         self._single_steps = 0
         self.grabs = 0                   # drags started (a browser's, or grab())
+        # When the last client left (0: none since the last trim) and how many times the
+        # freed memory was handed back (serve.release_freed_memory) after clients left.
+        self._left_at = 0.0
+        self.memory_trims = 0
         # Passes of the simulation loop that saw `paused` and did not step: a test waits on
         # this count (the loop went round N times paused) instead of sleeping a wall time.
         self.paused_passes = 0
@@ -336,7 +341,7 @@ class Viewer(ViewerScene):
             "adaptive": self._adaptive, "leaves": self._leaves, "leaf_levels": self._leaf_levels(),
             "clients": len(self.server.get_clients()) if self.server else 0, "camera": self.camera,
             "error": self._stats.error, "max_displacement": float(np.linalg.norm(surf - self._rest, axis=1).max()),
-            "nrend": self.render_statistics(), "grabs": self.grabs,
+            "nrend": self.render_statistics(), "grabs": self.grabs, "memory_trims": self.memory_trims,
         }
 
     def _leaf_levels(self) -> str:
@@ -424,6 +429,10 @@ class Viewer(ViewerScene):
                                "image_width": int(getattr(c, "image_width", 0) or 0)}
                 self._camera_version += 1
 
+        @server.on_client_disconnect
+        def _(client) -> None:
+            self._left_at = time.perf_counter()      # the publish loop trims once the burst is over
+
         for target in (self._sim_loop, self._publish_loop):
             t = threading.Thread(target=target, daemon=True, name=f"octoflex-{target.__name__}")
             t.start()
@@ -464,6 +473,11 @@ class Viewer(ViewerScene):
                 if t0 - last_md > 0.25:
                     self.stats_md.content = self._stats_markdown()
                     last_md = t0
+                left = self._left_at
+                if left and t0 - left > 0.5:         # 0.5 s after the last of a burst of disconnects
+                    self._left_at = 0.0
+                    if release_freed_memory():
+                        self.memory_trims += 1
             except Exception as e:  # keep publishing; show the error
                 self._stats.error = f"viewer: {type(e).__name__}: {e}"
             time.sleep(max(0.0, 1.0 / self.fps - (time.perf_counter() - t0)))
