@@ -104,6 +104,41 @@ def test_clients_killed_or_stalled_mid_drag_leave_nothing_behind(viewer):
     assert viewer.status()["error"] == ""
 
 
+@pytest.mark.timeout(180, method="thread")
+def test_departed_clients_leave_no_memory_behind(viewer):
+    """Three waves of 20 clients, the first dragging, killed: once they are gone the
+    resident set is back within a few MiB of where it was before they came. Each wave
+    is served by viser's pool threads over glibc's per-thread arenas; the memory it freed
+    stays in those arenas (the memory in use does not grow) unless the viewer hands it
+    back (``serve.release_freed_memory`` after a burst of disconnects). Without that the
+    resident set stays 10-25 MiB higher after the first wave (Nmax 3 to 5), and grows by
+    about 2 MiB a wave in the 10-minute soak, until every arena has its high-water mark."""
+    from octoflex.serve import release_freed_memory
+
+    if not release_freed_memory():
+        pytest.skip("the C library cannot hand freed memory back (not glibc)")
+    time.sleep(1.0)
+    before = rss_mib()
+    after = []
+    for _ in range(3):
+        trims = viewer.memory_trims
+        c = viewers.Clients(viewer, 20, drag=True)
+        c.wait_connected(viewer)
+        t0 = time.perf_counter()
+        while viewer.status()["grab"] is None and time.perf_counter() - t0 < 30:
+            time.sleep(0.02)
+        time.sleep(1.0)
+        c.kill()
+        assert viewers.wait_clean(viewer) is not None, viewer.status()
+        t0 = time.perf_counter()
+        while viewer.memory_trims == trims and time.perf_counter() - t0 < 10:
+            time.sleep(0.05)
+        assert viewer.memory_trims > trims, "the viewer did not hand the freed memory back after the clients left"
+        after.append(rss_mib())
+    assert viewer.grabs >= 3
+    assert max(after) - before < 6.0, (before, after)
+
+
 def test_the_bench_command_soak_says_pass(capsys):
     from octoflex.cli import main
 

@@ -417,10 +417,14 @@ class Viewer(ViewerScene):
         self._build_scene()
         self._build_gui()
 
+        # The per-client callbacks are coroutines: viser runs them inline on its event
+        # loop. Plain functions would each be a job for viser's thread pool, which grows a
+        # thread (up to 32, each with its own share of glibc's arenas) whenever a wave of
+        # clients connects at once; these are a few dictionary updates.
         @server.on_client_connect
-        def _(client) -> None:
+        async def _(client) -> None:
             @client.camera.on_update
-            def _(c) -> None:
+            async def _(c) -> None:
                 pos, at = np.asarray(c.position), np.asarray(c.look_at)
                 self.camera = {"position": pos.tolist(), "look_at": at.tolist(), "fov": float(c.fov),
                                "aspect": float(c.aspect), "distance": float(np.linalg.norm(pos - self.center)),
@@ -430,7 +434,7 @@ class Viewer(ViewerScene):
                 self._camera_version += 1
 
         @server.on_client_disconnect
-        def _(client) -> None:
+        async def _(client) -> None:
             self._left_at = time.perf_counter()      # the publish loop trims once the burst is over
 
         for target in (self._sim_loop, self._publish_loop):

@@ -130,6 +130,29 @@ def wait_clean(viewer, timeout: float = 10.0) -> float | None:
     return None
 
 
+def heap_in_use_mib() -> float | None:
+    """Memory the C allocator has handed out and not had back, over all its arenas, MiB
+    (glibc's ``mallinfo2().uordblks``; blocks it mmapped on their own are not counted);
+    None where the C library has no ``mallinfo2``. Next to the resident set it tells a
+    leak (both grow) from freed memory the allocator keeps (only the resident set grows)."""
+    import ctypes
+    import platform
+
+    if not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc":
+        return None
+
+    class _Mallinfo2(ctypes.Structure):
+        _fields_ = [(n, ctypes.c_size_t) for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks",
+                                                   "fsmblks", "uordblks", "fordblks", "keepcost")]
+
+    try:
+        fn = ctypes.CDLL("libc.so.6").mallinfo2
+    except (OSError, AttributeError):
+        return None
+    fn.restype = _Mallinfo2
+    return fn().uordblks / 2**20
+
+
 class Sampler:
     """Samples (t, phase, clients, steps, RSS MiB) every ``period`` seconds in a thread."""
 
@@ -144,7 +167,7 @@ class Sampler:
     def sample(self) -> dict:
         s, m = self.viewer.status(), memory_kib()
         row = {"t": time.perf_counter() - self.t0, "phase": self.phase, "clients": s["clients"], "steps": s["steps"],
-               "rss_mib": m["rss_kib"] / 1024, "hwm_mib": m["hwm_kib"] / 1024}
+               "rss_mib": m["rss_kib"] / 1024, "hwm_mib": m["hwm_kib"] / 1024, "heap_mib": heap_in_use_mib()}
         self.rows.append(row)
         return row
 
@@ -168,7 +191,12 @@ def memory_growth(rows: list[dict]) -> dict:
     k = max(1, n // 10)
     start = statistics.median(x["rss_mib"] for x in rows[k:2 * k])
     end = statistics.median(x["rss_mib"] for x in rows[-k:])
-    return {"start_mib": start, "end_mib": end, "growth_mib": end - start, "peak_mib": max(x["hwm_mib"] for x in rows)}
+    out = {"start_mib": start, "end_mib": end, "growth_mib": end - start, "peak_mib": max(x["hwm_mib"] for x in rows)}
+    if all(x.get("heap_mib") is not None for x in rows):
+        hs = statistics.median(x["heap_mib"] for x in rows[k:2 * k])
+        he = statistics.median(x["heap_mib"] for x in rows[-k:])
+        out.update(heap_start_mib=hs, heap_end_mib=he, heap_growth_mib=he - hs)
+    return out
 
 
 def window(viewer, count: int, seconds: float, sampler: Sampler, label: str) -> dict:
@@ -239,7 +267,7 @@ def soak(viewer, count: int, seconds: float, churn: float, sampler: Sampler, qui
             print(f"viewers soak: {r['t']:.0f} s, cycle {cycles}, {viewer.grabs - grabs0} grabs, {r['steps']} steps, "
                   f"RSS {r['rss_mib']:.1f} MiB, cleaned in {cleans[-1] if cleans[-1] is not None else 'never'} s",
                   file=sys.stderr, flush=True)
-    return {"cycles": cycles, "grabs": viewer.grabs - grabs0, "clean_seconds": cleans}
+    return {"cycles": cycles, "grabs": viewer.grabs - grabs0, "clean_seconds": cleans, "memory_trims": viewer.memory_trims}
 
 
 def _free_port() -> int:
@@ -340,14 +368,19 @@ def table(result: dict) -> str:
                      f"(every second one silent for its second half first), "
                      f"{s['grabs']} drags, {result['steps']} steps; {len(done)} of {len(s['clean_seconds'])} kills cleaned up "
                      f"(no client, no grab), the slowest in {worst}")
-    lines.append(f"{'t s':>7} {'phase':<24} {'clients':>7} {'steps':>8} {'RSS MiB':>8} {'peak MiB':>8}")
+    lines.append(f"{'t s':>7} {'phase':<24} {'clients':>7} {'steps':>8} {'RSS MiB':>8} {'peak MiB':>8} {'in use MiB':>10}")
     rows = result["memory"]
     stride = max(1, len(rows) // 40)
     for r in rows[::stride] + ([rows[-1]] if (len(rows) - 1) % stride else []):
-        lines.append(f"{r['t']:7.1f} {r['phase']:<24} {r['clients']:7d} {r['steps']:8d} {r['rss_mib']:8.1f} {r['hwm_mib']:8.1f}")
+        heap = f"{r['heap_mib']:10.1f}" if r.get("heap_mib") is not None else f"{'-':>10}"
+        lines.append(f"{r['t']:7.1f} {r['phase']:<24} {r['clients']:7d} {r['steps']:8d} {r['rss_mib']:8.1f} {r['hwm_mib']:8.1f} {heap}")
     g = result["memory_growth"]
     lines.append(f"resident set after the warm-up {g['start_mib']:.1f} MiB, at the end {g['end_mib']:.1f} MiB "
                  f"(growth {g['growth_mib']:+.2f} MiB), peak {g['peak_mib']:.1f} MiB")
+    if g.get("heap_growth_mib") is not None:
+        lines.append(f"allocator memory in use after the warm-up {g['heap_start_mib']:.1f} MiB, at the end {g['heap_end_mib']:.1f} MiB "
+                     f"(growth {g['heap_growth_mib']:+.2f} MiB)"
+                     + (f"; freed memory handed back to the system after the kills: {result['soak_result']['memory_trims']} trims" if result["soak"] else ""))
     return "\n".join(lines)
 
 
