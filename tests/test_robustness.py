@@ -374,6 +374,7 @@ ELSEWHERE = {
     "viewer-beyond-loopback": ("test_viewer_clients.py", "test_view_on_all_interfaces_prints_the_warning"),
     "viewer-twenty-clients": ("test_viewer_clients.py", "test_twenty_clients_keep_the_rate_and_cost_little_to_serve"),
     "viewer-clients-killed-or-stalled": ("test_viewer_clients.py", "test_clients_killed_or_stalled_mid_drag_leave_nothing_behind"),
+    "viewer-clients-come-and-go": ("test_viewer_clients.py", "test_departed_clients_leave_no_thread_object_or_memory_behind"),
 }
 
 
