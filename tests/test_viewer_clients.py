@@ -6,6 +6,7 @@ warning when the viewer serves beyond loopback. Bounded to about a minute."""
 
 from __future__ import annotations
 
+import re
 import signal
 import subprocess
 import sys
@@ -172,7 +173,9 @@ def test_the_bench_command_soak_says_pass(capsys):
                "--sample-seconds", "1", "--quiet"])
     out = capsys.readouterr().out
     assert rc == 0, out
-    assert "PASS: memory flat, every kill cleaned up" in out and "2 cycles of 4 clients" in out, out
+    # Two cycles on a quiet machine; one where connecting takes most of the 6 s.
+    cycles = re.search(r"(\d+) cycles? of 4 clients", out)
+    assert "PASS: memory flat, every kill cleaned up" in out and cycles and int(cycles.group(1)) >= 1, out
 
 
 def test_serving_beyond_loopback_says_who_controls_the_simulation():

@@ -248,6 +248,9 @@ def soak(viewer, count: int, seconds: float, churn: float, sampler: Sampler, qui
         stalled = cycles % 2 == 1
         try:
             clients.wait_connected(viewer)
+            g0, t0 = viewer.grabs, time.perf_counter()
+            while viewer.grabs == g0 and time.perf_counter() - t0 < 30:
+                time.sleep(0.02)        # the cycle's drag has grabbed the body (a loaded machine connects slowly)
             left = max(0.0, min(churn, t_end - time.perf_counter()))
             if stalled:
                 # Every second cycle the clients stop reading half-way (SIGSTOP: the
