@@ -3,6 +3,7 @@ printed when it is reachable beyond this machine."""
 
 from __future__ import annotations
 
+import functools
 import ipaddress
 import socket
 
@@ -63,23 +64,32 @@ def release_freed_memory() -> bool:
     ``malloc_trim(0)``); False where the C library has no such call (macOS, musl, Windows).
 
     Why: every browser that connects gets the scene replayed and then every frame, each
-    serialised for it alone; with 20 clients at Nmax 5 that is tens of MiB a second of
-    short-lived buffers spread over glibc's per-thread arenas (up to 8 per core). When the
-    clients leave, the memory is free but glibc keeps it in those arenas, and each new
-    wave of clients lands partly in other arenas: the resident set rises by a few MiB per
-    connect-kill cycle while the memory in use stays flat (``mallinfo2``), until every
-    arena has reached its own high-water mark. Trimming after the clients left gives it
-    back, so that the resident set follows the memory in use."""
+    serialised for it alone (with 20 clients at Nmax 5, about 17 MiB a second of
+    short-lived buffers), spread over the arenas glibc gives the threads (up to 8 per
+    core). When the clients leave, that memory is free but glibc keeps it in the arenas:
+    the resident set stays tens of MiB above the memory in use (``mallinfo2``). Trimming
+    after the clients left gives it back, so that the resident set follows the memory
+    in use."""
+    trim = _malloc_trim()
+    if trim is None:
+        return False
+    trim(0)
+    return True
+
+
+@functools.lru_cache(maxsize=1)
+def _malloc_trim():
+    """glibc's ``malloc_trim`` (None elsewhere), looked up once: ``platform.libc_ver``
+    reads the interpreter's binary."""
     import ctypes
     import platform
     import sys
 
     if not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc":
-        return False
+        return None
     try:
         trim = ctypes.CDLL("libc.so.6").malloc_trim
     except (OSError, AttributeError):
-        return False
+        return None
     trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
-    trim(0)
-    return True
+    return trim
