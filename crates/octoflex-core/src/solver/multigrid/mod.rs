@@ -160,6 +160,7 @@ pub struct LevelOperators {
 impl LevelOperators {
     /// Builds every level from the fine system `fine` (pattern + values) and the fine
     /// fixed mask.
+    #[cfg(test)]
     pub fn new(levels: &dyn Levels, fine: BlockSparseMatrix, fine_fixed: &[bool], params: &MultigridParams) -> Self {
         Self::new_with(levels, fine, fine_fixed, params, None)
     }
@@ -178,11 +179,6 @@ impl LevelOperators {
             levels[l - 1] = Some(Level::new(a, fixed, params, None));
         }
         Self { levels: levels.into_iter().map(|l| l.expect("built")).collect() }
-    }
-
-    /// Bytes held by the level matrices (excluding the finest).
-    pub fn coarse_bytes(&self) -> usize {
-        self.levels[..self.levels.len() - 1].iter().map(|l| l.bytes()).sum()
     }
 
     /// Bytes held by every level (matrices, single-precision copies, smoothers, masks).
@@ -411,6 +407,7 @@ impl Multigrid {
     }
 
     /// The Chebyshev degree of the finest level's smoother.
+    #[cfg(test)]
     pub fn fine_smoother_degree(&self) -> usize {
         self.fine_degree
     }
@@ -449,6 +446,7 @@ impl Multigrid {
         self.ops.bytes() + self.work.iter().map(|w| 24 * w[0].len()).sum::<usize>() + 8 * self.masked.len()
     }
 
+    #[cfg(test)]
     pub fn coarsest_level(&self) -> usize {
         self.coarsest
     }
@@ -531,6 +529,7 @@ impl Multigrid {
     }
 
     /// Binds the hierarchy for use as a CG preconditioner.
+    #[cfg(test)]
     pub fn with<'a>(&'a mut self, hierarchy: &'a dyn Levels) -> WithHierarchy<'a, Self> {
         WithHierarchy { inner: self, hierarchy, fine: None, local: None }
     }
@@ -544,6 +543,38 @@ impl Multigrid {
 
     /// As [`with_fine`](Self::with_fine), with one more smoothing step on `local`'s nodes
     /// of the finest level.
+    /// Adds `extra` (node, 3×3 row-major block) to the finest level's smoother diagonal,
+    /// nodes with a fixed DOF left alone (their rows stay decoupled); returns the blocks
+    /// replaced, for [`restore_fine_diagonal`](Self::restore_fine_diagonal). A contact
+    /// solve's rows `ρ s² Hᵀ S H` are stiff and local: without their diagonal the
+    /// block-Jacobi smoother under-relaxes nothing there and CG must resolve each contact
+    /// point's mode on its own.
+    pub fn add_fine_diagonal(&mut self, extra: &[(u32, [f64; 9])]) -> Vec<(u32, [f64; 9])> {
+        let top = self.ops.levels.len() - 1;
+        let level = &mut self.ops.levels[top];
+        let mut saved = Vec::with_capacity(extra.len());
+        for &(i, e) in extra {
+            let n = i as usize;
+            if (0..3).any(|c| level.fixed[3 * n + c]) {
+                continue;
+            }
+            let inv = &mut level.smoother.inv_diag[n];
+            saved.push((i, *inv));
+            let d = smoother::invert3(inv);
+            *inv = smoother::invert3(&std::array::from_fn(|k| d[k] + e[k]));
+        }
+        saved
+    }
+
+    /// Puts back the blocks [`add_fine_diagonal`](Self::add_fine_diagonal) replaced.
+    pub fn restore_fine_diagonal(&mut self, saved: &[(u32, [f64; 9])]) {
+        let top = self.ops.levels.len() - 1;
+        let inv = &mut self.ops.levels[top].smoother.inv_diag;
+        for &(i, b) in saved {
+            inv[i as usize] = b;
+        }
+    }
+
     pub fn with_fine_local<'a>(&'a mut self, hierarchy: &'a dyn Levels, fine: OperatorFn<'a>, local: Option<LocalSmoothing<'a>>) -> WithHierarchy<'a, Self> {
         WithHierarchy { inner: self, hierarchy, fine: Some(fine), local }
     }
