@@ -19,7 +19,7 @@
 //!
 //! The Rayleigh damping and the law are the body's (the default material's).
 
-use super::coarse_material::{add_condensed, child_interpolation, condensed_cell, leaf_matrices, CoarseMaterial, CondensationCache, CondensedCell, LeafMatrices, FULL};
+use super::coarse_material::{condense, condensed_cell, leaf_matrices, Child, CoarseMaterial, CondensationCache, CondensedCell, LeafMatrices, FULL};
 use crate::fem::hex8::{unit_mass, unit_stiffness, ElementMatrix, ReferenceElement};
 use crate::fem::Material;
 use crate::geometry::lattice::{corner_offset, pack, unpack};
@@ -208,49 +208,25 @@ impl CellMaterials {
         if let Some(c) = cache.get(level, key) {
             return c;
         }
-        let mut k = Box::new(ElementMatrix::zeros());
-        let mut m = Box::new(ElementMatrix::zeros());
-        let mut corner_mass = [0.0; 8];
-        let hc = root_size / (1u64 << (level + 1)) as f64;
-        let c = unpack(key);
-        let fine = level + 1 == octree.max_level;
-        for child in 0..8 {
-            let o = corner_offset(child);
-            let ck = pack(2 * c[0] + o[0], 2 * c[1] + o[1], 2 * c[2] + o[2]);
-            let Some(ci) = octree.find(level + 1, ck) else { continue };
-            let fill = octree.levels[level as usize + 1].fill[ci];
-            let p = child_interpolation(child);
-            let cm = self.material_of(level + 1, ci);
-            let child_mass: [f64; 8];
-            if cm != MIXED && (fine || fill >= FULL) {
-                let (e, rho) = (&self.elements[cm as usize], self.materials[cm as usize].density);
-                let f = if fine { fill } else { 1.0 };
-                add_condensed(&mut k, &e.k1, f * hc, &p);
-                add_condensed(&mut m, &e.m1, f * rho * hc * hc * hc, &p);
-                child_mass = [f * rho * hc * hc * hc / 8.0; 8];
-            } else {
-                let cc = if cm != MIXED {
-                    condensed_cell(octree, &self.elements[cm as usize], self.materials[cm as usize].density, root_size, level + 1, ck, cache)
-                } else if fine {
-                    Arc::new(self.mix(&self.parts(octree, level + 1, ck), hc, fill))
-                } else {
-                    self.condensed(octree, root_size, level + 1, ck, cache)
-                };
-                add_condensed(&mut k, &cc.k, 1.0, &p);
-                add_condensed(&mut m, &cc.m, 1.0, &p);
-                child_mass = cc.corner_mass;
-            }
-            for b in 0..8 {
-                for a in 0..8 {
-                    corner_mass[a] += p[b][a] * child_mass[b];
-                }
-            }
-        }
         let fill = octree.levels[level as usize].fill[octree.find(level, key).expect("an active cell")];
         let (lambda, mu, _) = self.sums(&self.parts(octree, level, key));
-        let cell = Arc::new(CondensedCell { k, m, corner_mass, lame: mean_lame(lambda, mu, fill) });
-        cache.insert(level, key, cell.clone());
-        cell
+        let hc = root_size / (1u64 << (level + 1)) as f64;
+        let fine = level + 1 == octree.max_level;
+        condense(octree, level, key, cache, mean_lame(lambda, mu, fill), |ci, ck| {
+            let fill = octree.levels[level as usize + 1].fill[ci];
+            let cm = self.material_of(level + 1, ci);
+            if cm != MIXED && (fine || fill >= FULL) {
+                let (re, rho) = (&self.elements[cm as usize], self.materials[cm as usize].density);
+                let f = if fine { fill } else { 1.0 };
+                Child::Scaled { re, k_scale: f * hc, m_scale: f * rho * hc * hc * hc }
+            } else if cm != MIXED {
+                Child::Own(condensed_cell(octree, &self.elements[cm as usize], self.materials[cm as usize].density, root_size, level + 1, ck, cache))
+            } else if fine {
+                Child::Own(Arc::new(self.mix(&self.parts(octree, level + 1, ck), hc, fill)))
+            } else {
+                Child::Own(self.condensed(octree, root_size, level + 1, ck, cache))
+            }
+        })
     }
 }
 
@@ -259,6 +235,7 @@ fn mean_lame(lambda: f64, mu: f64, fill: f64) -> (f64, f64) {
     let fill = if fill > 0.0 { fill } else { 1.0 };
     (lambda / fill, mu / fill)
 }
+
 
 #[cfg(test)]
 mod tests {

@@ -170,44 +170,71 @@ pub(crate) fn add_condensed(out: &mut ElementMatrix, e: &ElementMatrix, scale: f
     }
 }
 
-/// Condensed matrices of the active cell `(level, key)` (memoised in `cache`).
+/// Condensed matrices of the active cell `(level, key)` of one material (memoised in `cache`).
 pub fn condensed_cell(octree: &Octree, re: &ReferenceElement, density: f64, root_size: f64, level: u32, key: u64, cache: &CondensationCache) -> Arc<CondensedCell> {
-    if let Some(c) = cache.cells.lock().ok().and_then(|m| m.get(&(level, key)).cloned()) {
+    let hc = root_size / (1u64 << (level + 1)) as f64;
+    let fine = level + 1 == octree.max_level;
+    condense(octree, level, key, cache, (re.lambda, re.mu), |ci, ck| {
+        let fill = octree.levels[level as usize + 1].fill[ci];
+        if fine || fill >= FULL {
+            let f = if fine { fill } else { 1.0 };
+            Child::Scaled { re, k_scale: f * hc, m_scale: f * density * hc * hc * hc }
+        } else {
+            Child::Own(condensed_cell(octree, re, density, root_size, level + 1, ck, cache))
+        }
+    })
+}
+
+/// What a child cell brings to its parent's condensation: a scaled reference element
+/// (`k_scale K_e(1)`, `m_scale M_e(1)`, each corner carrying `m_scale / 8`) or its own matrices.
+pub(crate) enum Child<'a> {
+    Scaled { re: &'a ReferenceElement, k_scale: f64, m_scale: f64 },
+    Own(Arc<CondensedCell>),
+}
+
+/// The condensation `Σ_children P_childᵀ X_child P_child` of the active cell `(level, key)`
+/// (stiffness, mass and corner masses; see the module docs), `child(index, key)` giving each
+/// active child's matrices, `lame` the cell's mean Lamé parameters. Memoised in `cache`.
+pub(crate) fn condense<'a>(
+    octree: &Octree,
+    level: u32,
+    key: u64,
+    cache: &CondensationCache,
+    lame: (f64, f64),
+    mut child: impl FnMut(usize, u64) -> Child<'a>,
+) -> Arc<CondensedCell> {
+    if let Some(c) = cache.get(level, key) {
         return c;
     }
     let mut k = Box::new(ElementMatrix::zeros());
     let mut m = Box::new(ElementMatrix::zeros());
     let mut corner_mass = [0.0; 8];
-    let hc = root_size / (1u64 << (level + 1)) as f64;
     let c = unpack(key);
-    for child in 0..8 {
-        let o = corner_offset(child);
+    for ch in 0..8 {
+        let o = corner_offset(ch);
         let ck = pack(2 * c[0] + o[0], 2 * c[1] + o[1], 2 * c[2] + o[2]);
         let Some(ci) = octree.find(level + 1, ck) else { continue };
-        let fill = octree.levels[level as usize + 1].fill[ci];
-        let p = child_interpolation(child);
-        let child_mass: [f64; 8];
-        if level + 1 == octree.max_level || fill >= FULL {
-            let f = if level + 1 == octree.max_level { fill } else { 1.0 };
-            add_condensed(&mut k, &re.k1, f * hc, &p);
-            add_condensed(&mut m, &re.m1, f * density * hc * hc * hc, &p);
-            child_mass = [f * density * hc * hc * hc / 8.0; 8];
-        } else {
-            let cc = condensed_cell(octree, re, density, root_size, level + 1, ck, cache);
-            add_condensed(&mut k, &cc.k, 1.0, &p);
-            add_condensed(&mut m, &cc.m, 1.0, &p);
-            child_mass = cc.corner_mass;
-        }
+        let p = child_interpolation(ch);
+        let child_mass = match child(ci, ck) {
+            Child::Scaled { re, k_scale, m_scale } => {
+                add_condensed(&mut k, &re.k1, k_scale, &p);
+                add_condensed(&mut m, &re.m1, m_scale, &p);
+                [m_scale / 8.0; 8]
+            }
+            Child::Own(cc) => {
+                add_condensed(&mut k, &cc.k, 1.0, &p);
+                add_condensed(&mut m, &cc.m, 1.0, &p);
+                cc.corner_mass
+            }
+        };
         for b in 0..8 {
             for a in 0..8 {
                 corner_mass[a] += p[b][a] * child_mass[b];
             }
         }
     }
-    let cell = Arc::new(CondensedCell { k, m, corner_mass, lame: (re.lambda, re.mu) });
-    if let Ok(mut map) = cache.cells.lock() {
-        map.insert((level, key), cell.clone());
-    }
+    let cell = Arc::new(CondensedCell { k, m, corner_mass, lame });
+    cache.insert(level, key, cell.clone());
     cell
 }
 
