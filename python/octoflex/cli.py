@@ -134,9 +134,13 @@ def _load_for_cli(path, args, **kw):
         if is_image(path):
             if getattr(args, "repair", None) not in (None, "auto"):
                 raise InputError("--repair applies to meshes; a label image is filled exactly from its voxels")
+            if getattr(args, "regions", None) is not None:
+                raise InputError("--regions shells splits a mesh into a region per nested shell; a label image's labels are its regions already")
             return load_body(path, max_level=level, labels=args.labels, **kw)
         if args.labels is not None:
             raise InputError(f"--labels selects labels of a label image (.nii, .nii.gz, .nrrd, .nhdr), but {str(path)!r} is a mesh: leave it out")
+        if getattr(args, "regions", None) is not None:
+            kw["regions"] = args.regions
         return load_body(path, max_level=level, repair=args.repair or "auto", **kw)
 
 
@@ -169,8 +173,10 @@ def cmd_info(args) -> int:
     labels = body.label_stats()
     if labels is not None:
         # An image: mesh_volume is the selected voxels' volume; per label the same three numbers.
+        # A mesh's shells: per region its volume and fill volume (no voxels).
         info["labels"] = labels
-        info["touches_border"] = body.touches_border
+        if body.touches_border is not None:
+            info["touches_border"] = body.touches_border
     if args.json:
         print(json.dumps(info, indent=1))
         return 0
@@ -179,11 +185,12 @@ def cmd_info(args) -> int:
     for s in levels:
         print(f"{s['level']:5d} {s['cell_size']:10.4g} {s['active_cells']:9d} {s['full_cells']:9d} {s['vertices']:9d} {s['new_vertices']:11d} {s['fill_volume']:12.6g}")
     print(f"nodal basis: {body.node_count} nodes, {3 * body.node_count} DOFs; hierarchical basis: {body.coefficient_count} coefficients, {3 * body.coefficient_count} DOFs")
-    what = "voxel volume" if labels is not None else "mesh volume"
+    what = "voxel volume" if body.touches_border is not None else "mesh volume"
     print(f"{what} {body.source_volume:.6g}, fill-weighted volume {info['fill_volume']:.6g} (error {100 * info['volume_error']:+.4f} %)")
     if labels is not None:
         for name, d in labels.items():
-            print(f"label {name}: {d['voxels']} voxels, volume {d['volume']:.6g} m^3, fill volume {d['fill_volume']:.6g} m^3")
+            voxels = f"{d['voxels']} voxels, " if "voxels" in d else ""
+            print(f"{'label' if voxels else 'region'} {name}: {voxels}volume {d['volume']:.6g} m^3, fill volume {d['fill_volume']:.6g} m^3")
         if body.touches_border:
             print(f"the labels reach the image border at {', '.join(body.touches_border)}: the body is cut there")
     if report:
@@ -479,6 +486,8 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--labels", type=_label_list, help="label image: the labels forming the body, e.g. 5,4 (default: every non-zero label)")
     i.add_argument("--repair", choices=["auto", "winding", "none"], help="mesh: fill a mesh that is not clean and closed by the winding number "
                    "(auto, the default), always (winding), or refuse it (none)")
+    i.add_argument("--regions", choices=["shells"], help="mesh: a region per nested closed shell (an organ with a tumour inside: "
+                   "regions 1 and 2), reported like an image's labels")
     i.add_argument("--max-level", type=int, default=5)
     i.add_argument("--margin", type=float, default=0.05, help="root cube enlargement (default 0.05)")
     i.add_argument("--root", type=float, nargs=4, metavar=("X", "Y", "Z", "SIZE"), help="exact root cube")

@@ -8,6 +8,8 @@ Example::
     mesh = "liver.obj"          # or: box = { lo = [0,0,0], hi = [1,1,1] }, or: image = "seg.nii.gz"
     # repair = "auto"           # mesh: auto | winding | none (winding-number fill of meshes that are not clean)
     # labels = [5, 4]           # image: the labels forming the body (default: every non-zero label)
+    # regions = "shells"        # mesh of nested closed shells: a region per shell, labels 1, 2, ...
+    #                           # by nesting depth, then decreasing volume (organ = 1, tumour = 2)
     max_level = 5
     # root = { origin = [0, 0, 0], size = 1.0 }   # exact root cube (optional)
     # margin = 0.05                                # automatic root enlargement
@@ -20,8 +22,8 @@ Example::
     rayleigh_mass = 0.0         # 1/s
     law = "corotational"        # corotational (default) | linear | neo_hookean
 
-    # [[region]]                # image bodies: a label with its own material (the rest: [material])
-    # label = 4                 # a label of the body (in body.labels when given)
+    # [[region]]                # image or shells bodies: a label with its own material (the rest: [material])
+    # label = 4                 # a label of the body (in body.labels when given; 2, 3, ... for inner shells)
     # young = 5e5               # Pa; young, poisson, density default to [material]'s
     # density = 1100            # kg/m^3 (the damping and the law are the body's: [material])
 
@@ -94,7 +96,7 @@ from .errors import InputError
 _TOP = {"body", "material", "region", "fixed", "force", "spring", "solver", "run", "probe", "gravity", "name", "adaptive", "obstacle"}
 _ADAPTIVE = {"min_level", "max_level", "refine_strain", "coarsen_strain", "rate_time", "coarsen_tolerance", "max_changes",
              "min_change_fraction", "interval", "coarse_material", "fixed_level"}
-_BODY = {"mesh", "box", "image", "labels", "repair", "max_level", "root", "margin", "fill_threshold", "samples_per_cell"}
+_BODY = {"mesh", "box", "image", "labels", "repair", "regions", "max_level", "root", "margin", "fill_threshold", "samples_per_cell"}
 _MATERIAL = {"young", "poisson", "density", "rayleigh_stiffness", "rayleigh_mass", "law"}
 _REGION = {"label", "young", "poisson", "density"}
 _FIXED = {"lo", "hi", "axes", "displacement"}
@@ -187,6 +189,8 @@ class Scene:
         v, f = read_surface(path)
         if "samples_per_cell" in b:
             kw["samples_per_cell"] = int(_number(b["samples_per_cell"], "body.samples_per_cell", integer=True, positive=True))
+        if "regions" in b:
+            kw["regions"] = b["regions"]
         return Body.from_mesh(v, f, max_level=level, repair=b.get("repair", "auto"), **kw)
 
     def build(self, body: Body | None = None) -> Simulation:
@@ -289,6 +293,14 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
             raise InputError("body.repair applies to meshes: give body.mesh, or leave repair out")
         if d["body"]["repair"] not in ("auto", "winding", "none"):
             raise InputError(f"body.repair must be 'auto', 'winding' or 'none', got {d['body']['repair']!r}")
+    if "regions" in d["body"]:
+        if "mesh" not in d["body"]:
+            raise InputError("body.regions = \"shells\" splits a mesh into a region per nested shell: give body.mesh, or leave regions out "
+                             "(an image's labels are its regions already)")
+        if d["body"]["regions"] != "shells":
+            raise InputError(f"body.regions must be \"shells\" (a region per nested closed shell of the mesh), got {d['body']['regions']!r}")
+        if d["body"].get("repair", "auto") == "winding":
+            raise InputError("body.regions = \"shells\" needs the exact fill of a clean closed mesh; drop body.repair = \"winding\"")
     if "samples_per_cell" in d["body"] and "image" in d["body"]:
         raise InputError("body.samples_per_cell applies to meshes: an image is filled exactly from its voxels")
     if "max_level" in d["body"]:
@@ -317,12 +329,12 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
                                  f"set it in [material] and drop it from the region")
         _check_keys(t, _REGION, f"region[{i}]")
         _require(t, ["label"], f"region[{i}]")
-        if "image" not in d["body"]:
-            raise InputError(f"region[{i}] gives a label its own material: the body must be a label image (body.image); "
-                             "a mesh or box body has one material, [material]")
+        if "image" not in d["body"] and d["body"].get("regions") != "shells":
+            raise InputError(f"region[{i}] gives a label its own material: the body must be a label image (body.image) or a mesh "
+                             "of nested shells (body.mesh with body.regions = \"shells\"); a mesh or box body has one material, [material]")
         lab = t["label"]
         if not isinstance(lab, int) or isinstance(lab, bool):
-            raise InputError(f"region[{i}].label must be an integer label of the image, e.g. 4, got {lab!r}")
+            raise InputError(f"region[{i}].label must be an integer label of the body, e.g. 4, got {lab!r}")
         if "labels" in d["body"] and lab not in d["body"]["labels"]:
             raise InputError(f"region[{i}].label = {lab} is not among body.labels = {d['body']['labels']}: add it there or drop the region")
         if lab in seen:

@@ -35,9 +35,15 @@ impl Body {
     /// and any other (open, non-manifold, inconsistently oriented, self-intersecting, several
     /// shells) by the generalized winding number, with an `OctoflexWarning` and the findings
     /// in `mesh_report()["repair"]`; "winding" always uses the winding number; "none"
-    /// refuses meshes that are not clean and closed (`MeshError`).
+    /// refuses meshes that are not clean and closed (`MeshError`). `regions="shells"`: a
+    /// clean closed mesh of nested closed shells (an organ surface with a tumour surface
+    /// inside) gives a region per shell, its solid less the shells inside it, with the exact
+    /// fill of each; the shells sorted by nesting depth, then by decreasing volume, then by
+    /// their first triangle are the labels 1, 2, ... (organ = 1, tumour = 2), for
+    /// `Simulation(..., regions={2: Material(...)})`. Shells that intersect, or inside-out
+    /// ones (cavities), are refused (`MeshError`).
     #[staticmethod]
-    #[pyo3(signature = (vertices, triangles, max_level=5, root=None, margin=0.05, fill_threshold=0.0, samples_per_cell=None, memory_limit_gib=8.0, repair="auto"))]
+    #[pyo3(signature = (vertices, triangles, max_level=5, root=None, margin=0.05, fill_threshold=0.0, samples_per_cell=None, memory_limit_gib=8.0, repair="auto", regions=None))]
     #[allow(clippy::too_many_arguments)]
     fn from_mesh(
         py: Python<'_>,
@@ -50,11 +56,16 @@ impl Body {
         samples_per_cell: Option<u32>,
         memory_limit_gib: f64,
         repair: &str,
+        regions: Option<&str>,
     ) -> PyResult<Self> {
         let (verts, tris) = mesh_arrays(vertices, triangles)?;
         let params = body_params(max_level, root, margin, fill_threshold, samples_per_cell, memory_limit_gib)?;
         let repair = images::parse_repair(repair)?;
-        images::mesh_body(py, verts, tris, params, repair)
+        match regions {
+            None => images::mesh_body(py, verts, tris, params, repair),
+            Some("shells") => images::shells_body(py, verts, tris, params, repair),
+            Some(other) => Err(Error::Input(format!("regions must be \"shells\" (a region per nested closed shell) or left out (one material), got {other:?}")).into()),
+        }
     }
 
     /// Builds a body from a label image: `labels` an integer array of shape (nx, ny, nz),
@@ -86,14 +97,17 @@ impl Body {
         images::from_labels(py, labels, affine, select, max_level, root, margin, fill_threshold, memory_limit_gib, surface, smoothing, threshold)
     }
 
-    /// Label values of a body from a label image (None for other bodies).
+    /// Label values of a body from a label image or of the regions of a mesh's shells (None
+    /// for other bodies).
     #[getter]
     fn labels(&self) -> Option<Vec<i64>> {
         self.inner.labels.as_ref().map(|l| l.labels.clone())
     }
 
     /// Per label of a body from a label image: `{"5": {"voxels", "volume", "fill_volume"}}`
-    /// (m³, fill volume at the finest level); None for other bodies.
+    /// (m³, fill volume at the finest level); per region of a mesh's shells
+    /// `{"1": {"volume", "fill_volume"}}` (the volume the shell encloses less its inner
+    /// shells'); None for other bodies.
     fn label_stats<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
         images::label_stats(py, &self.inner)
     }

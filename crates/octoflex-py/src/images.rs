@@ -136,6 +136,20 @@ pub(super) fn mesh_body(py: Python<'_>, verts: Vec<[f64; 3]>, tris: Vec<[i64; 3]
     Ok(Body { inner: Arc::new(body) })
 }
 
+/// Builds a body of a region per nested shell (`Body.from_mesh(..., regions="shells")`):
+/// the mesh must be clean and closed, as the regions come from the exact fill.
+pub(super) fn shells_body(py: Python<'_>, verts: Vec<[f64; 3]>, tris: Vec<[i64; 3]>, params: core::BodyParams, repair: Repair) -> PyResult<Body> {
+    if repair == Repair::Winding {
+        return Err(Error::Input("regions=\"shells\" needs the exact fill of a clean closed mesh; the winding-number fill (repair=\"winding\") gives one region: leave repair out or drop regions".into()).into());
+    }
+    let body = build_detached(py, move || {
+        // No winding-number fallback: a mesh that is not clean and closed is refused as it is.
+        let (mesh, report) = core::TriMesh::new(verts, &tris)?;
+        Ok(core::Body::new(core::FillSource::Shells(mesh, report), &params)?)
+    })?;
+    Ok(Body { inner: Arc::new(body) })
+}
+
 /// One sentence on what the winding-number fill met.
 fn describe(w: &core::WindingReport) -> String {
     let mut found = Vec::new();
@@ -187,7 +201,7 @@ pub(super) fn repair_dict<'py>(py: Python<'py>, w: &core::WindingReport) -> PyRe
 
 /// Sides of the image the labels reach, as `"x-"`, `"x+"`, ...; `None` for bodies not from images.
 pub(super) fn touches_border(body: &core::Body) -> Option<Vec<String>> {
-    let lf = body.labels.as_ref()?;
+    let lf = body.labels.as_ref().filter(|lf| !lf.from_shells())?;
     let names = ["x-", "x+", "y-", "y+", "z-", "z+"];
     Some(names.iter().zip(lf.touches_border).filter(|(_, t)| *t).map(|(n, _)| n.to_string()).collect())
 }
@@ -201,8 +215,10 @@ pub(super) fn label_stats<'py>(py: Python<'py>, body: &core::Body) -> PyResult<O
     for (i, &label) in lf.labels.iter().enumerate() {
         let fill = core::label_fill(body, i, l).expect("label index and level in range");
         let d = PyDict::new(py);
-        d.set_item("voxels", lf.voxels[i])?;
-        d.set_item("volume", lf.voxels[i] as f64 * lf.voxel_volume)?;
+        if !lf.from_shells() {
+            d.set_item("voxels", lf.voxels[i])?;
+        }
+        d.set_item("volume", lf.volumes[i])?;
         d.set_item("fill_volume", fill.iter().sum::<f64>() * h3)?;
         out.set_item(label.to_string(), d)?;
     }
@@ -212,7 +228,7 @@ pub(super) fn label_stats<'py>(py: Python<'py>, body: &core::Body) -> PyResult<O
 /// Fill fraction of one label in every active cell of a level, float64 (n,).
 pub(super) fn label_fill<'py>(py: Python<'py>, body: &core::Body, label: i64, level: u32) -> PyResult<Bound<'py, PyArray1<f64>>> {
     let Some(lf) = &body.labels else {
-        return Err(Error::Input("this body has no labels: label fills exist for bodies from label images (Body.from_labels)".into()).into());
+        return Err(Error::Input("this body has no labels: label fills exist for bodies from label images (Body.from_labels) or from meshes of nested shells (Body.from_mesh(..., regions=\"shells\"))".into()).into());
     };
     let Some(i) = lf.labels.iter().position(|&l| l == label) else {
         return Err(Error::Input(format!("label {label} is not part of this body: its labels are {:?}", lf.labels)).into());

@@ -6,6 +6,7 @@ use crate::geometry::fill::{box_fill, default_samples, mesh_fill_checked};
 use crate::geometry::lattice::MAX_SUPPORTED_LEVEL;
 use crate::geometry::mesh::{MeshError, MeshReport, TriMesh};
 use crate::geometry::octree::{Octree, RootCube};
+use crate::geometry::shells::shell_fill;
 use crate::geometry::voxels::voxel_fill;
 use crate::geometry::winding::winding_fill;
 use crate::hierarchy::Hierarchy;
@@ -23,7 +24,7 @@ impl Body {
             return Err(BodyError::NoSamples);
         }
         let (lo, hi, volume, area) = match &source {
-            FillSource::Mesh(m, r) => {
+            FillSource::Mesh(m, r) | FillSource::Shells(m, r) => {
                 let (lo, hi) = m.bounding_box();
                 (lo, hi, r.enclosed_volume, r.area)
             }
@@ -95,6 +96,12 @@ impl Body {
                 }
                 fine
             }
+            FillSource::Shells(m, _) => {
+                let k = params.samples_per_cell.unwrap_or_else(|| small_body_samples(default_samples(params.max_level), lo, hi, h));
+                let (fine, fills, _) = shell_fill(m, root.origin, root.size, params.max_level, k, params.fill_threshold, SELF_OVERLAP_TOLERANCE)?;
+                labels = Some(fills);
+                fine
+            }
             FillSource::Box { lo, hi } => box_fill(*lo, *hi, root.origin, root.size, params.max_level),
             FillSource::Voxels(g) => {
                 let (fine, fills) = voxel_fill(g, root.origin, root.size, params.max_level, params.fill_threshold);
@@ -124,7 +131,7 @@ impl Body {
         let hierarchy = Hierarchy::new(&octree);
         let mut volume = volume;
         let (surface, report) = match source {
-            FillSource::Mesh(m, r) => (m, Some(r)),
+            FillSource::Mesh(m, r) | FillSource::Shells(m, r) => (m, Some(r)),
             FillSource::Box { lo, hi } => (box_surface(lo, hi, h), None),
             FillSource::Voxels(_) => (TriMesh { vertices: Vec::new(), triangles: Vec::new() }, None),
             FillSource::Winding(m, _) => {

@@ -57,6 +57,10 @@ pub enum FillSource {
     Voxels(VoxelGrid),
     /// Any triangle surface, filled by the generalized winding number (see [`crate::geometry::winding`]).
     Winding(TriMesh, WindingReport),
+    /// A closed surface of nested closed shells, a region per shell (each shell's solid less
+    /// the shells inside it, exact fills per region, label values numbered as in
+    /// [`crate::geometry::shells`]); the regions are the body's [`Body::labels`].
+    Shells(TriMesh, MeshReport),
 }
 
 /// Parameters of body construction.
@@ -95,7 +99,8 @@ pub struct Body {
     /// Volume enclosed by the source (mesh volume by divergence, or box volume).
     pub source_volume: f64,
     pub embedding: Embedding,
-    /// Per-label fill fractions of the fine cells (bodies from label images).
+    /// Per-label fill fractions of the fine cells (bodies from label images, or the regions
+    /// of a mesh's nested shells).
     pub labels: Option<LabelFills>,
     /// What the winding-number fill found (bodies from meshes filled that way).
     pub winding: Option<WindingReport>,

@@ -34,6 +34,12 @@ pub enum MeshError {
     SelfIntersecting { rays: usize, fraction: f64, point: [f64; 3] },
     #[error("the surface has {shells} closed shells, and the smaller ones ({inner_volume:e} m^3 together) lie inside the largest with the same orientation (normals outward), so their volume is enclosed twice ({:.3}% of the volume), e.g. near {point:?}; if an inner shell bounds a cavity, reverse its triangles' vertex order so its normals point into the cavity; if it is a separate part, remove it", 100.0 * .fraction)]
     NestedShells { shells: usize, inner_volume: f64, fraction: f64, point: [f64; 3] },
+    #[error("regions from shells: the shell of triangle {triangle} is inside out (volume {volume:e} m^3, normals inward), a cavity, which is no region: build the body without regions=\"shells\" to keep it hollow, or reverse its triangles' vertex order if it is an inclusion")]
+    InsideOutShell { triangle: usize, volume: f64 },
+    #[error("regions from shells: the shells of triangles {a} and {b} intersect ({:.3}% of the smaller one's volume lies inside the other, neither 0 nor all of it), e.g. near {point:?}; each region needs a shell that lies wholly inside another or wholly outside it: separate them or merge them into one surface (e.g. with a mesh boolean tool)", 100.0 * .fraction)]
+    ShellsIntersect { a: usize, b: usize, fraction: f64, point: [f64; 3] },
+    #[error("regions from shells: the shell of triangle {triangle} (volume {volume:e} m^3) fills no fine cell at max_level {level}: it is thinner than the sampling rays; raise max_level or samples_per_cell, or remove it")]
+    UnresolvedShell { triangle: usize, volume: f64, level: u32 },
 }
 
 /// What validation found and repaired.
@@ -234,6 +240,26 @@ impl TriMesh {
     /// Signed volume of each closed shell (connected component of triangles sharing
     /// vertices), largest first.
     pub fn shell_volumes(&self) -> Vec<f64> {
+        let (shell, count) = self.shells();
+        let (lo, hi) = self.bounding_box();
+        let o = [(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, (lo[2] + hi[2]) / 2.0];
+        let mut out = vec![0.0; count];
+        for (t, &s) in self.triangles.iter().zip(&shell) {
+            let p = |i: u32| {
+                let q = self.vertices[i as usize];
+                [q[0] - o[0], q[1] - o[1], q[2] - o[2]]
+            };
+            let (a, b, c) = (p(t[0]), p(t[1]), p(t[2]));
+            let v = a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0]) + a[2] * (b[0] * c[1] - b[1] * c[0]);
+            out[s as usize] += v / 6.0;
+        }
+        out.sort_by(|a, b| b.total_cmp(a));
+        out
+    }
+
+    /// The closed shells (connected components of triangles sharing vertices): the shell of
+    /// every triangle, numbered in the order of their first triangles, and their count.
+    pub fn shells(&self) -> (Vec<u32>, usize) {
         let mut parent: Vec<u32> = (0..self.vertices.len() as u32).collect();
         fn root(parent: &mut [u32], mut i: u32) -> u32 {
             while parent[i as usize] != i {
@@ -249,21 +275,32 @@ impl TriMesh {
                 parent[r as usize] = r0;
             }
         }
-        let (lo, hi) = self.bounding_box();
-        let o = [(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, (lo[2] + hi[2]) / 2.0];
-        let mut by_root: HashMap<u32, f64> = HashMap::new();
-        for t in &self.triangles {
-            let p = |i: u32| {
-                let q = self.vertices[i as usize];
-                [q[0] - o[0], q[1] - o[1], q[2] - o[2]]
-            };
-            let (a, b, c) = (p(t[0]), p(t[1]), p(t[2]));
-            let v = a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0]) + a[2] * (b[0] * c[1] - b[1] * c[0]);
-            *by_root.entry(root(&mut parent, t[0])).or_insert(0.0) += v / 6.0;
+        let mut number: HashMap<u32, u32> = HashMap::new();
+        let shell = self
+            .triangles
+            .iter()
+            .map(|t| {
+                let n = number.len() as u32;
+                *number.entry(root(&mut parent, t[0])).or_insert(n)
+            })
+            .collect();
+        (shell, number.len())
+    }
+
+    /// The triangles of `pick`ed shells (`shell` as from [`shells`](Self::shells)) as a mesh of
+    /// their own, the vertices renumbered in their order (so the fill's tie rules, which
+    /// follow the vertex order, treat every triangle as in the whole mesh).
+    pub fn submesh(&self, shell: &[u32], pick: impl Fn(u32) -> bool) -> TriMesh {
+        let mut used = vec![false; self.vertices.len()];
+        let tris: Vec<[u32; 3]> = self.triangles.iter().zip(shell).filter(|(_, &s)| pick(s)).map(|(t, _)| *t).collect();
+        tris.iter().flatten().for_each(|&i| used[i as usize] = true);
+        let mut new = vec![u32::MAX; self.vertices.len()];
+        let mut vertices = Vec::new();
+        for (i, _) in used.iter().enumerate().filter(|(_, &u)| u) {
+            new[i] = vertices.len() as u32;
+            vertices.push(self.vertices[i]);
         }
-        let mut out: Vec<f64> = by_root.into_values().collect();
-        out.sort_by(|a, b| b.total_cmp(a));
-        out
+        TriMesh { vertices, triangles: tris.iter().map(|t| t.map(|i| new[i as usize])).collect() }
     }
 
     /// Total surface area.

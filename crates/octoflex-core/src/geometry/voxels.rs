@@ -149,14 +149,18 @@ impl VoxelGrid {
     }
 }
 
-/// Per-label fill fractions of the active fine cells.
+/// Per-label fill fractions of the active fine cells: the labels of a label image, or the
+/// regions of a mesh of nested shells ([`crate::geometry::shells`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct LabelFills {
     /// Label value of each label index.
     pub labels: Vec<i64>,
-    /// Voxels of each label.
+    /// Volume of each label's source (m³): its voxel count times the voxel volume, or the
+    /// volume its shell encloses less its inner shells'.
+    pub volumes: Vec<f64>,
+    /// Voxels of each label; empty for regions from shells.
     pub voxels: Vec<u64>,
-    /// Volume of one voxel (m³).
+    /// Volume of one voxel (m³); 0 for regions from shells.
     pub voxel_volume: f64,
     /// Sides of the image the selected voxels reach, `[x−, x+, y−, y+, z−, z+]`.
     pub touches_border: [bool; 6],
@@ -180,6 +184,11 @@ impl LabelFills {
         }
         let m = self.mixed_cells.binary_search(&(cell as u32)).expect("a mixed cell is listed");
         self.mixed_parts[self.mixed_ptr[m] as usize..self.mixed_ptr[m + 1] as usize].to_vec()
+    }
+
+    /// Whether the labels are regions of a mesh's shells (no voxels).
+    pub fn from_shells(&self) -> bool {
+        self.voxels.is_empty()
     }
 
     /// Bytes held.
@@ -275,6 +284,7 @@ pub fn voxel_fill(grid: &VoxelGrid, origin: [f64; 3], size: f64, max_level: u32,
     let mut fine = Vec::new();
     let mut fills = LabelFills {
         labels: grid.labels.clone(),
+        volumes: grid.counts.iter().map(|&n| n as f64 * grid.voxel_volume()).collect(),
         voxels: grid.counts.clone(),
         voxel_volume: grid.voxel_volume(),
         touches_border: grid.touches_border(),

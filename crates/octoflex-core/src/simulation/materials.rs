@@ -107,11 +107,17 @@ pub(super) fn check_regions(body: &Body, default: &Material, regions: &[(i64, Ma
     let bad = |m: String| Err(SimulationError::Regions(m));
     let Some(lf) = body.labels.as_ref() else {
         return bad(format!(
-            "material regions need a body made from a label image (Body.from_labels, load_body of a .nii/.nrrd file, or [body] image in a scene); this body has no labels, so give it one material (got regions for the labels {:?})",
+            "material regions need a body made from a label image (Body.from_labels, load_body of a .nii/.nrrd file, or [body] image in a scene) or from a mesh of nested shells (Body.from_mesh(..., regions=\"shells\"), or [body] regions = \"shells\"); this body has no labels, so give it one material (got regions for the labels {:?})",
             regions.iter().map(|r| r.0).collect::<Vec<_>>()
         ));
     };
     for (i, (label, m)) in regions.iter().enumerate() {
+        if !lf.labels.contains(label) && lf.from_shells() {
+            return bad(format!(
+                "the region label {label} is not in the body: its shells give the regions {:?} (1 the outermost shell's solid less the shells inside it, then by nesting depth and decreasing volume; see Body.label_stats()): use one of those or drop the region",
+                lf.labels
+            ));
+        }
         if !lf.labels.contains(label) {
             return bad(format!("the region label {label} is not in the body (its labels are {:?}): select it when building the body (labels=[...]) or drop the region", lf.labels));
         }

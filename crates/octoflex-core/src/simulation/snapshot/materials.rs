@@ -1,7 +1,9 @@
 //! The body's label fills and the material regions in a state file (version 7 on).
 //!
-//! A flag; with label fills: the labels and their voxel counts, the voxel volume, the
-//! image sides touched, the label index of every fine cell and the mixed cells' parts.
+//! A kind (0 none, 1 a label image, 2 the regions of a mesh's shells); with label fills:
+//! the labels and their voxel counts, the voxel volume and the image sides touched (1), or
+//! the labels and their volumes (2); then the label index of every fine cell and the mixed
+//! cells' parts.
 //! Then the regions: a count, per region its label value and material (E, ν, ρ and the
 //! two damping coefficients), bit for bit.
 
@@ -20,6 +22,15 @@ fn material(w: &mut Writer, m: &Material) {
 pub(super) fn write(sim: &Simulation, w: &mut Writer) {
     match &sim.body.labels {
         None => w.u8(0),
+        Some(lf) if lf.from_shells() => {
+            w.u8(2);
+            w.u64(lf.labels.len() as u64);
+            for (&l, &v) in lf.labels.iter().zip(&lf.volumes) {
+                w.u64(l as u64);
+                w.f64(v);
+            }
+            cells(lf, w);
+        }
         Some(lf) => {
             w.u8(1);
             w.u64(lf.labels.len() as u64);
@@ -29,18 +40,7 @@ pub(super) fn write(sim: &Simulation, w: &mut Writer) {
             }
             w.f64(lf.voxel_volume);
             lf.touches_border.iter().for_each(|&t| w.u8(t as u8));
-            w.u64(lf.cell_label.len() as u64);
-            lf.cell_label.iter().for_each(|&l| w.u32(l as u32));
-            w.u64(lf.mixed_cells.len() as u64);
-            for (m, &c) in lf.mixed_cells.iter().enumerate() {
-                w.u32(c);
-                let parts = &lf.mixed_parts[lf.mixed_ptr[m] as usize..lf.mixed_ptr[m + 1] as usize];
-                w.u64(parts.len() as u64);
-                for &(l, f) in parts {
-                    w.u32(l as u32);
-                    w.f64(f);
-                }
-            }
+            cells(lf, w);
         }
     }
     w.u64(sim.regions.len() as u64);
@@ -50,20 +50,52 @@ pub(super) fn write(sim: &Simulation, w: &mut Writer) {
     }
 }
 
+/// The label index of every fine cell and the mixed cells' parts.
+fn cells(lf: &LabelFills, w: &mut Writer) {
+    w.u64(lf.cell_label.len() as u64);
+    lf.cell_label.iter().for_each(|&l| w.u32(l as u32));
+    w.u64(lf.mixed_cells.len() as u64);
+    for (m, &c) in lf.mixed_cells.iter().enumerate() {
+        w.u32(c);
+        let parts = &lf.mixed_parts[lf.mixed_ptr[m] as usize..lf.mixed_ptr[m + 1] as usize];
+        w.u64(parts.len() as u64);
+        for &(l, f) in parts {
+            w.u32(l as u32);
+            w.f64(f);
+        }
+    }
+}
+
 /// Reads the label fills into `body` (checked against its fine cells) and returns the regions.
 pub(super) fn read(body: &mut Body, r: &mut Reader<'_>) -> Result<Vec<(i64, Material)>, SnapshotError> {
     let bad = |m: &str| SnapshotError::Invalid(m.to_string());
-    if r.u8()? != 0 {
+    let kind = r.u8()?;
+    if kind > 2 {
+        return Err(bad("unknown kind of label fills"));
+    }
+    if kind != 0 {
         let nl = r.len(16)?;
-        let (mut labels, mut voxels) = (Vec::with_capacity(nl), Vec::with_capacity(nl));
+        let (mut labels, mut voxels, mut volumes) = (Vec::with_capacity(nl), Vec::with_capacity(nl), Vec::with_capacity(nl));
         for _ in 0..nl {
             labels.push(r.u64()? as i64);
-            voxels.push(r.u64()?);
+            if kind == 1 {
+                voxels.push(r.u64()?);
+            } else {
+                let v = r.f64()?;
+                if !v.is_finite() {
+                    return Err(bad("a region's volume is invalid"));
+                }
+                volumes.push(v);
+            }
         }
-        let voxel_volume = r.f64()?;
         let mut touches_border = [false; 6];
-        for t in &mut touches_border {
-            *t = r.u8()? != 0;
+        let mut voxel_volume = 0.0;
+        if kind == 1 {
+            voxel_volume = r.f64()?;
+            for t in &mut touches_border {
+                *t = r.u8()? != 0;
+            }
+            volumes = voxels.iter().map(|&n| n as f64 * voxel_volume).collect();
         }
         let nc = r.len(4)?;
         let fine = body.octree.levels[body.max_level() as usize].keys.len();
@@ -99,7 +131,7 @@ pub(super) fn read(body: &mut Body, r: &mut Reader<'_>) -> Result<Vec<(i64, Mate
         if cell_label.iter().filter(|&&l| l == LabelFills::MIXED).count() != nm {
             return Err(bad("a mixed cell has no parts"));
         }
-        body.labels = Some(LabelFills { labels, voxels, voxel_volume, touches_border, cell_label, mixed_cells, mixed_ptr, mixed_parts });
+        body.labels = Some(LabelFills { labels, volumes, voxels, voxel_volume, touches_border, cell_label, mixed_cells, mixed_ptr, mixed_parts });
     }
     let n = r.len(48)?;
     let mut regions = Vec::with_capacity(n);
