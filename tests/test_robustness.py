@@ -91,6 +91,12 @@ def nested():
     return np.concatenate([v, 0.5 * v + 0.25]), np.concatenate([f, f + 8])
 
 
+def cavity():
+    # A cube with an inside-out cube inside: a hollow body (a cavity), not two regions.
+    v, f = nested()
+    return v, np.concatenate([f[:12], f[12:, ::-1]])
+
+
 def inconsistent():
     v, f = cube()
     f = f.copy()
@@ -200,6 +206,11 @@ ERRORS = [
     ("inconsistent-orientation", from_mesh(*inconsistent(), repair="none"), of.MeshError, r"orientation is inconsistent", r"orient all triangles consistently"),
     ("self-intersecting", from_mesh(*overlapping(), max_level=4, repair="none"), of.MeshError, r"intersects itself or has overlapping shells: .*enclosed twice .*\(6\.2\d*% of the volume", r"remove the self-intersections .*merge overlapping parts into one closed surface"),
     ("nested-shells", from_mesh(*nested(), max_level=4, repair="none"), of.MeshError, r"2 closed shells, and the smaller ones \(1\.25e-1 m\^3 together\) lie inside the largest with the same orientation", r"reverse its triangles' vertex order so its normals point into the cavity; if it is a separate part, remove it"),
+    ("shells-intersect", from_mesh(*overlapping(), max_level=4, regions="shells"), of.MeshError, r"regions from shells: the shells of triangles 0 and 12 intersect \(12\.\d+% of the smaller",
+     r"wholly inside another or wholly outside it: separate them or merge them into one surface"),
+    ("shells-inside-out", from_mesh(*cavity(), max_level=4, regions="shells"), of.MeshError, r"the shell of triangle 12 is inside out .*a cavity, which is no region",
+     r"build the body without regions=\"shells\" to keep it hollow, or reverse its triangles' vertex order if it is an inclusion"),
+    ("regions-unknown", from_mesh(*cube(), regions="labels"), of.InputError, r'regions must be "shells" .*got "labels"', r"or left out \(one material\)"),
     ("nan-coordinate", from_mesh(*with_nan(np.nan)), of.MeshError, r"vertex 2 has a non-finite coordinate \(NaN\)", r"remove NaN/inf values"),
     ("inf-coordinate", from_mesh(*with_nan(np.inf)), of.MeshError, r"vertex 2 has a non-finite coordinate \(inf\)", r"remove NaN/inf values"),
     ("huge-extent-1e12", from_mesh(*cube(1e12)), of.MeshError, r"span 1e12, outside the supported range", r"rescale the mesh"),
@@ -228,6 +239,8 @@ ERRORS = [
      r"material regions need a body made from a label image .*this body has no labels", r"give it one material"),
     ("region-label-absent", regions({9: of.Material()}), of.InputError, r"the region label 9 is not in the body \(its labels are \[3, 7\]\)",
      r"select it when building the body \(labels=\[\.\.\.\]\) or drop the region"),
+    ("shells-region-label-absent", lambda: of.Simulation(of.Body.from_mesh(*nested(), max_level=3, regions="shells"), of.Material(), regions={3: of.Material()}),
+     of.InputError, r"the region label 3 is not in the body: its shells give the regions \[1, 2\]", r"use one of those or drop the region"),
     ("region-label-not-int", regions({"3": of.Material()}), of.InputError, r"regions must map label values \(int\) to Material.*got '3' -> Material",
      r"e\.g\. \{4: Material\(young=5e4\)\}"),
     ("region-value-not-material", regions({3: 5e4}), of.InputError, r"regions must map label values \(int\) to Material.*got 3 -> float", r"e\.g\. \{4: Material\(young=5e4\)\}"),
@@ -327,6 +340,8 @@ SCENE_ERRORS = [
     ("scene-labels-without-image", scene_case('[body]\nmesh = "a.obj"\nlabels = [5]\n'), of.InputError, r"body\.labels selects labels of a label image", r"give body\.image"),
     ("scene-region-without-image", scene_case(BOX + "[[region]]\nlabel = 1\nyoung = 5e4\n"), of.InputError,
      r"region\[0\] gives a label its own material: the body must be a label image \(body\.image\)", r"a mesh or box body has one material, \[material\]"),
+    ("scene-regions-without-mesh", scene_case(BOX + 'regions = "shells"\n'), of.InputError, r'body\.regions = "shells" splits a mesh into a region per nested shell',
+     r"give body\.mesh, or leave regions out"),
     ("scene-region-label-not-selected", scene_case('[body]\nimage = "seg.nii.gz"\nlabels = [5, 4]\n[[region]]\nlabel = 3\n'), of.InputError,
      r"region\[0\]\.label = 3 is not among body\.labels = \[5, 4\]", r"add it there or drop the region"),
     ("scene-region-twice", scene_case('[body]\nimage = "seg.nii.gz"\n[[region]]\nlabel = 4\n[[region]]\nlabel = 4\n'), of.InputError,

@@ -185,3 +185,9 @@ def test_scene_state_and_info_round_trip(tmp_path):
     (tmp_path / "img.toml").write_text(SCENE.format(young=1e6).replace('mesh = "organ.obj"', 'box = { lo = [0, 0, 0], hi = [1, 1, 1] }'))
     with pytest.raises(of.InputError, match="body.regions .* give body.mesh"):
         load(tmp_path / "img.toml")
+
+
+def test_liver_tumour_example_runs():
+    r = subprocess.run([sys.executable, str(ROOT / "examples" / "liver_tumour.py")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "region 2: volume 1.424 cm^3, fill volume 1.424 cm^3" in r.stdout and "when 100 times stiffer" in r.stdout

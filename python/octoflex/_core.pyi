@@ -27,10 +27,13 @@ class Body:
         samples_per_cell: int | None = None,
         memory_limit_gib: float = 8.0,
         repair: str = "auto",
+        regions: str | None = None,
     ) -> Body:
         """vertices float64 (n, 3), triangles int64 (m, 3). repair: "auto" (exact fill of a
         clean closed surface, generalized winding number otherwise, with a warning),
-        "winding" (always), "none" (refuse meshes that are not clean and closed)."""
+        "winding" (always), "none" (refuse meshes that are not clean and closed).
+        regions="shells": a region per nested closed shell (labels 1, 2, ... by nesting
+        depth, then decreasing volume: an organ 1, a tumour inside it 2)."""
     @staticmethod
     def from_labels(
         labels: npt.ArrayLike,
@@ -86,7 +89,7 @@ class Body:
     @property
     def labels(self) -> list[int] | None: ...
     def label_stats(self) -> dict[str, dict[str, float]] | None:
-        """Per label: voxels, volume and fill volume (m^3) at the finest level."""
+        """Per label: voxels (images only), volume and fill volume (m^3) at the finest level."""
     def label_fill(self, label: int, level: int) -> FloatArray:
         """Fill fraction of one label per active cell of a level, (n,)."""
     @property

@@ -93,7 +93,7 @@ pub fn shell_fill(
             if fraction >= 1.0 - SHELL_OVERLAP_TOLERANCE {
                 inside[j].push(i);
             } else if fraction > SHELL_OVERLAP_TOLERANCE {
-                return Err(MeshError::ShellsIntersect { a: first[i], b: first[j], fraction, point: check.example });
+                return Err(MeshError::ShellsIntersect { a: first[i].min(first[j]), b: first[i].max(first[j]), fraction, point: check.example });
             }
         }
     }
