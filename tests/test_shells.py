@@ -62,6 +62,8 @@ def test_region_fill_volumes_are_exact_at_every_level(max_level):
     assert set(stats) == {"1", "2"} and "voxels" not in stats["1"]
     assert abs(stats["2"]["volume"] / V_INNER - 1) < 1e-12 and abs(stats["1"]["volume"] / want[1] - 1) < 1e-12
     assert body.touches_border is None
+    # The body's volume is the outer solid's (the divergence sum would count the inner twice).
+    assert abs(body.source_volume / V_OUTER - 1) < 1e-12 and abs(body.mesh_report()["enclosed_volume"] / V_OUTER - 1) < 1e-12
 
 
 def test_a_sphere_inside_gets_its_own_exact_fill():

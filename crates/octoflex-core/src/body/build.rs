@@ -131,7 +131,14 @@ impl Body {
         let hierarchy = Hierarchy::new(&octree);
         let mut volume = volume;
         let (surface, report) = match source {
-            FillSource::Mesh(m, r) | FillSource::Shells(m, r) => (m, Some(r)),
+            FillSource::Mesh(m, r) => (m, Some(r)),
+            FillSource::Shells(m, mut r) => {
+                // The divergence volume counts an inner shell twice: the body is the union
+                // of the outermost solids, the sum of the regions.
+                volume = labels.as_ref().expect("set by the fill").volumes.iter().sum();
+                r.enclosed_volume = volume;
+                (m, Some(r))
+            }
             FillSource::Box { lo, hi } => (box_surface(lo, hi, h), None),
             FillSource::Voxels(_) => (TriMesh { vertices: Vec::new(), triangles: Vec::new() }, None),
             FillSource::Winding(m, _) => {
