@@ -60,7 +60,13 @@ pub fn shell_fill(
 ) -> Result<(Vec<(u64, f64)>, LabelFills, Vec<ShellRegion>), MeshError> {
     let (shell, count) = mesh.shells();
     let h3 = (size / (1u64 << max_level) as f64).powi(3);
-    let first: Vec<usize> = (0..count as u32).map(|s| shell.iter().position(|&x| x == s).expect("every shell has a triangle")).collect();
+    // Shells are numbered in the order of their first triangles.
+    let mut first = Vec::with_capacity(count);
+    for (t, &s) in shell.iter().enumerate() {
+        if s as usize == first.len() {
+            first.push(t);
+        }
+    }
     let meshes: Vec<TriMesh> = (0..count as u32).map(|s| mesh.submesh(&shell, |x| x == s)).collect();
     let volumes: Vec<f64> = meshes.iter().map(|m| m.signed_volume()).collect();
     let bounds: Vec<([f64; 3], [f64; 3])> = meshes.iter().map(|m| m.bounding_box()).collect();
