@@ -59,6 +59,17 @@ def unit_beam(level: int, **kw) -> of.Simulation:
     return sim
 
 
+def inclusion_strain(body, regions) -> float:
+    """Vertical strain in the middle of the unit cube ``body`` (between z = 0.375 and 0.625),
+    its bottom fixed and its top pressed at the centre, with E = 1e4 Pa and ``regions``."""
+    sim = of.Simulation(body, of.Material(young=1e4, poisson=0.3), law="linear", regions=regions)
+    sim.fix_box([-1, -1, -1], [2, 2, 1e-9])
+    sim.add_force([0.5, 0.5, 1.0], [0, 0, -5.0])
+    sim.solve_static()
+    u = sim.probe(np.array([[0.5, 0.5, 0.375], [0.5, 0.5, 0.625]]))
+    return (u[1, 2] - u[0, 2]) / 0.25
+
+
 @pytest.fixture
 def sphere_mesh():
     from octoflex.shapes import icosphere

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import octoflex as of
-from conftest import DATA, ROOT
+from conftest import DATA, ROOT, inclusion_strain
 
 skfem = pytest.importorskip("skfem")
 
@@ -140,17 +140,7 @@ def test_stiff_inclusion_lowers_the_strain_inside_it():
     lab[1:-1, 1:-1, 1:-1] = 1
     lab[11:23, 11:23, 11:23] = 7
     body = of.Body.from_labels(lab, padded_affine(n), max_level=4, root=([0, 0, 0], 1.0), smoothing=0)
-    soft = of.Material(young=1e4, poisson=0.3)
-
-    def strain(regions):
-        sim = of.Simulation(body, soft, law="linear", regions=regions)
-        sim.fix_box([-1, -1, -1], [2, 2, 1e-9])
-        sim.add_force([0.5, 0.5, 1.0], [0, 0, -5.0])
-        sim.solve_static()
-        u = sim.probe(np.array([[0.5, 0.5, 0.375], [0.5, 0.5, 0.625]]))
-        return (u[1, 2] - u[0, 2]) / 0.25
-
-    plain, stiff = strain(None), strain({7: of.Material(young=1e6, poisson=0.3)})
+    plain, stiff = inclusion_strain(body, None), inclusion_strain(body, {7: of.Material(young=1e6, poisson=0.3)})
     assert plain < 0 and abs(stiff) < 0.2 * abs(plain), (stiff, plain)
 
 

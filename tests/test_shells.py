@@ -12,7 +12,7 @@ import pytest
 import trimesh
 
 import octoflex as of
-from conftest import ROOT
+from conftest import ROOT, inclusion_strain
 
 ROOT_CUBE = ([0.0, 0.0, 0.0], 1.0)
 
@@ -97,17 +97,7 @@ def test_without_regions_nested_shells_keep_todays_answers():
 
 def test_a_stiff_inclusion_lowers_the_strain_inside_it():
     body = of.Body.from_mesh(*join(box([0, 0, 0], [1, 1, 1]), sphere([0.5, 0.5, 0.5], 0.2)), max_level=4, root=ROOT_CUBE, regions="shells")
-    soft = of.Material(young=1e4, poisson=0.3)
-
-    def strain(regions):
-        sim = of.Simulation(body, soft, law="linear", regions=regions)
-        sim.fix_box([-1, -1, -1], [2, 2, 1e-9])
-        sim.add_force([0.5, 0.5, 1.0], [0, 0, -5.0])
-        sim.solve_static()
-        u = sim.probe(np.array([[0.5, 0.5, 0.375], [0.5, 0.5, 0.625]]))
-        return (u[1, 2] - u[0, 2]) / 0.25
-
-    plain, stiff = strain(None), strain({2: of.Material(young=1e6, poisson=0.3)})
+    plain, stiff = inclusion_strain(body, None), inclusion_strain(body, {2: of.Material(young=1e6, poisson=0.3)})
     assert plain < 0 and abs(stiff) < 0.2 * abs(plain), (stiff, plain)
 
 
