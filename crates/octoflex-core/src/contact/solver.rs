@@ -429,8 +429,14 @@ impl ContactProblem<'_> {
                     if norm(g) > self.tolerance {
                         ok = false;
                     }
-                    change = change.max(norm(sub(new, *l)));
-                    largest = largest.max(norm(new));
+                    let dl = sub(new, *l);
+                    for &(i, w) in &self.points[b.point as usize].tie.entries {
+                        let e = nodal.entry(i).or_insert(([0.0; 3], [0.0; 3]));
+                        (0..3).for_each(|k| {
+                            e.0[k] += w * dl[k];
+                            e.1[k] += w * new[k];
+                        });
+                    }
                     *l = new;
                 }
             }
