@@ -4,6 +4,7 @@ through the viewer's own event path (the client's ray cast and drag messages), a
 simulation state shows the grabbed point following the drag and coming back after
 release. Also: ``octoflex simulate --render`` writes an animation with no display."""
 
+import contextlib
 import io
 import shutil
 import socket
@@ -29,6 +30,28 @@ def _chromium() -> str:
             return path
     pytest.skip("Chromium is not installed (make py-test installs Debian's chromium package when it can: "
                 "`apt-get install chromium` as root); the browser test needs it")
+
+
+@contextlib.contextmanager
+def _browser_page(viewer, exe: str, width: int, height: int):
+    """A headless Chromium page (width x height px) on `viewer`, once it has connected; skips
+    the test when the browser does not start (a broken install is not a viewer failure)."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        try:
+            ctx = p.chromium.launch_persistent_context(tempfile.mkdtemp(prefix="octoflex-chromium-"), executable_path=exe,
+                                                       args=CHROMIUM_ARGS, headless=True, viewport={"width": width, "height": height})
+        except Exception as e:
+            pytest.skip(f"Chromium at {exe} does not start under Playwright: {e}")
+        try:
+            page = ctx.new_page()
+            page.goto(viewer.url)
+            page.wait_for_selector("canvas", timeout=60_000)
+            _wait(lambda: viewer.status()["camera"] if viewer.status()["clients"] >= 1 else None, 60, "the browser to connect")
+            yield page
+        finally:
+            ctx.close()
 
 
 def _free_port() -> int:
@@ -113,55 +136,42 @@ def _drag_start(page, viewer, width, attempts=3):
 @pytest.mark.timeout(900, method="thread")  # browser start, drawing and drag waits add up on a loaded machine
 def test_browser_drag_moves_the_grabbed_point_and_release_lets_go():
     exe = _chromium()
-    sync_playwright = pytest.importorskip("playwright.sync_api", reason="playwright is not installed").sync_playwright
+    pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
     pytest.importorskip("viser")
     from octoflex.viewer import Viewer, demo_viewer_simulation
 
     viewer = Viewer(demo_viewer_simulation(max_level=3, gravity=False), port=_free_port()).start()
     width, height = 1000, 700
     try:
-        with sync_playwright() as p:
-            try:
-                ctx = p.chromium.launch_persistent_context(tempfile.mkdtemp(prefix="octoflex-chromium-"), executable_path=exe,
-                                                           args=CHROMIUM_ARGS, headless=True,
-                                                           viewport={"width": width, "height": height})
-            except Exception as e:  # a broken browser install is not a viewer failure
-                pytest.skip(f"Chromium at {exe} does not start under Playwright: {e}")
-            try:
-                page = ctx.new_page()
-                page.goto(viewer.url)
-                page.wait_for_selector("canvas", timeout=60_000)
-                _wait(lambda: viewer.status()["camera"] if viewer.status()["clients"] >= 1 else None, 60, "the browser to connect")
-                # The mesh is drawn: enough body-coloured pixels in the 3-D view.
-                _wait(lambda: (lambda q: q if len(q) > 2000 else None)(_body_pixels(page.screenshot(), width)),
-                      60, "the surface to be drawn (a non-blank screenshot)")
-                assert viewer.status()["grab"] is None
-                _drag_start(page, viewer, width)
+        with _browser_page(viewer, exe, width, height) as page:
+            # The mesh is drawn: enough body-coloured pixels in the 3-D view.
+            _wait(lambda: (lambda q: q if len(q) > 2000 else None)(_body_pixels(page.screenshot(), width)),
+                  60, "the surface to be drawn (a non-blank screenshot)")
+            assert viewer.status()["grab"] is None
+            _drag_start(page, viewer, width)
 
-                def following(s):
-                    # Hold: the body follows the spring, 30 % of the pull within 2 s of
-                    # simulated time (however slowly the machine steps).
-                    grab = s["grab"]
-                    assert grab is not None, "the grab ended while the button was held"
-                    start, target, pos = (np.array(grab[k]) for k in ("start", "target", "position"))
-                    pull = target - start
-                    along = (pos - start) @ pull / max(np.linalg.norm(pull), 1e-300)
-                    return pull if np.linalg.norm(pull) > 0.005 and along > 0.3 * np.linalg.norm(pull) else None
+            def following(s):
+                # Hold: the body follows the spring, 30 % of the pull within 2 s of
+                # simulated time (however slowly the machine steps).
+                grab = s["grab"]
+                assert grab is not None, "the grab ended while the button was held"
+                start, target, pos = (np.array(grab[k]) for k in ("start", "target", "position"))
+                pull = target - start
+                along = (pos - start) @ pull / max(np.linalg.norm(pull), 1e-300)
+                return pull if np.linalg.norm(pull) > 0.005 and along > 0.3 * np.linalg.norm(pull) else None
 
-                pull = _wait_sim(viewer, following, 2.0, "the grabbed point to follow 30 % of the drag")
-                assert pull[2] > 0.5 * np.linalg.norm(pull), f"dragging up the screen should pull up (+z): {pull}"
-                page.mouse.up()
-                released = _wait(lambda: viewer.status()["last_grab"] if viewer.status()["grab"] is None else None, 120, "the release")
+            pull = _wait_sim(viewer, following, 2.0, "the grabbed point to follow 30 % of the drag")
+            assert pull[2] > 0.5 * np.linalg.norm(pull), f"dragging up the screen should pull up (+z): {pull}"
+            page.mouse.up()
+            released = _wait(lambda: viewer.status()["last_grab"] if viewer.status()["grab"] is None else None, 120, "the release")
 
-                def returned(s):
-                    last = s["last_grab"]
-                    back = np.linalg.norm(np.array(last["position"]) - np.array(last["start"]))
-                    return back < 0.2 * last["peak_displacement"]
+            def returned(s):
+                last = s["last_grab"]
+                back = np.linalg.norm(np.array(last["position"]) - np.array(last["start"]))
+                return back < 0.2 * last["peak_displacement"]
 
-                _wait_sim(viewer, returned, 2.0, "the released point to return within 20 % of its peak displacement",
-                          since=released["released_at"])
-            finally:
-                ctx.close()
+            _wait_sim(viewer, returned, 2.0, "the released point to return within 20 % of its peak displacement",
+                      since=released["released_at"])
         s = viewer.status()
         assert s["error"] == "", s["error"]
         assert s["steps_per_second"] > 0
@@ -174,7 +184,7 @@ def test_browser_drag_refines_adaptive_leaves_and_release_merges_them():
     """``octoflex view --adaptive``: the mechanical leaves (drawn in the browser) refine
     where the mouse pulls and merge after release; the DOF count follows in the status."""
     exe = _chromium()
-    sync_playwright = pytest.importorskip("playwright.sync_api", reason="playwright is not installed").sync_playwright
+    pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
     pytest.importorskip("viser")
     import octoflex as of
     from octoflex.viewer import Viewer, demo_viewer_simulation
@@ -185,31 +195,18 @@ def test_browser_drag_refines_adaptive_leaves_and_release_merges_them():
     viewer.set_octree("mechanical leaves")
     width, height = 1000, 700
     try:
-        with sync_playwright() as p:
-            try:
-                ctx = p.chromium.launch_persistent_context(tempfile.mkdtemp(prefix="octoflex-chromium-"), executable_path=exe,
-                                                           args=CHROMIUM_ARGS, headless=True,
-                                                           viewport={"width": width, "height": height})
-            except Exception as e:  # a broken browser install is not a viewer failure
-                pytest.skip(f"Chromium at {exe} does not start under Playwright: {e}")
-            try:
-                page = ctx.new_page()
-                page.goto(viewer.url)
-                page.wait_for_selector("canvas", timeout=60_000)
-                _wait(lambda: viewer.status()["camera"] if viewer.status()["clients"] >= 1 else None, 60, "the browser to connect")
-                _wait(lambda: (lambda q: q if len(q) > 2000 else None)(_body_pixels(page.screenshot(), width)),
-                      60, "the surface to be drawn (a non-blank screenshot)")
-                before = viewer.status()
-                assert before["adaptive"] and before["leaves"] > 0 and "DOFs" in viewer._stats_markdown()
-                _drag_start(page, viewer, width)
-                refined = _wait_sim(viewer, lambda s: s if s["leaves"] > before["leaves"] and s["dofs"] > before["dofs"] else None,
-                                    1.0, "the leaves to refine around the grab")
-                page.mouse.up()
-                released = _wait(lambda: viewer.status()["last_grab"] if viewer.status()["grab"] is None else None, 120, "the release")
-                _wait_sim(viewer, lambda s: s["leaves"] < refined["leaves"] and s["dofs"] < refined["dofs"], 10.0,
-                          "the leaves to merge after release", since=released["released_at"])
-            finally:
-                ctx.close()
+        with _browser_page(viewer, exe, width, height) as page:
+            _wait(lambda: (lambda q: q if len(q) > 2000 else None)(_body_pixels(page.screenshot(), width)),
+                  60, "the surface to be drawn (a non-blank screenshot)")
+            before = viewer.status()
+            assert before["adaptive"] and before["leaves"] > 0 and "DOFs" in viewer._stats_markdown()
+            _drag_start(page, viewer, width)
+            refined = _wait_sim(viewer, lambda s: s if s["leaves"] > before["leaves"] and s["dofs"] > before["dofs"] else None,
+                                1.0, "the leaves to refine around the grab")
+            page.mouse.up()
+            released = _wait(lambda: viewer.status()["last_grab"] if viewer.status()["grab"] is None else None, 120, "the release")
+            _wait_sim(viewer, lambda s: s["leaves"] < refined["leaves"] and s["dofs"] < refined["dofs"], 10.0,
+                      "the leaves to merge after release", since=released["released_at"])
         assert viewer.status()["error"] == "", viewer.status()["error"]
     finally:
         viewer.close()

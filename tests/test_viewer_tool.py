@@ -5,12 +5,11 @@ moved away. Also without a browser: the per-step clamp the contact solver needs,
 mode switch, scene obstacles drawn, the capsule, and the command line."""
 
 import io
-import tempfile
 import time
 
 import numpy as np
 import pytest
-from test_viewer import CHROMIUM_ARGS, _body_pixels, _chromium, _free_port, _wait, _wait_sim
+from test_viewer import _body_pixels, _browser_page, _chromium, _free_port, _wait, _wait_sim
 
 from conftest import ROOT
 
@@ -55,7 +54,7 @@ def _away_from_body(viewer, s) -> float:
 @pytest.mark.timeout(900, method="thread")  # browser start, drawing and the waits add up on a loaded machine
 def test_browser_tool_presses_the_body_and_the_force_comes_and_goes():
     exe = _chromium()
-    sync_playwright = pytest.importorskip("playwright.sync_api", reason="playwright is not installed").sync_playwright
+    pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
     pytest.importorskip("viser")
     from octoflex.viewer import Viewer, demo_viewer_simulation
 
@@ -64,78 +63,65 @@ def test_browser_tool_presses_the_body_and_the_force_comes_and_goes():
     try:
         s0 = viewer.status()
         assert s0["tool"]["enabled"] and s0["tool"]["floor"], "tool mode adds the tool and the floor"
-        with sync_playwright() as p:
-            try:
-                ctx = p.chromium.launch_persistent_context(tempfile.mkdtemp(prefix="octoflex-chromium-"), executable_path=exe,
-                                                           args=CHROMIUM_ARGS, headless=True,
-                                                           viewport={"width": width, "height": height})
-            except Exception as e:  # a broken browser install is not a viewer failure
-                pytest.skip(f"Chromium at {exe} does not start under Playwright: {e}")
-            try:
-                page = ctx.new_page()
-                page.goto(viewer.url)
-                page.wait_for_selector("canvas", timeout=60_000)
-                _wait(lambda: viewer.status()["camera"] if viewer.status()["clients"] >= 1 else None, 60, "the browser to connect")
-                _wait(lambda: len(_body_pixels(_shot(page), width)) > 2000, 60, "the body to be drawn")
-                pix = _wait(lambda: (lambda q: q if len(q) > 100 else None)(_tool_pixels(_shot(page), width)),
-                            60, "the tool to be drawn (green pixels above the body)")
-                arrow_before = _arrow_pixels(_shot(page), width)
-                y, x = (int(v) for v in np.median(pix, axis=0))
-                page.mouse.move(x, y)
-                page.mouse.down()
-                start = np.asarray(viewer.status()["tool"]["position"])
-                # Down the screen in 6 px moves, each waited on (the drag update reaching the
-                # viewer moves the tool's target), until the tool touches the body.
-                pressed = None
-                for k in range(1, 80):
-                    before = np.asarray(viewer.status()["tool"]["target"])
-                    page.mouse.move(x, y + 6 * k)
-                    if k < 4:
-                        time.sleep(0.05)
-                        continue
-                    _wait(lambda: viewer.status()["tool"]["dragging"], 30, "the press to become a drag of the tool")
-                    _wait(lambda b=before: np.linalg.norm(np.asarray(viewer.status()["tool"]["target"]) - b) > 1e-9 or None,
-                          30, "the drag update of this move to reach the tool's target")
-                    s = viewer.status()
-                    if s["tool"]["points"] > 0:
-                        pressed = k
-                        break
-                    target = np.asarray(s["tool"]["target"])
-                    if np.linalg.norm(target - np.asarray(s["tool"]["position"])) > viewer.tools.h:
-                        # The tool lags the pointer (at most half a cell per step near the
-                        # body): let it catch up before moving further.
-                        _wait_sim(viewer, lambda s, t=target: np.linalg.norm(t - np.asarray(s["tool"]["position"])) < viewer.tools.h
-                                  or s["tool"]["points"] > 0, 2.0, "the tool to follow the pointer")
-                assert pressed is not None, f"the tool never touched the body; last status {viewer.status()['tool']}"
-                # Press further: 5 more moves, then the force builds up.
-                for k in range(pressed + 1, pressed + 6):
-                    page.mouse.move(x, y + 6 * k)
+        with _browser_page(viewer, exe, width, height) as page:
+            _wait(lambda: len(_body_pixels(_shot(page), width)) > 2000, 60, "the body to be drawn")
+            pix = _wait(lambda: (lambda q: q if len(q) > 100 else None)(_tool_pixels(_shot(page), width)),
+                        60, "the tool to be drawn (green pixels above the body)")
+            arrow_before = _arrow_pixels(_shot(page), width)
+            y, x = (int(v) for v in np.median(pix, axis=0))
+            page.mouse.move(x, y)
+            page.mouse.down()
+            start = np.asarray(viewer.status()["tool"]["position"])
+            # Down the screen in 6 px moves, each waited on (the drag update reaching the
+            # viewer moves the tool's target), until the tool touches the body.
+            pressed = None
+            for k in range(1, 80):
+                before = np.asarray(viewer.status()["tool"]["target"])
+                page.mouse.move(x, y + 6 * k)
+                if k < 4:
                     time.sleep(0.05)
-                radius = viewer.tools.geometry.radius
+                    continue
+                _wait(lambda: viewer.status()["tool"]["dragging"], 30, "the press to become a drag of the tool")
+                _wait(lambda b=before: np.linalg.norm(np.asarray(viewer.status()["tool"]["target"]) - b) > 1e-9 or None,
+                      30, "the drag update of this move to reach the tool's target")
+                s = viewer.status()
+                if s["tool"]["points"] > 0:
+                    pressed = k
+                    break
+                target = np.asarray(s["tool"]["target"])
+                if np.linalg.norm(target - np.asarray(s["tool"]["position"])) > viewer.tools.h:
+                    # The tool lags the pointer (at most half a cell per step near the
+                    # body): let it catch up before moving further.
+                    _wait_sim(viewer, lambda s, t=target: np.linalg.norm(t - np.asarray(s["tool"]["position"])) < viewer.tools.h
+                              or s["tool"]["points"] > 0, 2.0, "the tool to follow the pointer")
+            assert pressed is not None, f"the tool never touched the body; last status {viewer.status()['tool']}"
+            # Press further: 5 more moves, then the force builds up.
+            for k in range(pressed + 1, pressed + 6):
+                page.mouse.move(x, y + 6 * k)
+                time.sleep(0.05)
+            radius = viewer.tools.geometry.radius
 
-                def pressing(s):
-                    t = s["tool"]
-                    return s if t["force_norm"] > 1e-3 and t["points"] > 0 and s["max_displacement"] > 0.1 * radius else None
+            def pressing(s):
+                t = s["tool"]
+                return s if t["force_norm"] > 1e-3 and t["points"] > 0 and s["max_displacement"] > 0.1 * radius else None
 
-                s = _wait_sim(viewer, pressing, 2.0, "a contact force and a deformed body")
-                assert s["error"] == "", s["error"]
-                assert _away_from_body(viewer, s) > 0.5, f"the force on the tool should point away from the organ: {s['tool']}"
-                assert s["tool"]["force"][2] > 0, "pressed from above, the body pushes the tool up"
-                assert "tool force" in viewer._stats_markdown() and " N**" in viewer._stats_markdown()
-                _wait(lambda: viewer.tools.handles["arrow"].visible, 30, "the force arrow to be shown")
-                _wait(lambda: _arrow_pixels(_shot(page), width) > arrow_before + 30, 60, "the magenta force arrow to be drawn")
-                # Back up past the start: the tool leaves the body, the force returns to 0.
-                for k in range(pressed + 5, -12, -1):
-                    page.mouse.move(x, y + 6 * k)
-                    time.sleep(0.03)
-                _wait(lambda: viewer.status()["tool"]["target"][2] > start[2], 30, "the target to go back above the start")
-                _wait_sim(viewer, lambda s: s["tool"]["points"] == 0 and s["tool"]["force_norm"] == 0.0, 3.0,
-                          "the force to return to zero after moving away")
-                page.mouse.up()
-                _wait(lambda: not viewer.status()["tool"]["dragging"], 30, "the release")
-                _wait(lambda: not viewer.tools.handles["arrow"].visible, 30, "the arrow to disappear")
-            finally:
-                ctx.close()
+            s = _wait_sim(viewer, pressing, 2.0, "a contact force and a deformed body")
+            assert s["error"] == "", s["error"]
+            assert _away_from_body(viewer, s) > 0.5, f"the force on the tool should point away from the organ: {s['tool']}"
+            assert s["tool"]["force"][2] > 0, "pressed from above, the body pushes the tool up"
+            assert "tool force" in viewer._stats_markdown() and " N**" in viewer._stats_markdown()
+            _wait(lambda: viewer.tools.handles["arrow"].visible, 30, "the force arrow to be shown")
+            _wait(lambda: _arrow_pixels(_shot(page), width) > arrow_before + 30, 60, "the magenta force arrow to be drawn")
+            # Back up past the start: the tool leaves the body, the force returns to 0.
+            for k in range(pressed + 5, -12, -1):
+                page.mouse.move(x, y + 6 * k)
+                time.sleep(0.03)
+            _wait(lambda: viewer.status()["tool"]["target"][2] > start[2], 30, "the target to go back above the start")
+            _wait_sim(viewer, lambda s: s["tool"]["points"] == 0 and s["tool"]["force_norm"] == 0.0, 3.0,
+                      "the force to return to zero after moving away")
+            page.mouse.up()
+            _wait(lambda: not viewer.status()["tool"]["dragging"], 30, "the release")
+            _wait(lambda: not viewer.tools.handles["arrow"].visible, 30, "the arrow to disappear")
         assert viewer.status()["error"] == "", viewer.status()["error"]
     finally:
         viewer.close()
