@@ -462,6 +462,7 @@ BENCHMARKS = {
     "nrend": "N_Rend: the surface for a camera against the full-level surface (pixel error, work saved, time)",
     "viewers": "one viewer with 1 and with 20 browser clients: step rates, memory over time, abrupt disconnects (--soak: hours)",
     "contact": "a sphere tool pressing the liver: steps/s with contact, haptic update rate and error, constraint vs penalty",
+    "memory": "liver Nmax 7, corotational, dynamic: bytes per structure and per fine cell, the peak resident set by phase",
 }
 
 

@@ -616,6 +616,17 @@ impl Simulation {
         Ok(self.read(py, |sim| Ok(sim.preconditioner_bytes()))?)
     }
 
+    /// The preconditioner's bytes by part and level (matrices, smoothers, corotated cells,
+    /// work vectors, the coarsest factor): a dict name -> bytes, in the core's order.
+    fn preconditioner_parts<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let parts = self.read(py, |sim| Ok(sim.preconditioner_parts()))?;
+        let d = PyDict::new(py);
+        for (name, b) in parts {
+            d.set_item(name, b)?;
+        }
+        Ok(d)
+    }
+
     /// Bytes held by the assembled operators.
     fn operator_bytes(&self, py: Python<'_>) -> PyResult<usize> {
         Ok(self.read(py, |sim| Ok(sim.operators().bytes()))?)

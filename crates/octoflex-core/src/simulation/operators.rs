@@ -159,16 +159,25 @@ impl Simulation {
         Ok(())
     }
 
-    /// Bytes held by the cached multilevel preconditioner (0 when none is built), without
-    /// the coarsest level's Cholesky factor.
+    /// Bytes held by the cached multilevel preconditioner (0 when none is built), the
+    /// coarsest level's Cholesky factor included: the sum of
+    /// [`preconditioner_parts`](Self::preconditioner_parts).
     pub fn preconditioner_bytes(&self) -> usize {
-        let corotated = self.multilevel.as_ref().and_then(|c| c.corotated.as_ref()).map_or(0, |(c, _)| c.bytes());
-        corotated
-            + match self.multilevel.as_ref().map(|c| &c.pre) {
-                Some(MultilevelPre::Mg(m)) => m.bytes(),
-                Some(MultilevelPre::Bpx(b)) => b.bytes(),
-                None => 0,
-            }
+        self.preconditioner_parts().iter().map(|p| p.1).sum()
+    }
+
+    /// The preconditioner's bytes by part (levels, corotated levels, work vectors, the
+    /// coarsest factor): `(name, bytes)`; empty when none is built.
+    pub fn preconditioner_parts(&self) -> Vec<(String, usize)> {
+        let mut out = match self.multilevel.as_ref().map(|c| &c.pre) {
+            Some(MultilevelPre::Mg(m)) => m.memory_parts(),
+            Some(MultilevelPre::Bpx(b)) => vec![("bpx".into(), b.bytes())],
+            None => Vec::new(),
+        };
+        if let Some((c, _)) = self.multilevel.as_ref().and_then(|c| c.corotated.as_ref()) {
+            out.extend(c.memory_parts());
+        }
+        out
     }
 
     /// Drops the cached multilevel preconditioner (rebuilt at the next solve).

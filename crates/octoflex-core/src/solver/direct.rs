@@ -134,6 +134,14 @@ impl DirectSolver {
         matches!(self.symbolic.raw(), faer::sparse::linalg::cholesky::SymbolicCholeskyRaw::Supernodal(_))
     }
 
+    /// Bytes held: the factor's values (two copies: a failed refactorisation keeps the
+    /// previous one), the matrix pattern, the value maps and the workspace (the symbolic
+    /// factor's own index arrays are not counted).
+    pub fn bytes(&self) -> usize {
+        let pattern = 8 * (self.pattern.col_ptr().len() + self.pattern.row_idx().len());
+        8 * (self.free.len() + self.l_values.len() + self.spare.len() + self.entry_values.len()) + 4 * (self.kept.len() + self.entry_triplet.as_ref().map_or(0, Vec::len)) + pattern + self.workspace.len()
+    }
+
     /// Number of free DOFs (the factor's order).
     pub fn free_count(&self) -> usize {
         self.free.len()

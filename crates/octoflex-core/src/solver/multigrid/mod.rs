@@ -101,10 +101,6 @@ pub struct Level {
 }
 
 impl Level {
-    pub fn bytes(&self) -> usize {
-        self.a.bytes() + self.a32.as_ref().map_or(0, |a| a.bytes()) + self.smoother.bytes() + self.fixed.len() + 8 * self.diag.len() + 4 * self.fixed_idx.len() + 72 * self.diag_blocks.len()
-    }
-
     fn new(a: BlockSparseMatrix, fixed: Vec<bool>, params: &MultigridParams, fine: Option<OperatorFn<'_>>) -> Self {
         let blocks = a.diagonal_blocks(&[(1.0, &a.vals)]);
         Self::with_diagonal(a, blocks, fixed, params, fine)
@@ -179,11 +175,6 @@ impl LevelOperators {
             levels[l - 1] = Some(Level::new(a, fixed, params, None));
         }
         Self { levels: levels.into_iter().map(|l| l.expect("built")).collect() }
-    }
-
-    /// Bytes held by every level (matrices, single-precision copies, smoothers, masks).
-    pub fn bytes(&self) -> usize {
-        self.levels.iter().map(|l| l.bytes()).sum()
     }
 }
 
@@ -441,9 +432,20 @@ impl Multigrid {
         }
     }
 
-    /// Bytes of the level operators and work vectors (the coarsest factor not included).
-    pub fn bytes(&self) -> usize {
-        self.ops.bytes() + self.work.iter().map(|w| 24 * w[0].len()).sum::<usize>() + 8 * self.masked.len()
+    /// Bytes held, by part and level: `(name, bytes)` of each level's matrices, smoother
+    /// and masks, the work vectors and the coarsest level's factor (0 while a refresh task
+    /// holds it).
+    pub fn memory_parts(&self) -> Vec<(String, usize)> {
+        let mut out = Vec::new();
+        for (l, lv) in self.ops.levels.iter().enumerate().rev() {
+            out.push((format!("level {l} matrix f64"), lv.a.bytes()));
+            out.push((format!("level {l} matrix f32"), lv.a32.as_ref().map_or(0, |a| a.bytes())));
+            out.push((format!("level {l} smoother"), lv.smoother.bytes()));
+            out.push((format!("level {l} masks, diagonal"), lv.fixed.len() + 8 * lv.diag.len() + 4 * lv.fixed_idx.len() + 72 * lv.diag_blocks.len()));
+        }
+        out.push(("work vectors".into(), self.work.iter().map(|w| 24 * w[0].len()).sum::<usize>() + 8 * self.masked.len()));
+        out.push(("coarsest factor".into(), self.coarse.as_ref().map_or(0, |c| c.bytes())));
+        out
     }
 
     #[cfg(test)]

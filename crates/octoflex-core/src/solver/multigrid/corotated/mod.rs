@@ -392,28 +392,95 @@ impl CoarseLevel {
     }
 }
 
-/// The distinct matrices of `cells` (equal bits), in order of first appearance, and the
-/// index of each cell's.
-fn distinct_cells(cells: Vec<UpperBlocks>) -> (Vec<UpperBlocks>, Vec<u32>) {
-    let bits = |m: &UpperBlocks| m.iter().flatten().fold(0xcbf2_9ce4_8422_2325u64, |h, x| (h ^ x.to_bits()).wrapping_mul(0x100_0000_01b3));
-    let same = |a: &UpperBlocks, b: &UpperBlocks| a.iter().flatten().zip(b.iter().flatten()).all(|(x, y)| x.to_bits() == y.to_bits());
-    let mut seen: std::collections::HashMap<u64, Vec<u32>> = std::collections::HashMap::new();
-    let mut distinct: Vec<UpperBlocks> = Vec::new();
-    let index = cells
-        .into_iter()
-        .map(|m| {
-            let candidates = seen.entry(bits(&m)).or_default();
-            match candidates.iter().find(|&&i| same(&distinct[i as usize], &m)) {
-                Some(&i) => i,
-                None => {
-                    candidates.push(distinct.len() as u32);
-                    distinct.push(m);
-                    distinct.len() as u32 - 1
+/// The distinct matrices of a sequence of cell matrices (equal bits), in order of first
+/// appearance, and the index of each cell's: fed batch by batch, so the cells' matrices
+/// are never all held at once (on the liver at Nmax 7 level 6 has 35 291 cells, 7 281
+/// distinct: 91 MB against 19 MB).
+#[derive(Default)]
+struct DistinctCells {
+    seen: std::collections::HashMap<u64, Vec<u32>>,
+    distinct: Vec<UpperBlocks>,
+    index: Vec<u32>,
+}
+
+impl DistinctCells {
+    fn push(&mut self, m: &UpperBlocks) {
+        let bits = m.iter().flatten().fold(0xcbf2_9ce4_8422_2325u64, |h, x| (h ^ x.to_bits()).wrapping_mul(0x100_0000_01b3));
+        let same = |a: &UpperBlocks| a.iter().flatten().zip(m.iter().flatten()).all(|(x, y)| x.to_bits() == y.to_bits());
+        let candidates = self.seen.entry(bits).or_default();
+        let i = match candidates.iter().find(|&&i| same(&self.distinct[i as usize])) {
+            Some(&i) => i,
+            None => {
+                candidates.push(self.distinct.len() as u32);
+                self.distinct.push(*m);
+                self.distinct.len() as u32 - 1
+            }
+        };
+        self.index.push(i);
+    }
+
+    /// `(distinct matrices, index of each cell's)`.
+    fn finish(mut self) -> (Vec<UpperBlocks>, Vec<u32>) {
+        self.distinct.shrink_to_fit();
+        (self.distinct, self.index)
+    }
+}
+
+/// Coarse cells condensed per parallel batch (bounds the set-up's transient memory).
+const BATCH: usize = 4096;
+
+/// Block `k` of [`UPPER`] of `scale · R B Rᵀ`: the entry-wise arithmetic of
+/// [`rotate_upper_portable`] for that block alone (the same bits).
+#[inline(always)]
+fn rotate_upper_one(r: &[f64; 9], b: &UpperBlocks, k: usize, scale: f64) -> [f64; 9] {
+    let mut t = [0.0; 9];
+    for p in 0..3 {
+        for q in 0..3 {
+            t[3 * p + q] = b[3 * p][k] * r[3 * q] + b[3 * p + 1][k] * r[3 * q + 1] + b[3 * p + 2][k] * r[3 * q + 2];
+        }
+    }
+    let mut o = [0.0; 9];
+    for p in 0..3 {
+        for q in 0..3 {
+            o[3 * p + q] = (r[3 * p] * t[q] + r[3 * p + 1] * t[3 + q] + r[3 * p + 2] * t[6 + q]) * scale;
+        }
+    }
+    o
+}
+
+/// `B_l = init − c_k Σ_C Π K_C Π` of [`CorotatedLevels::new`], block by block in the
+/// level's pattern, each rounded by `round` once summed: the bits of
+/// [`assemble_rotated`] with identity rotations in `f64`, without its scratch of every
+/// cell's blocks (or a copy of `init`).
+fn base_blocks<T: Send>(lv: &CoarseLevel, ck: f64, fixed: &[bool], init: &[[f64; 9]], round: impl Fn([f64; 9]) -> [T; 9] + Sync) -> Vec<[T; 9]> {
+    const I: [f64; 9] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+    init.par_iter()
+        .enumerate()
+        .with_min_len(512)
+        .map(|(e, i0)| {
+            let mut acc = *i0;
+            for &g in &lv.gather[lv.gather_ptr[e] as usize..lv.gather_ptr[e + 1] as usize] {
+                let (c, k) = ((g >> 1) as usize / 36, (g >> 1) as usize % 36);
+                let mut b = rotate_upper_one(&I, lv.cell(c), k, -ck);
+                if lv.has_fixed[c] {
+                    let (a, bb) = UPPER[k];
+                    b = masked_block(b, lv.corners[c][a] as usize, lv.corners[c][bb] as usize, fixed);
+                }
+                if g & 1 == 0 {
+                    for m in 0..9 {
+                        acc[m] += b[m];
+                    }
+                } else {
+                    for p in 0..3 {
+                        for q in 0..3 {
+                            acc[3 * p + q] += b[3 * q + p];
+                        }
+                    }
                 }
             }
+            round(acc)
         })
-        .collect();
-    (distinct, index)
+        .collect()
 }
 
 impl CorotatedLevels {
@@ -447,22 +514,26 @@ impl CorotatedLevels {
             let child_fixed = &mg.ops.levels[child].fixed;
             let child_corners = &hierarchy.levels[child].cell_corners;
             let child_level = levels[child].as_ref();
-            let cells: Vec<UpperBlocks> = (0..n_cells)
-                .into_par_iter()
-                .map(|cc| {
-                    let mut out = [[0.0; 9]; 36];
-                    for &k in &kids[ptr[cc] as usize..ptr[cc + 1] as usize] {
-                        let k = k as usize;
-                        let mut kc = match child_level {
-                            Some(lv) => full(&from_upper_blocks(lv.cell(k))),
-                            None => k1.map(|b| b.map(|x| x * cell_weight[k])),
-                        };
-                        mask_cell(&mut kc, &child_corners[k], child_fixed);
-                        condense_into(&kc, &child_interpolation(offset[k]), &mut out);
-                    }
-                    to_upper_blocks(&out)
-                })
-                .collect();
+            let mut distinct = DistinctCells::default();
+            for start in (0..n_cells).step_by(BATCH) {
+                let batch: Vec<UpperBlocks> = (start..(start + BATCH).min(n_cells))
+                    .into_par_iter()
+                    .map(|cc| {
+                        let mut out = [[0.0; 9]; 36];
+                        for &k in &kids[ptr[cc] as usize..ptr[cc + 1] as usize] {
+                            let k = k as usize;
+                            let mut kc = match child_level {
+                                Some(lv) => full(&from_upper_blocks(lv.cell(k))),
+                                None => k1.map(|b| b.map(|x| x * cell_weight[k])),
+                            };
+                            mask_cell(&mut kc, &child_corners[k], child_fixed);
+                            condense_into(&kc, &child_interpolation(offset[k]), &mut out);
+                        }
+                        to_upper_blocks(&out)
+                    })
+                    .collect();
+                batch.iter().for_each(|m| distinct.push(m));
+            }
             let level = &mg.ops.levels[l];
             let a = &level.a;
             let corners = hierarchy.levels[l].cell_corners.clone();
@@ -477,18 +548,15 @@ impl CorotatedLevels {
             }
             let has_fixed = corners.iter().map(|c| c.iter().any(|&v| (0..3).any(|d| level.fixed[3 * v as usize + d]))).collect();
             let (gather_ptr, gather) = gather_lists(&blocks, &colours, a.vals.len());
-            let (cells, cell_matrix) = distinct_cells(cells);
+            drop(blocks);
+            let (cells, cell_matrix) = distinct.finish();
             let mut lv = CoarseLevel { cells, cell_matrix, corners, gather_ptr, gather, scratch32: Default::default(), scratch64: Default::default(), has_fixed, parent: Vec::new(), base32: Vec::new(), base64: Vec::new(), diag: Vec::new() };
-            // B_l = A_l^lin − c_k Σ_C Π K_C Π, in f64, then in the level's precision.
-            let mut base = a.vals.clone();
-            let identity: Vec<[f64; 9]> = vec![[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]; n_cells];
-            assemble_rotated(&lv, &identity, -ck, &level.fixed, &a.vals, &mut base);
-            lv.scratch64 = Default::default();
+            // B_l = A_l^lin − c_k Σ_C Π K_C Π, summed in f64, then in the level's precision.
             lv.diag = (0..a.n).map(|i| a.block_index(i, i).expect("diagonal") as u32).collect();
             if l > mg.coarsest && level.a32.is_some() {
-                lv.base32 = base.iter().map(|b| b.map(|x| x as f32)).collect();
+                lv.base32 = base_blocks(&lv, ck, &level.fixed, &a.vals, |b| b.map(|x| x as f32));
             } else {
-                lv.base64 = base;
+                lv.base64 = base_blocks(&lv, ck, &level.fixed, &a.vals, |b| b);
             }
             levels[l] = Some(lv);
         }
@@ -502,13 +570,21 @@ impl CorotatedLevels {
         Self { levels, fine_kids_ptr, fine_kids, fine_weight: fill.to_vec(), fine_diag, ck }
     }
 
-    /// Bytes held (condensed cells, block maps, base values, masks).
-    pub fn bytes(&self) -> usize {
-        let level = |lv: &CoarseLevel| {
+    /// Bytes held, by part and level: `(name, bytes)` of the condensed cells, their maps,
+    /// gather lists, scratch and base values, and the fine cells' maps and diagonal.
+    pub fn memory_parts(&self) -> Vec<(String, usize)> {
+        let mut out = Vec::new();
+        for (l, lv) in self.levels.iter().enumerate().rev() {
+            let Some(lv) = lv else { continue };
             let scratch = lv.scratch32.lock().map_or(0, |s| 36 * s.len()) + lv.scratch64.lock().map_or(0, |s| 72 * s.len());
-            lv.cells.len() * 36 * 72 + lv.cell_matrix.len() * (4 + 32 + 1) + 4 * (lv.gather.len() + lv.gather_ptr.len()) + scratch + lv.base32.len() * 36 + lv.base64.len() * 72 + lv.diag.len() * 4 + lv.parent.len() * 4
-        };
-        self.levels.iter().flatten().map(|lv| level(lv)).sum::<usize>() + (self.fine_kids_ptr.len() + self.fine_kids.len()) * 4 + self.fine_weight.len() * 8 + self.fine_diag.len() * 72
+            out.push((format!("corotated {l} condensed cells ({} distinct of {})", lv.cells.len(), lv.cell_matrix.len()), lv.cells.len() * 36 * 72));
+            out.push((format!("corotated {l} cell maps"), lv.cell_matrix.len() * (4 + 32 + 1) + lv.diag.len() * 4 + lv.parent.len() * 4));
+            out.push((format!("corotated {l} gather lists"), 4 * (lv.gather.len() + lv.gather_ptr.len())));
+            out.push((format!("corotated {l} rotated-cell scratch"), scratch));
+            out.push((format!("corotated {l} base B_l"), lv.base32.len() * 36 + lv.base64.len() * 72));
+        }
+        out.push(("corotated fine cells, diagonal".into(), (self.fine_kids_ptr.len() + self.fine_kids.len()) * 4 + self.fine_weight.len() * 8 + self.fine_diag.len() * 72));
+        out
     }
 
     /// Refreshes `mg`'s coarse operators and smoother diagonals for the fine cell rotations

@@ -45,7 +45,9 @@ fn distinct_cells_keep_every_cells_bits() {
     let mut near = m(1.0);
     near[8][35] = f64::from_bits(near[8][35].to_bits() + 1);
     let cells = vec![m(1.0), m(2.0), m(1.0), z, near, m(0.0), m(2.0)];
-    let (distinct, index) = distinct_cells(cells.clone());
+    let mut d = DistinctCells::default();
+    cells.iter().for_each(|c| d.push(c));
+    let (distinct, index) = d.finish();
     assert_eq!(index, vec![0, 1, 0, 2, 3, 4, 1]);
     assert_eq!(distinct.len(), 5);
     for (c, &i) in cells.iter().zip(&index) {
@@ -91,6 +93,18 @@ fn rotated_assembly_gives_the_bits_of_the_colour_by_colour_sum() {
         }
         assert_eq!(got, want);
     }
+    /// The base values without the scratch: the bits of the two-pass assembly with
+    /// identity rotations in f64, rounded to f32 or not.
+    fn check_base(lv: &CoarseLevel, fixed: &[bool], a: &crate::assembly::BlockSparseMatrix) {
+        let init: Vec<[f64; 9]> = (0..a.vals.len()).map(|e| std::array::from_fn(|m| ((e * 9 + m) as f64 * 0.37).sin())).collect();
+        let id = vec![[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]; lv.cell_matrix.len()];
+        let mut want = init.clone();
+        assemble_rotated(lv, &id, -0.7, fixed, &init, &mut want);
+        let bits = |v: &[[f64; 9]]| v.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&base_blocks(lv, 0.7, fixed, &init, |b| b)), bits(&want));
+        let want32: Vec<[f32; 9]> = want.iter().map(|b| b.map(|x| x as f32)).collect();
+        assert_eq!(base_blocks(lv, 0.7, fixed, &init, |b| b.map(|x| x as f32)), want32);
+    }
     let (body, mg, co, _, _, _) = setup(30);
     let mut masked = 0;
     for l in mg.coarsest..mg.ops.levels.len() - 1 {
@@ -99,6 +113,7 @@ fn rotated_assembly_gives_the_bits_of_the_colour_by_colour_sum() {
         masked += lv.has_fixed.iter().filter(|&&m| m).count();
         check::<f64>(&body, lv, l, &level.fixed, &level.a);
         check::<f32>(&body, lv, l, &level.fixed, &level.a);
+        check_base(lv, &level.fixed, &level.a);
     }
     assert!(masked > 0, "the test needs masked cells");
 }
