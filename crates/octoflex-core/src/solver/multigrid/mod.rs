@@ -88,8 +88,9 @@ pub struct Level {
     pub a: BlockSparseMatrix,
     pub fixed: Vec<bool>,
     pub smoother: Chebyshev,
-    /// Diagonal entry kept on each DOF of the masked operator (used where it is fixed).
-    pub diag: Vec<f64>,
+    /// The masked operator's diagonal entry on each fixed DOF (`fixed_diag[k]` on DOF
+    /// `fixed_idx[k]`): a fixed row of the operator is that entry alone.
+    pub fixed_diag: Vec<f64>,
     /// The operator in single precision, applied by the smoother and the residual of the
     /// intermediate levels (half the memory traffic; the preconditioner stays symmetric).
     /// `None` on the finest level (applied exactly) and where disabled.
@@ -110,27 +111,27 @@ impl Level {
     /// cells has no assembled matrix: `a` is then an empty pattern of the level's size and
     /// `fine` must be given).
     fn with_diagonal(a: BlockSparseMatrix, blocks: Vec<[f64; 9]>, fixed: Vec<bool>, params: &MultigridParams, fine: Option<OperatorFn<'_>>) -> Self {
-        let diag: Vec<f64> = blocks.iter().flat_map(|b| [b[0], b[4], b[8]]).collect();
         let fixed_idx = crate::solver::vector::true_indices(&fixed);
+        let fixed_diag: Vec<f64> = fixed_idx.iter().map(|&i| blocks[i as usize / 3][4 * (i as usize % 3)]).collect();
         let smoother = match fine {
             None => Chebyshev::from_diagonal(&blocks, params, &mut |p, q| a.apply(p, q)),
             Some(f) => {
                 // The masked operator through `f`: q = A Π p, then q = diag p on fixed DOFs.
-                let mut scratch = vec![0.0; diag.len()];
+                let mut scratch = vec![0.0; 3 * blocks.len()];
                 let mut apply = |p: &[f64], q: &mut [f64]| {
                     scratch.copy_from_slice(p);
                     for &i in &fixed_idx {
                         scratch[i as usize] = 0.0;
                     }
                     f(&scratch, q);
-                    for &i in &fixed_idx {
-                        q[i as usize] = diag[i as usize] * p[i as usize];
+                    for (&i, &d) in fixed_idx.iter().zip(&fixed_diag) {
+                        q[i as usize] = d * p[i as usize];
                     }
                 };
                 Chebyshev::from_diagonal(&blocks, params, &mut apply)
             }
         };
-        Self { smoother, a, fixed, diag, a32: None, fixed_idx, diag_blocks: blocks }
+        Self { smoother, a, fixed, fixed_diag, a32: None, fixed_idx, diag_blocks: blocks }
     }
 }
 
@@ -325,7 +326,7 @@ pub struct Multigrid {
     /// (`MultigridParams::first_coarse_cycles`).
     first_coarse_correction: Vec<f64>,
     work: Vec<[Vec<f64>; 3]>,
-    /// Scratch for the masked fine operator.
+    /// Scratch for the masked fine operator (allocated where first needed, see `level_operator`).
     masked: Vec<f64>,
     /// The finest level's assembled values were freed (see `drop_finest_matrix`).
     finest_dropped: bool,
@@ -342,7 +343,7 @@ impl Multigrid {
         }
         let (coarse, coarse_shift) = coarsest_solver(&ops.levels[coarsest].a, &ops.levels[coarsest].fixed);
         let work = ops.levels.iter().map(|l| [vec![0.0; 3 * l.a.n], vec![0.0; 3 * l.a.n], vec![0.0; 3 * l.a.n]]).collect();
-        let masked = vec![0.0; 3 * ops.levels[nl - 1].a.n];
+        let masked = Vec::new();
         let mut ops = ops;
         if params.single_precision_coarse {
             for l in coarsest + 1..nl - 1 {
@@ -441,7 +442,7 @@ impl Multigrid {
             out.push((format!("level {l} matrix f64"), lv.a.bytes()));
             out.push((format!("level {l} matrix f32"), lv.a32.as_ref().map_or(0, |a| a.bytes())));
             out.push((format!("level {l} smoother"), lv.smoother.bytes()));
-            out.push((format!("level {l} masks, diagonal"), lv.fixed.len() + 8 * lv.diag.len() + 4 * lv.fixed_idx.len() + 72 * lv.diag_blocks.len()));
+            out.push((format!("level {l} masks, diagonal"), lv.fixed.len() + 8 * lv.fixed_diag.len() + 4 * lv.fixed_idx.len() + 72 * lv.diag_blocks.len()));
         }
         out.push(("work vectors".into(), self.work.iter().map(|w| 24 * w[0].len()).sum::<usize>() + 8 * self.masked.len()));
         out.push(("coarsest factor".into(), self.coarse.as_ref().map_or(0, |c| c.bytes())));
@@ -619,14 +620,16 @@ fn level_operator<'b>(level: &'b Level, fine: Option<OperatorFn<'b>>, scratch: &
             if masked {
                 f(p, q);
             } else {
+                // (Allocated on first use: inside a V-cycle it never is.)
+                scratch.resize(p.len(), 0.0);
                 for ((s, &x), &fx) in scratch.iter_mut().zip(p).zip(&level.fixed) {
                     *s = if fx { 0.0 } else { x };
                 }
                 f(scratch, q);
             }
-            for &i in &level.fixed_idx {
+            for (&i, &d) in level.fixed_idx.iter().zip(&level.fixed_diag) {
                 let i = i as usize;
-                q[i] = level.diag[i] * p[i];
+                q[i] = d * p[i];
             }
         }
     }

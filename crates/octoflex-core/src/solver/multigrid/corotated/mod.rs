@@ -82,10 +82,6 @@ struct CoarseLevel {
     /// colours (parity of the lattice coordinates), in which they were once added.
     gather_ptr: Vec<u32>,
     gather: Vec<u32>,
-    /// The rotated upper blocks of every cell during a refresh (`36 c + k`), in the
-    /// precision of the level's values.
-    scratch32: std::sync::Mutex<Vec<[f32; 9]>>,
-    scratch64: std::sync::Mutex<Vec<[f64; 9]>>,
     /// Whether a corner of the cell has a fixed DOF (its blocks are masked).
     has_fixed: Vec<bool>,
     /// Parent cell in the next coarser level (unused on the coarsest).
@@ -270,8 +266,6 @@ pub(super) fn full(upper: &[[f64; 9]; 36]) -> CellBlocks {
 trait BlockValue: Copy + Send + Sync + std::ops::Add<Output = Self> + 'static {
     /// `x` rounded to `Self`.
     fn from_f64(x: f64) -> Self;
-    /// The level's scratch of rotated cell blocks in this precision.
-    fn scratch(lv: &CoarseLevel) -> &std::sync::Mutex<Vec<[Self; 9]>>;
 }
 
 impl BlockValue for f64 {
@@ -279,18 +273,12 @@ impl BlockValue for f64 {
     fn from_f64(x: f64) -> Self {
         x
     }
-    fn scratch(lv: &CoarseLevel) -> &std::sync::Mutex<Vec<[f64; 9]>> {
-        &lv.scratch64
-    }
 }
 
 impl BlockValue for f32 {
     #[inline(always)]
     fn from_f64(x: f64) -> Self {
         x as f32
-    }
-    fn scratch(lv: &CoarseLevel) -> &std::sync::Mutex<Vec<[f32; 9]>> {
-        &lv.scratch32
     }
 }
 
@@ -316,14 +304,15 @@ fn rotated_cell<T: BlockValue>(lv: &CoarseLevel, c: usize, r: &[f64; 9], scale: 
 /// the level's pattern).
 ///
 /// Two parallel passes instead of one per colour: every cell's rotated upper blocks into
-/// the level's scratch, then every block of the pattern summed from its contributions
+/// a scratch, then every block of the pattern summed from its contributions
 /// ([`CoarseLevel::gather`]) and written once. The contributions are summed in the order
 /// of the colours, each rounded to `T` first: the bits of adding the cells colour by
 /// colour into `init` (a block gets at most one contribution per colour: cells of one
 /// colour share no vertex).
 fn assemble_rotated<T: BlockValue>(lv: &CoarseLevel, rot: &[[f64; 9]], scale: f64, fixed: &[bool], init: &[[T; 9]], out: &mut [[T; 9]]) {
-    let mut scratch = T::scratch(lv).lock().unwrap_or_else(|e| e.into_inner());
-    scratch.resize(36 * lv.cell_matrix.len(), [T::from_f64(0.0); 9]);
+    // (Allocated per refresh and freed at its end, not kept between steps: on the liver at
+    // Nmax 7 it is 46 MB, and the CG iterations after the refresh have no use for it.)
+    let mut scratch = vec![[T::from_f64(0.0); 9]; 36 * lv.cell_matrix.len()];
     scratch.par_chunks_mut(36).enumerate().with_min_len(8).for_each(|(c, blocks)| rotated_cell(lv, c, &rot[c], scale, fixed, blocks));
     let scratch = &*scratch;
     out.par_iter_mut().zip(init).enumerate().with_min_len(512).for_each(|(e, (o, i0))| {
@@ -550,7 +539,7 @@ impl CorotatedLevels {
             let (gather_ptr, gather) = gather_lists(&blocks, &colours, a.vals.len());
             drop(blocks);
             let (cells, cell_matrix) = distinct.finish();
-            let mut lv = CoarseLevel { cells, cell_matrix, corners, gather_ptr, gather, scratch32: Default::default(), scratch64: Default::default(), has_fixed, parent: Vec::new(), base32: Vec::new(), base64: Vec::new(), diag: Vec::new() };
+            let mut lv = CoarseLevel { cells, cell_matrix, corners, gather_ptr, gather, has_fixed, parent: Vec::new(), base32: Vec::new(), base64: Vec::new(), diag: Vec::new() };
             // B_l = A_l^lin − c_k Σ_C Π K_C Π, summed in f64, then in the level's precision.
             lv.diag = (0..a.n).map(|i| a.block_index(i, i).expect("diagonal") as u32).collect();
             if l > mg.coarsest && level.a32.is_some() {
@@ -571,16 +560,14 @@ impl CorotatedLevels {
     }
 
     /// Bytes held, by part and level: `(name, bytes)` of the condensed cells, their maps,
-    /// gather lists, scratch and base values, and the fine cells' maps and diagonal.
+    /// gather lists and base values, and the fine cells' maps and diagonal.
     pub fn memory_parts(&self) -> Vec<(String, usize)> {
         let mut out = Vec::new();
         for (l, lv) in self.levels.iter().enumerate().rev() {
             let Some(lv) = lv else { continue };
-            let scratch = lv.scratch32.lock().map_or(0, |s| 36 * s.len()) + lv.scratch64.lock().map_or(0, |s| 72 * s.len());
             out.push((format!("corotated {l} condensed cells ({} distinct of {})", lv.cells.len(), lv.cell_matrix.len()), lv.cells.len() * 36 * 72));
             out.push((format!("corotated {l} cell maps"), lv.cell_matrix.len() * (4 + 32 + 1) + lv.diag.len() * 4 + lv.parent.len() * 4));
             out.push((format!("corotated {l} gather lists"), 4 * (lv.gather.len() + lv.gather_ptr.len())));
-            out.push((format!("corotated {l} rotated-cell scratch"), scratch));
             out.push((format!("corotated {l} base B_l"), lv.base32.len() * 36 + lv.base64.len() * 72));
         }
         out.push(("corotated fine cells, diagonal".into(), (self.fine_kids_ptr.len() + self.fine_kids.len()) * 4 + self.fine_weight.len() * 8 + self.fine_diag.len() * 72));
