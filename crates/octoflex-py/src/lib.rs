@@ -2,7 +2,8 @@
 //! else. One file per class (`body`, `material`, `simulation`, `adaptive`; a simulation's
 //! material `regions`), the
 //! module-level functions (`functions`), the conversions (`conversion`, `info`), the one
-//! error mapping (`errors`) and the sharing of a simulation between threads (`sync`).
+//! error mapping (`errors`) and the sharing of a simulation between threads (`sync`); at
+//! import, glibc's mmap threshold is fixed (`allocator`).
 //!
 //! Every entry point that runs core code does so inside `errors::guard`, so a Rust panic
 //! becomes `octoflex.InternalError` instead of aborting or leaking a `PanicException`.
@@ -11,6 +12,7 @@ use octoflex_core as core;
 use pyo3::prelude::*;
 
 mod adaptive;
+mod allocator;
 mod body;
 mod contact;
 mod conversion;
@@ -26,6 +28,7 @@ mod world;
 
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    allocator::fix_mmap_threshold();
     m.add_class::<body::Body>()?;
     m.add_class::<material::Material>()?;
     m.add_class::<simulation::Simulation>()?;
