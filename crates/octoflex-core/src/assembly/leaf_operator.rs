@@ -41,11 +41,25 @@ pub struct LeafOperator {
     cells: usize,
     /// Corner-node work vectors (input, output).
     scratch: Mutex<(Vec<f64>, Vec<f64>)>,
+    /// The own cells' `a K + b M` for the last coefficient pairs applied (see [`Combined`]).
+    combined: Mutex<Vec<Arc<Combined>>>,
 }
+
+/// The own cells' `a K + b M`, one column-major 24×24 block per cell after another: a step
+/// applies one coefficient pair many times (CG, smoother), and one dense matrix read per
+/// cell instead of two halves the traffic of these cells, which dominate the operator's.
+#[derive(Debug)]
+struct Combined {
+    key: (u64, u64),
+    vals: Vec<f64>,
+}
+
+/// Coefficient pairs kept (the step's system and the elastic force's `(1, 0)`).
+const COMBINED_KEPT: usize = 2;
 
 impl Clone for LeafOperator {
     fn clone(&self) -> Self {
-        Self { disc: self.disc.clone(), groups: self.groups.clone(), own: self.own.clone(), direct: self.direct, cells: self.cells, scratch: Mutex::new((Vec::new(), Vec::new())) }
+        Self { disc: self.disc.clone(), groups: self.groups.clone(), own: self.own.clone(), direct: self.direct, cells: self.cells, scratch: Mutex::new((Vec::new(), Vec::new())), combined: Mutex::new(Vec::new()) }
     }
 }
 
@@ -60,7 +74,7 @@ impl LeafOperator {
         let direct = disc.is_uniform();
         if direct {
             let op = MatrixFreeOperator::with_params(body, &materials[0], params);
-            return Self { disc: disc.clone(), groups: vec![op], own: Vec::new(), direct, cells: cells.len(), scratch: Mutex::new((Vec::new(), Vec::new())) };
+            return Self { disc: disc.clone(), groups: vec![op], own: Vec::new(), direct, cells: cells.len(), scratch: Mutex::new((Vec::new(), Vec::new())), combined: Mutex::new(Vec::new()) };
         }
         assert_eq!(matrices.len(), cells.len(), "one matrix pair per cell");
         let groups_of = disc.groups();
@@ -91,7 +105,7 @@ impl LeafOperator {
                 groups.push(MatrixFreeOperator::for_cells(&group, material, params));
             }
         }
-        Self { disc: disc.clone(), groups, own, direct, cells: cells.len(), scratch: Mutex::new((Vec::new(), Vec::new())) }
+        Self { disc: disc.clone(), groups, own, direct, cells: cells.len(), scratch: Mutex::new((Vec::new(), Vec::new())), combined: Mutex::new(Vec::new()) }
     }
 
     /// The fine kernel (uniform discretizations only: the local smoothing step uses it).
@@ -114,9 +128,36 @@ impl LeafOperator {
         self.groups.first().map_or(MatrixFreeKernel::Portable, |g| g.kernel())
     }
 
-    /// Bytes held (the kernels' layouts; condensed matrices are shared with their cache).
+    /// Bytes held (the kernels' layouts and the own cells' combined matrices; condensed
+    /// matrices are shared with their cache).
     pub fn bytes(&self) -> usize {
-        self.groups.iter().map(|g| g.bytes()).sum::<usize>() + self.own.len() * 48
+        let combined: usize = self.combined.lock().unwrap_or_else(|e| e.into_inner()).iter().map(|c| 8 * c.vals.len()).sum();
+        self.groups.iter().map(|g| g.bytes()).sum::<usize>() + self.own.len() * 48 + combined
+    }
+
+    /// The own cells' `a K + b M` (built at the first use of a pair, then kept).
+    fn combined(&self, a: f64, b: f64) -> Arc<Combined> {
+        use rayon::prelude::*;
+        let key = (a.to_bits(), b.to_bits());
+        let mut kept = self.combined.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(i) = kept.iter().position(|c| c.key == key) {
+            let c = kept.remove(i);
+            kept.push(c.clone());
+            return c;
+        }
+        let mut vals = vec![0.0; 576 * self.own.len()];
+        vals.par_chunks_mut(576).zip(&self.own).with_min_len(64).for_each(|(out, cell)| {
+            let (k, m) = (cell.matrices.k.as_slice(), cell.matrices.m.as_slice());
+            for ((o, &kv), &mv) in out.iter_mut().zip(k).zip(m) {
+                *o = a * kv + b * mv;
+            }
+        });
+        let c = Arc::new(Combined { key, vals });
+        if kept.len() >= COMBINED_KEPT {
+            kept.remove(0);
+        }
+        kept.push(c.clone());
+        c
     }
 
     /// Floating-point operations of one application (the kernels' model; dense cells
@@ -183,7 +224,8 @@ impl LeafOperator {
             // sums with any number of threads).
             use rayon::prelude::*;
             let xs: &[f64] = xc;
-            let local: Vec<[f64; 24]> = self.own.par_iter().with_min_len(64).map(|cell| apply_own(cell, a, b, rotations.map(|r| &r[cell.id as usize]), rest, xs)).collect();
+            let combined = self.combined(a, b);
+            let local: Vec<[f64; 24]> = self.own.par_iter().zip(combined.vals.par_chunks(576)).with_min_len(64).map(|(cell, c)| apply_own(cell, c, rotations.map(|r| &r[cell.id as usize]), rest, xs)).collect();
             for (cell, l) in self.own.iter().zip(&local) {
                 for k in 0..8 {
                     let n = 3 * cell.corners[k] as usize;
@@ -197,8 +239,9 @@ impl LeafOperator {
     }
 }
 
-/// `R (a K + b M) (Rᵀ x_c [+ (Rᵀ − I) X])` of one dense cell (its 24 corner values).
-fn apply_own(cell: &OwnCell, a: f64, b: f64, rotation: Option<&[f64; 9]>, rest: bool, x: &[f64]) -> [f64; 24] {
+/// `R C (Rᵀ x_c [+ (Rᵀ − I) X])` of one dense cell (its 24 corner values), `C = a K + b M`
+/// its combined matrix (column-major).
+fn apply_own(cell: &OwnCell, c: &[f64], rotation: Option<&[f64; 9]>, rest: bool, x: &[f64]) -> [f64; 24] {
     let mut xl = [0.0; 24];
     for k in 0..8 {
         let n = 3 * cell.corners[k] as usize;
@@ -216,16 +259,7 @@ fn apply_own(cell: &OwnCell, a: f64, b: f64, rotation: Option<&[f64; 9]>, rest: 
         }
         xl[3 * k..3 * k + 3].copy_from_slice(&v);
     }
-    // The matrices are symmetric: column j (contiguous) is row j. y = a K x + b M x.
-    let mut y = [0.0; 24];
-    let (ks, ms) = (cell.matrices.k.as_slice(), cell.matrices.m.as_slice());
-    for (j, &xj) in xl.iter().enumerate() {
-        let (kc, mc) = (&ks[24 * j..24 * j + 24], &ms[24 * j..24 * j + 24]);
-        let (ax, bx) = (a * xj, b * xj);
-        for i in 0..24 {
-            y[i] += ax * kc[i] + bx * mc[i];
-        }
-    }
+    let mut y = dense24(c, &xl);
     if let Some(r) = rotation {
         for k in 0..8 {
             let v = rot(r, [y[3 * k], y[3 * k + 1], y[3 * k + 2]]);
@@ -233,6 +267,40 @@ fn apply_own(cell: &OwnCell, a: f64, b: f64, rotation: Option<&[f64; 9]>, rest: 
         }
     }
     y
+}
+
+/// `C x` for a column-major 24×24 `C`, with AVX2 and FMA where the CPU has them (the
+/// dense cells are most of an adaptive discretization's operator cost).
+#[inline]
+fn dense24(c: &[f64], x: &[f64; 24]) -> [f64; 24] {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the features were just detected.
+            return unsafe { dense24_avx2(c, x) };
+        }
+    }
+    dense24_columns::<false>(c, x)
+}
+
+/// Column by column (contiguous columns): `y += x_j C[:, j]`, fused where `FMA`.
+#[inline(always)]
+fn dense24_columns<const FMA: bool>(c: &[f64], x: &[f64; 24]) -> [f64; 24] {
+    let c = &c[..576];
+    let mut y = [0.0; 24];
+    for (j, &xj) in x.iter().enumerate() {
+        let col = &c[24 * j..24 * j + 24];
+        for i in 0..24 {
+            y[i] = if FMA { xj.mul_add(col[i], y[i]) } else { y[i] + xj * col[i] };
+        }
+    }
+    y
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn dense24_avx2(c: &[f64], x: &[f64; 24]) -> [f64; 24] {
+    dense24_columns::<true>(c, x)
 }
 
 #[cfg(test)]
@@ -273,6 +341,32 @@ mod tests {
             }
         }
         Discretization::adaptive(body, LeafSet::new(4, leaves))
+    }
+
+    /// The own cells' combined matrices are kept per coefficient pair: applying pairs in
+    /// turn (more than are kept) gives the bits of a fresh operator for each.
+    #[test]
+    fn kept_combined_matrices_follow_the_coefficients() {
+        let disc = mixed();
+        let material = Material { poisson: 0.41, density: 1100.0, ..Default::default() };
+        let m = matrices(&disc, &material, CoarseMaterial::Condensation);
+        assert!(m.iter().any(|x| matches!(x, LeafMatrices::Own(_))));
+        let params = MatrixFreeParams { sequential_below_cells: 8, ..Default::default() };
+        let op = LeafOperator::new(&disc, std::slice::from_ref(&material), &m, &params);
+        let n = 3 * disc.dof_nodes();
+        let x: Vec<f64> = (0..n).map(|i| ((i as f64) * 0.91).cos()).collect();
+        for &(a, b) in &[(0.7, 3.0), (1.0, 0.0), (0.2, 9.0), (0.7, 3.0), (1.0, 0.0), (0.7, 3.0)] {
+            let fresh = LeafOperator::new(&disc, std::slice::from_ref(&material), &m, &params);
+            let (mut y, mut want) = (vec![0.0; n], vec![0.0; n]);
+            op.apply_combined(a, b, &x, &mut y);
+            fresh.apply_combined(a, b, &x, &mut want);
+            assert!(y.iter().zip(&want).all(|(p, q)| p.to_bits() == q.to_bits()), "({a}, {b})");
+        }
+        assert!(op.bytes() > fresh_bytes(&disc, &material, &m, &params), "the kept matrices are counted");
+    }
+
+    fn fresh_bytes(disc: &Discretization, material: &Material, m: &[LeafMatrices], params: &MatrixFreeParams) -> usize {
+        LeafOperator::new(disc, std::slice::from_ref(material), m, params).bytes()
     }
 
     fn matrices(disc: &Discretization, material: &Material, mode: CoarseMaterial) -> Vec<LeafMatrices> {
