@@ -242,6 +242,12 @@ def cmd_simulate(args) -> int:
     from .io import SeriesWriter, write_json_atomic
 
     sc = scene_mod.load(args.scene)
+    if sc.bodies:
+        from . import cli_world
+
+        if args.render:
+            return cli_world.simulate(sc, args, {}, _Notes)
+        return cli_world.simulate(sc, args, _simulate_outputs(args), _Notes)
     paths = _simulate_outputs(args)
     with _Notes():
         sim = sc.build()
@@ -376,6 +382,9 @@ def cmd_view(args) -> int:
         from . import scene as scene_mod
 
         sc = scene_mod.load(target)
+        if sc.bodies:
+            raise InputError(f"octoflex view shows one body; {target!r} has {len(sc.bodies)} [[body]] tables: run it with "
+                             "octoflex simulate (--out writes a ParaView series per body)")
         if args.max_level is not None:
             sc.data["body"]["max_level"] = args.max_level
         sim, title = sc.build(), f"octoflex: {sc.name}"
@@ -430,6 +439,8 @@ def cmd_show_levels(args) -> int:
         from . import scene as scene_mod
 
         sc = scene_mod.load(target)
+        if sc.bodies:
+            raise InputError(f"show-levels draws one body; {target!r} has {len(sc.bodies)} [[body]] tables")
         if args.max_level is not None:
             sc.data["body"]["max_level"] = args.max_level
         sim, name = sc.build(), sc.name

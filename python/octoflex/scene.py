@@ -151,6 +151,9 @@ class Scene:
     base_dir: Path
     name: str = "scene"
     probes: list[tuple[str, list[float]]] = field(default_factory=list)
+    #: Several bodies (``[[body]]`` tables): ``(name, scene of that body alone)`` in order;
+    #: empty for a scene of one ``[body]``.
+    bodies: list[tuple[str, "Scene"]] = field(default_factory=list)
 
     @property
     def run(self) -> dict:
@@ -199,7 +202,17 @@ class Scene:
             kw["regions"] = b["regions"]
         return Body.from_mesh(v, f, max_level=level, repair=b.get("repair", "auto"), **kw)
 
+    def build_world(self):
+        """A scene of several ``[[body]]`` tables: the :class:`octoflex.World` of their
+        simulations (in the order of the tables) with the ``[world]`` contact and friction."""
+        from .scene_world import build_world
+
+        return build_world(self)
+
     def build(self, body: Body | None = None) -> Simulation:
+        if self.bodies:
+            raise InputError(f"the scene has {len(self.bodies)} [[body]] tables: it builds a World (Scene.build_world(), "
+                             "octoflex simulate); one body's simulation is Scene.bodies[i][1].build()")
         d = self.data
         body = body or self.build_body()
         material = dict(d.get("material", {}))
@@ -272,15 +285,29 @@ def _require(table: dict, keys: list[str], where: str) -> None:
 
 
 def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
-    """Parses and validates scene text (TOML)."""
+    """Parses and validates scene text (TOML): one ``[body]``, or several ``[[body]]``
+    tables stepped together in a :class:`octoflex.World` (see :mod:`octoflex.scene_world`)."""
+    from . import scene_world
+
+    scene_world.refuse_mixed_bodies(text)
     try:
         d = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise InputError(f"the scene is not valid TOML: {e}; correct the TOML syntax at that line (a table is [name] or [[name]] "
                          "on its own line, an entry is key = value, a string is in quotes)") from None
+    if isinstance(d.get("body"), list):
+        bodies = scene_world.validate(d, Path(base_dir))
+        return Scene(data=d, base_dir=Path(base_dir), name=str(d.get("name", name)), bodies=bodies)
+    probes = validate_single(d)
+    return Scene(data=d, base_dir=Path(base_dir), name=str(d.get("name", name)), probes=probes)
+
+
+def validate_single(d: dict) -> list[tuple[str, list[float]]]:
+    """Validates the tables of a scene of one body (a ``[body]`` table); returns the probes."""
     _check_keys(d, _TOP, "scene")
     if "body" not in d:
-        raise InputError("the scene needs a [body] table with 'mesh' (a file), 'image' (a label image) or 'box' (lo, hi)")
+        raise InputError("the scene needs a [body] table with 'mesh' (a file), 'image' (a label image) or 'box' (lo, hi); "
+                         "several bodies are [[body]] tables, each with a name")
     _check_keys(d["body"], _BODY, "body")
     if sum(k in d["body"] for k in ("mesh", "box", "image")) != 1:
         raise InputError("body needs exactly one of 'mesh' (a file path), 'image' (a label image: .nii, .nii.gz, .nrrd, .nhdr) "
@@ -442,7 +469,7 @@ def parse(text: str, base_dir: str | Path = ".", name: str = "scene") -> Scene:
         check(d["obstacle"])
         if run.get("mode", "static") == "static" and any(isinstance(t, dict) and "grasp" in t for t in d["obstacle"]):
             raise InputError("obstacle grasp intervals act over time steps: set run.mode = \"dynamic\" (or drop grasp)")
-    return Scene(data=d, base_dir=Path(base_dir), name=str(d.get("name", name)), probes=probes)
+    return probes
 
 
 def load(path: str | Path) -> Scene:

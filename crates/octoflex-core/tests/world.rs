@@ -95,3 +95,101 @@ fn overlapping_bodies_and_bad_inputs_are_refused() {
     w.contact.params.stiffness_factor = 0.0;
     assert!(matches!(w.step(0.01), Err(WorldError::Params(_))));
 }
+
+/// A 4 cm block (no mass damping: it would brake the sliding) resting on a 20 cm cube held
+/// at its base, under gravity tilted by `theta` from −z towards +x (the incline tilted
+/// instead of the bodies), the pair's Coulomb coefficient `mu`.
+fn incline(theta: f64, mu: f64) -> World {
+    let mut lower = Simulation::new(cube([0.0; 3], 0.2, 3), Material { young: 1e5, ..material() }).unwrap();
+    let block = Material { young: 5e4, poisson: 0.3, density: 1000.0, rayleigh_mass: 0.0, rayleigh_stiffness: 0.005 };
+    let mut upper = Simulation::new(cube([0.02, 0.08, 0.20005], 0.04, 2), block).unwrap();
+    let g = [9.81 * theta.sin(), 0.0, -9.81 * theta.cos()];
+    for s in [&mut lower, &mut upper] {
+        s.set_law(Law::Corotational);
+        s.set_gravity(g).unwrap();
+    }
+    lower.fix_box([-1.0; 3], [1.0, 1.0, 0.001], [true; 3], [0.0; 3], false).unwrap();
+    let mut w = World::new();
+    w.add_body(lower).unwrap();
+    w.add_body(upper).unwrap();
+    w.contact.params.friction = mu;
+    w
+}
+
+fn centroid_x(sim: &Simulation) -> f64 {
+    let s = sim.deformed_surface();
+    s.iter().map(|p| p[0]).sum::<f64>() / s.len() as f64
+}
+
+/// Runs the incline for 0.3 s in steps of 5 ms; returns the block's centroid x at each
+/// step's end (t = 5 ms, 10 ms, ...) and the world.
+fn run_incline(theta: f64, mu: f64) -> (Vec<f64>, World) {
+    let mut w = incline(theta, mu);
+    let mut xs = Vec::new();
+    let mut unconverged = 0;
+    for _ in 0..60 {
+        let info = w.step(0.005).unwrap();
+        unconverged += usize::from(!info.converged);
+        assert!(info.pairs[0].max_penetration <= info.tolerance, "mu {mu}: overlap {:e} above the tolerance {:e}", info.pairs[0].max_penetration, info.tolerance);
+        xs.push(centroid_x(&w.bodies()[1]));
+    }
+    assert!(unconverged <= 3, "mu {mu}: {unconverged} steps stopped before the contact converged");
+    (xs, w)
+}
+
+/// The second derivative of the least-squares parabola through `(t_k, x_k)`.
+fn fitted_acceleration(ts: &[f64], xs: &[f64]) -> f64 {
+    // Normal equations of x = c0 + c1 t + c2 t², centred in t for conditioning.
+    let tm = ts.iter().sum::<f64>() / ts.len() as f64;
+    let mut m = [[0.0f64; 3]; 3];
+    let mut r = [0.0f64; 3];
+    for (&t, &x) in ts.iter().zip(xs) {
+        let p = [1.0, t - tm, (t - tm) * (t - tm)];
+        for i in 0..3 {
+            r[i] += p[i] * x;
+            for j in 0..3 {
+                m[i][j] += p[i] * p[j];
+            }
+        }
+    }
+    let det = |m: &[[f64; 3]; 3]| m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0]) + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]);
+    let mut m2 = m;
+    for i in 0..3 {
+        m2[i][2] = r[i];
+    }
+    2.0 * det(&m2) / det(&m)
+}
+
+#[test]
+fn block_on_an_incline_holds_above_tan_theta_and_slides_below_it() {
+    let (theta, g) = (0.35f64, 9.81);
+    // μ = 0.6 > tan θ = 0.365: it holds, the pair carrying the whole weight.
+    let (xs, w) = run_incline(theta, 0.6);
+    let m = w.bodies()[1].total_mass();
+    let on_block = w.pair_report(1, 0).unwrap();
+    let weight = [-m * g * theta.sin(), 0.0, m * g * theta.cos()];
+    for c in [0, 2] {
+        assert!((on_block.force[c] / weight[c] - 1.0).abs() < 0.02, "holding: force {:?} on the block vs minus its weight {weight:?}", on_block.force);
+    }
+    let creep = xs[59] - xs[19];
+    assert!(creep.abs() < 2e-4, "holding: the block moved {creep:e} m down the incline between t = 0.1 s and 0.3 s");
+    assert!(on_block.sticking * 2 > on_block.points, "holding: {} of {} points stick", on_block.sticking, on_block.points);
+    let on_lower = w.pair_report(0, 1).unwrap();
+    assert_eq!(on_lower.force, on_block.force.map(|f| -f));
+    eprintln!("mu 0.6: holds, moved {creep:.2e} m in 0.2 s, force / weight {:.4} (x) {:.4} (z), {} of {} points stick", on_block.force[0] / weight[0], on_block.force[2] / weight[2], on_block.sticking, on_block.points);
+    // μ = 0.15 < tan θ: it slides at g (sin θ − μ cos θ).
+    let mu = 0.15;
+    let (xs, w) = run_incline(theta, mu);
+    let ts: Vec<f64> = (1..=60).map(|k| 0.005 * k as f64).collect();
+    let a = fitted_acceleration(&ts[10..], &xs[10..]);
+    let theory = g * (theta.sin() - mu * theta.cos());
+    let on_block = w.pair_report(1, 0).unwrap();
+    let (normal, tangential) = (on_block.force[2], on_block.force[0]);
+    eprintln!("mu {mu}: slides at {a:.4} m/s^2 (theory {theory:.4}), friction / normal force {:.4}, normal force / (m g cos θ) {:.4}, {} of {} points stick",
+        -tangential / normal, normal / (m * g * theta.cos()), on_block.sticking, on_block.points);
+    assert!((a / theory - 1.0).abs() < 0.1, "sliding: acceleration {a} vs g (sin θ − μ cos θ) = {theory}");
+    assert!((-tangential / normal / mu - 1.0).abs() < 0.05, "sliding: friction {tangential} vs μ × normal {normal}");
+    // The force reported is the one that moved the block: m a = m g sin θ + F_x.
+    let from_force = g * theta.sin() + tangential / m;
+    assert!((from_force / a - 1.0).abs() < 0.1, "sliding: g sin θ + F_x / m = {from_force} vs the block's acceleration {a}");
+}

@@ -28,6 +28,7 @@ fn pair<'py>(py: Python<'py>, p: &core::PairReport) -> PyResult<Bound<'py, PyDic
     d.set_item("points", p.points)?;
     d.set_item("force", p.force.to_vec())?;
     d.set_item("max_penetration", p.max_penetration)?;
+    d.set_item("sticking", p.sticking)?;
     Ok(d)
 }
 
@@ -36,6 +37,8 @@ fn step_info<'py>(py: Python<'py>, info: &core::WorldStepInfo) -> PyResult<Bound
     d.set_item("iterations", info.iterations)?;
     d.set_item("converged", info.converged)?;
     d.set_item("cg_iterations", info.cg_iterations.clone())?;
+    d.set_item("residuals", info.residuals.clone())?;
+    d.set_item("cg_converged", info.cg_converged.clone())?;
     d.set_item("wall_time", info.wall_time)?;
     d.set_item("detection_time", info.detection_time)?;
     d.set_item("tolerance", info.tolerance)?;
@@ -65,11 +68,16 @@ impl World {
 
 #[pymethods]
 impl World {
-    /// A world of the simulations `bodies` (each added as by `add`).
+    /// A world of the simulations `bodies` (each added as by `add`); `friction` the
+    /// Coulomb coefficient between every pair of bodies (0: frictionless; one pair's own:
+    /// `set_friction`).
     #[new]
-    #[pyo3(signature = (bodies=None))]
-    fn new(py: Python<'_>, bodies: Option<Vec<Py<Simulation>>>) -> PyResult<Self> {
-        let w = World { bodies: Mutex::new(Vec::new()), contact: Mutex::new(core::WorldContact::default()) };
+    #[pyo3(signature = (bodies=None, friction=0.0))]
+    fn new(py: Python<'_>, bodies: Option<Vec<Py<Simulation>>>, friction: f64) -> PyResult<Self> {
+        let mut contact = core::WorldContact::default();
+        contact.params.friction = friction;
+        contact.params.validate().map_err(Error::World)?;
+        let w = World { bodies: Mutex::new(Vec::new()), contact: Mutex::new(contact) };
         for b in bodies.unwrap_or_default() {
             w.add(py, b)?;
         }
@@ -137,10 +145,47 @@ impl World {
     /// multipliers to stop).
     #[pyo3(signature = (tolerance=None, stiffness_factor=0.2, max_iterations=50, force_tolerance=1e-2))]
     fn set_contact(&self, tolerance: Option<f64>, stiffness_factor: f64, max_iterations: usize, force_tolerance: f64) -> PyResult<()> {
-        let p = core::WorldParams { tolerance, stiffness_factor, max_iterations, force_tolerance };
+        let mut contact = unpoison(&self.contact);
+        let p = core::WorldParams { tolerance, stiffness_factor, max_iterations, force_tolerance, friction: contact.params.friction };
         p.validate().map_err(Error::World)?;
-        unpoison(&self.contact).params = p;
+        contact.params = p;
         Ok(())
+    }
+
+    /// Sets the Coulomb coefficient between bodies `a` and `b` (indices, either order), or,
+    /// with neither given, between every pair without its own.
+    #[pyo3(signature = (friction, a=None, b=None))]
+    fn set_friction(&self, py: Python<'_>, friction: f64, a: Option<usize>, b: Option<usize>) -> PyResult<()> {
+        let count = self.snapshot(py).len();
+        let mut contact = unpoison(&self.contact);
+        match (a, b) {
+            (None, None) => {
+                let p = core::WorldParams { friction, ..contact.params };
+                p.validate().map_err(Error::World)?;
+                contact.params = p;
+            }
+            (Some(a), Some(b)) => {
+                for index in [a, b] {
+                    if index >= count {
+                        return Err(Error::World(core::WorldError::NoBody { index, count }).into());
+                    }
+                }
+                contact.set_pair_friction(a, b, friction).map_err(Error::World)?;
+            }
+            _ => return Err(Error::Input("set_friction takes both bodies a and b (one pair) or neither (every pair)".into()).into()),
+        }
+        Ok(())
+    }
+
+    /// The Coulomb coefficient between bodies `a` and `b`.
+    fn friction(&self, py: Python<'_>, a: usize, b: usize) -> PyResult<f64> {
+        let count = self.snapshot(py).len();
+        for index in [a, b] {
+            if index >= count {
+                return Err(Error::World(core::WorldError::NoBody { index, count }).into());
+            }
+        }
+        Ok(unpoison(&self.contact).friction(a, b))
     }
 
     /// Adds the same obstacle to every body, as `Simulation.add_obstacle` (each body then

@@ -158,11 +158,59 @@ pub struct ObstacleStep<'a> {
     pub velocity: [f64; 3],
 }
 
+/// A row's place on the Coulomb cone (see the module docs).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum State {
+pub(crate) enum State {
     Free,
     Stick,
     Slide,
+}
+
+/// The projection of the trial force `τ = base − ρ g` (local frame `n, t₁, t₂`) onto the
+/// Coulomb cone `K_μ`, and the state it falls in: `τ_n ≤ 0` free, `|τ_t| ≤ μ τ_n` sticks,
+/// else slides (`μ = 0`: always slides, with no tangential force). Shared by the obstacle
+/// rows and the rows between bodies ([`crate::simulation::World`]).
+pub(crate) fn project_cone(base: [f64; 3], g: [f64; 3], rho: f64, mu: f64) -> ([f64; 3], State) {
+    let tau: [f64; 3] = std::array::from_fn(|i| base[i] - rho * g[i]);
+    if tau[0] <= 0.0 {
+        return ([0.0; 3], State::Free);
+    }
+    let tt = (tau[1] * tau[1] + tau[2] * tau[2]).sqrt();
+    if mu > 0.0 && tt <= mu * tau[0] {
+        (tau, State::Stick)
+    } else {
+        let k = if tt > 0.0 { mu * tau[0] / tt } else { 0.0 };
+        ([tau[0], k * tau[1], k * tau[2]], State::Slide)
+    }
+}
+
+/// A row's force at its state, affine in the unknown `x` of the solve, as the part `f₀`
+/// at `x = 0` (local frame) and whether its stiffness `ρ s² HᵀH` acts on all three
+/// components (`true`) or on the normal alone (a frictionless row); `None` when free.
+/// `g(x) = gc + s Rᵀ H x`, `base` the multiplier the trial force starts from, `lambda`
+/// the last update's (a sliding row holds its tangential force `λ_t` at the last iterate
+/// `x_k`, stiffened about it: `own = s Rᵀ H x_k`, see the module docs).
+pub(crate) fn affine_force(state: State, mu: f64, base: [f64; 3], lambda: [f64; 3], gc: [f64; 3], own: [f64; 3], rho: f64) -> Option<([f64; 3], bool)> {
+    match state {
+        State::Free => None,
+        State::Stick => Some((std::array::from_fn(|i| base[i] - rho * gc[i]), true)),
+        // Frictionless: the normal row alone (the tangents are free).
+        State::Slide if mu == 0.0 => Some(([base[0] - rho * gc[0], 0.0, 0.0], false)),
+        // Normal row as for sticking; the tangential rows proximal: the force is the last
+        // update's cone force μ λ_n t̂ at the last iterate, stiffened by ρ about it
+        // (without the stiffness, the tangential update is a plain Uzawa step that
+        // diverges for ρ this large; with it, a fixed point is a Coulomb solution).
+        State::Slide => Some(([base[0] - rho * gc[0], lambda[1] + rho * own[1], lambda[2] + rho * own[2]], true)),
+    }
+}
+
+/// The 3×3 stiffness `k I` (all rows) or `k n nᵀ` (the normal alone), row-major.
+pub(crate) fn row_matrix(n: [f64; 3], full: bool, k: f64) -> [f64; 9] {
+    if full {
+        [k, 0.0, 0.0, 0.0, k, 0.0, 0.0, 0.0, k]
+    } else {
+        std::array::from_fn(|q| k * n[q / 3] * n[q % 3])
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -312,17 +360,7 @@ impl ContactProblem<'_> {
     fn project(&self, c: &Candidate, g: [f64; 3]) -> ([f64; 3], State) {
         let mu = self.obstacles[c.obstacle as usize].obstacle.friction;
         let base = if self.method == Method::Penalty { [0.0; 3] } else { c.lambda };
-        let tau: [f64; 3] = std::array::from_fn(|i| base[i] - self.rho * g[i]);
-        if tau[0] <= 0.0 {
-            return ([0.0; 3], State::Free);
-        }
-        let tt = (tau[1] * tau[1] + tau[2] * tau[2]).sqrt();
-        if mu > 0.0 && tt <= mu * tau[0] {
-            (tau, State::Stick)
-        } else {
-            let k = if tt > 0.0 { mu * tau[0] / tt } else { 0.0 };
-            ([tau[0], k * tau[1], k * tau[2]], State::Slide)
-        }
+        project_cone(base, g, self.rho, mu)
     }
 
     /// Runs the solve. `solve(op, b_extra, x)` solves `(A + op) x = b + b_extra` in place
@@ -349,31 +387,15 @@ impl ContactProblem<'_> {
                 let base = if self.method == Method::Penalty { [0.0; 3] } else { c.lambda };
                 let n = c.frame[0];
                 let k = self.rho * s * s;
-                match c.state {
-                    State::Free => {}
-                    State::Stick => {
-                        let f0 = to_world(&c.frame, std::array::from_fn(|i| base[i] - self.rho * c.gc[i]));
-                        tie.scatter_add(s, f0, &mut extra);
-                        op.rows.push((tie.clone(), [k, 0.0, 0.0, 0.0, k, 0.0, 0.0, 0.0, k]));
-                    }
-                    State::Slide if self.obstacles[c.obstacle as usize].obstacle.friction == 0.0 => {
-                        // Frictionless: the normal row alone (the tangents are free).
-                        let f0 = scale(base[0] - self.rho * c.gc[0], n);
-                        tie.scatter_add(s, f0, &mut extra);
-                        op.rows.push((tie.clone(), std::array::from_fn(|q| k * n[q / 3] * n[q % 3])));
-                    }
-                    State::Slide => {
-                        // Normal row as for sticking; the tangential rows proximal: the
-                        // force is the last update's cone force μ λ_n t̂ at the last
-                        // iterate, stiffened by ρ about it (without the stiffness, the
-                        // tangential update is a plain Uzawa step that diverges for ρ this
-                        // large; with it, a fixed point is a Coulomb solution).
-                        let hx = to_local(&c.frame, tie.eval(x));
-                        let f0 = [base[0] - self.rho * c.gc[0], c.lambda[1] + self.rho * s * hx[1], c.lambda[2] + self.rho * s * hx[2]];
+                let mu = self.obstacles[c.obstacle as usize].obstacle.friction;
+                let sliding = c.state == State::Slide && mu > 0.0;
+                let own = if sliding { scale(s, to_local(&c.frame, tie.eval(x))) } else { [0.0; 3] };
+                if let Some((f0, full)) = affine_force(c.state, mu, base, c.lambda, c.gc, own, self.rho) {
+                    if sliding {
                         c.slide_force = to_world(&c.frame, [0.0, c.lambda[1], c.lambda[2]]);
-                        tie.scatter_add(s, to_world(&c.frame, f0), &mut extra);
-                        op.rows.push((tie.clone(), [k, 0.0, 0.0, 0.0, k, 0.0, 0.0, 0.0, k]));
                     }
+                    tie.scatter_add(s, to_world(&c.frame, f0), &mut extra);
+                    op.rows.push((tie.clone(), row_matrix(n, full, k)));
                 }
             }
             // Grasped points: the affine force λ − ρ g(x), ρ s² HᵀH in the operator.

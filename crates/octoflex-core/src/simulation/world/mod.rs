@@ -19,12 +19,21 @@
 //! closest-point and winding trees of each body's end-of-step surface rebuilt), the
 //! multipliers carried over by (body, vertex, other body). The loop stops when no vertex
 //! penetrates another body by more than the tolerance, no vertex carrying a force is
-//! farther than it, and no multiplier changed by more than `force_tolerance` of the
-//! largest. `ρ = stiffness_factor × min(E h + ρ_m h³ / dt²)` over the pair (the points'
-//! own stiffness, as for obstacles); a smaller factor than the obstacles' makes the
-//! Gauss–Seidel sweeps contract faster, a larger one the multiplier updates.
+//! farther than it, no sticking vertex slipped by more than it, and no multiplier changed
+//! by more than `force_tolerance` of the largest. `ρ = stiffness_factor × min(E h + ρ_m h³
+//! / dt²)` over the pair (the points' own stiffness, as for obstacles); a smaller factor
+//! than the obstacles' makes the Gauss–Seidel sweeps contract faster, a larger one the
+//! multiplier updates.
 //!
-//! Friction between bodies is not modelled (the rows are normal only).
+//! Friction: Coulomb, with a coefficient `μ` per pair of bodies ([`WorldParams::friction`]
+//! for every pair, [`WorldContact::set_pair_friction`] for one). A row then has the two
+//! tangential components of [`pairs`] too, and its multiplier `λ = (λ_n, λ_t)` is updated
+//! by the same projection onto the Coulomb cone as the obstacles' rows
+//! ([`crate::contact::solver`]): separate, stick (`λ = τ`, the row's force
+//! `σ R (λ − ρ g_rest) − ρ h² H x_i` on all three components, `σ = ±1` the side) or slide
+//! (the normal as for sticking, the tangential force the last update's cone force held
+//! about the last iterate, the proximal step of the obstacle solve). With `μ = 0` a row
+//! is the normal row alone, as before friction existed.
 
 mod pairs;
 
@@ -32,8 +41,9 @@ use super::error::SimulationError;
 use super::loads::Anchor;
 use super::simulation::Simulation;
 use super::step::{Attempt, StepSystem};
+use crate::contact::shape::{norm, scale, sub};
+use crate::contact::solver::{affine_force, project_cone, row_matrix, State};
 use crate::contact::{ContactOperator, Motion, ShapeSpec};
-use crate::contact::shape::scale;
 use crate::discretization::Tie;
 use crate::solver::warm_start::SolutionHistory;
 use pairs::{Row, Surface};
@@ -81,11 +91,22 @@ pub struct WorldParams {
     /// Largest change of a multiplier in the last update, relative to the largest, for
     /// the loop to stop. Default 1e-2.
     pub force_tolerance: f64,
+    /// Coulomb coefficient between bodies, for every pair without its own
+    /// ([`WorldContact::set_pair_friction`]). Default 0 (frictionless).
+    pub friction: f64,
 }
 
 impl Default for WorldParams {
     fn default() -> Self {
-        Self { tolerance: None, stiffness_factor: 0.2, max_iterations: 50, force_tolerance: 1e-2 }
+        Self { tolerance: None, stiffness_factor: 0.2, max_iterations: 50, force_tolerance: 1e-2, friction: 0.0 }
+    }
+}
+
+fn check_friction(mu: f64) -> Result<(), WorldError> {
+    if mu.is_finite() && mu >= 0.0 {
+        Ok(())
+    } else {
+        Err(WorldError::Params(format!("friction must be a finite number >= 0 (the Coulomb coefficient between the bodies; 0 is frictionless), got {mu}")))
     }
 }
 
@@ -105,7 +126,7 @@ impl WorldParams {
         if self.max_iterations == 0 {
             return Err(WorldError::Params("max_iterations must be >= 1 (50 is the default)".into()));
         }
-        Ok(())
+        check_friction(self.friction)
     }
 }
 
@@ -121,6 +142,8 @@ pub struct PairReport {
     /// Deepest penetration of a vertex of either body into the other at the end of the
     /// step (m, ≥ 0).
     pub max_penetration: f64,
+    /// Of the `points`, those sticking (the others slide; all slide without friction).
+    pub sticking: usize,
 }
 
 /// What a world step did.
@@ -132,6 +155,10 @@ pub struct WorldStepInfo {
     pub converged: bool,
     /// CG iterations per body over the step.
     pub cg_iterations: Vec<usize>,
+    /// Per body, the relative residual of its last linear solve.
+    pub residuals: Vec<f64>,
+    /// Per body, whether its last linear solve converged.
+    pub cg_converged: Vec<bool>,
     /// Wall-clock time of the step (s).
     pub wall_time: f64,
     /// Time spent rebuilding the surfaces' trees and detecting the rows (s).
@@ -149,10 +176,14 @@ pub struct WorldStepInfo {
 #[derive(Debug, Clone, Default)]
 pub struct WorldContact {
     pub params: WorldParams,
-    /// The last step's multipliers by (body, vertex, other body).
-    warm: HashMap<(u32, u32, u32), f64>,
+    /// Coulomb coefficients of pairs `(a, b)`, `a < b`, other than `params.friction`.
+    pair_friction: HashMap<(usize, usize), f64>,
+    /// The last step's forces on body `a` (world) by (body a, vertex, other body).
+    warm: Carry,
     pub last: Option<WorldStepInfo>,
 }
+
+type Carry = HashMap<(u32, u32, u32), [f64; 3]>;
 
 fn fine_cell(sim: &Simulation) -> f64 {
     sim.body.cell_size(sim.body.max_level())
@@ -177,10 +208,33 @@ fn surface(sim: &Simulation, dt: f64) -> Surface {
             std::array::from_fn(|c| x[c] + u[c] + dt * v[c])
         })
         .collect();
-    Surface { ties, base, triangles: sim.body.surface.triangles.clone(), dt }
+    let start = ties
+        .iter()
+        .zip(&sim.body.surface.vertices)
+        .map(|(t, x)| {
+            let u = t.eval(&sim.u);
+            std::array::from_fn(|c| x[c] + u[c])
+        })
+        .collect();
+    Surface { ties, start, base, triangles: sim.body.surface.triangles.clone(), dt }
 }
 
 impl WorldContact {
+    /// Sets the Coulomb coefficient between bodies `a` and `b` (either order).
+    pub fn set_pair_friction(&mut self, a: usize, b: usize, mu: f64) -> Result<(), WorldError> {
+        check_friction(mu)?;
+        if a == b {
+            return Err(WorldError::Params(format!("a friction pair needs two different bodies, got {a} and {b}")));
+        }
+        self.pair_friction.insert((a.min(b), a.max(b)), mu);
+        Ok(())
+    }
+
+    /// The Coulomb coefficient between bodies `a` and `b`.
+    pub fn friction(&self, a: usize, b: usize) -> f64 {
+        self.pair_friction.get(&(a.min(b), a.max(b))).copied().unwrap_or(self.params.friction)
+    }
+
     pub fn tolerance(&self, bodies: &[&Simulation]) -> f64 {
         self.params.tolerance.unwrap_or_else(|| 0.01 * bodies.iter().map(|s| fine_cell(s)).fold(f64::INFINITY, f64::min))
     }
@@ -208,7 +262,7 @@ impl WorldContact {
 
     /// Rows of every vertex within `margin` of another body's surface at the velocity
     /// changes `xs`, the multipliers from `carry`.
-    fn detect(surfaces: &[Surface], xs: &[&[f64]], margin: f64, carry: &HashMap<(u32, u32, u32), f64>) -> Vec<Row> {
+    fn detect(&self, surfaces: &[Surface], xs: &[&[f64]], margin: f64, carry: &Carry) -> Vec<Row> {
         let positions: Vec<Vec<[f64; 3]>> = surfaces.iter().zip(xs).map(|(s, x)| s.positions(x)).collect();
         let mut rows = Vec::new();
         for (b, sb) in surfaces.iter().enumerate() {
@@ -226,8 +280,10 @@ impl WorldContact {
                     if d.phi >= margin {
                         continue;
                     }
-                    let mut r = Row::new(a, b, p as u32, sa, sb, y, &positions[b], d, q, t);
-                    r.lambda = carry.get(&(a as u32, p as u32, b as u32)).copied().unwrap_or(0.0);
+                    let mut r = Row::new(a, b, p as u32, sa, sb, y, &positions[b], d, q, t, self.friction(a, b));
+                    if let Some(&f) = carry.get(&(a as u32, p as u32, b as u32)) {
+                        r.carry(f);
+                    }
                     rows.push(r);
                 }
             }
@@ -266,34 +322,36 @@ impl WorldContact {
             })
             .collect();
         let rho = |r: &Row| self.params.stiffness_factor * k_point[r.a].min(k_point[r.b]);
-        let mut info = WorldStepInfo { cg_iterations: vec![0; nb], tolerance: tol, ..Default::default() };
+        let mut info = WorldStepInfo { cg_iterations: vec![0; nb], residuals: vec![0.0; nb], cg_converged: vec![true; nb], tolerance: tol, ..Default::default() };
         let mut cgs = vec![(crate::solver::cg::CgInfo::default(), 0.0); nb];
         let mut td = Instant::now();
         let mut rows = {
             let xs: Vec<&[f64]> = systems.iter().map(|s| &s.dv[..]).collect();
-            Self::detect(&surfaces, &xs, margin, &self.warm)
+            self.detect(&surfaces, &xs, margin, &self.warm)
         };
         info.detection_time += td.elapsed().as_secs_f64();
         for it in 0..self.params.max_iterations {
             info.iterations = it + 1;
             for r in rows.iter_mut() {
-                r.active = r.lambda - rho(r) * r.gap(dt, &systems[r.a].dv, &systems[r.b].dv) > 0.0;
+                let g = r.gap(dt, &systems[r.a].dv, &systems[r.b].dv);
+                r.state = project_cone(r.lambda, g, rho(r), r.mu).1;
             }
             for i in 0..nb {
                 let mut op = ContactOperator::default();
                 let mut extra = vec![0.0; systems[i].dv.len()];
-                for r in rows.iter().filter(|r| r.active && (r.a == i || r.b == i)) {
+                for r in rows.iter().filter(|r| r.state != State::Free && (r.a == i || r.b == i)) {
                     let k = rho(r);
-                    let n = r.normal;
-                    let s = std::array::from_fn(|q| k * dt * dt * n[q / 3] * n[q % 3]);
-                    if r.a == i {
-                        let rest = r.gc - r.term_b(dt, &systems[r.b].dv);
-                        r.tie_p.scatter_add(dt, scale(r.lambda - k * rest, n), &mut extra);
-                        op.rows.push((r.tie_p.clone(), s));
+                    // The row as the obstacle solve sees it from body i (side σ):
+                    // g = g_rest + σ h Rᵀ H x_i, the force on i σ R λ.
+                    let (ta, tb) = (r.term_a(dt, &systems[r.a].dv), r.term_b(dt, &systems[r.b].dv));
+                    let (sigma, tie, rest, own) = if r.a == i {
+                        (1.0, &r.tie_p, sub(r.gc, tb), ta)
                     } else {
-                        let rest = r.gc + r.term_a(dt, &systems[r.a].dv);
-                        r.tie_q.scatter_add(dt, scale(-(r.lambda - k * rest), n), &mut extra);
-                        op.rows.push((r.tie_q.clone(), s));
+                        (-1.0, &r.tie_q, std::array::from_fn(|c| r.gc[c] + ta[c]), scale(-1.0, tb))
+                    };
+                    if let Some((f0, full)) = affine_force(r.state, r.mu, r.lambda, r.lambda, rest, own, k) {
+                        tie.scatter_add(dt, scale(sigma, pairs::to_world(&r.frame, f0)), &mut extra);
+                        op.rows.push((tie.clone(), row_matrix(r.normal(), full, k * dt * dt)));
                     }
                 }
                 let sim = &mut *bodies[i];
@@ -310,30 +368,38 @@ impl WorldContact {
                 sim.coupling_op = None;
                 let (cg, setup) = solved.map_err(WorldError::body(i))?;
                 info.cg_iterations[i] += cg.iterations;
+                info.residuals[i] = cg.relative_residual;
+                info.cg_converged[i] = cg.converged;
                 cgs[i] = (cg, cgs[i].1 + setup);
             }
-            // Multiplier update.
-            let (mut change, mut largest) = (0.0f64, 0.0f64);
+            // Multiplier update (the cone projection); sticking rows must not slip.
+            let (mut change, mut largest, mut slip_ok) = (0.0f64, 0.0f64, true);
             for r in rows.iter_mut() {
-                let l = (r.lambda - rho(r) * r.gap(dt, &systems[r.a].dv, &systems[r.b].dv)).max(0.0);
-                change = change.max((l - r.lambda).abs());
-                largest = largest.max(l);
+                let g = r.gap(dt, &systems[r.a].dv, &systems[r.b].dv);
+                let (l, state) = project_cone(r.lambda, g, rho(r), r.mu);
+                if state == State::Stick && g[1].hypot(g[2]) > tol {
+                    slip_ok = false;
+                }
+                change = change.max(norm(sub(l, r.lambda)));
+                largest = largest.max(norm(l));
                 r.lambda = l;
+                r.state = state;
             }
             // Linearise again at the new positions; check there.
-            let carry: HashMap<(u32, u32, u32), f64> = rows.iter().filter(|r| r.lambda > 0.0).map(|r| ((r.a as u32, r.point, r.b as u32), r.lambda)).collect();
+            let carry: Carry = rows.iter().filter(|r| r.lambda[0] > 0.0).map(|r| ((r.a as u32, r.point, r.b as u32), r.force())).collect();
             td = Instant::now();
             rows = {
                 let xs: Vec<&[f64]> = systems.iter().map(|s| &s.dv[..]).collect();
-                Self::detect(&surfaces, &xs, margin, &carry)
+                self.detect(&surfaces, &xs, margin, &carry)
             };
             info.detection_time += td.elapsed().as_secs_f64();
-            let gaps_ok = rows.iter().all(|r| r.phi >= -tol && !(r.lambda > 0.0 && r.phi > tol));
-            if gaps_ok && change <= self.params.force_tolerance * largest {
+            let gaps_ok = rows.iter().all(|r| r.phi >= -tol && !(r.lambda[0] > 0.0 && r.phi > tol));
+            if gaps_ok && slip_ok && change <= self.params.force_tolerance * largest {
                 info.converged = true;
                 break;
             }
         }
+        let sticking: Vec<bool> = rows.iter().map(|r| project_cone(r.lambda, r.gap(dt, &systems[r.a].dv, &systems[r.b].dv), rho(r), r.mu).1 == State::Stick).collect();
         // Accept every body or none.
         let mut candidates = Vec::with_capacity(nb);
         for (i, sim) in bodies.iter().enumerate() {
@@ -348,17 +414,19 @@ impl WorldContact {
         for ((sim, sys), (v, u)) in bodies.iter_mut().zip(systems).zip(candidates) {
             sim.accept_attempt(sys, v, u);
         }
-        self.warm = rows.iter().filter(|r| r.lambda > 0.0).map(|r| ((r.a as u32, r.point, r.b as u32), r.lambda)).collect();
+        self.warm = rows.iter().filter(|r| r.lambda[0] > 0.0).map(|r| ((r.a as u32, r.point, r.b as u32), r.force())).collect();
         for a in 0..nb {
             for b in a + 1..nb {
                 let mut rep = PairReport { a, b, ..Default::default() };
-                for r in rows.iter().filter(|r| (r.a == a && r.b == b) || (r.a == b && r.b == a)) {
+                for (r, &stuck) in rows.iter().zip(&sticking).filter(|(r, _)| (r.a == a && r.b == b) || (r.a == b && r.b == a)) {
                     rep.max_penetration = rep.max_penetration.max(-r.phi);
-                    if r.lambda > 0.0 {
+                    if r.lambda[0] > 0.0 {
                         rep.points += 1;
+                        rep.sticking += usize::from(stuck);
                         let sign = if r.a == a { 1.0 } else { -1.0 };
+                        let f = r.force();
                         for c in 0..3 {
-                            rep.force[c] += sign * r.lambda * r.normal[c];
+                            rep.force[c] += sign * f[c];
                         }
                     }
                 }
