@@ -79,6 +79,10 @@ Example::
     normal = [0, 0, 1]
     friction = 0.3
 
+Several bodies stepped together are ``[[body]]`` tables with their own sub-tables
+(``[body.material]``, ``[[body.fixed]]``, ...) and a ``[world]`` table: see
+:mod:`octoflex.scene_world`.
+
 Unknown keys and bad values raise :class:`octoflex.InputError` naming the key.
 """
 

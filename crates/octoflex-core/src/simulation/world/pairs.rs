@@ -21,7 +21,7 @@
 //! at `p` by `+R λ` and `b` by `−R λ`, shared by the triangle's corners with the weights
 //! `w_k`: the two forces are equal and opposite by construction.
 
-use crate::contact::shape::{dot, sub, tangents, Distance};
+use crate::contact::shape::{dot, norm, sub, tangents, Distance};
 use crate::contact::solver::State;
 use crate::contact::MeshSdf;
 use crate::discretization::Tie;
@@ -163,8 +163,15 @@ impl Row {
         to_world(&self.frame, self.lambda)
     }
 
-    /// Carries a world force over to this row's frame (a pushing force only).
+    /// Carries a world force over to this row's frame (a pushing force only). A
+    /// frictionless row keeps the force's magnitude along its new normal (the rows
+    /// linearised again after a step turn their normals: the force's tangential part in the
+    /// new frame is no force such a row can hold).
     pub fn carry(&mut self, f: [f64; 3]) {
+        if self.mu == 0.0 {
+            self.lambda = [norm(f), 0.0, 0.0];
+            return;
+        }
         let l = to_local(&self.frame, f);
         self.lambda = if l[0] > 0.0 { l } else { [0.0; 3] };
     }
