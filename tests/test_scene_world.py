@@ -160,3 +160,17 @@ def test_world_friction_from_python():
         w.set_friction(0.3, 1, 1)
     with pytest.raises(of.InputError, match="both bodies a and b"):
         w.set_friction(0.3, 0)
+
+
+@pytest.mark.parametrize("mu, held", [(0.6, True), (0.1, False)])
+def test_scene_friction_holds_the_block_or_lets_it_slide(mu, held):
+    """Gravity tilted by 20 degrees (tan = 0.364), the base held whole (a rigid incline):
+    the scene's [world] friction reaches the World."""
+    text = TWO.replace("gravity = [0, 0, -9.81]", "gravity = [3.355, 0, -9.218]").replace("friction = 0.4", f"friction = {mu}")
+    text = text.replace("[[body.probe]]", "[[body.fixed]]\nlo = [-1, -1, -1]\nhi = [1, 1, 1]\n\n[[body.probe]]")
+    world, (base, top) = scene.parse(text, base_dir=ROOT / "examples").build_world()
+    for _ in range(30):
+        world.step(0.01)
+    dx = top.deformed_surface()[:, 0].mean() - top.body.surface_vertices[:, 0].mean()
+    # Held: the fall's 1 mm and the shear (1.4 mm); sliding: 0.5 (g sin - mu g cos) t^2 = 0.11 m.
+    assert (dx < 3e-3) if held else (dx > 0.05), dx
