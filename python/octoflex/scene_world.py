@@ -119,7 +119,7 @@ def composite(d: dict, b: dict) -> dict:
 
 def validate(d: dict, base_dir: Path) -> list:
     """Validates a scene of ``[[body]]`` tables; returns ``[(name, Scene of that body)]``."""
-    from .scene import Scene, _check_keys, validate_single
+    from .scene import _BODY, _RUN, _SOLVER, Scene, _check_keys, validate_single
 
     for k in _PER_BODY:
         if k in d:
@@ -132,20 +132,16 @@ def validate(d: dict, base_dir: Path) -> list:
     if not tables:
         raise InputError("the scene's [[body]] list is empty: add a [[body]] table with a name and a mesh, image or box")
     run = d.get("run", {})
-    _check_keys(run, {"mode", "dt", "steps", "output_every"}, "run")
+    _check_keys(run, _RUN, "run")
     if run.get("mode", "static") != "dynamic":
         raise InputError(f"a scene of several [[body]] tables steps them together in time: set run.mode = \"dynamic\" "
                          f"(with dt and steps), got mode = {run.get('mode', 'static')!r}")
     if "solver" in d:
-        from .scene import _SOLVER
-
         _check_keys(d["solver"], _SOLVER, "solver")
     names: list[str] = []
     for i, b in enumerate(tables):
         if not isinstance(b, dict):
             raise InputError(f"body[{i}] must be a table under [[body]]")
-        from .scene import _BODY
-
         _check_keys(b, _BODY | _BODY_TABLES | {"name"}, f"body[{i}]")
         if "name" not in b:
             raise InputError(f"body[{i}] has no name: give each [[body]] a name = \"...\" (it names the body's outputs)")

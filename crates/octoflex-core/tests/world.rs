@@ -39,7 +39,7 @@ fn check_stack(law: Law) {
     let mut energies = Vec::new();
     let mut worst: f64 = 0.0;
     let mut unconverged = 0;
-    for k in 0..150 {
+    for _ in 0..150 {
         let info = w.step(0.01).unwrap();
         let p = &info.pairs[0];
         worst = worst.max(p.max_penetration);

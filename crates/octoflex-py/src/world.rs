@@ -116,9 +116,11 @@ impl World {
     }
 
     /// One step of `dt` seconds of every body, the contact between them solved (see
-    /// docs/contact.md). Returns a dict: iterations, converged, cg_iterations (per body),
-    /// wall_time, detection_time, tolerance (m), time, pairs (a list of dicts a, b, points,
-    /// force: body b's force on body a (N), max_penetration (m)). A failed step keeps
+    /// docs/contact.md). Returns a dict: iterations, converged, cg_iterations, residuals
+    /// and cg_converged (per body: its CG over the step, its last solve's relative residual
+    /// and convergence), wall_time, detection_time, tolerance (m), time, pairs (a list of
+    /// dicts a, b, points, sticking (of the points), force: body b's force on body a (N),
+    /// max_penetration (m)). A failed step keeps
     /// every body's state. With `blocking=False`, raises `BusyError` rather than waiting
     /// for another thread's call on one of the bodies.
     #[pyo3(signature = (dt, blocking=true))]
