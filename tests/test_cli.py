@@ -178,6 +178,24 @@ def test_bench_realtime_compares_warm_start_histories(tmp_path):
     assert all(r["one_percent"]["max_error"] <= 1e-2 for r in data["runs"])
 
 
+def test_bench_memory_small(tmp_path):
+    """The memory bench on a small liver: the structures it lists are what the simulation
+    says it holds (the preconditioner's parts included), every phase has a peak no lower
+    than its start and end, and the run's peak is the largest."""
+    out = run("bench", "memory", "--level", 4, "--steps", 3, "--json", tmp_path / "m.json", "--quiet")
+    assert "B per fine cell" in out and "peak of the run" in out
+    r = json.loads((tmp_path / "m.json").read_text())
+    assert r["fine_cells"] > 0 and len(r["cg_iterations"]) == 3
+    s = r["structures"]
+    assert sum(s.values()) == r["structures_total"]
+    parts = {k: v for k, v in s.items() if k.startswith("preconditioner: ")}
+    assert any("level 3 matrix" in k for k in parts) and parts["preconditioner: coarsest factor"] > 0, parts
+    assert [p["phase"] for p in r["phases"]][-2:] == ["first step (preconditioner set-up)", "steps 2-3"]
+    for p in r["phases"]:
+        assert p["peak_mib"] >= max(p["rss_start_mib"], p["rss_end_mib"]) - 0.5, p
+    assert r["peak_mib"] == max(p["peak_mib"] for p in r["phases"])
+
+
 def test_bench_kernels_small(tmp_path):
     out = run("bench", "kernels", "--beam-levels", "3", "--liver-levels", "--repeats", "3", "--triad-mib", "8",
               "--json", tmp_path / "k.json", "--quiet")

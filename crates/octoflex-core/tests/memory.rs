@@ -22,6 +22,11 @@ fn a_stepping_simulation_holds_no_assembled_fine_matrices_and_reports_bytes_per_
     // Node masses and the node -> cell incidence only: about 32 B per cell plus 12 per node.
     assert!(m.operators < 64 * cells, "{m:?}: {} B per cell in the operators", m.operators / cells);
     assert_eq!(m.total(), m.body + m.discretization + m.operators + m.matrix_free + m.preconditioner + m.linearization + m.state);
+    // The preconditioner by part: its levels, the corotated levels and the coarsest factor.
+    let parts = sim.preconditioner_parts();
+    assert_eq!(parts.iter().map(|p| p.1).sum::<usize>(), m.preconditioner);
+    assert!(parts.iter().any(|(n, b)| n == "coarsest factor" && *b > 0), "{parts:?}");
+    assert!(parts.iter().any(|(n, b)| n.starts_with("corotated") && *b > 0), "{parts:?}");
     assert!(m.per_fine_cell() > 500.0 && m.per_fine_cell() < 4000.0, "{} B per fine cell: {m:?}", m.per_fine_cell());
     // Asking for the assembled K and M (a direct solve does) builds them: then they are
     // held and counted.
