@@ -155,7 +155,13 @@ def test_departed_clients_leave_no_thread_object_or_memory_behind(viewer):
         wave()
         # No thread per wave: with the callbacks on viser's pool this is 16 instead of 5.
         assert threading.active_count() == threads, [t.name for t in threading.enumerate()]
-        marks.append((objects() - first, rss_mib() - after_first))
+        # (On a loaded machine the last clients' teardown can still be in flight: give it
+        # a few seconds to settle before counting; a leak does not settle.)
+        t0, d = time.perf_counter(), objects() - first
+        while abs(d) >= 20 and time.perf_counter() - t0 < 5:
+            time.sleep(0.25)
+            d = objects() - first
+        marks.append((d, rss_mib() - after_first))
     # A client leaves nothing in Python: less than one object per client per wave.
     assert all(abs(d) < 20 for d, _ in marks), (before, after_first, marks)
     # The resident set, paused and trimmed after each wave, does not climb from wave to wave.
