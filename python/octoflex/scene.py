@@ -49,7 +49,7 @@ Example::
     smoother_degree = 2         # multigrid: Chebyshev degree of the pre/post smoother
     smoothing_range = 0.1       # multigrid: lower end of the smoothed spectrum (x lambda_max)
     coarse_max_dofs = 1000      # multigrid: coarsest level solved directly (faer)
-    first_coarse_cycles = 0     # multigrid: V-cycles on the first coarse level (2 = W-cycle there; 0 = default, 2)
+    first_coarse_cycles = 0     # multigrid: V-cycles on the first coarse level (2 = W-cycle there; 0 = default: 2, 1 on adaptive leaves)
     warm_start_history = 2      # dynamic steps: CG starts from the best mix of the last k velocity changes (0 = the last one)
     # strict = true             # a step that stops at max_iterations raises ConvergenceError (simulate: exit status 1)
     max_substep_depth = 4       # a failed step (NaN, stopped at its cap above retry_residual) is retried in up to 2**4 substeps

@@ -301,7 +301,13 @@ impl Simulation {
         let mut corotated = None;
         let pre = match basis {
             Basis::Multigrid => {
-                let mut mg = Multigrid::new(ops, self.multigrid);
+                // On adaptive leaves the second first-coarse cycle saves no CG iteration
+                // (its first coarse level is a Galerkin product, as costly as the leaves).
+                let mut params = self.multigrid;
+                if params.first_coarse_cycles == 0 && !self.disc.is_uniform() {
+                    params.first_coarse_cycles = 1;
+                }
+                let mut mg = Multigrid::new(ops, params);
                 if self.corotates_levels() {
                     let l = self.body.max_level();
                     let h = self.body.cell_size(l);

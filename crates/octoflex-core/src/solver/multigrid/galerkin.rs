@@ -134,31 +134,40 @@ pub fn galerkin_product(levels: &dyn Levels, l: usize, a: &BlockSparseMatrix, fi
             let rows: Vec<(Vec<u32>, Vec<[f64; 9]>)> = (0..nc)
                 .into_par_iter()
                 .with_min_len(64)
-                .map(|p| {
+                .map_init(
+                    || vec![u32::MAX; nc],
+                    |slot, p| {
+                    // Each column's blocks summed in contribution order into its slot (`slot[q]`,
+                    // reset after the row), then the columns sorted.
                     let mut acc: Vec<(u32, [f64; 9])> = Vec::new();
-                    contributions(p, Box::new(|q, b| acc.push((q, b))));
-                    // (A stable sort: each column's blocks are summed in contribution order.)
-                    acc.sort_by_key(|x| x.0);
-                    let mut cols: Vec<u32> = Vec::new();
-                    let mut vals: Vec<[f64; 9]> = Vec::new();
-                    for (q, b) in acc {
-                        if cols.last() == Some(&q) {
-                            let v = vals.last_mut().expect("same column");
-                            for t in 0..9 {
-                                v[t] += b[t];
+                    contributions(
+                        p,
+                        Box::new(|q, b| match slot[q as usize] {
+                            u32::MAX => {
+                                slot[q as usize] = acc.len() as u32;
+                                acc.push((q, b));
                             }
-                        } else {
-                            cols.push(q);
-                            vals.push(b);
-                        }
+                            k => {
+                                let v = &mut acc[k as usize].1;
+                                for t in 0..9 {
+                                    v[t] += b[t];
+                                }
+                            }
+                        }),
+                    );
+                    for &(q, _) in &acc {
+                        slot[q as usize] = u32::MAX;
                     }
+                    acc.sort_unstable_by_key(|x| x.0);
+                    let (mut cols, mut vals): (Vec<u32>, Vec<[f64; 9]>) = acc.into_iter().unzip();
                     // Keep an (empty) diagonal so masking finds it.
                     if let Err(pos) = cols.binary_search(&(p as u32)) {
                         cols.insert(pos, p as u32);
                         vals.insert(pos, [0.0; 9]);
                     }
                     (cols, vals)
-                })
+                },
+                )
                 .collect();
             let mut row_ptr = vec![0u32; nc + 1];
             let (mut cols, mut vals) = (Vec::new(), Vec::new());

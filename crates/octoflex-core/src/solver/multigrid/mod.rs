@@ -52,7 +52,9 @@ pub struct MultigridParams {
     /// Apply the intermediate (coarse, not coarsest) levels in single precision. Default true.
     pub single_precision_coarse: bool,
     /// V-cycles that solve the first coarse level's correction: 1 (a plain V-cycle), 2
-    /// (`e = V r + V (r − A V r)`, a W-cycle at that level only), or 0 (the default, 2).
+    /// (`e = V r + V (r − A V r)`, a W-cycle at that level only), or 0 (the default: 2 on
+    /// the uniform level, 1 on adaptive leaves, where the second cycle saved no iteration
+    /// on the pulled liver).
     /// The second cycle makes a CG iteration costlier (the first coarse level's assembled
     /// operator costs about as much to apply as the matrix-free finest one) but saves a CG
     /// iteration at the realtime tolerance, for the linear step and, with the history start
