@@ -114,11 +114,11 @@ def test_departed_clients_leave_no_thread_object_or_memory_behind(viewer):
     Two causes of the soak's growth (about 2 MiB a connect-kill cycle) are checked here:
     per-client callbacks run as jobs on viser's thread pool grew it by a thread or two a
     wave (up to 32, each with a share of glibc's arenas), and the memory a wave freed stayed
-    in those arenas unless the viewer trims them (``serve.release_freed_memory``)."""
+    in those arenas unless the viewer trims them (``allocator.release_freed_memory``)."""
     import gc
     import threading
 
-    from octoflex.serve import release_freed_memory
+    from octoflex.allocator import release_freed_memory
 
     def wave() -> None:
         trims = viewer.memory_trims

@@ -19,7 +19,11 @@ See ``octoflex.io`` for reading meshes (trimesh for OBJ/STL/PLY/OFF, meshio for 
 and writing ParaView series, ``octoflex.images`` for label images (NIfTI, NRRD), ``octoflex.shapes`` for built-in bodies and ``octoflex.scene`` for scene files.
 """
 
-from ._core import (
+from . import allocator as _allocator
+
+_allocator.fix_mmap_threshold()  # before the first large body (see octoflex.allocator)
+
+from ._core import (  # noqa: E402
     BASES,
     COARSE_MATERIALS,
     AdaptiveParams,

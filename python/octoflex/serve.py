@@ -3,7 +3,6 @@ printed when it is reachable beyond this machine."""
 
 from __future__ import annotations
 
-import functools
 import ipaddress
 import socket
 
@@ -57,39 +56,3 @@ def check_address(host: str, port: int) -> None:
                 last = e
     raise InputError(f"--host {host!r}: cannot serve on it ({last.strerror if last else 'no address'}): give an address of this "
                      "machine, 127.0.0.1 (this machine only) or 0.0.0.0 (every interface)")
-
-
-def release_freed_memory() -> bool:
-    """Hands the heap memory this process has freed back to the operating system (glibc's
-    ``malloc_trim(0)``); False where the C library has no such call (macOS, musl, Windows).
-
-    Why: every browser that connects gets the scene replayed and then every frame, each
-    serialised for it alone (with 20 clients at Nmax 5, about 17 MiB a second of
-    short-lived buffers), spread over the arenas glibc gives the threads (up to 8 per
-    core). When the clients leave, that memory is free but glibc keeps it in the arenas:
-    the resident set stays tens of MiB above the memory in use (``mallinfo2``). Trimming
-    after the clients left gives it back, so that the resident set follows the memory
-    in use."""
-    trim = _malloc_trim()
-    if trim is None:
-        return False
-    trim(0)
-    return True
-
-
-@functools.lru_cache(maxsize=1)
-def _malloc_trim():
-    """glibc's ``malloc_trim`` (None elsewhere), looked up once: ``platform.libc_ver``
-    reads the interpreter's binary."""
-    import ctypes
-    import platform
-    import sys
-
-    if not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc":
-        return None
-    try:
-        trim = ctypes.CDLL("libc.so.6").malloc_trim
-    except (OSError, AttributeError):
-        return None
-    trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
-    return trim

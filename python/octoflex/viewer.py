@@ -38,7 +38,7 @@ from typing import Any, Callable
 import numpy as np
 
 from . import Body, Material, Simulation
-from .serve import release_freed_memory
+from .allocator import release_freed_memory
 from .viewer_gui import ViewerScene
 from .viewer_tool import ToolControl
 
@@ -130,7 +130,7 @@ class Viewer(ViewerScene):
         self._single_steps = 0
         self.grabs = 0                   # drags started (a browser's, or grab())
         # When the last client left (0: none since the last trim) and how many times the
-        # freed memory was handed back (serve.release_freed_memory) after clients left.
+        # freed memory was handed back (allocator.release_freed_memory) after clients left.
         self._left_at = 0.0
         self.memory_trims = 0
         # Passes of the simulation loop that saw `paused` and did not step: a test waits on

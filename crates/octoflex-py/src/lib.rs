@@ -2,8 +2,7 @@
 //! else. One file per class (`body`, `material`, `simulation`, `adaptive`; a simulation's
 //! material `regions`), the
 //! module-level functions (`functions`), the conversions (`conversion`, `info`), the one
-//! error mapping (`errors`) and the sharing of a simulation between threads (`sync`); at
-//! import, glibc's mmap threshold is fixed (`allocator`).
+//! error mapping (`errors`) and the sharing of a simulation between threads (`sync`).
 //!
 //! Every entry point that runs core code does so inside `errors::guard`, so a Rust panic
 //! becomes `octoflex.InternalError` instead of aborting or leaking a `PanicException`.
@@ -12,7 +11,6 @@ use octoflex_core as core;
 use pyo3::prelude::*;
 
 mod adaptive;
-mod allocator;
 mod body;
 mod contact;
 mod conversion;
@@ -28,7 +26,6 @@ mod world;
 
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
-    allocator::fix_mmap_threshold();
     m.add_class::<body::Body>()?;
     m.add_class::<material::Material>()?;
     m.add_class::<simulation::Simulation>()?;
