@@ -248,7 +248,7 @@ impl Simulation {
         };
         let cg = CgInfo { iterations: outcome.cg_iterations, ..outcome.last_cg.clone() };
         if self.contact.haptics_enabled {
-            self.build_haptics(&points, &outcome, dt, cm, ck, cs, &poses);
+            self.build_haptics(&points, &outcome, dt, cm, ck, cs, &poses, dv);
         }
         self.contact.pending = Some(poses.iter().map(|p| p.0).collect());
         self.contact.last = Some(outcome);
@@ -332,9 +332,11 @@ impl Simulation {
         Ok((cg, setup_total))
     }
 
-    /// The haptic models of the obstacles touching the body (see [`HapticModel`]).
+    /// The haptic models of the obstacles touching or holding the body (see [`HapticModel`]):
+    /// one column of `W` per contact point (its normal) and three per grasped point (the
+    /// world axes). `dv` is the step's solution (the grasped points' residuals).
     #[allow(clippy::too_many_arguments)]
-    fn build_haptics(&mut self, points: &[ContactPoint], outcome: &ContactOutcome, dt: f64, cm: f64, ck: f64, cs: f64, poses: &[(Pose, [f64; 3])]) {
+    fn build_haptics(&mut self, points: &[ContactPoint], outcome: &ContactOutcome, dt: f64, cm: f64, ck: f64, cs: f64, poses: &[(Pose, [f64; 3])], dv: &[f64]) {
         let n = self.u.len();
         let saved = self.solver.tolerance;
         // The compliance's columns to a relative residual of 0.1, symmetrised: on the liver
@@ -342,32 +344,51 @@ impl Simulation {
         // step's by 1.2 % against 1.3 % with columns to 1e-3, for a twentieth of the CG
         // iterations (the error is the model's linearisation, not the columns').
         self.solver.tolerance = 0.1;
+        let axes = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
         let mut models = vec![None; self.contact.obstacles.len()];
         for (oi, model) in models.iter_mut().enumerate() {
             let act: Vec<_> = outcome.active.iter().filter(|a| a.obstacle == oi).collect();
-            if act.is_empty() {
+            let grasp = self.contact.grasps[oi].clone();
+            if act.is_empty() && grasp.is_none() {
                 continue;
             }
-            let m = act.len();
+            // The rows: (surface point, direction), contact normals first.
+            let mut rows: Vec<(usize, [f64; 3])> = act.iter().map(|a| (a.point, a.normal)).collect();
+            if let Some(g) = &grasp {
+                rows.extend(g.points.iter().flat_map(|&p| axes.iter().map(move |&e| (p as usize, e))));
+            }
+            let m = rows.len();
             let mut w = vec![0.0; m * m];
-            for (j, a) in act.iter().enumerate() {
+            for (j, &(pj, dj)) in rows.iter().enumerate() {
                 let mut b = vec![0.0; n];
-                points[a.point].tie.scatter_add(1.0, a.normal, &mut b);
+                points[pj].tie.scatter_add(1.0, dj, &mut b);
                 let mut col = vec![0.0; n];
                 self.run_cg(cm, ck, cs, &b, &mut col, None);
-                for (i, ai) in act.iter().enumerate() {
-                    let hx = points[ai.point].tie.eval(&col);
-                    w[i * m + j] = dt * dt * crate::contact::shape::dot(ai.normal, hx);
+                for (i, &(pi, di)) in rows.iter().enumerate() {
+                    let hx = points[pi].tie.eval(&col);
+                    w[i * m + j] = dt * dt * crate::contact::shape::dot(di, hx);
                 }
             }
-            for i in 0..m {
-                for j in 0..i {
-                    let mean = 0.5 * (w[i * m + j] + w[j * m + i]);
-                    w[i * m + j] = mean;
-                    w[j * m + i] = mean;
+            let (grasp_forces, grasp_gaps) = match &grasp {
+                None => (Vec::new(), Vec::new()),
+                Some(g) => {
+                    let targets = g.targets(&poses[oi].0);
+                    let gaps = g.points.iter().zip(&targets).map(|(&p, t)| {
+                        let (pt, hx) = (&points[p as usize], points[p as usize].tie.eval(dv));
+                        std::array::from_fn(|c| pt.base[c] + dt * hx[c] - t[c])
+                    });
+                    (g.lambda.clone(), gaps.collect())
                 }
-            }
-            *model = Some(HapticModel::new(poses[oi].0.position, act.iter().map(|a| a.normal).collect(), act.iter().map(|a| crate::contact::shape::dot(a.normal, a.force)).collect(), act.iter().map(|a| a.gap).collect(), w));
+            };
+            *model = Some(HapticModel::from_parts(crate::contact::haptics::HapticParts {
+                position: poses[oi].0.position,
+                normals: act.iter().map(|a| a.normal).collect(),
+                forces: act.iter().map(|a| crate::contact::shape::dot(a.normal, a.force)).collect(),
+                gaps: act.iter().map(|a| a.gap).collect(),
+                compliance: w,
+                grasp_forces,
+                grasp_gaps,
+            }));
         }
         self.solver.tolerance = saved;
         self.contact.haptics = models;

@@ -13,6 +13,7 @@
 //! a hash mismatch *corrupted*; both are refused before anything is built.
 
 mod adaptive;
+mod contact;
 mod materials;
 
 use super::constraints::Constraints;
@@ -36,9 +37,11 @@ const MAGIC: &[u8; 8] = b"OCTOFLEX";
 /// `MultigridParams::local_smoothing_strain`, version 5 the constraint rules, the
 /// adaptive leaves (with their state), loads anchored in fine cells (before: by node)
 /// and `SolverParams::strict`, version 6 the substep settings, version 7 the body's label
-/// fills and the material regions; older files are still read (with the one cycle, the plain warm start and the
-/// uniform extra fine smoothing degree their writers used).
-const VERSION: u32 = 7;
+/// fills and the material regions, version 8 the obstacles, grasps, contact multipliers,
+/// haptic models and the last contact solve; older files are still read (with the one
+/// cycle, the plain warm start and the uniform extra fine smoothing degree their writers
+/// used, and no obstacles: they predate the saving of contact).
+const VERSION: u32 = 8;
 
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum SnapshotError {
@@ -283,6 +286,8 @@ impl Simulation {
                 rotations.iter().flatten().for_each(|&x| w.f64(x));
             }
         }
+        // Obstacles, grasps and the contact state.
+        contact::write(self, &mut w);
 
         let payload = w.0;
         let mut out = Vec::with_capacity(payload.len() + 28);
@@ -461,6 +466,9 @@ impl Simulation {
                 }
                 sim.tangent_epoch = Some((epoch, rotations));
             }
+        }
+        if version >= 8 {
+            contact::read(&mut sim, &mut r)?;
         }
         if r.at != payload.len() {
             return Err(SnapshotError::Invalid(format!("{} unread bytes", payload.len() - r.at)));
