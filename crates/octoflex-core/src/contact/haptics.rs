@@ -7,14 +7,19 @@
 //! world-axis rows per grasped point (`3k` rows): `J = [Nᵀ H; H_b]`. Their compliance is
 //! `W = h² J A⁻¹ Jᵀ` (one column per row from the body's own CG on the step's operator
 //! `A`), and a translation `δ` changes the free gaps to `a − D δ`, with `a = g* − W λ*`
-//! (`λ*`, `g*` the last step's normal forces and gaps, and the grasped points' multipliers
-//! and residuals `e_p − target_p`) and `D = [N; B]`, `B` the `k` stacked 3×3 identities (a
-//! grasped point's target moves with the tool). The forces solve
+//! (`λ*` the last step's normal forces and grasp multipliers, `g*` its contact gaps and 0
+//! on the grasp rows) and `D = [N; B]`, `B` the `k` stacked 3×3 identities (a grasped
+//! point's target moves with the tool). The forces solve
 //!
 //! ```text
 //! 0 ≤ λ_n ⊥ g_n = a_n − N δ + W_nn λ_n + W_nb λ_b ≥ 0      (contact: unilateral)
 //!           g_b = a_b − B δ + W_bn λ_n + W_bb λ_b = 0      (grasp: equality, no projection)
 //! ```
+//!
+//! The grasp rows ask for no change of the step's residual `e_p − target_p` rather than
+//! for a zero one: the step holds the grasp to its tolerance only, and in the directions
+//! where the grasped patch is stiff such a residual carries much force (asking for zero
+//! moved the force at `δ = 0` by 20 % on a ball held by 121 points).
 //!
 //! The equality rows are eliminated once, when the model is built: with `P = W_bb⁺` (the
 //! pseudo-inverse: where a cell holds more grasped points than its nodes have DOFs, `W_bb`
@@ -50,8 +55,6 @@ pub struct HapticParts {
     pub compliance: Vec<f64>,
     /// The grasped points' multipliers `λ_b*` (N, world: the tool's force on each point).
     pub grasp_forces: Vec<[f64; 3]>,
-    /// The grasped points' residuals `e_p − target_p` at the step's end (m).
-    pub grasp_gaps: Vec<[f64; 3]>,
 }
 
 /// The compliance of one obstacle's contact and grasped points after a step.
@@ -66,9 +69,8 @@ pub struct HapticModel {
     pub gaps: Vec<f64>,
     /// `W` (m/N), row-major `(m + 3k)²` (symmetrised).
     pub compliance: Vec<f64>,
-    /// The grasped points' multipliers (N) and residuals (m), as in [`HapticParts`].
+    /// The grasped points' multipliers (N), as in [`HapticParts`].
     pub grasp_forces: Vec<[f64; 3]>,
-    pub grasp_gaps: Vec<[f64; 3]>,
     /// `S` (m/N, `m × m`).
     schur: Vec<f64>,
     /// `ã` (m).
@@ -84,15 +86,16 @@ pub struct HapticModel {
 /// Gauss–Seidel sweeps at most, and the relative change of `λ` that stops them.
 const SWEEPS: usize = 200;
 const STOP: f64 = 1e-6;
-/// Eigenvalues of `W_bb` below this fraction of the largest count as zero in `P`: the
-/// columns come from CG to a relative residual of 0.1, and the directions of a singular
-/// `W_bb` (more grasped points than DOFs in a cell) come out at the columns' error, not at 0.
-const PINV_CUTOFF: f64 = 1e-6;
+/// Eigenvalues of `W_bb` below this fraction of the largest count as zero in `P`. Every
+/// column of `W` is `H` times a vector, so the null directions of a singular `W_bb` (more
+/// grasped points than DOFs in a cell) come out at round-off (about 1e-16 of the largest);
+/// the smallest physical ones were above 1e-7 on the balls of `tests/haptics.rs`.
+const PINV_CUTOFF: f64 = 1e-8;
 
 impl HapticModel {
     /// A model of contact rows only (no grasp).
     pub fn new(position: [f64; 3], normals: Vec<[f64; 3]>, forces: Vec<f64>, gaps: Vec<f64>, compliance: Vec<f64>) -> Self {
-        Self::from_parts(HapticParts { position, normals, forces, gaps, compliance, grasp_forces: Vec::new(), grasp_gaps: Vec::new() })
+        Self::from_parts(HapticParts { position, normals, forces, gaps, compliance, grasp_forces: Vec::new() })
     }
 
     /// Builds the model: symmetrises `W` and eliminates the grasp rows (see the module docs).
@@ -110,9 +113,10 @@ impl HapticModel {
                 w[j * n + i] = s;
             }
         }
-        // λ*, g* over all rows, and a = g* − W λ*.
+        // λ*, g* over all rows, and a = g* − W λ*; the grasp rows' g* is 0: they keep the
+        // step's residual (see the module docs).
         let lambda: Vec<f64> = p.forces.iter().copied().chain(p.grasp_forces.iter().flatten().copied()).collect();
-        let gap: Vec<f64> = p.gaps.iter().copied().chain(p.grasp_gaps.iter().flatten().copied()).collect();
+        let gap: Vec<f64> = p.gaps.iter().copied().chain(std::iter::repeat_n(0.0, k)).collect();
         let a: Vec<f64> = (0..n).map(|i| gap[i] - (0..n).map(|j| w[i * n + j] * lambda[j]).sum::<f64>()).collect();
         let mut schur: Vec<f64> = (0..m).flat_map(|i| (0..m).map(move |j| (i, j))).map(|(i, j)| w[i * n + j]).collect();
         let mut free = a[..m].to_vec();
@@ -172,7 +176,7 @@ impl HapticModel {
                 }
             }
         }
-        Self { position: p.position, normals: p.normals, forces: p.forces, gaps: p.gaps, compliance: w, grasp_forces: p.grasp_forces, grasp_gaps: p.grasp_gaps, schur, free, slope, grasp0, grasp_slope, grasp_coupling }
+        Self { position: p.position, normals: p.normals, forces: p.forces, gaps: p.gaps, compliance: w, grasp_forces: p.grasp_forces, schur, free, slope, grasp0, grasp_slope, grasp_coupling }
     }
 
     /// What the model was built from.
@@ -184,7 +188,6 @@ impl HapticModel {
             gaps: self.gaps.clone(),
             compliance: self.compliance.clone(),
             grasp_forces: self.grasp_forces.clone(),
-            grasp_gaps: self.grasp_gaps.clone(),
         }
     }
 
@@ -274,9 +277,9 @@ mod tests {
     #[test]
     fn a_grasped_point_pulls_both_ways_and_stiffens_the_contact() {
         // One grasped point of compliance 1e-3 m/N per axis holding 1 N up (the tool's
-        // force on it), at zero residual: it is a spring in every direction, pushed or pulled.
+        // force on it): it is a spring in every direction, pushed or pulled.
         let c = |d: f64| vec![d, 0.0, 0.0, 0.0, d, 0.0, 0.0, 0.0, d];
-        let parts = HapticParts { position: [0.0; 3], normals: vec![], forces: vec![], gaps: vec![], compliance: c(1e-3), grasp_forces: vec![[0.0, 0.0, 1.0]], grasp_gaps: vec![[0.0; 3]] };
+        let parts = HapticParts { position: [0.0; 3], normals: vec![], forces: vec![], gaps: vec![], compliance: c(1e-3), grasp_forces: vec![[0.0, 0.0, 1.0]] };
         let m = HapticModel::from_parts(parts);
         let f = m.force([0.0; 3]);
         assert!((f[2] + 1.0).abs() < 1e-12 && f[0].abs() < 1e-12, "{f:?}");
@@ -296,7 +299,7 @@ mod tests {
             0.0, 0.0, 1e-3, 0.0, //
             5e-4, 0.0, 0.0, 1e-3,
         ];
-        let parts = HapticParts { position: [0.0; 3], normals: vec![[0.0, 0.0, -1.0]], forces: vec![1.5], gaps: vec![0.0], compliance: w.clone(), grasp_forces: vec![[0.0, 0.0, 0.5]], grasp_gaps: vec![[0.0; 3]] };
+        let parts = HapticParts { position: [0.0; 3], normals: vec![[0.0, 0.0, -1.0]], forces: vec![1.5], gaps: vec![0.0], compliance: w.clone(), grasp_forces: vec![[0.0, 0.0, 0.5]] };
         let m = HapticModel::from_parts(parts);
         let d = -4e-4;
         // The full system at δ = (0, 0, d): a = g* − W λ* with λ* = (1.5, 0, 0, 0.5) and

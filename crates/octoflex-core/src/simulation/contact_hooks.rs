@@ -248,7 +248,7 @@ impl Simulation {
         };
         let cg = CgInfo { iterations: outcome.cg_iterations, ..outcome.last_cg.clone() };
         if self.contact.haptics_enabled {
-            self.build_haptics(&points, &outcome, dt, cm, ck, cs, &poses, dv);
+            self.build_haptics(&points, &outcome, dt, cm, ck, cs, &poses);
         }
         self.contact.pending = Some(poses.iter().map(|p| p.0).collect());
         self.contact.last = Some(outcome);
@@ -334,9 +334,9 @@ impl Simulation {
 
     /// The haptic models of the obstacles touching or holding the body (see [`HapticModel`]):
     /// one column of `W` per contact point (its normal) and three per grasped point (the
-    /// world axes). `dv` is the step's solution (the grasped points' residuals).
+    /// world axes).
     #[allow(clippy::too_many_arguments)]
-    fn build_haptics(&mut self, points: &[ContactPoint], outcome: &ContactOutcome, dt: f64, cm: f64, ck: f64, cs: f64, poses: &[(Pose, [f64; 3])], dv: &[f64]) {
+    fn build_haptics(&mut self, points: &[ContactPoint], outcome: &ContactOutcome, dt: f64, cm: f64, ck: f64, cs: f64, poses: &[(Pose, [f64; 3])]) {
         let n = self.u.len();
         let saved = self.solver.tolerance;
         // The compliance's columns to a relative residual of 0.1, symmetrised: on the liver
@@ -369,25 +369,13 @@ impl Simulation {
                     w[i * m + j] = dt * dt * crate::contact::shape::dot(di, hx);
                 }
             }
-            let (grasp_forces, grasp_gaps) = match &grasp {
-                None => (Vec::new(), Vec::new()),
-                Some(g) => {
-                    let targets = g.targets(&poses[oi].0);
-                    let gaps = g.points.iter().zip(&targets).map(|(&p, t)| {
-                        let (pt, hx) = (&points[p as usize], points[p as usize].tie.eval(dv));
-                        std::array::from_fn(|c| pt.base[c] + dt * hx[c] - t[c])
-                    });
-                    (g.lambda.clone(), gaps.collect())
-                }
-            };
             *model = Some(HapticModel::from_parts(crate::contact::haptics::HapticParts {
                 position: poses[oi].0.position,
                 normals: act.iter().map(|a| a.normal).collect(),
                 forces: act.iter().map(|a| crate::contact::shape::dot(a.normal, a.force)).collect(),
                 gaps: act.iter().map(|a| a.gap).collect(),
                 compliance: w,
-                grasp_forces,
-                grasp_gaps,
+                grasp_forces: grasp.map(|g| g.lambda).unwrap_or_default(),
             }));
         }
         self.solver.tolerance = saved;

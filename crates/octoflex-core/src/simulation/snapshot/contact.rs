@@ -166,13 +166,12 @@ fn haptic(w: &mut Writer, m: &HapticModel) {
     w.f64s(&p.gaps);
     w.f64s(&p.compliance);
     vec3s(w, &p.grasp_forces);
-    vec3s(w, &p.grasp_gaps);
 }
 
 fn read_haptic(r: &mut Reader<'_>) -> Result<HapticModel, SnapshotError> {
-    let p = HapticParts { position: read_vec3(r)?, normals: read_vec3s(r)?, forces: r.f64s()?, gaps: r.f64s()?, compliance: r.f64s()?, grasp_forces: read_vec3s(r)?, grasp_gaps: read_vec3s(r)? };
+    let p = HapticParts { position: read_vec3(r)?, normals: read_vec3s(r)?, forces: r.f64s()?, gaps: r.f64s()?, compliance: r.f64s()?, grasp_forces: read_vec3s(r)? };
     let (m, k) = (p.forces.len(), 3 * p.grasp_forces.len());
-    if p.normals.len() != m || p.gaps.len() != m || p.grasp_gaps.len() != p.grasp_forces.len() || p.compliance.len() != (m + k) * (m + k) {
+    if p.normals.len() != m || p.gaps.len() != m || p.compliance.len() != (m + k) * (m + k) {
         return Err(SnapshotError::Invalid("a haptic model's sizes do not match".into()));
     }
     Ok(HapticModel::from_parts(p))
