@@ -179,24 +179,33 @@ fn version_7_files_load_and_the_size_of_contact() {
     assert_eq!(e, SnapshotError::Version(9));
     assert!(e.to_string().contains("version 9"), "{e}");
 
-    // What contact adds to a state file (printed for the docs).
+    // What contact adds to a state file (printed for the docs): the same state without
+    // its obstacles against with them, before the first step and pressed.
     let mut sim = pressed_cube(false);
-    let bare = sim.to_bytes().len();
+    let without = |s: &Simulation| {
+        let mut c = Simulation::from_bytes(&s.to_bytes()).unwrap();
+        for name in c.obstacle_names() {
+            c.remove_obstacle(&name).unwrap();
+        }
+        c.to_bytes().len()
+    };
+    let bare = sim.to_bytes().len() - without(&sim);
     for k in 0..15 {
         sim.set_obstacle_pose("tool", [0.05, 0.05, 0.1305 - 2e-4 * k as f64], None, None).unwrap();
         sim.step(DT).unwrap();
     }
     let full = sim.to_bytes().len();
-    let plain_len = v8.len();
-    let model = sim.haptic_model("tool").unwrap();
+    let pressed = full - without(&sim);
+    let (nv, nt) = match &sim.obstacle("ball").unwrap().shape {
+        octoflex_core::contact::Shape::Mesh(m) => (m.mesh().vertices.len(), m.mesh().triangles.len()),
+        _ => (0, 0),
+    };
+    let models: usize = sim.obstacle_names().iter().filter_map(|n| sim.haptic_model(n).ok()).map(|m| 8 * m.compliance.len()).sum();
+    let warm: usize = sim.obstacle_names().iter().map(|n| sim.contact_report(n).unwrap().points).sum();
     eprintln!(
-        "state file: {plain_len} bytes without obstacles (level 3 cube); with floor, sphere, mesh ball ({} triangles), capsule on keyframes: {bare} bytes before contact, {full} bytes pressed ({} tool points, haptic models of {} B for the tool)",
-        match &sim.obstacle("ball").unwrap().shape {
-            octoflex_core::contact::Shape::Mesh(m) => m.mesh().triangles.len(),
-            _ => 0,
-        },
-        model.points(),
-        8 * model.compliance.len()
+        "state file of a level 3 cube ({} DOFs): {full} bytes pressed; its 4 obstacles add {bare} bytes before the first step (the mesh ball {} of them: {nv} vertices, {nt} triangles) and {pressed} bytes pressed ({warm} points carrying forces, haptic models' W {models} bytes)",
+        sim.dofs(),
+        24 * nv + 12 * nt,
     );
-    assert!(full > bare);
+    assert!(pressed > bare && bare > 24 * nv + 12 * nt);
 }

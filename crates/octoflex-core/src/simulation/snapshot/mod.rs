@@ -3,8 +3,9 @@
 //! Everything that determines the future trajectory is stored: the body (root cube, the
 //! active fine cells with their fill ratios, the surface), the material, constraints,
 //! gravity, point loads, springs (with their ids), solver and multigrid parameters, the
-//! constitutive law with its Newton settings, and the state `u`, `v`, time and the CG warm
-//! start with its history of earlier velocity changes. Derived data (hierarchy, operators,
+//! constitutive law with its Newton settings, the state `u`, `v`, time and the CG warm
+//! start with its history of earlier velocity changes, and contact (obstacles, their
+//! motion and multipliers, grasps, haptic models: [`contact`]). Derived data (hierarchy, operators,
 //! preconditioners) is rebuilt deterministically, so a restored simulation continues
 //! bit for bit like the original.
 //!
