@@ -30,7 +30,9 @@
 //! positive definite, and the body's own multigrid-preconditioned CG solves it
 //! warm-started from the last iterate; the V-cycle's finest level applies the contact rows
 //! too and its block-Jacobi smoother takes their diagonal `Σ_p w_{p,i}² S_p` (without it,
-//! each stiff contact point is a mode the smoother leaves and CG resolves on its own). The
+//! each stiff contact point is a mode the smoother leaves and CG resolves on its own), and
+//! the coarse levels take their Galerkin products (`solver::multigrid::coarse_rows`:
+//! otherwise every coarse correction is the free body's, which the rows undo). The
 //! outer loop stops when, at the true positions `e_p(x)`, no point penetrates by more than
 //! the tolerance, no point carrying a force is farther than the tolerance, sticking points
 //! slipped less than the tolerance, and no nodal contact force `Σ_p H_pᵀ λ_p` changed by
@@ -325,9 +327,11 @@ impl ContactProblem<'_> {
         }
     }
 
-    /// Runs the solve. `solve(op, b_extra, x)` solves `(A + op) x = b + b_extra` in place
-    /// (warm-started from `x`) and returns its CG info; `x` enters as the linearisation guess.
-    pub fn solve(&self, x: &mut [f64], warm: &mut Vec<HashMap<u32, [f64; 3]>>, solve: &mut dyn FnMut(&ContactOperator, &[f64], &mut [f64]) -> CgInfo) -> ContactOutcome {
+    /// Runs the solve. `solve(op, b_extra, forces, x)` solves `(A + op) x = b + b_extra` in
+    /// place (warm-started from `x`) and returns its CG info; `forces` is `s Σ_p H_pᵀ λ_p`,
+    /// the contact forces at the current multipliers (without the augmented terms of
+    /// `b_extra`: a scale for the CG's tolerance); `x` enters as the linearisation guess.
+    pub fn solve(&self, x: &mut [f64], warm: &mut Vec<HashMap<u32, [f64; 3]>>, solve: &mut dyn FnMut(&ContactOperator, &[f64], &[f64], &mut [f64]) -> CgInfo) -> ContactOutcome {
         let s = self.scale;
         let mut out = ContactOutcome { tolerance: self.tolerance, ..Default::default() };
         warm.resize_with(self.obstacles.len(), HashMap::new);
@@ -344,6 +348,7 @@ impl ContactProblem<'_> {
             // The affine force of each candidate at its state.
             let mut op = ContactOperator::default();
             let mut extra = vec![0.0; x.len()];
+            let mut forces = vec![0.0; x.len()];
             for c in cands.iter_mut() {
                 let tie = &self.points[c.point as usize].tie;
                 let base = if self.method == Method::Penalty { [0.0; 3] } else { c.lambda };
@@ -352,12 +357,14 @@ impl ContactProblem<'_> {
                 match c.state {
                     State::Free => {}
                     State::Stick => {
+                        tie.scatter_add(s, to_world(&c.frame, base), &mut forces);
                         let f0 = to_world(&c.frame, std::array::from_fn(|i| base[i] - self.rho * c.gc[i]));
                         tie.scatter_add(s, f0, &mut extra);
                         op.rows.push((tie.clone(), [k, 0.0, 0.0, 0.0, k, 0.0, 0.0, 0.0, k]));
                     }
                     State::Slide if self.obstacles[c.obstacle as usize].obstacle.friction == 0.0 => {
                         // Frictionless: the normal row alone (the tangents are free).
+                        tie.scatter_add(s, scale(base[0], n), &mut forces);
                         let f0 = scale(base[0] - self.rho * c.gc[0], n);
                         tie.scatter_add(s, f0, &mut extra);
                         op.rows.push((tie.clone(), std::array::from_fn(|q| k * n[q / 3] * n[q % 3])));
@@ -371,6 +378,7 @@ impl ContactProblem<'_> {
                         let hx = to_local(&c.frame, tie.eval(x));
                         let f0 = [base[0] - self.rho * c.gc[0], c.lambda[1] + self.rho * s * hx[1], c.lambda[2] + self.rho * s * hx[2]];
                         c.slide_force = to_world(&c.frame, [0.0, c.lambda[1], c.lambda[2]]);
+                        tie.scatter_add(s, to_world(&c.frame, [base[0], c.lambda[1], c.lambda[2]]), &mut forces);
                         tie.scatter_add(s, to_world(&c.frame, f0), &mut extra);
                         op.rows.push((tie.clone(), [k, 0.0, 0.0, 0.0, k, 0.0, 0.0, 0.0, k]));
                     }
@@ -382,9 +390,10 @@ impl ContactProblem<'_> {
                 let p = &self.points[b.point as usize];
                 let f0: [f64; 3] = std::array::from_fn(|c| l[c] - self.rho * (p.base[c] - b.target[c]));
                 p.tie.scatter_add(s, f0, &mut extra);
+                p.tie.scatter_add(s, *l, &mut forces);
                 op.rows.push((p.tie.clone(), [k, 0.0, 0.0, 0.0, k, 0.0, 0.0, 0.0, k]));
             }
-            let cg = solve(&op, &extra, x);
+            let cg = solve(&op, &extra, &forces, x);
             out.cg_iterations += cg.iterations;
             out.last_cg = cg;
             out.iterations = it + 1;

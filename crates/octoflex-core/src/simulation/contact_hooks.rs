@@ -235,11 +235,25 @@ impl Simulation {
         let outcome = {
             let mut hist = Some(history);
             let mut phases = Some(phases);
-            let mut solve = |sim: &mut Simulation, op: &crate::contact::ContactOperator, extra: &[f64], x: &mut [f64]| {
+            let mut solve = |sim: &mut Simulation, op: &crate::contact::ContactOperator, extra: &[f64], forces: &[f64], x: &mut [f64]| {
                 sim.contact_op = Some(op.clone());
                 let b: Vec<f64> = rhs.iter().zip(extra).map(|(a, e)| a + e).collect();
+                // The CG tolerance relative to the step's right-hand side with the contact
+                // forces at the current multipliers, `‖rhs + s Hᵀλ‖`, not to `b`, which also
+                // holds the augmented terms `ρ s Hᵀ g_c` (large and cancelled by the rows):
+                // relative to `‖b‖`, a late multiplier update moves the residual less than
+                // the tolerance, CG stops at 0 iterations, and the multipliers drift without
+                // the positions following (no convergence in 30 updates on the liver bench
+                // once the coarse levels see the rows).
+                let saved_tol = sim.solver.tolerance;
+                let physical: f64 = rhs.iter().zip(forces).map(|(a, e)| (a + e) * (a + e)).sum::<f64>().sqrt();
+                let nb: f64 = b.iter().map(|v| v * v).sum::<f64>().sqrt();
+                if nb > 0.0 && physical < nb {
+                    sim.solver.tolerance *= physical / nb;
+                }
                 let (cg, setup) = if first { sim.run_cg_from(cm, ck, cs, &b, x, None, hist.take(), phases.take()) } else { sim.run_cg_from(cm, ck, cs, &b, x, None, None, None) };
                 first = false;
+                sim.solver.tolerance = saved_tol;
                 setup_total += setup;
                 sim.contact_op = None;
                 cg
@@ -257,7 +271,7 @@ impl Simulation {
 
     /// The contact loop over `points` with the obstacles at `poses`; `solve` runs the body's CG.
     #[allow(clippy::too_many_arguments)]
-    fn contact_loop(&mut self, points: &[ContactPoint], scale: f64, dt: f64, poses: &[(Pose, [f64; 3])], k_point: f64, x: &mut [f64], solve: &mut dyn FnMut(&mut Simulation, &crate::contact::ContactOperator, &[f64], &mut [f64]) -> CgInfo) -> ContactOutcome {
+    fn contact_loop(&mut self, points: &[ContactPoint], scale: f64, dt: f64, poses: &[(Pose, [f64; 3])], k_point: f64, x: &mut [f64], solve: &mut dyn FnMut(&mut Simulation, &crate::contact::ContactOperator, &[f64], &[f64], &mut [f64]) -> CgInfo) -> ContactOutcome {
         let h = self.fine_cell_size();
         let set = std::mem::take(&mut self.contact);
         let p = set.params;
@@ -286,7 +300,7 @@ impl Simulation {
                 bilateral: &bilateral,
             };
             let this = &mut *self;
-            problem.solve(x, &mut warm, &mut |op, extra, x| solve(this, op, extra, x))
+            problem.solve(x, &mut warm, &mut |op, extra, forces, x| solve(this, op, extra, forces, x))
         };
         self.contact = set;
         self.contact.warm = warm;
@@ -317,7 +331,7 @@ impl Simulation {
         let poses = self.obstacle_steps(0.0, &points)?;
         let k_point = self.material.young * self.fine_cell_size();
         let mut setup_total = 0.0;
-        let mut solve = |sim: &mut Simulation, op: &crate::contact::ContactOperator, extra: &[f64], x: &mut [f64]| {
+        let mut solve = |sim: &mut Simulation, op: &crate::contact::ContactOperator, extra: &[f64], _forces: &[f64], x: &mut [f64]| {
             sim.contact_op = Some(op.clone());
             let b: Vec<f64> = f.iter().zip(extra).map(|(a, e)| a + e).collect();
             let (cg, setup) = sim.run_cg(0.0, 1.0, 1.0, &b, x, None);

@@ -68,7 +68,7 @@ impl Simulation {
     }
 
     /// The operator CG solves: `apply_system` plus the rows of a contact solve in progress
-    /// (not seen by the preconditioner, which stays that of the body's system).
+    /// (the multigrid sees them too: `run_pcg`).
     fn apply_solve_operator(&self, cm: f64, ck: f64, cs: f64, x: &[f64], y: &mut [f64]) {
         self.apply_system(cm, ck, cs, x, y);
         self.apply_contact_rows(x, y);
@@ -521,8 +521,11 @@ impl Simulation {
                             }
                             None => match this.contact_op.as_ref().filter(|op| !op.is_empty()) {
                                 // A contact solve: its rows on the finest level, their
-                                // diagonal in its smoother.
+                                // diagonal in its smoother, their Galerkin products on the
+                                // coarse levels (kept there until the rows change).
                                 Some(op) => {
+                                    let rows: Vec<crate::solver::multigrid::PointRow<'_>> = op.rows.iter().map(|(t, s)| (&t.entries[..], *s)).collect();
+                                    mg.set_coarse_rows(h, &rows);
                                     let saved = mg.add_fine_diagonal(&op.diagonal_blocks());
                                     let fine_contact = |p: &[f64], q: &mut [f64]| {
                                         fine(p, q);
@@ -532,7 +535,11 @@ impl Simulation {
                                     mg.restore_fine_diagonal(&saved);
                                     info
                                 }
-                                None => pcg_from(&mut apply, &mut mg.with_fine_local(h, &fine, local), b, x, fixed, &params, monitor, known),
+                                None => {
+                                    // (Puts back the coarse levels a contact solve changed.)
+                                    mg.set_coarse_rows(h, &[]);
+                                    pcg_from(&mut apply, &mut mg.with_fine_local(h, &fine, local), b, x, fixed, &params, monitor, known)
+                                }
                             },
                         }
                     }

@@ -19,6 +19,7 @@
 //!   prolongation from level `l` to the finest, `D_l` the diagonal of `A_l`. O(N).
 
 mod bpx;
+mod coarse_rows;
 mod corotated;
 mod from_cells;
 mod galerkin;
@@ -35,6 +36,7 @@ pub use corotated::{CellBlocks, CorotatedLevels};
 pub use from_cells::FineCells;
 pub use galerkin::{galerkin_product, masked_block, masked_level_matrix};
 pub use smoother::Chebyshev;
+pub use coarse_rows::PointRow;
 
 /// Parameters of the multigrid hierarchy.
 #[derive(Debug, Clone, Copy)]
@@ -338,6 +340,8 @@ pub struct Multigrid {
     masked: Vec<f64>,
     /// The finest level's assembled values were freed (see `drop_finest_matrix`).
     finest_dropped: bool,
+    /// Point rows on the coarse levels and the values they replaced ([`Self::set_coarse_rows`]).
+    coarse_rows: Option<coarse_rows::CoarseRows>,
 }
 
 impl Multigrid {
@@ -359,7 +363,7 @@ impl Multigrid {
                 lv.a32 = Some(BlockSparseF32::from_f64(&lv.a));
             }
         }
-        Self { ops, coarsest, coarse: Some(coarse), pending: None, coarse_shift, fine_degree: params.smoother_degree, first_coarse_correction: Vec::new(), params, work, masked, finest_dropped: false }
+        Self { ops, coarsest, coarse: Some(coarse), pending: None, coarse_shift, fine_degree: params.smoother_degree, first_coarse_correction: Vec::new(), params, work, masked, finest_dropped: false, coarse_rows: None }
     }
 
     /// Moves the coarsest level's matrix and factor out, for a task that refreshes them and

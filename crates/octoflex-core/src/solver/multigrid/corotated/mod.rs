@@ -534,6 +534,8 @@ impl CorotatedLevels {
     pub fn corotate_in(&self, scope: &rayon::Scope<'_>, mg: &mut Multigrid, fine_rot: &[[f64; 9]], fine_diag_delta: &(dyn Fn(usize) -> [f64; 9] + Sync), polar: &(dyn Fn(&mut [[f64; 9]]) + Sync)) {
         let nl = mg.ops.levels.len();
         let top = nl - 1;
+        // (Every coarse value is rewritten below: point rows put there are gone.)
+        mg.forget_coarse_rows();
         if top == mg.coarsest {
             // One level, solved directly (tiny bodies): nothing to rotate.
             return;
