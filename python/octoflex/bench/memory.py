@@ -152,7 +152,7 @@ def run(args) -> dict:
     parts = structures(sim)
     total = sum(b for _, b in parts)
     result = {
-        "mesh": str(mesh_path(args.mesh)), "level": args.level, "fine_cells": cells, "dofs": sim.dofs, "law": args.law, "steps": args.steps,
+        "mesh": _shown(mesh_path(args.mesh)), "level": args.level, "fine_cells": cells, "dofs": sim.dofs, "law": args.law, "steps": args.steps,
         "cg_iterations": its, "structures": dict(parts), "structures_total": total, "phases": phases,
         "peak_mib": max(p["peak_mib"] for p in phases),
         "first_step": {"seconds": first["wall_time"], "preconditioner_setup_s": first["preconditioner_setup"],
@@ -198,3 +198,13 @@ def main(args) -> int:
         Path(args.json).write_text(json.dumps(r, indent=1))
         print(f"wrote {args.json}")
     return 0
+
+
+def _shown(path) -> str:
+    """The mesh path as the JSON records it: relative to the working directory where it is
+    inside it (the tables in docs/bench/ stay free of machine paths), else as given."""
+    import os
+
+    p = os.path.abspath(str(path))
+    rel = os.path.relpath(p)
+    return p if rel.startswith("..") else rel
